@@ -1,0 +1,32 @@
+// Strided indexing shared by the elementwise, reduce and shape kernels.
+// A view is (shape, strides, offset) with up to 6 dimensions; strides are signed (flip).
+
+// Row-major coordinates of linear index `i` in `shape` (the first `ndim` entries are used).
+fn coords(i: u32, ndim: u32, shape: array<u32, 6>) -> array<u32, 6> {
+    var c = array<u32, 6>(0u, 0u, 0u, 0u, 0u, 0u);
+    var rem = i;
+    for (var d = i32(ndim) - 1; d >= 0; d--) {
+        let n = shape[d];
+        c[d] = rem % n;
+        rem = rem / n;
+    }
+    return c;
+}
+
+// Element offset of coordinates `c` in a view with `strides` and `offset`.
+fn at(c: array<u32, 6>, ndim: u32, strides: array<i32, 6>, offset: u32) -> u32 {
+    var o = i32(offset);
+    for (var d = 0u; d < ndim; d++) {
+        o += i32(c[d]) * strides[d];
+    }
+    return u32(o);
+}
+
+// Linear invocation index on the 2-D dispatch grid (see device::grid).
+fn linear_id(wg: vec3<u32>, nwg: vec3<u32>, lid: u32, size: u32) -> u32 {
+    return (wg.x + wg.y * nwg.x) * size + lid;
+}
+
+fn linear_group(wg: vec3<u32>, nwg: vec3<u32>) -> u32 {
+    return wg.x + wg.y * nwg.x;
+}

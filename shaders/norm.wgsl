@@ -1,0 +1,88 @@
+// LayerNorm over the last axis of contiguous rows (two-pass mean and variance, biased variance).
+// FORWARD: y = (x - mean) * rstd [* w + b with AFFINE].
+// BACKWARD: dx = rstd * (gw - mean(gw) - xhat * mean(gw * xhat)), gw = g [* w with AFFINE].
+#include "common/index.wgsl"
+
+struct Params {
+    rows: u32,
+    d: u32,
+    eps: f32,
+}
+@group(0) @binding(0) var<storage, read> p: Params;
+@group(0) @binding(1) var<storage, read> x: array<f32>;           // (rows, d)
+#ifdef AFFINE
+@group(0) @binding(2) var<storage, read> w: array<f32>;           // (d)
+#ifdef FORWARD
+@group(0) @binding(3) var<storage, read> b: array<f32>;           // (d)
+@group(0) @binding(4) var<storage, read_write> y: array<f32>;     // (rows, d)
+#else
+@group(0) @binding(3) var<storage, read> g: array<f32>;           // (rows, d)
+@group(0) @binding(4) var<storage, read_write> y: array<f32>;     // dx (rows, d)
+#endif
+#else
+#ifdef FORWARD
+@group(0) @binding(2) var<storage, read_write> y: array<f32>;
+#else
+@group(0) @binding(2) var<storage, read> g: array<f32>;
+@group(0) @binding(3) var<storage, read_write> y: array<f32>;
+#endif
+#endif
+
+var<workgroup> part: array<f32, 64>;
+
+fn reduce_sum(v: f32, lid: u32) -> f32 {
+    part[lid] = v;
+    workgroupBarrier();
+    for (var s = 32u; s > 0u; s >>= 1u) {
+        if (lid < s) { part[lid] = part[lid] + part[lid + s]; }
+        workgroupBarrier();
+    }
+    let r = part[0];
+    workgroupBarrier();
+    return r;
+}
+
+fn weight(k: u32) -> f32 {
+#ifdef AFFINE
+    return w[k];
+#else
+    return 1.0;
+#endif
+}
+
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let row = linear_group(wg, nwg);
+    if (row >= p.rows) { return; }
+    let base = row * p.d;
+    let inv_d = 1.0 / f32(p.d);
+    var s = 0.0;
+    for (var k = lid; k < p.d; k += 64u) { s += x[base + k]; }
+    let mean = reduce_sum(s, lid) * inv_d;
+    var v = 0.0;
+    for (var k = lid; k < p.d; k += 64u) { let c = x[base + k] - mean; v += c * c; }
+    let rstd = inverseSqrt(reduce_sum(v, lid) * inv_d + p.eps);
+#ifdef FORWARD
+    for (var k = lid; k < p.d; k += 64u) {
+        var o = (x[base + k] - mean) * rstd;
+#ifdef AFFINE
+        o = o * w[k] + b[k];
+#endif
+        y[base + k] = o;
+    }
+#else
+    var s1 = 0.0;
+    var s2 = 0.0;
+    for (var k = lid; k < p.d; k += 64u) {
+        let gw = g[base + k] * weight(k);
+        s1 += gw;
+        s2 += gw * (x[base + k] - mean) * rstd;
+    }
+    let m1 = reduce_sum(s1, lid) * inv_d;
+    let m2 = reduce_sum(s2, lid) * inv_d;
+    for (var k = lid; k < p.d; k += 64u) {
+        let xhat = (x[base + k] - mean) * rstd;
+        y[base + k] = rstd * (g[base + k] * weight(k) - m1 - xhat * m2);
+    }
+#endif
+}

@@ -1,0 +1,60 @@
+// Sum or max over the trailing `r` elements of each of `n_out` rows of a strided view.
+// The view's logical index of (row o, element k) is o * r + k, decoded through (shape, strides).
+// Variants: ROW_PER_THREAD (short rows) or one 64-wide workgroup per row; OP_SUM or OP_MAX.
+#include "common/index.wgsl"
+
+struct Params {
+    n_out: u32,
+    r: u32,
+    ndim: u32,
+    offset: u32,
+    shape: array<u32, 6>,
+    strides: array<i32, 6>,
+}
+@group(0) @binding(0) var<storage, read> p: Params;
+@group(0) @binding(1) var<storage, read> x: array<f32>;        // view (n_out * r elements)
+@group(0) @binding(2) var<storage, read_write> out: array<f32>; // (n_out)
+
+fn load(o: u32, k: u32) -> f32 {
+    return x[at(coords(o * p.r + k, p.ndim, p.shape), p.ndim, p.strides, p.offset)];
+}
+
+#ifdef OP_SUM
+const INIT: f32 = 0.0;
+fn combine(a: f32, b: f32) -> f32 { return a + b; }
+#endif
+#ifdef OP_MAX
+const INIT: f32 = -3.4028234663852886e38;
+fn combine(a: f32, b: f32) -> f32 { return max(a, b); }
+#endif
+
+#ifdef ROW_PER_THREAD
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let o = linear_id(wg, nwg, lid, 64u);
+    if (o >= p.n_out) { return; }
+    var acc = INIT;
+    for (var k = 0u; k < p.r; k++) {
+        acc = combine(acc, load(o, k));
+    }
+    out[o] = acc;
+}
+#else
+var<workgroup> part: array<f32, 64>;
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let o = linear_group(wg, nwg);
+    if (o >= p.n_out) { return; }
+    var acc = INIT;
+    for (var k = lid; k < p.r; k += 64u) {
+        acc = combine(acc, load(o, k));
+    }
+    part[lid] = acc;
+    workgroupBarrier();
+    for (var s = 32u; s > 0u; s >>= 1u) {
+        if (lid < s) { part[lid] = combine(part[lid], part[lid + s]); }
+        workgroupBarrier();
+    }
+    if (lid == 0u) { out[o] = part[0]; }
+}
+#endif

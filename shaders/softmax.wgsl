@@ -1,0 +1,54 @@
+// Softmax over the last axis of contiguous rows: y = exp(x - max) / sum(exp(x - max)).
+// One 64-wide workgroup per row.
+#include "common/index.wgsl"
+
+struct Params {
+    rows: u32,
+    d: u32,
+    offset: u32,
+}
+@group(0) @binding(0) var<storage, read> p: Params;
+@group(0) @binding(1) var<storage, read> x: array<f32>;          // (rows, d)
+@group(0) @binding(2) var<storage, read_write> y: array<f32>;    // (rows, d)
+
+var<workgroup> part: array<f32, 64>;
+
+fn reduce_max(v: f32, lid: u32) -> f32 {
+    part[lid] = v;
+    workgroupBarrier();
+    for (var s = 32u; s > 0u; s >>= 1u) {
+        if (lid < s) { part[lid] = max(part[lid], part[lid + s]); }
+        workgroupBarrier();
+    }
+    let r = part[0];
+    workgroupBarrier();
+    return r;
+}
+
+fn reduce_sum(v: f32, lid: u32) -> f32 {
+    part[lid] = v;
+    workgroupBarrier();
+    for (var s = 32u; s > 0u; s >>= 1u) {
+        if (lid < s) { part[lid] = part[lid] + part[lid + s]; }
+        workgroupBarrier();
+    }
+    let r = part[0];
+    workgroupBarrier();
+    return r;
+}
+
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let row = linear_group(wg, nwg);
+    if (row >= p.rows) { return; }
+    let base = p.offset + row * p.d;
+    var m = -3.4028234663852886e38;
+    for (var k = lid; k < p.d; k += 64u) { m = max(m, x[base + k]); }
+    m = reduce_max(m, lid);
+    var s = 0.0;
+    for (var k = lid; k < p.d; k += 64u) { s += exp(x[base + k] - m); }
+    s = reduce_sum(s, lid);
+    let inv = 1.0 / s;
+    let ob = row * p.d;
+    for (var k = lid; k < p.d; k += 64u) { y[ob + k] = exp(x[base + k] - m) * inv; }
+}

@@ -1,0 +1,426 @@
+//! The GPU device: adapter selection, capabilities detected once, the buffer pool, the pipeline cache,
+//! batched command recording and readback.
+//!
+//! Adapter choice: `DINO_SD_ADAPTER=<substring>` picks the first adapter whose name contains it
+//! (case-insensitive); otherwise a discrete GPU, then an integrated or virtual GPU, then a CPU
+//! adapter (Mesa lavapipe).
+
+pub mod pool;
+pub mod shader;
+
+use crate::error::{Error, Result};
+use pool::{Pool, PoolStats, PooledBuffer};
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+/// The most dispatches recorded into one command buffer before it is submitted.
+pub const MAX_DISPATCHES_PER_SUBMIT: usize = 256;
+/// Each dispatch's parameter block occupies one slot of this size in the batch's parameter buffer.
+pub const PARAM_SLOT: u64 = 256;
+/// Largest workgroup count on one grid axis (the WebGPU minimum of `max_compute_workgroups_per_dimension`).
+const MAX_GROUPS_X: u32 = 65535;
+
+/// Features detected once when the device is created.
+#[derive(Debug, Clone)]
+pub struct Caps {
+    pub shader_f16: bool,
+    pub subgroups: bool,
+    pub subgroup_min_size: u32,
+    pub subgroup_max_size: u32,
+    pub timestamps: bool,
+    pub pipeline_cache: bool,
+}
+
+#[derive(Clone)]
+pub struct Device {
+    pub(crate) inner: Arc<Inner>,
+}
+
+pub(crate) struct Inner {
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub info: wgpu::AdapterInfo,
+    pub limits: wgpu::Limits,
+    pub caps: Caps,
+    pool: Pool,
+    pipelines: Mutex<HashMap<String, Arc<wgpu::ComputePipeline>>>,
+    layouts: Mutex<HashMap<(usize, usize), Arc<(wgpu::BindGroupLayout, wgpu::PipelineLayout)>>>,
+    errors: Arc<Mutex<Vec<String>>>,
+    lost: Arc<Mutex<Option<String>>>,
+    checked_shaders: bool,
+}
+
+/// One kernel launch: shader file, entry point, specialisation defines, a parameter block (32-bit
+/// words, at most `PARAM_SLOT` bytes), read-only buffers and read-write buffers (bound in that order
+/// after the parameter block at binding 0), and the number of workgroups (split onto a 2-D grid).
+pub struct Dispatch<'a> {
+    pub shader: &'static str,
+    pub entry: &'static str,
+    pub defines: Vec<(&'static str, String)>,
+    pub params: Vec<u32>,
+    pub reads: Vec<&'a wgpu::Buffer>,
+    pub writes: Vec<&'a wgpu::Buffer>,
+    pub workgroups: u32,
+}
+
+/// Splits a 1-D workgroup count onto (x, y) so that x stays within the per-axis limit. Shaders
+/// recover the linear index as `wg.x + wg.y * num_workgroups.x`.
+pub fn grid(groups: u32) -> (u32, u32) {
+    if groups <= MAX_GROUPS_X {
+        (groups.max(1), 1)
+    } else {
+        (MAX_GROUPS_X, groups.div_ceil(MAX_GROUPS_X))
+    }
+}
+
+fn adapter_rank(info: &wgpu::AdapterInfo) -> u32 {
+    match info.device_type {
+        wgpu::DeviceType::DiscreteGpu => 0,
+        wgpu::DeviceType::IntegratedGpu => 1,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Other => 3,
+        wgpu::DeviceType::Cpu => 4,
+    }
+}
+
+impl Device {
+    /// Creates a device on the best adapter (see the module docs for the order).
+    pub fn new() -> Result<Self> {
+        let wanted = std::env::var("DINO_SD_ADAPTER").ok().filter(|s| !s.is_empty());
+        Self::with_adapter(wanted.as_deref())
+    }
+
+    /// Creates a device on the first adapter whose name contains `wanted` (case-insensitive), or on the
+    /// best adapter when `wanted` is None.
+    pub fn with_adapter(wanted: Option<&str>) -> Result<Self> {
+        // Vulkan, Metal, DX12 unless WGPU_BACKEND says otherwise (GL cannot run these kernels well).
+        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
+        desc.backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::PRIMARY);
+        let backends = desc.backends;
+        let instance = wgpu::Instance::new(desc);
+        let mut adapters = pollster::block_on(instance.enumerate_adapters(backends));
+        if adapters.is_empty() {
+            return Err(Error::NoAdapter { detail: String::new() });
+        }
+        adapters.sort_by_key(|a| adapter_rank(&a.get_info()));
+        let adapter = match wanted {
+            Some(w) => {
+                let lw = w.to_lowercase();
+                let pos = adapters.iter().position(|a| a.get_info().name.to_lowercase().contains(&lw));
+                match pos {
+                    Some(i) => adapters.swap_remove(i),
+                    None => {
+                        let names: Vec<String> = adapters.iter().map(|a| a.get_info().name).collect();
+                        return Err(Error::AdapterNotFound { wanted: w.into(), available: names.join(", ") });
+                    }
+                }
+            }
+            None => adapters.remove(0),
+        };
+        Self::from_adapter(adapter)
+    }
+
+    fn from_adapter(adapter: wgpu::Adapter) -> Result<Self> {
+        let info = adapter.get_info();
+        let af = adapter.features();
+        let wanted = wgpu::Features::SHADER_F16
+            | wgpu::Features::SUBGROUP
+            | wgpu::Features::TIMESTAMP_QUERY
+            | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS
+            | wgpu::Features::PIPELINE_CACHE;
+        let features = af & wanted;
+        let limits = adapter.limits();
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("dino-sd"),
+            required_features: features,
+            required_limits: limits.clone(),
+            experimental_features: wgpu::ExperimentalFeatures::disabled(),
+            memory_hints: wgpu::MemoryHints::Performance,
+            trace: wgpu::Trace::Off,
+        }))
+        .map_err(|source| Error::RequestDevice { adapter: info.name.clone(), source })?;
+        let errors = Arc::new(Mutex::new(Vec::new()));
+        let lost = Arc::new(Mutex::new(None));
+        {
+            let errors = errors.clone();
+            device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| errors.lock().unwrap().push(e.to_string())));
+            let lost = lost.clone();
+            device.set_device_lost_callback(move |reason, msg| {
+                *lost.lock().unwrap() = Some(format!("{reason:?}: {msg}"));
+            });
+        }
+        let caps = Caps {
+            shader_f16: features.contains(wgpu::Features::SHADER_F16),
+            subgroups: features.contains(wgpu::Features::SUBGROUP),
+            subgroup_min_size: info.subgroup_min_size,
+            subgroup_max_size: info.subgroup_max_size,
+            timestamps: features.contains(wgpu::Features::TIMESTAMP_QUERY),
+            pipeline_cache: features.contains(wgpu::Features::PIPELINE_CACHE),
+        };
+        let checked_shaders = cfg!(debug_assertions) || std::env::var_os("DINO_SD_CHECKED_SHADERS").is_some();
+        Ok(Device {
+            inner: Arc::new(Inner {
+                device,
+                queue,
+                info,
+                limits,
+                caps,
+                pool: Pool::default(),
+                pipelines: Mutex::new(HashMap::new()),
+                layouts: Mutex::new(HashMap::new()),
+                errors,
+                lost,
+                checked_shaders,
+            }),
+        })
+    }
+
+    pub fn info(&self) -> &wgpu::AdapterInfo {
+        &self.inner.info
+    }
+    pub fn limits(&self) -> &wgpu::Limits {
+        &self.inner.limits
+    }
+    pub fn caps(&self) -> &Caps {
+        &self.inner.caps
+    }
+    pub fn wgpu(&self) -> (&wgpu::Device, &wgpu::Queue) {
+        (&self.inner.device, &self.inner.queue)
+    }
+    pub fn is_cpu(&self) -> bool {
+        self.inner.info.device_type == wgpu::DeviceType::Cpu
+    }
+    pub fn pool_stats(&self) -> PoolStats {
+        self.inner.pool.lock().unwrap().stats
+    }
+    /// Frees every pooled buffer that no tensor holds.
+    pub fn trim_pool(&self) {
+        pool::trim(&self.inner.pool);
+    }
+    /// Number of distinct compiled pipelines.
+    pub fn pipeline_count(&self) -> usize {
+        self.inner.pipelines.lock().unwrap().len()
+    }
+
+    /// The largest buffer one shader binding may cover.
+    pub fn max_binding_bytes(&self) -> u64 {
+        (self.inner.limits.max_storage_buffer_binding_size as u64).min(self.inner.limits.max_buffer_size)
+    }
+
+    /// Takes a storage buffer of at least `bytes` from the pool; `name` labels errors.
+    pub fn alloc(&self, bytes: u64, name: &str) -> Result<PooledBuffer> {
+        let limit = self.max_binding_bytes();
+        if bytes > limit {
+            return Err(Error::TooLarge { name: name.into(), bytes, limit });
+        }
+        Ok(pool::acquire(&self.inner.pool, &self.inner.device, bytes, name))
+    }
+
+    pub fn upload(&self, data: &[f32], name: &str) -> Result<PooledBuffer> {
+        let buf = self.alloc((data.len() * 4) as u64, name)?;
+        if !data.is_empty() {
+            self.inner.queue.write_buffer(buf.buffer(), 0, bytemuck::cast_slice(data));
+        }
+        Ok(buf)
+    }
+
+    /// Fails with the first validation error or device loss reported since the last check.
+    pub fn check(&self, context: &str) -> Result<()> {
+        if let Some(reason) = self.inner.lost.lock().unwrap().clone() {
+            return Err(Error::DeviceLost { reason });
+        }
+        let mut errs = self.inner.errors.lock().unwrap();
+        if !errs.is_empty() {
+            let message = errs.join("; ");
+            errs.clear();
+            return Err(Error::Gpu { context: context.into(), message });
+        }
+        Ok(())
+    }
+
+    /// Blocks until all submitted work has finished.
+    pub fn sync(&self) -> Result<()> {
+        self.inner
+            .device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| Error::DeviceLost { reason: e.to_string() })?;
+        self.check("sync")
+    }
+
+    /// Copies `len` f32 values starting at element `offset` of `buf` back to the host.
+    pub fn read(&self, buf: &wgpu::Buffer, offset: usize, len: usize) -> Result<Vec<f32>> {
+        if len == 0 {
+            return Ok(Vec::new());
+        }
+        let bytes = (len * 4) as u64;
+        let staging = self.inner.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("readback"),
+            size: bytes,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut enc = self.inner.device.create_command_encoder(&Default::default());
+        enc.copy_buffer_to_buffer(buf, (offset * 4) as u64, &staging, 0, bytes);
+        self.inner.queue.submit([enc.finish()]);
+        let (tx, rx) = std::sync::mpsc::channel();
+        staging.slice(..).map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.sync()?;
+        rx.recv()
+            .map_err(|_| Error::DeviceLost { reason: "readback callback dropped".into() })?
+            .map_err(|e| Error::DeviceLost { reason: e.to_string() })?;
+        let view = staging.get_mapped_range(..).map_err(|e| Error::Gpu { context: "readback".into(), message: e.to_string() })?;
+        let out = bytemuck::cast_slice::<u8, f32>(&view).to_vec();
+        drop(view);
+        staging.unmap();
+        Ok(out)
+    }
+
+    fn layout(&self, reads: usize, writes: usize) -> Arc<(wgpu::BindGroupLayout, wgpu::PipelineLayout)> {
+        let mut map = self.inner.layouts.lock().unwrap();
+        map.entry((reads, writes))
+            .or_insert_with(|| {
+                let entry = |binding: u32, read_only: bool| wgpu::BindGroupLayoutEntry {
+                    binding,
+                    visibility: wgpu::ShaderStages::COMPUTE,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Storage { read_only },
+                        has_dynamic_offset: false,
+                        min_binding_size: None,
+                    },
+                    count: None,
+                };
+                let mut entries = vec![entry(0, true)];
+                entries.extend((0..reads).map(|i| entry(1 + i as u32, true)));
+                entries.extend((0..writes).map(|i| entry((1 + reads + i) as u32, false)));
+                let bgl = self.inner.device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                    label: Some("dino-sd layout"),
+                    entries: &entries,
+                });
+                let pl = self.inner.device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                    label: Some("dino-sd layout"),
+                    bind_group_layouts: &[Some(&bgl)],
+                    immediate_size: 0,
+                });
+                Arc::new((bgl, pl))
+            })
+            .clone()
+    }
+
+    /// The compiled pipeline for (shader, entry, defines), built once.
+    pub(crate) fn pipeline(&self, d: &Dispatch) -> Result<Arc<wgpu::ComputePipeline>> {
+        let mut defs = d.defines.clone();
+        defs.sort();
+        let key = format!("{}:{}:{:?}:{}/{}", d.shader, d.entry, defs, d.reads.len(), d.writes.len());
+        if let Some(p) = self.inner.pipelines.lock().unwrap().get(&key) {
+            return Ok(p.clone());
+        }
+        let src = shader::preprocess(d.shader, &defs)?;
+        let dev = &self.inner.device;
+        let scope = dev.push_error_scope(wgpu::ErrorFilter::Validation);
+        let desc = wgpu::ShaderModuleDescriptor { label: Some(&key), source: wgpu::ShaderSource::Wgsl(src.into()) };
+        let module = if self.inner.checked_shaders {
+            dev.create_shader_module(desc)
+        } else {
+            // SAFETY: every kernel bounds-checks its own indices against the parameter block, and the
+            // checked path runs the same sources in debug builds and under DINO_SD_CHECKED_SHADERS.
+            unsafe { dev.create_shader_module_trusted(desc, wgpu::ShaderRuntimeChecks::unchecked()) }
+        };
+        let layout = self.layout(d.reads.len(), d.writes.len());
+        let pipeline = dev.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(&key),
+            layout: Some(&layout.1),
+            module: &module,
+            entry_point: Some(d.entry),
+            compilation_options: wgpu::PipelineCompilationOptions {
+                constants: &[],
+                zero_initialize_workgroup_memory: false,
+            },
+            cache: None,
+        });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(Error::Shader { name: key, message: e.to_string() });
+        }
+        let p = Arc::new(pipeline);
+        self.inner.pipelines.lock().unwrap().insert(key, p.clone());
+        Ok(p)
+    }
+}
+
+/// Records dispatches into one compute pass and submits every `MAX_DISPATCHES_PER_SUBMIT`.
+pub(crate) struct Recorder {
+    dev: Device,
+    params: Vec<u32>,
+    params_buf: PooledBuffer,
+    recorded: Vec<(Arc<wgpu::ComputePipeline>, wgpu::BindGroup, (u32, u32))>,
+    /// Buffers and tensors that must stay alive until the batch is submitted.
+    pub hold: Vec<Box<dyn std::any::Any>>,
+}
+
+impl Recorder {
+    pub fn new(dev: &Device) -> Result<Self> {
+        let params_buf = dev.alloc(PARAM_SLOT * MAX_DISPATCHES_PER_SUBMIT as u64, "params")?;
+        Ok(Recorder { dev: dev.clone(), params: Vec::new(), params_buf, recorded: Vec::new(), hold: Vec::new() })
+    }
+
+    pub fn dispatch(&mut self, d: Dispatch) -> Result<()> {
+        assert!(d.params.len() * 4 <= PARAM_SLOT as usize, "{}: parameter block too large", d.entry);
+        let pipeline = self.dev.pipeline(&d)?;
+        let slot = self.recorded.len() as u64;
+        let words = (PARAM_SLOT / 4) as usize;
+        let mut block = d.params.clone();
+        block.resize(words, 0);
+        self.params.extend_from_slice(&block);
+        let layout = self.dev.layout(d.reads.len(), d.writes.len());
+        let mut entries = vec![wgpu::BindGroupEntry {
+            binding: 0,
+            resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                buffer: self.params_buf.buffer(),
+                offset: slot * PARAM_SLOT,
+                size: wgpu::BufferSize::new(PARAM_SLOT),
+            }),
+        }];
+        for (i, b) in d.reads.iter().chain(d.writes.iter()).enumerate() {
+            entries.push(wgpu::BindGroupEntry { binding: 1 + i as u32, resource: b.as_entire_binding() });
+        }
+        let bg = self.dev.inner.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(d.entry),
+            layout: &layout.0,
+            entries: &entries,
+        });
+        self.recorded.push((pipeline, bg, grid(d.workgroups)));
+        if self.recorded.len() == MAX_DISPATCHES_PER_SUBMIT {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    /// Submits what has been recorded; held resources are released after the submission is queued.
+    pub fn flush(&mut self) -> Result<()> {
+        if self.recorded.is_empty() {
+            self.hold.clear();
+            return Ok(());
+        }
+        let inner = &self.dev.inner;
+        inner.queue.write_buffer(self.params_buf.buffer(), 0, bytemuck::cast_slice(&self.params));
+        let mut enc = inner.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("dino-sd batch") });
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("dino-sd"), timestamp_writes: None });
+            for (p, bg, (x, y)) in &self.recorded {
+                pass.set_pipeline(p);
+                pass.set_bind_group(0, bg, &[]);
+                pass.dispatch_workgroups(*x, *y, 1);
+            }
+        }
+        inner.queue.submit([enc.finish()]);
+        self.recorded.clear();
+        self.params.clear();
+        // The parameter buffer of the submitted batch goes back to the pool with the held tensors.
+        let fresh = self.dev.alloc(PARAM_SLOT * MAX_DISPATCHES_PER_SUBMIT as u64, "params")?;
+        let old = std::mem::replace(&mut self.params_buf, fresh);
+        drop(old);
+        self.hold.clear();
+        self.dev.check("submit")
+    }
+}

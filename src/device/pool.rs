@@ -1,0 +1,110 @@
+//! Size-bucketed pool of storage buffers. A `PooledBuffer` returns its wgpu buffer to the pool when
+//! dropped; the graph holds dropped buffers until their last submission is queued, so reuse is
+//! ordered after every earlier use by the queue.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+#[derive(Default, Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PoolStats {
+    /// Bytes of all wgpu buffers the pool has created and not destroyed.
+    pub allocated_bytes: u64,
+    /// Bytes currently handed out.
+    pub in_use_bytes: u64,
+    /// The largest `in_use_bytes` seen.
+    pub peak_in_use_bytes: u64,
+    /// Buffers created over the pool's life.
+    pub created: u64,
+}
+
+#[derive(Default)]
+pub(crate) struct PoolState {
+    free: HashMap<u64, Vec<wgpu::Buffer>>,
+    pub stats: PoolStats,
+}
+
+pub(crate) type Pool = Arc<Mutex<PoolState>>;
+
+/// Rounds a request up to its bucket: powers of two up to 1 MiB, then eighths of a power of two, so
+/// that at most 12.5% is wasted on large tensors.
+pub fn bucket_size(bytes: u64) -> u64 {
+    let b = bytes.max(256);
+    let p = b.next_power_of_two();
+    if p <= 1 << 20 {
+        return p;
+    }
+    let step = p / 16;
+    b.div_ceil(step) * step
+}
+
+pub struct PooledBuffer {
+    buffer: Option<wgpu::Buffer>,
+    size: u64,
+    pool: Pool,
+}
+
+impl PooledBuffer {
+    pub fn buffer(&self) -> &wgpu::Buffer {
+        self.buffer.as_ref().expect("pooled buffer present until drop")
+    }
+    pub fn size(&self) -> u64 {
+        self.size
+    }
+}
+
+impl Drop for PooledBuffer {
+    fn drop(&mut self) {
+        if let Some(buf) = self.buffer.take() {
+            let mut p = self.pool.lock().unwrap();
+            p.stats.in_use_bytes -= self.size;
+            p.free.entry(self.size).or_default().push(buf);
+        }
+    }
+}
+
+pub(crate) fn acquire(pool: &Pool, device: &wgpu::Device, bytes: u64, label: &str) -> PooledBuffer {
+    let size = bucket_size(bytes);
+    let mut p = pool.lock().unwrap();
+    let reused = p.free.get_mut(&size).and_then(|v| v.pop());
+    let buffer = match reused {
+        Some(b) => b,
+        None => {
+            p.stats.allocated_bytes += size;
+            p.stats.created += 1;
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size,
+                usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            })
+        }
+    };
+    p.stats.in_use_bytes += size;
+    p.stats.peak_in_use_bytes = p.stats.peak_in_use_bytes.max(p.stats.in_use_bytes);
+    PooledBuffer { buffer: Some(buffer), size, pool: pool.clone() }
+}
+
+/// Destroys every free buffer (the pool keeps no memory afterwards).
+pub(crate) fn trim(pool: &Pool) {
+    let mut p = pool.lock().unwrap();
+    let freed: u64 = p.free.iter().map(|(s, v)| s * v.len() as u64).sum();
+    for (_, v) in p.free.drain() {
+        for b in v {
+            b.destroy();
+        }
+    }
+    p.stats.allocated_bytes -= freed;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::bucket_size;
+    #[test]
+    fn buckets() {
+        assert_eq!(bucket_size(1), 256);
+        assert_eq!(bucket_size(1000), 1024);
+        assert_eq!(bucket_size(1 << 20), 1 << 20);
+        let b = bucket_size((1 << 20) + 1);
+        assert!(b >= (1 << 20) + 1 && b <= (1 << 20) + (1 << 17));
+    }
+}

@@ -1,0 +1,43 @@
+//! User- and environment-caused errors. Programmer errors (shape misuse while building a graph) panic
+//! with the op and shapes instead; everything here says what to do next.
+
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum Error {
+    #[error(
+        "no GPU adapter found{detail}. Install a Vulkan driver; for a CPU-only machine install Mesa lavapipe: \
+         `apt-get install -y mesa-vulkan-drivers libvulkan1` (Debian/Ubuntu), then check with `vulkaninfo --summary`"
+    )]
+    NoAdapter { detail: String },
+
+    #[error("no adapter matches DINO_SD_ADAPTER={wanted:?}; available adapters: {available}")]
+    AdapterNotFound { wanted: String, available: String },
+
+    #[error("requesting a device from adapter {adapter:?} failed: {source}")]
+    RequestDevice {
+        adapter: String,
+        #[source]
+        source: wgpu::RequestDeviceError,
+    },
+
+    #[error(
+        "tensor {name} needs {bytes} bytes, more than this adapter's storage binding limit of {limit} bytes; \
+         use a smaller batch or resolution, or split the tensor along its leading axis"
+    )]
+    TooLarge { name: String, bytes: u64, limit: u64 },
+
+    #[error("the GPU device was lost ({reason}); recreate the engine. A driver reset or a too-long dispatch causes this")]
+    DeviceLost { reason: String },
+
+    #[error("GPU validation error in {context}: {message}")]
+    Gpu { context: String, message: String },
+
+    #[error("shader {name}: {message}")]
+    Shader { name: String, message: String },
+
+    #[error("{0}")]
+    Io(#[from] std::io::Error),
+}
+
+pub type Result<T, E = Error> = std::result::Result<T, E>;

@@ -1,0 +1,225 @@
+//! Elementwise ops: unary (with their derivative kernels), binary with NumPy broadcasting,
+//! comparisons to 0/1 masks, `where`, and seeded random fills. Shader: elementwise.wgsl, random.wgsl.
+
+use super::{BinaryOp, Op, UnaryOp};
+use crate::device::Recorder;
+use crate::error::Result;
+use crate::tensor::exec::{buffer, dispatch, groups64, Params};
+use crate::tensor::layout::{broadcast_shapes, collapse, contiguous_strides};
+use crate::tensor::Tensor;
+
+impl Tensor {
+    pub fn unary(&self, u: UnaryOp) -> Tensor {
+        Tensor::pending(self.device(), Op::Unary(u), vec![self.clone()], self.shape())
+    }
+    pub fn exp(&self) -> Tensor {
+        self.unary(UnaryOp::Exp)
+    }
+    pub fn log(&self) -> Tensor {
+        self.unary(UnaryOp::Log)
+    }
+    pub fn sqrt(&self) -> Tensor {
+        self.unary(UnaryOp::Sqrt)
+    }
+    pub fn rsqrt(&self) -> Tensor {
+        self.unary(UnaryOp::Rsqrt)
+    }
+    pub fn abs(&self) -> Tensor {
+        self.unary(UnaryOp::Abs)
+    }
+    pub fn neg(&self) -> Tensor {
+        self.unary(UnaryOp::Neg)
+    }
+    pub fn relu(&self) -> Tensor {
+        self.unary(UnaryOp::Relu)
+    }
+    pub fn sigmoid(&self) -> Tensor {
+        self.unary(UnaryOp::Sigmoid)
+    }
+    pub fn tanh(&self) -> Tensor {
+        self.unary(UnaryOp::Tanh)
+    }
+    /// Exact (erf) GELU, as `nn.GELU()` and DINOv2's MLP.
+    pub fn gelu(&self) -> Tensor {
+        self.unary(UnaryOp::Gelu)
+    }
+    pub fn sin(&self) -> Tensor {
+        self.unary(UnaryOp::Sin)
+    }
+    pub fn cos(&self) -> Tensor {
+        self.unary(UnaryOp::Cos)
+    }
+    /// a * x + b
+    pub fn affine(&self, a: f32, b: f32) -> Tensor {
+        self.unary(UnaryOp::Affine(a, b))
+    }
+    pub fn scale(&self, a: f32) -> Tensor {
+        self.affine(a, 0.0)
+    }
+    pub fn add_scalar(&self, b: f32) -> Tensor {
+        self.affine(1.0, b)
+    }
+    pub fn powf(&self, p: f32) -> Tensor {
+        self.unary(UnaryOp::PowScalar(p))
+    }
+    pub fn clamp(&self, lo: f32, hi: f32) -> Tensor {
+        self.unary(UnaryOp::Clamp(lo, hi))
+    }
+
+    /// Broadcasting binary op.
+    #[track_caller]
+    pub fn binary(&self, op: BinaryOp, other: &Tensor) -> Tensor {
+        let shape = broadcast_shapes(self.shape(), other.shape()).unwrap_or_else(|| {
+            panic!("{}: shapes {:?} and {:?} do not broadcast", op.name(), self.shape(), other.shape())
+        });
+        let a = self.expand(&shape);
+        let b = other.expand(&shape);
+        Tensor::pending(self.device(), Op::Binary(op), vec![a, b], &shape)
+    }
+    #[track_caller]
+    pub fn add(&self, o: &Tensor) -> Tensor {
+        self.binary(BinaryOp::Add, o)
+    }
+    #[track_caller]
+    pub fn sub(&self, o: &Tensor) -> Tensor {
+        self.binary(BinaryOp::Sub, o)
+    }
+    #[track_caller]
+    pub fn mul(&self, o: &Tensor) -> Tensor {
+        self.binary(BinaryOp::Mul, o)
+    }
+    #[track_caller]
+    pub fn div(&self, o: &Tensor) -> Tensor {
+        self.binary(BinaryOp::Div, o)
+    }
+    #[track_caller]
+    pub fn pow(&self, o: &Tensor) -> Tensor {
+        self.binary(BinaryOp::Pow, o)
+    }
+    #[track_caller]
+    pub fn maximum(&self, o: &Tensor) -> Tensor {
+        self.binary(BinaryOp::Maximum, o)
+    }
+    #[track_caller]
+    pub fn minimum(&self, o: &Tensor) -> Tensor {
+        self.binary(BinaryOp::Minimum, o)
+    }
+    #[track_caller]
+    pub fn lt(&self, o: &Tensor) -> Tensor {
+        self.binary(BinaryOp::Lt, o)
+    }
+    #[track_caller]
+    pub fn le(&self, o: &Tensor) -> Tensor {
+        self.binary(BinaryOp::Le, o)
+    }
+    #[track_caller]
+    pub fn gt(&self, o: &Tensor) -> Tensor {
+        self.binary(BinaryOp::Gt, o)
+    }
+    #[track_caller]
+    pub fn ge(&self, o: &Tensor) -> Tensor {
+        self.binary(BinaryOp::Ge, o)
+    }
+    #[track_caller]
+    pub fn eq(&self, o: &Tensor) -> Tensor {
+        self.binary(BinaryOp::Eq, o)
+    }
+    #[track_caller]
+    pub fn ne(&self, o: &Tensor) -> Tensor {
+        self.binary(BinaryOp::Ne, o)
+    }
+
+    /// `mask != 0 ? a : b`, all three broadcast together.
+    #[track_caller]
+    pub fn where_(mask: &Tensor, a: &Tensor, b: &Tensor) -> Tensor {
+        let s = broadcast_shapes(mask.shape(), a.shape())
+            .and_then(|s| broadcast_shapes(&s, b.shape()))
+            .unwrap_or_else(|| panic!("where: shapes {:?}, {:?}, {:?} do not broadcast", mask.shape(), a.shape(), b.shape()));
+        let ins = vec![mask.expand(&s), a.expand(&s), b.expand(&s)];
+        Tensor::pending(a.device(), Op::Where, ins, &s)
+    }
+
+    /// g * f'(x) for the backward of unary op `u`.
+    pub(crate) fn unary_grad(u: UnaryOp, x: &Tensor, g: &Tensor) -> Tensor {
+        assert_eq!(x.shape(), g.shape(), "unary_grad shapes");
+        Tensor::pending(x.device(), Op::UnaryGrad(u), vec![x.clone(), g.clone()], x.shape())
+    }
+}
+
+/// Params for up to three strided inputs over a contiguous output of `shape`, axes collapsed.
+fn strided_params(shape: &[usize], ins: &[&Tensor], p0: f32, p1: f32) -> Params {
+    let out_strides = contiguous_strides(shape);
+    let mut sets: Vec<&[isize]> = vec![&out_strides];
+    sets.extend(ins.iter().map(|t| t.layout().strides.as_slice()));
+    let (cshape, cstrides) = collapse(shape, &sets).expect("collapse");
+    let n: usize = shape.iter().product();
+    let mut p = Params::default().u(n).u(cshape.len()).f(p0).f(p1).dims(&cshape);
+    for k in 0..3 {
+        p = match cstrides.get(k + 1) {
+            Some(s) => p.strides(s),
+            None => p.strides(&[]),
+        };
+    }
+    for k in 0..3 {
+        p = p.u(ins.get(k).map_or(0, |t| t.layout().offset));
+    }
+    p
+}
+
+pub(crate) fn encode_unary(rec: &mut Recorder, u: UnaryOp, x: &Tensor, out: &wgpu::Buffer, shape: &[usize]) -> Result<()> {
+    let (p0, p1) = u.params();
+    let n: usize = shape.iter().product();
+    let defs = vec![("UNARY", String::new()), ("OP", u.wgsl().0.to_string())];
+    dispatch(rec, "elementwise.wgsl", defs, strided_params(shape, &[x], p0, p1), &[&buffer(x)], out, groups64(n))
+}
+
+pub(crate) fn encode_unary_grad(
+    rec: &mut Recorder,
+    u: UnaryOp,
+    x: &Tensor,
+    g: &Tensor,
+    out: &wgpu::Buffer,
+    shape: &[usize],
+) -> Result<()> {
+    let (p0, p1) = u.params();
+    let n: usize = shape.iter().product();
+    let defs = vec![("UNARY_GRAD", String::new()), ("DOP", u.wgsl().1.to_string())];
+    let p = strided_params(shape, &[x, g], p0, p1);
+    dispatch(rec, "elementwise.wgsl", defs, p, &[&buffer(x), &buffer(g)], out, groups64(n))
+}
+
+pub(crate) fn encode_binary(
+    rec: &mut Recorder,
+    op: BinaryOp,
+    a: &Tensor,
+    b: &Tensor,
+    out: &wgpu::Buffer,
+    shape: &[usize],
+) -> Result<()> {
+    let n: usize = shape.iter().product();
+    let defs = vec![("BINARY", String::new()), ("OP", op.wgsl().to_string())];
+    let p = strided_params(shape, &[a, b], 0.0, 0.0);
+    dispatch(rec, "elementwise.wgsl", defs, p, &[&buffer(a), &buffer(b)], out, groups64(n))
+}
+
+pub(crate) fn encode_where(rec: &mut Recorder, x: &[Tensor], out: &wgpu::Buffer, shape: &[usize]) -> Result<()> {
+    let n: usize = shape.iter().product();
+    let p = strided_params(shape, &[&x[0], &x[1], &x[2]], 0.0, 0.0);
+    let bufs = [buffer(&x[0]), buffer(&x[1]), buffer(&x[2])];
+    dispatch(rec, "elementwise.wgsl", vec![("WHERE", String::new())], p, &[&bufs[0], &bufs[1], &bufs[2]], out, groups64(n))
+}
+
+pub(crate) fn encode_rand(
+    rec: &mut Recorder,
+    seed: u64,
+    normal: bool,
+    a: f32,
+    b: f32,
+    out: &wgpu::Buffer,
+    shape: &[usize],
+) -> Result<()> {
+    let n: usize = shape.iter().product();
+    let p = Params::default().u(n).u((seed & 0xffff_ffff) as usize).u((seed >> 32) as usize).f(a).f(b);
+    let defs = if normal { vec![("NORMAL", String::new())] } else { vec![] };
+    dispatch(rec, "random.wgsl", defs, p, &[], out, groups64(n))
+}

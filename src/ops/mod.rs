@@ -1,0 +1,263 @@
+//! The op vocabulary. `Op` is the one identity of every graph node: the executor (`tensor::exec`) and
+//! the backward table (`autodiff`) match it exhaustively, so a new op does not compile until it has a
+//! kernel, a backward rule (or an explicit "not differentiable" arm) and a name.
+//!
+//! Builders live in one file per family and only record nodes; nothing runs until a tensor is realized.
+
+pub mod attention;
+pub mod conv;
+pub mod elementwise;
+pub mod matmul;
+pub mod norm;
+pub mod reduce;
+pub mod resample;
+pub mod shape;
+
+use crate::tensor::Tensor;
+use std::rc::Rc;
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum UnaryOp {
+    Exp,
+    Log,
+    Sqrt,
+    Rsqrt,
+    Abs,
+    Neg,
+    Relu,
+    Sigmoid,
+    Tanh,
+    /// Exact GELU, x * Phi(x) with the erf form.
+    Gelu,
+    Sin,
+    Cos,
+    /// a * x + b
+    Affine(f32, f32),
+    /// x^p; negative x only for integer p.
+    PowScalar(f32),
+    Clamp(f32, f32),
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BinaryOp {
+    Add,
+    Sub,
+    Mul,
+    Div,
+    Pow,
+    Maximum,
+    Minimum,
+    Lt,
+    Le,
+    Gt,
+    Ge,
+    Eq,
+    Ne,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ReduceOp {
+    Sum,
+    Max,
+}
+
+/// A 1-D resampling table: output position j reads `taps` (index, weight) pairs. `adjoint` is the
+/// transposed table, used by the backward pass.
+#[derive(Debug)]
+pub struct ResampleTable {
+    pub in_len: usize,
+    pub out_len: usize,
+    pub taps: usize,
+    /// (out_len, taps, 2): source index (as f32) and weight.
+    pub table: Tensor,
+    pub adjoint: std::cell::OnceCell<Rc<ResampleTable>>,
+    pub host: Vec<(u32, f32)>,
+}
+
+/// Geometry shared by im2col and its adjoint col2im.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ConvGeom {
+    pub channels: usize,
+    pub in_h: usize,
+    pub in_w: usize,
+    pub kh: usize,
+    pub kw: usize,
+    pub stride: (usize, usize),
+    pub pad: (usize, usize),
+    pub out_h: usize,
+    pub out_w: usize,
+}
+
+#[derive(Clone, Debug)]
+pub enum Op {
+    // Data sources.
+    Upload,
+    Rand { seed: u64, normal: bool, a: f32, b: f32 },
+    // Elementwise (strided inputs, contiguous output).
+    Copy,
+    Unary(UnaryOp),
+    /// Inputs (x, g): g * f'(x).
+    UnaryGrad(UnaryOp),
+    Binary(BinaryOp),
+    /// Inputs (mask, a, b): mask != 0 ? a : b.
+    Where,
+    // Reductions over the trailing `axes` dimensions of a (permuted) view.
+    Reduce { op: ReduceOp, axes: usize },
+    Softmax,
+    /// Inputs (x) or (x, weight, bias); normalises the last axis.
+    LayerNorm { eps: f32 },
+    /// Inputs (x, g) or (x, weight, g): the input gradient of LayerNorm.
+    LayerNormGrad { eps: f32 },
+    /// Inputs (a [.., M, K], b [.., K, N]) or with bias [N].
+    Matmul { bias: bool },
+    Im2col(ConvGeom),
+    Col2im(ConvGeom),
+    Resample { axis: usize, table: Rc<ResampleTable> },
+    /// Inputs (q [B, Nq, d], k [B, Nk, d], v [B, Nk, dv]).
+    Attention { scale: f32 },
+    /// Inputs (q, k): log-sum-exp of each scaled score row, [B, Nq].
+    AttentionLse { scale: f32 },
+    /// Inputs (q, k, v, dO, lse, delta): dQ.
+    AttentionGradQ { scale: f32 },
+    /// Inputs (q, k, v, dO, lse, delta): dK and dV stacked as [2, B, Nk, d].
+    AttentionGradKV { scale: f32 },
+    Concat { axis: usize },
+    Pad { before: Vec<usize>, after: Vec<usize>, value: f32 },
+    /// Inputs (x, idx as f32).
+    IndexSelect { axis: usize },
+    /// Inputs (g, idx): the adjoint of IndexSelect, with `size` rows on `axis`.
+    IndexAdd { axis: usize, size: usize },
+    // Views: layout changes with no kernel.
+    Reshape,
+    Permute(Vec<usize>),
+    Expand,
+    Slice { axis: usize, start: usize },
+    Flip(usize),
+}
+
+impl Op {
+    /// The op's name, for pipeline labels and messages.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Op::Upload => "upload",
+            Op::Rand { .. } => "rand",
+            Op::Copy => "copy",
+            Op::Unary(u) => u.name(),
+            Op::UnaryGrad(_) => "unary_grad",
+            Op::Binary(b) => b.name(),
+            Op::Where => "where",
+            Op::Reduce { op: ReduceOp::Sum, .. } => "sum",
+            Op::Reduce { op: ReduceOp::Max, .. } => "max",
+            Op::Softmax => "softmax",
+            Op::LayerNorm { .. } => "layer_norm",
+            Op::LayerNormGrad { .. } => "layer_norm_grad",
+            Op::Matmul { .. } => "matmul",
+            Op::Im2col(_) => "im2col",
+            Op::Col2im(_) => "col2im",
+            Op::Resample { .. } => "resample",
+            Op::Attention { .. } => "attention",
+            Op::AttentionLse { .. } => "attention_lse",
+            Op::AttentionGradQ { .. } => "attention_grad_q",
+            Op::AttentionGradKV { .. } => "attention_grad_kv",
+            Op::Concat { .. } => "concat",
+            Op::Pad { .. } => "pad",
+            Op::IndexSelect { .. } => "index_select",
+            Op::IndexAdd { .. } => "index_add",
+            Op::Reshape => "reshape",
+            Op::Permute(_) => "permute",
+            Op::Expand => "expand",
+            Op::Slice { .. } => "slice",
+            Op::Flip(_) => "flip",
+        }
+    }
+}
+
+impl UnaryOp {
+    pub fn name(&self) -> &'static str {
+        match self {
+            UnaryOp::Exp => "exp",
+            UnaryOp::Log => "log",
+            UnaryOp::Sqrt => "sqrt",
+            UnaryOp::Rsqrt => "rsqrt",
+            UnaryOp::Abs => "abs",
+            UnaryOp::Neg => "neg",
+            UnaryOp::Relu => "relu",
+            UnaryOp::Sigmoid => "sigmoid",
+            UnaryOp::Tanh => "tanh",
+            UnaryOp::Gelu => "gelu",
+            UnaryOp::Sin => "sin",
+            UnaryOp::Cos => "cos",
+            UnaryOp::Affine(..) => "affine",
+            UnaryOp::PowScalar(_) => "pow_scalar",
+            UnaryOp::Clamp(..) => "clamp",
+        }
+    }
+    /// WGSL for f(x) and f'(x); `P0`, `P1` are the op's scalar parameters.
+    pub(crate) fn wgsl(&self) -> (&'static str, &'static str) {
+        match self {
+            UnaryOp::Exp => ("exp(x)", "exp(x)"),
+            UnaryOp::Log => ("log(x)", "1.0 / x"),
+            UnaryOp::Sqrt => ("sqrt(x)", "0.5 / sqrt(x)"),
+            UnaryOp::Rsqrt => ("inverseSqrt(x)", "-0.5 * inverseSqrt(x) / x"),
+            UnaryOp::Abs => ("abs(x)", "sign(x)"),
+            UnaryOp::Neg => ("-x", "-1.0"),
+            UnaryOp::Relu => ("max(x, 0.0)", "select(0.0, 1.0, x > 0.0)"),
+            UnaryOp::Sigmoid => ("sigmoid(x)", "sigmoid(x) * (1.0 - sigmoid(x))"),
+            UnaryOp::Tanh => ("tanh_safe(x)", "1.0 - tanh_safe(x) * tanh_safe(x)"),
+            UnaryOp::Gelu => ("x * phi_cdf(x)", "phi_cdf(x) + x * phi_pdf(x)"),
+            UnaryOp::Sin => ("sin(x)", "cos(x)"),
+            UnaryOp::Cos => ("cos(x)", "-sin(x)"),
+            UnaryOp::Affine(..) => ("P0 * x + P1", "P0"),
+            UnaryOp::PowScalar(_) => ("spow(x, P0)", "P0 * spow(x, P0 - 1.0)"),
+            UnaryOp::Clamp(..) => ("clamp(x, P0, P1)", "select(0.0, 1.0, x >= P0 && x <= P1)"),
+        }
+    }
+    pub(crate) fn params(&self) -> (f32, f32) {
+        match *self {
+            UnaryOp::Affine(a, b) => (a, b),
+            UnaryOp::PowScalar(p) => (p, 0.0),
+            UnaryOp::Clamp(lo, hi) => (lo, hi),
+            _ => (0.0, 0.0),
+        }
+    }
+}
+
+impl BinaryOp {
+    pub fn name(&self) -> &'static str {
+        match self {
+            BinaryOp::Add => "add",
+            BinaryOp::Sub => "sub",
+            BinaryOp::Mul => "mul",
+            BinaryOp::Div => "div",
+            BinaryOp::Pow => "pow",
+            BinaryOp::Maximum => "maximum",
+            BinaryOp::Minimum => "minimum",
+            BinaryOp::Lt => "lt",
+            BinaryOp::Le => "le",
+            BinaryOp::Gt => "gt",
+            BinaryOp::Ge => "ge",
+            BinaryOp::Eq => "eq",
+            BinaryOp::Ne => "ne",
+        }
+    }
+    pub(crate) fn wgsl(&self) -> &'static str {
+        match self {
+            BinaryOp::Add => "a + b",
+            BinaryOp::Sub => "a - b",
+            BinaryOp::Mul => "a * b",
+            BinaryOp::Div => "a / b",
+            BinaryOp::Pow => "spow(a, b)",
+            BinaryOp::Maximum => "max(a, b)",
+            BinaryOp::Minimum => "min(a, b)",
+            BinaryOp::Lt => "select(0.0, 1.0, a < b)",
+            BinaryOp::Le => "select(0.0, 1.0, a <= b)",
+            BinaryOp::Gt => "select(0.0, 1.0, a > b)",
+            BinaryOp::Ge => "select(0.0, 1.0, a >= b)",
+            BinaryOp::Eq => "select(0.0, 1.0, a == b)",
+            BinaryOp::Ne => "select(0.0, 1.0, a != b)",
+        }
+    }
+    pub fn is_comparison(&self) -> bool {
+        matches!(self, BinaryOp::Lt | BinaryOp::Le | BinaryOp::Gt | BinaryOp::Ge | BinaryOp::Eq | BinaryOp::Ne)
+    }
+}

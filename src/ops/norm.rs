@@ -1,0 +1,77 @@
+//! Softmax over the last axis, fused LayerNorm (forward and input gradient) and BatchNorm (composed
+//! from primitives, so its backward comes from theirs). Shaders: softmax.wgsl, norm.wgsl.
+
+use super::Op;
+use crate::device::Recorder;
+use crate::error::Result;
+use crate::tensor::exec::{buffer, dispatch, Params};
+use crate::tensor::Tensor;
+
+impl Tensor {
+    /// Max-subtracted softmax over the last axis.
+    pub fn softmax(&self) -> Tensor {
+        Tensor::pending(self.device(), Op::Softmax, vec![self.contiguous()], self.shape())
+    }
+
+    /// LayerNorm over the last axis with optional affine weight and bias of shape [D].
+    #[track_caller]
+    pub fn layer_norm(&self, weight: Option<&Tensor>, bias: Option<&Tensor>, eps: f32) -> Tensor {
+        let d = *self.shape().last().expect("layer_norm of a scalar");
+        let mut ins = vec![self.compact()];
+        match (weight, bias) {
+            (Some(w), Some(b)) => {
+                assert!(w.shape() == [d] && b.shape() == [d], "layer_norm: weight {:?} / bias {:?} for D = {d}", w.shape(), b.shape());
+                ins.push(w.compact());
+                ins.push(b.compact());
+            }
+            (None, None) => {}
+            _ => panic!("layer_norm: give both weight and bias or neither"),
+        }
+        Tensor::pending(self.device(), Op::LayerNorm { eps }, ins, self.shape())
+    }
+
+    /// BatchNorm2d over (B, C, H, W). Training: batch statistics (biased variance, as PyTorch uses to
+    /// normalise) and returns them for the caller's running-average update; eval: the given running
+    /// statistics.
+    pub fn batch_norm(&self, weight: &Tensor, bias: &Tensor, running: Option<(&Tensor, &Tensor)>, eps: f32) -> (Tensor, Tensor, Tensor) {
+        assert_eq!(self.rank(), 4, "batch_norm expects (B, C, H, W), got {:?}", self.shape());
+        let c = self.dim(1);
+        let (mean, var) = match running {
+            Some((m, v)) => (m.reshape(&[1, c, 1, 1]), v.reshape(&[1, c, 1, 1])),
+            None => {
+                let m = self.mean(&[0, 2, 3], true);
+                let d = self.sub(&m);
+                (m, d.mul(&d).mean(&[0, 2, 3], true))
+            }
+        };
+        let y = self.sub(&mean).mul(&var.add_scalar(eps).rsqrt());
+        let y = y.mul(&weight.reshape(&[1, c, 1, 1])).add(&bias.reshape(&[1, c, 1, 1]));
+        (y, mean.reshape(&[c]), var.reshape(&[c]))
+    }
+}
+
+pub(crate) fn encode_softmax(rec: &mut Recorder, x: &Tensor, out: &wgpu::Buffer) -> Result<()> {
+    let d = *x.shape().last().unwrap_or(&1);
+    let rows = x.numel() / d.max(1);
+    let p = Params::default().u(rows).u(d).u(x.layout().offset);
+    dispatch(rec, "softmax.wgsl", vec![], p, &[&buffer(x)], out, rows as u32)
+}
+
+/// Inputs: forward (x[, w, b]); backward (x[, w], g); all compact (see `Tensor::compact`).
+pub(crate) fn encode_layer_norm(rec: &mut Recorder, eps: f32, xs: &[Tensor], out: &wgpu::Buffer, forward: bool) -> Result<()> {
+    let d = *xs[0].shape().last().unwrap_or(&1);
+    let rows = xs[0].numel() / d.max(1);
+    let p = Params::default().u(rows).u(d).f(eps);
+    // Three inputs mean the affine form in both directions: (x, w, b) and (x, w, g).
+    let affine = xs.len() == 3;
+    let mut defs = vec![];
+    if forward {
+        defs.push(("FORWARD", String::new()));
+    }
+    if affine {
+        defs.push(("AFFINE", String::new()));
+    }
+    let bufs: Vec<wgpu::Buffer> = xs.iter().map(buffer).collect();
+    let refs: Vec<&wgpu::Buffer> = bufs.iter().collect();
+    dispatch(rec, "norm.wgsl", defs, p, &refs, out, rows as u32)
+}

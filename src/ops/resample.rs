@@ -1,0 +1,159 @@
+//! Interpolation with PyTorch's `F.interpolate` semantics (nearest, bilinear with align_corners true
+//! or false, bicubic with A = -0.75 and clamped taps), for both `size` and `scale_factor`. Each is
+//! separable: two 1-D table passes, H then W. A table's backward is its transpose. Shader: resample.wgsl.
+
+use super::{Op, ResampleTable};
+use crate::device::Recorder;
+use crate::error::Result;
+use crate::tensor::exec::{buffer, dispatch, groups64, Params};
+use crate::tensor::Tensor;
+use std::rc::Rc;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Interp {
+    Nearest,
+    Bilinear { align_corners: bool },
+    Bicubic { align_corners: bool },
+}
+
+/// Output size from the input: `Size` as given; `Scale` is PyTorch's `scale_factor` without
+/// `recompute_scale_factor`: out = floor(in * s), and the source coordinate uses 1/s itself.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Resize {
+    Size(usize, usize),
+    Scale(f64, f64),
+}
+
+/// Keys cubic convolution, A = -0.75 (PyTorch `get_cubic_upsample_coefficients`).
+fn cubic_weights(t: f64) -> [f64; 4] {
+    const A: f64 = -0.75;
+    let c1 = |x: f64| ((A + 2.0) * x - (A + 3.0)) * x * x + 1.0;
+    let c2 = |x: f64| ((A * x - 5.0 * A) * x + 8.0 * A) * x - 4.0 * A;
+    [c2(t + 1.0), c1(t), c1(1.0 - t), c2(2.0 - t)]
+}
+
+/// The (index, weight) taps of each output position, PyTorch's CPU kernels in f64. `scale` is the
+/// user's scale factor if one was given.
+pub fn table_1d(mode: Interp, in_len: usize, out_len: usize, scale: Option<f64>) -> (usize, Vec<(u32, f32)>) {
+    // area_pixel_compute_scale
+    let ratio = |align: bool| -> f64 {
+        if align {
+            if out_len > 1 { (in_len as f64 - 1.0) / (out_len as f64 - 1.0) } else { 0.0 }
+        } else {
+            match scale {
+                Some(s) if s > 0.0 => 1.0 / s,
+                _ => in_len as f64 / out_len as f64,
+            }
+        }
+    };
+    let last = in_len as i64 - 1;
+    let clampi = |i: i64| i.clamp(0, last) as u32;
+    let mut taps = Vec::new();
+    let t = match mode {
+        Interp::Nearest => {
+            let r = ratio(false) as f32;
+            for j in 0..out_len {
+                // nearest_idx: floor(j * scale) in float, clamped.
+                let src = if out_len == in_len { j as i64 } else { ((j as f32) * r).floor() as i64 };
+                taps.push((clampi(src), 1.0));
+            }
+            1
+        }
+        Interp::Bilinear { align_corners } => {
+            let r = ratio(align_corners);
+            for j in 0..out_len {
+                let src = if align_corners { r * j as f64 } else { (r * (j as f64 + 0.5) - 0.5).max(0.0) };
+                let i0 = (src.floor() as i64).min(last);
+                let i1 = (i0 + 1).min(last);
+                let l = src - i0 as f64;
+                taps.push((clampi(i0), (1.0 - l) as f32));
+                taps.push((clampi(i1), l as f32));
+            }
+            2
+        }
+        Interp::Bicubic { align_corners } => {
+            let r = ratio(align_corners);
+            for j in 0..out_len {
+                let src = if align_corners { r * j as f64 } else { r * (j as f64 + 0.5) - 0.5 };
+                let i = src.floor() as i64;
+                let w = cubic_weights(src - i as f64);
+                for (k, wk) in w.iter().enumerate() {
+                    taps.push((clampi(i - 1 + k as i64), *wk as f32));
+                }
+            }
+            4
+        }
+    };
+    (t, taps)
+}
+
+impl ResampleTable {
+    pub fn new(dev: &crate::device::Device, in_len: usize, out_len: usize, taps: usize, host: Vec<(u32, f32)>) -> Result<Rc<Self>> {
+        let flat: Vec<f32> = host.iter().flat_map(|&(i, w)| [i as f32, w]).collect();
+        let table = Tensor::from_slice(dev, &flat, &[out_len, taps, 2])?;
+        Ok(Rc::new(ResampleTable { in_len, out_len, taps, table, adjoint: Default::default(), host }))
+    }
+
+    /// The transposed table (input position i gathers every output tap that read it).
+    pub fn adjoint(&self, dev: &crate::device::Device) -> Result<Rc<ResampleTable>> {
+        if let Some(a) = self.adjoint.get() {
+            return Ok(a.clone());
+        }
+        let mut rows: Vec<Vec<(u32, f32)>> = vec![Vec::new(); self.in_len];
+        for j in 0..self.out_len {
+            for t in 0..self.taps {
+                let (i, w) = self.host[j * self.taps + t];
+                if w != 0.0 {
+                    rows[i as usize].push((j as u32, w));
+                }
+            }
+        }
+        let taps = rows.iter().map(Vec::len).max().unwrap_or(0).max(1);
+        let host: Vec<(u32, f32)> = rows.into_iter().flat_map(|mut r| { r.resize(taps, (0, 0.0)); r }).collect();
+        let a = ResampleTable::new(dev, self.out_len, self.in_len, taps, host)?;
+        let _ = self.adjoint.set(a.clone());
+        Ok(a)
+    }
+}
+
+impl Tensor {
+    /// Applies a 1-D table along `axis`.
+    pub fn resample(&self, axis: usize, table: &Rc<ResampleTable>) -> Tensor {
+        assert_eq!(self.dim(axis), table.in_len, "resample: axis {axis} of {:?} is not {}", self.shape(), table.in_len);
+        let mut shape = self.shape().to_vec();
+        shape[axis] = table.out_len;
+        Tensor::pending(self.device(), Op::Resample { axis, table: table.clone() }, vec![self.contiguous()], &shape)
+    }
+
+    /// `F.interpolate` on (B, C, H, W).
+    pub fn interpolate(&self, mode: Interp, resize: Resize) -> Result<Tensor> {
+        assert_eq!(self.rank(), 4, "interpolate expects (B, C, H, W), got {:?}", self.shape());
+        let (h, w) = (self.dim(2), self.dim(3));
+        let (oh, ow, sh, sw) = match resize {
+            Resize::Size(oh, ow) => (oh, ow, None, None),
+            Resize::Scale(sh, sw) => ((h as f64 * sh).floor() as usize, (w as f64 * sw).floor() as usize, Some(sh), Some(sw)),
+        };
+        assert!(oh > 0 && ow > 0, "interpolate: output size {oh}x{ow} is empty");
+        let dev = self.device();
+        let mut y = self.clone();
+        if oh != h || sh.is_some() {
+            let (t, host) = table_1d(mode, h, oh, sh);
+            y = y.resample(2, &ResampleTable::new(dev, h, oh, t, host)?);
+        }
+        if ow != w || sw.is_some() {
+            let (t, host) = table_1d(mode, w, ow, sw);
+            y = y.resample(3, &ResampleTable::new(dev, w, ow, t, host)?);
+        }
+        Ok(y)
+    }
+}
+
+pub(crate) fn encode_resample(rec: &mut Recorder, axis: usize, t: &ResampleTable, x: &Tensor, out: &wgpu::Buffer) -> Result<()> {
+    let outer: usize = x.shape()[..axis].iter().product();
+    let inner: usize = x.shape()[axis + 1..].iter().product();
+    let n = outer * t.out_len * inner;
+    let table = &t.table;
+    table.realize()?;
+    let p = Params::default().u(n).u(t.in_len).u(t.out_len).u(inner).u(t.taps).u(x.layout().offset);
+    dispatch(rec, "resample.wgsl", vec![], p, &[&buffer(x), &buffer(table)], out, groups64(n))
+}

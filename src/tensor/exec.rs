@@ -1,0 +1,165 @@
+//! Realizing: topologically order the pending nodes a set of tensors depends on, allocate each
+//! output from the pool, and record one dispatch (or a few) per node into batched submissions.
+
+use super::{State, Storage, Tensor};
+use crate::device::{Device, Dispatch, Recorder};
+use crate::error::Result;
+use crate::ops::{self, Op};
+use std::collections::HashSet;
+use std::rc::Rc;
+
+/// Little-endian parameter block builder (32-bit words).
+#[derive(Default)]
+pub(crate) struct Params(pub Vec<u32>);
+
+impl Params {
+    pub fn u(mut self, v: usize) -> Self {
+        assert!(v <= u32::MAX as usize, "parameter {v} exceeds 32 bits");
+        self.0.push(v as u32);
+        self
+    }
+    pub fn f(mut self, v: f32) -> Self {
+        self.0.push(v.to_bits());
+        self
+    }
+    /// Six unsigned entries (dimensions beyond the view's rank are 1).
+    pub fn dims(mut self, d: &[usize]) -> Self {
+        assert!(d.len() <= 6, "at most 6 dimensions in a strided kernel, got {d:?}");
+        for i in 0..6 {
+            self.0.push(*d.get(i).unwrap_or(&1) as u32);
+        }
+        self
+    }
+    /// Six signed strides.
+    pub fn strides(mut self, s: &[isize]) -> Self {
+        assert!(s.len() <= 6);
+        for i in 0..6 {
+            self.0.push(*s.get(i).unwrap_or(&0) as i32 as u32);
+        }
+        self
+    }
+}
+
+/// The buffer behind a realized tensor.
+pub(crate) fn buffer(t: &Tensor) -> wgpu::Buffer {
+    match &*t.0.storage.state.borrow() {
+        State::Ready(b) => b.buffer().clone(),
+        State::Pending { op, .. } => panic!("input {} of a dispatch is not realized", op.name()),
+    }
+}
+
+/// Pending storages reachable from `targets`, inputs before users (iterative DFS).
+fn schedule(targets: &[Tensor]) -> Vec<Rc<Storage>> {
+    let mut order = Vec::new();
+    let mut seen = HashSet::new();
+    let mut stack: Vec<(Rc<Storage>, bool)> = targets.iter().map(|t| (t.0.storage.clone(), false)).collect();
+    while let Some((st, expanded)) = stack.pop() {
+        if expanded {
+            order.push(st);
+            continue;
+        }
+        if !seen.insert(st.id) {
+            continue;
+        }
+        let children: Vec<Rc<Storage>> = match &*st.state.borrow() {
+            State::Ready(_) => continue,
+            State::Pending { inputs, .. } => inputs.iter().map(|t| t.0.storage.clone()).collect(),
+        };
+        stack.push((st, true));
+        for c in children {
+            if !seen.contains(&c.id) {
+                stack.push((c, false));
+            }
+        }
+    }
+    order
+}
+
+pub(crate) fn realize(dev: &Device, targets: &[Tensor]) -> Result<()> {
+    let order = schedule(targets);
+    if order.is_empty() {
+        return Ok(());
+    }
+    let mut rec = Recorder::new(dev)?;
+    for st in order {
+        if let Err(e) = run_node(dev, &mut rec, &st) {
+            // Submit what was recorded so every node marked ready really holds its values.
+            let _ = rec.flush();
+            return Err(e);
+        }
+    }
+    rec.flush()
+}
+
+fn run_node(dev: &Device, rec: &mut Recorder, st: &Rc<Storage>) -> Result<()> {
+    let (op, inputs) = match &*st.state.borrow() {
+        State::Pending { op, inputs } => (op.clone(), inputs.clone()),
+        State::Ready(_) => return Ok(()),
+    };
+    let bytes = (st.shape.iter().product::<usize>() * 4) as u64;
+    let out = dev.alloc(bytes, &format!("{}{:?}", op.name(), st.shape))?;
+    let ob = out.buffer().clone();
+    encode(rec, &op, &inputs, &ob, &st.shape)?;
+    let old = std::mem::replace(&mut *st.state.borrow_mut(), State::Ready(out));
+    // The inputs (and their buffers) stay alive until this batch is submitted.
+    rec.hold.push(Box::new((old, inputs)));
+    Ok(())
+}
+
+/// Records the kernel(s) of one node. Exhaustive over `Op`.
+fn encode(rec: &mut Recorder, op: &Op, x: &[Tensor], out: &wgpu::Buffer, shape: &[usize]) -> Result<()> {
+    match op {
+        Op::Upload => unreachable!("uploads are created realized"),
+        Op::Reshape | Op::Permute(_) | Op::Expand | Op::Slice { .. } | Op::Flip(_) => {
+            unreachable!("view op {} has no kernel", op.name())
+        }
+        Op::Rand { seed, normal, a, b } => ops::elementwise::encode_rand(rec, *seed, *normal, *a, *b, out, shape),
+        Op::Copy => ops::shape::encode_copy(rec, &x[0], out, &crate::tensor::Layout::contiguous(shape)),
+        Op::Unary(u) => ops::elementwise::encode_unary(rec, *u, &x[0], out, shape),
+        Op::UnaryGrad(u) => ops::elementwise::encode_unary_grad(rec, *u, &x[0], &x[1], out, shape),
+        Op::Binary(b) => ops::elementwise::encode_binary(rec, *b, &x[0], &x[1], out, shape),
+        Op::Where => ops::elementwise::encode_where(rec, x, out, shape),
+        Op::Reduce { op, axes } => ops::reduce::encode_reduce(rec, *op, *axes, &x[0], out),
+        Op::Softmax => ops::norm::encode_softmax(rec, &x[0], out),
+        Op::LayerNorm { eps } => ops::norm::encode_layer_norm(rec, *eps, x, out, true),
+        Op::LayerNormGrad { eps } => ops::norm::encode_layer_norm(rec, *eps, x, out, false),
+        Op::Matmul { bias } => ops::matmul::encode_matmul(rec, *bias, x, out, shape),
+        Op::Im2col(g) => ops::conv::encode_im2col(rec, g, &x[0], out, true),
+        Op::Col2im(g) => ops::conv::encode_im2col(rec, g, &x[0], out, false),
+        Op::Resample { axis, table } => ops::resample::encode_resample(rec, *axis, table, &x[0], out),
+        Op::Attention { scale } => ops::attention::encode(rec, "FORWARD", *scale, x, out),
+        Op::AttentionLse { scale } => ops::attention::encode(rec, "LSE", *scale, x, out),
+        Op::AttentionGradQ { scale } => ops::attention::encode(rec, "GRAD_Q", *scale, x, out),
+        Op::AttentionGradKV { scale } => ops::attention::encode(rec, "GRAD_KV", *scale, x, out),
+        Op::Concat { axis } => ops::shape::encode_concat(rec, *axis, x, out, shape),
+        Op::Pad { before, value, .. } => ops::shape::encode_pad(rec, before, *value, &x[0], out, shape),
+        Op::IndexSelect { axis } => ops::shape::encode_index(rec, *axis, x, out, shape, true),
+        Op::IndexAdd { axis, .. } => ops::shape::encode_index(rec, *axis, x, out, shape, false),
+    }
+}
+
+/// Workgroups of 64 for `n` threads.
+pub(crate) fn groups64(n: usize) -> u32 {
+    assert!(n <= u32::MAX as usize, "dispatch of {n} threads exceeds 32-bit indexing");
+    (n as u32).div_ceil(64)
+}
+
+pub(crate) fn dispatch(
+    rec: &mut Recorder,
+    shader: &'static str,
+    defines: Vec<(&'static str, String)>,
+    params: Params,
+    reads: &[&wgpu::Buffer],
+    out: &wgpu::Buffer,
+    workgroups: u32,
+) -> Result<()> {
+    rec.dispatch(Dispatch {
+        shader,
+        entry: "main",
+        defines,
+        params: params.0,
+        reads: reads.to_vec(),
+        writes: vec![out],
+        workgroups,
+    })
+}

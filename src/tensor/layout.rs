@@ -1,0 +1,122 @@
+//! Shape, signed strides and an element offset: a view into a buffer. Permute, expand (stride 0),
+//! slice and flip (negative stride) change only the layout.
+
+/// The most dimensions a strided kernel decodes.
+pub const MAX_DIMS: usize = 6;
+
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Layout {
+    pub shape: Vec<usize>,
+    pub strides: Vec<isize>,
+    pub offset: usize,
+}
+
+pub fn numel(shape: &[usize]) -> usize {
+    shape.iter().product()
+}
+
+pub fn contiguous_strides(shape: &[usize]) -> Vec<isize> {
+    let mut s = vec![0isize; shape.len()];
+    let mut acc = 1isize;
+    for i in (0..shape.len()).rev() {
+        s[i] = acc;
+        acc *= shape[i] as isize;
+    }
+    s
+}
+
+impl Layout {
+    pub fn contiguous(shape: &[usize]) -> Self {
+        Layout { shape: shape.to_vec(), strides: contiguous_strides(shape), offset: 0 }
+    }
+    pub fn numel(&self) -> usize {
+        numel(&self.shape)
+    }
+    /// Row-major with no gaps (size-1 axes may have any stride).
+    pub fn is_contiguous(&self) -> bool {
+        let want = contiguous_strides(&self.shape);
+        self.shape.iter().zip(self.strides.iter().zip(&want)).all(|(&n, (&s, &w))| n == 1 || s == w)
+    }
+    /// Element offset of a multi-index.
+    pub fn index(&self, idx: &[usize]) -> usize {
+        let mut o = self.offset as isize;
+        for (i, s) in idx.iter().zip(&self.strides) {
+            o += *i as isize * s;
+        }
+        o as usize
+    }
+    /// Merges adjacent axes that are contiguous with each other and drops size-1 axes, so that strided
+    /// kernels see as few dimensions as possible. Keeps the element order.
+    pub fn collapsed(&self) -> (Vec<usize>, Vec<isize>) {
+        collapse(&self.shape, &[&self.strides]).map_or_else(
+            || (self.shape.clone(), self.strides.clone()),
+            |(shape, mut strides)| (shape, strides.remove(0)),
+        )
+    }
+}
+
+/// Collapses axes jointly for several stride sets over one shape. Returns None if nothing changes.
+pub fn collapse(shape: &[usize], strides: &[&[isize]]) -> Option<(Vec<usize>, Vec<Vec<isize>>)> {
+    let mut out_shape: Vec<usize> = Vec::new();
+    let mut out_strides: Vec<Vec<isize>> = vec![Vec::new(); strides.len()];
+    for ax in 0..shape.len() {
+        if shape[ax] == 1 {
+            continue;
+        }
+        let mergeable = !out_shape.is_empty()
+            && strides.iter().enumerate().all(|(k, s)| {
+                let last = *out_strides[k].last().unwrap();
+                last == s[ax] * shape[ax] as isize
+            });
+        if mergeable {
+            let n = out_shape.len() - 1;
+            out_shape[n] *= shape[ax];
+            for (k, s) in strides.iter().enumerate() {
+                out_strides[k][n] = s[ax];
+            }
+        } else {
+            out_shape.push(shape[ax]);
+            for (k, s) in strides.iter().enumerate() {
+                out_strides[k].push(s[ax]);
+            }
+        }
+    }
+    if out_shape.is_empty() {
+        out_shape.push(1);
+        for s in out_strides.iter_mut() {
+            s.push(1);
+        }
+    }
+    Some((out_shape, out_strides))
+}
+
+/// The broadcast of two shapes (NumPy rules), or None.
+pub fn broadcast_shapes(a: &[usize], b: &[usize]) -> Option<Vec<usize>> {
+    let n = a.len().max(b.len());
+    let mut out = vec![0; n];
+    for i in 0..n {
+        let da = if i + a.len() >= n { a[i + a.len() - n] } else { 1 };
+        let db = if i + b.len() >= n { b[i + b.len() - n] } else { 1 };
+        out[i] = match (da, db) {
+            (x, y) if x == y => x,
+            (1, y) => y,
+            (x, 1) => x,
+            _ => return None,
+        };
+    }
+    Some(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    #[test]
+    fn collapse_merges_contiguous_axes() {
+        let l = Layout::contiguous(&[2, 3, 4]);
+        assert_eq!(l.collapsed(), (vec![24], vec![1]));
+        let t = Layout { shape: vec![3, 2], strides: vec![1, 3], offset: 0 };
+        assert_eq!(t.collapsed(), (vec![3, 2], vec![1, 3]));
+        assert_eq!(broadcast_shapes(&[3, 1], &[4]), Some(vec![3, 4]));
+        assert_eq!(broadcast_shapes(&[3], &[4]), None);
+    }
+}
