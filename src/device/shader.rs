@@ -20,8 +20,54 @@ pub const SOURCES: &[(&str, &str)] = &[
     ("random.wgsl", include_str!("../../shaders/random.wgsl")),
 ];
 
-/// Entry shaders (not includes), with the define sets each must compile under. Used by the offline
-/// naga validation test and by `dino-sd info --check-shaders`.
+/// Every (entry shader, define set) the launchers use, for offline validation without a GPU. Each
+/// launcher's variants are listed here next to the sources.
+pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
+    use crate::ops::{BinaryOp, UnaryOp};
+    let flag = |names: &[&'static str]| names.iter().map(|n| (*n, String::new())).collect::<Vec<_>>();
+    let mut v = Vec::new();
+    for u in UnaryOp::ALL {
+        let (f, d) = u.wgsl();
+        v.push(("elementwise.wgsl", vec![("UNARY", String::new()), ("OP", f.to_string())]));
+        v.push(("elementwise.wgsl", vec![("UNARY_GRAD", String::new()), ("DOP", d.to_string())]));
+    }
+    for b in BinaryOp::ALL {
+        v.push(("elementwise.wgsl", vec![("BINARY", String::new()), ("OP", b.wgsl().to_string())]));
+    }
+    v.push(("elementwise.wgsl", flag(&["WHERE"])));
+    for op in ["OP_SUM", "OP_MAX"] {
+        v.push(("reduce.wgsl", flag(&[op])));
+        v.push(("reduce.wgsl", flag(&[op, "ROW_PER_THREAD"])));
+    }
+    v.push(("softmax.wgsl", vec![]));
+    for f in [&["FORWARD"][..], &["FORWARD", "AFFINE"], &[], &["AFFINE"]] {
+        v.push(("norm.wgsl", flag(f)));
+    }
+    for f in [&[][..], &["BIAS"], &["VEC"], &["VEC", "BIAS"]] {
+        v.push(("matmul.wgsl", flag(f)));
+    }
+    v.push(("conv.wgsl", flag(&["IM2COL"])));
+    v.push(("conv.wgsl", flag(&["COL2IM"])));
+    v.push(("resample.wgsl", vec![]));
+    for (variant, extra) in [("FORWARD", None), ("LSE", None), ("GRAD_Q", Some("GRAD")), ("GRAD_KV", Some("GRAD"))] {
+        for d4 in [1, 8, 16, 64] {
+            let mut defs = vec![(variant, String::new()), ("D4", d4.to_string())];
+            if let Some(e) = extra {
+                defs.push((e, String::new()));
+            }
+            v.push(("attention.wgsl", defs));
+        }
+    }
+    v.push(("shape.wgsl", flag(&["COPY"])));
+    v.push(("shape.wgsl", flag(&["PAD"])));
+    v.push(("shape.wgsl", flag(&["INDEX", "INDEX_SELECT"])));
+    v.push(("shape.wgsl", flag(&["INDEX", "INDEX_ADD"])));
+    v.push(("random.wgsl", vec![]));
+    v.push(("random.wgsl", flag(&["NORMAL"])));
+    v
+}
+
+/// The WGSL source of one file under `shaders/`.
 pub fn source(name: &str) -> Result<&'static str> {
     SOURCES
         .iter()

@@ -173,6 +173,25 @@ impl Op {
 }
 
 impl UnaryOp {
+    /// Every unary op, with representative parameters.
+    pub const ALL: [UnaryOp; 15] = [
+        UnaryOp::Exp,
+        UnaryOp::Log,
+        UnaryOp::Sqrt,
+        UnaryOp::Rsqrt,
+        UnaryOp::Abs,
+        UnaryOp::Neg,
+        UnaryOp::Relu,
+        UnaryOp::Sigmoid,
+        UnaryOp::Tanh,
+        UnaryOp::Gelu,
+        UnaryOp::Sin,
+        UnaryOp::Cos,
+        UnaryOp::Affine(1.5, -0.25),
+        UnaryOp::PowScalar(3.0),
+        UnaryOp::Clamp(-0.3, 0.4),
+    ];
+
     pub fn name(&self) -> &'static str {
         match self {
             UnaryOp::Exp => "exp",
@@ -223,6 +242,22 @@ impl UnaryOp {
 }
 
 impl BinaryOp {
+    pub const ALL: [BinaryOp; 13] = [
+        BinaryOp::Add,
+        BinaryOp::Sub,
+        BinaryOp::Mul,
+        BinaryOp::Div,
+        BinaryOp::Pow,
+        BinaryOp::Maximum,
+        BinaryOp::Minimum,
+        BinaryOp::Lt,
+        BinaryOp::Le,
+        BinaryOp::Gt,
+        BinaryOp::Ge,
+        BinaryOp::Eq,
+        BinaryOp::Ne,
+    ];
+
     pub fn name(&self) -> &'static str {
         match self {
             BinaryOp::Add => "add",
