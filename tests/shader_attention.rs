@@ -1,0 +1,85 @@
+//! Fused attention against softmax(q k^T / sqrt(d)) v computed in f64, at the sequence lengths of
+//! ViT-S/14 inputs (197 = 14x14 + 1; 1151 ~ 6 views of coarse tokens) and the degenerate ones.
+
+mod common;
+use common::*;
+use dino_sd::Tensor;
+
+fn attention_ref(q: &Host, k: &Host, v: &Host, scale: f64) -> Vec<f64> {
+    let (b, nq, d) = (q.shape[0], q.shape[1], q.shape[2]);
+    let (nk, dv) = (k.shape[1], v.shape[2]);
+    let mut out = vec![0.0; b * nq * dv];
+    let mut s = vec![0.0; nk];
+    for z in 0..b {
+        for i in 0..nq {
+            let qi = &q.data[(z * nq + i) * d..(z * nq + i + 1) * d];
+            for j in 0..nk {
+                let kj = &k.data[(z * nk + j) * d..(z * nk + j + 1) * d];
+                s[j] = qi.iter().zip(kj).map(|(a, b)| a * b).sum::<f64>() * scale;
+            }
+            let m = s.iter().cloned().fold(f64::MIN, f64::max);
+            let zsum: f64 = s.iter().map(|x| (x - m).exp()).sum();
+            for j in 0..nk {
+                let p = (s[j] - m).exp() / zsum;
+                for e in 0..dv {
+                    out[(z * nq + i) * dv + e] += p * v.data[(z * nk + j) * dv + e];
+                }
+            }
+        }
+    }
+    out
+}
+
+fn check(b: usize, nq: usize, nk: usize, d: usize, seed: u64) {
+    let Some(dev) = dev() else { return };
+    let q = Host::new(&rand_vec(seed, b * nq * d), &[b, nq, d]);
+    let k = Host::new(&rand_vec(seed + 1, b * nk * d), &[b, nk, d]);
+    let v = Host::new(&rand_vec(seed + 2, b * nk * d), &[b, nk, d]);
+    // Scores of a few units, as trained ViTs have, so the softmax is not flat.
+    let q = q.map(|x| x * 2.0);
+    let scale = 1.0 / (d as f64).sqrt();
+    let got = upload(dev, &q).attention(&upload(dev, &k), &upload(dev, &v), scale as f32).to_vec().unwrap();
+    assert_close(&format!("attention b{b} nq{nq} nk{nk} d{d}"), &got, &attention_ref(&q, &k, &v, scale), Tol::ACCUM);
+}
+
+#[test]
+fn sequence_length_1() {
+    check(3, 1, 1, 64, 1);
+}
+
+#[test]
+fn sequence_length_7() {
+    check(2, 7, 7, 64, 2);
+}
+
+#[test]
+fn sequence_length_197() {
+    check(2, 197, 197, 64, 3);
+}
+
+#[test]
+fn sequence_length_1151() {
+    check(2, 1151, 1151, 64, 4);
+}
+
+#[test]
+fn cross_attention_and_other_head_dims() {
+    // Nq != Nk (M-DPT's cross-view attention), the fused path at d = 32, and the composed path at d = 6.
+    check(3, 13, 29, 64, 5);
+    check(2, 17, 10, 32, 6);
+    check(2, 5, 9, 6, 7);
+}
+
+#[test]
+fn multi_head_layout() {
+    let Some(dev) = dev() else { return };
+    // [B, H, N, d] with leading axes flattened by the op, computed on a permuted (non-contiguous) view.
+    let (b, n, h, d) = (2, 11, 3, 16);
+    let x = Host::new(&rand_vec(8, b * n * h * d), &[b, n, h, d]);
+    let t = upload(dev, &x).permute(&[0, 2, 1, 3]);
+    let got = t.attention(&t, &t, 0.25).to_vec().unwrap();
+    let xp = x.permute(&[0, 2, 1, 3]);
+    let flat = Host { shape: vec![b * h, n, d], data: xp.data.clone() };
+    assert_close("multi-head self-attention", &got, &attention_ref(&flat, &flat, &flat, 0.25), Tol::ACCUM);
+    assert_eq!(Tensor::attention(&t, &t, &t, 1.0).shape(), [b, h, n, d]);
+}
