@@ -101,7 +101,8 @@ fn main() -> Result<()> {
                 if json {
                     println!("{}", r.json(&name));
                 } else {
-                    println!("{:<12} {:<18} {:>10.3} ms {:>8.2} GFLOP/s", r.op, r.shape, r.median_ms, r.gflops);
+                    let gpu = r.gpu_ms.map_or("-".to_string(), |g| format!("{g:.3}"));
+                    println!("{:<12} {:<18} {:>10.3} ms (gpu {:>9} ms) {:>8.2} GFLOP/s", r.op, r.shape, r.median_ms, gpu, r.gflops);
                 }
             }
         }

@@ -48,6 +48,8 @@ pub(crate) struct Inner {
     errors: Arc<Mutex<Vec<String>>>,
     lost: Arc<Mutex<Option<String>>>,
     checked_shaders: bool,
+    /// While GPU timing is on: one readback buffer of two timestamps per submitted pass.
+    timer: Mutex<Option<Vec<wgpu::Buffer>>>,
 }
 
 /// One kernel launch: shader file, entry point, specialisation defines, a parameter block (32-bit
@@ -171,6 +173,7 @@ impl Device {
                 errors,
                 lost,
                 checked_shaders,
+                timer: Mutex::new(None),
             }),
         })
     }
@@ -222,6 +225,34 @@ impl Device {
             self.inner.queue.write_buffer(buf.buffer(), 0, bytemuck::cast_slice(data));
         }
         Ok(buf)
+    }
+
+    /// Starts summing the GPU time of every submitted pass (timestamp queries). Returns false where
+    /// the adapter has no timestamps.
+    pub fn start_gpu_timer(&self) -> bool {
+        if !self.inner.caps.timestamps {
+            return false;
+        }
+        *self.inner.timer.lock().unwrap() = Some(Vec::new());
+        true
+    }
+
+    /// Stops timing and returns the summed GPU milliseconds of the passes since `start_gpu_timer`.
+    pub fn stop_gpu_timer(&self) -> Result<Option<f64>> {
+        let Some(bufs) = self.inner.timer.lock().unwrap().take() else { return Ok(None) };
+        self.sync()?;
+        let period = self.inner.queue.get_timestamp_period() as f64;
+        let mut total = 0.0;
+        for b in &bufs {
+            b.slice(..).map_async(wgpu::MapMode::Read, |_| {});
+        }
+        self.sync()?;
+        for b in bufs {
+            let view = b.get_mapped_range(..).map_err(|e| Error::Gpu { context: "timestamps".into(), message: e.to_string() })?;
+            let t: &[u64] = bytemuck::cast_slice(&view);
+            total += t[1].saturating_sub(t[0]) as f64 * period / 1e6;
+        }
+        Ok(Some(total))
     }
 
     /// Fails with the first validation error or device loss reported since the last check.
@@ -405,12 +436,31 @@ impl Recorder {
         let inner = &self.dev.inner;
         inner.queue.write_buffer(self.params_buf.buffer(), 0, bytemuck::cast_slice(&self.params));
         let mut enc = inner.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("dino-sd batch") });
+        let timing = inner.timer.lock().unwrap().is_some();
+        let queries = timing.then(|| {
+            inner.device.create_query_set(&wgpu::QuerySetDescriptor { label: Some("pass time"), ty: wgpu::QueryType::Timestamp, count: 2 })
+        });
         {
-            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("dino-sd"), timestamp_writes: None });
+            let timestamp_writes = queries.as_ref().map(|q| wgpu::ComputePassTimestampWrites {
+                query_set: q,
+                beginning_of_pass_write_index: Some(0),
+                end_of_pass_write_index: Some(1),
+            });
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("dino-sd"), timestamp_writes });
             for (p, bg, (x, y)) in &self.recorded {
                 pass.set_pipeline(p);
                 pass.set_bind_group(0, bg, &[]);
                 pass.dispatch_workgroups(*x, *y, 1);
+            }
+        }
+        if let Some(q) = &queries {
+            let mk = |usage| inner.device.create_buffer(&wgpu::BufferDescriptor { label: Some("timestamps"), size: 16, usage, mapped_at_creation: false });
+            let resolve = mk(wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC);
+            let read = mk(wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
+            enc.resolve_query_set(q, 0..2, &resolve, 0);
+            enc.copy_buffer_to_buffer(&resolve, 0, &read, 0, 16);
+            if let Some(v) = inner.timer.lock().unwrap().as_mut() {
+                v.push(read);
             }
         }
         inner.queue.submit([enc.finish()]);
