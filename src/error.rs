@@ -36,6 +36,24 @@ pub enum Error {
     #[error("shader {name}: {message}")]
     Shader { name: String, message: String },
 
+    #[error("{path}: no tensor named {key:?} (closest present key: {closest:?}); is this checkpoint for this model and size?")]
+    MissingKey { path: String, key: String, closest: String },
+
+    #[error("{path}: tensor {key:?} has shape {found:?}, the model expects {expected:?}; check that the config matches the checkpoint")]
+    ShapeMismatch { path: String, key: String, expected: Vec<usize>, found: Vec<usize> },
+
+    #[error("{path}: {message}")]
+    BadFile { path: String, message: String },
+
+    #[error("config: {0}")]
+    Config(String),
+
+    #[error(
+        "input of {h}x{w} pixels: both sides must be multiples of the patch size {patch}; nearest valid sizes are \
+         {lo_h}x{lo_w} (crop) or {hi_h}x{hi_w} (pad or resize)"
+    )]
+    InputSize { h: usize, w: usize, patch: usize, lo_h: usize, lo_w: usize, hi_h: usize, hi_w: usize },
+
     #[error("{0}")]
     Io(#[from] std::io::Error),
 }

@@ -17,8 +17,11 @@
 
 pub mod autodiff;
 pub mod bench;
+pub mod conform;
 pub mod device;
 pub mod error;
+pub mod model;
+pub mod nn;
 pub mod ops;
 pub mod selfcheck;
 pub mod tensor;

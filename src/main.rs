@@ -21,6 +21,14 @@ enum Cmd {
         #[arg(long)]
         check: bool,
     },
+    /// Compare a transformers checkpoint directory (config.json, model.safetensors, io.safetensors)
+    /// with its expected outputs; exits non-zero unless every tensor is within tolerance.
+    Conform {
+        dir: std::path::PathBuf,
+        /// Max abs error allowed, times max(1, max |expected|).
+        #[arg(long, default_value_t = 1e-4)]
+        tol: f64,
+    },
     /// Headless benchmarks.
     Bench {
         #[command(subcommand)]
@@ -89,6 +97,19 @@ fn main() -> Result<()> {
             print_info(&dev);
             if check {
                 self_check(&dev)?;
+            }
+        }
+        Cmd::Conform { dir, tol } => {
+            if !dir.is_dir() {
+                bail!("{}: not a directory (expected config.json, model.safetensors, io.safetensors)", dir.display());
+            }
+            let dev = Device::new()?;
+            let lines = dino_sd::conform::run(&dev, &dir, tol)?;
+            for l in &lines {
+                println!("{l}");
+            }
+            if lines.iter().any(|l| !l.ok) {
+                bail!("{}: outputs differ from the reference beyond tol {tol:e}", dir.display());
             }
         }
         Cmd::Bench { what: BenchCmd::Kernels { json, quick } } => {

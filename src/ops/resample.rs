@@ -14,6 +14,9 @@ pub enum Interp {
     Nearest,
     Bilinear { align_corners: bool },
     Bicubic { align_corners: bool },
+    /// `mode="bicubic", antialias=True` (align_corners False): PyTorch's separable anti-aliased
+    /// filter, Keys cubic with A = -0.5 stretched by the downscale factor, weights normalised.
+    BicubicAntialias,
 }
 
 /// Output size from the input: `Size` as given; `Scale` is PyTorch's `scale_factor` without
@@ -82,6 +85,39 @@ pub fn table_1d(mode: Interp, in_len: usize, out_len: usize, scale: Option<f64>)
                 }
             }
             4
+        }
+        Interp::BicubicAntialias => {
+            // upsample_bicubic2d_aa (aten/src/ATen/native/cpu/UpSampleKernel.cpp, _compute_weights_aa).
+            let scale = ratio(false);
+            let support = if scale >= 1.0 { 2.0 * scale } else { 2.0 };
+            let invscale = if scale >= 1.0 { 1.0 / scale } else { 1.0 };
+            let filter = |x: f64| {
+                let a = -0.5;
+                let x = x.abs();
+                if x < 1.0 {
+                    ((a + 2.0) * x - (a + 3.0)) * x * x + 1.0
+                } else if x < 2.0 {
+                    ((a * x - 5.0 * a) * x + 8.0 * a) * x - 4.0 * a
+                } else {
+                    0.0
+                }
+            };
+            let max_taps = (support.ceil() as usize) * 2 + 1;
+            for j in 0..out_len {
+                let center = scale * (j as f64 + 0.5);
+                let xmin = ((center - support + 0.5) as i64).max(0);
+                let xsize = (((center + support + 0.5) as i64).min(in_len as i64) - xmin).clamp(0, max_taps as i64);
+                let w: Vec<f64> = (0..xsize).map(|k| filter(((k + xmin) as f64 - center + 0.5) * invscale)).collect();
+                let total: f64 = w.iter().sum();
+                let norm = if total != 0.0 { total } else { 1.0 };
+                for k in 0..max_taps {
+                    match w.get(k) {
+                        Some(wk) => taps.push(((xmin + k as i64) as u32, (wk / norm) as f32)),
+                        None => taps.push((0, 0.0)),
+                    }
+                }
+            }
+            max_taps
         }
     };
     (t, taps)

@@ -1,0 +1,283 @@
+//! DINOv2 ViT (facebookresearch/dinov2, transformers `Dinov2Model`): patch embedding, CLS token,
+//! interpolated position embeddings, optional register tokens, pre-norm blocks with LayerScale, final
+//! LayerNorm. One struct per checkpoint module; names follow the hub keys (REFERENCE.md 1.1-1.4).
+//!
+//! Shapes: B batch, 3 x H x W pixels, P patch (14), h = H/P, w = W/P, N = h*w patches,
+//! T = 1 + R + N tokens (R registers), D embed dim, Hd heads, d = D/Hd head dim.
+
+use super::config::{Dinov2Config, PosInterp};
+use super::weights::WeightStore;
+use crate::device::Device;
+use crate::error::{Error, Result};
+use crate::nn::{LayerNorm, Linear, Named};
+use crate::ops::resample::{Interp, Resize};
+use crate::tensor::Tensor;
+
+pub struct Embeddings {
+    pub cls_token: Tensor,           // (1, 1, D)
+    pub mask_token: Option<Tensor>,  // (1, D)
+    pub register_tokens: Option<Tensor>, // (1, R, D)
+    pub position_embeddings: Tensor, // (1, 1 + M*M, D)
+    pub patch_weight: Tensor,        // (D, 3, P, P)
+    pub patch_bias: Tensor,          // (D)
+}
+
+pub enum Mlp {
+    Gelu { fc1: Linear, fc2: Linear },
+    /// SwiGLU: silu(x W_gate) * (x W_up), then W_out (hub `weights_in` holds gate then up).
+    SwiGlu { gate: Linear, up: Linear, out: Linear },
+}
+
+pub struct Layer {
+    pub norm1: LayerNorm,
+    pub qkv: Linear, // query, key, value fused: [D, 3D]
+    pub out: Linear,
+    pub layer_scale1: Tensor, // (D)
+    pub norm2: LayerNorm,
+    pub mlp: Mlp,
+    pub layer_scale2: Tensor,
+}
+
+pub struct Dinov2 {
+    pub cfg: Dinov2Config,
+    pub embeddings: Embeddings,
+    pub layers: Vec<Layer>,
+    pub layernorm: LayerNorm,
+}
+
+/// What a forward pass returns (transformers' `BaseModelOutputWithPooling` with hidden states).
+pub struct Dinov2Output {
+    /// Final-normed tokens (B, T, D).
+    pub last_hidden_state: Tensor,
+    /// The normed CLS token (B, D).
+    pub pooler_output: Tensor,
+    /// Embeddings, then every block's output (un-normed): L + 1 tensors of (B, T, D).
+    pub hidden_states: Vec<Tensor>,
+}
+
+/// Checks that a side is a multiple of the patch size, naming the nearest valid sizes otherwise.
+pub fn check_input_size(h: usize, w: usize, patch: usize) -> Result<()> {
+    if h % patch == 0 && w % patch == 0 && h > 0 && w > 0 {
+        return Ok(());
+    }
+    let lo = |x: usize| (x / patch).max(1) * patch;
+    let hi = |x: usize| x.div_ceil(patch).max(1) * patch;
+    Err(Error::InputSize { h, w, patch, lo_h: lo(h), lo_w: lo(w), hi_h: hi(h), hi_w: hi(w) })
+}
+
+fn load_linear_qkv(ws: &WeightStore, dev: &Device, base: &str, d: usize, bias: bool) -> Result<Linear> {
+    // Fuse q, k and v into one [D, 3D] product: columns 0..D query, D..2D key, 2D..3D value.
+    let mut wt = vec![0f32; d * 3 * d];
+    let mut b = vec![0f32; 3 * d];
+    for (j, n) in ["query", "key", "value"].iter().enumerate() {
+        let w = ws.host(&format!("{base}.attention.attention.{n}.weight"), &[d, d])?;
+        for o in 0..d {
+            for i in 0..d {
+                wt[i * 3 * d + j * d + o] = w[o * d + i];
+            }
+        }
+        if bias {
+            b[j * d..(j + 1) * d].copy_from_slice(ws.host(&format!("{base}.attention.attention.{n}.bias"), &[d])?);
+        }
+    }
+    Ok(Linear { wt: Tensor::from_slice(dev, &wt, &[d, 3 * d])?, bias: if bias { Some(Tensor::from_slice(dev, &b, &[3 * d])?) } else { None } })
+}
+
+fn load_mlp(ws: &WeightStore, dev: &Device, base: &str, cfg: &Dinov2Config) -> Result<Mlp> {
+    let (d, h) = (cfg.hidden_size, cfg.mlp_hidden());
+    if !cfg.use_swiglu_ffn {
+        return Ok(Mlp::Gelu { fc1: Linear::load(ws, dev, &format!("{base}.mlp.fc1"), d, h, true)?, fc2: Linear::load(ws, dev, &format!("{base}.mlp.fc2"), h, d, true)? });
+    }
+    let out = Linear::load(ws, dev, &format!("{base}.mlp.weights_out"), h, d, true)?;
+    let gate_key = format!("{base}.mlp.gate_proj");
+    if ws.contains(&format!("{gate_key}.weight")) {
+        let gate = Linear::load(ws, dev, &gate_key, d, h, true)?;
+        let up = Linear::load(ws, dev, &format!("{base}.mlp.up_proj"), d, h, true)?;
+        return Ok(Mlp::SwiGlu { gate, up, out });
+    }
+    let w = ws.host(&format!("{base}.mlp.weights_in.weight"), &[2 * h, d])?;
+    let b = ws.host(&format!("{base}.mlp.weights_in.bias"), &[2 * h])?;
+    let half = |k: usize| -> Result<Linear> {
+        let mut wt = vec![0f32; d * h];
+        for o in 0..h {
+            for i in 0..d {
+                wt[i * h + o] = w[(k * h + o) * d + i];
+            }
+        }
+        Ok(Linear { wt: Tensor::from_slice(dev, &wt, &[d, h])?, bias: Some(Tensor::from_slice(dev, &b[k * h..(k + 1) * h], &[h])?) })
+    };
+    Ok(Mlp::SwiGlu { gate: half(0)?, up: half(1)?, out })
+}
+
+impl Layer {
+    fn load(ws: &WeightStore, dev: &Device, base: &str, cfg: &Dinov2Config) -> Result<Layer> {
+        let (d, eps) = (cfg.hidden_size, cfg.layer_norm_eps);
+        Ok(Layer {
+            norm1: LayerNorm::load(ws, dev, &format!("{base}.norm1"), d, eps)?,
+            qkv: load_linear_qkv(ws, dev, base, d, cfg.qkv_bias)?,
+            out: Linear::load(ws, dev, &format!("{base}.attention.output.dense"), d, d, true)?,
+            layer_scale1: ws.tensor(dev, &format!("{base}.layer_scale1.lambda1"), &[d])?,
+            norm2: LayerNorm::load(ws, dev, &format!("{base}.norm2"), d, eps)?,
+            mlp: load_mlp(ws, dev, base, cfg)?,
+            layer_scale2: ws.tensor(dev, &format!("{base}.layer_scale2.lambda1"), &[d])?,
+        })
+    }
+
+    /// x (B, T, D) -> (B, T, D): x + ls1 * attn(norm1 x), then + ls2 * mlp(norm2 x).
+    pub fn forward(&self, x: &Tensor, heads: usize) -> Tensor {
+        let (b, t, d) = (x.dim(0), x.dim(1), x.dim(2));
+        let hd = d / heads;
+        let qkv = self.qkv.forward(&self.norm1.forward(x)).reshape(&[b, t, 3, heads, hd]); // (B, T, 3, Hd, d)
+        let part = |i: usize| qkv.slice(2, i, i + 1).reshape(&[b, t, heads, hd]).permute(&[0, 2, 1, 3]); // (B, Hd, T, d)
+        let o = part(0).attention(&part(1), &part(2), 1.0 / (hd as f32).sqrt()); // (B, Hd, T, d)
+        let o = o.permute(&[0, 2, 1, 3]).reshape(&[b, t, d]);
+        let x = x.add(&self.out.forward(&o).mul(&self.layer_scale1));
+        let m = match &self.mlp {
+            Mlp::Gelu { fc1, fc2 } => fc2.forward(&fc1.forward(&self.norm2.forward(&x)).gelu()),
+            Mlp::SwiGlu { gate, up, out } => {
+                let y = self.norm2.forward(&x);
+                let g = gate.forward(&y);
+                out.forward(&g.mul(&g.sigmoid()).mul(&up.forward(&y)))
+            }
+        };
+        x.add(&m.mul(&self.layer_scale2))
+    }
+}
+
+impl Dinov2 {
+    /// Loads from `ws` with key `prefix` ("" for Dinov2Model, "backbone." for Depth Anything).
+    pub fn load(ws: &WeightStore, dev: &Device, cfg: &Dinov2Config, prefix: &str) -> Result<Dinov2> {
+        let (d, p) = (cfg.hidden_size, cfg.patch_size);
+        let m = cfg.grid();
+        let k = |s: &str| format!("{prefix}{s}");
+        let opt = |key: String, shape: &[usize]| -> Result<Option<Tensor>> {
+            if ws.contains(&key) { ws.tensor(dev, &key, shape).map(Some) } else { Ok(None) }
+        };
+        let embeddings = Embeddings {
+            cls_token: ws.tensor(dev, &k("embeddings.cls_token"), &[1, 1, d])?,
+            mask_token: opt(k("embeddings.mask_token"), &[1, d])?,
+            register_tokens: if cfg.num_register_tokens > 0 {
+                Some(ws.tensor(dev, &k("embeddings.register_tokens"), &[1, cfg.num_register_tokens, d])?)
+            } else {
+                None
+            },
+            position_embeddings: ws.tensor(dev, &k("embeddings.position_embeddings"), &[1, 1 + m * m, d])?,
+            patch_weight: ws.tensor(dev, &k("embeddings.patch_embeddings.projection.weight"), &[d, cfg.num_channels, p, p])?,
+            patch_bias: ws.tensor(dev, &k("embeddings.patch_embeddings.projection.bias"), &[d])?,
+        };
+        let layers = (0..cfg.num_hidden_layers).map(|i| Layer::load(ws, dev, &k(&format!("encoder.layer.{i}")), cfg)).collect::<Result<Vec<_>>>()?;
+        let layernorm = LayerNorm::load(ws, dev, &k("layernorm"), d, cfg.layer_norm_eps)?;
+        Ok(Dinov2 { cfg: cfg.clone(), embeddings, layers, layernorm })
+    }
+
+    /// Position embeddings for an h x w patch grid: (1, 1 + h*w, D).
+    pub fn interpolate_pos_encoding(&self, h: usize, w: usize) -> Result<Tensor> {
+        let pos = &self.embeddings.position_embeddings;
+        let m = self.cfg.grid();
+        let d = self.cfg.hidden_size;
+        if h * w == m * m && h == w {
+            return Ok(pos.clone());
+        }
+        let cls = pos.slice(1, 0, 1);
+        let grid = pos.slice(1, 1, 1 + m * m).reshape(&[1, m, m, d]).permute(&[0, 3, 1, 2]); // (1, D, M, M)
+        let bicubic = Interp::Bicubic { align_corners: false };
+        let resized = match self.cfg.pos_interp {
+            PosInterp::Size => grid.interpolate(bicubic, Resize::Size(h, w))?,
+            PosInterp::ScaleOffset(off) => {
+                let r = grid.interpolate(bicubic, Resize::Scale((h as f64 + off) / m as f64, (w as f64 + off) / m as f64))?;
+                assert_eq!(&r.shape()[2..], [h, w], "scale-factor interpolation gave {:?} for a {h}x{w} grid", r.shape());
+                r
+            }
+            PosInterp::SizeAntialias => grid.interpolate(Interp::BicubicAntialias, Resize::Size(h, w))?,
+        };
+        let patches = resized.permute(&[0, 2, 3, 1]).reshape(&[1, h * w, d]);
+        Ok(Tensor::concat(&[cls, patches], 1))
+    }
+
+    /// pixels (B, 3, H, W) -> tokens (B, T, D) before the first block.
+    pub fn embed(&self, pixels: &Tensor) -> Result<Tensor> {
+        let (b, h, w) = (pixels.dim(0), pixels.dim(2), pixels.dim(3));
+        let p = self.cfg.patch_size;
+        check_input_size(h, w, p)?;
+        let d = self.cfg.hidden_size;
+        let e = &self.embeddings;
+        let patches = pixels.conv2d(&e.patch_weight, Some(&e.patch_bias), (p, p), (0, 0)); // (B, D, h, w)
+        let (gh, gw) = (h / p, w / p);
+        let patches = patches.reshape(&[b, d, gh * gw]).permute(&[0, 2, 1]); // (B, N, D)
+        let cls = e.cls_token.expand(&[b, 1, d]);
+        let x = Tensor::concat(&[cls, patches], 1).add(&self.interpolate_pos_encoding(gh, gw)?);
+        Ok(match &e.register_tokens {
+            Some(r) => {
+                let reg = r.expand(&[b, self.cfg.num_register_tokens, d]);
+                Tensor::concat(&[x.slice(1, 0, 1), reg, x.slice(1, 1, 1 + gh * gw)], 1)
+            }
+            None => x,
+        })
+    }
+
+    pub fn forward(&self, pixels: &Tensor) -> Result<Dinov2Output> {
+        let mut x = self.embed(pixels)?;
+        let mut hidden_states = vec![x.clone()];
+        for layer in &self.layers {
+            x = layer.forward(&x, self.cfg.num_attention_heads);
+            hidden_states.push(x.clone());
+        }
+        let last = self.layernorm.forward(&x);
+        let pooler_output = last.slice(1, 0, 1).squeeze(1);
+        Ok(Dinov2Output { last_hidden_state: last, pooler_output, hidden_states })
+    }
+
+    /// `get_intermediate_layers`: the outputs of blocks `indices` (0-based), final-normed when `norm`,
+    /// with CLS and registers dropped: each (B, N, D), plus the CLS tokens (B, D).
+    pub fn intermediate_layers(&self, pixels: &Tensor, indices: &[usize], norm: bool) -> Result<Vec<(Tensor, Tensor)>> {
+        let out = self.forward(pixels)?;
+        let skip = 1 + self.cfg.num_register_tokens;
+        indices
+            .iter()
+            .map(|&i| {
+                let hs = out.hidden_states.get(i + 1).ok_or_else(|| Error::Config(format!("block index {i} >= {} blocks", self.layers.len())))?;
+                let t = if norm { self.layernorm.forward(hs) } else { hs.clone() };
+                let n = t.dim(1);
+                Ok((t.slice(1, skip, n), t.slice(1, 0, 1).squeeze(1)))
+            })
+            .collect()
+    }
+
+    /// The last `n` blocks' indices, as DINOv2's `get_intermediate_layers(x, n)` takes an int.
+    pub fn last_n(&self, n: usize) -> Vec<usize> {
+        let l = self.layers.len();
+        (l.saturating_sub(n)..l).collect()
+    }
+
+    pub fn params(&self, prefix: &str, out: &mut Named) {
+        let e = &self.embeddings;
+        out.push((format!("{prefix}embeddings.cls_token"), e.cls_token.clone()));
+        out.push((format!("{prefix}embeddings.position_embeddings"), e.position_embeddings.clone()));
+        out.push((format!("{prefix}embeddings.patch_embeddings.projection.weight"), e.patch_weight.clone()));
+        out.push((format!("{prefix}embeddings.patch_embeddings.projection.bias"), e.patch_bias.clone()));
+        if let Some(r) = &e.register_tokens {
+            out.push((format!("{prefix}embeddings.register_tokens"), r.clone()));
+        }
+        for (i, l) in self.layers.iter().enumerate() {
+            let b = format!("{prefix}encoder.layer.{i}");
+            l.norm1.params(&format!("{b}.norm1"), out);
+            l.qkv.params(&format!("{b}.attention.qkv"), out);
+            l.out.params(&format!("{b}.attention.output.dense"), out);
+            out.push((format!("{b}.layer_scale1.lambda1"), l.layer_scale1.clone()));
+            l.norm2.params(&format!("{b}.norm2"), out);
+            match &l.mlp {
+                Mlp::Gelu { fc1, fc2 } => {
+                    fc1.params(&format!("{b}.mlp.fc1"), out);
+                    fc2.params(&format!("{b}.mlp.fc2"), out);
+                }
+                Mlp::SwiGlu { gate, up, out: o } => {
+                    gate.params(&format!("{b}.mlp.gate_proj"), out);
+                    up.params(&format!("{b}.mlp.up_proj"), out);
+                    o.params(&format!("{b}.mlp.weights_out"), out);
+                }
+            }
+            out.push((format!("{b}.layer_scale2.lambda1"), l.layer_scale2.clone()));
+        }
+        self.layernorm.params(&format!("{prefix}layernorm"), out);
+    }
+}

@@ -1,0 +1,253 @@
+//! The DPT decoder of Depth Anything V1/V2 (transformers `DepthAnythingForDepthEstimation`,
+//! REFERENCE.md 2.1-2.7): reassemble (1x1 projection, then x4 / x2 transposed conv, identity, or a
+//! stride-2 3x3 conv), 3x3 `convs` to the fusion width, four fusion layers (residual conv units,
+//! bilinear align_corners=True upsampling, 1x1 projection), and the head.
+//!
+//! Shapes: B batch, ph x pw patch grid, D backbone width, C_i neck widths, F fusion width.
+
+use super::config::{DptConfig, Dinov2Config};
+use super::dinov2::Dinov2;
+use super::weights::WeightStore;
+use crate::device::Device;
+use crate::error::{Error, Result};
+use crate::nn::{Conv2d, ConvTranspose2d, Named};
+use crate::ops::resample::{Interp, Resize};
+use crate::tensor::Tensor;
+
+pub enum Resample {
+    Up(ConvTranspose2d),
+    Identity,
+    Down(Conv2d),
+}
+
+pub struct ReassembleLayer {
+    pub projection: Conv2d,
+    pub resize: Resample,
+}
+
+/// Pre-activation residual unit: x + conv2(relu(conv1(relu(x)))).
+pub struct ResidualUnit {
+    pub conv1: Conv2d,
+    pub conv2: Conv2d,
+}
+
+pub struct FusionLayer {
+    pub projection: Conv2d,
+    pub residual1: ResidualUnit,
+    pub residual2: ResidualUnit,
+}
+
+pub struct Head {
+    pub conv1: Conv2d,
+    pub conv2: Conv2d,
+    pub conv3: Conv2d,
+    pub metric: bool,
+    pub max_depth: f32,
+    pub patch: usize,
+}
+
+pub struct DepthAnything {
+    pub backbone: Dinov2,
+    pub cfg: DptConfig,
+    pub reassemble: Vec<ReassembleLayer>,
+    pub convs: Vec<Conv2d>,
+    pub fusion: Vec<FusionLayer>,
+    pub head: Head,
+}
+
+impl ResidualUnit {
+    fn load(ws: &WeightStore, dev: &Device, key: &str, f: usize) -> Result<Self> {
+        Ok(ResidualUnit {
+            conv1: Conv2d::load(ws, dev, &format!("{key}.convolution1"), f, f, 3, 1, 1, true)?,
+            conv2: Conv2d::load(ws, dev, &format!("{key}.convolution2"), f, f, 3, 1, 1, true)?,
+        })
+    }
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        x.add(&self.conv2.forward(&self.conv1.forward(&x.relu()).relu()))
+    }
+}
+
+impl FusionLayer {
+    /// (fused, residual feature, output size) -> the next fused map; size None upsamples x2.
+    pub fn forward(&self, h: &Tensor, residual: Option<&Tensor>, size: Option<(usize, usize)>) -> Result<Tensor> {
+        let mut h = h.clone();
+        if let Some(r) = residual {
+            let r = if r.shape() != h.shape() {
+                // transformers resizes the residual when shapes differ (align_corners False).
+                r.interpolate(Interp::Bilinear { align_corners: false }, Resize::Size(h.dim(2), h.dim(3)))?
+            } else {
+                r.clone()
+            };
+            h = h.add(&self.residual1.forward(&r));
+        }
+        let h = self.residual2.forward(&h);
+        let resize = size.map_or(Resize::Scale(2.0, 2.0), |(a, b)| Resize::Size(a, b));
+        Ok(self.projection.forward(&h.interpolate(Interp::Bilinear { align_corners: true }, resize)?))
+    }
+}
+
+impl Head {
+    /// fused (B, F, h, w) -> depth (B, ph*P, pw*P).
+    pub fn forward(&self, x: &Tensor, ph: usize, pw: usize) -> Result<Tensor> {
+        let y = self.conv1.forward(x).interpolate(Interp::Bilinear { align_corners: true }, Resize::Size(ph * self.patch, pw * self.patch))?;
+        let y = self.conv3.forward(&self.conv2.forward(&y).relu());
+        let y = if self.metric { y.sigmoid().scale(self.max_depth) } else { y.relu().scale(self.max_depth) };
+        Ok(y.squeeze(1))
+    }
+}
+
+fn out_indices(bc: &serde_json::Value) -> Result<Vec<usize>> {
+    if let Some(a) = bc.get("out_indices").and_then(|v| v.as_array()) {
+        return a.iter().map(|x| x.as_u64().map(|n| n as usize)).collect::<Option<Vec<_>>>().ok_or_else(|| Error::Config("out_indices must be integers".into()));
+    }
+    if let Some(a) = bc.get("out_features").and_then(|v| v.as_array()) {
+        return a
+            .iter()
+            .map(|x| x.as_str().and_then(|s| s.strip_prefix("stage")).and_then(|n| n.parse().ok()))
+            .collect::<Option<Vec<_>>>()
+            .ok_or_else(|| Error::Config("out_features must be stage names like \"stage9\"".into()));
+    }
+    Err(Error::Config("backbone_config has neither out_indices nor out_features".into()))
+}
+
+impl DepthAnything {
+    /// Configs from a transformers `DepthAnythingForDepthEstimation` config.json.
+    pub fn configs(json: &serde_json::Value) -> Result<(Dinov2Config, DptConfig)> {
+        let bc = json.get("backbone_config").ok_or_else(|| Error::Config("no backbone_config".into()))?;
+        let mut dc = Dinov2Config::from_json(bc)?;
+        dc.out_indices = out_indices(bc)?;
+        let cfg = DptConfig::from_json(json)?;
+        if dc.out_indices.len() != cfg.neck_hidden_sizes.len() {
+            return Err(Error::Config(format!("{} backbone out_indices for {} neck levels", dc.out_indices.len(), cfg.neck_hidden_sizes.len())));
+        }
+        Ok((dc, cfg))
+    }
+
+    pub fn load(ws: &WeightStore, dev: &Device, dc: &Dinov2Config, cfg: &DptConfig) -> Result<Self> {
+        let backbone = Dinov2::load(ws, dev, dc, "backbone.")?;
+        let f = cfg.fusion_hidden_size;
+        let mut reassemble = Vec::new();
+        for (i, (&c, &factor)) in cfg.neck_hidden_sizes.iter().zip(&cfg.reassemble_factors).enumerate() {
+            let key = format!("neck.reassemble_stage.layers.{i}");
+            let projection = Conv2d::load(ws, dev, &format!("{key}.projection"), cfg.reassemble_hidden_size, c, 1, 1, 0, true)?;
+            let resize = if factor > 1.0 {
+                Resample::Up(ConvTranspose2d::load(ws, dev, &format!("{key}.resize"), c, factor as usize)?)
+            } else if factor == 1.0 {
+                Resample::Identity
+            } else {
+                Resample::Down(Conv2d::load(ws, dev, &format!("{key}.resize"), c, c, 3, (1.0 / factor) as usize, 1, true)?)
+            };
+            reassemble.push(ReassembleLayer { projection, resize });
+        }
+        let convs = cfg.neck_hidden_sizes.iter().enumerate().map(|(i, &c)| Conv2d::load(ws, dev, &format!("neck.convs.{i}"), c, f, 3, 1, 1, false)).collect::<Result<Vec<_>>>()?;
+        let fusion = (0..cfg.neck_hidden_sizes.len())
+            .map(|j| {
+                let key = format!("neck.fusion_stage.layers.{j}");
+                Ok(FusionLayer {
+                    projection: Conv2d::load(ws, dev, &format!("{key}.projection"), f, f, 1, 1, 0, true)?,
+                    residual1: ResidualUnit::load(ws, dev, &format!("{key}.residual_layer1"), f)?,
+                    residual2: ResidualUnit::load(ws, dev, &format!("{key}.residual_layer2"), f)?,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let head = Head {
+            conv1: Conv2d::load(ws, dev, "head.conv1", f, f / 2, 3, 1, 1, true)?,
+            conv2: Conv2d::load(ws, dev, "head.conv2", f / 2, cfg.head_hidden_size, 3, 1, 1, true)?,
+            conv3: Conv2d::load(ws, dev, "head.conv3", cfg.head_hidden_size, 1, 1, 1, 0, true)?,
+            metric: cfg.metric,
+            max_depth: cfg.max_depth,
+            patch: cfg.patch_size,
+        };
+        Ok(DepthAnything { backbone, cfg: cfg.clone(), reassemble, convs, fusion, head })
+    }
+
+    /// The backbone's feature maps as DPT takes them: stage outputs, final-normed, CLS dropped,
+    /// as (B, D, ph, pw).
+    pub fn features(&self, pixels: &Tensor) -> Result<Vec<Tensor>> {
+        let out = self.backbone.forward(pixels)?;
+        let (b, p) = (pixels.dim(0), self.backbone.cfg.patch_size);
+        let (ph, pw) = (pixels.dim(2) / p, pixels.dim(3) / p);
+        let d = self.backbone.cfg.hidden_size;
+        let skip = 1 + self.backbone.cfg.num_register_tokens;
+        self.backbone
+            .cfg
+            .out_indices
+            .iter()
+            .map(|&i| {
+                let hs = out.hidden_states.get(i).ok_or_else(|| Error::Config(format!("out index {i} beyond {} hidden states", out.hidden_states.len())))?;
+                let t = self.backbone.layernorm.forward(hs);
+                Ok(t.slice(1, skip, skip + ph * pw).permute(&[0, 2, 1]).reshape(&[b, d, ph, pw]))
+            })
+            .collect()
+    }
+
+    /// Reassembled and 3x3-projected neck levels, finest first: each (B, F, h_i, w_i).
+    pub fn neck_levels(&self, feats: &[Tensor]) -> Vec<Tensor> {
+        feats
+            .iter()
+            .zip(&self.reassemble)
+            .zip(&self.convs)
+            .map(|((x, r), conv)| {
+                let y = r.projection.forward(x);
+                let y = match &r.resize {
+                    Resample::Up(t) => t.forward(&y),
+                    Resample::Identity => y,
+                    Resample::Down(c) => c.forward(&y),
+                };
+                conv.forward(&y)
+            })
+            .collect()
+    }
+
+    /// Fusion from the coarsest level up; returns the finest fused map.
+    pub fn fuse(&self, levels: &[Tensor]) -> Result<Tensor> {
+        let rev: Vec<&Tensor> = levels.iter().rev().collect();
+        let mut fused: Option<Tensor> = None;
+        for (j, (x, layer)) in rev.iter().zip(&self.fusion).enumerate() {
+            let size = rev.get(j + 1).map(|n| (n.dim(2), n.dim(3)));
+            fused = Some(match &fused {
+                None => layer.forward(x, None, size)?,
+                Some(f) => layer.forward(f, Some(x), size)?,
+            });
+        }
+        Ok(fused.expect("at least one level"))
+    }
+
+    /// pixels (B, 3, H, W) -> predicted depth (B, H, W).
+    pub fn forward(&self, pixels: &Tensor) -> Result<Tensor> {
+        let p = self.backbone.cfg.patch_size;
+        let (ph, pw) = (pixels.dim(2) / p, pixels.dim(3) / p);
+        let levels = self.neck_levels(&self.features(pixels)?);
+        if self.cfg.head_in_index != -1 {
+            return Err(Error::Config(format!("head_in_index {} is not supported (Depth Anything uses -1)", self.cfg.head_in_index)));
+        }
+        self.head.forward(&self.fuse(&levels)?, ph, pw)
+    }
+
+    pub fn params(&self, out: &mut Named) {
+        self.backbone.params("backbone.", out);
+        for (i, r) in self.reassemble.iter().enumerate() {
+            let key = format!("neck.reassemble_stage.layers.{i}");
+            r.projection.params(&format!("{key}.projection"), out);
+            match &r.resize {
+                Resample::Up(t) => t.params(&format!("{key}.resize"), out),
+                Resample::Identity => {}
+                Resample::Down(c) => c.params(&format!("{key}.resize"), out),
+            }
+        }
+        for (i, c) in self.convs.iter().enumerate() {
+            c.params(&format!("neck.convs.{i}"), out);
+        }
+        for (j, l) in self.fusion.iter().enumerate() {
+            let key = format!("neck.fusion_stage.layers.{j}");
+            l.projection.params(&format!("{key}.projection"), out);
+            for (name, r) in [("residual_layer1", &l.residual1), ("residual_layer2", &l.residual2)] {
+                r.conv1.params(&format!("{key}.{name}.convolution1"), out);
+                r.conv2.params(&format!("{key}.{name}.convolution2"), out);
+            }
+        }
+        self.head.conv1.params("head.conv1", out);
+        self.head.conv2.params("head.conv2", out);
+        self.head.conv3.params("head.conv3", out);
+    }
+}

@@ -1,0 +1,288 @@
+//! Checkpoint reading: safetensors files (single or sharded with `model.safetensors.index.json`),
+//! f32 / f16 / bf16 tensors, and the key maps from the published layouts to the one this crate uses
+//! (Hugging Face hub names, REFERENCE.md 1.4 and 2.7):
+//! - transformers `Dinov2Model` (`embeddings.*`, `encoder.layer.N.*`, `layernorm.*`) and the newer
+//!   in-memory names (`attention.q_proj`, `mlp.gate_proj`, ...);
+//! - `DepthAnythingForDepthEstimation` (`backbone.` + the above, `neck.*`, `head.*`);
+//! - original / torch.hub / timm DINOv2 (`blocks.N.attn.qkv`, `ls1.gamma`, `pos_embed`, ...), with an
+//!   optional `pretrained.` prefix as in the original Depth Anything checkpoints.
+
+use crate::device::Device;
+use crate::error::{Error, Result};
+use crate::tensor::Tensor;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+/// Host-side tensors by name, as read from one checkpoint.
+pub struct WeightStore {
+    pub path: String,
+    tensors: HashMap<String, (Vec<usize>, Vec<f32>)>,
+    pub metadata: HashMap<String, String>,
+}
+
+fn bad(path: &Path, message: impl Into<String>) -> Error {
+    Error::BadFile { path: path.display().to_string(), message: message.into() }
+}
+
+fn f16_to_f32(h: u16) -> f32 {
+    let sign = ((h >> 15) as u32) << 31;
+    let exp = ((h >> 10) & 0x1f) as u32;
+    let frac = (h & 0x3ff) as u32;
+    let bits = match (exp, frac) {
+        (0, 0) => sign,
+        (0, f) => {
+            // Subnormal: normalise.
+            let shift = f.leading_zeros() - 21;
+            sign | ((113 - shift) << 23) | (((f << shift) & 0x3ff) << 13)
+        }
+        (31, f) => sign | 0x7f80_0000 | (f << 13),
+        (e, f) => sign | ((e + 112) << 23) | (f << 13),
+    };
+    f32::from_bits(bits)
+}
+
+fn decode(path: &Path, name: &str, v: &safetensors::tensor::TensorView) -> Result<Vec<f32>> {
+    use safetensors::Dtype;
+    let d = v.data();
+    Ok(match v.dtype() {
+        Dtype::F32 => d.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
+        Dtype::F16 => d.chunks_exact(2).map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]]))).collect(),
+        Dtype::BF16 => d.chunks_exact(2).map(|c| f32::from_bits((u16::from_le_bytes([c[0], c[1]]) as u32) << 16)).collect(),
+        Dtype::F64 => d.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap()) as f32).collect(),
+        other => return Err(bad(path, format!("tensor {name:?} has dtype {other:?}; only f32, f16, bf16 and f64 are read"))),
+    })
+}
+
+impl WeightStore {
+    /// Reads `path`: a `.safetensors` file, a `model.safetensors.index.json`, or a directory holding
+    /// either.
+    pub fn open(path: &Path) -> Result<WeightStore> {
+        let file = if path.is_dir() {
+            let single = path.join("model.safetensors");
+            let index = path.join("model.safetensors.index.json");
+            if single.exists() {
+                single
+            } else if index.exists() {
+                index
+            } else {
+                return Err(bad(path, "directory holds neither model.safetensors nor model.safetensors.index.json"));
+            }
+        } else {
+            path.to_path_buf()
+        };
+        let mut store = WeightStore { path: file.display().to_string(), tensors: HashMap::new(), metadata: HashMap::new() };
+        if file.extension().is_some_and(|e| e == "json") {
+            for shard in shards(&file)? {
+                store.read_file(&shard)?;
+            }
+        } else {
+            store.read_file(&file)?;
+        }
+        store.canonicalize()?;
+        Ok(store)
+    }
+
+    fn read_file(&mut self, file: &Path) -> Result<()> {
+        let bytes = std::fs::read(file).map_err(|e| bad(file, format!("cannot read: {e}")))?;
+        let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| bad(file, format!("not a safetensors file: {e}")))?;
+        if let Ok((_, meta)) = safetensors::SafeTensors::read_metadata(&bytes) {
+            if let Some(m) = meta.metadata() {
+                self.metadata.extend(m.iter().map(|(k, v)| (k.clone(), v.clone())));
+            }
+        }
+        for (name, view) in st.tensors() {
+            let data = decode(file, &name, &view)?;
+            self.tensors.insert(name, (view.shape().to_vec(), data));
+        }
+        Ok(())
+    }
+
+    /// Builds a store from host tensors (tests, checkpoints written by this crate).
+    pub fn from_map(path: &str, tensors: HashMap<String, (Vec<usize>, Vec<f32>)>) -> WeightStore {
+        WeightStore { path: path.into(), tensors, metadata: HashMap::new() }
+    }
+
+    pub fn keys(&self) -> impl Iterator<Item = &String> {
+        self.tensors.keys()
+    }
+
+    pub fn shape(&self, key: &str) -> Option<Vec<usize>> {
+        self.tensors.get(key).map(|(s, _)| s.clone())
+    }
+
+    pub fn contains(&self, key: &str) -> bool {
+        self.tensors.contains_key(key)
+    }
+
+    /// The host values of `key`, which must have `shape`.
+    pub fn host(&self, key: &str, shape: &[usize]) -> Result<&[f32]> {
+        match self.tensors.get(key) {
+            Some((s, v)) if s == shape => Ok(v),
+            Some((s, _)) => Err(Error::ShapeMismatch { path: self.path.clone(), key: key.into(), expected: shape.to_vec(), found: s.clone() }),
+            None => Err(Error::MissingKey { path: self.path.clone(), key: key.into(), closest: self.closest(key) }),
+        }
+    }
+
+    /// Uploads `key` as a tensor of `shape`.
+    pub fn tensor(&self, dev: &Device, key: &str, shape: &[usize]) -> Result<Tensor> {
+        Tensor::from_slice(dev, self.host(key, shape)?, shape)
+    }
+
+    /// Uploads `key`, a PyTorch `[out, in]` linear weight, transposed to `[in, out]`.
+    pub fn linear_t(&self, dev: &Device, key: &str, out: usize, inp: usize) -> Result<Tensor> {
+        let w = self.host(key, &[out, inp])?;
+        let mut t = vec![0f32; w.len()];
+        for o in 0..out {
+            for i in 0..inp {
+                t[i * out + o] = w[o * inp + i];
+            }
+        }
+        Tensor::from_slice(dev, &t, &[inp, out])
+    }
+
+    /// The present key nearest to `key` by edit distance.
+    pub fn closest(&self, key: &str) -> String {
+        self.tensors.keys().min_by_key(|k| (edit_distance(k, key), k.len())).cloned().unwrap_or_else(|| "(file has no tensors)".into())
+    }
+
+    /// Renames known alternative layouts to the hub names (see the module docs).
+    fn canonicalize(&mut self) -> Result<()> {
+        let old = std::mem::take(&mut self.tensors);
+        for (k, v) in old {
+            for (nk, nv) in canonical(&k, v).map_err(|m| Error::BadFile { path: self.path.clone(), message: m })? {
+                self.tensors.insert(nk, nv);
+            }
+        }
+        Ok(())
+    }
+}
+
+fn shards(index: &Path) -> Result<Vec<PathBuf>> {
+    let text = std::fs::read_to_string(index).map_err(|e| bad(index, format!("cannot read: {e}")))?;
+    let json: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(index, format!("not JSON: {e}")))?;
+    let map = json.get("weight_map").and_then(|m| m.as_object()).ok_or_else(|| bad(index, "no \"weight_map\" object"))?;
+    let dir = index.parent().unwrap_or(Path::new("."));
+    let mut files: Vec<PathBuf> = map.values().filter_map(|v| v.as_str()).map(|f| dir.join(f)).collect();
+    files.sort();
+    files.dedup();
+    Ok(files)
+}
+
+type Entry = (Vec<usize>, Vec<f32>);
+
+/// One stored tensor to one or more canonical ones.
+fn canonical(key: &str, v: Entry) -> std::result::Result<Vec<(String, Entry)>, String> {
+    // Original Depth Anything: `pretrained.` is the backbone.
+    let (prefix, k) = if let Some(rest) = key.strip_prefix("pretrained.") {
+        ("backbone.", rest)
+    } else if let Some(rest) = key.strip_prefix("backbone.") {
+        ("backbone.", rest)
+    } else {
+        ("", key)
+    };
+    let p = |s: String| format!("{prefix}{s}");
+    // Newer transformers in-memory names.
+    for (from, to) in [
+        (".attention.q_proj.", ".attention.attention.query."),
+        (".attention.k_proj.", ".attention.attention.key."),
+        (".attention.v_proj.", ".attention.attention.value."),
+        (".attention.o_proj.", ".attention.output.dense."),
+        (".mlp.down_proj.", ".mlp.weights_out."),
+    ] {
+        if k.contains(from) {
+            return Ok(vec![(p(k.replace(from, to)), v)]);
+        }
+    }
+    let simple = |s: &str| Ok(vec![(p(s.to_string()), v.clone())]);
+    match k {
+        "cls_token" => return simple("embeddings.cls_token"),
+        "pos_embed" => return simple("embeddings.position_embeddings"),
+        "mask_token" => return simple("embeddings.mask_token"),
+        "register_tokens" => return simple("embeddings.register_tokens"),
+        "patch_embed.proj.weight" => return simple("embeddings.patch_embeddings.projection.weight"),
+        "patch_embed.proj.bias" => return simple("embeddings.patch_embeddings.projection.bias"),
+        "norm.weight" => return simple("layernorm.weight"),
+        "norm.bias" => return simple("layernorm.bias"),
+        _ => {}
+    }
+    let Some(rest) = k.strip_prefix("blocks.") else { return Ok(vec![(p(k.to_string()), v)]) };
+    let (n, tail) = rest.split_once('.').ok_or_else(|| format!("unrecognised key {key:?}"))?;
+    let base = format!("encoder.layer.{n}.");
+    let renamed = match tail {
+        "attn.qkv.weight" | "attn.qkv.bias" => return split_qkv(&p(base), tail.ends_with("weight"), v),
+        "mlp.w12.weight" => "mlp.weights_in.weight",
+        "mlp.w12.bias" => "mlp.weights_in.bias",
+        "mlp.w3.weight" => "mlp.weights_out.weight",
+        "mlp.w3.bias" => "mlp.weights_out.bias",
+        "attn.proj.weight" => "attention.output.dense.weight",
+        "attn.proj.bias" => "attention.output.dense.bias",
+        "ls1.gamma" => "layer_scale1.lambda1",
+        "ls2.gamma" => "layer_scale2.lambda1",
+        other => other, // norm1.*, norm2.*, mlp.fc1.*, mlp.fc2.* keep their names
+    };
+    Ok(vec![(p(format!("{base}{renamed}")), v)])
+}
+
+/// The fused [3D, D] qkv projection as separate query, key and value (rows 0..D, D..2D, 2D..3D).
+fn split_qkv(base: &str, weight: bool, (shape, data): Entry) -> std::result::Result<Vec<(String, Entry)>, String> {
+    let rows = shape[0];
+    if rows % 3 != 0 {
+        return Err(format!("{base}attn.qkv has {rows} rows, not a multiple of 3"));
+    }
+    let d = rows / 3;
+    let per = data.len() / 3;
+    let suffix = if weight { "weight" } else { "bias" };
+    let mut s = shape.clone();
+    s[0] = d;
+    Ok(["query", "key", "value"]
+        .iter()
+        .enumerate()
+        .map(|(i, n)| (format!("{base}attention.attention.{n}.{suffix}"), (s.clone(), data[i * per..(i + 1) * per].to_vec())))
+        .collect())
+}
+
+/// Levenshtein distance over bytes.
+pub fn edit_distance(a: &str, b: &str) -> usize {
+    let (a, b) = (a.as_bytes(), b.as_bytes());
+    let mut prev: Vec<usize> = (0..=b.len()).collect();
+    for (i, &ca) in a.iter().enumerate() {
+        let mut cur = vec![i + 1; b.len() + 1];
+        for (j, &cb) in b.iter().enumerate() {
+            cur[j + 1] = (prev[j] + (ca != cb) as usize).min(prev[j + 1] + 1).min(cur[j] + 1);
+        }
+        prev = cur;
+    }
+    prev[b.len()]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn original_names_map_to_hub_names() {
+        let v = |n: usize| (vec![n], vec![0.0; n]);
+        assert_eq!(canonical("pos_embed", v(1)).unwrap()[0].0, "embeddings.position_embeddings");
+        assert_eq!(canonical("blocks.3.ls1.gamma", v(1)).unwrap()[0].0, "encoder.layer.3.layer_scale1.lambda1");
+        assert_eq!(canonical("pretrained.blocks.0.mlp.fc1.bias", v(1)).unwrap()[0].0, "backbone.encoder.layer.0.mlp.fc1.bias");
+        assert_eq!(canonical("backbone.encoder.layer.1.attention.q_proj.weight", v(1)).unwrap()[0].0, "backbone.encoder.layer.1.attention.attention.query.weight");
+        let qkv = canonical("blocks.2.attn.qkv.bias", (vec![6], vec![1., 2., 3., 4., 5., 6.])).unwrap();
+        assert_eq!(qkv[1].0, "encoder.layer.2.attention.attention.key.bias");
+        assert_eq!(qkv[2].1 .1, vec![5.0, 6.0]);
+        assert_eq!(canonical("neck.convs.0.weight", v(1)).unwrap()[0].0, "neck.convs.0.weight");
+    }
+
+    #[test]
+    fn f16_decoding() {
+        assert_eq!(f16_to_f32(0x3c00), 1.0);
+        assert_eq!(f16_to_f32(0xc000), -2.0);
+        assert_eq!(f16_to_f32(0x0001), 5.960_464_5e-8);
+        assert!(f16_to_f32(0x7c00).is_infinite());
+    }
+
+    #[test]
+    fn edit_distance_basics() {
+        assert_eq!(edit_distance("kitten", "sitting"), 3);
+        assert_eq!(edit_distance("", "abc"), 3);
+    }
+}

@@ -1,0 +1,107 @@
+//! Layers with parameters, mirroring PyTorch modules. Linear weights are kept transposed ([in, out])
+//! on the device so the forward product needs no copy; `Named` lists parameters under their
+//! checkpoint names for optimizers and savers.
+
+use crate::device::Device;
+use crate::error::Result;
+use crate::model::weights::WeightStore;
+use crate::tensor::Tensor;
+
+/// Parameters under their checkpoint key names.
+pub type Named = Vec<(String, Tensor)>;
+
+pub struct Linear {
+    /// [in, out]: the transpose of PyTorch's [out, in].
+    pub wt: Tensor,
+    pub bias: Option<Tensor>,
+}
+
+impl Linear {
+    pub fn load(ws: &WeightStore, dev: &Device, key: &str, inp: usize, out: usize, bias: bool) -> Result<Linear> {
+        let wt = ws.linear_t(dev, &format!("{key}.weight"), out, inp)?;
+        let bias = if bias { Some(ws.tensor(dev, &format!("{key}.bias"), &[out])?) } else { None };
+        Ok(Linear { wt, bias })
+    }
+    /// x [.., in] -> [.., out]
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        match &self.bias {
+            Some(b) => x.matmul_bias(&self.wt, b),
+            None => x.matmul(&self.wt),
+        }
+    }
+    pub fn params(&self, key: &str, out: &mut Named) {
+        out.push((format!("{key}.weight^T"), self.wt.clone()));
+        if let Some(b) = &self.bias {
+            out.push((format!("{key}.bias"), b.clone()));
+        }
+    }
+}
+
+pub struct LayerNorm {
+    pub weight: Tensor,
+    pub bias: Tensor,
+    pub eps: f32,
+}
+
+impl LayerNorm {
+    pub fn load(ws: &WeightStore, dev: &Device, key: &str, d: usize, eps: f32) -> Result<LayerNorm> {
+        Ok(LayerNorm { weight: ws.tensor(dev, &format!("{key}.weight"), &[d])?, bias: ws.tensor(dev, &format!("{key}.bias"), &[d])?, eps })
+    }
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        x.layer_norm(Some(&self.weight), Some(&self.bias), self.eps)
+    }
+    pub fn params(&self, key: &str, out: &mut Named) {
+        out.push((format!("{key}.weight"), self.weight.clone()));
+        out.push((format!("{key}.bias"), self.bias.clone()));
+    }
+}
+
+/// `nn.Conv2d` (groups 1): weight [O, C, KH, KW].
+pub struct Conv2d {
+    pub weight: Tensor,
+    pub bias: Option<Tensor>,
+    pub stride: usize,
+    pub pad: usize,
+}
+
+impl Conv2d {
+    #[allow(clippy::too_many_arguments)]
+    pub fn load(ws: &WeightStore, dev: &Device, key: &str, cin: usize, cout: usize, k: usize, stride: usize, pad: usize, bias: bool) -> Result<Conv2d> {
+        let weight = ws.tensor(dev, &format!("{key}.weight"), &[cout, cin, k, k])?;
+        let bias = if bias { Some(ws.tensor(dev, &format!("{key}.bias"), &[cout])?) } else { None };
+        Ok(Conv2d { weight, bias, stride, pad })
+    }
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        x.conv2d(&self.weight, self.bias.as_ref(), (self.stride, self.stride), (self.pad, self.pad))
+    }
+    pub fn params(&self, key: &str, out: &mut Named) {
+        out.push((format!("{key}.weight"), self.weight.clone()));
+        if let Some(b) = &self.bias {
+            out.push((format!("{key}.bias"), b.clone()));
+        }
+    }
+}
+
+/// `nn.ConvTranspose2d` (groups 1, padding 0): weight [C_in, C_out, K, K], stride K.
+pub struct ConvTranspose2d {
+    pub weight: Tensor,
+    pub bias: Tensor,
+    pub stride: usize,
+}
+
+impl ConvTranspose2d {
+    pub fn load(ws: &WeightStore, dev: &Device, key: &str, c: usize, k: usize) -> Result<ConvTranspose2d> {
+        Ok(ConvTranspose2d {
+            weight: ws.tensor(dev, &format!("{key}.weight"), &[c, c, k, k])?,
+            bias: ws.tensor(dev, &format!("{key}.bias"), &[c])?,
+            stride: k,
+        })
+    }
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        x.conv_transpose2d(&self.weight, Some(&self.bias), (self.stride, self.stride), (0, 0))
+    }
+    pub fn params(&self, key: &str, out: &mut Named) {
+        out.push((format!("{key}.weight"), self.weight.clone()));
+        out.push((format!("{key}.bias"), self.bias.clone()));
+    }
+}
