@@ -43,6 +43,8 @@ from transformers import (
     DepthAnythingForDepthEstimation,
     Dinov2Config,
     Dinov2Model,
+    Dinov2WithRegistersConfig,
+    Dinov2WithRegistersModel,
 )
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -388,6 +390,36 @@ def case_depth_anything_v2_layers():
     )
 
 
+def case_dinov2_registers_swiglu():
+    torch.manual_seed(107)
+    cfg = Dinov2WithRegistersConfig(
+        hidden_size=32,
+        num_hidden_layers=2,
+        num_attention_heads=4,
+        mlp_ratio=4,
+        image_size=70,
+        patch_size=14,
+        layer_norm_eps=1e-6,
+        layerscale_value=1.0,
+        qkv_bias=True,
+        hidden_act="gelu",
+        use_swiglu_ffn=True,
+        num_register_tokens=4,
+    )
+    model = eager(Dinov2WithRegistersModel(cfg))
+    perturb_(model, 1107)
+    pv = pixels(2, 42, 98, 2107)
+    io = dinov2_outputs(model, pv)
+    write_case(
+        "dinov2_registers_swiglu",
+        model,
+        io,
+        "Dinov2WithRegistersModel D=32, 2 layers, 4 heads, 4 register tokens, SwiGLU FFN, image_size 70 (5x5 grid); "
+        "input 2x3x42x98 (3x7 grid): antialiased bicubic pos-embed resize, down on one axis and up on the other.",
+        rerun=lambda m: dinov2_outputs(m, pv),
+    )
+
+
 def main():
     torch.set_num_threads(1)  # deterministic CPU reductions
     OUT.mkdir(parents=True, exist_ok=True)
@@ -397,6 +429,7 @@ def main():
     case_depth_anything_relative()
     case_depth_anything_metric()
     case_depth_anything_v2_layers()
+    case_dinov2_registers_swiglu()
 
 
 if __name__ == "__main__":
