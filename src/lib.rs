@@ -18,6 +18,7 @@
 pub mod autodiff;
 pub mod bench;
 pub mod conform;
+pub mod data;
 pub mod device;
 pub mod error;
 pub mod model;

@@ -1,0 +1,56 @@
+//! `dino-sd info` and the adapter report shared with `demo`.
+
+use anyhow::{bail, Result};
+use dino_sd::Device;
+
+#[derive(clap::Args)]
+pub struct InfoArgs {
+    /// Also run the kernel self-check.
+    #[arg(long)]
+    pub check: bool,
+}
+
+pub fn print_info(dev: &Device) {
+    let i = dev.info();
+    let l = dev.limits();
+    let c = dev.caps();
+    println!("adapter:  {} ({:?})", i.name, i.device_type);
+    println!("backend:  {:?}", i.backend);
+    println!("driver:   {} {}", i.driver, i.driver_info);
+    println!(
+        "limits:   max_buffer_size {} B, max_storage_buffer_binding_size {} B, workgroup storage {} B, \
+         invocations/workgroup {}, workgroups/dimension {}",
+        l.max_buffer_size,
+        l.max_storage_buffer_binding_size,
+        l.max_compute_workgroup_storage_size,
+        l.max_compute_invocations_per_workgroup,
+        l.max_compute_workgroups_per_dimension
+    );
+    println!(
+        "features: shader_f16 {}, subgroups {} (size {}..{}), timestamps {}, pipeline_cache {}",
+        c.shader_f16, c.subgroups, c.subgroup_min_size, c.subgroup_max_size, c.timestamps, c.pipeline_cache
+    );
+}
+
+pub fn self_check(dev: &Device) -> Result<()> {
+    let lines = dino_sd::selfcheck::run(dev)?;
+    let mut ok = true;
+    for l in &lines {
+        println!("check {:<22} max_abs_err {:.2e} (tol {:.0e}) {}", l.name, l.max_err, l.tol, if l.ok() { "ok" } else { "FAIL" });
+        ok &= l.ok();
+    }
+    if !ok {
+        bail!("kernel self-check failed on {}", dev.info().name);
+    }
+    println!("all kernels match the CPU reference");
+    Ok(())
+}
+
+pub fn run(args: InfoArgs) -> Result<()> {
+    let dev = Device::new()?;
+    print_info(&dev);
+    if args.check {
+        self_check(&dev)?;
+    }
+    Ok(())
+}
