@@ -89,7 +89,7 @@ pub fn run(dev: &Device, dir: &Path, tol: f64) -> Result<Vec<Line>> {
     let mut lines = Vec::new();
     for (name, t) in expected {
         let want = io.host(name, t.shape())?;
-        lines.push(compare(name, &t.to_vec()?, want, tol));
+        lines.push(compare(name, &t.to_vec()?, &want, tol));
     }
     Ok(lines)
 }

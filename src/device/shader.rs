@@ -18,6 +18,7 @@ pub const SOURCES: &[(&str, &str)] = &[
     ("attention.wgsl", include_str!("../../shaders/attention.wgsl")),
     ("shape.wgsl", include_str!("../../shaders/shape.wgsl")),
     ("random.wgsl", include_str!("../../shaders/random.wgsl")),
+    ("optim.wgsl", include_str!("../../shaders/optim.wgsl")),
 ];
 
 /// Every (entry shader, define set) the launchers use, for offline validation without a GPU. Each
@@ -64,6 +65,7 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
     v.push(("shape.wgsl", flag(&["INDEX", "INDEX_ADD"])));
     v.push(("random.wgsl", vec![]));
     v.push(("random.wgsl", flag(&["NORMAL"])));
+    v.push(("optim.wgsl", vec![]));
     v
 }
 

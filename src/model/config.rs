@@ -178,6 +178,8 @@ pub struct DptConfig {
     pub metric: bool,
     pub max_depth: f32,
     pub patch_size: usize,
+    /// BatchNorm after each residual-unit conv (original DPT `use_bn`; the DINO-SD code sets it).
+    pub use_bn: bool,
 }
 
 impl DptConfig {
@@ -209,6 +211,7 @@ impl DptConfig {
             metric,
             max_depth: get_f64(v, "max_depth", 1.0)? as f32,
             patch_size: get_usize(v, "patch_size", 14)?,
+            use_bn: get_bool(v, "use_batch_norm_in_fusion_residual", false)?,
         })
     }
 }

@@ -77,7 +77,7 @@ fn load_linear_qkv(ws: &WeightStore, dev: &Device, base: &str, d: usize, bias: b
             }
         }
         if bias {
-            b[j * d..(j + 1) * d].copy_from_slice(ws.host(&format!("{base}.attention.attention.{n}.bias"), &[d])?);
+            b[j * d..(j + 1) * d].copy_from_slice(&ws.host(&format!("{base}.attention.attention.{n}.bias"), &[d])?);
         }
     }
     Ok(Linear { wt: Tensor::from_slice(dev, &wt, &[d, 3 * d])?, bias: if bias { Some(Tensor::from_slice(dev, &b, &[3 * d])?) } else { None } })
@@ -151,7 +151,11 @@ impl Dinov2 {
         let m = cfg.grid();
         let k = |s: &str| format!("{prefix}{s}");
         let opt = |key: String, shape: &[usize]| -> Result<Option<Tensor>> {
-            if ws.contains(&key) { ws.tensor(dev, &key, shape).map(Some) } else { Ok(None) }
+            if ws.contains(&key) {
+                ws.tensor(dev, &key, shape).map(Some)
+            } else {
+                Ok(None)
+            }
         };
         let embeddings = Embeddings {
             cls_token: ws.tensor(dev, &k("embeddings.cls_token"), &[1, 1, d])?,

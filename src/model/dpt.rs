@@ -10,7 +10,7 @@ use super::dinov2::Dinov2;
 use super::weights::WeightStore;
 use crate::device::Device;
 use crate::error::{Error, Result};
-use crate::nn::{Conv2d, ConvTranspose2d, Named};
+use crate::nn::{BatchNorm2d, Conv2d, ConvTranspose2d, Named};
 use crate::ops::resample::{Interp, Resize};
 use crate::tensor::Tensor;
 
@@ -25,10 +25,12 @@ pub struct ReassembleLayer {
     pub resize: Resample,
 }
 
-/// Pre-activation residual unit: x + conv2(relu(conv1(relu(x)))).
+/// Pre-activation residual unit: x + conv2(relu(conv1(relu(x)))), with a BatchNorm after each conv
+/// when `bn` (original DPT `use_bn=True`, as the DINO-SD code uses).
 pub struct ResidualUnit {
     pub conv1: Conv2d,
     pub conv2: Conv2d,
+    pub bn: Option<(BatchNorm2d, BatchNorm2d)>,
 }
 
 pub struct FusionLayer {
@@ -56,20 +58,48 @@ pub struct DepthAnything {
 }
 
 impl ResidualUnit {
-    fn load(ws: &WeightStore, dev: &Device, key: &str, f: usize) -> Result<Self> {
+    pub fn load(ws: &WeightStore, dev: &Device, key: &str, f: usize, bn: bool) -> Result<Self> {
+        let bn = if bn {
+            Some((BatchNorm2d::load(ws, dev, &format!("{key}.batch_norm1"), f)?, BatchNorm2d::load(ws, dev, &format!("{key}.batch_norm2"), f)?))
+        } else {
+            None
+        };
         Ok(ResidualUnit {
             conv1: Conv2d::load(ws, dev, &format!("{key}.convolution1"), f, f, 3, 1, 1, true)?,
             conv2: Conv2d::load(ws, dev, &format!("{key}.convolution2"), f, f, 3, 1, 1, true)?,
+            bn,
         })
     }
-    pub fn forward(&self, x: &Tensor) -> Tensor {
-        x.add(&self.conv2.forward(&self.conv1.forward(&x.relu()).relu()))
+    pub fn forward(&self, x: &Tensor, training: bool) -> Tensor {
+        let mut h = self.conv1.forward(&x.relu());
+        if let Some((b1, _)) = &self.bn {
+            h = b1.forward(&h, training);
+        }
+        let mut h = self.conv2.forward(&h.relu());
+        if let Some((_, b2)) = &self.bn {
+            h = b2.forward(&h, training);
+        }
+        x.add(&h)
+    }
+    pub fn params(&self, key: &str, out: &mut Named) {
+        self.conv1.params(&format!("{key}.convolution1"), out);
+        self.conv2.params(&format!("{key}.convolution2"), out);
+        if let Some((b1, b2)) = &self.bn {
+            b1.params(&format!("{key}.batch_norm1"), out);
+            b2.params(&format!("{key}.batch_norm2"), out);
+        }
+    }
+    pub fn buffers(&self, key: &str, out: &mut Named) {
+        if let Some((b1, b2)) = &self.bn {
+            b1.buffers(&format!("{key}.batch_norm1"), out);
+            b2.buffers(&format!("{key}.batch_norm2"), out);
+        }
     }
 }
 
 impl FusionLayer {
     /// (fused, residual feature, output size) -> the next fused map; size None upsamples x2.
-    pub fn forward(&self, h: &Tensor, residual: Option<&Tensor>, size: Option<(usize, usize)>) -> Result<Tensor> {
+    pub fn forward(&self, h: &Tensor, residual: Option<&Tensor>, size: Option<(usize, usize)>, training: bool) -> Result<Tensor> {
         let mut h = h.clone();
         if let Some(r) = residual {
             let r = if r.shape() != h.shape() {
@@ -78,9 +108,9 @@ impl FusionLayer {
             } else {
                 r.clone()
             };
-            h = h.add(&self.residual1.forward(&r));
+            h = h.add(&self.residual1.forward(&r, training));
         }
-        let h = self.residual2.forward(&h);
+        let h = self.residual2.forward(&h, training);
         let resize = size.map_or(Resize::Scale(2.0, 2.0), |(a, b)| Resize::Size(a, b));
         Ok(self.projection.forward(&h.interpolate(Interp::Bilinear { align_corners: true }, resize)?))
     }
@@ -145,8 +175,8 @@ impl DepthAnything {
                 let key = format!("neck.fusion_stage.layers.{j}");
                 Ok(FusionLayer {
                     projection: Conv2d::load(ws, dev, &format!("{key}.projection"), f, f, 1, 1, 0, true)?,
-                    residual1: ResidualUnit::load(ws, dev, &format!("{key}.residual_layer1"), f)?,
-                    residual2: ResidualUnit::load(ws, dev, &format!("{key}.residual_layer2"), f)?,
+                    residual1: ResidualUnit::load(ws, dev, &format!("{key}.residual_layer1"), f, cfg.use_bn)?,
+                    residual2: ResidualUnit::load(ws, dev, &format!("{key}.residual_layer2"), f, cfg.use_bn)?,
                 })
             })
             .collect::<Result<Vec<_>>>()?;
@@ -181,6 +211,14 @@ impl DepthAnything {
             .collect()
     }
 
+    /// BatchNorm running statistics of the fusion stage.
+    pub fn buffers(&self, out: &mut Named) {
+        for (j, l) in self.fusion.iter().enumerate() {
+            l.residual1.buffers(&format!("neck.fusion_stage.layers.{j}.residual_layer1"), out);
+            l.residual2.buffers(&format!("neck.fusion_stage.layers.{j}.residual_layer2"), out);
+        }
+    }
+
     /// Reassembled and 3x3-projected neck levels, finest first: each (B, F, h_i, w_i).
     pub fn neck_levels(&self, feats: &[Tensor]) -> Vec<Tensor> {
         feats
@@ -200,14 +238,14 @@ impl DepthAnything {
     }
 
     /// Fusion from the coarsest level up; returns the finest fused map.
-    pub fn fuse(&self, levels: &[Tensor]) -> Result<Tensor> {
+    pub fn fuse(&self, levels: &[Tensor], training: bool) -> Result<Tensor> {
         let rev: Vec<&Tensor> = levels.iter().rev().collect();
         let mut fused: Option<Tensor> = None;
         for (j, (x, layer)) in rev.iter().zip(&self.fusion).enumerate() {
             let size = rev.get(j + 1).map(|n| (n.dim(2), n.dim(3)));
             fused = Some(match &fused {
-                None => layer.forward(x, None, size)?,
-                Some(f) => layer.forward(f, Some(x), size)?,
+                None => layer.forward(x, None, size, training)?,
+                Some(f) => layer.forward(f, Some(x), size, training)?,
             });
         }
         Ok(fused.expect("at least one level"))
@@ -221,7 +259,7 @@ impl DepthAnything {
         if self.cfg.head_in_index != -1 {
             return Err(Error::Config(format!("head_in_index {} is not supported (Depth Anything uses -1)", self.cfg.head_in_index)));
         }
-        self.head.forward(&self.fuse(&levels)?, ph, pw)
+        self.head.forward(&self.fuse(&levels, false)?, ph, pw)
     }
 
     pub fn params(&self, out: &mut Named) {
@@ -241,10 +279,8 @@ impl DepthAnything {
         for (j, l) in self.fusion.iter().enumerate() {
             let key = format!("neck.fusion_stage.layers.{j}");
             l.projection.params(&format!("{key}.projection"), out);
-            for (name, r) in [("residual_layer1", &l.residual1), ("residual_layer2", &l.residual2)] {
-                r.conv1.params(&format!("{key}.{name}.convolution1"), out);
-                r.conv2.params(&format!("{key}.{name}.convolution2"), out);
-            }
+            l.residual1.params(&format!("{key}.residual_layer1"), out);
+            l.residual2.params(&format!("{key}.residual_layer2"), out);
         }
         self.head.conv1.params("head.conv1", out);
         self.head.conv2.params("head.conv2", out);

@@ -10,6 +10,7 @@
 use crate::device::Device;
 use crate::error::{Error, Result};
 use crate::tensor::Tensor;
+use std::borrow::Cow;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -18,6 +19,40 @@ pub struct WeightStore {
     pub path: String,
     tensors: HashMap<String, (Vec<usize>, Vec<f32>)>,
     pub metadata: HashMap<String, String>,
+    /// Keys under these prefixes that the file lacks are freshly initialised (see `fresh_value`).
+    fresh: Option<(Vec<String>, u64)>,
+}
+
+/// Deterministic initial values for a parameter the checkpoint lacks, by the PyTorch defaults of its
+/// module kind, recognised from the key: LayerNorm / BatchNorm weights and LayerScale 1, BatchNorm
+/// running variance 1, biases and running means 0, token and position embeddings N(0, 0.02), linear
+/// and conv weights U(-1/sqrt(fan_in), 1/sqrt(fan_in)) (kaiming_uniform with a = sqrt(5)).
+pub fn fresh_value(key: &str, shape: &[usize], seed: u64) -> Vec<f32> {
+    let n: usize = shape.iter().product();
+    let leaf = key.rsplit('.').next().unwrap_or(key);
+    let norm_like = key.contains("norm") || key.contains(".bn");
+    let constant = |v: f32| vec![v; n];
+    if leaf == "running_var" || leaf == "lambda1" || (norm_like && leaf == "weight") {
+        return constant(1.0);
+    }
+    if leaf == "bias" || leaf == "running_mean" {
+        return constant(0.0);
+    }
+    // SplitMix64 over (seed, key) so every key gets its own stream.
+    let mut state = key.bytes().fold(seed ^ 0x9E37_79B9_7F4A_7C15, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01B3));
+    let mut next = move || {
+        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    };
+    if leaf.ends_with("token") || leaf == "position_embeddings" || leaf == "register_tokens" {
+        return (0..n).map(|_| ((-2.0 * next().max(1e-300).ln()).sqrt() * (std::f64::consts::TAU * next()).cos() * 0.02) as f32).collect();
+    }
+    let fan_in: usize = shape.iter().skip(1).product::<usize>().max(1);
+    let bound = 1.0 / (fan_in as f64).sqrt();
+    (0..n).map(|_| ((next() * 2.0 - 1.0) * bound) as f32).collect()
 }
 
 fn bad(path: &Path, message: impl Into<String>) -> Error {
@@ -70,7 +105,7 @@ impl WeightStore {
         } else {
             path.to_path_buf()
         };
-        let mut store = WeightStore { path: file.display().to_string(), tensors: HashMap::new(), metadata: HashMap::new() };
+        let mut store = WeightStore { path: file.display().to_string(), tensors: HashMap::new(), metadata: HashMap::new(), fresh: None };
         if file.extension().is_some_and(|e| e == "json") {
             for shard in shards(&file)? {
                 store.read_file(&shard)?;
@@ -99,7 +134,22 @@ impl WeightStore {
 
     /// Builds a store from host tensors (tests, checkpoints written by this crate).
     pub fn from_map(path: &str, tensors: HashMap<String, (Vec<usize>, Vec<f32>)>) -> WeightStore {
-        WeightStore { path: path.into(), tensors, metadata: HashMap::new() }
+        WeightStore { path: path.into(), tensors, metadata: HashMap::new(), fresh: None }
+    }
+
+    /// A store with no file: every key is freshly initialised from `seed`.
+    pub fn fresh(seed: u64) -> WeightStore {
+        WeightStore { path: "(fresh initialisation)".into(), tensors: HashMap::new(), metadata: HashMap::new(), fresh: Some((vec![String::new()], seed)) }
+    }
+
+    /// Initialises keys under `prefixes` that the file lacks (new modules on top of a checkpoint).
+    pub fn with_fresh(mut self, prefixes: &[&str], seed: u64) -> WeightStore {
+        self.fresh = Some((prefixes.iter().map(|p| p.to_string()).collect(), seed));
+        self
+    }
+
+    fn fresh_for(&self, key: &str) -> Option<u64> {
+        self.fresh.as_ref().and_then(|(ps, seed)| ps.iter().any(|p| key.starts_with(p.as_str())).then_some(*seed))
     }
 
     pub fn keys(&self) -> impl Iterator<Item = &String> {
@@ -115,17 +165,25 @@ impl WeightStore {
     }
 
     /// The host values of `key`, which must have `shape`.
-    pub fn host(&self, key: &str, shape: &[usize]) -> Result<&[f32]> {
+    pub fn host(&self, key: &str, shape: &[usize]) -> Result<Cow<'_, [f32]>> {
         match self.tensors.get(key) {
-            Some((s, v)) if s == shape => Ok(v),
+            Some((s, v)) if s == shape => Ok(Cow::Borrowed(v)),
             Some((s, _)) => Err(Error::ShapeMismatch { path: self.path.clone(), key: key.into(), expected: shape.to_vec(), found: s.clone() }),
-            None => Err(Error::MissingKey { path: self.path.clone(), key: key.into(), closest: self.closest(key) }),
+            None => match self.fresh_for(key) {
+                Some(seed) => Ok(Cow::Owned(fresh_value(key, shape, seed))),
+                None => Err(Error::MissingKey { path: self.path.clone(), key: key.into(), closest: self.closest(key) }),
+            },
         }
+    }
+
+    /// True when `key` is present or would be freshly initialised.
+    pub fn provides(&self, key: &str) -> bool {
+        self.contains(key) || self.fresh_for(key).is_some()
     }
 
     /// Uploads `key` as a tensor of `shape`.
     pub fn tensor(&self, dev: &Device, key: &str, shape: &[usize]) -> Result<Tensor> {
-        Tensor::from_slice(dev, self.host(key, shape)?, shape)
+        Tensor::from_slice(dev, &self.host(key, shape)?, shape)
     }
 
     /// Uploads `key`, a PyTorch `[out, in]` linear weight, transposed to `[in, out]`.

@@ -2,6 +2,8 @@
 //! on the device so the forward product needs no copy; `Named` lists parameters under their
 //! checkpoint names for optimizers and savers.
 
+pub mod optim;
+
 use crate::device::Device;
 use crate::error::Result;
 use crate::model::weights::WeightStore;
@@ -103,5 +105,57 @@ impl ConvTranspose2d {
     pub fn params(&self, key: &str, out: &mut Named) {
         out.push((format!("{key}.weight"), self.weight.clone()));
         out.push((format!("{key}.bias"), self.bias.clone()));
+    }
+}
+
+/// `nn.BatchNorm2d` (eps 1e-5, momentum 0.1). Training mode normalises with the batch statistics and
+/// updates the running ones (unbiased variance, as PyTorch); eval mode uses the running statistics.
+pub struct BatchNorm2d {
+    pub weight: Tensor,
+    pub bias: Tensor,
+    pub running_mean: std::cell::RefCell<Tensor>,
+    pub running_var: std::cell::RefCell<Tensor>,
+    pub eps: f32,
+    pub momentum: f32,
+}
+
+impl BatchNorm2d {
+    pub fn load(ws: &WeightStore, dev: &Device, key: &str, c: usize) -> Result<BatchNorm2d> {
+        Ok(BatchNorm2d {
+            weight: ws.tensor(dev, &format!("{key}.weight"), &[c])?,
+            bias: ws.tensor(dev, &format!("{key}.bias"), &[c])?,
+            running_mean: ws.tensor(dev, &format!("{key}.running_mean"), &[c])?.into(),
+            running_var: ws.tensor(dev, &format!("{key}.running_var"), &[c])?.into(),
+            eps: 1e-5,
+            momentum: 0.1,
+        })
+    }
+
+    pub fn forward(&self, x: &Tensor, training: bool) -> Tensor {
+        if !training {
+            let (rm, rv) = (self.running_mean.borrow().clone(), self.running_var.borrow().clone());
+            return x.batch_norm(&self.weight, &self.bias, Some((&rm, &rv)), self.eps).0;
+        }
+        let (y, mean, var) = x.batch_norm(&self.weight, &self.bias, None, self.eps);
+        let count = (x.numel() / x.dim(1)) as f32;
+        let unbias = if count > 1.0 { count / (count - 1.0) } else { 1.0 };
+        let _g = crate::tensor::no_grad();
+        let m = self.momentum;
+        let rm = self.running_mean.borrow().scale(1.0 - m).add(&mean.detach().scale(m));
+        let rv = self.running_var.borrow().scale(1.0 - m).add(&var.detach().scale(m * unbias));
+        *self.running_mean.borrow_mut() = rm;
+        *self.running_var.borrow_mut() = rv;
+        y
+    }
+
+    pub fn params(&self, key: &str, out: &mut Named) {
+        out.push((format!("{key}.weight"), self.weight.clone()));
+        out.push((format!("{key}.bias"), self.bias.clone()));
+    }
+
+    /// Running statistics (saved with checkpoints, not trained).
+    pub fn buffers(&self, key: &str, out: &mut Named) {
+        out.push((format!("{key}.running_mean"), self.running_mean.borrow().clone()));
+        out.push((format!("{key}.running_var"), self.running_var.borrow().clone()));
     }
 }

@@ -67,12 +67,18 @@ pub(crate) fn encode(rec: &mut Recorder, variant: &'static str, scale: f32, xs: 
         })
     };
     let p = Params::default().u(b).u(nq).u(nk).f(scale).u(off(0)).u(off(1)).u(off(2)).u(if xs.len() > 3 { off(3) } else { 0 });
+    let caps = xs[0].device().caps();
+    let sg8 = variant == "FORWARD" && caps.subgroups && caps.subgroup_min_size == 8 && caps.subgroup_max_size == 8;
     let mut defs = vec![(variant, String::new()), ("D4", (d / 4).to_string())];
+    if sg8 {
+        defs.push(("SG8", String::new()));
+    }
     if variant.starts_with("GRAD") {
         defs.push(("GRAD", String::new()));
     }
     let rows = if variant == "GRAD_KV" { b * nk } else { b * nq };
     let bufs: Vec<wgpu::Buffer> = xs.iter().map(buffer).collect();
     let refs: Vec<&wgpu::Buffer> = bufs.iter().collect();
-    dispatch(rec, "attention.wgsl", defs, p, &refs, out, groups64(rows))
+    let groups = if sg8 { groups64(b * nq.div_ceil(8) * 64) } else { groups64(rows) };
+    dispatch(rec, "attention.wgsl", defs, p, &refs, out, groups)
 }

@@ -60,7 +60,7 @@ pub(crate) struct Node {
     pub storage: Rc<Storage>,
     /// The op and inputs for the backward pass, when the tape is on.
     pub grad_fn: Option<(Op, Vec<Tensor>)>,
-    pub requires_grad: bool,
+    pub requires_grad: Cell<bool>,
     pub grad: RefCell<Option<Tensor>>,
 }
 
@@ -116,14 +116,14 @@ impl Tensor {
             layout: Layout::contiguous(shape),
             storage,
             grad_fn: None,
-            requires_grad: false,
+            requires_grad: Cell::new(false),
             grad: RefCell::new(None),
         }))
     }
 
     /// Records a compute node whose contiguous output has `shape`.
     pub(crate) fn pending(dev: &Device, op: Op, inputs: Vec<Tensor>, shape: &[usize]) -> Tensor {
-        let requires_grad = grad_enabled() && inputs.iter().any(|t| t.0.requires_grad);
+        let requires_grad = grad_enabled() && inputs.iter().any(|t| t.0.requires_grad.get());
         let grad_fn = requires_grad.then(|| (op.clone(), inputs.clone()));
         let storage = Rc::new(Storage {
             id: next_id(),
@@ -136,21 +136,21 @@ impl Tensor {
             layout: Layout::contiguous(shape),
             storage,
             grad_fn,
-            requires_grad,
+            requires_grad: Cell::new(requires_grad),
             grad: RefCell::new(None),
         }))
     }
 
     /// Records a view of this tensor's storage with a new layout.
     pub(crate) fn view(&self, op: Op, layout: Layout) -> Tensor {
-        let requires_grad = grad_enabled() && self.0.requires_grad;
+        let requires_grad = grad_enabled() && self.0.requires_grad.get();
         Tensor(Rc::new(Node {
             id: next_id(),
             device: self.0.device.clone(),
             layout,
             storage: self.0.storage.clone(),
             grad_fn: requires_grad.then(|| (op, vec![self.clone()])),
-            requires_grad,
+            requires_grad: Cell::new(requires_grad),
             grad: RefCell::new(None),
         }))
     }
@@ -163,7 +163,7 @@ impl Tensor {
             layout: self.0.layout.clone(),
             storage: self.0.storage.clone(),
             grad_fn: None,
-            requires_grad: true,
+            requires_grad: Cell::new(true),
             grad: RefCell::new(None),
         }))
     }
@@ -176,7 +176,7 @@ impl Tensor {
             layout: self.0.layout.clone(),
             storage: self.0.storage.clone(),
             grad_fn: None,
-            requires_grad: false,
+            requires_grad: Cell::new(false),
             grad: RefCell::new(None),
         }))
     }
@@ -206,7 +206,14 @@ impl Tensor {
         self.0.layout.is_contiguous()
     }
     pub fn tracks_grad(&self) -> bool {
-        self.0.requires_grad
+        self.0.requires_grad.get()
+    }
+
+    /// Marks this leaf (a parameter) as trainable, or not; ops recorded afterwards follow it.
+    #[track_caller]
+    pub fn set_requires_grad(&self, on: bool) {
+        assert!(self.0.grad_fn.is_none(), "set_requires_grad on a non-leaf tensor {:?}", self.shape());
+        self.0.requires_grad.set(on);
     }
     pub fn is_realized(&self) -> bool {
         matches!(*self.0.storage.state.borrow(), State::Ready(_))
@@ -216,7 +223,7 @@ impl Tensor {
     pub fn grad(&self) -> Option<Tensor> {
         self.0.grad.borrow().clone()
     }
-    pub(crate) fn set_grad(&self, g: Option<Tensor>) {
+    pub fn set_grad(&self, g: Option<Tensor>) {
         *self.0.grad.borrow_mut() = g;
     }
 

@@ -1,0 +1,225 @@
+//! DINO-SD (paper `dino-sd.tex`; REFERENCE.md 3): a DINOv2 encoder, the Depth Anything DPT neck with
+//! M-DPT cross-view attention on chosen levels (by default the resample x1 and x0.5 levels, fed by
+//! the two deepest blocks), DPT fusion and a sigmoid disparity head.
+//!
+//! Shapes: B samples, V = 6 views in ring order, 3 x H x W pixels (multiples of 14), the views of a
+//! sample consecutive on the batch axis (B*V, ...). Checkpoint keys: `backbone.*` (DINOv2 hub names),
+//! `neck.*` and `head.*` (Depth Anything names), `mdpt.<level>.*` (the attention blocks).
+
+use super::config::{Dinov2Config, DptConfig};
+use super::dinov2::check_input_size;
+use super::dpt::DepthAnything;
+use super::mdpt::{AttentionMode, CrossView, VIEWS};
+use super::weights::WeightStore;
+use crate::device::Device;
+use crate::error::{Error, Result};
+use crate::nn::Named;
+use crate::ops::resample::{Interp, Resize};
+use crate::tensor::Tensor;
+use serde::{Deserialize, Serialize};
+
+/// ImageNet statistics (dinov2/data/transforms.py).
+pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
+pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct DinoSdConfig {
+    /// Encoder preset (vits14, vitb14, vitl14, vitg14, with `_reg`), or "custom" with the fields below.
+    pub encoder: String,
+    pub hidden_size: usize,
+    pub layers: usize,
+    pub heads: usize,
+    pub image_size: usize,
+    /// Neck widths per level (REFERENCE 2.3: DINO-SD hard-codes [256, 512, 1024, 1024]).
+    pub neck: Vec<usize>,
+    pub features: usize,
+    pub head_hidden: usize,
+    /// Levels (0 = x4, 1 = x2, 2 = x1, 3 = x0.5) that get cross-view attention.
+    pub attention_levels: Vec<usize>,
+    pub attention: AttentionMode,
+    pub attention_heads: usize,
+    pub min_depth: f32,
+    pub max_depth: f32,
+    /// BatchNorm in the fusion residual units (the authors' code).
+    pub batch_norm: bool,
+    /// ImageNet normalisation of the [0, 1] input (the paper); the authors' code feeds raw [0, 1].
+    pub normalize: bool,
+}
+
+impl Default for DinoSdConfig {
+    fn default() -> Self {
+        DinoSdConfig {
+            encoder: "vitb14".into(),
+            hidden_size: 768,
+            layers: 12,
+            heads: 12,
+            image_size: 518,
+            neck: vec![256, 512, 1024, 1024],
+            features: 256,
+            head_hidden: 32,
+            attention_levels: vec![2, 3],
+            attention: AttentionMode::Adjacent,
+            attention_heads: 1,
+            min_depth: 0.1,
+            max_depth: 80.0,
+            batch_norm: false,
+            normalize: true,
+        }
+    }
+}
+
+impl DinoSdConfig {
+    /// A tiny configuration for tests and the demo (2-layer, 32-wide encoder).
+    pub fn tiny() -> Self {
+        DinoSdConfig {
+            encoder: "custom".into(),
+            hidden_size: 32,
+            layers: 4,
+            heads: 2,
+            image_size: 56,
+            neck: vec![8, 16, 32, 32],
+            features: 16,
+            head_hidden: 8,
+            attention_heads: 2,
+            ..Default::default()
+        }
+    }
+
+    pub fn encoder_config(&self) -> Result<Dinov2Config> {
+        let mut c = if self.encoder == "custom" {
+            let mut c = Dinov2Config::vits14();
+            c.hidden_size = self.hidden_size;
+            c.num_hidden_layers = self.layers;
+            c.num_attention_heads = self.heads;
+            c.image_size = self.image_size;
+            c
+        } else {
+            Dinov2Config::by_name(&self.encoder)?
+        };
+        if c.hidden_size % c.num_attention_heads != 0 {
+            return Err(Error::Config(format!("hidden_size {} not divisible by heads {}", c.hidden_size, c.num_attention_heads)));
+        }
+        // get_intermediate_layers(x, 4): the last four blocks (hidden_states indices L-3..=L).
+        let l = c.num_hidden_layers;
+        c.out_indices = (l - 3..=l).collect();
+        Ok(c)
+    }
+
+    pub fn dpt_config(&self, hidden: usize) -> DptConfig {
+        DptConfig {
+            reassemble_hidden_size: hidden,
+            reassemble_factors: vec![4.0, 2.0, 1.0, 0.5],
+            neck_hidden_sizes: self.neck.clone(),
+            fusion_hidden_size: self.features,
+            head_hidden_size: self.head_hidden,
+            head_in_index: -1,
+            metric: false,
+            max_depth: 1.0,
+            patch_size: 14,
+            use_bn: self.batch_norm,
+        }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        if self.neck.len() != 4 {
+            return Err(Error::Config(format!("neck needs 4 widths (x4, x2, x1, x0.5 levels), got {:?}", self.neck)));
+        }
+        if let Some(l) = self.attention_levels.iter().find(|&&l| l > 3) {
+            return Err(Error::Config(format!("attention level {l} does not exist (levels are 0..=3)")));
+        }
+        if self.attention != AttentionMode::None && (self.attention_heads == 0 || self.features % self.attention_heads != 0) {
+            return Err(Error::Config(format!("features {} not divisible by attention_heads {}", self.features, self.attention_heads)));
+        }
+        if !(self.min_depth > 0.0 && self.max_depth > self.min_depth) {
+            return Err(Error::Config(format!("need 0 < min_depth < max_depth, got {} and {}", self.min_depth, self.max_depth)));
+        }
+        Ok(())
+    }
+}
+
+pub struct DinoSd {
+    pub cfg: DinoSdConfig,
+    pub dpt: DepthAnything,
+    /// Per level, its cross-view block.
+    pub mdpt: Vec<Option<CrossView>>,
+}
+
+/// disp in [0, 1] -> depth = 1 / (1/max + (1/min - 1/max) disp) (Monodepth2 disp_to_depth).
+pub fn disp_to_depth(disp: &Tensor, min: f32, max: f32) -> Tensor {
+    let (a, b) = (1.0 / max, 1.0 / min - 1.0 / max);
+    disp.affine(b, a).powf(-1.0)
+}
+
+impl DinoSd {
+    /// Builds the model from `ws`. Keys `ws` lacks under `mdpt.` (or anywhere, for a fresh store)
+    /// are initialised as the store allows.
+    pub fn load(ws: &WeightStore, dev: &Device, cfg: &DinoSdConfig) -> Result<DinoSd> {
+        cfg.validate()?;
+        let ec = cfg.encoder_config()?;
+        let dpt = DepthAnything::load(ws, dev, &ec, &cfg.dpt_config(ec.hidden_size))?;
+        let mdpt = (0..4)
+            .map(|l| {
+                let mode = if cfg.attention_levels.contains(&l) { cfg.attention } else { AttentionMode::None };
+                CrossView::load(ws, dev, &format!("mdpt.{l}"), mode, cfg.features, cfg.attention_heads)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(DinoSd { cfg: cfg.clone(), dpt, mdpt })
+    }
+
+    /// A freshly initialised model.
+    pub fn fresh(dev: &Device, cfg: &DinoSdConfig, seed: u64) -> Result<DinoSd> {
+        DinoSd::load(&WeightStore::fresh(seed), dev, cfg)
+    }
+
+    /// pixels (B*6, 3, H, W) in [0, 1] -> disparity (B*6, 1, H, W) in (0, 1).
+    pub fn forward(&self, pixels: &Tensor, training: bool) -> Result<Tensor> {
+        let (n, h, w) = (pixels.dim(0), pixels.dim(2), pixels.dim(3));
+        if n % VIEWS != 0 {
+            return Err(Error::Config(format!("DINO-SD takes batches of {VIEWS} views per sample, got {n} images")));
+        }
+        check_input_size(h, w, 14)?;
+        let x = if self.cfg.normalize {
+            let dev = pixels.device();
+            let mean = Tensor::from_slice(dev, &IMAGENET_MEAN, &[1, 3, 1, 1])?;
+            let std = Tensor::from_slice(dev, &IMAGENET_STD, &[1, 3, 1, 1])?;
+            pixels.sub(&mean).div(&std)
+        } else {
+            pixels.clone()
+        };
+        let mut levels = self.dpt.neck_levels(&self.dpt.features(&x)?);
+        for (l, block) in self.mdpt.iter().enumerate() {
+            if let Some(b) = block {
+                levels[l] = b.forward(&levels[l])?;
+            }
+        }
+        let fused = self.dpt.fuse(&levels, training)?;
+        let head = &self.dpt.head;
+        let y = head.conv1.forward(&fused).interpolate(Interp::Bilinear { align_corners: true }, Resize::Size(h, w))?;
+        Ok(head.conv3.forward(&head.conv2.forward(&y).relu()).sigmoid())
+    }
+
+    /// Depth in metres from a disparity.
+    pub fn depth(&self, disp: &Tensor) -> Tensor {
+        disp_to_depth(disp, self.cfg.min_depth, self.cfg.max_depth)
+    }
+
+    /// Trainable parameters: (is_encoder, name, tensor).
+    pub fn params(&self) -> Vec<(bool, String, Tensor)> {
+        let mut all: Named = Vec::new();
+        self.dpt.params(&mut all);
+        for (l, b) in self.mdpt.iter().enumerate() {
+            if let Some(b) = b {
+                b.params(&format!("mdpt.{l}"), &mut all);
+            }
+        }
+        all.into_iter().map(|(n, t)| (n.starts_with("backbone."), n, t)).collect()
+    }
+
+    /// Non-trained state saved with checkpoints (BatchNorm running statistics).
+    pub fn buffers(&self) -> Named {
+        let mut out = Vec::new();
+        self.dpt.buffers(&mut out);
+        out
+    }
+}

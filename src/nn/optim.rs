@@ -1,0 +1,128 @@
+//! AdamW with parameter groups, stepping every parameter in place with one WGSL dispatch each
+//! (shaders/optim.wgsl), and PyTorch's CosineAnnealingWarmRestarts schedule.
+
+use crate::device::{Dispatch, Recorder};
+use crate::error::Result;
+use crate::tensor::exec::{buffer, groups64, Params};
+use crate::tensor::{realize_all, Tensor};
+
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct AdamWConfig {
+    pub betas: (f32, f32),
+    pub eps: f32,
+    pub weight_decay: f32,
+}
+
+impl Default for AdamWConfig {
+    /// torch.optim.AdamW defaults except weight decay 0.01 (its default too).
+    fn default() -> Self {
+        AdamWConfig { betas: (0.9, 0.999), eps: 1e-8, weight_decay: 0.01 }
+    }
+}
+
+pub struct ParamState {
+    pub name: String,
+    pub group: usize,
+    pub param: Tensor,
+    pub m: Tensor,
+    pub v: Tensor,
+}
+
+pub struct AdamW {
+    pub cfg: AdamWConfig,
+    /// Base learning rate per group.
+    pub base_lr: Vec<f32>,
+    pub states: Vec<ParamState>,
+    /// Completed steps (bias corrections use step + 1).
+    pub step: u64,
+}
+
+impl AdamW {
+    /// `params`: (group, name, tensor); each tensor becomes trainable.
+    pub fn new(params: Vec<(usize, String, Tensor)>, base_lr: Vec<f32>, cfg: AdamWConfig) -> Result<AdamW> {
+        let mut states = Vec::with_capacity(params.len());
+        for (group, name, param) in params {
+            assert!(group < base_lr.len(), "parameter {name} in group {group} of {}", base_lr.len());
+            param.set_requires_grad(true);
+            let dev = param.device().clone();
+            states.push(ParamState { name, group, m: Tensor::zeros(&dev, param.shape())?, v: Tensor::zeros(&dev, param.shape())?, param });
+        }
+        Ok(AdamW { cfg, base_lr, states, step: 0 })
+    }
+
+    /// One step with learning rate `lrs[group]`, from the gradients stored by `backward()`.
+    /// Parameters without a gradient are left alone (their moments too).
+    pub fn step(&mut self, lrs: &[f32]) -> Result<()> {
+        let t = (self.step + 1) as i32;
+        let (b1, b2) = self.cfg.betas;
+        let bc1 = 1.0 - b1.powi(t);
+        let bc2_sqrt = (1.0 - b2.powi(t)).sqrt();
+        let Some(first) = self.states.first() else { return Ok(()) };
+        let dev = first.param.device().clone();
+        let grads: Vec<Option<Tensor>> = self.states.iter().map(|s| s.param.grad()).collect();
+        let mut pending: Vec<Tensor> = grads.iter().flatten().cloned().collect();
+        pending.extend(self.states.iter().flat_map(|s| [s.param.clone(), s.m.clone(), s.v.clone()]));
+        realize_all(&pending)?;
+        let mut rec = Recorder::new(&dev)?;
+        for (s, g) in self.states.iter().zip(&grads) {
+            let Some(g) = g else { continue };
+            let g = g.contiguous();
+            g.realize()?;
+            let n = s.param.numel();
+            let p = Params::default()
+                .u(n)
+                .f(lrs[s.group])
+                .f(b1)
+                .f(b2)
+                .f(self.cfg.eps)
+                .f(self.cfg.weight_decay)
+                .f(bc1)
+                .f(bc2_sqrt)
+                .u(g.layout().offset);
+            let bufs = [buffer(&g), buffer(&s.param), buffer(&s.m), buffer(&s.v)];
+            for t in [&s.param, &s.m, &s.v] {
+                assert!(t.is_contiguous() && t.layout().offset == 0, "optimizer state {} must be a whole buffer", s.name);
+            }
+            rec.dispatch(Dispatch {
+                shader: "optim.wgsl",
+                entry: "main",
+                defines: vec![],
+                params: p.0,
+                reads: vec![&bufs[0]],
+                writes: vec![&bufs[1], &bufs[2], &bufs[3]],
+                workgroups: groups64(n),
+            })?;
+            rec.hold.push(Box::new(g));
+        }
+        rec.flush()?;
+        self.step += 1;
+        Ok(())
+    }
+
+    /// Drops every stored gradient.
+    pub fn zero_grad(&self) {
+        for s in &self.states {
+            s.param.set_grad(None);
+        }
+    }
+}
+
+/// torch.optim.lr_scheduler.CosineAnnealingWarmRestarts(T_0, T_mult, eta_min), stepped per
+/// iteration: the learning rate for iteration `t` (0-based).
+pub fn cosine_warm_restarts(base: f32, eta_min: f32, t0: u64, t_mult: u64, t: u64) -> f32 {
+    assert!(t0 >= 1 && t_mult >= 1, "T_0 >= 1 and T_mult >= 1");
+    let (t_cur, t_i) = if t_mult == 1 {
+        (t % t0, t0)
+    } else if t < t0 {
+        (t, t0)
+    } else {
+        // Cycle n starts at T_0 (T_mult^n - 1) / (T_mult - 1) and lasts T_0 T_mult^n; found exactly.
+        let (mut start, mut len) = (0u64, t0);
+        while start + len <= t {
+            start += len;
+            len *= t_mult;
+        }
+        (t - start, len)
+    };
+    eta_min + (base - eta_min) * (1.0 + (std::f64::consts::PI * t_cur as f64 / t_i as f64).cos() as f32) / 2.0
+}
