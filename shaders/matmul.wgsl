@@ -1,8 +1,10 @@
 // Batched matmul C[z] = A[z] (M x K) @ B[z] (K x N) (+ bias[N] with BIAS), all row-major.
-// Batch strides may be 0 (a broadcast operand). One thread computes a register block of C.
-// VEC: K % 4 == 0, N % 4 == 0 and vec4-aligned offsets; each thread computes 4 rows x 8 columns,
-// reading A as vec4 along K and B as two vec4 along N (lavapipe runs 8 lanes in SIMD, so register
-// blocking and vec4 loads pay; workgroup-memory tiling does not). Otherwise a scalar 4 x 4 block.
+// Batch strides may be 0 (a broadcast operand).
+// VEC: K % 4 == 0, N % 4 == 0, vec4-aligned offsets and subgroups of at least 8 lanes. A workgroup of
+// 64 computes a 32-row x 512-column tile, each thread 32 rows x 8 columns; A rows are loaded once per
+// subgroup and shared by subgroupBroadcast. On lavapipe every load a lane issues costs a loop over the
+// 8 SIMD lanes while a broadcast is one shuffle, so the kernel is shaped to minimise loads per FMA
+// (workgroup-memory tiling does not pay there). Otherwise one thread computes a scalar 4 x 4 block.
 #include "common/index.wgsl"
 
 struct Params {
@@ -29,63 +31,122 @@ struct Params {
 @group(0) @binding(3) var<storage, read_write> c: array<vec4<f32>>;
 #endif
 
+// acc + a.x * b0 + a.y * b1 + a.z * b2 + a.w * b3 as four fused multiply-adds.
+fn mac(acc: vec4<f32>, a: vec4<f32>, b0: vec4<f32>, b1: vec4<f32>, b2: vec4<f32>, b3: vec4<f32>) -> vec4<f32> {
+    return fma(vec4<f32>(a.w), b3, fma(vec4<f32>(a.z), b2, fma(vec4<f32>(a.y), b1, fma(vec4<f32>(a.x), b0, acc))));
+}
+
+// Writes row r, column vec4s c0 and c0 + 1 of C, clipped to M and N/4.
+fn put(cb: u32, r: u32, c0: u32, n4: u32, v0: vec4<f32>, v1: vec4<f32>) {
+    if (r >= p.m) { return; }
+    c[cb + r * n4 + c0] = v0;
+    if (c0 + 1u < n4) { c[cb + r * n4 + c0 + 1u] = v1; }
+}
+
+// A workgroup computes 32 rows x (64 lanes x 8 columns). Every lane of a subgroup needs the same 32
+// A rows: lane s loads rows s, 8 + s, 16 + s, 24 + s (one vec4 along K each) and the others read them
+// with subgroupBroadcast, so per 4 k steps a lane issues 4 A loads and 8 B loads for 1024 FMAs.
+// Every lane stays alive through the loop (the broadcasts need the whole subgroup).
 @compute @workgroup_size(64)
-fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let t = linear_id(wg, nwg, lid, 64u);
-    let tn = t % p.tiles_n;
-    let tm = (t / p.tiles_n) % p.tiles_m;
-    let z = t / (p.tiles_n * p.tiles_m);
-    if (z >= p.batch) { return; }
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32,
+        @builtin(subgroup_invocation_id) sid: u32) {
+    let g = linear_group(wg, nwg);
+    let tn = g % p.tiles_n;
+    let tm = (g / p.tiles_n) % p.tiles_m;
+    let z = min(g / (p.tiles_n * p.tiles_m), p.batch - 1u);
     let k4 = p.k / 4u;
     let n4 = p.n / 4u;
-    let r0 = tm * 4u;
-    let c0 = tn * 2u;
-    let c1 = min(c0 + 1u, n4 - 1u);
+    let r0 = tm * 32u;
+    let c0 = (tn * 64u + lid) * 2u;
+    let cl0 = min(c0, n4 - 1u);
+    let cl1 = min(c0 + 1u, n4 - 1u);
     let abase = (p.a_off + z * p.a_bs) / 4u;
     let bbase = (p.b_off + z * p.b_bs) / 4u;
-    let ar0 = abase + min(r0, p.m - 1u) * k4;
-    let ar1 = abase + min(r0 + 1u, p.m - 1u) * k4;
-    let ar2 = abase + min(r0 + 2u, p.m - 1u) * k4;
-    let ar3 = abase + min(r0 + 3u, p.m - 1u) * k4;
-    var acc00 = vec4<f32>(0.0); var acc01 = vec4<f32>(0.0);
-    var acc10 = vec4<f32>(0.0); var acc11 = vec4<f32>(0.0);
-    var acc20 = vec4<f32>(0.0); var acc21 = vec4<f32>(0.0);
-    var acc30 = vec4<f32>(0.0); var acc31 = vec4<f32>(0.0);
+    let arow0 = abase + min(r0 + 0u + sid % 8u, p.m - 1u) * k4;
+    let arow1 = abase + min(r0 + 8u + sid % 8u, p.m - 1u) * k4;
+    let arow2 = abase + min(r0 + 16u + sid % 8u, p.m - 1u) * k4;
+    let arow3 = abase + min(r0 + 24u + sid % 8u, p.m - 1u) * k4;
+    var acc0_0 = vec4<f32>(0.0); var acc0_1 = vec4<f32>(0.0); var acc1_0 = vec4<f32>(0.0); var acc1_1 = vec4<f32>(0.0); var acc2_0 = vec4<f32>(0.0); var acc2_1 = vec4<f32>(0.0); var acc3_0 = vec4<f32>(0.0); var acc3_1 = vec4<f32>(0.0);
+    var acc4_0 = vec4<f32>(0.0); var acc4_1 = vec4<f32>(0.0); var acc5_0 = vec4<f32>(0.0); var acc5_1 = vec4<f32>(0.0); var acc6_0 = vec4<f32>(0.0); var acc6_1 = vec4<f32>(0.0); var acc7_0 = vec4<f32>(0.0); var acc7_1 = vec4<f32>(0.0);
+    var acc8_0 = vec4<f32>(0.0); var acc8_1 = vec4<f32>(0.0); var acc9_0 = vec4<f32>(0.0); var acc9_1 = vec4<f32>(0.0); var acc10_0 = vec4<f32>(0.0); var acc10_1 = vec4<f32>(0.0); var acc11_0 = vec4<f32>(0.0); var acc11_1 = vec4<f32>(0.0);
+    var acc12_0 = vec4<f32>(0.0); var acc12_1 = vec4<f32>(0.0); var acc13_0 = vec4<f32>(0.0); var acc13_1 = vec4<f32>(0.0); var acc14_0 = vec4<f32>(0.0); var acc14_1 = vec4<f32>(0.0); var acc15_0 = vec4<f32>(0.0); var acc15_1 = vec4<f32>(0.0);
+    var acc16_0 = vec4<f32>(0.0); var acc16_1 = vec4<f32>(0.0); var acc17_0 = vec4<f32>(0.0); var acc17_1 = vec4<f32>(0.0); var acc18_0 = vec4<f32>(0.0); var acc18_1 = vec4<f32>(0.0); var acc19_0 = vec4<f32>(0.0); var acc19_1 = vec4<f32>(0.0);
+    var acc20_0 = vec4<f32>(0.0); var acc20_1 = vec4<f32>(0.0); var acc21_0 = vec4<f32>(0.0); var acc21_1 = vec4<f32>(0.0); var acc22_0 = vec4<f32>(0.0); var acc22_1 = vec4<f32>(0.0); var acc23_0 = vec4<f32>(0.0); var acc23_1 = vec4<f32>(0.0);
+    var acc24_0 = vec4<f32>(0.0); var acc24_1 = vec4<f32>(0.0); var acc25_0 = vec4<f32>(0.0); var acc25_1 = vec4<f32>(0.0); var acc26_0 = vec4<f32>(0.0); var acc26_1 = vec4<f32>(0.0); var acc27_0 = vec4<f32>(0.0); var acc27_1 = vec4<f32>(0.0);
+    var acc28_0 = vec4<f32>(0.0); var acc28_1 = vec4<f32>(0.0); var acc29_0 = vec4<f32>(0.0); var acc29_1 = vec4<f32>(0.0); var acc30_0 = vec4<f32>(0.0); var acc30_1 = vec4<f32>(0.0); var acc31_0 = vec4<f32>(0.0); var acc31_1 = vec4<f32>(0.0);
     for (var kk = 0u; kk < k4; kk++) {
-        let a0 = a[ar0 + kk];
-        let a1 = a[ar1 + kk];
-        let a2 = a[ar2 + kk];
-        let a3 = a[ar3 + kk];
         let brow = bbase + kk * 4u * n4;
-        let b00 = b[brow + c0];
-        let b01 = b[brow + c1];
-        let b10 = b[brow + n4 + c0];
-        let b11 = b[brow + n4 + c1];
-        let b20 = b[brow + 2u * n4 + c0];
-        let b21 = b[brow + 2u * n4 + c1];
-        let b30 = b[brow + 3u * n4 + c0];
-        let b31 = b[brow + 3u * n4 + c1];
-        acc00 += a0.x * b00 + a0.y * b10 + a0.z * b20 + a0.w * b30;
-        acc01 += a0.x * b01 + a0.y * b11 + a0.z * b21 + a0.w * b31;
-        acc10 += a1.x * b00 + a1.y * b10 + a1.z * b20 + a1.w * b30;
-        acc11 += a1.x * b01 + a1.y * b11 + a1.z * b21 + a1.w * b31;
-        acc20 += a2.x * b00 + a2.y * b10 + a2.z * b20 + a2.w * b30;
-        acc21 += a2.x * b01 + a2.y * b11 + a2.z * b21 + a2.w * b31;
-        acc30 += a3.x * b00 + a3.y * b10 + a3.z * b20 + a3.w * b30;
-        acc31 += a3.x * b01 + a3.y * b11 + a3.z * b21 + a3.w * b31;
+        let b0_0 = b[brow + cl0]; let b0_1 = b[brow + cl1];
+        let b1_0 = b[brow + n4 + cl0]; let b1_1 = b[brow + n4 + cl1];
+        let b2_0 = b[brow + 2u * n4 + cl0]; let b2_1 = b[brow + 2u * n4 + cl1];
+        let b3_0 = b[brow + 3u * n4 + cl0]; let b3_1 = b[brow + 3u * n4 + cl1];
+        let av0 = a[arow0 + kk];
+        let av1 = a[arow1 + kk];
+        let av2 = a[arow2 + kk];
+        let av3 = a[arow3 + kk];
+        let a0 = subgroupBroadcast(av0, 0u); acc0_0 = mac(acc0_0, a0, b0_0, b1_0, b2_0, b3_0); acc0_1 = mac(acc0_1, a0, b0_1, b1_1, b2_1, b3_1);
+        let a1 = subgroupBroadcast(av0, 1u); acc1_0 = mac(acc1_0, a1, b0_0, b1_0, b2_0, b3_0); acc1_1 = mac(acc1_1, a1, b0_1, b1_1, b2_1, b3_1);
+        let a2 = subgroupBroadcast(av0, 2u); acc2_0 = mac(acc2_0, a2, b0_0, b1_0, b2_0, b3_0); acc2_1 = mac(acc2_1, a2, b0_1, b1_1, b2_1, b3_1);
+        let a3 = subgroupBroadcast(av0, 3u); acc3_0 = mac(acc3_0, a3, b0_0, b1_0, b2_0, b3_0); acc3_1 = mac(acc3_1, a3, b0_1, b1_1, b2_1, b3_1);
+        let a4 = subgroupBroadcast(av0, 4u); acc4_0 = mac(acc4_0, a4, b0_0, b1_0, b2_0, b3_0); acc4_1 = mac(acc4_1, a4, b0_1, b1_1, b2_1, b3_1);
+        let a5 = subgroupBroadcast(av0, 5u); acc5_0 = mac(acc5_0, a5, b0_0, b1_0, b2_0, b3_0); acc5_1 = mac(acc5_1, a5, b0_1, b1_1, b2_1, b3_1);
+        let a6 = subgroupBroadcast(av0, 6u); acc6_0 = mac(acc6_0, a6, b0_0, b1_0, b2_0, b3_0); acc6_1 = mac(acc6_1, a6, b0_1, b1_1, b2_1, b3_1);
+        let a7 = subgroupBroadcast(av0, 7u); acc7_0 = mac(acc7_0, a7, b0_0, b1_0, b2_0, b3_0); acc7_1 = mac(acc7_1, a7, b0_1, b1_1, b2_1, b3_1);
+        let a8 = subgroupBroadcast(av1, 0u); acc8_0 = mac(acc8_0, a8, b0_0, b1_0, b2_0, b3_0); acc8_1 = mac(acc8_1, a8, b0_1, b1_1, b2_1, b3_1);
+        let a9 = subgroupBroadcast(av1, 1u); acc9_0 = mac(acc9_0, a9, b0_0, b1_0, b2_0, b3_0); acc9_1 = mac(acc9_1, a9, b0_1, b1_1, b2_1, b3_1);
+        let a10 = subgroupBroadcast(av1, 2u); acc10_0 = mac(acc10_0, a10, b0_0, b1_0, b2_0, b3_0); acc10_1 = mac(acc10_1, a10, b0_1, b1_1, b2_1, b3_1);
+        let a11 = subgroupBroadcast(av1, 3u); acc11_0 = mac(acc11_0, a11, b0_0, b1_0, b2_0, b3_0); acc11_1 = mac(acc11_1, a11, b0_1, b1_1, b2_1, b3_1);
+        let a12 = subgroupBroadcast(av1, 4u); acc12_0 = mac(acc12_0, a12, b0_0, b1_0, b2_0, b3_0); acc12_1 = mac(acc12_1, a12, b0_1, b1_1, b2_1, b3_1);
+        let a13 = subgroupBroadcast(av1, 5u); acc13_0 = mac(acc13_0, a13, b0_0, b1_0, b2_0, b3_0); acc13_1 = mac(acc13_1, a13, b0_1, b1_1, b2_1, b3_1);
+        let a14 = subgroupBroadcast(av1, 6u); acc14_0 = mac(acc14_0, a14, b0_0, b1_0, b2_0, b3_0); acc14_1 = mac(acc14_1, a14, b0_1, b1_1, b2_1, b3_1);
+        let a15 = subgroupBroadcast(av1, 7u); acc15_0 = mac(acc15_0, a15, b0_0, b1_0, b2_0, b3_0); acc15_1 = mac(acc15_1, a15, b0_1, b1_1, b2_1, b3_1);
+        let a16 = subgroupBroadcast(av2, 0u); acc16_0 = mac(acc16_0, a16, b0_0, b1_0, b2_0, b3_0); acc16_1 = mac(acc16_1, a16, b0_1, b1_1, b2_1, b3_1);
+        let a17 = subgroupBroadcast(av2, 1u); acc17_0 = mac(acc17_0, a17, b0_0, b1_0, b2_0, b3_0); acc17_1 = mac(acc17_1, a17, b0_1, b1_1, b2_1, b3_1);
+        let a18 = subgroupBroadcast(av2, 2u); acc18_0 = mac(acc18_0, a18, b0_0, b1_0, b2_0, b3_0); acc18_1 = mac(acc18_1, a18, b0_1, b1_1, b2_1, b3_1);
+        let a19 = subgroupBroadcast(av2, 3u); acc19_0 = mac(acc19_0, a19, b0_0, b1_0, b2_0, b3_0); acc19_1 = mac(acc19_1, a19, b0_1, b1_1, b2_1, b3_1);
+        let a20 = subgroupBroadcast(av2, 4u); acc20_0 = mac(acc20_0, a20, b0_0, b1_0, b2_0, b3_0); acc20_1 = mac(acc20_1, a20, b0_1, b1_1, b2_1, b3_1);
+        let a21 = subgroupBroadcast(av2, 5u); acc21_0 = mac(acc21_0, a21, b0_0, b1_0, b2_0, b3_0); acc21_1 = mac(acc21_1, a21, b0_1, b1_1, b2_1, b3_1);
+        let a22 = subgroupBroadcast(av2, 6u); acc22_0 = mac(acc22_0, a22, b0_0, b1_0, b2_0, b3_0); acc22_1 = mac(acc22_1, a22, b0_1, b1_1, b2_1, b3_1);
+        let a23 = subgroupBroadcast(av2, 7u); acc23_0 = mac(acc23_0, a23, b0_0, b1_0, b2_0, b3_0); acc23_1 = mac(acc23_1, a23, b0_1, b1_1, b2_1, b3_1);
+        let a24 = subgroupBroadcast(av3, 0u); acc24_0 = mac(acc24_0, a24, b0_0, b1_0, b2_0, b3_0); acc24_1 = mac(acc24_1, a24, b0_1, b1_1, b2_1, b3_1);
+        let a25 = subgroupBroadcast(av3, 1u); acc25_0 = mac(acc25_0, a25, b0_0, b1_0, b2_0, b3_0); acc25_1 = mac(acc25_1, a25, b0_1, b1_1, b2_1, b3_1);
+        let a26 = subgroupBroadcast(av3, 2u); acc26_0 = mac(acc26_0, a26, b0_0, b1_0, b2_0, b3_0); acc26_1 = mac(acc26_1, a26, b0_1, b1_1, b2_1, b3_1);
+        let a27 = subgroupBroadcast(av3, 3u); acc27_0 = mac(acc27_0, a27, b0_0, b1_0, b2_0, b3_0); acc27_1 = mac(acc27_1, a27, b0_1, b1_1, b2_1, b3_1);
+        let a28 = subgroupBroadcast(av3, 4u); acc28_0 = mac(acc28_0, a28, b0_0, b1_0, b2_0, b3_0); acc28_1 = mac(acc28_1, a28, b0_1, b1_1, b2_1, b3_1);
+        let a29 = subgroupBroadcast(av3, 5u); acc29_0 = mac(acc29_0, a29, b0_0, b1_0, b2_0, b3_0); acc29_1 = mac(acc29_1, a29, b0_1, b1_1, b2_1, b3_1);
+        let a30 = subgroupBroadcast(av3, 6u); acc30_0 = mac(acc30_0, a30, b0_0, b1_0, b2_0, b3_0); acc30_1 = mac(acc30_1, a30, b0_1, b1_1, b2_1, b3_1);
+        let a31 = subgroupBroadcast(av3, 7u); acc31_0 = mac(acc31_0, a31, b0_0, b1_0, b2_0, b3_0); acc31_1 = mac(acc31_1, a31, b0_1, b1_1, b2_1, b3_1);
     }
 #ifdef BIAS
-    let bias0 = bias[c0];
-    let bias1 = bias[c1];
-    acc00 += bias0; acc10 += bias0; acc20 += bias0; acc30 += bias0;
-    acc01 += bias1; acc11 += bias1; acc21 += bias1; acc31 += bias1;
+    let bias0 = bias[cl0];
+    let bias1 = bias[cl1];
+    acc0_0 += bias0; acc0_1 += bias1; acc1_0 += bias0; acc1_1 += bias1; acc2_0 += bias0; acc2_1 += bias1; acc3_0 += bias0; acc3_1 += bias1;
+    acc4_0 += bias0; acc4_1 += bias1; acc5_0 += bias0; acc5_1 += bias1; acc6_0 += bias0; acc6_1 += bias1; acc7_0 += bias0; acc7_1 += bias1;
+    acc8_0 += bias0; acc8_1 += bias1; acc9_0 += bias0; acc9_1 += bias1; acc10_0 += bias0; acc10_1 += bias1; acc11_0 += bias0; acc11_1 += bias1;
+    acc12_0 += bias0; acc12_1 += bias1; acc13_0 += bias0; acc13_1 += bias1; acc14_0 += bias0; acc14_1 += bias1; acc15_0 += bias0; acc15_1 += bias1;
+    acc16_0 += bias0; acc16_1 += bias1; acc17_0 += bias0; acc17_1 += bias1; acc18_0 += bias0; acc18_1 += bias1; acc19_0 += bias0; acc19_1 += bias1;
+    acc20_0 += bias0; acc20_1 += bias1; acc21_0 += bias0; acc21_1 += bias1; acc22_0 += bias0; acc22_1 += bias1; acc23_0 += bias0; acc23_1 += bias1;
+    acc24_0 += bias0; acc24_1 += bias1; acc25_0 += bias0; acc25_1 += bias1; acc26_0 += bias0; acc26_1 += bias1; acc27_0 += bias0; acc27_1 += bias1;
+    acc28_0 += bias0; acc28_1 += bias1; acc29_0 += bias0; acc29_1 += bias1; acc30_0 += bias0; acc30_1 += bias1; acc31_0 += bias0; acc31_1 += bias1;
 #endif
-    let cbase = z * p.m * n4;
-    let w1 = c0 + 1u < n4;
-    if (r0 < p.m) { c[cbase + r0 * n4 + c0] = acc00; if (w1) { c[cbase + r0 * n4 + c1] = acc01; } }
-    if (r0 + 1u < p.m) { c[cbase + (r0 + 1u) * n4 + c0] = acc10; if (w1) { c[cbase + (r0 + 1u) * n4 + c1] = acc11; } }
-    if (r0 + 2u < p.m) { c[cbase + (r0 + 2u) * n4 + c0] = acc20; if (w1) { c[cbase + (r0 + 2u) * n4 + c1] = acc21; } }
-    if (r0 + 3u < p.m) { c[cbase + (r0 + 3u) * n4 + c0] = acc30; if (w1) { c[cbase + (r0 + 3u) * n4 + c1] = acc31; } }
+    if (c0 >= n4 || g >= p.batch * p.tiles_m * p.tiles_n) { return; }
+    let cb = z * p.m * n4;
+    put(cb, r0 + 0u, c0, n4, acc0_0, acc0_1); put(cb, r0 + 1u, c0, n4, acc1_0, acc1_1);
+    put(cb, r0 + 2u, c0, n4, acc2_0, acc2_1); put(cb, r0 + 3u, c0, n4, acc3_0, acc3_1);
+    put(cb, r0 + 4u, c0, n4, acc4_0, acc4_1); put(cb, r0 + 5u, c0, n4, acc5_0, acc5_1);
+    put(cb, r0 + 6u, c0, n4, acc6_0, acc6_1); put(cb, r0 + 7u, c0, n4, acc7_0, acc7_1);
+    put(cb, r0 + 8u, c0, n4, acc8_0, acc8_1); put(cb, r0 + 9u, c0, n4, acc9_0, acc9_1);
+    put(cb, r0 + 10u, c0, n4, acc10_0, acc10_1); put(cb, r0 + 11u, c0, n4, acc11_0, acc11_1);
+    put(cb, r0 + 12u, c0, n4, acc12_0, acc12_1); put(cb, r0 + 13u, c0, n4, acc13_0, acc13_1);
+    put(cb, r0 + 14u, c0, n4, acc14_0, acc14_1); put(cb, r0 + 15u, c0, n4, acc15_0, acc15_1);
+    put(cb, r0 + 16u, c0, n4, acc16_0, acc16_1); put(cb, r0 + 17u, c0, n4, acc17_0, acc17_1);
+    put(cb, r0 + 18u, c0, n4, acc18_0, acc18_1); put(cb, r0 + 19u, c0, n4, acc19_0, acc19_1);
+    put(cb, r0 + 20u, c0, n4, acc20_0, acc20_1); put(cb, r0 + 21u, c0, n4, acc21_0, acc21_1);
+    put(cb, r0 + 22u, c0, n4, acc22_0, acc22_1); put(cb, r0 + 23u, c0, n4, acc23_0, acc23_1);
+    put(cb, r0 + 24u, c0, n4, acc24_0, acc24_1); put(cb, r0 + 25u, c0, n4, acc25_0, acc25_1);
+    put(cb, r0 + 26u, c0, n4, acc26_0, acc26_1); put(cb, r0 + 27u, c0, n4, acc27_0, acc27_1);
+    put(cb, r0 + 28u, c0, n4, acc28_0, acc28_1); put(cb, r0 + 29u, c0, n4, acc29_0, acc29_1);
+    put(cb, r0 + 30u, c0, n4, acc30_0, acc30_1); put(cb, r0 + 31u, c0, n4, acc31_0, acc31_1);
 }
 #else
 @group(0) @binding(1) var<storage, read> a: array<f32>;

@@ -139,6 +139,7 @@ fn interp_ref(x: &Host, mode: Interp, oh: usize, ow: usize, scale: Option<(f64, 
                 }
                 acc
             }
+            Interp::BicubicAntialias => unreachable!("checked against PyTorch in torch_golden.rs"),
         }
     })
 }

@@ -31,7 +31,7 @@ fn interpolate_matches_torch() {
     let bytes = load();
     let st = SafeTensors::deserialize(&bytes).unwrap();
     let x = tensor(dev, &st, "interp.x");
-    let cases: [(&str, Interp, Resize); 10] = [
+    let cases: [(&str, Interp, Resize); 12] = [
         ("nearest_size_13x20", Interp::Nearest, Resize::Size(13, 20)),
         ("nearest_scale_0.6x1.3", Interp::Nearest, Resize::Scale(0.6, 1.3)),
         ("bilinear_ac_size_14x18", Interp::Bilinear { align_corners: true }, Resize::Size(14, 18)),
@@ -42,6 +42,8 @@ fn interpolate_matches_torch() {
         ("bicubic_size_13x9", Interp::Bicubic { align_corners: false }, Resize::Size(13, 9)),
         ("bicubic_ac_size_13x9", Interp::Bicubic { align_corners: true }, Resize::Size(13, 9)),
         ("bicubic_size_4x5", Interp::Bicubic { align_corners: false }, Resize::Size(4, 5)),
+        ("bicubic_aa_size_4x5", Interp::BicubicAntialias, Resize::Size(4, 5)),
+        ("bicubic_aa_size_3x20", Interp::BicubicAntialias, Resize::Size(3, 20)),
     ];
     for (name, mode, resize) in cases {
         let (want, shape) = get(&st, &format!("interp.{name}"));

@@ -32,6 +32,8 @@ def main():
         "bicubic_size_13x9": dict(size=(13, 9), mode="bicubic", align_corners=False),
         "bicubic_ac_size_13x9": dict(size=(13, 9), mode="bicubic", align_corners=True),
         "bicubic_size_4x5": dict(size=(4, 5), mode="bicubic", align_corners=False),
+        "bicubic_aa_size_4x5": dict(size=(4, 5), mode="bicubic", align_corners=False, antialias=True),
+        "bicubic_aa_size_3x20": dict(size=(3, 20), mode="bicubic", align_corners=False, antialias=True),
     }
     for name, kw in cases.items():
         t[f"interp.{name}"] = F.interpolate(x, **kw)

@@ -95,6 +95,12 @@ impl Device {
     /// Creates a device on the first adapter whose name contains `wanted` (case-insensitive), or on the
     /// best adapter when `wanted` is None.
     pub fn with_adapter(wanted: Option<&str>) -> Result<Self> {
+        Self::with_options(wanted, false)
+    }
+
+    /// As `with_adapter`; `no_subgroups` makes the kernels take their subgroup-free paths (for
+    /// testing those paths on adapters that have subgroups, or working around a driver).
+    pub fn with_options(wanted: Option<&str>, no_subgroups: bool) -> Result<Self> {
         // Vulkan, Metal, DX12 unless WGPU_BACKEND says otherwise (GL cannot run these kernels well).
         let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
         desc.backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::PRIMARY);
@@ -119,12 +125,15 @@ impl Device {
             }
             None => adapters.remove(0),
         };
-        Self::from_adapter(adapter)
+        Self::from_adapter(adapter, no_subgroups)
     }
 
-    fn from_adapter(adapter: wgpu::Adapter) -> Result<Self> {
+    fn from_adapter(adapter: wgpu::Adapter, no_subgroups: bool) -> Result<Self> {
         let info = adapter.get_info();
-        let af = adapter.features();
+        let mut af = adapter.features();
+        if no_subgroups {
+            af.remove(wgpu::Features::SUBGROUP);
+        }
         let wanted = wgpu::Features::SHADER_F16
             | wgpu::Features::SUBGROUP
             | wgpu::Features::TIMESTAMP_QUERY

@@ -50,7 +50,7 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
     v.push(("conv.wgsl", flag(&["IM2COL"])));
     v.push(("conv.wgsl", flag(&["COL2IM"])));
     v.push(("resample.wgsl", vec![]));
-    for (variant, extra) in [("FORWARD", None), ("LSE", None), ("GRAD_Q", Some("GRAD")), ("GRAD_KV", Some("GRAD"))] {
+    for (variant, extra) in [("FORWARD", None), ("FORWARD", Some("SG8")), ("LSE", None), ("GRAD_Q", Some("GRAD")), ("GRAD_KV", Some("GRAD"))] {
         for d4 in [1, 8, 16, 64] {
             let mut defs = vec![(variant, String::new()), ("D4", d4.to_string())];
             if let Some(e) = extra {

@@ -73,10 +73,14 @@ pub(crate) fn encode_matmul(rec: &mut Recorder, bias: bool, xs: &[Tensor], out: 
     let a_bs = if a.dim(0) == 1 { 0 } else { m * k };
     let b_bs = if b.dim(0) == 1 { 0 } else { k * n };
     let (ao, bo) = (a.layout().offset, b.layout().offset);
-    let vec = k % 4 == 0 && n % 4 == 0 && ao % 4 == 0 && bo % 4 == 0 && k > 0;
-    let (tile_n, tile_m) = if vec { (8, 4) } else { (4, 4) };
-    let tiles_n = n.div_ceil(tile_n);
-    let tiles_m = m.div_ceil(tile_m);
+    // VEC shares A rows across a subgroup with subgroupBroadcast: it needs subgroups of at least 8 lanes.
+    let caps = a.device().caps();
+    let sub8 = caps.subgroups && caps.subgroup_min_size >= 8;
+    let vec = sub8 && k % 4 == 0 && n % 4 == 0 && ao % 4 == 0 && bo % 4 == 0 && k > 0;
+    // (row tiles, column tiles, threads per tile): VEC tiles are 32 rows x (64 lanes x 8 columns)
+    // computed by one workgroup; scalar tiles are 4 x 4 computed by one thread.
+    let (tiles_m, tiles_n, threads) =
+        if vec { (m.div_ceil(32), (n / 4).div_ceil(128), 64) } else { (m.div_ceil(4), n.div_ceil(4), 1) };
     let p = Params::default().u(m).u(n).u(k).u(batch).u(ao).u(bo).u(a_bs).u(b_bs).u(tiles_m).u(tiles_n);
     let mut defs = vec![];
     if vec {
@@ -87,5 +91,5 @@ pub(crate) fn encode_matmul(rec: &mut Recorder, bias: bool, xs: &[Tensor], out: 
         defs.push(("BIAS", String::new()));
     }
     let refs: Vec<&wgpu::Buffer> = bufs.iter().collect();
-    dispatch(rec, "matmul.wgsl", defs, p, &refs, out, groups64(batch * tiles_m * tiles_n))
+    dispatch(rec, "matmul.wgsl", defs, p, &refs, out, groups64(batch * tiles_m * tiles_n * threads))
 }

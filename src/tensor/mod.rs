@@ -241,6 +241,20 @@ impl Tensor {
         t.0.device.read(buf.buffer(), t.0.layout.offset, t.numel())
     }
 
+    /// Overwrites the values of a realized, whole-buffer tensor in place (loading parameters,
+    /// perturbing them in checks). Work already queued reads the old values.
+    #[track_caller]
+    pub fn write(&self, data: &[f32]) -> Result<()> {
+        assert_eq!(data.len(), self.numel(), "write: {} values for shape {:?}", data.len(), self.shape());
+        assert!(self.is_contiguous() && self.0.layout.offset == 0, "write: the tensor must be a whole contiguous buffer");
+        self.realize()?;
+        let state = self.0.storage.state.borrow();
+        let State::Ready(buf) = &*state else { unreachable!("realized tensor has a buffer") };
+        let (_, queue) = self.0.device.wgpu();
+        queue.write_buffer(buf.buffer(), 0, bytemuck::cast_slice(data));
+        Ok(())
+    }
+
     /// The single value of a one-element tensor.
     pub fn item(&self) -> Result<f32> {
         assert_eq!(self.numel(), 1, "item() on a tensor of shape {:?}", self.shape());
