@@ -24,6 +24,7 @@ pub mod error;
 pub mod model;
 pub mod nn;
 pub mod ops;
+pub mod rng;
 pub mod selfcheck;
 pub mod tensor;
 
