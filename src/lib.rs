@@ -25,6 +25,7 @@ pub mod loss;
 pub mod model;
 pub mod nn;
 pub mod ops;
+pub mod rng;
 pub mod selfcheck;
 pub mod tensor;
 
