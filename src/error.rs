@@ -48,6 +48,9 @@ pub enum Error {
     #[error("config: {0}")]
     Config(String),
 
+    #[error("training stopped: {0}")]
+    Training(String),
+
     #[error(
         "input of {h}x{w} pixels: both sides must be multiples of the patch size {patch}; nearest valid sizes are \
          {lo_h}x{lo_w} (crop) or {hi_h}x{hi_w} (pad or resize)"

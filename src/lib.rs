@@ -28,6 +28,7 @@ pub mod ops;
 pub mod rng;
 pub mod selfcheck;
 pub mod tensor;
+pub mod train;
 
 pub use autodiff::Gradients;
 pub use device::Device;

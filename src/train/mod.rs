@@ -1,0 +1,242 @@
+//! The DINO-SD training loop (REFERENCE.md 3.2): batches of surround samples, two AugMix copies of
+//! every view, one forward pass over clean and augmented views, the recipe's loss, AdamW with
+//! encoder and decoder learning-rate groups under CosineAnnealingWarmRestarts, non-finite steps
+//! skipped and counted, checkpoints written atomically, exact resumption.
+//!
+//! Determinism: the samples and augmentations of step t come from an RNG seeded by (seed, t), so a
+//! run resumed at step t sees exactly what the uninterrupted run saw.
+
+pub mod checkpoint;
+pub mod config;
+pub mod source;
+
+use crate::data::augmix::AugMix;
+use crate::device::Device;
+use crate::error::{Error, Result};
+use crate::loss::{augmix_jsd, silog, smooth_loss, SilogForm, JSD_WEIGHT, SMOOTH_WEIGHT};
+use crate::model::dinosd::DinoSd;
+use crate::model::weights::WeightStore;
+use crate::nn::optim::{cosine_warm_restarts, AdamW, AdamWConfig};
+use crate::rng::Rng;
+use crate::tensor::{realize_all, Tensor};
+use checkpoint::Snapshot;
+pub use config::{Recipe, TrainConfig};
+use source::{SurroundSource, TrainSample};
+
+/// The loss terms of one step.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct StepLoss {
+    pub total: f32,
+    pub silog: f32,
+    pub smooth: f32,
+    pub jsd: f32,
+}
+
+/// What one call to `Trainer::step` did.
+#[derive(Clone, Copy, Debug)]
+pub enum StepOutcome {
+    Applied(StepLoss),
+    /// The loss or a gradient was NaN or infinite; parameters were left unchanged.
+    Skipped,
+}
+
+pub struct Trainer {
+    pub cfg: TrainConfig,
+    pub model: DinoSd,
+    pub opt: AdamW,
+    pub augmix: Option<AugMix>,
+    /// Steps applied or skipped so far (the next step's index).
+    pub step: u64,
+    pub skipped_total: u64,
+    pub skipped_in_row: u32,
+    dev: Device,
+}
+
+/// Views (6, H, W, RGB u8) -> (6, 3, H, W) in [0, 1].
+fn to_chw(views: &[Vec<f32>], h: usize, w: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(views.len() * 3 * h * w);
+    for v in views {
+        for c in 0..3 {
+            out.extend((0..h * w).map(|i| v[i * 3 + c]));
+        }
+    }
+    out
+}
+
+fn rgb_f32(img: &image::RgbImage) -> Vec<f32> {
+    img.as_raw().iter().map(|&b| b as f32 / 255.0).collect()
+}
+
+impl Trainer {
+    /// A trainer for `model` (its parameters become trainable).
+    pub fn new(dev: &Device, cfg: TrainConfig, model: DinoSd) -> Result<Trainer> {
+        cfg.validate()?;
+        let params: Vec<(usize, String, Tensor)> = model.params().into_iter().map(|(enc, n, t)| (if enc { 0 } else { 1 }, n, t)).collect();
+        let adamw = AdamWConfig { weight_decay: cfg.weight_decay, ..AdamWConfig::default() };
+        let opt = AdamW::new(params, vec![cfg.lr_encoder, cfg.lr_decoder()], adamw)?;
+        let augmix = cfg.augmix.then(|| if cfg.recipe == Recipe::Reference { AugMix::reference() } else { AugMix::paper() });
+        Ok(Trainer { cfg, model, opt, augmix, step: 0, skipped_total: 0, skipped_in_row: 0, dev: dev.clone() })
+    }
+
+    /// The learning rates of step `t`: (encoder, decoder).
+    pub fn lrs(&self, t: u64) -> [f32; 2] {
+        let f = |base: f32| cosine_warm_restarts(base, self.cfg.eta_min, self.cfg.t0(), 2, t);
+        [f(self.cfg.lr_encoder), f(self.cfg.lr_decoder())]
+    }
+
+    /// The RNG of step `t`.
+    pub fn step_rng(&self, t: u64) -> Rng {
+        Rng::new(self.cfg.seed ^ t.wrapping_mul(0x9E37_79B9_7F4A_7C15).rotate_left(17))
+    }
+
+    /// Pixels of clean (and augmented) views and the ground truth of step `t`'s samples.
+    fn batch(&self, src: &dyn SurroundSource, t: u64) -> Result<(Tensor, Tensor, usize)> {
+        let mut rng = self.step_rng(t);
+        let mut clean = Vec::new();
+        let mut aug = [Vec::new(), Vec::new()];
+        let mut gts = Vec::new();
+        let (mut h, mut w, mut gh, mut gw) = (0, 0, 0, 0);
+        for _ in 0..self.cfg.samples_per_step {
+            let i = rng.below(src.len() as u64) as usize;
+            let TrainSample { views, gt, gt_h, gt_w } = src.get(i)?;
+            (h, w, gh, gw) = (views[0].height() as usize, views[0].width() as usize, gt_h, gt_w);
+            clean.extend(views.iter().map(rgb_f32));
+            if let Some(am) = &self.augmix {
+                for a in aug.iter_mut() {
+                    a.extend(views.iter().map(|v| if am.reference_quirks { rgb_f32(&am.apply(v, &mut rng)) } else { am.apply_f32(v, &mut rng) }));
+                }
+            }
+            gts.extend(gt);
+        }
+        let n = clean.len();
+        let mut all = to_chw(&clean, h, w);
+        for a in &aug {
+            all.extend(to_chw(a, h, w));
+        }
+        let copies = if self.augmix.is_some() { 3 } else { 1 };
+        let px = Tensor::from_slice(&self.dev, &all, &[copies * n, 3, h, w])?;
+        let gt = Tensor::from_slice(&self.dev, &gts, &[n, 1, gh, gw])?;
+        Ok((px, gt, n))
+    }
+
+    /// The recipe's loss on one batch: (total, terms as tensors).
+    fn loss(&self, px: &Tensor, gt: &Tensor, n: usize) -> Result<(Tensor, [Tensor; 3])> {
+        let c = &self.model.cfg;
+        let disp = self.model.forward(px, true)?;
+        let depth = self.model.depth(&disp);
+        let part = |k: usize| depth.slice(0, k * n, (k + 1) * n);
+        let (d0, img0) = (part(0), px.slice(0, 0, n));
+        let smooth = smooth_loss(&disp.slice(0, 0, n), &img0);
+        let (sup, jsd) = if self.augmix.is_some() {
+            let (d1, d2) = (part(1), part(2));
+            let jsd = augmix_jsd([&d0, &d1, &d2]);
+            let sup = match self.cfg.recipe {
+                Recipe::Paper => silog(&d0, gt, c.min_depth, c.max_depth, SilogForm::PAPER)?,
+                // The authors supervise the mean of the clean and the two augmented depths.
+                Recipe::Reference => silog(&d0.add(&d1).add(&d2).scale(1.0 / 3.0), gt, c.min_depth, c.max_depth, SilogForm::REFERENCE)?,
+            };
+            (sup, jsd)
+        } else {
+            let form = if self.cfg.recipe == Recipe::Paper { SilogForm::PAPER } else { SilogForm::REFERENCE };
+            (silog(&d0, gt, c.min_depth, c.max_depth, form)?, Tensor::scalar(&self.dev, 0.0)?)
+        };
+        let total = sup.add(&smooth.scale(SMOOTH_WEIGHT)).add(&jsd.scale(JSD_WEIGHT));
+        Ok((total, [sup, smooth, jsd]))
+    }
+
+    /// One optimisation step over `grad_accum` micro-batches.
+    pub fn step(&mut self, src: &dyn SurroundSource) -> Result<StepOutcome> {
+        let t = self.step;
+        let accum = self.cfg.grad_accum.max(1);
+        let mut sums: Vec<Option<Tensor>> = vec![None; self.opt.states.len()];
+        let mut terms = [0f32; 4];
+        for micro in 0..accum {
+            let (px, gt, n) = self.batch(src, t * accum as u64 + micro as u64)?;
+            let (total, parts) = self.loss(&px, &gt, n)?;
+            total.scale(1.0 / accum as f32).backward()?;
+            for (acc, s) in sums.iter_mut().zip(&self.opt.states) {
+                if let Some(g) = s.param.grad() {
+                    *acc = Some(match acc.take() {
+                        Some(a) => a.add(&g),
+                        None => g,
+                    });
+                }
+            }
+            let vals = [total.item()?, parts[0].item()?, parts[1].item()?, parts[2].item()?];
+            for (t, v) in terms.iter_mut().zip(vals) {
+                *t += v / accum as f32;
+            }
+        }
+        for (s, g) in self.opt.states.iter().zip(&sums) {
+            s.param.set_grad(g.clone());
+        }
+        self.step += 1;
+        if !terms[0].is_finite() || !self.grads_finite(&sums)? {
+            self.opt.zero_grad();
+            self.skipped_total += 1;
+            self.skipped_in_row += 1;
+            if self.skipped_in_row >= self.cfg.max_bad_steps {
+                return Err(Error::Training(format!(
+                    "step {t}: {} consecutive steps had a NaN or infinite loss or gradient; stopping (lower the learning rate, check the data)",
+                    self.skipped_in_row
+                )));
+            }
+            return Ok(StepOutcome::Skipped);
+        }
+        self.skipped_in_row = 0;
+        self.opt.step(&self.lrs(t))?;
+        self.opt.zero_grad();
+        let buffers: Vec<Tensor> = self.model.buffers().into_iter().map(|(_, b)| b).collect();
+        realize_all(&buffers)?;
+        Ok(StepOutcome::Applied(StepLoss { total: terms[0], silog: terms[1], smooth: terms[2], jsd: terms[3] }))
+    }
+
+    /// True when the sum of squares of every gradient is finite (one readback).
+    fn grads_finite(&self, grads: &[Option<Tensor>]) -> Result<bool> {
+        let mut total: Option<Tensor> = None;
+        for g in grads.iter().flatten() {
+            let s = g.mul(g).sum_all();
+            total = Some(match total {
+                Some(t) => t.add(&s),
+                None => s,
+            });
+        }
+        Ok(total.map_or(Ok(0.0), |t| t.item())?.is_finite())
+    }
+
+    /// The checkpoint's JSON state.
+    fn meta(&self) -> serde_json::Value {
+        serde_json::json!({
+            "format": 1,
+            "step": self.step,
+            "optimizer_steps": self.opt.step,
+            "skipped_total": self.skipped_total,
+            "rng": self.step_rng(self.step).state(),
+            "train": self.cfg,
+            "model": self.model.cfg,
+        })
+    }
+
+    /// Writes a checkpoint atomically.
+    pub fn save(&self, path: &std::path::Path) -> Result<()> {
+        let params: Vec<(String, Tensor)> = self.opt.states.iter().map(|s| (s.name.clone(), s.param.clone())).collect();
+        Snapshot::capture(&params, &self.model.buffers(), Some(&self.opt), self.meta())?.write(path)
+    }
+
+    /// Resumes from a checkpoint written by `save`: weights, moments, step and counters.
+    pub fn resume(dev: &Device, path: &std::path::Path) -> Result<Trainer> {
+        let ws = WeightStore::open(path)?;
+        let meta = checkpoint::read_meta(&ws)?;
+        let bad = |m: &str| Error::BadFile { path: ws.path.clone(), message: m.into() };
+        let cfg: TrainConfig = serde_json::from_value(meta["train"].clone()).map_err(|e| bad(&format!("train config: {e}")))?;
+        let mcfg = serde_json::from_value(meta["model"].clone()).map_err(|e| bad(&format!("model config: {e}")))?;
+        let step = meta["step"].as_u64().ok_or_else(|| bad("no step"))?;
+        let model = DinoSd::load(&ws, dev, &mcfg)?;
+        let mut tr = Trainer::new(dev, cfg, model)?;
+        let opt_steps = meta["optimizer_steps"].as_u64().ok_or_else(|| bad("no optimizer_steps"))?;
+        checkpoint::restore_optimizer(&ws, &mut tr.opt, opt_steps)?;
+        tr.step = step;
+        tr.skipped_total = meta["skipped_total"].as_u64().unwrap_or(0);
+        Ok(tr)
+    }
+}
