@@ -54,6 +54,15 @@ pub enum Error {
     )]
     InputSize { h: usize, w: usize, patch: usize, lo_h: usize, lo_w: usize, hi_h: usize, hi_w: usize },
 
+    #[error("unknown corruption {name:?}; use one of the 18 RoboDepth names: {known}")]
+    UnknownCorruption { name: String, known: String },
+
+    #[error("severity {severity} is out of range; use 1 (mildest) to 5 (strongest), as RoboDepth does")]
+    BadSeverity { severity: u8 },
+
+    #[error("image of {w}x{h} pixels is too small to corrupt; both sides must be at least {min} (the imagecorruptions limit), so resize it first")]
+    ImageTooSmall { w: u32, h: u32, min: u32 },
+
     #[error("{0}")]
     Io(#[from] std::io::Error),
 }

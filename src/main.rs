@@ -20,6 +20,8 @@ enum Cmd {
     Info(cli::info::InfoArgs),
     /// Compare a transformers checkpoint directory with its expected outputs.
     Conform(cli::conform::ConformArgs),
+    /// Apply one of the 18 RoboDepth corruptions to an image.
+    Corrupt(cli::corrupt::CorruptArgs),
     /// Headless benchmarks.
     Bench {
         #[command(subcommand)]
@@ -36,6 +38,7 @@ fn main() -> Result<()> {
         }
         Cmd::Info(a) => cli::info::run(a)?,
         Cmd::Conform(a) => cli::conform::run(a)?,
+        Cmd::Corrupt(a) => cli::corrupt::run(a)?,
         Cmd::Bench { what } => cli::bench::run(what)?,
     }
     Ok(())

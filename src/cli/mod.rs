@@ -2,4 +2,5 @@
 
 pub mod bench;
 pub mod conform;
+pub mod corrupt;
 pub mod info;
