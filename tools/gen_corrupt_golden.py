@@ -53,6 +53,8 @@ SEEDED = ["gaussian_noise", "shot_noise", "iso_noise", "dark", "fog", "snow", "g
 RANDOM = SEEDED + ["impulse_noise", "frost"]
 GOLDEN_SEED = 42
 STAT_SEEDS = [1, 2, 3, 4]
+# Frost crops a random window of a photograph: more seeds, so the test can compare averages.
+FROST_SEEDS = list(range(1, 17))
 
 
 def test_image():
@@ -105,7 +107,7 @@ def run(name, x, severity, seed):
 
 def stats(name, clean, severity):
     per_seed = []
-    for seed in STAT_SEEDS:
+    for seed in FROST_SEEDS if name == "frost" else STAT_SEEDS:
         out = run(name, clean, severity, seed)
         d = out.astype(np.float64) - clean
         entry = {"seed": seed, "mean": d.mean(), "std": d.std(), "mean_rgb": d.mean(axis=(0, 1)).tolist()}

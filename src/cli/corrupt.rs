@@ -26,12 +26,23 @@ pub struct CorruptArgs {
 pub fn run(args: CorruptArgs) -> Result<()> {
     let kind = corrupt::Kind::from_name(&args.kind)?;
     corrupt::check_severity(args.severity)?;
-    let parent = args.output.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+    let parent = args
+        .output
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(std::path::Path::new("."));
     if !parent.is_dir() {
-        bail!("{}: the output directory does not exist; create it first", parent.display());
+        bail!(
+            "{}: the output directory does not exist; create it first",
+            parent.display()
+        );
     }
-    image::ImageFormat::from_path(&args.output)
-        .with_context(|| format!("{}: unknown output format; use a .png or .jpg name", args.output.display()))?;
+    image::ImageFormat::from_path(&args.output).with_context(|| {
+        format!(
+            "{}: unknown output format; use a .png or .jpg name",
+            args.output.display()
+        )
+    })?;
     let img = io::read_rgb(&args.input)?;
     let out = corrupt::corrupt(&img, kind, args.severity, args.seed)?;
     io::save_image(&args.output, &image::DynamicImage::ImageRgb8(out))?;

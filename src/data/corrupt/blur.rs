@@ -5,7 +5,10 @@
 //! Shapes: images H x W x 3 (HWC); the defocus kernel and the elastic displacement fields are
 //! single planes.
 
-use super::filters::{clipped_zoom, cv_gaussian_blur, filter2d, gaussian, motion_blur as shift_blur, sample_reflect, Border};
+use super::filters::{
+    clipped_zoom, cv_gaussian_blur, filter2d, gaussian, motion_blur as shift_blur, sample_reflect,
+    Border,
+};
 use super::rng::Rng;
 use super::Img;
 use image::RgbImage;
@@ -13,13 +16,31 @@ use image::RgbImage;
 /// imagecorruptions `defocus_blur`: (disk radius, alias blur sigma).
 pub const DEFOCUS: [(i64, f64); 5] = [(3, 0.1), (4, 0.5), (6, 0.5), (8, 0.5), (10, 0.5)];
 /// imagecorruptions `glass_blur`: (sigma, max delta, iterations).
-pub const GLASS: [(f64, i64, usize); 5] = [(0.7, 1, 2), (0.9, 2, 1), (1.0, 2, 3), (1.1, 3, 2), (1.5, 4, 2)];
+pub const GLASS: [(f64, i64, usize); 5] = [
+    (0.7, 1, 2),
+    (0.9, 2, 1),
+    (1.0, 2, 3),
+    (1.1, 3, 2),
+    (1.5, 4, 2),
+];
 /// imagecorruptions `motion_blur`: (radius, sigma).
 pub const MOTION: [(usize, f64); 5] = [(10, 3.0), (15, 5.0), (15, 8.0), (15, 12.0), (20, 15.0)];
 /// imagecorruptions `zoom_blur`: `np.arange(1, stop, step)` zoom factors.
-pub const ZOOM: [(f64, f64); 5] = [(1.11, 0.01), (1.16, 0.01), (1.21, 0.02), (1.26, 0.02), (1.31, 0.03)];
+pub const ZOOM: [(f64, f64); 5] = [
+    (1.11, 0.01),
+    (1.16, 0.01),
+    (1.21, 0.02),
+    (1.26, 0.02),
+    (1.31, 0.03),
+];
 /// imagecorruptions `elastic_transform`: displacement gain 250 x [.05, .065, .085, .1, .12].
-pub const ELASTIC_ALPHA: [f64; 5] = [250.0 * 0.05, 250.0 * 0.065, 250.0 * 0.085, 250.0 * 0.1, 250.0 * 0.12];
+pub const ELASTIC_ALPHA: [f64; 5] = [
+    250.0 * 0.05,
+    250.0 * 0.065,
+    250.0 * 0.085,
+    250.0 * 0.1,
+    250.0 * 0.12,
+];
 
 /// imagecorruptions `disk`: a float32 aliased disk on a 17 x 17 grid (wider above radius 8),
 /// normalised, then OpenCV-Gaussian-blurred (3 x 3, or 5 x 5 above radius 8) to antialias it.
@@ -33,8 +54,20 @@ pub fn disk(radius: i64, alias_blur: f64) -> Img {
         })
         .collect();
     let count = inside.iter().filter(|&&b| b).count() as f32;
-    let v = inside.iter().map(|&b| if b { (1.0f32 / count) as f64 } else { 0.0 }).collect();
-    cv_gaussian_blur(&Img { h: n, w: n, c: 1, v }, ksize, alias_blur)
+    let v = inside
+        .iter()
+        .map(|&b| if b { (1.0f32 / count) as f64 } else { 0.0 })
+        .collect();
+    cv_gaussian_blur(
+        &Img {
+            h: n,
+            w: n,
+            c: 1,
+            v,
+        },
+        ksize,
+        alias_blur,
+    )
 }
 
 /// imagecorruptions `defocus_blur`: each channel correlated with the antialiased disk.
@@ -48,7 +81,13 @@ pub fn defocus_blur(img: &RgbImage, s: usize) -> RgbImage {
 /// `x[h', w']` into `x[h, w]`; reproduced as such.
 pub fn glass_blur(img: &RgbImage, s: usize, rng: &mut Rng) -> RgbImage {
     let (sigma, d, iterations) = GLASS[s];
-    let first = gaussian(&Img::from_rgb(img, 255.0), sigma, sigma, Border::Nearest, 4.0);
+    let first = gaussian(
+        &Img::from_rgb(img, 255.0),
+        sigma,
+        sigma,
+        Border::Nearest,
+        4.0,
+    );
     let mut x = first.map(|v| (v * 255.0).clamp(0.0, 255.0) as u8 as f64);
     let (h, w) = (x.h as i64, x.w as i64);
     for _ in 0..iterations {
@@ -83,7 +122,15 @@ pub fn motion_blur_at(img: &RgbImage, s: usize, angle: f64) -> RgbImage {
 pub fn arange(start: f64, stop: f64, step: f64) -> Vec<f64> {
     let n = ((stop - start) / step).ceil().max(0.0) as usize;
     let delta = (start + step) - start;
-    (0..n).map(|i| if i == 0 { start } else { start + i as f64 * delta }).collect()
+    (0..n)
+        .map(|i| {
+            if i == 0 {
+                start
+            } else {
+                start + i as f64 * delta
+            }
+        })
+        .collect()
 }
 
 /// imagecorruptions `zoom_blur`: the mean of the image and its centre zooms, in float32.
@@ -93,10 +140,17 @@ pub fn zoom_blur(img: &RgbImage, s: usize) -> RgbImage {
     let mut out = vec![0.0f32; x.v.len()];
     for &z in &factors {
         let layer = clipped_zoom(&x, z).crop(0, 0, x.h, x.w);
-        out.iter_mut().zip(&layer.v).for_each(|(o, l)| *o += *l as f32);
+        out.iter_mut()
+            .zip(&layer.v)
+            .for_each(|(o, l)| *o += *l as f32);
     }
     let n = (factors.len() + 1) as f32;
-    let bytes = x.v.iter().zip(&out).map(|(&xv, &o)| ((xv as f32 + o) / n).clamp(0.0, 1.0) * 255.0).map(|v| v as u8).collect();
+    let bytes =
+        x.v.iter()
+            .zip(&out)
+            .map(|(&xv, &o)| ((xv as f32 + o) / n).clamp(0.0, 1.0) * 255.0)
+            .map(|v| v as u8)
+            .collect();
     RgbImage::from_raw(img.width(), img.height(), bytes).expect("H x W x 3 buffer")
 }
 
@@ -106,7 +160,13 @@ fn displacement(h: usize, w: usize, alpha: f64, rng: &mut Rng) -> Vec<f64> {
     let m = h as f64 * 0.005;
     let mut field = Img::zeros(h, w, 1);
     field.v.iter_mut().for_each(|v| *v = rng.uniform(-m, m));
-    let smooth = gaussian(&field, h as f64 * 0.01, w as f64 * 0.01, Border::Reflect, 3.0);
+    let smooth = gaussian(
+        &field,
+        h as f64 * 0.01,
+        w as f64 * 0.01,
+        Border::Reflect,
+        3.0,
+    );
     smooth.v.iter().map(|v| (v * alpha) as f32 as f64).collect()
 }
 

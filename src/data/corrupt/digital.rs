@@ -43,7 +43,11 @@ fn box_coeffs(n_in: usize, n_out: usize) -> Vec<(usize, Vec<i64>)> {
             let w: Vec<f64> = (xmin..xmax)
                 .map(|x| {
                     let t = (x as f64 - center + 0.5) * ss;
-                    if t > -0.5 && t <= 0.5 { 1.0 } else { 0.0 }
+                    if t > -0.5 && t <= 0.5 {
+                        1.0
+                    } else {
+                        0.0
+                    }
                 })
                 .collect();
             let ww: f64 = w.iter().sum();
@@ -69,9 +73,12 @@ pub fn resize_box(img: &RgbImage, out_w: u32, out_h: u32) -> RgbImage {
     for y in 0..h {
         for (xx, (xmin, k)) in horiz.iter().enumerate() {
             for ch in 0..3 {
-                let acc = k.iter().enumerate().fold(1i64 << (PRECISION_BITS - 1), |a, (i, &kk)| {
-                    a + img.get_pixel((xmin + i) as u32, y)[ch] as i64 * kk
-                });
+                let acc = k
+                    .iter()
+                    .enumerate()
+                    .fold(1i64 << (PRECISION_BITS - 1), |a, (i, &kk)| {
+                        a + img.get_pixel((xmin + i) as u32, y)[ch] as i64 * kk
+                    });
                 tmp.get_pixel_mut(xx as u32, y)[ch] = clip8(acc);
             }
         }
@@ -81,9 +88,12 @@ pub fn resize_box(img: &RgbImage, out_w: u32, out_h: u32) -> RgbImage {
     for (yy, (ymin, k)) in vert.iter().enumerate() {
         for x in 0..out_w {
             for ch in 0..3 {
-                let acc = k.iter().enumerate().fold(1i64 << (PRECISION_BITS - 1), |a, (i, &kk)| {
-                    a + tmp.get_pixel(x, (ymin + i) as u32)[ch] as i64 * kk
-                });
+                let acc = k
+                    .iter()
+                    .enumerate()
+                    .fold(1i64 << (PRECISION_BITS - 1), |a, (i, &kk)| {
+                        a + tmp.get_pixel(x, (ymin + i) as u32)[ch] as i64 * kk
+                    });
                 out.get_pixel_mut(x, yy as u32)[ch] = clip8(acc);
             }
         }
@@ -108,7 +118,9 @@ fn nearest_taps(n_in: u32, n_out: u32) -> Vec<u32> {
 pub fn resize_nearest(img: &RgbImage, out_w: u32, out_h: u32) -> RgbImage {
     let (w, h) = img.dimensions();
     let (tx, ty) = (nearest_taps(w, out_w), nearest_taps(h, out_h));
-    RgbImage::from_fn(out_w, out_h, |x, y| *img.get_pixel(tx[x as usize], ty[y as usize]))
+    RgbImage::from_fn(out_w, out_h, |x, y| {
+        *img.get_pixel(tx[x as usize], ty[y as usize])
+    })
 }
 
 /// imagecorruptions `pixelate`: BOX down to `int(side * c)`, NEAREST back up.

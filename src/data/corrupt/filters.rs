@@ -28,12 +28,20 @@ pub fn border_index(i: isize, n: usize, border: Border) -> usize {
         Border::Nearest => i.clamp(0, n - 1),
         Border::Reflect => {
             let p = i.rem_euclid(2 * n);
-            if p < n { p } else { 2 * n - 1 - p }
+            if p < n {
+                p
+            } else {
+                2 * n - 1 - p
+            }
         }
         Border::Reflect101 if n == 1 => 0,
         Border::Reflect101 => {
             let p = i.rem_euclid(2 * n - 2);
-            if p < n { p } else { 2 * n - 2 - p }
+            if p < n {
+                p
+            } else {
+                2 * n - 2 - p
+            }
         }
     };
     j as usize
@@ -43,7 +51,9 @@ pub fn border_index(i: isize, n: usize, border: Border) -> usize {
 pub fn gaussian_kernel1d(sigma: f64, truncate: f64) -> Vec<f64> {
     let radius = (truncate * sigma + 0.5) as i64;
     let s2 = sigma * sigma;
-    let phi: Vec<f64> = (-radius..=radius).map(|x| (-0.5 / s2 * (x * x) as f64).exp()).collect();
+    let phi: Vec<f64> = (-radius..=radius)
+        .map(|x| (-0.5 / s2 * (x * x) as f64).exp())
+        .collect();
     let sum: f64 = phi.iter().sum();
     phi.iter().map(|p| p / sum).collect()
 }
@@ -90,10 +100,12 @@ pub fn gaussian(img: &Img, sigma_y: f64, sigma_x: f64, border: Border, truncate:
 /// OpenCV `getGaussianKernel(n, sigma, CV_32F)`.
 fn cv_gaussian_kernel(n: usize, sigma: f64) -> Vec<f64> {
     let scale2x = -0.5 / (sigma * sigma);
-    let t: Vec<f32> = (0..n).map(|i| {
-        let x = i as f64 - (n as f64 - 1.0) * 0.5;
-        (scale2x * x * x).exp() as f32
-    }).collect();
+    let t: Vec<f32> = (0..n)
+        .map(|i| {
+            let x = i as f64 - (n as f64 - 1.0) * 0.5;
+            (scale2x * x * x).exp() as f32
+        })
+        .collect();
     let sum = 1.0 / t.iter().map(|&v| v as f64).sum::<f64>();
     t.iter().map(|&v| (v as f64 * sum) as f32 as f64).collect()
 }
@@ -133,12 +145,18 @@ pub fn filter2d(img: &Img, kernel: &Img) -> Img {
 /// Per output index along one axis: the two source indices and the weight of the second, for
 /// scipy `zoom(order=1, grid_mode=False)`: source = o * (in - 1) / (out - 1).
 fn zoom_taps(n_in: usize, n_out: usize) -> Vec<(usize, usize, f64)> {
-    let ratio = if n_out > 1 { (n_in as f64 - 1.0) / (n_out as f64 - 1.0) } else { 1.0 };
-    (0..n_out).map(|o| {
-        let cc = (o as f64 * ratio).min(n_in as f64 - 1.0);
-        let i0 = cc.floor() as usize;
-        (i0, (i0 + 1).min(n_in - 1), cc - i0 as f64)
-    }).collect()
+    let ratio = if n_out > 1 {
+        (n_in as f64 - 1.0) / (n_out as f64 - 1.0)
+    } else {
+        1.0
+    };
+    (0..n_out)
+        .map(|o| {
+            let cc = (o as f64 * ratio).min(n_in as f64 - 1.0);
+            let i0 = cc.floor() as usize;
+            (i0, (i0 + 1).min(n_in - 1), cc - i0 as f64)
+        })
+        .collect()
 }
 
 /// scipy `zoom(img, (zy, zx, 1), order=1)` to an output of `out_h` x `out_w`.
@@ -160,7 +178,11 @@ pub fn zoom_bilinear(img: &Img, out_h: usize, out_w: usize) -> Img {
 /// Python's `round` (half to even) as scipy uses for the zoomed shape.
 fn round_half_even(v: f64) -> usize {
     let r = v.round();
-    let r = if (v - v.trunc()).abs() == 0.5 && r % 2.0 != 0.0 { r - v.signum() } else { r };
+    let r = if (v - v.trunc()).abs() == 0.5 && r % 2.0 != 0.0 {
+        r - v.signum()
+    } else {
+        r
+    };
     r as usize
 }
 
@@ -172,7 +194,11 @@ pub fn clipped_zoom(img: &Img, z: f64) -> Img {
     let ch1 = (img.w as f64 / z).ceil() as usize;
     let top1 = (img.w - ch1) / 2;
     let crop = img.crop(top0, top1, ch0, ch1);
-    zoom_bilinear(&crop, round_half_even(ch0 as f64 * z), round_half_even(ch1 as f64 * z))
+    zoom_bilinear(
+        &crop,
+        round_half_even(ch0 as f64 * z),
+        round_half_even(ch1 as f64 * z),
+    )
 }
 
 /// imagecorruptions `_motion_blur`: a sum of edge-clamped shifted copies along `angle` degrees,
@@ -180,10 +206,16 @@ pub fn clipped_zoom(img: &Img, z: f64) -> Img {
 pub fn motion_blur(img: &Img, radius: usize, sigma: f64, angle: f64) -> Img {
     let width = 2 * radius + 1;
     let g: Vec<f64> = (0..width)
-        .map(|x| (-((x * x) as f64) / (2.0 * sigma * sigma)).exp() / ((2.0 * std::f64::consts::PI).sqrt() * sigma))
+        .map(|x| {
+            (-((x * x) as f64) / (2.0 * sigma * sigma)).exp()
+                / ((2.0 * std::f64::consts::PI).sqrt() * sigma)
+        })
         .collect();
     let z: f64 = g.iter().sum();
-    let (sy, sx) = (width as f64 * angle.to_radians().sin(), width as f64 * angle.to_radians().cos());
+    let (sy, sx) = (
+        width as f64 * angle.to_radians().sin(),
+        width as f64 * angle.to_radians().cos(),
+    );
     let hyp = sy.hypot(sx);
     let mut out = Img::zeros(img.h, img.w, img.c);
     for (i, gi) in g.iter().enumerate() {
@@ -215,11 +247,23 @@ fn reflect_coordinate(c: f64, n: usize) -> f64 {
         return 0.0;
     }
     if c < 0.0 {
-        let c = if c < -sz2 { sz2 * (-c / sz2).trunc() + c } else { c };
-        if c < -len { c + sz2 } else { (if c > -1e-15 { 1e-15 } else { -c }) - 1.0 }
+        let c = if c < -sz2 {
+            sz2 * (-c / sz2).trunc() + c
+        } else {
+            c
+        };
+        if c < -len {
+            c + sz2
+        } else {
+            (if c > -1e-15 { 1e-15 } else { -c }) - 1.0
+        }
     } else if c > len - 1.0 {
         let c = c - sz2 * (c / sz2).trunc();
-        if c >= len { sz2 - c - 1.0 } else { c }
+        if c >= len {
+            sz2 - c - 1.0
+        } else {
+            c
+        }
     } else {
         c
     }
@@ -243,7 +287,12 @@ mod tests {
     /// Values printed by scipy 1.17.1 `map_coordinates([0, 1, 4, 9, 16], ..., order=1, mode='reflect')`.
     #[test]
     fn reflect_sampling_matches_scipy() {
-        let a = Img { h: 1, w: 5, c: 1, v: vec![0.0, 1.0, 4.0, 9.0, 16.0] };
+        let a = Img {
+            h: 1,
+            w: 5,
+            c: 1,
+            v: vec![0.0, 1.0, 4.0, 9.0, 16.0],
+        };
         let cs = [-2.6, -1.2, -0.7, -0.3, 0.5, 3.6, 4.3, 5.2, 6.5, 9.6, 11.2];
         let want = [2.8, 0.2, 0.0, 0.0, 0.5, 13.2, 16.0, 14.6, 6.5, 0.0, 1.6];
         for (c, w) in cs.iter().zip(want) {
@@ -254,7 +303,12 @@ mod tests {
     /// scipy `zoom(arange(5), 1.5, order=1)` = 8 samples at o * 4 / 7.
     #[test]
     fn zoom_is_align_corners() {
-        let a = Img { h: 5, w: 1, c: 1, v: (0..5).map(|v| v as f64).collect() };
+        let a = Img {
+            h: 5,
+            w: 1,
+            c: 1,
+            v: (0..5).map(|v| v as f64).collect(),
+        };
         let z = zoom_bilinear(&a, 8, 1);
         assert!((z.v[1] - 4.0 / 7.0).abs() < 1e-12 && z.v[7] == 4.0);
     }

@@ -34,7 +34,10 @@ fn value_noise(h: usize, w: usize, cell: f64, octaves: usize, rng: &mut Rng) -> 
     let mut out = vec![0.0; h * w];
     let (mut cell, mut amp) = (cell, 1.0);
     for _ in 0..octaves {
-        let (gh, gw) = ((h as f64 / cell) as usize + 2, (w as f64 / cell) as usize + 2);
+        let (gh, gw) = (
+            (h as f64 / cell) as usize + 2,
+            (w as f64 / cell) as usize + 2,
+        );
         let lattice: Vec<f64> = (0..gh * gw).map(|_| rng.next_f64()).collect();
         for y in 0..h {
             let fy = y as f64 / cell;
@@ -84,10 +87,23 @@ pub fn frost_layer(h: usize, w: usize, look: usize, rng: &mut Rng) -> Img {
     let mut layer = vec![0.0; h * w];
     needles(&mut layer, h, w, rng);
     let mixed: Vec<f64> = noise.iter().zip(&layer).map(|(n, l)| n + 1.5 * l).collect();
-    let plane = gaussian(&Img { h, w, c: 1, v: mixed }, 0.7, 0.7, Border::Nearest, 4.0);
+    let plane = gaussian(
+        &Img {
+            h,
+            w,
+            c: 1,
+            v: mixed,
+        },
+        0.7,
+        0.7,
+        Border::Nearest,
+        4.0,
+    );
     let n = plane.v.len() as f64;
     let mean = plane.v.iter().sum::<f64>() / n;
-    let std = (plane.v.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt().max(1e-12);
+    let std = (plane.v.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n)
+        .sqrt()
+        .max(1e-12);
     let (mu, sd) = FROST_LOOKS[look];
     let mut out = Img::zeros(h, w, 3);
     for (i, v) in plane.v.iter().enumerate() {
@@ -104,6 +120,8 @@ pub fn frost(img: &RgbImage, s: usize, rng: &mut Rng) -> RgbImage {
     let (h, w) = (img.height() as usize, img.width() as usize);
     let layer = frost_layer(h, w, look, rng);
     let mut x = Img::from_rgb(img, 1.0);
-    x.v.iter_mut().zip(&layer.v).for_each(|(v, f)| *v = c0 * *v + c1 * f);
+    x.v.iter_mut()
+        .zip(&layer.v)
+        .for_each(|(v, f)| *v = c0 * *v + c1 * f);
     x.to_rgb(1.0, 255.0)
 }

@@ -17,13 +17,15 @@
 
 /// ITU-T T.81 Annex K.1 luminance quantisation table (row-major).
 const LUMA_Q: [u32; 64] = [
-    16, 11, 10, 16, 24, 40, 51, 61, 12, 12, 14, 19, 26, 58, 60, 55, 14, 13, 16, 24, 40, 57, 69, 56, 14, 17, 22, 29, 51, 87, 80, 62, 18, 22,
-    37, 56, 68, 109, 103, 77, 24, 35, 55, 64, 81, 104, 113, 92, 49, 64, 78, 87, 103, 121, 120, 101, 72, 92, 95, 98, 112, 100, 103, 99,
+    16, 11, 10, 16, 24, 40, 51, 61, 12, 12, 14, 19, 26, 58, 60, 55, 14, 13, 16, 24, 40, 57, 69, 56,
+    14, 17, 22, 29, 51, 87, 80, 62, 18, 22, 37, 56, 68, 109, 103, 77, 24, 35, 55, 64, 81, 104, 113,
+    92, 49, 64, 78, 87, 103, 121, 120, 101, 72, 92, 95, 98, 112, 100, 103, 99,
 ];
 /// ITU-T T.81 Annex K.1 chrominance quantisation table (row-major).
 const CHROMA_Q: [u32; 64] = [
-    17, 18, 24, 47, 99, 99, 99, 99, 18, 21, 26, 66, 99, 99, 99, 99, 24, 26, 56, 99, 99, 99, 99, 99, 47, 66, 99, 99, 99, 99, 99, 99, 99, 99,
-    99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99,
+    17, 18, 24, 47, 99, 99, 99, 99, 18, 21, 26, 66, 99, 99, 99, 99, 24, 26, 56, 99, 99, 99, 99, 99,
+    47, 66, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99,
+    99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99, 99,
 ];
 
 /// A plane of 8-bit samples as i32, padded to `w x h`.
@@ -50,7 +52,11 @@ fn rgb_to_ycc(img: &image::RgbImage, pw: usize, ph: usize) -> [Plane; 3] {
     let (w, h) = (img.width() as usize, img.height() as usize);
     let half = 1i64 << 15;
     let off = 128i64 << 16;
-    let mut planes = [0, 1, 2].map(|_| Plane { w: pw, h: ph, v: vec![0; pw * ph] });
+    let mut planes = [0, 1, 2].map(|_| Plane {
+        w: pw,
+        h: ph,
+        v: vec![0; pw * ph],
+    });
     for y in 0..ph {
         for x in 0..pw {
             let p = img.get_pixel(x.min(w - 1) as u32, y.min(h - 1) as u32);
@@ -69,11 +75,18 @@ fn rgb_to_ycc(img: &image::RgbImage, pw: usize, ph: usize) -> [Plane; 3] {
 /// `h2v2_downsample`: 2 x 2 means with the bias alternating 1, 2 along each row.
 fn downsample(p: &Plane) -> Plane {
     let (w, h) = (p.w / 2, p.h / 2);
-    let mut out = Plane { w, h, v: vec![0; w * h] };
+    let mut out = Plane {
+        w,
+        h,
+        v: vec![0; w * h],
+    };
     for y in 0..h {
         for x in 0..w {
             let at = |yy: usize, xx: usize| p.v[yy * p.w + xx];
-            let sum = at(2 * y, 2 * x) + at(2 * y, 2 * x + 1) + at(2 * y + 1, 2 * x) + at(2 * y + 1, 2 * x + 1);
+            let sum = at(2 * y, 2 * x)
+                + at(2 * y, 2 * x + 1)
+                + at(2 * y + 1, 2 * x)
+                + at(2 * y + 1, 2 * x + 1);
             out.v[y * w + x] = (sum + 1 + (x as i32 & 1)) >> 2;
         }
     }
@@ -84,7 +97,11 @@ fn downsample(p: &Plane) -> Plane {
 fn basis() -> [[f64; 8]; 8] {
     let mut b = [[0.0; 8]; 8];
     for (u, row) in b.iter_mut().enumerate() {
-        let cu = if u == 0 { std::f64::consts::FRAC_1_SQRT_2 } else { 1.0 };
+        let cu = if u == 0 {
+            std::f64::consts::FRAC_1_SQRT_2
+        } else {
+            1.0
+        };
         for (x, v) in row.iter_mut().enumerate() {
             *v = cu / 2.0 * ((2 * x + 1) as f64 * u as f64 * std::f64::consts::PI / 16.0).cos();
         }
@@ -110,7 +127,8 @@ fn quantise_blocks(p: &mut Plane, table: &[f64; 64], b: &[[f64; 8]; 8]) {
             for y in 0..8 {
                 for x in 0..8 {
                     let mut acc = 0.0;
-                    (0..8).for_each(|u| (0..8).for_each(|v| acc += b[u][y] * b[v][x] * q[u * 8 + v]));
+                    (0..8)
+                        .for_each(|u| (0..8).for_each(|v| acc += b[u][y] * b[v][x] * q[u * 8 + v]));
                     p.v[(by + y) * p.w + bx + x] = ((acc + 128.0).round() as i32).clamp(0, 255);
                 }
             }
@@ -129,7 +147,11 @@ fn fancy_upsample(p: &Plane, w: usize, h: usize) -> Vec<i32> {
             let x = ox / 2;
             let this = col(x);
             out[oy * w + ox] = if ox % 2 == 0 {
-                if x == 0 { (this * 4 + 8) >> 4 } else { (this * 3 + col(x - 1) + 8) >> 4 }
+                if x == 0 {
+                    (this * 4 + 8) >> 4
+                } else {
+                    (this * 3 + col(x - 1) + 8) >> 4
+                }
             } else if x + 1 >= p.w {
                 (this * 4 + 7) >> 4
             } else {
@@ -163,11 +185,17 @@ pub fn round_trip(img: &image::RgbImage, quality: u8) -> image::RgbImage {
         quantise_blocks(&mut d, &chroma_table, &b);
         // The decoder sees only the image's own chroma samples, ceil(W/2) x ceil(H/2).
         let (cw, chh) = (w.div_ceil(2), h.div_ceil(2));
-        let v = (0..chh).flat_map(|y| d.v[y * d.w..y * d.w + cw].to_vec()).collect();
+        let v = (0..chh)
+            .flat_map(|y| d.v[y * d.w..y * d.w + cw].to_vec())
+            .collect();
         fancy_upsample(&Plane { w: cw, h: chh, v }, w, h)
     });
     image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
         let i = y as usize * w + x as usize;
-        image::Rgb(ycc_to_rgb(luma.v[y as usize * pw + x as usize], chroma[0][i], chroma[1][i]))
+        image::Rgb(ycc_to_rgb(
+            luma.v[y as usize * pw + x as usize],
+            chroma[0][i],
+            chroma[1][i],
+        ))
     })
 }

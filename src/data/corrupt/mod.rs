@@ -106,17 +106,26 @@ impl Kind {
 
     /// The kind named `name` (exact, as in the RoboDrive folders); the error lists all 18.
     pub fn from_name(name: &str) -> Result<Kind> {
-        Kind::ALL.into_iter().find(|k| k.name() == name).ok_or_else(|| Error::UnknownCorruption {
-            name: name.to_string(),
-            known: Kind::ALL.map(Kind::name).join(", "),
-        })
+        Kind::ALL
+            .into_iter()
+            .find(|k| k.name() == name)
+            .ok_or_else(|| Error::UnknownCorruption {
+                name: name.to_string(),
+                known: Kind::ALL.map(Kind::name).join(", "),
+            })
     }
 
     /// Whether the result depends on the seed.
     pub fn is_random(self) -> bool {
         !matches!(
             self,
-            Kind::Brightness | Kind::Contrast | Kind::DefocusBlur | Kind::ZoomBlur | Kind::ColorQuant | Kind::Pixelate | Kind::JpegCompression
+            Kind::Brightness
+                | Kind::Contrast
+                | Kind::DefocusBlur
+                | Kind::ZoomBlur
+                | Kind::ColorQuant
+                | Kind::Pixelate
+                | Kind::JpegCompression
         )
     }
 }
@@ -137,11 +146,20 @@ pub fn check_severity(severity: u8) -> Result<()> {
 }
 
 /// Applies `kind` at `severity` (1..=5) with the NumPy-compatible stream seeded by `seed`.
-pub fn corrupt(img: &image::RgbImage, kind: Kind, severity: u8, seed: u64) -> Result<image::RgbImage> {
+pub fn corrupt(
+    img: &image::RgbImage,
+    kind: Kind,
+    severity: u8,
+    seed: u64,
+) -> Result<image::RgbImage> {
     check_severity(severity)?;
     let (w, h) = img.dimensions();
     if w < MIN_SIDE || h < MIN_SIDE {
-        return Err(Error::ImageTooSmall { w, h, min: MIN_SIDE });
+        return Err(Error::ImageTooSmall {
+            w,
+            h,
+            min: MIN_SIDE,
+        });
     }
     let s = severity as usize - 1;
     let mut rng = rng::Rng::new(seed);
@@ -179,19 +197,33 @@ pub struct Img {
 
 impl Img {
     pub fn zeros(h: usize, w: usize, c: usize) -> Img {
-        Img { h, w, c, v: vec![0.0; h * w * c] }
+        Img {
+            h,
+            w,
+            c,
+            v: vec![0.0; h * w * c],
+        }
     }
 
     /// `np.array(img) / div` in float64 (a division, as NumPy does it, not a reciprocal product).
     pub fn from_rgb(img: &image::RgbImage, div: f64) -> Img {
         let (w, h) = img.dimensions();
-        Img { h: h as usize, w: w as usize, c: 3, v: img.as_raw().iter().map(|&b| b as f64 / div).collect() }
+        Img {
+            h: h as usize,
+            w: w as usize,
+            c: 3,
+            v: img.as_raw().iter().map(|&b| b as f64 / div).collect(),
+        }
     }
 
     /// `np.uint8(np.clip(x, 0, 1) * 255)` after multiplying by `scale`: clip, then truncate.
     pub fn to_rgb(&self, scale: f64, clip_hi: f64) -> image::RgbImage {
         assert_eq!(self.c, 3, "to_rgb needs 3 channels, got {}", self.c);
-        let bytes = self.v.iter().map(|&v| (v.clamp(0.0, clip_hi) * scale) as u8).collect();
+        let bytes = self
+            .v
+            .iter()
+            .map(|&v| (v.clamp(0.0, clip_hi) * scale) as u8)
+            .collect();
         image::RgbImage::from_raw(self.w as u32, self.h as u32, bytes).expect("H x W x 3 buffer")
     }
 
@@ -210,7 +242,8 @@ impl Img {
         let mut out = Img::zeros(h, w, self.c);
         for y in 0..h {
             let src = ((top + y) * self.w + left) * self.c;
-            out.v[y * w * self.c..(y + 1) * w * self.c].copy_from_slice(&self.v[src..src + w * self.c]);
+            out.v[y * w * self.c..(y + 1) * w * self.c]
+                .copy_from_slice(&self.v[src..src + w * self.c]);
         }
         out
     }

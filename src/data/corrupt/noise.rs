@@ -25,7 +25,9 @@ pub const ISO_GAUSS: [f64; 5] = [0.7 * 0.08, 0.7 * 0.12, 0.7 * 0.18, 0.7 * 0.26,
 
 /// imagecorruptions `gaussian_noise`.
 pub fn gaussian_noise(img: &RgbImage, s: usize, rng: &mut Rng) -> RgbImage {
-    Img::from_rgb(img, 255.0).map(|v| v + rng.normal(0.0, GAUSSIAN[s])).to_rgb(255.0, 1.0)
+    Img::from_rgb(img, 255.0)
+        .map(|v| v + rng.normal(0.0, GAUSSIAN[s]))
+        .to_rgb(255.0, 1.0)
 }
 
 /// `clip(poisson(x * c) / c, 0, 1)` on [0, 1] values.
@@ -42,13 +44,16 @@ pub fn shot_noise(img: &RgbImage, s: usize, rng: &mut Rng) -> RgbImage {
 pub fn iso_noise(img: &RgbImage, s: usize, rng: &mut Rng) -> RgbImage {
     let shot = poisson_scaled(Img::from_rgb(img, 255.0), ISO_POISSON, rng);
     // The reference goes through `* 255.` and `/ 255.` between the two steps.
-    shot.map(|v| v * 255.0 / 255.0 + rng.normal(0.0, ISO_GAUSS[s])).to_rgb(255.0, 1.0)
+    shot.map(|v| v * 255.0 / 255.0 + rng.normal(0.0, ISO_GAUSS[s]))
+        .to_rgb(255.0, 1.0)
 }
 
 /// imagecorruptions `impulse_noise` (skimage salt and pepper; see the module docs).
 pub fn impulse_noise(img: &RgbImage, s: usize, rng: &mut Rng) -> RgbImage {
     let x = Img::from_rgb(img, 255.0);
-    let flipped: Vec<bool> = (0..x.v.len()).map(|_| rng.next_f64() <= IMPULSE[s]).collect();
+    let flipped: Vec<bool> = (0..x.v.len())
+        .map(|_| rng.next_f64() <= IMPULSE[s])
+        .collect();
     let salted: Vec<bool> = (0..x.v.len()).map(|_| rng.next_f64() <= 0.5).collect();
     let mut out = x;
     for (i, v) in out.v.iter_mut().enumerate() {

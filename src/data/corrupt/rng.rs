@@ -30,9 +30,15 @@ impl Rng {
         let mut mt = [0u32; N];
         mt[0] = seed;
         for i in 1..N {
-            mt[i] = 1_812_433_253u32.wrapping_mul(mt[i - 1] ^ (mt[i - 1] >> 30)).wrapping_add(i as u32);
+            mt[i] = 1_812_433_253u32
+                .wrapping_mul(mt[i - 1] ^ (mt[i - 1] >> 30))
+                .wrapping_add(i as u32);
         }
-        Rng { mt, pos: N, gauss: None }
+        Rng {
+            mt,
+            pos: N,
+            gauss: None,
+        }
     }
 
     /// MT19937 `init_by_array`.
@@ -42,7 +48,9 @@ impl Rng {
         let (mut i, mut j) = (1usize, 0usize);
         for _ in 0..N.max(key.len()) {
             let prev = mt[i - 1] ^ (mt[i - 1] >> 30);
-            mt[i] = (mt[i] ^ prev.wrapping_mul(1_664_525)).wrapping_add(key[j]).wrapping_add(j as u32);
+            mt[i] = (mt[i] ^ prev.wrapping_mul(1_664_525))
+                .wrapping_add(key[j])
+                .wrapping_add(j as u32);
             i += 1;
             j += 1;
             if i >= N {
@@ -124,7 +132,10 @@ impl Rng {
 
     /// `randint(low, high)`: uniform in low..high by masked rejection on 32-bit draws.
     pub fn randint(&mut self, low: i64, high: i64) -> i64 {
-        assert!(high > low && high - low <= 1 << 32, "randint({low}, {high})");
+        assert!(
+            high > low && high - low <= 1 << 32,
+            "randint({low}, {high})"
+        );
         let rng = (high - low - 1) as u32;
         if rng == 0 {
             return low;
@@ -184,7 +195,9 @@ impl Rng {
             if k < 0 || (us < 0.013 && v > us) {
                 continue;
             }
-            if v.ln() + invalpha.ln() - (a / (us * us) + b).ln() <= -lam + k as f64 * loglam - loggam(k as f64 + 1.0) {
+            if v.ln() + invalpha.ln() - (a / (us * us) + b).ln()
+                <= -lam + k as f64 * loglam - loggam(k as f64 + 1.0)
+            {
                 return k;
             }
         }

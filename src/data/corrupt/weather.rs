@@ -46,7 +46,11 @@ fn rgb2hsv([r, g, b]: [f64; 3]) -> [f64; 3] {
     if b == v {
         h = 4.0 + (r - g) / delta;
     }
-    let h = if delta == 0.0 { 0.0 } else { (h / 6.0).rem_euclid(1.0) };
+    let h = if delta == 0.0 {
+        0.0
+    } else {
+        (h / 6.0).rem_euclid(1.0)
+    };
     [h, s, v]
 }
 
@@ -118,7 +122,9 @@ pub fn plasma_fractal(n: usize, decay: f64, rng: &mut Rng) -> Vec<f64> {
     let (mut step, mut wibble) = (n, 100.0);
     while step >= 2 {
         let (g, half) = (n / step, step / 2);
-        let at = |m: &[f64], i: usize, j: usize, off_i: usize, off_j: usize| m[(off_i + (i % g) * step) * n + off_j + (j % g) * step];
+        let at = |m: &[f64], i: usize, j: usize, off_i: usize, off_j: usize| {
+            m[(off_i + (i % g) * step) * n + off_j + (j % g) * step]
+        };
         let noise = |rng: &mut Rng, sum: f64| sum / 4.0 + wibble * rng.uniform(-wibble, wibble);
         // Squares: centre = mean of the four corners.
         for i in 0..g {
@@ -133,13 +139,15 @@ pub fn plasma_fractal(n: usize, decay: f64, rng: &mut Rng) -> Vec<f64> {
         let centre = |m: &[f64], i: usize, j: usize| at(m, i, j, half, half);
         for i in 0..g {
             for j in 0..g {
-                let sum = (centre(&m, i, j) + centre(&m, i + g - 1, j)) + (at(&m, i, j, 0, 0) + at(&m, i, j + 1, 0, 0));
+                let sum = (centre(&m, i, j) + centre(&m, i + g - 1, j))
+                    + (at(&m, i, j, 0, 0) + at(&m, i, j + 1, 0, 0));
                 m[i * step * n + half + j * step] = noise(rng, sum);
             }
         }
         for i in 0..g {
             for j in 0..g {
-                let sum = (centre(&m, i, j) + centre(&m, i, j + g - 1)) + (at(&m, i, j, 0, 0) + at(&m, i + 1, j, 0, 0));
+                let sum = (centre(&m, i, j) + centre(&m, i, j + g - 1))
+                    + (at(&m, i, j, 0, 0) + at(&m, i + 1, j, 0, 0));
                 m[(half + i * step) * n + j * step] = noise(rng, sum);
             }
         }
@@ -176,10 +184,13 @@ fn snow_layer(h: usize, w: usize, s: usize, rng: &mut Rng) -> Img {
     let (loc, scale, zoom, thresh, radius, sigma, _) = SNOW[s];
     let mut field = Img::zeros(h, w, 1);
     field.v.iter_mut().for_each(|v| *v = rng.normal(loc, scale));
-    let layer = clipped_zoom(&field, zoom).map(|v| if v < thresh { 0.0 } else { v.clamp(0.0, 1.0) });
+    let layer =
+        clipped_zoom(&field, zoom).map(|v| if v < thresh { 0.0 } else { v.clamp(0.0, 1.0) });
     let angle = rng.uniform(-135.0, -45.0);
     let blurred = motion_blur(&layer, radius, sigma, angle);
-    blurred.map(|v| (v * 255.0).round_ties_even().clamp(0.0, 255.0) / 255.0).crop(0, 0, h, w)
+    blurred
+        .map(|v| (v * 255.0).round_ties_even().clamp(0.0, 255.0) / 255.0)
+        .crop(0, 0, h, w)
 }
 
 /// imagecorruptions `snow`: whiten towards 1.5 gray + 0.5, add the flake layer and its 180 degree
