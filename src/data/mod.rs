@@ -3,3 +3,4 @@
 
 pub mod augmix;
 pub mod io;
+pub mod corrupt;
