@@ -45,6 +45,18 @@ pub enum Error {
     #[error("{path}: {message}")]
     BadFile { path: String, message: String },
 
+    #[error(
+        "sample {token}: a surround sample needs the 6 views CAM_FRONT, CAM_FRONT_LEFT, CAM_BACK_LEFT, CAM_BACK, \
+         CAM_BACK_RIGHT, CAM_FRONT_RIGHT in this order; got {count}: [{listing}]"
+    )]
+    ViewCount { token: String, count: usize, listing: String },
+
+    #[error("sample {token}: the 6 views must share one image size (resize them first); got [{listing}]")]
+    MixedSizes { token: String, listing: String },
+
+    #[error("{path}: table {table} has no record {token:?}; the metadata tables do not match each other (re-export them)")]
+    MissingRecord { path: String, table: String, token: String },
+
     #[error("config: {0}")]
     Config(String),
 

@@ -20,6 +20,10 @@ enum Cmd {
     Info(cli::info::InfoArgs),
     /// Compare a transformers checkpoint directory with its expected outputs.
     Conform(cli::conform::ConformArgs),
+    /// Write a synthetic surround data set (nuScenes layout, exact depth).
+    Synth(cli::synth::SynthArgs),
+    /// Project LIDAR_TOP clouds into the cameras: sparse depth ground truth per image.
+    NuscenesGt(cli::nuscenes_gt::NuscenesGtArgs),
     /// Headless benchmarks.
     Bench {
         #[command(subcommand)]
@@ -36,6 +40,8 @@ fn main() -> Result<()> {
         }
         Cmd::Info(a) => cli::info::run(a)?,
         Cmd::Conform(a) => cli::conform::run(a)?,
+        Cmd::Synth(a) => cli::synth::run(a)?,
+        Cmd::NuscenesGt(a) => cli::nuscenes_gt::run(a)?,
         Cmd::Bench { what } => cli::bench::run(what)?,
     }
     Ok(())

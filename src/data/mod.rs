@@ -2,3 +2,11 @@
 //! CPU code; `image::RgbImage` (8-bit RGB, row-major HWC) is the interchange type between them.
 
 pub mod io;
+pub mod nuscenes;
+pub mod nuscenes_write;
+pub mod sample;
+pub mod synth;
+pub mod synth_rig;
+pub mod synth_scene;
+pub mod synth_layout;
+pub mod nuscenes_gt;

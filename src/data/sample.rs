@@ -1,0 +1,212 @@
+//! A surround sample: six camera views in the SurroundDepth ring order, each with its RGB image,
+//! pinhole intrinsics, camera-to-ego extrinsics and depth ground truth.
+//!
+//! Glossary: V views (6), H x W pixels. Depth maps are row-major (H, W) float32 z-depth in metres,
+//! 0 = no ground truth at that pixel.
+//!
+//! Frames (nuScenes conventions): ego x forward, y left, z up; camera x right, y down, z forward.
+
+use crate::error::{Error, Result};
+use glam::{DMat3, DMat4};
+
+/// The six nuScenes cameras. The declaration order is the ring order of SurroundDepth
+/// (`datasets/nusc_dataset.py` `camera_names`, REFERENCE.md section 4): going round the car
+/// counter-clockwise seen from above, so the index grows with the camera's yaw.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Camera {
+    Front,
+    FrontLeft,
+    BackLeft,
+    Back,
+    BackRight,
+    FrontRight,
+}
+
+impl Camera {
+    /// All six in ring order.
+    pub const RING: [Camera; 6] = [
+        Camera::Front,
+        Camera::FrontLeft,
+        Camera::BackLeft,
+        Camera::Back,
+        Camera::BackRight,
+        Camera::FrontRight,
+    ];
+
+    /// The nuScenes channel name (`sensor.json` `channel`, the folder under `samples/`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Camera::Front => "CAM_FRONT",
+            Camera::FrontLeft => "CAM_FRONT_LEFT",
+            Camera::BackLeft => "CAM_BACK_LEFT",
+            Camera::Back => "CAM_BACK",
+            Camera::BackRight => "CAM_BACK_RIGHT",
+            Camera::FrontRight => "CAM_FRONT_RIGHT",
+        }
+    }
+
+    /// SurroundDepth's short id (`camera_ids` in `datasets/nusc_dataset.py`).
+    pub fn id(self) -> &'static str {
+        match self {
+            Camera::Front => "front",
+            Camera::FrontLeft => "front_left",
+            Camera::BackLeft => "back_left",
+            Camera::Back => "back",
+            Camera::BackRight => "back_right",
+            Camera::FrontRight => "front_right",
+        }
+    }
+
+    /// Nominal yaw about the ego z axis in degrees, 0 = forward, positive = to the left
+    /// (the nuScenes rig: front 0, front-left 55, back-left 110, back 180, back-right -110,
+    /// front-right -55; calibrated values in v1.0 are within a degree or two of these).
+    pub fn yaw_deg(self) -> f64 {
+        match self {
+            Camera::Front => 0.0,
+            Camera::FrontLeft => 55.0,
+            Camera::BackLeft => 110.0,
+            Camera::Back => 180.0,
+            Camera::BackRight => -110.0,
+            Camera::FrontRight => -55.0,
+        }
+    }
+
+    pub fn index(self) -> usize {
+        Camera::RING.iter().position(|&c| c == self).unwrap()
+    }
+
+    pub fn from_index(i: usize) -> Camera {
+        Camera::RING[i % 6]
+    }
+
+    pub fn from_name(name: &str) -> Option<Camera> {
+        Camera::RING
+            .into_iter()
+            .find(|c| c.name() == name || c.id() == name)
+    }
+
+    /// The ring neighbour with the larger yaw (to the left): front -> front_left -> ... -> front.
+    pub fn left(self) -> Camera {
+        Camera::from_index(self.index() + 1)
+    }
+
+    /// The ring neighbour with the smaller yaw (to the right).
+    pub fn right(self) -> Camera {
+        Camera::from_index(self.index() + 5)
+    }
+}
+
+/// A float32 (H, W) depth map, 0 = invalid.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DepthMap {
+    pub width: usize,
+    pub height: usize,
+    pub data: Vec<f32>,
+}
+
+impl DepthMap {
+    pub fn zeros(width: usize, height: usize) -> Self {
+        DepthMap {
+            width,
+            height,
+            data: vec![0.0; width * height],
+        }
+    }
+
+    pub fn from_vec(width: usize, height: usize, data: Vec<f32>) -> Self {
+        assert_eq!(
+            data.len(),
+            width * height,
+            "depth map data of {} values for {height}x{width}",
+            data.len()
+        );
+        DepthMap {
+            width,
+            height,
+            data,
+        }
+    }
+
+    pub fn get(&self, u: usize, v: usize) -> f32 {
+        self.data[v * self.width + u]
+    }
+
+    pub fn set(&mut self, u: usize, v: usize, z: f32) {
+        self.data[v * self.width + u] = z;
+    }
+
+    /// Number of pixels with ground truth.
+    pub fn valid_count(&self) -> usize {
+        self.data.iter().filter(|&&z| z > 0.0).count()
+    }
+}
+
+/// One camera of a surround sample.
+#[derive(Clone, Debug)]
+pub struct View {
+    pub camera: Camera,
+    pub image: image::RgbImage,
+    /// Pinhole K: [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] in pixels of `image`.
+    pub intrinsics: DMat3,
+    /// Camera-to-ego rigid transform (nuScenes `calibrated_sensor` rotation and translation).
+    pub cam_to_ego: DMat4,
+    /// Sparse ground truth (LiDAR projected), possibly at another resolution than `image`.
+    pub depth: DepthMap,
+    /// Dense ground truth where the source has it (the synthetic renderer does).
+    pub dense_depth: Option<DepthMap>,
+}
+
+/// Six views of one instant, in [`Camera::RING`] order.
+#[derive(Clone, Debug)]
+pub struct SurroundSample {
+    /// The nuScenes sample token (or another unique name).
+    pub token: String,
+    pub views: Vec<View>,
+}
+
+impl SurroundSample {
+    /// Checks six views in ring order sharing one image size. The errors list every view and size.
+    pub fn validate(&self) -> Result<()> {
+        let listing = self.listing();
+        let in_ring_order = self.views.iter().map(|v| v.camera).eq(Camera::RING);
+        if self.views.len() != 6 || !in_ring_order {
+            return Err(Error::ViewCount {
+                token: self.token.clone(),
+                count: self.views.len(),
+                listing,
+            });
+        }
+        let first = self.views[0].image.dimensions();
+        if self.views.iter().any(|v| v.image.dimensions() != first) {
+            return Err(Error::MixedSizes {
+                token: self.token.clone(),
+                listing,
+            });
+        }
+        Ok(())
+    }
+
+    /// "CAM_FRONT 532x294, CAM_FRONT_LEFT 532x294, ..." (width x height).
+    pub fn listing(&self) -> String {
+        let items: Vec<String> = self
+            .views
+            .iter()
+            .map(|v| {
+                format!(
+                    "{} {}x{}",
+                    v.camera.name(),
+                    v.image.width(),
+                    v.image.height()
+                )
+            })
+            .collect();
+        items.join(", ")
+    }
+
+    pub fn view(&self, camera: Camera) -> &View {
+        self.views
+            .iter()
+            .find(|v| v.camera == camera)
+            .expect("validated sample has every camera")
+    }
+}
