@@ -15,6 +15,8 @@ const EXTENT: f64 = 110.0;
 const CLEAR_AHEAD: f64 = 9.0;
 const LANE_WIDTH: f64 = 3.5;
 const KERB_HEIGHT: f64 = 0.15;
+const PARKING_MIN: f64 = 2.3;
+const PARKING_MAX: f64 = 2.8;
 
 /// A street and the ego car's lateral position in it.
 pub struct Layout {
@@ -24,9 +26,10 @@ pub struct Layout {
 }
 
 pub fn street(rng: &mut Rng) -> Layout {
+    // Each side: the driving lanes, then a parking strip of PARKING_MIN..PARKING_MAX at the kerb.
     let lanes_per_side = if rng.chance(0.5) { 1.0 } else { 2.0 };
     let road = Road {
-        half_width: lanes_per_side * LANE_WIDTH + rng.range(0.3, 1.0),
+        half_width: lanes_per_side * LANE_WIDTH + rng.range(PARKING_MIN, PARKING_MAX),
         lane_width: LANE_WIDTH,
     };
     let pavement = rng.range(2.5, 5.0);
@@ -38,7 +41,7 @@ pub fn street(rng: &mut Rng) -> Layout {
         parked_cars(&mut prims, rng, road.half_width, side);
     }
     let ego_y = -0.5 * LANE_WIDTH;
-    moving_cars(&mut prims, rng, road, ego_y);
+    moving_cars(&mut prims, rng, road, lanes_per_side as i32, ego_y);
     Layout {
         scene: Scene { road, prims },
         ego_y,
@@ -184,15 +187,14 @@ fn parked_cars(prims: &mut Vec<Prim>, rng: &mut Rng, half_width: f64, side: f64)
                 } else {
                     0.0
                 };
-            car(prims, rng, x, side * (half_width - 1.2), yaw);
+            car(prims, rng, x, side * (half_width - 0.5 * PARKING_MIN), yaw);
         }
         x += rng.range(6.0, 11.0);
     }
 }
 
 /// Cars in every lane, driving with (right of centre) or against (left) the ego car.
-fn moving_cars(prims: &mut Vec<Prim>, rng: &mut Rng, road: Road, ego_y: f64) {
-    let lanes = ((road.half_width - 0.3) / road.lane_width).floor() as i32;
+fn moving_cars(prims: &mut Vec<Prim>, rng: &mut Rng, road: Road, lanes: i32, ego_y: f64) {
     for lane in 0..lanes {
         for side in [-1.0, 1.0] {
             let y = side * (lane as f64 + 0.5) * road.lane_width;
