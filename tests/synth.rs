@@ -10,16 +10,27 @@ use dino_sd::data::synth_scene::{Road, Scene};
 use glam::{DMat4, DVec3};
 
 fn small(seed: u64) -> SynthConfig {
-    SynthConfig { width: 200, height: 112, azimuth_step_deg: 0.4, ..SynthConfig::new(seed) }
+    SynthConfig {
+        width: 200,
+        height: 112,
+        azimuth_step_deg: 0.4,
+        ..SynthConfig::new(seed)
+    }
 }
 
 fn calib(f: &SynthFrame, cam: Camera) -> Calib {
-    f.meta.camera_calib(cam, f.sample.view(cam).intrinsics).unwrap()
+    f.meta
+        .camera_calib(cam, f.sample.view(cam).intrinsics)
+        .unwrap()
 }
 
 #[test]
 fn same_seed_same_sample_other_seed_differs() {
-    let (a, b, c) = (frame(&small(5), 1), frame(&small(5), 1), frame(&small(6), 1));
+    let (a, b, c) = (
+        frame(&small(5), 1),
+        frame(&small(5), 1),
+        frame(&small(6), 1),
+    );
     assert_eq!(a.points, b.points);
     assert_eq!(a.meta.sample_token, b.meta.sample_token);
     for (va, vb) in a.sample.views.iter().zip(&b.sample.views) {
@@ -27,7 +38,10 @@ fn same_seed_same_sample_other_seed_differs() {
         assert_eq!(va.depth, vb.depth);
         assert_eq!(va.dense_depth, vb.dense_depth);
     }
-    assert_ne!(a.sample.views[0].image, c.sample.views[0].image, "another seed gives another street");
+    assert_ne!(
+        a.sample.views[0].image, c.sample.views[0].image,
+        "another seed gives another street"
+    );
     a.sample.validate().unwrap();
 }
 
@@ -35,23 +49,37 @@ fn same_seed_same_sample_other_seed_differs() {
 /// (similar triangles), sky (0) above the horizon and where that exceeds MAX_DEPTH.
 #[test]
 fn dense_depth_of_the_ground_plane_is_the_closed_form() {
-    let scene = Scene { road: Road { half_width: 7.0, lane_width: 3.5 }, prims: Vec::new() };
+    let scene = Scene {
+        road: Road {
+            half_width: 7.0,
+            lane_width: 3.5,
+        },
+        prims: Vec::new(),
+    };
     let (w, h) = (160u32, 90u32);
     let mut worst = 0.0f64;
     for cam in Camera::RING {
         let k = rig::intrinsics(cam, w, h);
         let height = 1.5;
-        let pose = DMat4::from_translation(DVec3::new(3.0, -1.0, height)) * DMat4::from_mat3(rig::camera_rotation(cam.yaw_deg().to_radians()));
+        let pose = DMat4::from_translation(DVec3::new(3.0, -1.0, height))
+            * DMat4::from_mat3(rig::camera_rotation(cam.yaw_deg().to_radians()));
         let (_, depth) = rig::render_view(&scene, &PlacedCamera::new(pose, k, w, h), 2);
         let (fy, cy) = (k.y_axis.y, k.z_axis.y);
         for v in 0..h as usize {
-            let analytic = if v as f64 > cy { height * fy / (v as f64 - cy) } else { f64::INFINITY };
+            let analytic = if v as f64 > cy {
+                height * fy / (v as f64 - cy)
+            } else {
+                f64::INFINITY
+            };
             let expect = if analytic <= MAX_DEPTH { analytic } else { 0.0 };
             for u in 0..w as usize {
                 let got = depth.get(u, v) as f64;
                 let err = (got - expect).abs() / expect.max(1.0);
                 worst = worst.max(err);
-                assert!(err < 1e-6, "{cam:?} pixel ({u},{v}): got {got}, expected {expect}");
+                assert!(
+                    err < 1e-6,
+                    "{cam:?} pixel ({u},{v}): got {got}, expected {expect}"
+                );
             }
         }
     }
@@ -70,7 +98,10 @@ fn front_bottom_rows_see_the_road_at_the_analytic_depth() {
         for u in dense.width / 2 - 10..dense.width / 2 + 10 {
             let expect = cam_h * fy / (v as f64 - cy);
             let got = dense.get(u, v) as f64;
-            assert!((got - expect).abs() < 1e-4 * expect, "pixel ({u},{v}): {got} vs {expect}");
+            assert!(
+                (got - expect).abs() < 1e-4 * expect,
+                "pixel ({u},{v}): {got} vs {expect}"
+            );
         }
     }
 }
@@ -119,9 +150,7 @@ impl Agreement {
         let diff = 1.0 / z - 1.0 / dense.get(x, y) as f64;
         match diff {
             d if d.abs() <= bound => self.consistent += 1,
-            d if d < 0.0 => {
-                self.behind += 1
-            }
+            d if d < 0.0 => self.behind += 1,
             _ => self.in_front += 1,
         }
     }
@@ -147,16 +176,34 @@ fn sparse_lidar_depth_lies_on_the_dense_surfaces() {
         }
         let valid_sparse = view.depth.valid_count();
         println!("{:?}: {a:?}, sparse pixels {valid_sparse}", view.camera);
-        assert!(a.checked() > 1000, "{:?}: too few LiDAR points to check", view.camera);
-        assert!(a.in_front * 200 <= a.checked(), "{:?}: points in front of the rendered surface: {a:?}", view.camera);
+        assert!(
+            a.checked() > 1000,
+            "{:?}: too few LiDAR points to check",
+            view.camera
+        );
+        assert!(
+            a.in_front * 200 <= a.checked(),
+            "{:?}: points in front of the rendered surface: {a:?}",
+            view.camera
+        );
         all.consistent += a.consistent;
         all.behind += a.behind;
         all.in_front += a.in_front;
         all.edge += a.edge;
     }
     let frac = all.consistent as f64 / all.checked() as f64;
-    println!("sparse vs dense: {:.2}% consistent, {:.2}% behind (parallax), {} in front, {} at edges", 100.0 * frac, 100.0 * all.behind as f64 / all.checked() as f64, all.in_front, all.edge);
-    assert!(frac > 0.85, "only {:.2}% of LiDAR points lie on the dense surfaces", 100.0 * frac);
+    println!(
+        "sparse vs dense: {:.2}% consistent, {:.2}% behind (parallax), {} in front, {} at edges",
+        100.0 * frac,
+        100.0 * all.behind as f64 / all.checked() as f64,
+        all.in_front,
+        all.edge
+    );
+    assert!(
+        frac > 0.85,
+        "only {:.2}% of LiDAR points lie on the dense surfaces",
+        100.0 * frac
+    );
 }
 
 /// Unprojects pixels of one camera with its dense depth, carries them through global coordinates
@@ -164,7 +211,8 @@ fn sparse_lidar_depth_lies_on_the_dense_surfaces() {
 /// dense depth there.
 fn overlap(f: &SynthFrame, a: Camera, b: Camera) -> Agreement {
     let (ca, cb) = (calib(f, a), calib(f, b));
-    let b_from_a = (cb.ego_to_global * cb.sensor_to_ego).inverse() * ca.ego_to_global * ca.sensor_to_ego;
+    let b_from_a =
+        (cb.ego_to_global * cb.sensor_to_ego).inverse() * ca.ego_to_global * ca.sensor_to_ego;
     let dense_a = f.sample.view(a).dense_depth.as_ref().unwrap();
     let dense_b = f.sample.view(b).dense_depth.as_ref().unwrap();
     let k_inv = ca.intrinsics.inverse();
@@ -191,12 +239,25 @@ fn neighbouring_views_overlap_and_agree() {
     for cam in Camera::RING {
         let a = overlap(&f, cam, cam.left());
         let frac = a.consistent as f64 / a.checked().max(1) as f64;
-        println!("{:?} -> {:?}: {a:?}, {:.1}% consistent", cam, cam.left(), 100.0 * frac);
-        assert!(a.checked() > 100, "{cam:?} and {:?} should overlap", cam.left());
+        println!(
+            "{:?} -> {:?}: {a:?}, {:.1}% consistent",
+            cam,
+            cam.left(),
+            100.0 * frac
+        );
+        assert!(
+            a.checked() > 100,
+            "{cam:?} and {:?} should overlap",
+            cam.left()
+        );
         // Consistent or hidden behind a nearer surface in the neighbour (parallax between mounts up to
         // 1.7 m apart); a point in front of what the neighbour sees would be a geometry error.
         assert!(frac > 0.4, "{cam:?} -> {:?}: {a:?}", cam.left());
-        assert!(a.in_front * 100 <= a.checked(), "{cam:?} -> {:?}: {a:?}", cam.left());
+        assert!(
+            a.in_front * 100 <= a.checked(),
+            "{cam:?} -> {:?}: {a:?}",
+            cam.left()
+        );
     }
 }
 
@@ -219,12 +280,35 @@ fn cli_synth_writes_the_layout() {
     let dir = std::env::temp_dir().join(format!("dino-sd-synth-cli-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_dino-sd"))
-        .args(["synth", "--out", dir.to_str().unwrap(), "--samples", "3", "--seed", "4", "--size", "96x64"])
+        .args([
+            "synth",
+            "--out",
+            dir.to_str().unwrap(),
+            "--samples",
+            "3",
+            "--seed",
+            "4",
+            "--size",
+            "96x64",
+        ])
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    for sub in ["samples/CAM_BACK", "samples/LIDAR_TOP", "depth/samples/CAM_FRONT", "depth_dense/samples/CAM_FRONT_RIGHT"] {
-        assert_eq!(std::fs::read_dir(dir.join(sub)).unwrap().count(), 3, "{sub}");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for sub in [
+        "samples/CAM_BACK",
+        "samples/LIDAR_TOP",
+        "depth/samples/CAM_FRONT",
+        "depth_dense/samples/CAM_FRONT_RIGHT",
+    ] {
+        assert_eq!(
+            std::fs::read_dir(dir.join(sub)).unwrap().count(),
+            3,
+            "{sub}"
+        );
     }
     let train = std::fs::read_to_string(dir.join("datasets/nusc/train.txt")).unwrap();
     let val = std::fs::read_to_string(dir.join("datasets/nusc/val.txt")).unwrap();
@@ -242,9 +326,11 @@ fn written_calibration_equals_the_rendering_rig() {
     let f = frame(&small(2), 0);
     for cam in Camera::RING {
         let c = calib(&f, cam);
-        let diff = (c.sensor_to_ego - rig::cam_to_ego(cam)).to_cols_array().iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        let diff = (c.sensor_to_ego - rig::cam_to_ego(cam))
+            .to_cols_array()
+            .iter()
+            .fold(0.0f64, |m, x| m.max(x.abs()));
         println!("{cam:?}: max |written - rig| = {diff:.2e}");
         assert!(diff < 1e-12, "{cam:?}: {diff}");
     }
 }
-

@@ -165,7 +165,10 @@ impl FrameMeta {
 
     /// The calibration of a camera added with [`FrameMeta::add_camera`].
     pub fn camera_calib(&self, cam: Camera, intrinsics: DMat3) -> Option<Calib> {
-        self.readings.iter().find(|r| r.channel == cam.name()).map(|r| Self::calib_of(r, intrinsics))
+        self.readings
+            .iter()
+            .find(|r| r.channel == cam.name())
+            .map(|r| Self::calib_of(r, intrinsics))
     }
 
     fn sample_data(&self, r: &Reading) -> SampleDataRec {
