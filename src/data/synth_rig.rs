@@ -295,7 +295,12 @@ fn sweep_block(
 ) -> Vec<[f32; 5]> {
     let rot = DMat3::from_mat4(street_from_lidar);
     let origin = street_from_lidar.w_axis.truncate();
-    let cand: Vec<u32> = (0..scene.prims.len() as u32).collect();
+    // Only primitives within range can return a point.
+    let in_range = |i: &u32| {
+        let (c, r) = scene.prims[*i as usize].shape.bounds();
+        (c - origin).length() < LIDAR_RANGE + r
+    };
+    let cand: Vec<u32> = (0..scene.prims.len() as u32).filter(in_range).collect();
     let elevations = beam_elevations();
     let mut points = Vec::with_capacity(azimuths.len() * LIDAR_BEAMS);
     for a in azimuths {
