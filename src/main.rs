@@ -22,6 +22,10 @@ enum Cmd {
     Conform(cli::conform::ConformArgs),
     /// Apply one of the 18 RoboDepth corruptions to an image.
     Corrupt(cli::corrupt::CorruptArgs),
+    /// Write a synthetic surround data set (nuScenes layout, exact depth).
+    Synth(cli::synth::SynthArgs),
+    /// Project LIDAR_TOP clouds into the cameras: sparse depth ground truth per image.
+    NuscenesGt(cli::nuscenes_gt::NuscenesGtArgs),
     /// Headless benchmarks.
     Bench {
         #[command(subcommand)]
@@ -39,6 +43,8 @@ fn main() -> Result<()> {
         Cmd::Info(a) => cli::info::run(a)?,
         Cmd::Conform(a) => cli::conform::run(a)?,
         Cmd::Corrupt(a) => cli::corrupt::run(a)?,
+        Cmd::Synth(a) => cli::synth::run(a)?,
+        Cmd::NuscenesGt(a) => cli::nuscenes_gt::run(a)?,
         Cmd::Bench { what } => cli::bench::run(what)?,
     }
     Ok(())

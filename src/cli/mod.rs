@@ -4,3 +4,5 @@ pub mod bench;
 pub mod conform;
 pub mod corrupt;
 pub mod info;
+pub mod nuscenes_gt;
+pub mod synth;
