@@ -45,6 +45,12 @@ pub enum Error {
     #[error("{path}: {message}")]
     BadFile { path: String, message: String },
 
+    #[error("unknown {what} {name:?}; valid names: {valid}")]
+    UnknownName { what: String, name: String, valid: String },
+
+    #[error("evaluation: {0}")]
+    Eval(String),
+
     #[error("config: {0}")]
     Config(String),
 

@@ -20,6 +20,12 @@ enum Cmd {
     Info(cli::info::InfoArgs),
     /// Compare a transformers checkpoint directory with its expected outputs.
     Conform(cli::conform::ConformArgs),
+    /// Test-time preprocessing of one image: denoise, then equalise (REFERENCE.md 3.3).
+    Preprocess(cli::preprocess::PreprocessArgs),
+    /// Print the per-channel noise sigma of an image (skimage estimate_sigma) as one JSON line.
+    EstimateSigma(cli::preprocess::SigmaArgs),
+    /// Print the seven SurroundDepth depth metrics of one prediction / ground-truth pair.
+    Metrics(cli::metrics::MetricsArgs),
     /// Headless benchmarks.
     Bench {
         #[command(subcommand)]
@@ -36,6 +42,9 @@ fn main() -> Result<()> {
         }
         Cmd::Info(a) => cli::info::run(a)?,
         Cmd::Conform(a) => cli::conform::run(a)?,
+        Cmd::Preprocess(a) => cli::preprocess::run(a)?,
+        Cmd::EstimateSigma(a) => cli::preprocess::run_sigma(a)?,
+        Cmd::Metrics(a) => cli::metrics::run(a)?,
         Cmd::Bench { what } => cli::bench::run(what)?,
     }
     Ok(())

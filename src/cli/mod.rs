@@ -3,3 +3,5 @@
 pub mod bench;
 pub mod conform;
 pub mod info;
+pub mod metrics;
+pub mod preprocess;

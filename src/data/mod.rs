@@ -2,3 +2,4 @@
 //! CPU code; `image::RgbImage` (8-bit RGB, row-major HWC) is the interchange type between them.
 
 pub mod io;
+pub mod preprocess;
