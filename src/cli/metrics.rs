@@ -31,7 +31,10 @@ fn map_shape(path: &Path, shape: &[usize]) -> Result<(usize, usize)> {
     match (dims.as_slice(), shape.len()) {
         ([h, w], _) => Ok((*h, *w)),
         ([w], 2) if shape[0] == 1 => Ok((1, *w)),
-        _ => bail!("{}: shape {shape:?} is not a single H x W depth map", path.display()),
+        _ => bail!(
+            "{}: shape {shape:?} is not a single H x W depth map",
+            path.display()
+        ),
     }
 }
 
@@ -40,8 +43,25 @@ pub fn run(args: MetricsArgs) -> Result<()> {
     let (gt, gshape) = read_npy(&args.gt)?;
     let (ph, pw) = map_shape(&args.pred, &pshape)?;
     let (gh, gw) = map_shape(&args.gt, &gshape)?;
-    let opts = EvalOptions { min_depth: args.min_depth, max_depth: args.max_depth, median_scaling: args.median_scaling, pred_scale: 1.0 };
-    let e = evaluate(DepthMap { h: ph, w: pw, data: &pred }, DepthMap { h: gh, w: gw, data: &gt }, &opts)?;
+    let opts = EvalOptions {
+        min_depth: args.min_depth,
+        max_depth: args.max_depth,
+        median_scaling: args.median_scaling,
+        pred_scale: 1.0,
+    };
+    let e = evaluate(
+        DepthMap {
+            h: ph,
+            w: pw,
+            data: &pred,
+        },
+        DepthMap {
+            h: gh,
+            w: gw,
+            data: &gt,
+        },
+        &opts,
+    )?;
     let mut line = serde_json::to_value(e.metrics)?;
     line["dee"] = e.metrics.dee().into();
     line["ratio"] = serde_json::to_value(e.ratio)?;

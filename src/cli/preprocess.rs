@@ -30,17 +30,30 @@ pub struct SigmaArgs {
 fn check_output(path: &Path) -> Result<()> {
     match image::ImageFormat::from_path(path) {
         Ok(image::ImageFormat::Png | image::ImageFormat::Jpeg) => {}
-        _ => bail!("{}: the output must end in .png, .jpg or .jpeg", path.display()),
+        _ => bail!(
+            "{}: the output must end in .png, .jpg or .jpeg",
+            path.display()
+        ),
     }
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
     if !dir.is_dir() {
-        bail!("{}: the output directory {} does not exist", path.display(), dir.display());
+        bail!(
+            "{}: the output directory {} does not exist",
+            path.display(),
+            dir.display()
+        );
     }
     Ok(())
 }
 
 pub fn run(args: PreprocessArgs) -> Result<()> {
-    let pipeline = Pipeline { denoise: Denoise::from_name(&args.denoise)?, equalize: Equalize::from_name(&args.equalize)? };
+    let pipeline = Pipeline {
+        denoise: Denoise::from_name(&args.denoise)?,
+        equalize: Equalize::from_name(&args.equalize)?,
+    };
     check_output(&args.output)?;
     let img = read_rgb(&args.input)?;
     let t0 = std::time::Instant::now();

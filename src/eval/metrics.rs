@@ -14,8 +14,8 @@
 //!    `a_k = mean(max(gt / pred, pred / gt) < 1.25^k)`.
 //!
 //! Averaging is the caller's: SurroundDepth averages per image within a camera, then over the six
-//! cameras ([`DepthMetrics::mean`]). Sums are in f64 (NumPy sums the float32 arrays pairwise in
-//! float32; the two agree to ~1e-6 relative).
+//! cameras ([`DepthMetrics::mean`]). Per-pixel arithmetic is float32 as NumPy does it on the
+//! float32 arrays; sums are in f64 (NumPy sums pairwise in float32; they agree to ~1e-6 relative).
 
 use crate::data::preprocess::sigma::median;
 use crate::error::{Error, Result};
@@ -68,23 +68,39 @@ pub fn dee(abs_rel: f64, a1: f64) -> f64 {
 }
 
 /// Monodepth2 / SurroundDepth `compute_errors(gt, pred)` over already masked, clamped pairs.
-pub fn compute_errors(gt: &[f64], pred: &[f64]) -> DepthMetrics {
-    assert!(!gt.is_empty() && gt.len() == pred.len(), "compute_errors of {} gt and {} pred values", gt.len(), pred.len());
+/// Per-pixel terms are float32 like NumPy's on the float32 arrays (this decides ties such as
+/// a clamped 20 against a ground truth of 16, exactly 1.25); the means accumulate in f64.
+pub fn compute_errors(gt: &[f32], pred: &[f32]) -> DepthMetrics {
+    assert!(
+        !gt.is_empty() && gt.len() == pred.len(),
+        "compute_errors of {} gt and {} pred values",
+        gt.len(),
+        pred.len()
+    );
+    const D1: f32 = DELTA as f32;
     let n = gt.len() as f64;
     let mut m = DepthMetrics::default();
     let (mut se, mut sle) = (0.0, 0.0);
     for (&g, &p) in gt.iter().zip(pred) {
         let thresh = (g / p).max(p / g);
-        m.a1 += (thresh < DELTA) as u8 as f64;
-        m.a2 += (thresh < DELTA * DELTA) as u8 as f64;
-        m.a3 += (thresh < DELTA * DELTA * DELTA) as u8 as f64;
+        m.a1 += (thresh < D1) as u8 as f64;
+        m.a2 += (thresh < D1 * D1) as u8 as f64;
+        m.a3 += (thresh < D1 * D1 * D1) as u8 as f64;
         let diff = g - p;
-        se += diff * diff;
-        sle += (g.ln() - p.ln()).powi(2);
-        m.abs_rel += diff.abs() / g;
-        m.sq_rel += diff * diff / g;
+        se += (diff * diff) as f64;
+        sle += ((g.ln() - p.ln()) as f64).powi(2);
+        m.abs_rel += (diff.abs() / g) as f64;
+        m.sq_rel += (diff * diff / g) as f64;
     }
-    DepthMetrics { abs_rel: m.abs_rel / n, sq_rel: m.sq_rel / n, rmse: (se / n).sqrt(), rmse_log: (sle / n).sqrt(), a1: m.a1 / n, a2: m.a2 / n, a3: m.a3 / n }
+    DepthMetrics {
+        abs_rel: m.abs_rel / n,
+        sq_rel: m.sq_rel / n,
+        rmse: (se / n).sqrt(),
+        rmse_log: (sle / n).sqrt(),
+        a1: m.a1 / n,
+        a2: m.a2 / n,
+        a3: m.a3 / n,
+    }
 }
 
 /// The protocol's settings.
@@ -100,7 +116,12 @@ pub struct EvalOptions {
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        EvalOptions { min_depth: NUSC_MIN_DEPTH, max_depth: NUSC_MAX_DEPTH, median_scaling: false, pred_scale: 1.0 }
+        EvalOptions {
+            min_depth: NUSC_MIN_DEPTH,
+            max_depth: NUSC_MAX_DEPTH,
+            median_scaling: false,
+            pred_scale: 1.0,
+        }
     }
 }
 
@@ -127,7 +148,10 @@ pub fn evaluate(pred: DepthMap, gt: DepthMap, opts: &EvalOptions) -> Result<Eval
     check_map("prediction", &pred)?;
     check_map("ground truth", &gt)?;
     if !(opts.min_depth > 0.0 && opts.min_depth < opts.max_depth) {
-        return Err(Error::Eval(format!("depth range ({}, {}) must satisfy 0 < min < max", opts.min_depth, opts.max_depth)));
+        return Err(Error::Eval(format!(
+            "depth range ({}, {}) must satisfy 0 < min < max",
+            opts.min_depth, opts.max_depth
+        )));
     }
     let resized;
     let pred_full = if (pred.h, pred.w) == (gt.h, gt.w) {
@@ -136,35 +160,59 @@ pub fn evaluate(pred: DepthMap, gt: DepthMap, opts: &EvalOptions) -> Result<Eval
         resized = resize_bilinear(pred.data, (pred.h, pred.w), (gt.h, gt.w));
         &resized
     };
-    let (lo, hi) = (opts.min_depth as f64, opts.max_depth as f64);
-    let (g, mut p): (Vec<f64>, Vec<f64>) = gt.data.iter().zip(pred_full).filter(|(&g, _)| g > opts.min_depth && g < opts.max_depth).map(|(&g, &p)| (g as f64, (p * opts.pred_scale) as f64)).unzip();
+    let (lo, hi) = (opts.min_depth, opts.max_depth);
+    let (g, mut p): (Vec<f32>, Vec<f32>) = gt
+        .data
+        .iter()
+        .zip(pred_full)
+        .filter(|(&g, _)| g > lo && g < hi)
+        .map(|(&g, &p)| (g, p * opts.pred_scale))
+        .unzip();
     if g.is_empty() {
-        return Err(Error::Eval(format!("no ground-truth pixel lies in ({}, {}); is this a depth map in metres, with 0 for no data?", opts.min_depth, opts.max_depth)));
+        return Err(Error::Eval(format!("no ground-truth pixel lies in ({lo}, {hi}); is this a depth map in metres, with 0 for no data?")));
     }
     if let Some(bad) = p.iter().find(|v| !v.is_finite()) {
-        return Err(Error::Eval(format!("the prediction holds a non-finite depth ({bad}) on a valid pixel")));
+        return Err(Error::Eval(format!(
+            "the prediction holds a non-finite depth ({bad}) on a valid pixel"
+        )));
     }
-    let ratio = if opts.median_scaling { Some(median_ratio(&g, &p)?) } else { None };
+    let ratio = if opts.median_scaling {
+        Some(median_ratio(&g, &p)?)
+    } else {
+        None
+    };
     for v in p.iter_mut() {
         *v = (*v * ratio.unwrap_or(1.0)).clamp(lo, hi);
     }
-    Ok(Evaluation { metrics: compute_errors(&g, &p), ratio, valid: g.len() })
+    Ok(Evaluation {
+        metrics: compute_errors(&g, &p),
+        ratio: ratio.map(f64::from),
+        valid: g.len(),
+    })
 }
 
 fn check_map(what: &str, m: &DepthMap) -> Result<()> {
     if m.h == 0 || m.w == 0 || m.data.len() != m.h * m.w {
-        return Err(Error::Eval(format!("{what}: {} values do not make a non-empty {}x{} map", m.data.len(), m.h, m.w)));
+        return Err(Error::Eval(format!(
+            "{what}: {} values do not make a non-empty {}x{} map",
+            m.data.len(),
+            m.h,
+            m.w
+        )));
     }
     Ok(())
 }
 
-/// `np.median(gt) / np.median(pred)` over the valid pixels.
-fn median_ratio(gt: &[f64], pred: &[f64]) -> Result<f64> {
-    let mp = median(&mut pred.to_vec());
+/// `np.median(gt) / np.median(pred)` over the valid pixels, in float32 like NumPy's.
+fn median_ratio(gt: &[f32], pred: &[f32]) -> Result<f32> {
+    let med = |v: &[f32]| median(&mut v.iter().map(|&x| x as f64).collect::<Vec<_>>()) as f32;
+    let mp = med(pred);
     if !(mp > 0.0) {
-        return Err(Error::Eval(format!("median predicted depth is {mp}; median scaling needs positive depths")));
+        return Err(Error::Eval(format!(
+            "median predicted depth is {mp}; median scaling needs positive depths"
+        )));
     }
-    Ok(median(&mut gt.to_vec()) / mp)
+    Ok(med(gt) / mp)
 }
 
 /// One axis of OpenCV `INTER_LINEAR` (`resize.cpp`, generic path): for each destination index,
@@ -191,10 +239,23 @@ fn linear_taps(src: usize, dst: usize) -> Vec<(usize, usize, f32)> {
 
 /// `cv2.resize(src, (dw, dh), interpolation=INTER_LINEAR)` of a float32 map: horizontal then
 /// vertical interpolation with float32 weights.
-pub fn resize_bilinear(src: &[f32], (sh, sw): (usize, usize), (dh, dw): (usize, usize)) -> Vec<f32> {
-    assert_eq!(src.len(), sh * sw, "resize of {} values as {sh}x{sw}", src.len());
+pub fn resize_bilinear(
+    src: &[f32],
+    (sh, sw): (usize, usize),
+    (dh, dw): (usize, usize),
+) -> Vec<f32> {
+    assert_eq!(
+        src.len(),
+        sh * sw,
+        "resize of {} values as {sh}x{sw}",
+        src.len()
+    );
     let (xs, ys) = (linear_taps(sw, dw), linear_taps(sh, dh));
-    let row = |r: usize| -> Vec<f32> { xs.iter().map(|&(a, b, f)| src[r * sw + a] * (1.0 - f) + src[r * sw + b] * f).collect() };
+    let row = |r: usize| -> Vec<f32> {
+        xs.iter()
+            .map(|&(a, b, f)| src[r * sw + a] * (1.0 - f) + src[r * sw + b] * f)
+            .collect()
+    };
     let mut out = Vec::with_capacity(dh * dw);
     for &(a, b, f) in &ys {
         let (ra, rb) = (row(a), row(b));
@@ -207,7 +268,12 @@ pub fn resize_bilinear(src: &[f32], (sh, sw): (usize, usize), (dh, dw): (usize, 
 /// over the severity levels l (RoboDepth paper §4; Robo3D `docs/GET_STARTED.md` states the same
 /// form for its metric).
 pub fn corruption_error(model_dee: &[f64], baseline_dee: &[f64]) -> f64 {
-    assert!(!model_dee.is_empty() && model_dee.len() == baseline_dee.len(), "CE of {} model and {} baseline levels", model_dee.len(), baseline_dee.len());
+    assert!(
+        !model_dee.is_empty() && model_dee.len() == baseline_dee.len(),
+        "CE of {} model and {} baseline levels",
+        model_dee.len(),
+        baseline_dee.len()
+    );
     model_dee.iter().sum::<f64>() / baseline_dee.iter().sum::<f64>()
 }
 
@@ -221,13 +287,21 @@ pub fn resilience_rate(model_dee: &[f64], clean_dee: f64) -> f64 {
 /// per severity. A fraction: multiply by 100 for RoboDepth's percentages.
 pub fn mce(per_corruption: &[(Vec<f64>, Vec<f64>)]) -> f64 {
     assert!(!per_corruption.is_empty(), "mCE of no corruptions");
-    per_corruption.iter().map(|(m, b)| corruption_error(m, b)).sum::<f64>() / per_corruption.len() as f64
+    per_corruption
+        .iter()
+        .map(|(m, b)| corruption_error(m, b))
+        .sum::<f64>()
+        / per_corruption.len() as f64
 }
 
 /// mRR: the mean resilience rate over corruptions (model DEEs per severity, each corruption).
 pub fn mrr(per_corruption: &[Vec<f64>], clean_dee: f64) -> f64 {
     assert!(!per_corruption.is_empty(), "mRR of no corruptions");
-    per_corruption.iter().map(|m| resilience_rate(m, clean_dee)).sum::<f64>() / per_corruption.len() as f64
+    per_corruption
+        .iter()
+        .map(|m| resilience_rate(m, clean_dee))
+        .sum::<f64>()
+        / per_corruption.len() as f64
 }
 
 #[cfg(test)]
@@ -238,7 +312,10 @@ mod tests {
     fn robodepth_kitti_c_mrr_of_monodepth2() {
         // RoboDepth README, KITTI-C table: MonoDepth2 R18 clean DEE 0.119, the 18 corruption DEEs
         // (means over the 5 severities), mRR 84.46 %.
-        let dees = [0.130, 0.280, 0.155, 0.277, 0.511, 0.187, 0.244, 0.242, 0.216, 0.201, 0.129, 0.193, 0.384, 0.389, 0.340, 0.388, 0.145, 0.196];
+        let dees = [
+            0.130, 0.280, 0.155, 0.277, 0.511, 0.187, 0.244, 0.242, 0.216, 0.201, 0.129, 0.193,
+            0.384, 0.389, 0.340, 0.388, 0.145, 0.196,
+        ];
         let per: Vec<Vec<f64>> = dees.iter().map(|&d| vec![d]).collect();
         assert!((mrr(&per, 0.119) * 100.0 - 84.46).abs() < 0.01);
         // The baseline's own mCE is 100 %.
@@ -249,10 +326,29 @@ mod tests {
     #[test]
     fn perfect_prediction() {
         let gt = [0.0, 5.0, 10.0, 90.0];
-        let e = evaluate(DepthMap { h: 2, w: 2, data: &gt }, DepthMap { h: 2, w: 2, data: &gt }, &EvalOptions { median_scaling: true, ..Default::default() }).unwrap();
+        let e = evaluate(
+            DepthMap {
+                h: 2,
+                w: 2,
+                data: &gt,
+            },
+            DepthMap {
+                h: 2,
+                w: 2,
+                data: &gt,
+            },
+            &EvalOptions {
+                median_scaling: true,
+                ..Default::default()
+            },
+        )
+        .unwrap();
         assert_eq!(e.valid, 2);
         assert_eq!(e.ratio, Some(1.0));
-        assert_eq!((e.metrics.abs_rel, e.metrics.a1, e.metrics.dee()), (0.0, 1.0, 0.0));
+        assert_eq!(
+            (e.metrics.abs_rel, e.metrics.a1, e.metrics.dee()),
+            (0.0, 1.0, 0.0)
+        );
     }
 
     #[test]
@@ -260,6 +356,9 @@ mod tests {
         let src = [1.0, 2.0, 3.0, 4.0];
         assert_eq!(resize_bilinear(&src, (2, 2), (2, 2)), src);
         // Upsampling 1x2 -> 1x4: half-pixel centres 0.25 -> clamp, 0.75 -> ... as cv2 gives.
-        assert_eq!(resize_bilinear(&[0.0, 4.0], (1, 2), (1, 4)), [0.0, 1.0, 3.0, 4.0]);
+        assert_eq!(
+            resize_bilinear(&[0.0, 4.0], (1, 2), (1, 4)),
+            [0.0, 1.0, 3.0, 4.0]
+        );
     }
 }

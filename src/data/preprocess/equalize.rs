@@ -34,7 +34,9 @@ fn apply_luts(img: &RgbImage, luts: &[[u8; 256]; 3]) -> RgbImage {
 pub fn cv2_lut(hist: &[u64; 256]) -> [u8; 256] {
     let total: u64 = hist.iter().sum();
     let mut lut = [0u8; 256];
-    let Some(first) = hist.iter().position(|&n| n > 0) else { return lut };
+    let Some(first) = hist.iter().position(|&n| n > 0) else {
+        return lut;
+    };
     if hist[first] == total {
         return [first as u8; 256];
     }

@@ -44,12 +44,21 @@ pub struct Plane {
 
 impl Plane {
     pub fn new(h: usize, w: usize, data: Vec<f64>) -> Plane {
-        assert_eq!(data.len(), h * w, "plane data of {} values for {h}x{w}", data.len());
+        assert_eq!(
+            data.len(),
+            h * w,
+            "plane data of {} values for {h}x{w}",
+            data.len()
+        );
         Plane { h, w, data }
     }
 
     pub fn zeros(h: usize, w: usize) -> Plane {
-        Plane { h, w, data: vec![0.0; h * w] }
+        Plane {
+            h,
+            w,
+            data: vec![0.0; h * w],
+        }
     }
 
     pub fn at(&self, r: usize, c: usize) -> f64 {
@@ -69,7 +78,12 @@ impl Plane {
 
     /// The top-left `h` x `w` corner (`a[:h, :w]`).
     pub fn crop(&self, h: usize, w: usize) -> Plane {
-        assert!(h <= self.h && w <= self.w, "crop {h}x{w} of a {}x{} plane", self.h, self.w);
+        assert!(
+            h <= self.h && w <= self.w,
+            "crop {h}x{w} of a {}x{} plane",
+            self.h,
+            self.w
+        );
         let mut data = Vec::with_capacity(h * w);
         for r in 0..h {
             data.extend_from_slice(&self.data[r * self.w..r * self.w + w]);
@@ -78,12 +92,17 @@ impl Plane {
     }
 }
 
-/// skimage `img_as_float` of a uint8 RGB image: three planes of `v / 255`.
+/// skimage `img_as_float` of a uint8 RGB image: three planes of `v * (1.0 / 255)`. It multiplies
+/// by the reciprocal rather than dividing, and the last-bit difference matters: it decides which
+/// wavelet coefficients of flat regions are exactly 0 and so drop out of the sigma median.
 pub fn to_float(img: &RgbImage) -> Vec<Plane> {
     let (w, h) = (img.width() as usize, img.height() as usize);
     (0..3)
         .map(|c| {
-            let data = img.pixels().map(|p| p.0[c] as f64 / 255.0).collect();
+            let data = img
+                .pixels()
+                .map(|p| p.0[c] as f64 * (1.0 / 255.0))
+                .collect();
             Plane::new(h, w, data)
         })
         .collect()
@@ -92,12 +111,19 @@ pub fn to_float(img: &RgbImage) -> Vec<Plane> {
 /// skimage `img_as_ubyte` of a float image: `rint(x * 255)` (ties to even), clipped to [0, 255].
 /// skimage raises for values outside [-1, 1]; every caller here produces values in [0, 1].
 pub fn to_ubyte(planes: &[Plane]) -> RgbImage {
-    assert_eq!(planes.len(), 3, "to_ubyte needs 3 planes, got {}", planes.len());
+    assert_eq!(
+        planes.len(),
+        3,
+        "to_ubyte needs 3 planes, got {}",
+        planes.len()
+    );
     let (h, w) = (planes[0].h, planes[0].w);
     let mut img = RgbImage::new(w as u32, h as u32);
     for (i, px) in img.pixels_mut().enumerate() {
         for c in 0..3 {
-            px.0[c] = (planes[c].data[i] * 255.0).round_ties_even().clamp(0.0, 255.0) as u8;
+            px.0[c] = (planes[c].data[i] * 255.0)
+                .round_ties_even()
+                .clamp(0.0, 255.0) as u8;
         }
     }
     img
@@ -116,7 +142,12 @@ pub enum Denoise {
 }
 
 impl Denoise {
-    pub const ALL: [Denoise; 4] = [Denoise::None, Denoise::WaveletBayes, Denoise::WaveletVisu, Denoise::Nlm];
+    pub const ALL: [Denoise; 4] = [
+        Denoise::None,
+        Denoise::WaveletBayes,
+        Denoise::WaveletVisu,
+        Denoise::Nlm,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -128,15 +159,24 @@ impl Denoise {
     }
 
     pub fn from_name(name: &str) -> Result<Denoise> {
-        Denoise::ALL.into_iter().find(|d| d.name() == name).ok_or_else(|| unknown("denoise method", name, Denoise::ALL.map(Denoise::name)))
+        Denoise::ALL
+            .into_iter()
+            .find(|d| d.name() == name)
+            .ok_or_else(|| unknown("denoise method", name, Denoise::ALL.map(Denoise::name)))
     }
 
     /// Denoises `img`; the identity for `None`, and for `Nlm` when the image is not noisy enough.
     pub fn apply(self, img: &RgbImage) -> RgbImage {
         match self {
             Denoise::None => img.clone(),
-            Denoise::WaveletBayes => to_ubyte(&wavelet::denoise_wavelet(&to_float(img), wavelet::Shrink::Bayes)),
-            Denoise::WaveletVisu => to_ubyte(&wavelet::denoise_wavelet(&to_float(img), wavelet::Shrink::Visu)),
+            Denoise::WaveletBayes => to_ubyte(&wavelet::denoise_wavelet(
+                &to_float(img),
+                wavelet::Shrink::Bayes,
+            )),
+            Denoise::WaveletVisu => to_ubyte(&wavelet::denoise_wavelet(
+                &to_float(img),
+                wavelet::Shrink::Visu,
+            )),
             Denoise::Nlm => nlm::dino_sd_denoise(img),
         }
     }
@@ -164,7 +204,10 @@ impl Equalize {
     }
 
     pub fn from_name(name: &str) -> Result<Equalize> {
-        Equalize::ALL.into_iter().find(|e| e.name() == name).ok_or_else(|| unknown("equalize method", name, Equalize::ALL.map(Equalize::name)))
+        Equalize::ALL
+            .into_iter()
+            .find(|e| e.name() == name)
+            .ok_or_else(|| unknown("equalize method", name, Equalize::ALL.map(Equalize::name)))
     }
 
     pub fn apply(self, img: &RgbImage) -> RgbImage {
@@ -177,7 +220,11 @@ impl Equalize {
 }
 
 fn unknown<const N: usize>(what: &str, name: &str, valid: [&str; N]) -> Error {
-    Error::UnknownName { what: what.to_string(), name: name.to_string(), valid: valid.join(", ") }
+    Error::UnknownName {
+        what: what.to_string(),
+        name: name.to_string(),
+        valid: valid.join(", "),
+    }
 }
 
 /// Test-time preprocessing: denoise, then equalise (DINO-SD `corruption_dataset.py` L85-91 runs
@@ -191,7 +238,10 @@ pub struct Pipeline {
 impl Pipeline {
     /// DINO-SD's test-time setting (`--denoise equalize universal_denoise`).
     pub fn dino_sd() -> Pipeline {
-        Pipeline { denoise: Denoise::Nlm, equalize: Equalize::Cv2 }
+        Pipeline {
+            denoise: Denoise::Nlm,
+            equalize: Equalize::Cv2,
+        }
     }
 
     pub fn apply(&self, img: &RgbImage) -> RgbImage {
@@ -212,14 +262,19 @@ mod tests {
             assert_eq!(Equalize::from_name(e.name()).unwrap(), e);
         }
         let msg = Denoise::from_name("bilateral").unwrap_err().to_string();
-        assert!(msg.contains("wavelet-bayes") && msg.contains("nlm") && msg.contains("bilateral"), "{msg}");
+        assert!(
+            msg.contains("wavelet-bayes") && msg.contains("nlm") && msg.contains("bilateral"),
+            "{msg}"
+        );
         let msg = Equalize::from_name("clahe").unwrap_err().to_string();
         assert!(msg.contains("cv2") && msg.contains("pil"), "{msg}");
     }
 
     #[test]
     fn float_round_trip_is_exact() {
-        let img = RgbImage::from_fn(7, 5, |x, y| image::Rgb([(x * 37) as u8, (y * 51) as u8, (x * y) as u8]));
+        let img = RgbImage::from_fn(7, 5, |x, y| {
+            image::Rgb([(x * 37) as u8, (y * 51) as u8, (x * y) as u8])
+        });
         assert_eq!(to_ubyte(&to_float(&img)), img);
     }
 }

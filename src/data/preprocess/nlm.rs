@@ -19,7 +19,9 @@
 //! since using the true exp moves the output by ~1e-3.
 
 use super::sigma::mean_sigma_rgb;
-use super::{to_float, to_ubyte, Plane, NLM_H_FACTOR, NLM_PATCH_DISTANCE, NLM_PATCH_SIZE, NOISE_GATE};
+use super::{
+    to_float, to_ubyte, Plane, NLM_H_FACTOR, NLM_PATCH_DISTANCE, NLM_PATCH_SIZE, NOISE_GATE,
+};
 use image::RgbImage;
 
 /// skimage `DISTANCE_CUTOFF`: patch pairs farther than this (exp(-5) ~ 0.7 %) are skipped.
@@ -77,7 +79,12 @@ impl Padded {
                 data.extend(planes.iter().map(|p| p.data[sr * w + sc]));
             }
         }
-        Padded { rows, cols, ch, data }
+        Padded {
+            rows,
+            cols,
+            ch,
+            data,
+        }
     }
 }
 
@@ -94,7 +101,9 @@ fn integral_image(p: &Padded, integral: &mut [f64], t_row: isize, t_col: usize, 
             let a = &p.data[(r * cols + col) * ch..][..ch];
             let b = &p.data[(rs * cols + col + t_col) * ch..][..ch];
             let dist: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>() - var_term;
-            integral[r * cols + col] = dist + integral[(r - 1) * cols + col] + integral[r * cols + col - 1] - integral[(r - 1) * cols + col - 1];
+            integral[r * cols + col] =
+                dist + integral[(r - 1) * cols + col] + integral[r * cols + col - 1]
+                    - integral[(r - 1) * cols + col - 1];
         }
     }
 }
@@ -106,7 +115,14 @@ struct Accum {
 }
 
 /// One shift of the outer loop: distances from `integral`, weights into `acc` for both pixels.
-fn accumulate_shift(p: &Padded, integral: &[f64], acc: &mut Accum, t: (isize, usize), offset: usize, h2s2: f64) {
+fn accumulate_shift(
+    p: &Padded,
+    integral: &[f64],
+    acc: &mut Accum,
+    t: (isize, usize),
+    offset: usize,
+    h2s2: f64,
+) {
     let (t_row, t_col) = t;
     let (rows, cols, ch) = (p.rows as isize, p.cols, p.ch);
     let alpha = if t_col == 0 { 0.5 } else { 1.0 };
@@ -115,7 +131,9 @@ fn accumulate_shift(p: &Padded, integral: &[f64], acc: &mut Accum, t: (isize, us
         let (r, rs) = (row as usize, (row + t_row) as usize);
         let (up, down) = ((r - offset) * cols, (r + offset) * cols);
         for col in offset..cols - offset - t_col {
-            let box_sum = integral[down + col + offset] + integral[up + col - offset] - integral[up + col + offset] - integral[down + col - offset];
+            let box_sum = integral[down + col + offset] + integral[up + col - offset]
+                - integral[up + col + offset]
+                - integral[down + col - offset];
             let distance = box_sum.max(0.0) / h2s2;
             if distance > DISTANCE_CUTOFF {
                 continue;
@@ -135,7 +153,11 @@ fn accumulate_shift(p: &Padded, integral: &[f64], acc: &mut Accum, t: (isize, us
 /// `denoise_nl_means(planes, fast_mode=True, channel_axis=-1, ...)` of a float image (all planes
 /// H x W). Returns the planes in the same layout.
 pub fn denoise_nl_means(planes: &[Plane], params: &NlmParams) -> Vec<Plane> {
-    assert!(!planes.is_empty() && params.h > 0.0, "nl-means needs >= 1 plane and h > 0 (h = {})", params.h);
+    assert!(
+        !planes.is_empty() && params.h > 0.0,
+        "nl-means needs >= 1 plane and h > 0 (h = {})",
+        params.h
+    );
     let s = params.patch_size | 1;
     let (offset, d) = (s / 2, params.patch_distance);
     let pad = offset + d + 1;
@@ -143,7 +165,10 @@ pub fn denoise_nl_means(planes: &[Plane], params: &NlmParams) -> Vec<Plane> {
     let h2s2 = p.ch as f64 * params.h * params.h * (s * s) as f64;
     let var = params.sigma * params.sigma;
     let mut integral = vec![0.0; p.rows * p.cols];
-    let mut acc = Accum { weights: vec![0.0; p.rows * p.cols], values: vec![0.0; p.data.len()] };
+    let mut acc = Accum {
+        weights: vec![0.0; p.rows * p.cols],
+        values: vec![0.0; p.data.len()],
+    };
     for t_row in -(d as isize)..=d as isize {
         for t_col in 0..=d {
             integral_image(&p, &mut integral, t_row, t_col, var);
@@ -177,7 +202,12 @@ pub fn dino_sd_denoise(img: &RgbImage) -> RgbImage {
     if !(sigma > NOISE_GATE) {
         return img.clone();
     }
-    let params = NlmParams { patch_size: NLM_PATCH_SIZE, patch_distance: NLM_PATCH_DISTANCE, h: NLM_H_FACTOR * sigma, sigma: 0.0 };
+    let params = NlmParams {
+        patch_size: NLM_PATCH_SIZE,
+        patch_distance: NLM_PATCH_DISTANCE,
+        h: NLM_H_FACTOR * sigma,
+        sigma: 0.0,
+    };
     to_ubyte(&denoise_nl_means(&to_float(img), &params))
 }
 
@@ -205,7 +235,18 @@ mod tests {
     #[test]
     fn constant_image_is_a_fixed_point() {
         let planes = vec![Plane::new(12, 15, vec![0.25; 180]); 3];
-        let out = denoise_nl_means(&planes, &NlmParams { patch_size: 5, patch_distance: 6, h: 0.05, sigma: 0.0 });
-        assert!(out.iter().flat_map(|p| &p.data).all(|&v| (v - 0.25).abs() < 1e-12));
+        let out = denoise_nl_means(
+            &planes,
+            &NlmParams {
+                patch_size: 5,
+                patch_distance: 6,
+                h: 0.05,
+                sigma: 0.0,
+            },
+        );
+        assert!(out
+            .iter()
+            .flat_map(|p| &p.data)
+            .all(|&v| (v - 0.25).abs() < 1e-12));
     }
 }

@@ -35,7 +35,11 @@ pub fn estimate_sigma_plane(p: &Plane) -> f64 {
 /// skimage returns NaN (with a NumPy warning) when every coefficient is zero (a flat image); this
 /// returns 0, which gates [`super::NOISE_GATE`] the same way (NaN > 0.01 is false too).
 pub fn sigma_from_detail(detail: &[f64]) -> f64 {
-    let mut mags: Vec<f64> = detail.iter().filter(|&&d| d != 0.0).map(|d| d.abs()).collect();
+    let mut mags: Vec<f64> = detail
+        .iter()
+        .filter(|&&d| d != 0.0)
+        .map(|d| d.abs())
+        .collect();
     if mags.is_empty() {
         return 0.0;
     }

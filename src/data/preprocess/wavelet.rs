@@ -28,15 +28,41 @@ pub struct Wavelet {
 const S: f64 = std::f64::consts::FRAC_1_SQRT_2;
 
 /// Haar (`pywt.Wavelet('db1')`).
-pub const DB1: Wavelet = Wavelet { name: "db1", dec_lo: &[S, S], dec_hi: &[-S, S], rec_lo: &[S, S], rec_hi: &[S, -S] };
+pub const DB1: Wavelet = Wavelet {
+    name: "db1",
+    dec_lo: &[S, S],
+    dec_hi: &[-S, S],
+    rec_lo: &[S, S],
+    rec_hi: &[S, -S],
+};
 
 /// Daubechies 2 (`pywt.Wavelet('db2')`, PyWavelets 1.8 coefficients printed with `repr`).
 pub const DB2: Wavelet = Wavelet {
     name: "db2",
-    dec_lo: &[-0.12940952255126037, 0.2241438680420134, 0.8365163037378079, 0.48296291314453416],
-    dec_hi: &[-0.48296291314453416, 0.8365163037378079, -0.2241438680420134, -0.12940952255126037],
-    rec_lo: &[0.48296291314453416, 0.8365163037378079, 0.2241438680420134, -0.12940952255126037],
-    rec_hi: &[-0.12940952255126037, -0.2241438680420134, 0.8365163037378079, -0.48296291314453416],
+    dec_lo: &[
+        -0.12940952255126037,
+        0.2241438680420134,
+        0.8365163037378079,
+        0.48296291314453416,
+    ],
+    dec_hi: &[
+        -0.48296291314453416,
+        0.8365163037378079,
+        -0.2241438680420134,
+        -0.12940952255126037,
+    ],
+    rec_lo: &[
+        0.48296291314453416,
+        0.8365163037378079,
+        0.2241438680420134,
+        -0.12940952255126037,
+    ],
+    rec_hi: &[
+        -0.12940952255126037,
+        -0.2241438680420134,
+        0.8365163037378079,
+        -0.48296291314453416,
+    ],
 };
 
 /// The threshold rule of `denoise_wavelet(method=...)`.
@@ -78,7 +104,10 @@ fn dwt1(x: &[f64], f: &[f64]) -> Vec<f64> {
     (0..m)
         .map(|o| {
             let base = 2 * o as isize + 1;
-            f.iter().enumerate().map(|(j, fj)| fj * x[sym_index(base - j as isize, n)]).sum()
+            f.iter()
+                .enumerate()
+                .map(|(j, fj)| fj * x[sym_index(base - j as isize, n)])
+                .sum()
         })
         .collect()
 }
@@ -86,7 +115,13 @@ fn dwt1(x: &[f64], f: &[f64]) -> Vec<f64> {
 /// One-level 1-D inverse (`idwt`, the 'valid' part of the upsampled convolution): length
 /// `2 m - F + 2`, `out[i] = sum_k a[k] rec_lo[i + F - 2 - 2k] + d[k] rec_hi[i + F - 2 - 2k]`.
 fn idwt1(a: &[f64], d: &[f64], w: &Wavelet) -> Vec<f64> {
-    assert_eq!(a.len(), d.len(), "idwt of {} approximation and {} detail coefficients", a.len(), d.len());
+    assert_eq!(
+        a.len(),
+        d.len(),
+        "idwt of {} approximation and {} detail coefficients",
+        a.len(),
+        d.len()
+    );
     let (m, flen) = (a.len(), w.rec_lo.len());
     let n = 2 * m + 2 - flen;
     let mut out = vec![0.0; n];
@@ -110,7 +145,10 @@ fn map_rows(p: &Plane, f: impl Fn(&[f64]) -> Vec<f64>) -> Plane {
 
 /// Both filters of one DWT along axis 1 (rows).
 fn dwt_rows(p: &Plane, w: &Wavelet) -> (Plane, Plane) {
-    (map_rows(p, |r| dwt1(r, w.dec_lo)), map_rows(p, |r| dwt1(r, w.dec_hi)))
+    (
+        map_rows(p, |r| dwt1(r, w.dec_lo)),
+        map_rows(p, |r| dwt1(r, w.dec_hi)),
+    )
 }
 
 /// One 2-D level, axis 0 then axis 1 like `pywt.dwtn`.
@@ -124,8 +162,21 @@ pub fn dwt2(p: &Plane, w: &Wavelet) -> Bands {
 
 /// Pairwise row inverse of two equally sized planes.
 fn idwt_rows(a: &Plane, d: &Plane, w: &Wavelet) -> Plane {
-    assert_eq!((a.h, a.w), (d.h, d.w), "idwt of a {}x{} and a {}x{} band", a.h, a.w, d.h, d.w);
-    let rows: Vec<Vec<f64>> = a.data.chunks_exact(a.w).zip(d.data.chunks_exact(d.w)).map(|(ra, rd)| idwt1(ra, rd, w)).collect();
+    assert_eq!(
+        (a.h, a.w),
+        (d.h, d.w),
+        "idwt of a {}x{} and a {}x{} band",
+        a.h,
+        a.w,
+        d.h,
+        d.w
+    );
+    let rows: Vec<Vec<f64>> = a
+        .data
+        .chunks_exact(a.w)
+        .zip(d.data.chunks_exact(d.w))
+        .map(|(ra, rd)| idwt1(ra, rd, w))
+        .collect();
     let width = rows[0].len();
     Plane::new(a.h, width, rows.concat())
 }
@@ -148,7 +199,10 @@ pub fn dwt_max_level(n: usize, filter_len: usize) -> usize {
 /// skimage's level rule: `max(pywt.dwtn_max_level(shape, wavelet) - 3, 1)`.
 pub fn default_levels(h: usize, w: usize, wav: &Wavelet) -> usize {
     let flen = wav.dec_lo.len();
-    dwt_max_level(h, flen).min(dwt_max_level(w, flen)).saturating_sub(3).max(1)
+    dwt_max_level(h, flen)
+        .min(dwt_max_level(w, flen))
+        .saturating_sub(3)
+        .max(1)
 }
 
 /// Detail bands of one level: `ad`, `da`, `dd`.
@@ -209,7 +263,9 @@ pub fn denoise_wavelet_plane(p: &Plane, shrink: Shrink) -> Plane {
             Shrink::Bayes => bayes_threshold(&band.data, var),
             Shrink::Visu => universal,
         };
-        band.data.iter_mut().for_each(|x| *x = soft_threshold(*x, t));
+        band.data
+            .iter_mut()
+            .for_each(|x| *x = soft_threshold(*x, t));
     }
     waverec2(approx, details, wav).crop(p.h, p.w)
 }
@@ -232,7 +288,13 @@ mod tests {
     use super::*;
 
     fn ramp(h: usize, w: usize) -> Plane {
-        Plane::new(h, w, (0..h * w).map(|i| ((i * 7919) % 101) as f64 / 100.0).collect())
+        Plane::new(
+            h,
+            w,
+            (0..h * w)
+                .map(|i| ((i * 7919) % 101) as f64 / 100.0)
+                .collect(),
+        )
     }
 
     #[test]
@@ -243,7 +305,12 @@ mod tests {
                 let levels = dwt_max_level(h.min(w), wav.dec_lo.len()).max(1);
                 let (a, d) = wavedec2(&p, wav, levels);
                 let back = waverec2(a, d, wav).crop(h, w);
-                let err = p.data.iter().zip(&back.data).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+                let err = p
+                    .data
+                    .iter()
+                    .zip(&back.data)
+                    .map(|(x, y)| (x - y).abs())
+                    .fold(0.0, f64::max);
                 assert!(err < 1e-12, "{} {h}x{w}: max error {err}", wav.name);
             }
         }
