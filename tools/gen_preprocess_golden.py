@@ -3,8 +3,9 @@
 
 Peers (versions are also written into tests/fixtures/preprocess/golden.json):
   scikit-image 0.26.0  skimage.restoration.estimate_sigma, denoise_wavelet, denoise_nl_means
-  PyWavelets   1.8.0   (the wavelet transforms under skimage)
-  OpenCV       5.1.0   cv2.equalizeHist, cv2.resize(INTER_LINEAR)
+  PyWavelets   1.8.0   (pywt.__version__; pip lists the wheel as 1.9.0) the wavelet transforms under skimage
+  SciPy        1.17.1  (norm.ppf(0.75) in estimate_sigma)
+  OpenCV       5.1.0   (opencv-python-headless 5.1.0.95) cv2.equalizeHist, cv2.resize(INTER_LINEAR)
   Pillow       13.0.0  PIL.ImageOps.equalize
   NumPy        2.4.6   SurroundDepth's compute_errors and median scaling (utils.py, runner.py::val)
 
