@@ -41,11 +41,13 @@ pub struct NlmParams {
 }
 
 /// skimage `fast_exp.h`: Schraudolph's exp, the high 32 bits of the double set to
-/// `(int)(2^20 / ln 2 * y + (1072693248 - 60801))` (the min-RMS-error constant) and the low bits 0.
+/// `(int)(2^20 / ln 2 * y) + (1072693248 - 60801)` (the min-RMS-error constant) and the low bits 0.
+/// The product is truncated to an integer before the bias is added; truncating the sum instead
+/// is the textbook form but moves outputs by ~1e-8 (checked against skimage 0.26 bit for bit).
 pub fn fast_exp(y: f64) -> f64 {
     const EXP_A: f64 = 1048576.0 / std::f64::consts::LN_2;
-    const EXP_BC: f64 = (1072693248 - 60801) as f64;
-    let hi = (EXP_A * y + EXP_BC) as i32;
+    const EXP_BC: i32 = 1072693248 - 60801;
+    let hi = (EXP_A * y) as i32 + EXP_BC;
     f64::from_bits((hi as u32 as u64) << 32)
 }
 
@@ -162,7 +164,8 @@ pub fn denoise_nl_means(planes: &[Plane], params: &NlmParams) -> Vec<Plane> {
     let (offset, d) = (s / 2, params.patch_distance);
     let pad = offset + d + 1;
     let p = Padded::new(planes, pad);
-    let h2s2 = p.ch as f64 * params.h * params.h * (s * s) as f64;
+    // Same association as the .pyx (`n_channels * h2 * s2`), so distances round alike.
+    let h2s2 = p.ch as f64 * (params.h * params.h) * (s * s) as f64;
     let var = params.sigma * params.sigma;
     let mut integral = vec![0.0; p.rows * p.cols];
     let mut acc = Accum {
