@@ -56,6 +56,11 @@ pub enum Error {
 
     #[error("{path}: table {table} has no record {token:?}; the metadata tables do not match each other (re-export them)")]
     MissingRecord { path: String, table: String, token: String },
+    #[error("unknown {what} {name:?}; valid names: {valid}")]
+    UnknownName { what: String, name: String, valid: String },
+
+    #[error("evaluation: {0}")]
+    Eval(String),
 
     #[error("config: {0}")]
     Config(String),

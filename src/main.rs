@@ -26,6 +26,12 @@ enum Cmd {
     Synth(cli::synth::SynthArgs),
     /// Project LIDAR_TOP clouds into the cameras: sparse depth ground truth per image.
     NuscenesGt(cli::nuscenes_gt::NuscenesGtArgs),
+    /// Test-time preprocessing of one image: denoise, then equalise (REFERENCE.md 3.3).
+    Preprocess(cli::preprocess::PreprocessArgs),
+    /// Print the per-channel noise sigma of an image (skimage estimate_sigma) as one JSON line.
+    EstimateSigma(cli::preprocess::SigmaArgs),
+    /// Print the seven SurroundDepth depth metrics of one prediction / ground-truth pair.
+    Metrics(cli::metrics::MetricsArgs),
     /// Headless benchmarks.
     Bench {
         #[command(subcommand)]
@@ -45,6 +51,9 @@ fn main() -> Result<()> {
         Cmd::Corrupt(a) => cli::corrupt::run(a)?,
         Cmd::Synth(a) => cli::synth::run(a)?,
         Cmd::NuscenesGt(a) => cli::nuscenes_gt::run(a)?,
+        Cmd::Preprocess(a) => cli::preprocess::run(a)?,
+        Cmd::EstimateSigma(a) => cli::preprocess::run_sigma(a)?,
+        Cmd::Metrics(a) => cli::metrics::run(a)?,
         Cmd::Bench { what } => cli::bench::run(what)?,
     }
     Ok(())

@@ -4,5 +4,7 @@ pub mod bench;
 pub mod conform;
 pub mod corrupt;
 pub mod info;
+pub mod metrics;
 pub mod nuscenes_gt;
+pub mod preprocess;
 pub mod synth;

@@ -7,6 +7,7 @@ pub mod io;
 pub mod nuscenes;
 pub mod nuscenes_gt;
 pub mod nuscenes_write;
+pub mod preprocess;
 pub mod sample;
 pub mod synth;
 pub mod synth_layout;
