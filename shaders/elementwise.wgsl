@@ -1,9 +1,21 @@
 // Elementwise kernels over strided inputs, writing a contiguous output of n elements.
 // Variants (one per define): UNARY (x -> y), UNARY_GRAD ((x, g) -> g * f'(x)), BINARY ((a, b) -> c),
-// WHERE ((mask, a, b) -> c). OP is the WGSL expression (see ops::UnaryOp::wgsl, BinaryOp::wgsl);
-// P0 and P1 are the op's scalar parameters.
+// WHERE ((mask, a, b) -> c). OP / DOP is the WGSL expression (see ops::UnaryOp::wgsl,
+// BinaryOp::wgsl); P0 and P1 are the op's scalar parameters.
+// FLAT4: n is a multiple of 4 and each input is one of two broadcast patterns of the output index i,
+// described by s_j = (kind, inner, block): kind 1 reads the vec4 at (i / 4) mod (block / 4) (the input
+// repeats every `block` elements: contiguous when block = n, a row vector otherwise); kind 0 reads
+// the single value at (i / inner) mod block broadcast to the vec4 (a per-channel bias: inner is a
+// multiple of 4). Each invocation handles ELEMS_PER_THREAD vec4s with no coordinate decoding.
+// Otherwise the strided path decodes coordinates; the parameter block is read once per invocation
+// (storage loads are the expensive part on lavapipe, see GPU-NOTES.md).
 #include "common/index.wgsl"
 #include "common/math.wgsl"
+
+// NDIM: the (collapsed) rank, a define so the index loops unroll; the parameter block's ndim otherwise.
+#ifndef NDIM
+#define NDIM p.ndim
+#endif
 
 struct Params {
     n: u32,
@@ -11,7 +23,7 @@ struct Params {
     p0: f32,
     p1: f32,
     shape: array<u32, 6>,   // output shape (collapsed)
-    s0: array<i32, 6>,      // strides of input 0
+    s0: array<i32, 6>,      // strides of input 0 (FLAT4: kind, inner, block)
     s1: array<i32, 6>,      // strides of input 1
     s2: array<i32, 6>,      // strides of input 2
     o0: u32,
@@ -20,65 +32,136 @@ struct Params {
 }
 @group(0) @binding(0) var<storage, read> p: Params;
 
-#define P0 p.p0
-#define P1 p.p1
+#ifdef FLAT4
+#define ELEM vec4<f32>
+#else
+#define ELEM f32
+#endif
 
 #ifdef UNARY
-@group(0) @binding(1) var<storage, read> in0: array<f32>;   // x (strided)
-@group(0) @binding(2) var<storage, read_write> out: array<f32>; // (n)
-@compute @workgroup_size(64)
-fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let i = linear_id(wg, nwg, lid, 64u);
-    if (i >= p.n) { return; }
-    let c = coords(i, p.ndim, p.shape);
-    let x = in0[at(c, p.ndim, p.s0, p.o0)];
-    out[i] = OP;
-}
+#define NIN 1
+fn op(x: f32, P0: f32, P1: f32) -> f32 { return OP; }
 #endif
-
 #ifdef UNARY_GRAD
-@group(0) @binding(1) var<storage, read> in0: array<f32>;   // x
-@group(0) @binding(2) var<storage, read> in1: array<f32>;   // g
-@group(0) @binding(3) var<storage, read_write> out: array<f32>;
-@compute @workgroup_size(64)
-fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let i = linear_id(wg, nwg, lid, 64u);
-    if (i >= p.n) { return; }
-    let c = coords(i, p.ndim, p.shape);
-    let x = in0[at(c, p.ndim, p.s0, p.o0)];
-    let g = in1[at(c, p.ndim, p.s1, p.o1)];
-    out[i] = g * (DOP);
-}
+#define NIN 2
+fn op(x: f32, g: f32, P0: f32, P1: f32) -> f32 { return g * (DOP); }
 #endif
-
 #ifdef BINARY
-@group(0) @binding(1) var<storage, read> in0: array<f32>;   // a
-@group(0) @binding(2) var<storage, read> in1: array<f32>;   // b
-@group(0) @binding(3) var<storage, read_write> out: array<f32>;
-@compute @workgroup_size(64)
-fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let i = linear_id(wg, nwg, lid, 64u);
-    if (i >= p.n) { return; }
-    let c = coords(i, p.ndim, p.shape);
-    let a = in0[at(c, p.ndim, p.s0, p.o0)];
-    let b = in1[at(c, p.ndim, p.s1, p.o1)];
-    out[i] = OP;
+#define NIN 2
+fn op(a: f32, b: f32, P0: f32, P1: f32) -> f32 { return OP; }
+#endif
+#ifdef WHERE
+#define NIN 3
+fn op(m: f32, a: f32, b: f32, P0: f32, P1: f32) -> f32 { return select(b, a, m != 0.0); }
+#endif
+
+@group(0) @binding(1) var<storage, read> in0: array<ELEM>;
+#ifdef UNARY
+@group(0) @binding(2) var<storage, read_write> out: array<ELEM>;  // (n)
+#else
+@group(0) @binding(2) var<storage, read> in1: array<ELEM>;
+#ifdef WHERE
+@group(0) @binding(3) var<storage, read> in2: array<ELEM>;
+@group(0) @binding(4) var<storage, read_write> out: array<ELEM>;
+#else
+@group(0) @binding(3) var<storage, read_write> out: array<ELEM>;
+#endif
+#endif
+
+#ifdef FLAT4
+// Input j at vec4 index q: its own vec4, or its single value broadcast when its stride is 0.
+fn ld0(q: u32, o: u32, s: vec3<u32>) -> vec4<f32> {
+    if (s.x == 0u) {
+        let e = o + (q * 4u / s.y) % s.z;
+        return vec4<f32>(in0[e / 4u][e % 4u]);
+    }
+    return in0[o / 4u + q % (s.z / 4u)];
+}
+#ifndef UNARY
+fn ld1(q: u32, o: u32, s: vec3<u32>) -> vec4<f32> {
+    if (s.x == 0u) {
+        let e = o + (q * 4u / s.y) % s.z;
+        return vec4<f32>(in1[e / 4u][e % 4u]);
+    }
+    return in1[o / 4u + q % (s.z / 4u)];
+}
+#endif
+#ifdef WHERE
+fn ld2(q: u32, o: u32, s: vec3<u32>) -> vec4<f32> {
+    if (s.x == 0u) {
+        let e = o + (q * 4u / s.y) % s.z;
+        return vec4<f32>(in2[e / 4u][e % 4u]);
+    }
+    return in2[o / 4u + q % (s.z / 4u)];
 }
 #endif
 
-#ifdef WHERE
-@group(0) @binding(1) var<storage, read> in0: array<f32>;   // mask
-@group(0) @binding(2) var<storage, read> in1: array<f32>;   // a
-@group(0) @binding(3) var<storage, read> in2: array<f32>;   // b
-@group(0) @binding(4) var<storage, read_write> out: array<f32>;
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let i = linear_id(wg, nwg, lid, 64u);
-    if (i >= p.n) { return; }
-    let c = coords(i, p.ndim, p.shape);
-    let m = in0[at(c, p.ndim, p.s0, p.o0)];
-    let a = in1[at(c, p.ndim, p.s1, p.o1)];
-    let b = in2[at(c, p.ndim, p.s2, p.o2)];
-    out[i] = select(b, a, m != 0.0);
+    let n4 = p.n / 4u;
+    let p0 = p.p0;
+    let p1 = p.p1;
+    let o0 = p.o0;
+    let s0 = vec3<u32>(u32(p.s0[0]), u32(p.s0[1]), u32(p.s0[2]));
+#ifndef UNARY
+    let o1 = p.o1;
+    let s1 = vec3<u32>(u32(p.s1[0]), u32(p.s1[1]), u32(p.s1[2]));
+#endif
+#ifdef WHERE
+    let o2 = p.o2;
+    let s2 = vec3<u32>(u32(p.s2[0]), u32(p.s2[1]), u32(p.s2[2]));
+#endif
+    for (var k = 0u; k < ELEMS_PER_THREAD; k++) {
+        let q = chunk_id(wg, nwg, lid, k);
+        if (q >= n4) { return; }
+        let x0 = ld0(q, o0, s0);
+#ifdef UNARY
+        out[q] = vec4<f32>(op(x0.x, p0, p1), op(x0.y, p0, p1), op(x0.z, p0, p1), op(x0.w, p0, p1));
+#endif
+#ifdef WHERE
+        let x1 = ld1(q, o1, s1);
+        let x2 = ld2(q, o2, s2);
+        out[q] = vec4<f32>(op(x0.x, x1.x, x2.x, p0, p1), op(x0.y, x1.y, x2.y, p0, p1), op(x0.z, x1.z, x2.z, p0, p1), op(x0.w, x1.w, x2.w, p0, p1));
+#else
+#ifndef UNARY
+        let x1 = ld1(q, o1, s1);
+        out[q] = vec4<f32>(op(x0.x, x1.x, p0, p1), op(x0.y, x1.y, p0, p1), op(x0.z, x1.z, p0, p1), op(x0.w, x1.w, p0, p1));
+#endif
+#endif
+    }
+}
+#else
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let n = p.n;
+    let p0 = p.p0;
+    let p1 = p.p1;
+    let shape = p.shape;
+    let s0 = p.s0;
+    let o0 = p.o0;
+#ifndef UNARY
+    let s1 = p.s1;
+    let o1 = p.o1;
+#endif
+#ifdef WHERE
+    let s2 = p.s2;
+    let o2 = p.o2;
+#endif
+    for (var k = 0u; k < ELEMS_PER_THREAD; k++) {
+        let i = chunk_id(wg, nwg, lid, k);
+        if (i >= n) { return; }
+        let c = coords(i, NDIM, shape);
+        let x0 = in0[at(c, NDIM, s0, o0)];
+#ifdef UNARY
+        out[i] = op(x0, p0, p1);
+#endif
+#ifdef WHERE
+        out[i] = op(x0, in1[at(c, NDIM, s1, o1)], in2[at(c, NDIM, s2, o2)], p0, p1);
+#else
+#ifndef UNARY
+        out[i] = op(x0, in1[at(c, NDIM, s1, o1)], p0, p1);
+#endif
+#endif
+    }
 }
 #endif

@@ -1,4 +1,6 @@
 // LayerNorm over the last axis of contiguous rows (two-pass mean and variance, biased variance).
+// One 64-wide workgroup per row, or with ROW_PER_THREAD one invocation per row (no barriers: the
+// better shape for short rows and on CPU adapters, where workgroups and barriers are costly).
 // FORWARD: y = (x - mean) * rstd [* w + b with AFFINE].
 // BACKWARD: dx = rstd * (gw - mean(gw) - xhat * mean(gw * xhat)), gw = g [* w with AFFINE].
 #include "common/index.wgsl"
@@ -28,6 +30,52 @@ struct Params {
 #endif
 #endif
 
+fn weight(k: u32) -> f32 {
+#ifdef AFFINE
+    return w[k];
+#else
+    return 1.0;
+#endif
+}
+
+#ifdef ROW_PER_THREAD
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let row = linear_id(wg, nwg, lid, 64u);
+    if (row >= p.rows) { return; }
+    let base = row * p.d;
+    let inv_d = 1.0 / f32(p.d);
+    var s = 0.0;
+    for (var k = 0u; k < p.d; k++) { s += x[base + k]; }
+    let mean = s * inv_d;
+    var v = 0.0;
+    for (var k = 0u; k < p.d; k++) { let c = x[base + k] - mean; v += c * c; }
+    let rstd = inverseSqrt(v * inv_d + p.eps);
+#ifdef FORWARD
+    for (var k = 0u; k < p.d; k++) {
+        var o = (x[base + k] - mean) * rstd;
+#ifdef AFFINE
+        o = o * w[k] + b[k];
+#endif
+        y[base + k] = o;
+    }
+#else
+    var s1 = 0.0;
+    var s2 = 0.0;
+    for (var k = 0u; k < p.d; k++) {
+        let gw = g[base + k] * weight(k);
+        s1 += gw;
+        s2 += gw * (x[base + k] - mean) * rstd;
+    }
+    let m1 = s1 * inv_d;
+    let m2 = s2 * inv_d;
+    for (var k = 0u; k < p.d; k++) {
+        let xhat = (x[base + k] - mean) * rstd;
+        y[base + k] = rstd * (g[base + k] * weight(k) - m1 - xhat * m2);
+    }
+#endif
+}
+#else
 var<workgroup> part: array<f32, 64>;
 
 fn reduce_sum(v: f32, lid: u32) -> f32 {
@@ -42,13 +90,6 @@ fn reduce_sum(v: f32, lid: u32) -> f32 {
     return r;
 }
 
-fn weight(k: u32) -> f32 {
-#ifdef AFFINE
-    return w[k];
-#else
-    return 1.0;
-#endif
-}
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
@@ -86,3 +127,4 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     }
 #endif
 }
+#endif

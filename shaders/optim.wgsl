@@ -23,13 +23,15 @@ struct Params {
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let i = linear_id(wg, nwg, lid, 64u);
-    if (i >= p.n) { return; }
-    let g = grad[p.g_off + i];
-    var w = param[i] * (1.0 - p.lr * p.weight_decay);
-    let mi = p.beta1 * m[i] + (1.0 - p.beta1) * g;
-    let vi = p.beta2 * v[i] + (1.0 - p.beta2) * g * g;
-    m[i] = mi;
-    v[i] = vi;
-    param[i] = w - (p.lr / p.bc1) * mi / (sqrt(vi) / p.bc2_sqrt + p.eps);
+    for (var k = 0u; k < ELEMS_PER_THREAD; k++) {
+        let i = chunk_id(wg, nwg, lid, k);
+        if (i >= p.n) { return; }
+        let g = grad[p.g_off + i];
+        var w = param[i] * (1.0 - p.lr * p.weight_decay);
+        let mi = p.beta1 * m[i] + (1.0 - p.beta1) * g;
+        let vi = p.beta2 * v[i] + (1.0 - p.beta2) * g * g;
+        m[i] = mi;
+        v[i] = vi;
+        param[i] = w - (p.lr / p.bc1) * mi / (sqrt(vi) / p.bc2_sqrt + p.eps);
+    }
 }

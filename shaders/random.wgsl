@@ -25,14 +25,16 @@ fn unit(h: u32) -> f32 {
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let i = linear_id(wg, nwg, lid, 64u);
-    if (i >= p.n) { return; }
-    let h1 = pcg(pcg(i ^ pcg(p.seed_lo)) + p.seed_hi);
-#ifdef NORMAL
-    let h2 = pcg(h1 ^ 0x9e3779b9u);
-    let z = sqrt(-2.0 * log(unit(h1))) * cos(6.283185307179586 * unit(h2));
-    out[i] = p.a + p.b * z;
-#else
-    out[i] = p.a + (p.b - p.a) * unit(h1);
-#endif
+    for (var k = 0u; k < ELEMS_PER_THREAD; k++) {
+        let i = chunk_id(wg, nwg, lid, k);
+        if (i >= p.n) { return; }
+        let h1 = pcg(pcg(i ^ pcg(p.seed_lo)) + p.seed_hi);
+    #ifdef NORMAL
+        let h2 = pcg(h1 ^ 0x9e3779b9u);
+        let z = sqrt(-2.0 * log(unit(h1))) * cos(6.283185307179586 * unit(h2));
+        out[i] = p.a + p.b * z;
+    #else
+        out[i] = p.a + (p.b - p.a) * unit(h1);
+    #endif
+    }
 }

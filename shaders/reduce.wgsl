@@ -3,6 +3,11 @@
 // Variants: ROW_PER_THREAD (short rows) or one 64-wide workgroup per row; OP_SUM or OP_MAX.
 #include "common/index.wgsl"
 
+// NDIM: the (collapsed) rank, a define so the index loops unroll; the parameter block's ndim otherwise.
+#ifndef NDIM
+#define NDIM p.ndim
+#endif
+
 struct Params {
     n_out: u32,
     r: u32,
@@ -16,7 +21,7 @@ struct Params {
 @group(0) @binding(2) var<storage, read_write> out: array<f32>; // (n_out)
 
 fn load(o: u32, k: u32) -> f32 {
-    return x[at(coords(o * p.r + k, p.ndim, p.shape), p.ndim, p.strides, p.offset)];
+    return x[at(coords(o * p.r + k, NDIM, p.shape), NDIM, p.strides, p.offset)];
 }
 
 #ifdef OP_SUM

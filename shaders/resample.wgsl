@@ -18,19 +18,21 @@ struct Params {
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let i = linear_id(wg, nwg, lid, 64u);
-    if (i >= p.n) { return; }
-    let inner = i % p.inner;
-    let j = (i / p.inner) % p.out_len;
-    let o = i / (p.inner * p.out_len);
-    let base = p.x_off + o * p.in_len * p.inner + inner;
-    var acc = 0.0;
-    for (var t = 0u; t < p.taps; t++) {
-        let e = (j * p.taps + t) * 2u;
-        let w = table[e + 1u];
-        if (w != 0.0) {
-            acc += w * x[base + u32(table[e]) * p.inner];
+    for (var k = 0u; k < ELEMS_PER_THREAD; k++) {
+        let i = chunk_id(wg, nwg, lid, k);
+        if (i >= p.n) { return; }
+        let inner = i % p.inner;
+        let j = (i / p.inner) % p.out_len;
+        let o = i / (p.inner * p.out_len);
+        let base = p.x_off + o * p.in_len * p.inner + inner;
+        var acc = 0.0;
+        for (var t = 0u; t < p.taps; t++) {
+            let e = (j * p.taps + t) * 2u;
+            let w = table[e + 1u];
+            if (w != 0.0) {
+                acc += w * x[base + u32(table[e]) * p.inner];
+            }
         }
+        out[i] = acc;
     }
-    out[i] = acc;
 }

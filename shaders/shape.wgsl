@@ -3,6 +3,11 @@
 // adjoint (a gather over the index list, so no atomics are needed).
 #include "common/index.wgsl"
 
+// NDIM: the (collapsed) rank, a define so the index loops unroll; the parameter block's ndim otherwise.
+#ifndef NDIM
+#define NDIM p.ndim
+#endif
+
 #ifdef COPY
 struct Params {
     n: u32,
@@ -18,10 +23,12 @@ struct Params {
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let i = linear_id(wg, nwg, lid, 64u);
-    if (i >= p.n) { return; }
-    let c = coords(i, p.ndim, p.shape);
-    dst[at(c, p.ndim, p.dst_strides, p.dst_off)] = src[at(c, p.ndim, p.src_strides, p.src_off)];
+    for (var k = 0u; k < ELEMS_PER_THREAD; k++) {
+        let i = chunk_id(wg, nwg, lid, k);
+        if (i >= p.n) { return; }
+        let c = coords(i, NDIM, p.shape);
+        dst[at(c, NDIM, p.dst_strides, p.dst_off)] = src[at(c, NDIM, p.src_strides, p.src_off)];
+    }
 }
 #endif
 
@@ -41,18 +48,20 @@ struct Params {
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let i = linear_id(wg, nwg, lid, 64u);
-    if (i >= p.n) { return; }
-    var c = coords(i, p.ndim, p.shape);
-    var inside = true;
-    for (var d = 0u; d < p.ndim; d++) {
-        let s = i32(c[d]) - i32(p.before[d]);
-        inside = inside && s >= 0 && s < i32(p.src_shape[d]);
-        c[d] = u32(max(s, 0));
+    for (var k = 0u; k < ELEMS_PER_THREAD; k++) {
+        let i = chunk_id(wg, nwg, lid, k);
+        if (i >= p.n) { return; }
+        var c = coords(i, NDIM, p.shape);
+        var inside = true;
+        for (var d = 0u; d < NDIM; d++) {
+            let s = i32(c[d]) - i32(p.before[d]);
+            inside = inside && s >= 0 && s < i32(p.src_shape[d]);
+            c[d] = u32(max(s, 0));
+        }
+        var v = p.value;
+        if (inside) { v = src[at(c, NDIM, p.src_strides, p.src_off)]; }
+        dst[i] = v;
     }
-    var v = p.value;
-    if (inside) { v = src[at(c, p.ndim, p.src_strides, p.src_off)]; }
-    dst[i] = v;
 }
 #endif
 
@@ -71,23 +80,25 @@ struct Params {
 @group(0) @binding(3) var<storage, read_write> dst: array<f32>; // (outer, dst_len, inner)
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let i = linear_id(wg, nwg, lid, 64u);
-    if (i >= p.n) { return; }
-    let inner = i % p.inner;
-    let j = (i / p.inner) % p.dst_len;
-    let o = i / (p.inner * p.dst_len);
-#ifdef INDEX_SELECT
-    let row = u32(idx[j]);
-    dst[i] = src[p.src_off + (o * p.src_len + row) * p.inner + inner];
-#else
-    // INDEX_ADD: dst row j sums every src row t whose index is j.
-    var acc = 0.0;
-    for (var t = 0u; t < p.n_idx; t++) {
-        if (u32(idx[t]) == j) {
-            acc += src[p.src_off + (o * p.src_len + t) * p.inner + inner];
+    for (var k = 0u; k < ELEMS_PER_THREAD; k++) {
+        let i = chunk_id(wg, nwg, lid, k);
+        if (i >= p.n) { return; }
+        let inner = i % p.inner;
+        let j = (i / p.inner) % p.dst_len;
+        let o = i / (p.inner * p.dst_len);
+    #ifdef INDEX_SELECT
+        let row = u32(idx[j]);
+        dst[i] = src[p.src_off + (o * p.src_len + row) * p.inner + inner];
+    #else
+        // INDEX_ADD: dst row j sums every src row t whose index is j.
+        var acc = 0.0;
+        for (var t = 0u; t < p.n_idx; t++) {
+            if (u32(idx[t]) == j) {
+                acc += src[p.src_off + (o * p.src_len + t) * p.inner + inner];
+            }
         }
+        dst[i] = acc;
+    #endif
     }
-    dst[i] = acc;
-#endif
 }
 #endif

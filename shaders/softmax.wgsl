@@ -1,5 +1,5 @@
 // Softmax over the last axis of contiguous rows: y = exp(x - max) / sum(exp(x - max)).
-// One 64-wide workgroup per row.
+// One 64-wide workgroup per row, or with ROW_PER_THREAD one invocation per row.
 #include "common/index.wgsl"
 
 struct Params {
@@ -11,6 +11,21 @@ struct Params {
 @group(0) @binding(1) var<storage, read> x: array<f32>;          // (rows, d)
 @group(0) @binding(2) var<storage, read_write> y: array<f32>;    // (rows, d)
 
+#ifdef ROW_PER_THREAD
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let row = linear_id(wg, nwg, lid, 64u);
+    if (row >= p.rows) { return; }
+    let base = p.offset + row * p.d;
+    var m = -3.4028234663852886e38;
+    for (var k = 0u; k < p.d; k++) { m = max(m, x[base + k]); }
+    var s = 0.0;
+    for (var k = 0u; k < p.d; k++) { s += exp(x[base + k] - m); }
+    let inv = 1.0 / s;
+    let ob = row * p.d;
+    for (var k = 0u; k < p.d; k++) { y[ob + k] = exp(x[base + k] - m) * inv; }
+}
+#else
 var<workgroup> part: array<f32, 64>;
 
 fn reduce_max(v: f32, lid: u32) -> f32 {
@@ -52,3 +67,4 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let ob = row * p.d;
     for (var k = lid; k < p.d; k += 64u) { y[ob + k] = exp(x[base + k] - m) * inv; }
 }
+#endif

@@ -89,7 +89,17 @@ fn unary_on_non_contiguous_views() {
 #[test]
 fn binary_ops_broadcast() {
     let Some(dev) = dev() else { return };
-    let cases: [(&[usize], &[usize]); 4] = [(&[3, 1, 5], &[4, 1]), (&[1], &[2, 17]), (&[6, 13], &[6, 13]), (&[2, 3, 1, 7], &[3, 5, 1])];
+    // Includes the vec4 broadcast patterns: per-channel bias, row vector, single value, same shape.
+    let cases: [(&[usize], &[usize]); 8] = [
+        (&[3, 1, 5], &[4, 1]),
+        (&[1], &[2, 17]),
+        (&[6, 13], &[6, 13]),
+        (&[2, 3, 1, 7], &[3, 5, 1]),
+        (&[2, 3, 8], &[1, 3, 1]),
+        (&[5, 8], &[8]),
+        (&[4, 6], &[1]),
+        (&[2, 3, 12], &[2, 3, 12]),
+    ];
     for (ci, (sa, sb)) in cases.iter().enumerate() {
         let na: usize = sa.iter().product();
         let nb: usize = sb.iter().product();

@@ -30,3 +30,12 @@ fn linear_id(wg: vec3<u32>, nwg: vec3<u32>, lid: u32, size: u32) -> u32 {
 fn linear_group(wg: vec3<u32>, nwg: vec3<u32>) -> u32 {
     return wg.x + wg.y * nwg.x;
 }
+
+// Elementwise kernels give each invocation this many elements, 64 apart (lavapipe pays a few
+// microseconds per workgroup; on GPUs neighbouring lanes still touch neighbouring elements).
+const ELEMS_PER_THREAD: u32 = 8u;
+
+// The k-th element of this invocation on the 2-D grid (see device::grid and exec::groups_elem).
+fn chunk_id(wg: vec3<u32>, nwg: vec3<u32>, lid: u32, k: u32) -> u32 {
+    return (linear_group(wg, nwg) * ELEMS_PER_THREAD + k) * 64u + lid;
+}

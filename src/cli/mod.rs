@@ -8,3 +8,4 @@ pub mod metrics;
 pub mod nuscenes_gt;
 pub mod preprocess;
 pub mod synth;
+pub mod train;

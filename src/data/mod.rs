@@ -3,6 +3,7 @@
 
 pub mod augmix;
 pub mod corrupt;
+pub mod dataset;
 pub mod io;
 pub mod nuscenes;
 pub mod nuscenes_gt;

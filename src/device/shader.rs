@@ -27,22 +27,30 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
     use crate::ops::{BinaryOp, UnaryOp};
     let flag = |names: &[&'static str]| names.iter().map(|n| (*n, String::new())).collect::<Vec<_>>();
     let mut v = Vec::new();
-    for u in UnaryOp::ALL {
-        let (f, d) = u.wgsl();
-        v.push(("elementwise.wgsl", vec![("UNARY", String::new()), ("OP", f.to_string())]));
-        v.push(("elementwise.wgsl", vec![("UNARY_GRAD", String::new()), ("DOP", d.to_string())]));
+    let layouts = [("NDIM", "3u"), ("FLAT4", "")];
+    for (lk, lv) in layouts {
+        let l = (lk, lv.to_string());
+        for u in UnaryOp::ALL {
+            let (f, d) = u.wgsl();
+            v.push(("elementwise.wgsl", vec![("UNARY", String::new()), ("OP", f.to_string()), l.clone()]));
+            v.push(("elementwise.wgsl", vec![("UNARY_GRAD", String::new()), ("DOP", d.to_string()), l.clone()]));
+        }
+        for b in BinaryOp::ALL {
+            v.push(("elementwise.wgsl", vec![("BINARY", String::new()), ("OP", b.wgsl().to_string()), l.clone()]));
+        }
+        v.push(("elementwise.wgsl", vec![("WHERE", String::new()), l]));
     }
-    for b in BinaryOp::ALL {
-        v.push(("elementwise.wgsl", vec![("BINARY", String::new()), ("OP", b.wgsl().to_string())]));
-    }
-    v.push(("elementwise.wgsl", flag(&["WHERE"])));
     for op in ["OP_SUM", "OP_MAX"] {
         v.push(("reduce.wgsl", flag(&[op])));
         v.push(("reduce.wgsl", flag(&[op, "ROW_PER_THREAD"])));
     }
     v.push(("softmax.wgsl", vec![]));
+    v.push(("softmax.wgsl", flag(&["ROW_PER_THREAD"])));
     for f in [&["FORWARD"][..], &["FORWARD", "AFFINE"], &[], &["AFFINE"]] {
         v.push(("norm.wgsl", flag(f)));
+        let mut rpt = f.to_vec();
+        rpt.push("ROW_PER_THREAD");
+        v.push(("norm.wgsl", flag(&rpt)));
     }
     for f in [&[][..], &["BIAS"], &["VEC"], &["VEC", "BIAS"]] {
         v.push(("matmul.wgsl", flag(f)));

@@ -2,3 +2,4 @@
 //! (REFERENCE.md §4 and §5). CPU code over plain `f32` depth maps (H x W, row-major, metres).
 
 pub mod metrics;
+pub mod protocol;

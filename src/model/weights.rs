@@ -142,6 +142,12 @@ impl WeightStore {
         WeightStore { path: "(fresh initialisation)".into(), tensors: HashMap::new(), metadata: HashMap::new(), fresh: Some((vec![String::new()], seed)) }
     }
 
+    /// Puts every key under `prefix` (a bare DINOv2 checkpoint used as a backbone).
+    pub fn with_prefix(mut self, prefix: &str) -> WeightStore {
+        self.tensors = self.tensors.into_iter().map(|(k, v)| (format!("{prefix}{k}"), v)).collect();
+        self
+    }
+
     /// Initialises keys under `prefixes` that the file lacks (new modules on top of a checkpoint).
     pub fn with_fresh(mut self, prefixes: &[&str], seed: u64) -> WeightStore {
         self.fresh = Some((prefixes.iter().map(|p| p.to_string()).collect(), seed));

@@ -3,7 +3,7 @@
 
 use crate::device::{Dispatch, Recorder};
 use crate::error::Result;
-use crate::tensor::exec::{buffer, groups64, Params};
+use crate::tensor::exec::{buffer, groups_elem, Params};
 use crate::tensor::{realize_all, Tensor};
 
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -90,7 +90,7 @@ impl AdamW {
                 params: p.0,
                 reads: vec![&bufs[0]],
                 writes: vec![&bufs[1], &bufs[2], &bufs[3]],
-                workgroups: groups64(n),
+                workgroups: groups_elem(n),
             })?;
             rec.hold.push(Box::new(g));
         }

@@ -68,7 +68,8 @@ impl Tensor {
 /// IM2COL reads the image and writes columns; COL2IM the reverse. `g` is always the conv geometry.
 pub(crate) fn encode_im2col(rec: &mut Recorder, g: &ConvGeom, x: &Tensor, out: &wgpu::Buffer, im2col: bool) -> Result<()> {
     let b = x.dim(0);
-    let n = if im2col { b * g.channels * g.kh * g.kw * g.out_h * g.out_w } else { b * g.channels * g.in_h * g.in_w };
+    // One thread per output row: (b, kernel row, oy) for im2col, (b, c, y) for col2im.
+    let n = if im2col { b * g.channels * g.kh * g.kw * g.out_h } else { b * g.channels * g.in_h };
     let p = Params::default()
         .u(n)
         .u(g.channels)

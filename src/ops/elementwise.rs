@@ -4,7 +4,7 @@
 use super::{BinaryOp, Op, UnaryOp};
 use crate::device::Recorder;
 use crate::error::Result;
-use crate::tensor::exec::{buffer, dispatch, groups64, Params};
+use crate::tensor::exec::{buffer, dispatch, groups_elem, Params};
 use crate::tensor::layout::{broadcast_shapes, collapse, contiguous_strides};
 use crate::tensor::Tensor;
 
@@ -146,31 +146,79 @@ impl Tensor {
     }
 }
 
-/// Params for up to three strided inputs over a contiguous output of `shape`, axes collapsed.
-fn strided_params(shape: &[usize], ins: &[&Tensor], p0: f32, p1: f32) -> Params {
+/// How a FLAT4 kernel reads an input of the output's shape: (kind, inner, block), see
+/// elementwise.wgsl. None when the input's layout is not one of the two patterns.
+fn flat_pattern(out_shape: &[usize], t: &Tensor) -> Option<[isize; 3]> {
+    let l = t.layout();
+    let n: usize = out_shape.iter().product();
+    // The axes the input varies along must be consecutive and laid out contiguously.
+    let varying: Vec<usize> = (0..out_shape.len()).filter(|&a| l.strides[a] != 0 && out_shape[a] > 1).collect();
+    let (first, last) = match (varying.first(), varying.last()) {
+        (Some(&f), Some(&e)) => (f, e),
+        _ => return Some([0, n.max(1) as isize, 1]), // a single value
+    };
+    if last - first + 1 != varying.len() {
+        return None;
+    }
+    let mut expect = 1isize;
+    for a in (first..=last).rev() {
+        if l.strides[a] != expect {
+            return None;
+        }
+        expect *= out_shape[a] as isize;
+    }
+    let inner: usize = out_shape[last + 1..].iter().product();
+    let block: usize = out_shape[first..=last].iter().product();
+    if inner == 1 && block % 4 == 0 && l.offset % 4 == 0 {
+        Some([1, 1, block as isize])
+    } else if inner % 4 == 0 {
+        Some([0, inner as isize, block as isize])
+    } else {
+        None
+    }
+}
+
+/// Params for up to three strided inputs over a contiguous output of `shape`, and the layout
+/// define: FLAT4 when every input follows a FLAT4 pattern, else NDIM with the collapsed rank.
+fn strided_params(shape: &[usize], ins: &[&Tensor], p0: f32, p1: f32) -> (Params, (&'static str, String)) {
+    let n: usize = shape.iter().product();
+    let flat: Option<Vec<[isize; 3]>> = if n % 4 == 0 { ins.iter().map(|t| flat_pattern(shape, t)).collect() } else { None };
     let out_strides = contiguous_strides(shape);
     let mut sets: Vec<&[isize]> = vec![&out_strides];
     sets.extend(ins.iter().map(|t| t.layout().strides.as_slice()));
     let (cshape, cstrides) = collapse(shape, &sets).expect("collapse");
-    let n: usize = shape.iter().product();
-    let mut p = Params::default().u(n).u(cshape.len()).f(p0).f(p1).dims(&cshape);
+    let ndim = if flat.is_some() { 1 } else { cshape.len() };
+    let mut p = Params::default().u(n).u(ndim).f(p0).f(p1).dims(&cshape);
     for k in 0..3 {
-        p = match cstrides.get(k + 1) {
-            Some(s) => p.strides(s),
-            None => p.strides(&[]),
+        p = match (&flat, cstrides.get(k + 1)) {
+            (Some(f), Some(_)) => p.strides(&f[k]),
+            (None, Some(s)) => p.strides(s),
+            (_, None) => p.strides(&[]),
         };
     }
     for k in 0..3 {
         p = p.u(ins.get(k).map_or(0, |t| t.layout().offset));
     }
-    p
+    let layout = if flat.is_some() { ("FLAT4", String::new()) } else { ("NDIM", format!("{}u", cshape.len())) };
+    (p, layout)
+}
+
+/// Workgroups for `n` elements: FLAT4 invocations take vec4s.
+fn layout_groups(n: usize, defs: &[(&'static str, String)]) -> u32 {
+    if defs.iter().any(|(k, _)| *k == "FLAT4") {
+        groups_elem(n / 4)
+    } else {
+        groups_elem(n)
+    }
 }
 
 pub(crate) fn encode_unary(rec: &mut Recorder, u: UnaryOp, x: &Tensor, out: &wgpu::Buffer, shape: &[usize]) -> Result<()> {
     let (p0, p1) = u.params();
     let n: usize = shape.iter().product();
-    let defs = vec![("UNARY", String::new()), ("OP", u.wgsl().0.to_string())];
-    dispatch(rec, "elementwise.wgsl", defs, strided_params(shape, &[x], p0, p1), &[&buffer(x)], out, groups64(n))
+    let (p, nd) = strided_params(shape, &[x], p0, p1);
+    let defs = vec![("UNARY", String::new()), ("OP", u.wgsl().0.to_string()), nd];
+    let groups = layout_groups(n, &defs);
+    dispatch(rec, "elementwise.wgsl", defs, p, &[&buffer(x)], out, groups)
 }
 
 pub(crate) fn encode_unary_grad(
@@ -183,9 +231,10 @@ pub(crate) fn encode_unary_grad(
 ) -> Result<()> {
     let (p0, p1) = u.params();
     let n: usize = shape.iter().product();
-    let defs = vec![("UNARY_GRAD", String::new()), ("DOP", u.wgsl().1.to_string())];
-    let p = strided_params(shape, &[x, g], p0, p1);
-    dispatch(rec, "elementwise.wgsl", defs, p, &[&buffer(x), &buffer(g)], out, groups64(n))
+    let (p, nd) = strided_params(shape, &[x, g], p0, p1);
+    let defs = vec![("UNARY_GRAD", String::new()), ("DOP", u.wgsl().1.to_string()), nd];
+    let groups = layout_groups(n, &defs);
+    dispatch(rec, "elementwise.wgsl", defs, p, &[&buffer(x), &buffer(g)], out, groups)
 }
 
 pub(crate) fn encode_binary(
@@ -197,16 +246,19 @@ pub(crate) fn encode_binary(
     shape: &[usize],
 ) -> Result<()> {
     let n: usize = shape.iter().product();
-    let defs = vec![("BINARY", String::new()), ("OP", op.wgsl().to_string())];
-    let p = strided_params(shape, &[a, b], 0.0, 0.0);
-    dispatch(rec, "elementwise.wgsl", defs, p, &[&buffer(a), &buffer(b)], out, groups64(n))
+    let (p, nd) = strided_params(shape, &[a, b], 0.0, 0.0);
+    let defs = vec![("BINARY", String::new()), ("OP", op.wgsl().to_string()), nd];
+    let groups = layout_groups(n, &defs);
+    dispatch(rec, "elementwise.wgsl", defs, p, &[&buffer(a), &buffer(b)], out, groups)
 }
 
 pub(crate) fn encode_where(rec: &mut Recorder, x: &[Tensor], out: &wgpu::Buffer, shape: &[usize]) -> Result<()> {
     let n: usize = shape.iter().product();
-    let p = strided_params(shape, &[&x[0], &x[1], &x[2]], 0.0, 0.0);
+    let (p, nd) = strided_params(shape, &[&x[0], &x[1], &x[2]], 0.0, 0.0);
     let bufs = [buffer(&x[0]), buffer(&x[1]), buffer(&x[2])];
-    dispatch(rec, "elementwise.wgsl", vec![("WHERE", String::new())], p, &[&bufs[0], &bufs[1], &bufs[2]], out, groups64(n))
+    let defs = vec![("WHERE", String::new()), nd];
+    let groups = layout_groups(n, &defs);
+    dispatch(rec, "elementwise.wgsl", defs, p, &[&bufs[0], &bufs[1], &bufs[2]], out, groups)
 }
 
 pub(crate) fn encode_rand(
@@ -221,5 +273,5 @@ pub(crate) fn encode_rand(
     let n: usize = shape.iter().product();
     let p = Params::default().u(n).u((seed & 0xffff_ffff) as usize).u((seed >> 32) as usize).f(a).f(b);
     let defs = if normal { vec![("NORMAL", String::new())] } else { vec![] };
-    dispatch(rec, "random.wgsl", defs, p, &[], out, groups64(n))
+    dispatch(rec, "random.wgsl", defs, p, &[], out, groups_elem(n))
 }

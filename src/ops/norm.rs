@@ -4,7 +4,7 @@
 use super::Op;
 use crate::device::Recorder;
 use crate::error::Result;
-use crate::tensor::exec::{buffer, dispatch, Params};
+use crate::tensor::exec::{buffer, dispatch, groups64, Params};
 use crate::tensor::Tensor;
 
 impl Tensor {
@@ -50,10 +50,19 @@ impl Tensor {
     }
 }
 
+/// One invocation per row for short rows, and always on CPU adapters (lavapipe pays for every
+/// workgroup and barrier); a 64-wide workgroup per long row on GPUs.
+fn row_per_thread(x: &Tensor, d: usize) -> bool {
+    d <= 64 || x.device().is_cpu()
+}
+
 pub(crate) fn encode_softmax(rec: &mut Recorder, x: &Tensor, out: &wgpu::Buffer) -> Result<()> {
     let d = *x.shape().last().unwrap_or(&1);
     let rows = x.numel() / d.max(1);
     let p = Params::default().u(rows).u(d).u(x.layout().offset);
+    if row_per_thread(x, d) {
+        return dispatch(rec, "softmax.wgsl", vec![("ROW_PER_THREAD", String::new())], p, &[&buffer(x)], out, groups64(rows));
+    }
     dispatch(rec, "softmax.wgsl", vec![], p, &[&buffer(x)], out, rows as u32)
 }
 
@@ -73,5 +82,9 @@ pub(crate) fn encode_layer_norm(rec: &mut Recorder, eps: f32, xs: &[Tensor], out
     }
     let bufs: Vec<wgpu::Buffer> = xs.iter().map(buffer).collect();
     let refs: Vec<&wgpu::Buffer> = bufs.iter().collect();
+    if row_per_thread(&xs[0], d) {
+        defs.push(("ROW_PER_THREAD", String::new()));
+        return dispatch(rec, "norm.wgsl", defs, p, &refs, out, groups64(rows));
+    }
     dispatch(rec, "norm.wgsl", defs, p, &refs, out, rows as u32)
 }

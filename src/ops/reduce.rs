@@ -75,7 +75,7 @@ pub(crate) fn encode_reduce(rec: &mut Recorder, op: ReduceOp, axes: usize, x: &T
     let n_out: usize = l.shape[..rank - axes].iter().product();
     let (shape, strides) = l.collapsed();
     let p = Params::default().u(n_out).u(r).u(shape.len()).u(l.offset).dims(&shape).strides(&strides);
-    let mut defs = vec![(if op == ReduceOp::Sum { "OP_SUM" } else { "OP_MAX" }, String::new())];
+    let mut defs = vec![(if op == ReduceOp::Sum { "OP_SUM" } else { "OP_MAX" }, String::new()), ("NDIM", format!("{}u", shape.len()))];
     let groups = if r < ROW_PER_THREAD_MAX {
         defs.push(("ROW_PER_THREAD", String::new()));
         groups64(n_out)

@@ -5,7 +5,7 @@
 use super::{Op, ResampleTable};
 use crate::device::Recorder;
 use crate::error::Result;
-use crate::tensor::exec::{buffer, dispatch, groups64, Params};
+use crate::tensor::exec::{buffer, dispatch, groups_elem, Params};
 use crate::tensor::Tensor;
 use std::rc::Rc;
 
@@ -191,5 +191,5 @@ pub(crate) fn encode_resample(rec: &mut Recorder, axis: usize, t: &ResampleTable
     let table = &t.table;
     table.realize()?;
     let p = Params::default().u(n).u(t.in_len).u(t.out_len).u(inner).u(t.taps).u(x.layout().offset);
-    dispatch(rec, "resample.wgsl", vec![], p, &[&buffer(x), &buffer(table)], out, groups64(n))
+    dispatch(rec, "resample.wgsl", vec![], p, &[&buffer(x), &buffer(table)], out, groups_elem(n))
 }

@@ -4,7 +4,7 @@
 use super::Op;
 use crate::device::Recorder;
 use crate::error::Result;
-use crate::tensor::exec::{buffer, dispatch, groups64, Params};
+use crate::tensor::exec::{buffer, dispatch, groups_elem, Params};
 use crate::tensor::layout::{collapse, contiguous_strides, numel, Layout};
 use crate::tensor::Tensor;
 
@@ -175,7 +175,8 @@ pub(crate) fn encode_copy(rec: &mut Recorder, src: &Tensor, out: &wgpu::Buffer, 
         return Ok(());
     }
     let p = Params::default().u(n).u(shape.len()).u(l.offset).u(dst_layout.offset).dims(&shape).strides(&st[1]).strides(&st[0]);
-    dispatch(rec, "shape.wgsl", vec![("COPY", String::new())], p, &[&buffer(src)], out, groups64(n))
+    let defs = vec![("COPY", String::new()), ("NDIM", format!("{}u", shape.len()))];
+    dispatch(rec, "shape.wgsl", defs, p, &[&buffer(src)], out, groups_elem(n))
 }
 
 pub(crate) fn encode_concat(rec: &mut Recorder, axis: usize, xs: &[Tensor], out: &wgpu::Buffer, shape: &[usize]) -> Result<()> {
@@ -193,7 +194,8 @@ pub(crate) fn encode_pad(rec: &mut Recorder, before: &[usize], value: f32, x: &T
     let l = x.layout();
     let n = numel(shape);
     let p = Params::default().u(n).u(shape.len()).u(l.offset).f(value).dims(shape).dims(before).dims(&l.shape).strides(&l.strides);
-    dispatch(rec, "shape.wgsl", vec![("PAD", String::new())], p, &[&buffer(x)], out, groups64(n))
+    let defs = vec![("PAD", String::new()), ("NDIM", format!("{}u", shape.len()))];
+    dispatch(rec, "shape.wgsl", defs, p, &[&buffer(x)], out, groups_elem(n))
 }
 
 pub(crate) fn encode_index(rec: &mut Recorder, axis: usize, xs: &[Tensor], out: &wgpu::Buffer, shape: &[usize], select: bool) -> Result<()> {
@@ -203,5 +205,5 @@ pub(crate) fn encode_index(rec: &mut Recorder, axis: usize, xs: &[Tensor], out: 
     let p = Params::default().u(n).u(src.dim(axis)).u(shape[axis]).u(inner.max(1)).u(idx.numel()).u(src.layout().offset);
     let variant = if select { "INDEX_SELECT" } else { "INDEX_ADD" };
     let defs = vec![("INDEX", String::new()), (variant, String::new())];
-    dispatch(rec, "shape.wgsl", defs, p, &[&buffer(src), &buffer(idx)], out, groups64(n))
+    dispatch(rec, "shape.wgsl", defs, p, &[&buffer(src), &buffer(idx)], out, groups_elem(n))
 }

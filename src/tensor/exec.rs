@@ -75,17 +75,58 @@ fn schedule(targets: &[Tensor]) -> Vec<Rc<Storage>> {
     order
 }
 
+thread_local! {
+    /// Per-op totals while profiling: name -> (seconds, count).
+    static PROFILE: std::cell::RefCell<Option<std::collections::BTreeMap<String, (f64, usize)>>> = const { std::cell::RefCell::new(None) };
+}
+
+/// Starts per-op profiling on this thread: every node is submitted and waited for on its own, so
+/// the totals are exact but the run is slower. `profile_report` returns and stops it.
+pub fn profile_start() {
+    PROFILE.with(|p| *p.borrow_mut() = Some(Default::default()));
+}
+
+/// (op name with output shape class, total ms, count), slowest first.
+pub fn profile_report() -> Vec<(String, f64, usize)> {
+    let map = PROFILE.with(|p| p.borrow_mut().take()).unwrap_or_default();
+    let mut v: Vec<(String, f64, usize)> = map.into_iter().map(|(k, (s, n))| (k, s * 1e3, n)).collect();
+    v.sort_by(|a, b| b.1.partial_cmp(&a.1).unwrap());
+    v
+}
+
+fn profiling() -> bool {
+    PROFILE.with(|p| p.borrow().is_some())
+}
+
 pub(crate) fn realize(dev: &Device, targets: &[Tensor]) -> Result<()> {
     let order = schedule(targets);
     if order.is_empty() {
         return Ok(());
     }
     let mut rec = Recorder::new(dev)?;
+    let profile = profiling();
     for st in order {
+        let start = std::time::Instant::now();
+        let name = profile.then(|| match &*st.state.borrow() {
+            State::Pending { op, inputs } => format!("{} {:?}<-{:?}", op.name(), st.shape, inputs.first().map(|t| t.layout().strides.clone())),
+            State::Ready(_) => String::new(),
+        });
         if let Err(e) = run_node(dev, &mut rec, &st) {
             // Submit what was recorded so every node marked ready really holds its values.
             let _ = rec.flush();
             return Err(e);
+        }
+        if let Some(name) = name {
+            rec.flush()?;
+            dev.sync()?;
+            let secs = start.elapsed().as_secs_f64();
+            PROFILE.with(|p| {
+                if let Some(m) = p.borrow_mut().as_mut() {
+                    let e = m.entry(name).or_insert((0.0, 0));
+                    e.0 += secs;
+                    e.1 += 1;
+                }
+            });
         }
     }
     rec.flush()
@@ -136,6 +177,15 @@ fn encode(rec: &mut Recorder, op: &Op, x: &[Tensor], out: &wgpu::Buffer, shape: 
         Op::IndexSelect { axis } => ops::shape::encode_index(rec, *axis, x, out, shape, true),
         Op::IndexAdd { axis, .. } => ops::shape::encode_index(rec, *axis, x, out, shape, false),
     }
+}
+
+/// Elements per invocation of the elementwise kernels (ELEMS_PER_THREAD in common/index.wgsl).
+pub(crate) const ELEMS_PER_THREAD: usize = 8;
+
+/// Workgroups of 64 invocations of ELEMS_PER_THREAD elements each for `n` elements.
+pub(crate) fn groups_elem(n: usize) -> u32 {
+    assert!(n <= u32::MAX as usize, "dispatch of {n} elements exceeds 32-bit indexing");
+    n.div_ceil(64 * ELEMS_PER_THREAD) as u32
 }
 
 /// Workgroups of 64 for `n` threads.

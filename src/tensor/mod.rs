@@ -12,6 +12,7 @@ use crate::device::pool::PooledBuffer;
 use crate::device::Device;
 use crate::error::Result;
 use crate::ops::Op;
+pub use exec::{profile_report, profile_start};
 pub use layout::Layout;
 use std::cell::{Cell, RefCell};
 use std::rc::Rc;

@@ -22,7 +22,14 @@ pub enum Recipe {
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum DataSource {
     /// A SurroundDepth-layout directory (`dino-sd synth` writes one) and its split.
-    Dir { path: PathBuf, #[serde(default = "default_split")] split: String },
+    Dir {
+        path: PathBuf,
+        #[serde(default = "default_split")]
+        split: String,
+        /// Model input (width, height), multiples of 14; None keeps the stored image size.
+        #[serde(default)]
+        size: Option<(u32, u32)>,
+    },
 }
 
 fn default_split() -> String {

@@ -240,3 +240,18 @@ impl Trainer {
         Ok(tr)
     }
 }
+
+/// Builds the model a config asks for: fresh, or the encoder (a DINOv2 checkpoint) or encoder and
+/// DPT (a Depth Anything checkpoint) from `cfg.init` with the other parts fresh.
+pub fn build_model(dev: &Device, cfg: &TrainConfig) -> Result<DinoSd> {
+    let Some(init) = &cfg.init else { return DinoSd::fresh(dev, &cfg.model, cfg.seed) };
+    let ws = WeightStore::open(init)?;
+    let ws = if ws.contains("backbone.embeddings.cls_token") {
+        ws.with_fresh(&["mdpt.", "neck.fusion_stage."], cfg.seed)
+    } else if ws.contains("embeddings.cls_token") {
+        ws.with_prefix("backbone.").with_fresh(&["neck.", "head.", "mdpt."], cfg.seed)
+    } else {
+        return Err(Error::BadFile { path: init.display().to_string(), message: "neither a DINOv2 nor a Depth Anything checkpoint (no embeddings.cls_token)".into() });
+    };
+    DinoSd::load(&ws, dev, &cfg.model)
+}
