@@ -49,6 +49,9 @@ pub struct Trainer {
     pub step: u64,
     pub skipped_total: u64,
     pub skipped_in_row: u32,
+    /// (height, width) of the views of the latest batch, saved so that inference can default to
+    /// the size the model was trained at.
+    pub input_size: Option<[usize; 2]>,
     dev: Device,
 }
 
@@ -75,7 +78,7 @@ impl Trainer {
         let adamw = AdamWConfig { weight_decay: cfg.weight_decay, ..AdamWConfig::default() };
         let opt = AdamW::new(params, vec![cfg.lr_encoder, cfg.lr_decoder()], adamw)?;
         let augmix = cfg.augmix.then(|| if cfg.recipe == Recipe::Reference { AugMix::reference() } else { AugMix::paper() });
-        Ok(Trainer { cfg, model, opt, augmix, step: 0, skipped_total: 0, skipped_in_row: 0, dev: dev.clone() })
+        Ok(Trainer { cfg, model, opt, augmix, step: 0, skipped_total: 0, skipped_in_row: 0, input_size: None, dev: dev.clone() })
     }
 
     /// The learning rates of step `t`: (encoder, decoder).
@@ -152,6 +155,7 @@ impl Trainer {
         let mut terms = [0f32; 4];
         for micro in 0..accum {
             let (px, gt, n) = self.batch(src, t * accum as u64 + micro as u64)?;
+            self.input_size = Some([px.dim(2), px.dim(3)]);
             let (total, parts) = self.loss(&px, &gt, n)?;
             total.scale(1.0 / accum as f32).backward()?;
             for (acc, s) in sums.iter_mut().zip(&self.opt.states) {
@@ -214,6 +218,7 @@ impl Trainer {
             "rng": self.step_rng(self.step).state(),
             "train": self.cfg,
             "model": self.model.cfg,
+            "input_size": self.input_size,
         })
     }
 
@@ -237,6 +242,7 @@ impl Trainer {
         checkpoint::restore_optimizer(&ws, &mut tr.opt, opt_steps)?;
         tr.step = step;
         tr.skipped_total = meta["skipped_total"].as_u64().unwrap_or(0);
+        tr.input_size = serde_json::from_value(meta["input_size"].clone()).unwrap_or(None);
         Ok(tr)
     }
 }

@@ -1,0 +1,234 @@
+//! Inference: six camera images of any size in, six depth maps in metres out, each at its own
+//! image's resolution (REFERENCE.md 3.3, the test-time pipeline):
+//!
+//! ```text
+//! 6 x RgbImage (W x H, ring order)
+//!  -> test-time preprocessing (Pipeline: denoise, then equalise), per view
+//!  -> fit: region (whole image or centred crop), Lanczos-3 to the model input h x w (multiples of 14)
+//!  -> DINO-SD forward, (6, 3, h, w) in [0, 1] -> disparity (6, 1, h, w)      [+ the 6 mirrored views]
+//!  -> [flip TTA] PackNet post_process_inv_depth of plain and mirrored disparity
+//!  -> depth = 1 / (1/max + (1/min - 1/max) disp) -> bilinear back to the region, 0 outside it
+//! ```
+//!
+//! [`Predictor`] holds no global state; several can share one [`Device`].
+
+pub mod calib;
+pub mod fit;
+
+use crate::data::preprocess::{Denoise, Equalize, Pipeline};
+use crate::data::sample::{Camera, DepthMap};
+use crate::device::Device;
+use crate::error::{Error, Result};
+use crate::model::dinosd::{DinoSd, DinoSdConfig};
+use crate::model::weights::WeightStore;
+use crate::tensor::{no_grad, Tensor};
+use crate::train::checkpoint;
+pub use fit::{Fit, InputSize, Region};
+use image::RgbImage;
+use std::path::Path;
+
+/// Number of views of a surround sample.
+pub const VIEWS: usize = 6;
+
+/// A loaded model with its test-time settings.
+pub struct Predictor {
+    pub device: Device,
+    pub model: DinoSd,
+    pub pipeline: Pipeline,
+    pub input: InputSize,
+    pub fit: Fit,
+    /// Also predict the mirrored views and fuse (PackNet `post_process_inv_depth`).
+    pub flip_tta: bool,
+}
+
+/// "CAM_FRONT 100x61, CAM_FRONT_LEFT 100x61, ..." for the views given (width x height); views past
+/// the sixth are numbered.
+pub fn listing<S: AsRef<str>>(names: &[S], views: &[RgbImage]) -> String {
+    let name = |i: usize| {
+        names
+            .get(i)
+            .map_or_else(|| format!("#{}", i + 1), |n| n.as_ref().to_string())
+    };
+    views
+        .iter()
+        .enumerate()
+        .map(|(i, v)| format!("{} {}x{}", name(i), v.width(), v.height()))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Six views sharing one size, else the sample-validation errors listing every view.
+pub fn check_views<S: AsRef<str>>(names: &[S], views: &[RgbImage]) -> Result<(u32, u32)> {
+    let token = "input".to_string();
+    if views.len() != VIEWS {
+        return Err(Error::ViewCount {
+            token,
+            count: views.len(),
+            listing: listing(names, views),
+        });
+    }
+    let first = views[0].dimensions();
+    if views.iter().any(|v| v.dimensions() != first) {
+        return Err(Error::MixedSizes {
+            token,
+            listing: listing(names, views),
+        });
+    }
+    Ok(first)
+}
+
+/// The model input size a checkpoint records (`input_size`: [h, w] of the training batches).
+fn recorded_input(meta: &serde_json::Value) -> Option<InputSize> {
+    let hw = meta.get("input_size")?.as_array()?;
+    let (h, w) = (
+        hw.first()?.as_u64()? as usize,
+        hw.get(1)?.as_u64()? as usize,
+    );
+    InputSize::fixed(h, w).ok()
+}
+
+/// Rows (6, H, W) of RGB -> planar (6, 3, H, W) in [0, 1].
+fn to_chw(views: &[RgbImage], out: &mut Vec<f32>) {
+    for v in views {
+        for c in 0..3 {
+            out.extend(v.pixels().map(|p| p.0[c] as f32 / 255.0));
+        }
+    }
+}
+
+impl Predictor {
+    /// `model` with no preprocessing, [`InputSize::Auto`], [`Fit::Resize`] and no flip TTA.
+    pub fn new(dev: &Device, model: DinoSd) -> Predictor {
+        let pipeline = Pipeline {
+            denoise: Denoise::None,
+            equalize: Equalize::None,
+        };
+        Predictor {
+            device: dev.clone(),
+            model,
+            pipeline,
+            input: InputSize::Auto,
+            fit: Fit::Resize,
+            flip_tta: false,
+        }
+    }
+
+    /// Loads a checkpoint written by `Trainer::save` (or `dino-sd train`): the model config comes
+    /// from its `dino_sd` metadata, the input size from the training size it records (else
+    /// [`InputSize::Auto`]).
+    pub fn from_checkpoint(dev: &Device, path: &Path) -> Result<Predictor> {
+        let ws = WeightStore::open(path)?;
+        let not_ours = |m: String| {
+            Error::BadFile {
+            path: ws.path.clone(),
+            message: format!("{m}: not a dino-sd checkpoint. Pass one written by `dino-sd train` or `Trainer::save`; a DINOv2 or Depth Anything file is a training `init`, not a model to predict with"),
+        }
+        };
+        let meta = checkpoint::read_meta(&ws).map_err(|e| not_ours(e.to_string()))?;
+        let cfg: DinoSdConfig =
+            serde_json::from_value(meta.get("model").cloned().unwrap_or_default())
+                .map_err(|e| not_ours(format!("bad model config in the metadata ({e})")))?;
+        let model = DinoSd::load(&ws, dev, &cfg)?;
+        let mut p = Predictor::new(dev, model);
+        p.input = recorded_input(&meta).unwrap_or(InputSize::Auto);
+        Ok(p)
+    }
+
+    pub fn with_pipeline(mut self, pipeline: Pipeline) -> Self {
+        self.pipeline = pipeline;
+        self
+    }
+
+    pub fn with_input(mut self, input: InputSize) -> Self {
+        self.input = input;
+        self
+    }
+
+    pub fn with_fit(mut self, fit: Fit) -> Self {
+        self.fit = fit;
+        self
+    }
+
+    pub fn with_flip_tta(mut self, on: bool) -> Self {
+        self.flip_tta = on;
+        self
+    }
+
+    /// The (height, width) the model sees and the region of each image it shows, for images of
+    /// `width` x `height`.
+    pub fn plan(&self, width: u32, height: u32) -> Result<((usize, usize), Region)> {
+        let hw = self
+            .input
+            .resolve(width as usize, height as usize, self.fit)?;
+        Ok((hw, Region::new(width, height, hw, self.fit)))
+    }
+
+    /// Six views in [`Camera::RING`] order, all one size -> six depth maps in metres at that size.
+    pub fn predict(&self, views: &[RgbImage]) -> Result<Vec<DepthMap>> {
+        let names: Vec<&str> = Camera::RING.iter().map(|c| c.name()).collect();
+        let (width, height) = check_views(&names, views)?;
+        let ((mh, mw), region) = self.plan(width, height)?;
+        let inputs: Vec<RgbImage> = views
+            .iter()
+            .map(|v| fit::to_model_input(&self.pipeline.apply(v), region, (mh, mw)))
+            .collect();
+        let disp = self.disparity(&inputs)?;
+        let (lo, hi) = (self.model.cfg.min_depth, self.model.cfg.max_depth);
+        let (a, b) = (1.0 / hi, 1.0 / lo - 1.0 / hi);
+        Ok(disp
+            .chunks_exact(mh * mw)
+            .map(|d| {
+                // disp_to_depth (model::dinosd) on the host, after the fusion.
+                let depth: Vec<f32> = d.iter().map(|&x| 1.0 / (a + b * x)).collect();
+                let inside = fit::resize_bilinear(
+                    &depth,
+                    mw,
+                    mh,
+                    region.width as usize,
+                    region.height as usize,
+                );
+                paste(inside, region, width, height)
+            })
+            .collect())
+    }
+
+    /// Model-size views (6, h, w) -> fused disparity, six row-major (h, w) maps back to back.
+    fn disparity(&self, inputs: &[RgbImage]) -> Result<Vec<f32>> {
+        let (h, w) = (inputs[0].height() as usize, inputs[0].width() as usize);
+        let mut px = Vec::with_capacity(2 * VIEWS * 3 * h * w);
+        to_chw(inputs, &mut px);
+        if self.flip_tta {
+            let flipped: Vec<RgbImage> = inputs
+                .iter()
+                .map(image::imageops::flip_horizontal)
+                .collect();
+            to_chw(&flipped, &mut px);
+        }
+        let n = px.len() / (3 * h * w);
+        let _guard = no_grad();
+        let x = Tensor::from_slice(&self.device, &px, &[n, 3, h, w])?;
+        let disp = self.model.forward(&x, false)?.to_vec()?;
+        if !self.flip_tta {
+            return Ok(disp);
+        }
+        let (plain, mirrored) = disp.split_at(VIEWS * h * w);
+        Ok(plain
+            .chunks_exact(h * w)
+            .zip(mirrored.chunks_exact(h * w))
+            .flat_map(|(d, f)| fit::post_process_inv_depth(d, f, w, h))
+            .collect())
+    }
+}
+
+/// A region-sized map placed into a `width` x `height` map of zeros (invalid).
+fn paste(inside: Vec<f32>, r: Region, width: u32, height: u32) -> DepthMap {
+    if (r.width, r.height) == (width, height) {
+        return DepthMap::from_vec(width as usize, height as usize, inside);
+    }
+    let mut out = DepthMap::zeros(width as usize, height as usize);
+    for (row, chunk) in inside.chunks_exact(r.width as usize).enumerate() {
+        let start = (r.y as usize + row) * width as usize + r.x as usize;
+        out.data[start..start + chunk.len()].copy_from_slice(chunk);
+    }
+    out
+}
