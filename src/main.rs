@@ -18,6 +18,9 @@ enum Cmd {
     Demo,
     /// Print adapter, backend, driver, limits and features.
     Info(cli::info::InfoArgs),
+    /// Depth for six camera images of any size: 16-bit mm PNG, float32 .npy, turbo PNG per view, and
+    /// a fused point cloud with --ply.
+    Infer(cli::infer::InferArgs),
     /// Compare a transformers checkpoint directory with its expected outputs.
     Conform(cli::conform::ConformArgs),
     /// Apply one of the 18 RoboDepth corruptions to an image.
@@ -47,6 +50,7 @@ fn main() -> Result<()> {
             cli::info::self_check(&dev)?;
         }
         Cmd::Info(a) => cli::info::run(a)?,
+        Cmd::Infer(a) => cli::infer::run(a)?,
         Cmd::Conform(a) => cli::conform::run(a)?,
         Cmd::Corrupt(a) => cli::corrupt::run(a)?,
         Cmd::Synth(a) => cli::synth::run(a)?,
