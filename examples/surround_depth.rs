@@ -14,14 +14,37 @@ use dino_sd::{Device, Predictor};
 
 /// The six views of a synthetic sample with its dense depth as the ground truth.
 fn train_sample(s: SurroundSample) -> TrainSample {
-    let (gt_h, gt_w) = (s.views[0].image.height() as usize, s.views[0].image.width() as usize);
-    let gt = s.views.iter().flat_map(|v| v.dense_depth.as_ref().expect("synth renders dense depth").data.clone()).collect();
-    TrainSample { views: s.views.into_iter().map(|v| v.image).collect(), gt, gt_h, gt_w }
+    let (gt_h, gt_w) = (
+        s.views[0].image.height() as usize,
+        s.views[0].image.width() as usize,
+    );
+    let gt = s
+        .views
+        .iter()
+        .flat_map(|v| {
+            v.dense_depth
+                .as_ref()
+                .expect("synth renders dense depth")
+                .data
+                .clone()
+        })
+        .collect();
+    TrainSample {
+        views: s.views.into_iter().map(|v| v.image).collect(),
+        gt,
+        gt_h,
+        gt_w,
+    }
 }
 
 /// `width` x `height` synthetic scenes, coarse LiDAR (only the dense depth is used here).
 fn synth(width: u32, height: u32) -> SynthConfig {
-    SynthConfig { width, height, azimuth_step_deg: 2.0, ..SynthConfig::new(7) }
+    SynthConfig {
+        width,
+        height,
+        azimuth_step_deg: 2.0,
+        ..SynthConfig::new(7)
+    }
 }
 
 fn main() -> dino_sd::Result<()> {
@@ -32,17 +55,34 @@ fn main() -> dino_sd::Result<()> {
 
     // Fine-tune a tiny fresh model on two 84x56 samples (multiples of the 14-pixel patch).
     let train = synth(84, 56);
-    let data = InMemory((0..2).map(|i| train_sample(frame(&train, i).sample)).collect());
-    let cfg = TrainConfig { model: DinoSdConfig::tiny(), steps: 4, lr_encoder: 1e-3, lr_decoder: Some(3e-3), augmix: false, seed: 1, ..TrainConfig::default() };
+    let data = InMemory(
+        (0..2)
+            .map(|i| train_sample(frame(&train, i).sample))
+            .collect(),
+    );
+    let cfg = TrainConfig {
+        model: DinoSdConfig::tiny(),
+        steps: 4,
+        lr_encoder: 1e-3,
+        lr_decoder: Some(3e-3),
+        augmix: false,
+        seed: 1,
+        ..TrainConfig::default()
+    };
     let model = DinoSd::fresh(&dev, &cfg.model, 0)?;
     let mut trainer = Trainer::new(&dev, cfg, model)?;
     for _ in 0..4 {
         match trainer.step(&data)? {
-            StepOutcome::Applied(l) => println!("step {}: loss {:.4} (SILog {:.4})", trainer.step, l.total, l.silog),
+            StepOutcome::Applied(l) => println!(
+                "step {}: loss {:.4} (SILog {:.4})",
+                trainer.step, l.total, l.silog
+            ),
             StepOutcome::Skipped => println!("step {}: skipped (non-finite)", trainer.step),
         }
     }
-    let ckpt = std::env::temp_dir().join(format!("dino-sd-example-{}", std::process::id())).join("model.safetensors");
+    let ckpt = std::env::temp_dir()
+        .join(format!("dino-sd-example-{}", std::process::id()))
+        .join("model.safetensors");
     trainer.save(&ckpt)?;
     println!("saved {}", ckpt.display());
 
@@ -53,8 +93,16 @@ fn main() -> dino_sd::Result<()> {
     let images: Vec<image::RgbImage> = test.views.iter().map(|v| v.image.clone()).collect();
     let depths = predictor.predict(&images)?;
     for (view, d) in test.views.iter().zip(&depths) {
-        let (lo, hi) = d.data.iter().fold((f32::INFINITY, 0f32), |(lo, hi), &z| (lo.min(z), hi.max(z)));
-        println!("{:<16} {}x{} depth {lo:6.2} .. {hi:6.2} m", view.camera.name(), d.width, d.height);
+        let (lo, hi) = d
+            .data
+            .iter()
+            .fold((f32::INFINITY, 0f32), |(lo, hi), &z| (lo.min(z), hi.max(z)));
+        println!(
+            "{:<16} {}x{} depth {lo:6.2} .. {hi:6.2} m",
+            view.camera.name(),
+            d.width,
+            d.height
+        );
     }
     std::fs::remove_dir_all(ckpt.parent().unwrap())?;
     Ok(())

@@ -14,6 +14,70 @@
 //! println!("{:?}", a.grad().unwrap().to_vec()?);
 //! # Ok::<(), dino_sd::Error>(())
 //! ```
+//!
+//! # Embedding DINO-SD
+//!
+//! Everything hangs off values you create and pass around: a [`Device`] (no global state; several
+//! can coexist), a model ([`model::dinosd::DinoSd`]), a [`Predictor`] and a [`train::Trainer`].
+//! Every fallible call returns the typed [`Error`], whose variants carry the offending path, key,
+//! shape or view listing and whose messages say what to fix (e.g. [`Error::ViewCount`],
+//! [`Error::MixedSizes`], [`Error::BadFile`], [`Error::NoAdapter`]). `examples/surround_depth.rs`
+//! runs all of it on a tiny model: `cargo run --release --example surround_depth`.
+//!
+//! **1. The engine.** [`Device::new`] takes the best adapter (discrete GPU, then integrated, then a
+//! CPU driver such as Mesa lavapipe) or the one `DINO_SD_ADAPTER` names; [`Device::with_adapter`]
+//! chooses by name substring in code.
+//!
+//! **2. A model from a checkpoint, and six depth maps from six images.** [`Predictor::from_checkpoint`]
+//! reads the model configuration and training size from the checkpoint's metadata.
+//! [`Predictor::predict`] takes the six views in [`data::sample::Camera::RING`] order (front,
+//! front-left, back-left, back, back-right, front-right), any size as long as all six match, and
+//! returns six [`data::sample::DepthMap`]s in metres at that size ([`infer`] has the steps).
+//!
+//! ```no_run
+//! use dino_sd::data::{io::read_rgb, preprocess::Pipeline, sample::Camera};
+//! use dino_sd::infer::{Fit, InputSize};
+//! use dino_sd::{viz, Device, Predictor};
+//! use std::path::Path;
+//!
+//! let dev = Device::with_adapter(Some("llvmpipe"))?; // None: the best adapter
+//! let predictor = Predictor::from_checkpoint(&dev, Path::new("out/demo/model.safetensors"))?
+//!     .with_pipeline(Pipeline::dino_sd()) // NL-means denoising + cv2 equalisation
+//!     .with_input(InputSize::fixed(294, 532)?) // default: the training size
+//!     .with_fit(Fit::Resize)
+//!     .with_flip_tta(true);
+//! let images = Camera::RING
+//!     .iter()
+//!     .map(|c| read_rgb(Path::new(&format!("frames/{}.jpg", c.name()))))
+//!     .collect::<dino_sd::Result<Vec<_>>>()?;
+//! let depths = predictor.predict(&images)?;
+//! for (c, d) in Camera::RING.iter().zip(&depths) {
+//!     viz::save_depth_png16(Path::new(&format!("{}_depth.png", c.name())), d)?;
+//! }
+//! # Ok::<(), dino_sd::Error>(())
+//! ```
+//!
+//! **3. Fine-tuning.** A [`train::Trainer`] takes a model and a [`train::TrainConfig`]; each
+//! [`train::Trainer::step`] draws samples from a [`train::source::SurroundSource`] (six views plus
+//! sparse ground truth; [`train::source::InMemory`] holds them in memory) and applies one AdamW step;
+//! [`train::Trainer::save`] writes a checkpoint the predictor, `dino-sd infer` and `train --resume`
+//! accept.
+//!
+//! ```no_run
+//! use dino_sd::model::dinosd::{DinoSd, DinoSdConfig};
+//! use dino_sd::train::source::{InMemory, TrainSample};
+//! use dino_sd::train::{TrainConfig, Trainer};
+//! # let dev = dino_sd::Device::new()?;
+//! # let samples: Vec<TrainSample> = Vec::new();
+//! let cfg = TrainConfig { model: DinoSdConfig::tiny(), steps: 100, ..TrainConfig::default() };
+//! let mut trainer = Trainer::new(&dev, cfg.clone(), DinoSd::fresh(&dev, &cfg.model, 0)?)?;
+//! let data = InMemory(samples);
+//! for _ in 0..cfg.steps {
+//!     trainer.step(&data)?;
+//! }
+//! trainer.save(std::path::Path::new("out/model.safetensors"))?;
+//! # Ok::<(), dino_sd::Error>(())
+//! ```
 
 pub mod autodiff;
 pub mod bench;

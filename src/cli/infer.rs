@@ -80,7 +80,10 @@ struct Job {
 const IMAGE_EXTENSIONS: [&str; 3] = ["png", "jpg", "jpeg"];
 
 fn is_image(p: &Path) -> bool {
-    p.is_file() && p.extension().and_then(|e| e.to_str()).is_some_and(|e| IMAGE_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()))
+    p.is_file()
+        && p.extension()
+            .and_then(|e| e.to_str())
+            .is_some_and(|e| IMAGE_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()))
 }
 
 /// The camera a file or folder name names. Longest names first: CAM_FRONT is part of CAM_FRONT_LEFT.
@@ -92,13 +95,18 @@ fn camera_in(name: &str) -> Option<Camera> {
 }
 
 fn sorted_entries(dir: &Path) -> Result<Vec<PathBuf>> {
-    let mut v: Vec<PathBuf> = std::fs::read_dir(dir).with_context(|| format!("{}: cannot list the folder", dir.display()))?.filter_map(|e| e.ok().map(|e| e.path())).collect();
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("{}: cannot list the folder", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .collect();
     v.sort();
     Ok(v)
 }
 
 fn file_name(p: &Path) -> String {
-    p.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default()
+    p.file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default()
 }
 
 /// One image per camera from `dir`: image files named after a camera, directly in `dir` or in a
@@ -128,7 +136,15 @@ fn find_in_dir(dir: &Path) -> Result<Vec<PathBuf>> {
         .filter(|(_, f)| f.len() != 1)
         .map(|(c, f)| match f.len() {
             0 => format!("{}: no image", c.name()),
-            _ => format!("{}: {} images ({})", c.name(), f.len(), f.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")),
+            _ => format!(
+                "{}: {} images ({})",
+                c.name(),
+                f.len(),
+                f.iter()
+                    .map(|p| p.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
         })
         .collect();
     if !problems.is_empty() {
@@ -146,7 +162,11 @@ fn image_paths(args: &InferArgs) -> Result<Vec<PathBuf>> {
         return find_in_dir(dir);
     }
     if args.images.len() != 6 {
-        let given: Vec<String> = args.images.iter().map(|p| p.display().to_string()).collect();
+        let given: Vec<String> = args
+            .images
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect();
         bail!("--images needs 6 comma-separated paths in ring order (CAM_FRONT, CAM_FRONT_LEFT, CAM_BACK_LEFT, CAM_BACK, CAM_BACK_RIGHT, CAM_FRONT_RIGHT); got {}: [{}]", given.len(), given.join(", "));
     }
     Ok(args.images.clone())
@@ -154,13 +174,20 @@ fn image_paths(args: &InferArgs) -> Result<Vec<PathBuf>> {
 
 /// "532x294" -> InputSize (width x height, multiples of 14).
 fn parse_input_size(s: &str) -> Result<InputSize> {
-    let (w, h) = s.split_once(['x', 'X']).with_context(|| format!("--input-size {s:?}: expected WxH, e.g. 532x294"))?;
-    let (w, h): (usize, usize) = (w.trim().parse().context("--input-size width")?, h.trim().parse().context("--input-size height")?);
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .with_context(|| format!("--input-size {s:?}: expected WxH, e.g. 532x294"))?;
+    let (w, h): (usize, usize) = (
+        w.trim().parse().context("--input-size width")?,
+        h.trim().parse().context("--input-size height")?,
+    );
     Ok(InputSize::fixed(h, w)?)
 }
 
 fn parse_range(s: &str) -> Result<(f32, f32)> {
-    let (a, b) = s.split_once(',').with_context(|| format!("--color-range {s:?}: expected MIN,MAX in metres, e.g. 2,60"))?;
+    let (a, b) = s
+        .split_once(',')
+        .with_context(|| format!("--color-range {s:?}: expected MIN,MAX in metres, e.g. 2,60"))?;
     let (a, b): (f32, f32) = (a.trim().parse()?, b.trim().parse()?);
     if !(a > 0.0 && b > a) {
         bail!("--color-range {s}: need 0 < MIN < MAX");
@@ -170,9 +197,11 @@ fn parse_range(s: &str) -> Result<(f32, f32)> {
 
 /// Creates `out` and proves a file can be written and renamed in it.
 fn check_out_dir(out: &Path) -> Result<()> {
-    std::fs::create_dir_all(out).with_context(|| format!("--out {}: cannot create the output folder", out.display()))?;
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("--out {}: cannot create the output folder", out.display()))?;
     let probe = out.join(".dino-sd-write-probe");
-    write_atomic(&probe, b"ok").with_context(|| format!("--out {}: the output folder is not writable", out.display()))?;
+    write_atomic(&probe, b"ok")
+        .with_context(|| format!("--out {}: the output folder is not writable", out.display()))?;
     std::fs::remove_file(&probe).ok();
     Ok(())
 }
@@ -182,12 +211,25 @@ fn prepare(args: &InferArgs) -> Result<Job> {
     if args.calib.is_some() && !args.ply {
         bail!("--calib is only used for the point cloud; add --ply (or drop --calib)");
     }
+    if !args.weights.is_file() {
+        bail!(
+            "--weights {}: no such file; pass a checkpoint written by `dino-sd train`",
+            args.weights.display()
+        );
+    }
     if args.ply_stride == 0 {
         bail!("--ply-stride must be at least 1");
     }
     let paths = image_paths(args)?;
-    let views = paths.iter().map(|p| read_rgb(p)).collect::<dino_sd::Result<Vec<_>>>()?;
-    let names: Vec<String> = Camera::RING.iter().zip(&paths).map(|(c, p)| format!("{} ({})", c.name(), p.display())).collect();
+    let views = paths
+        .iter()
+        .map(|p| read_rgb(p))
+        .collect::<dino_sd::Result<Vec<_>>>()?;
+    let names: Vec<String> = Camera::RING
+        .iter()
+        .zip(&paths)
+        .map(|(c, p)| format!("{} ({})", c.name(), p.display()))
+        .collect();
     check_views(&names, &views)?;
     let calib = match (&args.calib, args.ply) {
         (Some(f), _) => Some(RigCalib::from_file(f)?),
@@ -195,14 +237,32 @@ fn prepare(args: &InferArgs) -> Result<Job> {
         (None, false) => None,
     };
     let range = args.color_range.as_deref().map(parse_range).transpose()?;
-    Ok(Job { views, calib, range })
+    Ok(Job {
+        views,
+        calib,
+        range,
+    })
 }
 
 fn load_predictor(args: &InferArgs) -> Result<Predictor> {
-    let pipeline = Pipeline { denoise: Denoise::from_name(&args.denoise)?, equalize: Equalize::from_name(&args.equalize)? };
-    let input = args.input_size.as_deref().map(parse_input_size).transpose()?;
+    let pipeline = Pipeline {
+        denoise: Denoise::from_name(&args.denoise)?,
+        equalize: Equalize::from_name(&args.equalize)?,
+    };
+    let input = args
+        .input_size
+        .as_deref()
+        .map(parse_input_size)
+        .transpose()?;
     let dev = dino_sd::Device::new()?;
-    let mut p = Predictor::from_checkpoint(&dev, &args.weights)?.with_pipeline(pipeline).with_flip_tta(args.flip_tta).with_fit(if args.crop { Fit::CentreCrop } else { Fit::Resize });
+    let mut p = Predictor::from_checkpoint(&dev, &args.weights)?
+        .with_pipeline(pipeline)
+        .with_flip_tta(args.flip_tta)
+        .with_fit(if args.crop {
+            Fit::CentreCrop
+        } else {
+            Fit::Resize
+        });
     if let Some(i) = input {
         p = p.with_input(i);
     }
@@ -210,26 +270,50 @@ fn load_predictor(args: &InferArgs) -> Result<Predictor> {
 }
 
 /// Writes the three files of every view, then the cloud; returns the point count.
-fn write_outputs(out: &Path, job: &Job, depths: &[DepthMap], stride: usize) -> Result<Option<usize>> {
+fn write_outputs(
+    out: &Path,
+    job: &Job,
+    depths: &[DepthMap],
+    stride: usize,
+) -> Result<Option<usize>> {
     let (lo, hi) = job.range.unwrap_or_else(|| auto_range(depths));
     for (cam, d) in Camera::RING.iter().zip(depths) {
         let file = |kind: &str| out.join(format!("{}_{kind}", cam.name()));
         save_depth_png16(&file("depth.png"), d)?;
         write_npy(&file("depth.npy"), &d.data, &[d.height, d.width])?;
-        save_image(&file("color.png"), &image::DynamicImage::ImageRgb8(colorize(d, lo, hi)))?;
+        save_image(
+            &file("color.png"),
+            &image::DynamicImage::ImageRgb8(colorize(d, lo, hi)),
+        )?;
     }
-    let Some(calib) = &job.calib else { return Ok(None) };
+    let Some(calib) = &job.calib else {
+        return Ok(None);
+    };
     let views: Vec<CloudView> = calib
         .cameras
         .iter()
         .zip(depths.iter().zip(&job.views))
-        .map(|(c, (d, img))| CloudView { depth: d, image: img, intrinsics: c.intrinsics_for(img.width(), img.height()), cam_to_ego: c.cam_to_ego })
+        .map(|(c, (d, img))| CloudView {
+            depth: d,
+            image: img,
+            intrinsics: c.intrinsics_for(img.width(), img.height()),
+            cam_to_ego: c.cam_to_ego,
+        })
         .collect();
-    Ok(Some(write_fused_ply(&out.join("points.ply"), &views, stride)?))
+    Ok(Some(write_fused_ply(
+        &out.join("points.ply"),
+        &views,
+        stride,
+    )?))
 }
 
 fn summary(d: &DepthMap) -> serde_json::Value {
-    let mut v: Vec<f32> = d.data.iter().copied().filter(|z| z.is_finite() && *z > 0.0).collect();
+    let mut v: Vec<f32> = d
+        .data
+        .iter()
+        .copied()
+        .filter(|z| z.is_finite() && *z > 0.0)
+        .collect();
     v.sort_by(f32::total_cmp);
     let at = |q: f64| v.get(((v.len().max(1) - 1) as f64 * q) as usize).copied();
     serde_json::json!({ "min": at(0.0), "median": at(0.5), "max": at(1.0), "valid": v.len() })
@@ -242,13 +326,24 @@ pub fn run(args: InferArgs) -> Result<()> {
     let (w, h) = (job.views[0].width(), job.views[0].height());
     let ((mh, mw), region) = predictor.plan(w, h)?;
     check_out_dir(&args.out)?;
-    eprintln!("predicting six {w}x{h} views at {mw}x{mh} (region {}x{} at {},{}){}", region.width, region.height, region.x, region.y, if args.flip_tta { ", flip TTA" } else { "" });
+    eprintln!(
+        "predicting six {w}x{h} views at {mw}x{mh} (region {}x{} at {},{}){}",
+        region.width,
+        region.height,
+        region.x,
+        region.y,
+        if args.flip_tta { ", flip TTA" } else { "" }
+    );
     let spinner = indicatif::ProgressBar::new_spinner().with_message("DINO-SD forward");
     spinner.enable_steady_tick(std::time::Duration::from_millis(200));
     let depths = predictor.predict(&job.views)?;
     spinner.finish_and_clear();
     let points = write_outputs(&args.out, &job, &depths, args.ply_stride)?;
-    let views: serde_json::Map<String, serde_json::Value> = Camera::RING.iter().zip(&depths).map(|(c, d)| (c.name().to_string(), summary(d))).collect();
+    let views: serde_json::Map<String, serde_json::Value> = Camera::RING
+        .iter()
+        .zip(&depths)
+        .map(|(c, d)| (c.name().to_string(), summary(d)))
+        .collect();
     let line = serde_json::json!({
         "out": args.out.display().to_string(),
         "size": [w, h],

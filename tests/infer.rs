@@ -1,0 +1,382 @@
+//! Inference end to end: the library path the example takes (train a tiny model on synthetic
+//! samples, save, load through the Predictor, predict six maps at an arbitrary size), the
+//! `dino-sd infer` command on 100x61 images (every file at the input resolution, the 16-bit PNG equal
+//! to the float depth in millimetres, the PLY header and point count), bad inputs refused before any
+//! output is written, and the colour map's ends.
+
+mod common;
+use common::*;
+use dino_sd::data::io::read_npy;
+use dino_sd::data::sample::{Camera, DepthMap};
+use dino_sd::data::synth::{frame, SynthConfig};
+use dino_sd::infer::{Fit, InputSize};
+use dino_sd::model::dinosd::{DinoSd, DinoSdConfig};
+use dino_sd::train::source::{InMemory, TrainSample};
+use dino_sd::train::{TrainConfig, Trainer};
+use dino_sd::viz::{colorize, depth_to_mm, turbo};
+use dino_sd::{Error, Predictor};
+use image::RgbImage;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+
+/// Training size of the shared checkpoint (multiples of 14).
+const TRAIN_W: u32 = 42;
+const TRAIN_H: u32 = 28;
+
+fn synth(width: u32, height: u32) -> SynthConfig {
+    SynthConfig {
+        width,
+        height,
+        azimuth_step_deg: 2.0,
+        threads: 1,
+        ..SynthConfig::new(3)
+    }
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("dino-sd-infer-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Six 100x61 views of a synthetic scene (not multiples of 14).
+fn views(index: usize) -> Vec<RgbImage> {
+    frame(&synth(100, 61), index)
+        .sample
+        .views
+        .into_iter()
+        .map(|v| v.image)
+        .collect()
+}
+
+/// A checkpoint of a tiny model trained two steps at 42x28, shared by the tests of this binary.
+fn checkpoint() -> Option<&'static Path> {
+    static CKPT: OnceLock<Option<PathBuf>> = OnceLock::new();
+    CKPT.get_or_init(|| {
+        let dev = dev()?;
+        let samples = (0..2)
+            .map(|i| {
+                let s = frame(&synth(TRAIN_W, TRAIN_H), i).sample;
+                let gt = s
+                    .views
+                    .iter()
+                    .flat_map(|v| v.dense_depth.as_ref().unwrap().data.clone())
+                    .collect();
+                TrainSample {
+                    views: s.views.into_iter().map(|v| v.image).collect(),
+                    gt,
+                    gt_h: TRAIN_H as usize,
+                    gt_w: TRAIN_W as usize,
+                }
+            })
+            .collect();
+        let cfg = TrainConfig {
+            model: DinoSdConfig::tiny(),
+            steps: 2,
+            lr_decoder: Some(1e-3),
+            augmix: false,
+            ..TrainConfig::default()
+        };
+        let mut tr =
+            Trainer::new(dev, cfg.clone(), DinoSd::fresh(dev, &cfg.model, 0).unwrap()).unwrap();
+        let data = InMemory(samples);
+        tr.step(&data).unwrap();
+        tr.step(&data).unwrap();
+        let path = tmp("ckpt").join("model.safetensors");
+        tr.save(&path).unwrap();
+        Some(path)
+    })
+    .as_deref()
+}
+
+fn in_range(d: &DepthMap, lo: f32, hi: f32) -> bool {
+    d.data
+        .iter()
+        .all(|&z| z.is_finite() && z >= lo * 0.999 && z <= hi * 1.001)
+}
+
+#[test]
+fn predictor_from_checkpoint_predicts_at_the_input_size() {
+    let (Some(dev), Some(ckpt)) = (dev(), checkpoint()) else {
+        return;
+    };
+    let p = Predictor::from_checkpoint(dev, ckpt).unwrap();
+    assert_eq!(
+        p.input,
+        InputSize::Fixed {
+            height: TRAIN_H as usize,
+            width: TRAIN_W as usize
+        },
+        "the training size is the default"
+    );
+    assert_eq!(
+        Trainer::resume(dev, ckpt).unwrap().input_size,
+        Some([TRAIN_H as usize, TRAIN_W as usize]),
+        "resume keeps the recorded size"
+    );
+    let (lo, hi) = (p.model.cfg.min_depth, p.model.cfg.max_depth);
+    let v = views(7);
+    let plain = p.predict(&v).unwrap();
+    assert_eq!(plain.len(), 6);
+    for d in &plain {
+        assert_eq!((d.width, d.height), (100, 61));
+        assert!(in_range(d, lo, hi), "depth outside [{lo}, {hi}]");
+    }
+    let p = p.with_flip_tta(true);
+    assert!(p.predict(&v).unwrap().iter().all(|d| in_range(d, lo, hi)));
+    // A square centre crop: 61x61 from column 19, zeros (invalid) outside it.
+    let p = p
+        .with_flip_tta(false)
+        .with_fit(Fit::CentreCrop)
+        .with_input(InputSize::fixed(28, 28).unwrap());
+    let d = &p.predict(&v).unwrap()[0];
+    assert_eq!((d.width, d.height), (100, 61));
+    assert!(
+        d.get(18, 30) == 0.0 && d.get(80, 30) == 0.0 && d.get(19, 0) > 0.0 && d.get(79, 60) > 0.0
+    );
+}
+
+#[test]
+fn predictor_refuses_wrong_view_counts_and_mixed_sizes() {
+    let (Some(dev), Some(ckpt)) = (dev(), checkpoint()) else {
+        return;
+    };
+    let p = Predictor::from_checkpoint(dev, ckpt).unwrap();
+    let mut v = views(8);
+    v.pop();
+    let e = p.predict(&v).unwrap_err();
+    assert!(matches!(e, Error::ViewCount { count: 5, .. }), "{e}");
+    assert!(e.to_string().contains("CAM_BACK_RIGHT 100x61"), "{e}");
+    v.push(RgbImage::new(90, 61));
+    let e = p.predict(&v).unwrap_err().to_string();
+    assert!(
+        e.contains("share one image size") && e.contains("CAM_FRONT_RIGHT 90x61"),
+        "{e}"
+    );
+}
+
+/// Writes the six views as PNGs with nuScenes-style names (CAM_BACK in a subfolder).
+fn write_views(dir: &Path, v: &[RgbImage]) -> Vec<PathBuf> {
+    Camera::RING
+        .iter()
+        .zip(v)
+        .map(|(c, img)| {
+            let path = if *c == Camera::Back {
+                dir.join(c.name()).join("n008__1533.png")
+            } else {
+                dir.join(format!("n008__{}__1533.png", c.name()))
+            };
+            std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+            img.save(&path).unwrap();
+            path
+        })
+        .collect()
+}
+
+fn infer(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_dino-sd"))
+        .arg("infer")
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+/// Parses a binary PLY header: (vertex count, header length in bytes).
+fn ply_header(bytes: &[u8]) -> (usize, usize) {
+    let end = bytes
+        .windows(11)
+        .position(|w| w == b"end_header\n")
+        .expect("no end_header")
+        + 11;
+    let header = std::str::from_utf8(&bytes[..end]).unwrap();
+    assert!(
+        header.starts_with("ply\nformat binary_little_endian 1.0\n"),
+        "{header}"
+    );
+    for p in [
+        "property float x",
+        "property float z",
+        "property uchar red",
+        "property uchar blue",
+    ] {
+        assert!(header.contains(p), "{header}");
+    }
+    let n = header
+        .lines()
+        .find_map(|l| l.strip_prefix("element vertex "))
+        .unwrap()
+        .parse()
+        .unwrap();
+    (n, end)
+}
+
+#[test]
+fn infer_command_writes_every_file_at_the_input_resolution() {
+    let Some(ckpt) = checkpoint() else { return };
+    let root = tmp("cli-ok");
+    write_views(&root.join("in"), &views(9));
+    let out = root.join("out");
+    let o = infer(&[
+        "--weights",
+        ckpt.to_str().unwrap(),
+        "--dir",
+        root.join("in").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--ply",
+        "--ply-stride",
+        "3",
+        "--flip-tta",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let mut valid = 0;
+    for c in Camera::RING {
+        let png = image::open(out.join(format!("{}_depth.png", c.name()))).unwrap();
+        assert!(
+            matches!(png, image::DynamicImage::ImageLuma16(_)),
+            "{}: not 16-bit grey",
+            c.name()
+        );
+        let png = png.to_luma16();
+        let (depth, shape) = read_npy(&out.join(format!("{}_depth.npy", c.name()))).unwrap();
+        assert_eq!((png.dimensions(), shape), ((100, 61), vec![61, 100]));
+        for (mm, z) in png.pixels().zip(&depth) {
+            assert_eq!(mm.0[0], depth_to_mm(*z), "png {} mm vs npy {z} m", mm.0[0]);
+        }
+        let color = image::open(out.join(format!("{}_color.png", c.name()))).unwrap();
+        assert_eq!(
+            (color.width(), color.height(), color.color()),
+            (100, 61, image::ColorType::Rgb8)
+        );
+        valid += (0..61)
+            .step_by(3)
+            .flat_map(|v| (0..100).step_by(3).map(move |u| (u, v)))
+            .filter(|&(u, v)| depth[v * 100 + u] > 0.0)
+            .count();
+    }
+    let ply = std::fs::read(out.join("points.ply")).unwrap();
+    let (n, header) = ply_header(&ply);
+    assert_eq!(n, valid);
+    assert_eq!(n, 6 * 34 * 21, "every depth is valid with a resize fit");
+    assert_eq!(ply.len(), header + 15 * n);
+    let leftovers: Vec<String> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    assert!(leftovers.is_empty(), "temporary files left: {leftovers:?}");
+    std::fs::remove_dir_all(&root).unwrap();
+}
+
+/// Runs `infer` expecting a failure that mentions every `needles` and writes nothing.
+fn refused(root: &Path, args: &[&str], needles: &[&str]) {
+    let out = root.join("out");
+    let mut all = args.to_vec();
+    all.extend(["--out", out.to_str().unwrap()]);
+    let o = infer(&all);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{args:?} succeeded");
+    for n in needles {
+        assert!(err.contains(n), "{args:?}: error lacks {n:?}:\n{err}");
+    }
+    assert!(!out.exists(), "{args:?}: the output folder was created");
+}
+
+#[test]
+fn infer_command_refuses_bad_inputs_before_writing() {
+    let Some(ckpt) = checkpoint() else { return };
+    let ckpt = ckpt.to_str().unwrap();
+    let root = tmp("cli-bad");
+    let paths = write_views(&root.join("in"), &views(10));
+    let list = |p: &[PathBuf]| {
+        p.iter()
+            .map(|p| p.to_str().unwrap())
+            .collect::<Vec<_>>()
+            .join(",")
+    };
+    refused(
+        &root,
+        &["--weights", ckpt, "--images", &list(&paths[..5])],
+        &["needs 6", "got 5"],
+    );
+    let mixed = root.join("mixed.png");
+    RgbImage::new(90, 61).save(&mixed).unwrap();
+    let mut m = paths.clone();
+    m[3] = mixed.clone();
+    refused(
+        &root,
+        &["--weights", ckpt, "--images", &list(&m)],
+        &["share one image size", "mixed.png) 90x61", "CAM_FRONT ("],
+    );
+    let broken = root.join("broken.png");
+    std::fs::write(&broken, b"\x89PNG\r\n\x1a\nnot really").unwrap();
+    m[3] = broken;
+    refused(
+        &root,
+        &["--weights", ckpt, "--images", &list(&m)],
+        &["broken.png", "not a readable image"],
+    );
+    // A safetensors file without the dino_sd metadata (e.g. a DINOv2 download), and not even that.
+    let foreign = root.join("dinov2.safetensors");
+    let t =
+        safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![1], &[0u8; 4]).unwrap();
+    std::fs::write(&foreign, safetensors::serialize([("w", t)], None).unwrap()).unwrap();
+    refused(
+        &root,
+        &[
+            "--weights",
+            foreign.to_str().unwrap(),
+            "--images",
+            &list(&paths),
+        ],
+        &["dinov2.safetensors", "not a dino-sd checkpoint"],
+    );
+    refused(
+        &root,
+        &[
+            "--weights",
+            mixed.to_str().unwrap(),
+            "--images",
+            &list(&paths),
+        ],
+        &["mixed.png", "not a safetensors file"],
+    );
+    let calib = root.join("calib.json");
+    std::fs::write(&calib, r#"{"CAM_FRONT": {"intrinsics": [[1,0,0],[0,1,0],[0,0,1]], "cam_to_ego": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}}"#).unwrap();
+    refused(
+        &root,
+        &[
+            "--weights",
+            ckpt,
+            "--images",
+            &list(&paths),
+            "--ply",
+            "--calib",
+            calib.to_str().unwrap(),
+        ],
+        &["calib.json", "no entry for CAM_FRONT_LEFT"],
+    );
+    std::fs::remove_dir_all(&root).unwrap();
+}
+
+#[test]
+fn colour_map_ends_near_red_far_dark_blue_invalid_black() {
+    assert_eq!(turbo(0.0), [48, 18, 59], "Google's turbo_srgb_bytes[0]");
+    assert_eq!(turbo(1.0), [122, 4, 3], "Google's turbo_srgb_bytes[255]");
+    let d = DepthMap::from_vec(4, 1, vec![2.0, 50.0, 0.0, 1000.0]);
+    let img = colorize(&d, 2.0, 50.0);
+    assert_eq!(
+        img.get_pixel(0, 0).0,
+        turbo(1.0),
+        "min depth is the red end"
+    );
+    assert_eq!(
+        img.get_pixel(1, 0).0,
+        turbo(0.0),
+        "max depth is the blue end"
+    );
+    assert_eq!(img.get_pixel(2, 0).0, [0, 0, 0], "invalid is black");
+    assert_eq!(img.get_pixel(3, 0).0, turbo(0.0), "beyond max clamps");
+}
