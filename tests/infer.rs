@@ -270,6 +270,59 @@ fn infer_command_writes_every_file_at_the_input_resolution() {
     std::fs::remove_dir_all(&root).unwrap();
 }
 
+/// A calibration file in the simple form: the nominal rig for 200x122 images, so that the
+/// 100x61 inputs exercise the intrinsics scaling.
+fn write_calib(path: &Path) {
+    let rig = dino_sd::infer::calib::RigCalib::nominal(200, 122);
+    let mut obj = serde_json::Map::new();
+    for (c, cal) in Camera::RING.iter().zip(&rig.cameras) {
+        let entry = serde_json::json!({
+            "intrinsics": cal.intrinsics.transpose().to_cols_array_2d(),
+            "cam_to_ego": cal.cam_to_ego.transpose().to_cols_array_2d(),
+            "image_size": [200, 122],
+        });
+        obj.insert(c.name().to_string(), entry);
+    }
+    std::fs::write(path, serde_json::Value::Object(obj).to_string()).unwrap();
+}
+
+#[test]
+fn infer_command_crops_and_reads_a_calibration_file() {
+    let Some(ckpt) = checkpoint() else { return };
+    let root = tmp("cli-calib");
+    let paths = write_views(&root.join("in"), &views(11));
+    let list: Vec<&str> = paths.iter().map(|p| p.to_str().unwrap()).collect();
+    let calib = root.join("calib.json");
+    write_calib(&calib);
+    let out = root.join("out");
+    let args = [
+        "--weights",
+        ckpt.to_str().unwrap(),
+        "--images",
+        &list.join(","),
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    let extra = [
+        "--ply",
+        "--ply-stride",
+        "1",
+        "--calib",
+        calib.to_str().unwrap(),
+        "--crop",
+        "--input-size",
+        "28x28",
+    ];
+    let o = infer(&[&args[..], &extra[..]].concat());
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // A 61x61 centre crop of each 100x61 view: only its pixels have depth and become points.
+    let (depth, _) = read_npy(&out.join("CAM_FRONT_depth.npy")).unwrap();
+    assert_eq!(depth.iter().filter(|&&z| z > 0.0).count(), 61 * 61);
+    let (n, _) = ply_header(&std::fs::read(out.join("points.ply")).unwrap());
+    assert_eq!(n, 6 * 61 * 61);
+    std::fs::remove_dir_all(&root).unwrap();
+}
+
 /// Runs `infer` expecting a failure that mentions every `needles` and writes nothing.
 fn refused(root: &Path, args: &[&str], needles: &[&str]) {
     let out = root.join("out");
