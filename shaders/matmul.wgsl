@@ -5,6 +5,9 @@
 // subgroup and shared by subgroupBroadcast. On lavapipe every load a lane issues costs a loop over the
 // 8 SIMD lanes while a broadcast is one shuffle, so the kernel is shaped to minimise loads per FMA
 // (workgroup-memory tiling does not pay there). Otherwise one thread computes a scalar 4 x 4 block.
+// TRANS_B: B is stored transposed, (batch?, N, K) row-major, and C = A @ B^T (the weight gradient
+// g @ cols^T of a convolution, attention's q k^T): one thread computes a 4 x 4 block of dot products
+// along K, with vec4 loads of both operands when K and the offsets are multiples of 4 (KVEC).
 #include "common/index.wgsl"
 
 struct Params {
@@ -21,6 +24,78 @@ struct Params {
 }
 @group(0) @binding(0) var<storage, read> p: Params;
 
+#ifdef TRANS_B
+#ifdef KVEC
+#define ELT vec4<f32>
+#else
+#define ELT f32
+#endif
+@group(0) @binding(1) var<storage, read> a: array<ELT>;     // (batch?, M, K)
+@group(0) @binding(2) var<storage, read> b: array<ELT>;     // (batch?, N, K)
+#ifdef BIAS
+@group(0) @binding(3) var<storage, read> bias: array<f32>;  // (N)
+@group(0) @binding(4) var<storage, read_write> c: array<f32>; // (batch, M, N)
+#else
+@group(0) @binding(3) var<storage, read_write> c: array<f32>;
+#endif
+
+fn dot4(x: ELT, y0: ELT, y1: ELT, y2: ELT, y3: ELT) -> vec4<f32> {
+#ifdef KVEC
+    return vec4<f32>(dot(x, y0), dot(x, y1), dot(x, y2), dot(x, y3));
+#else
+    return x * vec4<f32>(y0, y1, y2, y3);
+#endif
+}
+
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let t = linear_id(wg, nwg, lid, 64u);
+    let tn = t % p.tiles_n;
+    let tm = (t / p.tiles_n) % p.tiles_m;
+    let z = t / (p.tiles_n * p.tiles_m);
+    if (z >= p.batch) { return; }
+#ifdef KVEC
+    let kl = p.k / 4u;
+    let abase = (p.a_off + z * p.a_bs) / 4u;
+    let bbase = (p.b_off + z * p.b_bs) / 4u;
+#else
+    let kl = p.k;
+    let abase = p.a_off + z * p.a_bs;
+    let bbase = p.b_off + z * p.b_bs;
+#endif
+    let r0 = tm * 4u;
+    let c0 = tn * 4u;
+    let ar = vec4<u32>(min(r0, p.m - 1u), min(r0 + 1u, p.m - 1u), min(r0 + 2u, p.m - 1u), min(r0 + 3u, p.m - 1u)) * kl + abase;
+    let br = vec4<u32>(min(c0, p.n - 1u), min(c0 + 1u, p.n - 1u), min(c0 + 2u, p.n - 1u), min(c0 + 3u, p.n - 1u)) * kl + bbase;
+    var acc0 = vec4<f32>(0.0);
+    var acc1 = vec4<f32>(0.0);
+    var acc2 = vec4<f32>(0.0);
+    var acc3 = vec4<f32>(0.0);
+    for (var kk = 0u; kk < kl; kk++) {
+        let b0 = b[br.x + kk];
+        let b1 = b[br.y + kk];
+        let b2 = b[br.z + kk];
+        let b3 = b[br.w + kk];
+        acc0 += dot4(a[ar.x + kk], b0, b1, b2, b3);
+        acc1 += dot4(a[ar.y + kk], b0, b1, b2, b3);
+        acc2 += dot4(a[ar.z + kk], b0, b1, b2, b3);
+        acc3 += dot4(a[ar.w + kk], b0, b1, b2, b3);
+    }
+#ifdef BIAS
+    let bb = vec4<f32>(bias[min(c0, p.n - 1u)], bias[min(c0 + 1u, p.n - 1u)], bias[min(c0 + 2u, p.n - 1u)], bias[min(c0 + 3u, p.n - 1u)]);
+    acc0 += bb; acc1 += bb; acc2 += bb; acc3 += bb;
+#endif
+    let cbase = z * p.m * p.n;
+    let accs = array<vec4<f32>, 4>(acc0, acc1, acc2, acc3);
+    for (var i = 0u; i < 4u; i++) {
+        let r = r0 + i;
+        if (r >= p.m) { break; }
+        for (var j = 0u; j < 4u; j++) {
+            if (c0 + j < p.n) { c[cbase + r * p.n + c0 + j] = accs[i][j]; }
+        }
+    }
+}
+#else
 #ifdef VEC
 @group(0) @binding(1) var<storage, read> a: array<vec4<f32>>;     // (batch?, M, K/4)
 @group(0) @binding(2) var<storage, read> b: array<vec4<f32>>;     // (batch?, K, N/4)
@@ -197,4 +272,5 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         }
     }
 }
+#endif
 #endif

@@ -107,7 +107,7 @@ fn rule(op: &Op, x: &[Tensor], y: &Tensor, g: &Tensor) -> Vec<Option<Tensor>> {
         }
         Op::LayerNorm { eps } => layer_norm_rule(*eps, x, g),
         Op::LayerNormGrad { .. } => panic!("second-order gradients of layer_norm are not supported"),
-        Op::Matmul { bias } => matmul_rule(*bias, x, g),
+        Op::Matmul { bias, trans_b } => matmul_rule(*bias, *trans_b, x, g),
         Op::Im2col(geom) => vec![Some(g.col2im(*geom))],
         Op::Col2im(geom) => {
             let cols = g.im2col((geom.kh, geom.kw), geom.stride, geom.pad);
@@ -223,11 +223,16 @@ fn layer_norm_rule(eps: f32, x: &[Tensor], g: &Tensor) -> Vec<Option<Tensor>> {
     vec![Some(dx), Some(g2.mul(&xhat).sum(&[0], false)), Some(g2.sum(&[0], false))]
 }
 
-/// a3 [Ba, M, K], b3 [Bb, K, N] with Ba, Bb in {1, batch}; g [batch, M, N].
-fn matmul_rule(bias: bool, x: &[Tensor], g: &Tensor) -> Vec<Option<Tensor>> {
+/// a3 [Ba, M, K], b3 [Bb, K, N] (or [Bb, N, K] when `trans_b`) with Ba, Bb in {1, batch};
+/// g [batch, M, N].
+fn matmul_rule(bias: bool, trans_b: bool, x: &[Tensor], g: &Tensor) -> Vec<Option<Tensor>> {
     let (a, b) = (&x[0], &x[1]);
-    let da = g.matmul(&b.t()).sum_to_shape(a.shape());
-    let db = a.t().matmul(g).sum_to_shape(b.shape());
+    let (da, db) = if trans_b {
+        // y = a @ bt^T: da = g @ bt, dbt = g^T @ a.
+        (g.matmul(b).sum_to_shape(a.shape()), g.t().matmul(a).sum_to_shape(b.shape()))
+    } else {
+        (g.matmul(&b.t()).sum_to_shape(a.shape()), a.t().matmul(g).sum_to_shape(b.shape()))
+    };
     let mut out = vec![Some(da), Some(db)];
     if bias {
         let n = g.dim(2);

@@ -35,6 +35,8 @@ enum Cmd {
     EstimateSigma(cli::preprocess::SigmaArgs),
     /// Print the seven SurroundDepth depth metrics of one prediction / ground-truth pair.
     Metrics(cli::metrics::MetricsArgs),
+    /// Evaluate a checkpoint with the SurroundDepth protocol, optionally under corruptions.
+    Eval(cli::eval::EvalArgs),
     /// Train DINO-SD (config file), or resume a run.
     Train(cli::train::TrainArgs),
     /// Headless benchmarks.
@@ -60,6 +62,7 @@ fn main() -> Result<()> {
         Cmd::Preprocess(a) => cli::preprocess::run(a)?,
         Cmd::EstimateSigma(a) => cli::preprocess::run_sigma(a)?,
         Cmd::Metrics(a) => cli::metrics::run(a)?,
+        Cmd::Eval(a) => cli::eval::run(a)?,
         Cmd::Train(a) => cli::train::run(a)?,
         Cmd::Bench { what } => cli::bench::run(what)?,
     }

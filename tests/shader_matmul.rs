@@ -76,3 +76,18 @@ fn matmul_shape_mismatch_names_both_shapes() {
     let b = dino_sd::Tensor::zeros(dev, &[4, 5]).unwrap();
     let _ = a.matmul(&b);
 }
+
+#[test]
+fn matmul_with_transposed_b_read_in_place() {
+    let Some(dev) = dev() else { return };
+    // B given as a transposed view takes the TRANS_B kernel: K aligned (vec4) and not, batched.
+    for (bz, m, k, n) in [(1, 5, 13, 7), (3, 9, 16, 6), (2, 1, 6272, 8)] {
+        let a = Host::new(&rand_vec(11, bz * m * k), &[bz, m, k]);
+        let bt = Host::new(&rand_vec(12, bz * n * k), &[bz, n, k]);
+        let bview = upload(dev, &bt).t();
+        assert!(!bview.is_contiguous());
+        let got = upload(dev, &a).matmul(&bview).to_vec().unwrap();
+        let want = Host::from_fn(&[bz, m, n], |c| (0..k).map(|l| a.get(&[c[0], c[1], l]) * bt.get(&[c[0], c[2], l])).sum());
+        assert_close(&format!("a @ b^T [{bz},{m},{k}] x [{bz},{n},{k}]"), &got, &want.data, Tol::ACCUM);
+    }
+}

@@ -52,7 +52,7 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
         rpt.push("ROW_PER_THREAD");
         v.push(("norm.wgsl", flag(&rpt)));
     }
-    for f in [&[][..], &["BIAS"], &["VEC"], &["VEC", "BIAS"]] {
+    for f in [&[][..], &["BIAS"], &["VEC"], &["VEC", "BIAS"], &["TRANS_B"], &["TRANS_B", "KVEC"], &["TRANS_B", "KVEC", "BIAS"], &["TRANS_B", "BIAS"]] {
         v.push(("matmul.wgsl", flag(f)));
     }
     v.push(("conv.wgsl", flag(&["IM2COL"])));

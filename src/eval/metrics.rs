@@ -28,7 +28,7 @@ pub const NUSC_MAX_DEPTH: f32 = 80.0;
 pub const DELTA: f64 = 1.25;
 
 /// The seven SurroundDepth metrics of one image (or a mean of several).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct DepthMetrics {
     pub abs_rel: f64,
     pub sq_rel: f64,

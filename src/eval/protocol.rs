@@ -2,17 +2,16 @@
 //! REFERENCE.md 3.3-5): for each sample of a split, optionally corrupt every view (RoboDepth kind
 //! and severity, seeded per sample and view) or read a RoboDrive corruption folder, run the
 //! test-time pipeline (denoise, equalise), predict with optional flip test-time augmentation
-//! (PackNet `post_process_inv_depth` on the disparity), and score each view against its sparse
-//! ground truth; metrics are averaged per camera, then over the six cameras.
+//! (PackNet `post_process_inv_depth` on the disparity) through the [`Predictor`], and score each
+//! view against its sparse ground truth; metrics are averaged per camera, then over the six cameras.
 
 use super::metrics::{evaluate, DepthMap, DepthMetrics, EvalOptions};
 use crate::data::corrupt::{corrupt, Kind};
 use crate::data::dataset::SurroundDataset;
 use crate::data::preprocess::Pipeline;
-use crate::data::sample::Camera;
+use crate::data::sample::{Camera, SurroundSample};
 use crate::error::{Error, Result};
-use crate::model::dinosd::DinoSd;
-use crate::tensor::{no_grad, Tensor};
+use crate::infer::Predictor;
 use image::RgbImage;
 use serde::Serialize;
 
@@ -42,11 +41,10 @@ impl Condition {
     }
 }
 
+/// The protocol's settings; the test-time pipeline and flip TTA are the predictor's.
 #[derive(Clone, Copy, Debug)]
 pub struct ProtocolOptions {
     pub metrics: EvalOptions,
-    pub pipeline: Pipeline,
-    pub flip_tta: bool,
     /// Scale depth by fx / focal_scale (DINO-SD `focal=True, focal_scale=500`).
     pub focal_scale: Option<f32>,
     pub seed: u64,
@@ -66,64 +64,13 @@ pub struct ConditionResult {
     pub resolution_note: String,
 }
 
-/// Six views -> (6, 3, H, W) in [0, 1].
-pub fn to_pixels(dev: &crate::device::Device, views: &[RgbImage]) -> Result<Tensor> {
-    let (w, h) = views[0].dimensions();
-    let mut data = Vec::with_capacity(views.len() * 3 * (w * h) as usize);
-    for v in views {
-        let raw = v.as_raw();
-        for c in 0..3 {
-            data.extend((0..(w * h) as usize).map(|i| raw[i * 3 + c] as f32 / 255.0));
-        }
-    }
-    Tensor::from_slice(dev, &data, &[views.len(), 3, h as usize, w as usize])
-}
-
-/// PackNet `post_process_inv_depth`: blends a disparity row with its flipped twin, keeping each
-/// side's un-flipped estimate near the image borders. `d` and `d_flip_back` are (H, W).
-pub fn fuse_flip(d: &[f32], d_flip_back: &[f32], h: usize, w: usize) -> Vec<f32> {
-    let mut out = vec![0f32; h * w];
-    for x in 0..w {
-        let xs = if w > 1 { x as f32 / (w - 1) as f32 } else { 0.0 };
-        let mask = 1.0 - (20.0 * (xs - 0.05)).clamp(0.0, 1.0);
-        let xh = if w > 1 { (w - 1 - x) as f32 / (w - 1) as f32 } else { 0.0 };
-        let mask_hat = 1.0 - (20.0 * (xh - 0.05)).clamp(0.0, 1.0);
-        for y in 0..h {
-            let i = y * w + x;
-            let mean = 0.5 * (d[i] + d_flip_back[i]);
-            out[i] = mask_hat * d[i] + mask * d_flip_back[i] + (1.0 - mask - mask_hat) * mean;
-        }
-    }
-    out
-}
-
-/// Depth (metres) of six views at the model input size: (H, W, six maps).
-pub fn predict_depth(model: &DinoSd, views: &[RgbImage], flip_tta: bool) -> Result<(usize, usize, Vec<Vec<f32>>)> {
-    let _g = no_grad();
-    let dev = model.dpt.head.conv1.weight.device().clone();
-    let (w, h) = (views[0].width() as usize, views[0].height() as usize);
-    let px = to_pixels(&dev, views)?;
-    let disp = if flip_tta {
-        let both = Tensor::concat(&[px.clone(), px.flip(3)], 0);
-        let d = model.forward(&both, false)?;
-        let plain = d.slice(0, 0, 6).to_vec()?;
-        let back = d.slice(0, 6, 12).flip(3).to_vec()?;
-        let fused: Vec<f32> = (0..6).flat_map(|v| fuse_flip(&plain[v * h * w..(v + 1) * h * w], &back[v * h * w..(v + 1) * h * w], h, w)).collect();
-        Tensor::from_slice(&dev, &fused, &[6, 1, h, w])?
-    } else {
-        model.forward(&px, false)?
-    };
-    let depth = model.depth(&disp).to_vec()?;
-    Ok((h, w, depth.chunks(h * w).map(|c| c.to_vec()).collect()))
-}
-
 /// A per-view seed for the corruption streams.
 fn view_seed(seed: u64, sample: usize, view: usize) -> u64 {
     seed.wrapping_mul(1_000_003).wrapping_add((sample * 6 + view) as u64) & 0xffff_ffff
 }
 
-/// The six input views of sample `i` under `cond` and the pipeline, at the model input size.
-pub fn prepare_views(data: &SurroundDataset, i: usize, cond: &Condition, opts: &ProtocolOptions) -> Result<(crate::data::sample::SurroundSample, Vec<RgbImage>)> {
+/// Sample `i` and its six views under `cond`, at their stored resolution.
+pub fn prepare_views(data: &SurroundDataset, i: usize, cond: &Condition, opts: &ProtocolOptions) -> Result<(SurroundSample, Vec<RgbImage>)> {
     let sample = match cond {
         Condition::Folder(_, root) => data.sample_from(i, root)?,
         _ => data.sample(i)?,
@@ -134,18 +81,19 @@ pub fn prepare_views(data: &SurroundDataset, i: usize, cond: &Condition, opts: &
             Condition::Corrupt(kind, sev) => corrupt(&view.image, *kind, *sev, view_seed(opts.seed, i, v))?,
             _ => view.image.clone(),
         };
-        views.push(data.to_input(&opts.pipeline.apply(&img)));
+        views.push(img);
     }
     Ok((sample, views))
 }
 
-/// Evaluates `model` on every sample of `data` under `cond`.
-pub fn evaluate_condition(model: &DinoSd, data: &SurroundDataset, cond: &Condition, opts: &ProtocolOptions, mut progress: impl FnMut()) -> Result<ConditionResult> {
+/// Evaluates `pred` on every sample of `data` under `cond`.
+pub fn evaluate_condition(pred: &Predictor, data: &SurroundDataset, cond: &Condition, opts: &ProtocolOptions, mut progress: impl FnMut()) -> Result<ConditionResult> {
     let mut per_cam: Vec<Vec<DepthMetrics>> = vec![Vec::new(); 6];
     let mut note = String::new();
     for i in 0..data.tokens.len() {
         let (sample, views) = prepare_views(data, i, cond, opts)?;
-        let (h, w, depths) = predict_depth(model, &views, opts.flip_tta)?;
+        let depths = pred.predict(&views)?;
+        let (w, h) = (depths[0].width, depths[0].height);
         for (v, view) in sample.views.iter().enumerate() {
             let mut m = opts.metrics;
             if let Some(fs) = opts.focal_scale {
@@ -160,7 +108,7 @@ pub fn evaluate_condition(model: &DinoSd, data: &SurroundDataset, cond: &Conditi
                     format!("prediction {h}x{w} resized bilinearly (cv2.resize convention) to the ground truth's {}x{}", gt.height, gt.width)
                 };
             }
-            let e = evaluate(DepthMap { h, w, data: &depths[v] }, DepthMap { h: gt.height, w: gt.width, data: &gt.data }, &m)?;
+            let e = evaluate(DepthMap { h, w, data: &depths[v].data }, DepthMap { h: gt.height, w: gt.width, data: &gt.data }, &m)?;
             per_cam[v].push(e.metrics);
         }
         progress();
@@ -173,7 +121,7 @@ pub fn evaluate_condition(model: &DinoSd, data: &SurroundDataset, cond: &Conditi
     Ok(ConditionResult {
         condition: cond.name(),
         severity: cond.severity(),
-        pipeline: format!("{}+{}", opts.pipeline.denoise.name(), opts.pipeline.equalize.name()),
+        pipeline: pipeline_name(&pred.pipeline),
         dee: metrics.dee(),
         metrics,
         per_camera: Camera::RING.iter().zip(cams).map(|(c, m)| (c.name().to_string(), m)).collect(),
@@ -182,8 +130,13 @@ pub fn evaluate_condition(model: &DinoSd, data: &SurroundDataset, cond: &Conditi
     })
 }
 
+/// "none+none", "nlm+cv2", ...
+pub fn pipeline_name(p: &Pipeline) -> String {
+    format!("{}+{}", p.denoise.name(), p.equalize.name())
+}
+
 /// The paper's Table 2 layout: one row per condition, the seven metrics (and DEE).
-pub fn markdown_table(rows: &[ConditionResult]) -> String {
+pub fn markdown_table(rows: &[SuiteRow]) -> String {
     let mut s = String::from("| Condition | Severity | Pipeline | AbsRel | SqRel | RMSE | RMSElog | a1 | a2 | a3 | DEE |\n|---|---|---|---|---|---|---|---|---|---|---|\n");
     for r in rows {
         let m = &r.metrics;
@@ -203,4 +156,97 @@ pub fn markdown_table(rows: &[ConditionResult]) -> String {
         ));
     }
     s
+}
+
+/// A whole evaluation: every condition's row and the robustness summaries.
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
+pub struct SuiteReport {
+    pub rows: Vec<SuiteRow>,
+    /// RoboDepth mRR against this run's clean DEE (a fraction), when corruptions were run.
+    pub mrr: Option<f64>,
+    /// RoboDepth mCE against a baseline run's DEEs (a fraction), when one was given.
+    pub mce: Option<f64>,
+    pub resolution_note: String,
+}
+
+/// One row of a [`SuiteReport`] (a serialisable [`ConditionResult`] summary).
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
+pub struct SuiteRow {
+    pub condition: String,
+    pub severity: Option<u8>,
+    pub pipeline: String,
+    pub metrics: DepthMetrics,
+    pub dee: f64,
+}
+
+impl From<&ConditionResult> for SuiteRow {
+    fn from(r: &ConditionResult) -> Self {
+        SuiteRow { condition: r.condition.clone(), severity: r.severity, pipeline: r.pipeline.clone(), metrics: r.metrics, dee: r.dee }
+    }
+}
+
+/// DEE per severity of each corruption (clean excluded), in first-seen order.
+fn dee_by_corruption(rows: &[SuiteRow]) -> Vec<(String, Vec<(Option<u8>, f64)>)> {
+    let mut out: Vec<(String, Vec<(Option<u8>, f64)>)> = Vec::new();
+    for r in rows.iter().filter(|r| r.condition != "clean") {
+        match out.iter_mut().find(|(n, _)| *n == r.condition) {
+            Some((_, v)) => v.push((r.severity, r.dee)),
+            None => out.push((r.condition.clone(), vec![(r.severity, r.dee)])),
+        }
+    }
+    out
+}
+
+/// Runs the clean condition and then `conditions`, and summarises them.
+pub fn run_suite(pred: &Predictor, data: &SurroundDataset, conditions: &[Condition], opts: &ProtocolOptions, baseline: Option<&SuiteReport>, mut progress: impl FnMut(&str)) -> Result<(Vec<ConditionResult>, SuiteReport)> {
+    let mut results = Vec::new();
+    for cond in std::iter::once(&Condition::Clean).chain(conditions) {
+        let label = match cond.severity() {
+            Some(s) => format!("{} s{s}", cond.name()),
+            None => cond.name(),
+        };
+        results.push(evaluate_condition(pred, data, cond, opts, || progress(&label))?);
+    }
+    let rows: Vec<SuiteRow> = results.iter().map(SuiteRow::from).collect();
+    let clean_dee = rows[0].dee;
+    let per = dee_by_corruption(&rows);
+    let mrr = (!per.is_empty()).then(|| super::metrics::mrr(&per.iter().map(|(_, v)| v.iter().map(|x| x.1).collect()).collect::<Vec<_>>(), clean_dee));
+    let mce = match baseline {
+        Some(b) => {
+            let base = dee_by_corruption(&b.rows);
+            let mut pairs = Vec::new();
+            for (name, levels) in &per {
+                let Some((_, bl)) = base.iter().find(|(n, _)| n == name) else {
+                    return Err(Error::Eval(format!("the baseline run has no {name} rows; run it with the same corruptions")));
+                };
+                let mut m = Vec::new();
+                let mut bv = Vec::new();
+                for (sev, d) in levels {
+                    let Some((_, bd)) = bl.iter().find(|(s, _)| s == sev) else {
+                        return Err(Error::Eval(format!("the baseline run has no {name} at severity {sev:?}")));
+                    };
+                    m.push(*d);
+                    bv.push(*bd);
+                }
+                pairs.push((m, bv));
+            }
+            (!pairs.is_empty()).then(|| super::metrics::mce(&pairs))
+        }
+        None => None,
+    };
+    let resolution_note = results[0].resolution_note.clone();
+    Ok((results, SuiteReport { rows, mrr, mce, resolution_note }))
+}
+
+/// `--corruptions all|none|a,b,c` x `--severity 1,3,5` -> conditions.
+pub fn parse_conditions(corruptions: &str, severities: &[u8]) -> Result<Vec<Condition>> {
+    let kinds: Vec<Kind> = match corruptions {
+        "none" | "" => vec![],
+        "all" => Kind::ALL.to_vec(),
+        list => list.split(',').map(|n| Kind::from_name(n.trim())).collect::<Result<_>>()?,
+    };
+    for &s in severities {
+        crate::data::corrupt::check_severity(s)?;
+    }
+    Ok(kinds.iter().flat_map(|&k| severities.iter().map(move |&s| Condition::Corrupt(k, s))).collect())
 }

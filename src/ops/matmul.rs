@@ -49,26 +49,32 @@ impl Tensor {
             }
         };
         let a3 = flat(a, ba, m, k);
-        let b3 = flat(b, bb, k, n);
+        // A transposed view of contiguous data is read in place by the TRANS_B kernel.
+        let trans_b = !b.is_contiguous() && b.t().is_contiguous();
+        let b3 = if trans_b { flat(&b.t(), bb, n, k) } else { flat(b, bb, k, n) };
         let mut ins = vec![a3, b3];
         if let Some(bias) = bias {
             assert_eq!(bias.shape(), [n], "matmul bias must be [N] = [{n}], got {:?}", bias.shape());
             ins.push(bias.compact());
         }
-        let out = Tensor::pending(a.device(), Op::Matmul { bias: bias.is_some() }, ins, &[batch, m, n]);
+        let out = Tensor::pending(a.device(), Op::Matmul { bias: bias.is_some(), trans_b }, ins, &[batch, m, n]);
         let mut shape = bs;
         shape.extend([m, n]);
         out.reshape(&shape)
     }
 }
 
-/// Inputs a3 [Ba, M, K], b3 [Bb, K, N] (Ba, Bb in {1, batch}), optional bias [N]; out [batch, M, N].
-pub(crate) fn encode_matmul(rec: &mut Recorder, bias: bool, xs: &[Tensor], out: &wgpu::Buffer, shape: &[usize]) -> Result<()> {
+/// Inputs a3 [Ba, M, K], b3 [Bb, K, N] (or [Bb, N, K] with `trans_b`; Ba, Bb in {1, batch}),
+/// optional bias [N]; out [batch, M, N].
+pub(crate) fn encode_matmul(rec: &mut Recorder, bias: bool, trans_b: bool, xs: &[Tensor], out: &wgpu::Buffer, shape: &[usize]) -> Result<()> {
     let (a, b) = (&xs[0], &xs[1]);
     let (batch, m, n) = (shape[0], shape[1], shape[2]);
     let k = a.dim(2);
     if batch * m * n == 0 {
         return Ok(());
+    }
+    if trans_b {
+        return encode_trans_b(rec, bias, xs, out, (batch, m, n, k));
     }
     let a_bs = if a.dim(0) == 1 { 0 } else { m * k };
     let b_bs = if b.dim(0) == 1 { 0 } else { k * n };
@@ -92,4 +98,24 @@ pub(crate) fn encode_matmul(rec: &mut Recorder, bias: bool, xs: &[Tensor], out: 
     }
     let refs: Vec<&wgpu::Buffer> = bufs.iter().collect();
     dispatch(rec, "matmul.wgsl", defs, p, &refs, out, groups64(batch * tiles_m * tiles_n * threads))
+}
+
+/// C = A @ B^T with B stored [Bb, N, K]: 4 x 4 blocks of dot products along K.
+fn encode_trans_b(rec: &mut Recorder, bias: bool, xs: &[Tensor], out: &wgpu::Buffer, (batch, m, n, k): (usize, usize, usize, usize)) -> Result<()> {
+    let (a, b) = (&xs[0], &xs[1]);
+    let a_bs = if a.dim(0) == 1 { 0 } else { m * k };
+    let b_bs = if b.dim(0) == 1 { 0 } else { n * k };
+    let (ao, bo) = (a.layout().offset, b.layout().offset);
+    let (tiles_m, tiles_n) = (m.div_ceil(4), n.div_ceil(4));
+    let p = Params::default().u(m).u(n).u(k).u(batch).u(ao).u(bo).u(a_bs).u(b_bs).u(tiles_m).u(tiles_n);
+    let mut defs = vec![("TRANS_B", String::new())];
+    if k % 4 == 0 && ao % 4 == 0 && bo % 4 == 0 && k > 0 {
+        defs.push(("KVEC", String::new()));
+    }
+    if bias {
+        defs.push(("BIAS", String::new()));
+    }
+    let bufs: Vec<wgpu::Buffer> = xs.iter().map(buffer).collect();
+    let refs: Vec<&wgpu::Buffer> = bufs.iter().collect();
+    dispatch(rec, "matmul.wgsl", defs, p, &refs, out, groups64(batch * tiles_m * tiles_n))
 }

@@ -108,8 +108,8 @@ pub enum Op {
     LayerNorm { eps: f32 },
     /// Inputs (x, g) or (x, weight, g): the input gradient of LayerNorm.
     LayerNormGrad { eps: f32 },
-    /// Inputs (a [.., M, K], b [.., K, N]) or with bias [N].
-    Matmul { bias: bool },
+    /// Inputs (a [Ba, M, K], b [Bb, K, N]) or with bias [N]; with `trans_b` b is stored [Bb, N, K].
+    Matmul { bias: bool, trans_b: bool },
     Im2col(ConvGeom),
     Col2im(ConvGeom),
     Resample { axis: usize, table: Rc<ResampleTable> },

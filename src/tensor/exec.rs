@@ -164,7 +164,7 @@ fn encode(rec: &mut Recorder, op: &Op, x: &[Tensor], out: &wgpu::Buffer, shape: 
         Op::Softmax => ops::norm::encode_softmax(rec, &x[0], out),
         Op::LayerNorm { eps } => ops::norm::encode_layer_norm(rec, *eps, x, out, true),
         Op::LayerNormGrad { eps } => ops::norm::encode_layer_norm(rec, *eps, x, out, false),
-        Op::Matmul { bias } => ops::matmul::encode_matmul(rec, *bias, x, out, shape),
+        Op::Matmul { bias, trans_b } => ops::matmul::encode_matmul(rec, *bias, *trans_b, x, out, shape),
         Op::Im2col(g) => ops::conv::encode_im2col(rec, g, &x[0], out, true),
         Op::Col2im(g) => ops::conv::encode_im2col(rec, g, &x[0], out, false),
         Op::Resample { axis, table } => ops::resample::encode_resample(rec, *axis, table, &x[0], out),
