@@ -83,6 +83,7 @@ pub mod autodiff;
 pub mod bench;
 pub mod conform;
 pub mod data;
+pub mod demo;
 pub mod device;
 pub mod error;
 pub mod eval;

@@ -14,8 +14,9 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
-    /// The main job: print the adapter and run the kernel self-check.
-    Demo,
+    /// The main job: synthesise data, train a small DINO-SD, evaluate it under the 18 corruptions
+    /// with and without the test-time pipeline, and write out/demo/report.html.
+    Demo(cli::demo::DemoArgs),
     /// Print adapter, backend, driver, limits and features.
     Info(cli::info::InfoArgs),
     /// Depth for six camera images of any size: 16-bit mm PNG, float32 .npy, turbo PNG per view, and
@@ -48,11 +49,7 @@ enum Cmd {
 
 fn main() -> Result<()> {
     match Cli::parse().cmd {
-        Cmd::Demo => {
-            let dev = dino_sd::Device::new()?;
-            cli::info::print_info(&dev);
-            cli::info::self_check(&dev)?;
-        }
+        Cmd::Demo(a) => cli::demo::run_cli(a)?,
         Cmd::Info(a) => cli::info::run(a)?,
         Cmd::Infer(a) => cli::infer::run(a)?,
         Cmd::Conform(a) => cli::conform::run(a)?,

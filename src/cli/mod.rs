@@ -3,6 +3,7 @@
 pub mod bench;
 pub mod conform;
 pub mod corrupt;
+pub mod demo;
 pub mod eval;
 pub mod infer;
 pub mod info;

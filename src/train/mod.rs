@@ -20,6 +20,8 @@ use crate::nn::optim::{cosine_warm_restarts, AdamW, AdamWConfig};
 use crate::rng::Rng;
 use crate::tensor::{realize_all, Tensor};
 use checkpoint::Snapshot;
+use std::io::Write;
+use std::path::Path;
 pub use config::{Recipe, TrainConfig};
 use source::{SurroundSource, TrainSample};
 
@@ -245,6 +247,45 @@ impl Trainer {
         tr.input_size = serde_json::from_value(meta["input_size"].clone()).unwrap_or(None);
         Ok(tr)
     }
+}
+
+/// Runs `tr` to `tr.cfg.steps` with a progress bar (loss terms, samples/s, ETA); appends one JSON
+/// line per step to `log` and checkpoints to `ckpt` every `checkpoint_every` steps. Returns the
+/// SILog of every applied step.
+pub fn run_steps(tr: &mut Trainer, src: &dyn SurroundSource, log: &Path, ckpt: &Path, progress: bool) -> Result<Vec<f32>> {
+    let total = tr.cfg.steps;
+    let bar = if progress { indicatif::ProgressBar::new(total) } else { indicatif::ProgressBar::hidden() };
+    bar.set_style(indicatif::ProgressStyle::with_template("{spinner} train [{bar:30}] {pos}/{len} {msg} ETA {eta}").unwrap().progress_chars("=> "));
+    bar.set_position(tr.step);
+    let mut log_file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log)
+        .map_err(|e| Error::BadFile { path: log.display().to_string(), message: format!("cannot open the metrics log: {e}") })?;
+    let mut losses = Vec::new();
+    let per_step = (tr.cfg.samples_per_step * tr.cfg.grad_accum) as f64;
+    while tr.step < total {
+        let t0 = std::time::Instant::now();
+        let step = tr.step;
+        let lrs = tr.lrs(step);
+        let outcome = tr.step(src)?;
+        let sps = per_step / t0.elapsed().as_secs_f64();
+        let line = match outcome {
+            StepOutcome::Applied(l) => {
+                losses.push(l.silog);
+                bar.set_message(format!("loss {:.4} silog {:.4} smooth {:.4} jsd {:.4} | {sps:.2} samples/s", l.total, l.silog, l.smooth, l.jsd));
+                serde_json::json!({"step": step, "loss": l.total, "silog": l.silog, "smooth": l.smooth, "jsd": l.jsd, "lr_encoder": lrs[0], "lr_decoder": lrs[1], "samples_per_s": sps})
+            }
+            StepOutcome::Skipped => serde_json::json!({"step": step, "skipped": true, "skipped_total": tr.skipped_total}),
+        };
+        writeln!(log_file, "{line}").map_err(|e| Error::BadFile { path: log.display().to_string(), message: format!("cannot append: {e}") })?;
+        bar.inc(1);
+        if tr.cfg.checkpoint_every > 0 && tr.step % tr.cfg.checkpoint_every == 0 {
+            tr.save(ckpt)?;
+        }
+    }
+    bar.finish_and_clear();
+    Ok(losses)
 }
 
 /// Builds the model a config asks for: fresh, or the encoder (a DINOv2 checkpoint) or encoder and

@@ -1,0 +1,64 @@
+//! `dino-sd demo`: the main job (see `dino_sd::demo`).
+
+use anyhow::Result;
+use dino_sd::demo::{run, DemoOptions};
+use dino_sd::Device;
+use std::path::PathBuf;
+
+#[derive(clap::Args)]
+pub struct DemoArgs {
+    #[arg(long, default_value = "out/demo")]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Training steps.
+    #[arg(long, default_value_t = 200)]
+    pub steps: u64,
+    /// Synthetic samples (the last fifth is validation).
+    #[arg(long, default_value_t = 10)]
+    pub samples: usize,
+    /// Synthetic image size WxH (multiples of 14).
+    #[arg(long, default_value = "112x56")]
+    pub size: String,
+    /// Validation samples evaluated per condition.
+    #[arg(long, default_value_t = 2)]
+    pub eval_samples: usize,
+    /// `tiny` or an encoder preset: vits14, vitb14, vitl14, vitg14 (with _reg).
+    #[arg(long, default_value = "tiny")]
+    pub preset: String,
+    /// A DINOv2 or Depth Anything checkpoint to initialise from.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// A SurroundDepth-layout dataset to use instead of synthetic data.
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+}
+
+pub fn run_cli(a: DemoArgs) -> Result<()> {
+    let size = super::eval::parse_size(&a.size)?;
+    let opts = DemoOptions { out: a.out, seed: a.seed, samples: a.samples, size, steps: a.steps, preset: a.preset, weights: a.weights, data: a.data, eval_samples: a.eval_samples, progress: true };
+    dino_sd::demo::validate(&opts)?;
+    let dev = Device::new()?;
+    super::info::print_info(&dev);
+    super::info::self_check(&dev)?;
+    let s = run(&dev, &opts)?;
+    let clean = |r: &dino_sd::eval::protocol::SuiteReport| r.rows[0].metrics;
+    let (u, t, p) = (clean(&s.untrained), clean(&s.trained), clean(&s.trained_pipeline));
+    println!("training SILog {:.3} -> {:.3} over {} steps", s.losses.first().unwrap_or(&0.0), s.losses.last().unwrap_or(&0.0), s.losses.len());
+    println!("clean AbsRel: untrained {:.3}, trained {:.3}, trained + pipeline {:.3}", u.abs_rel, t.abs_rel, p.abs_rel);
+    println!(
+        "mean AbsRel over the 18 corruptions (severity 3): untrained {:.3}, trained {:.3}, trained + pipeline {:.3}",
+        mean_corrupt(&s.untrained),
+        mean_corrupt(&s.trained),
+        mean_corrupt(&s.trained_pipeline)
+    );
+    println!("mRR: trained {:.1}%, trained + pipeline {:.1}%", 100.0 * s.trained.mrr.unwrap_or(0.0), 100.0 * s.trained_pipeline.mrr.unwrap_or(0.0));
+    println!("time: {}", s.seconds.iter().map(|(k, v)| format!("{k} {v:.0} s")).collect::<Vec<_>>().join(", "));
+    println!("wrote {0}/report.html, {0}/report.md and {0}/model.safetensors", opts.out.display());
+    Ok(())
+}
+
+fn mean_corrupt(r: &dino_sd::eval::protocol::SuiteReport) -> f64 {
+    let rows: Vec<f64> = r.rows.iter().skip(1).map(|x| x.metrics.abs_rel).collect();
+    rows.iter().sum::<f64>() / rows.len().max(1) as f64
+}
