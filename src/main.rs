@@ -30,7 +30,7 @@ enum Cmd {
     Synth(cli::synth::SynthArgs),
     /// Project LIDAR_TOP clouds into the cameras: sparse depth ground truth per image.
     NuscenesGt(cli::nuscenes_gt::NuscenesGtArgs),
-    /// Test-time preprocessing of one image: denoise, then equalise (REFERENCE.md 3.3).
+    /// Test-time preprocessing of one image: denoise, then equalise.
     Preprocess(cli::preprocess::PreprocessArgs),
     /// Print the per-channel noise sigma of an image (skimage estimate_sigma) as one JSON line.
     EstimateSigma(cli::preprocess::SigmaArgs),
