@@ -149,3 +149,83 @@ fn failed_checkpoint_write_keeps_the_previous_checkpoint() {
     assert_eq!(resumed.step, 1);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+fn da_fixture() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/conform/depth_anything_relative")
+}
+
+/// DINO-SD shaped like the Depth Anything fixture (encoder 32 wide, 4 layers; neck [8, 16, 24, 32]).
+fn da_shaped() -> DinoSdConfig {
+    DinoSdConfig { neck: vec![8, 16, 24, 32], ..DinoSdConfig::tiny() }
+}
+
+#[test]
+fn initialises_from_depth_anything_and_dinov2_checkpoints() {
+    let Some(dev) = dev() else { return };
+    use dino_sd::model::weights::WeightStore;
+    let cfg = TrainConfig { model: da_shaped(), init: Some(da_fixture()), ..config(2, false) };
+    let model = dino_sd::train::build_model(dev, &cfg).unwrap();
+    // The encoder and DPT weights are the checkpoint's; the attention blocks are fresh.
+    let ws = WeightStore::open(&da_fixture()).unwrap();
+    let want = ws.host("neck.convs.2.weight", &[16, 24, 3, 3]).unwrap().to_vec();
+    let got = model.params().into_iter().find(|(_, n, _)| n == "neck.convs.2.weight").unwrap().2.to_vec().unwrap();
+    assert_eq!(got, want);
+    assert!(model.params().iter().any(|(_, n, _)| n.starts_with("mdpt.3.")));
+    // The same backbone as a bare DINOv2 checkpoint: the decoder starts fresh.
+    let dir = std::env::temp_dir().join(format!("dino-sd-init-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bytes = std::fs::read(da_fixture().join("model.safetensors")).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let kept: Vec<(String, safetensors::tensor::TensorView)> = st.tensors().into_iter().filter_map(|(n, v)| n.strip_prefix("backbone.").map(|s| (s.to_string(), v))).collect();
+    std::fs::write(dir.join("model.safetensors"), safetensors::serialize(kept, None).unwrap()).unwrap();
+    let cfg = TrainConfig { model: da_shaped(), init: Some(dir.join("model.safetensors")), ..config(2, false) };
+    let mut tr = Trainer::new(dev, cfg.clone(), dino_sd::train::build_model(dev, &cfg).unwrap()).unwrap();
+    assert!(matches!(tr.step(&InMemory(vec![sample(8)])).unwrap(), StepOutcome::Applied(_)));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn reference_recipe_and_encoder_presets_train() {
+    let Some(dev) = dev() else { return };
+    let data = InMemory(vec![sample(9)]);
+    // The authors' recipe: SimpleAdj attention, BatchNorm in the fusion units, sqrt SILog on the
+    // mean of the clean and AugMix depths, raw [0, 1] input.
+    let model = DinoSdConfig { attention: AttentionMode::Reference, batch_norm: true, normalize: false, ..DinoSdConfig::tiny() };
+    let mut tr = trainer(dev, TrainConfig { model, recipe: Recipe::Reference, ..config(3, true) });
+    let losses: Vec<f32> = (0..3).map(|_| applied(tr.step(&data).unwrap()).total).collect();
+    assert!(losses.iter().all(|l| l.is_finite()), "{losses:?}");
+    // The ViT-S/14 preset with the Depth Anything small decoder, joint self-attention.
+    let model = DinoSdConfig { encoder: "vits14".into(), neck: vec![48, 96, 192, 384], features: 64, attention: AttentionMode::SelfJoint, attention_heads: 4, ..DinoSdConfig::default() };
+    let mut tr = trainer(dev, TrainConfig { model, ..config(1, false) });
+    assert!(applied(tr.step(&data).unwrap()).total.is_finite());
+}
+
+#[test]
+fn short_synthetic_run_lowers_validation_absrel() {
+    let Some(dev) = dev() else { return };
+    use dino_sd::data::dataset::SurroundDataset;
+    use dino_sd::eval::protocol::{evaluate_condition, Condition, ProtocolOptions};
+    let dir = std::env::temp_dir().join(format!("dino-sd-val-{}", std::process::id()));
+    let mut sc = dino_sd::data::synth::SynthConfig::new(11);
+    (sc.width, sc.height) = (56, 42);
+    dino_sd::data::synth::write_dataset(&sc, &dir, 6, Default::default()).unwrap();
+    let train = SurroundDataset::open(&dir, "train", None).unwrap();
+    let val = SurroundDataset::open(&dir, "val", None).unwrap();
+    let opts = ProtocolOptions { metrics: Default::default(), focal_scale: None, seed: 0 };
+    let absrel = |m: DinoSd| {
+        let p = dino_sd::infer::Predictor::new(dev, m);
+        evaluate_condition(&p, &val, &Condition::Clean, &opts, || {}).unwrap().metrics.abs_rel
+    };
+    let cfg = config(40, true);
+    let before = absrel(DinoSd::fresh(dev, &cfg.model, 1).unwrap());
+    let mut tr = trainer(dev, cfg);
+    for _ in 0..40 {
+        tr.step(&train).unwrap();
+    }
+    let ckpt = dir.join("m.safetensors");
+    tr.save(&ckpt).unwrap();
+    let after = absrel(dino_sd::infer::Predictor::from_checkpoint(dev, &ckpt).unwrap().model);
+    println!("validation AbsRel {before:.3} -> {after:.3}");
+    assert!(after < before, "validation AbsRel went from {before} to {after}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -38,6 +38,11 @@ pub fn run(args: TrainArgs) -> Result<()> {
         (None, None) => bail!("give --config FILE (TOML or JSON) or --resume CHECKPOINT"),
     };
     let src = open_source(&tr.cfg)?;
+    if let Some(epochs) = tr.cfg.epochs {
+        // An epoch is one pass over the samples, samples_per_step x grad_accum of them a step.
+        let per_step = tr.cfg.samples_per_step * tr.cfg.grad_accum;
+        tr.cfg.steps = epochs * src.len().div_ceil(per_step) as u64;
+    }
     let out = tr.cfg.out.clone();
     std::fs::create_dir_all(&out).with_context(|| format!("{}: cannot create the output directory", out.display()))?;
     let ckpt = out.join("checkpoint.safetensors");

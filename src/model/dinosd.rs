@@ -102,6 +102,9 @@ impl DinoSdConfig {
         }
         // get_intermediate_layers(x, 4): the last four blocks (hidden_states indices L-3..=L).
         let l = c.num_hidden_layers;
+        if l < 4 {
+            return Err(Error::Config(format!("DINO-SD decodes the last 4 encoder blocks; the encoder has only {l} layers")));
+        }
         c.out_indices = (l - 3..=l).collect();
         Ok(c)
     }
