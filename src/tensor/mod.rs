@@ -158,26 +158,22 @@ impl Tensor {
 
     /// A leaf that shares this tensor's data and records gradients (a trainable parameter).
     pub fn requires_grad(&self) -> Tensor {
-        Tensor(Rc::new(Node {
-            id: next_id(),
-            device: self.0.device.clone(),
-            layout: self.0.layout.clone(),
-            storage: self.0.storage.clone(),
-            grad_fn: None,
-            requires_grad: Cell::new(true),
-            grad: RefCell::new(None),
-        }))
+        self.leaf(true)
     }
 
     /// The same values with no tape behind them.
     pub fn detach(&self) -> Tensor {
+        self.leaf(false)
+    }
+
+    fn leaf(&self, requires_grad: bool) -> Tensor {
         Tensor(Rc::new(Node {
             id: next_id(),
             device: self.0.device.clone(),
             layout: self.0.layout.clone(),
             storage: self.0.storage.clone(),
             grad_fn: None,
-            requires_grad: Cell::new(false),
+            requires_grad: Cell::new(requires_grad),
             grad: RefCell::new(None),
         }))
     }

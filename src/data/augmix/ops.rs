@@ -55,37 +55,9 @@ fn identity_lut() -> [u8; 256] {
     std::array::from_fn(|i| i as u8)
 }
 
-/// One channel of `ImageOps.equalize`: `step = (sum - last nonzero count) // 255`, `lut[i] = n // step` with
-/// `n` starting at `step // 2` and accumulating the histogram.
-fn equalize_lut(h: &[u64; 256]) -> [u8; 256] {
-    let nonzero: Vec<u64> = h.iter().copied().filter(|&c| c != 0).collect();
-    if nonzero.len() <= 1 {
-        return identity_lut();
-    }
-    let step = (nonzero.iter().sum::<u64>() - nonzero[nonzero.len() - 1]) / 255;
-    if step == 0 {
-        return identity_lut();
-    }
-    let mut lut = [0u8; 256];
-    let mut n = step / 2;
-    for i in 0..256 {
-        lut[i] = (n / step).min(255) as u8; // Image.point clamps (n // step reaches 256 at the top bin)
-        n += h[i];
-    }
-    lut
-}
-
-/// `ImageOps.equalize(img)`.
+/// `ImageOps.equalize(img)`: the Pillow equaliser shared with the test-time pipeline.
 pub fn equalize(img: &RgbImage) -> RgbImage {
-    let h = histograms(img);
-    apply_luts(
-        img,
-        &[
-            equalize_lut(&h[0]),
-            equalize_lut(&h[1]),
-            equalize_lut(&h[2]),
-        ],
-    )
+    crate::data::preprocess::equalize::pil_equalize(img)
 }
 
 /// One channel of `ImageOps.autocontrast` (cutoff 0, no ignore): stretch [lo, hi] linearly onto [0, 255].
