@@ -1,7 +1,10 @@
-//! `dino-sd bench kernels`.
+//! `dino-sd bench kernels` and `dino-sd bench model` (with the PyTorch peer `tools/torch_peer.py`).
 
-use anyhow::Result;
+use anyhow::{bail, Context, Result};
+use dino_sd::bench::model::{self, Decoder, Mode, ModelBench, ModelBenchResult};
 use dino_sd::Device;
+use std::path::{Path, PathBuf};
+use std::process::Command;
 
 #[derive(clap::Subcommand)]
 pub enum BenchCmd {
@@ -13,25 +16,264 @@ pub enum BenchCmd {
         #[arg(long)]
         quick: bool,
     },
+    /// Model latency: the DINOv2 encoder or the whole DINO-SD, inference and a training step.
+    Model(ModelArgs),
+}
+
+#[derive(clap::ValueEnum, Clone, Copy)]
+pub enum DecoderArg {
+    /// The Depth Anything widths of the encoder's size (vits14: neck 48..384, 64 features).
+    DepthAnything,
+    /// DINO-SD's neck [256, 512, 1024, 1024] with 256 features.
+    DinoSd,
+}
+
+#[derive(clap::Args)]
+pub struct ModelArgs {
+    /// tiny, vits14, vitb14, vitl14 or vitg14 (optionally with _reg).
+    #[arg(long, default_value = "vits14")]
+    preset: String,
+    /// Input size HxW per view (multiples of 14).
+    #[arg(long, default_value = "294x532")]
+    size: String,
+    #[arg(long, default_value_t = 6)]
+    views: usize,
+    /// Timed runs (the median is reported).
+    #[arg(long, default_value_t = 3)]
+    iters: usize,
+    #[arg(long, default_value_t = 1)]
+    warmup: usize,
+    /// Time the DINOv2 encoder alone (views x 3 x H x W).
+    #[arg(long)]
+    encoder_only: bool,
+    /// Also time one training step (forward, backward, AdamW; one sample of 6 views, no AugMix).
+    #[arg(long)]
+    train: bool,
+    #[arg(long, value_enum, default_value = "depth-anything")]
+    decoder: DecoderArg,
+    /// Peak GFLOP/s of the adapter for the % of peak (default: 95 per core on a CPU adapter).
+    #[arg(long)]
+    peak_gflops: Option<f64>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// A Python with torch and transformers: also run tools/torch_peer.py with the same arguments
+    /// (after the engine, so they do not share the cores) and print the ratio engine / peer.
+    #[arg(long)]
+    peer: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
 }
 
 pub fn run(cmd: BenchCmd) -> Result<()> {
     match cmd {
-        BenchCmd::Kernels { json, quick } => {
-            let dev = Device::new()?;
-            let name = dev.info().name.clone();
-            if !json {
-                println!("adapter: {name}");
-            }
-            for r in dino_sd::bench::kernels(&dev, quick)? {
-                if json {
-                    println!("{}", r.json(&name));
-                } else {
-                    let gpu = r.gpu_ms.map_or("-".to_string(), |g| format!("{g:.3}"));
-                    println!("{:<12} {:<18} {:>10.3} ms (gpu {:>9} ms) {:>8.2} GFLOP/s", r.op, r.shape, r.median_ms, gpu, r.gflops);
-                }
-            }
+        BenchCmd::Kernels { json, quick } => kernels(json, quick),
+        BenchCmd::Model(a) => model_cmd(a),
+    }
+}
+
+fn kernels(json: bool, quick: bool) -> Result<()> {
+    let dev = Device::new()?;
+    let name = dev.info().name.clone();
+    if !json {
+        println!("adapter: {name}");
+    }
+    for r in dino_sd::bench::kernels(&dev, quick)? {
+        if json {
+            println!("{}", r.json(&name));
+        } else {
+            let gpu = r.gpu_ms.map_or("-".to_string(), |g| format!("{g:.3}"));
+            println!(
+                "{:<12} {:<18} {:>10.3} ms (gpu {:>9} ms) {:>8.2} GFLOP/s",
+                r.op, r.shape, r.median_ms, gpu, r.gflops
+            );
         }
     }
     Ok(())
+}
+
+fn parse_size(s: &str) -> Result<(usize, usize)> {
+    let (h, w) = s
+        .split_once('x')
+        .with_context(|| format!("--size {s:?}: write HxW, e.g. 294x532"))?;
+    Ok((
+        h.trim()
+            .parse()
+            .with_context(|| format!("--size {s:?}: bad height"))?,
+        w.trim()
+            .parse()
+            .with_context(|| format!("--size {s:?}: bad width"))?,
+    ))
+}
+
+/// The peer script beside the sources this binary was built from.
+fn peer_script() -> Result<PathBuf> {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tools")
+        .join("torch_peer.py");
+    if !p.is_file() {
+        bail!(
+            "{} not found: --peer needs the dino-sd source tree this binary was built from",
+            p.display()
+        );
+    }
+    Ok(p)
+}
+
+fn model_cmd(a: ModelArgs) -> Result<()> {
+    let (h, w) = parse_size(&a.size)?;
+    // Check the peer before the long engine run.
+    if let Some(py) = &a.peer {
+        peer_script()?;
+        let ok = Command::new(py)
+            .arg("-c")
+            .arg("import torch, transformers")
+            .status()
+            .with_context(|| format!("--peer {}: cannot run it", py.display()))?;
+        if !ok.success() {
+            bail!("--peer {}: this Python cannot import torch and transformers (use the venv of tools/requirements.txt)", py.display());
+        }
+    }
+    let dev = Device::new()?;
+    let decoder = match a.decoder {
+        DecoderArg::DepthAnything => Decoder::DepthAnything,
+        DecoderArg::DinoSd => Decoder::DinoSd,
+    };
+    let b = ModelBench {
+        preset: a.preset.clone(),
+        h,
+        w,
+        views: a.views,
+        iters: a.iters,
+        warmup: a.warmup,
+        mode: if a.encoder_only {
+            Mode::Encoder
+        } else {
+            Mode::Model
+        },
+        train: a.train,
+        decoder,
+        seed: a.seed,
+        peak_gflops: a.peak_gflops.or_else(|| model::default_peak_gflops(&dev)),
+    };
+    let r = model::run(&dev, &b)?;
+    print_result(&serde_json::to_string(&r)?, a.json)?;
+    if let Some(py) = &a.peer {
+        let line = run_peer(py, &a, decoder)?;
+        let peer = print_result(&line, a.json)?;
+        print_ratio(&r, &peer, a.json);
+    }
+    Ok(())
+}
+
+/// Runs the peer with `a`'s arguments; its JSON line.
+fn run_peer(py: &Path, a: &ModelArgs, decoder: Decoder) -> Result<String> {
+    let mut cmd = Command::new(py);
+    cmd.arg(peer_script()?).args([
+        "--preset",
+        &a.preset,
+        "--size",
+        &a.size,
+        "--views",
+        &a.views.to_string(),
+    ]);
+    cmd.args([
+        "--iters",
+        &a.iters.to_string(),
+        "--warmup",
+        &a.warmup.to_string(),
+        "--seed",
+        &a.seed.to_string(),
+    ]);
+    cmd.args(["--decoder", model::decoder_name(decoder), "--json"]);
+    if a.encoder_only {
+        cmd.arg("--encoder-only");
+    }
+    if a.train {
+        cmd.arg("--train");
+    }
+    let out = cmd
+        .stderr(std::process::Stdio::inherit())
+        .output()
+        .context("running tools/torch_peer.py")?;
+    if !out.status.success() {
+        bail!(
+            "tools/torch_peer.py failed ({}); its messages are above",
+            out.status
+        );
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.trim_start().starts_with('{'))
+        .context("tools/torch_peer.py printed no JSON line")?;
+    Ok(line.trim().to_string())
+}
+
+fn ms(v: &serde_json::Value, k: &str) -> Option<f64> {
+    v.get(k).and_then(|x| x.as_f64())
+}
+
+/// Prints one result line (as it is with `--json`, else a human summary); the parsed line.
+fn print_result(line: &str, json: bool) -> Result<serde_json::Value> {
+    let v: serde_json::Value =
+        serde_json::from_str(line).with_context(|| format!("not a JSON result: {line}"))?;
+    if json {
+        println!("{line}");
+        return Ok(v);
+    }
+    let s = |k: &str| {
+        v.get(k).map_or(String::new(), |x| {
+            x.as_str().map_or(x.to_string(), str::to_string)
+        })
+    };
+    let opt = |k: &str| ms(&v, k).map_or("-".to_string(), |x| format!("{x:.1}"));
+    let peak = v
+        .get("peak_bytes")
+        .and_then(|x| x.as_f64())
+        .map_or("-".to_string(), |b| format!("{:.1} MiB", b / 1048576.0));
+    let who = if s("engine") == "pytorch" {
+        format!(
+            "{} ({}, {} threads, {} attention)",
+            s("adapter"),
+            s("device"),
+            s("threads"),
+            s("attn")
+        )
+    } else {
+        s("adapter")
+    };
+    println!(
+        "{} {} {} x{} {}: infer {} ms (gpu {} ms), train step {} ms, peak {peak}, {:.1} GFLOP, {} GFLOP/s",
+        s("engine"),
+        who,
+        s("preset"),
+        s("views"),
+        s("size") + " " + &s("mode"),
+        opt("infer_ms"),
+        opt("infer_gpu_ms"),
+        opt("train_step_ms"),
+        ms(&v, "gflop").unwrap_or(0.0),
+        opt("infer_gflops"),
+    );
+    Ok(v)
+}
+
+fn print_ratio(r: &ModelBenchResult, peer: &serde_json::Value, json: bool) {
+    let ratio = |ours: Option<f64>, k: &str| ours.zip(ms(peer, k)).map(|(a, b)| a / b);
+    let infer = ratio(Some(r.infer_ms), "infer_ms");
+    let train = ratio(r.train_step_ms, "train_step_ms");
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({"ratio": "dino-sd/pytorch", "infer": infer, "train_step": train})
+        );
+    } else {
+        let f = |x: Option<f64>| x.map_or("-".to_string(), |x| format!("{x:.2}x"));
+        println!(
+            "ratio dino-sd/pytorch: infer {}, train step {}",
+            f(infer),
+            f(train)
+        );
+    }
 }

@@ -209,6 +209,10 @@ impl Device {
     pub fn trim_pool(&self) {
         pool::trim(&self.inner.pool);
     }
+    /// Starts a new window for `pool_stats().peak_in_use_bytes` (benchmarks measure one case).
+    pub fn reset_pool_peak(&self) {
+        pool::reset_peak(&self.inner.pool);
+    }
     /// Number of distinct compiled pipelines.
     pub fn pipeline_count(&self) -> usize {
         self.inner.pipelines.lock().unwrap().len()

@@ -96,6 +96,12 @@ pub(crate) fn trim(pool: &Pool) {
     p.stats.allocated_bytes -= freed;
 }
 
+/// Starts a new peak window: the peak becomes what is in use now.
+pub(crate) fn reset_peak(pool: &Pool) {
+    let mut p = pool.lock().unwrap();
+    p.stats.peak_in_use_bytes = p.stats.in_use_bytes;
+}
+
 #[cfg(test)]
 mod tests {
     use super::bucket_size;

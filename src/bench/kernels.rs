@@ -1,10 +1,9 @@
-//! Headless kernel benchmark: each case builds its op on fixed random inputs, runs it `warmup` times,
-//! then times `iters` runs, each realized and followed by a device sync, and reports the median.
+//! The kernel cases of `dino-sd bench kernels`: each op on fixed random inputs, timed by `time_case`.
 
+use super::time_case;
 use crate::device::Device;
 use crate::error::Result;
 use crate::tensor::Tensor;
-use std::time::Instant;
 
 pub struct BenchResult {
     pub op: String,
@@ -30,34 +29,6 @@ impl BenchResult {
     }
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    v[v.len() / 2]
-}
-
-/// Times `build()` (a fresh graph node each run) over inputs already on the device: median wall
-/// milliseconds (realize + sync) and median GPU milliseconds (timestamp queries) where available.
-pub fn time_case(dev: &Device, warmup: usize, iters: usize, build: impl Fn() -> Tensor) -> Result<(f64, Option<f64>)> {
-    for _ in 0..warmup {
-        build().realize()?;
-    }
-    dev.sync()?;
-    let mut times = Vec::with_capacity(iters);
-    let mut gpu = Vec::with_capacity(iters);
-    for _ in 0..iters {
-        let t = build();
-        let timing = dev.start_gpu_timer();
-        let start = Instant::now();
-        t.realize()?;
-        dev.sync()?;
-        times.push(start.elapsed().as_secs_f64() * 1e3);
-        if timing {
-            gpu.extend(dev.stop_gpu_timer()?);
-        }
-    }
-    Ok((median(times), (!gpu.is_empty()).then(|| median(gpu))))
-}
-
 /// The kernel cases: matmul 1024^3 (and a ViT-S linear shape), fused attention at (36 heads,
 /// N = 1151, d = 64) and a smaller one, layer norm and a 3x3 conv.
 pub fn kernels(dev: &Device, quick: bool) -> Result<Vec<BenchResult>> {
@@ -67,9 +38,15 @@ pub fn kernels(dev: &Device, quick: bool) -> Result<Vec<BenchResult>> {
         let a = Tensor::rand_uniform(dev, &[m, k], -1.0, 1.0, 1);
         let b = Tensor::rand_uniform(dev, &[k, n], -1.0, 1.0, 2);
         crate::tensor::realize_all(&[a.clone(), b.clone()])?;
-        let (ms, gpu_ms) = time_case(dev, 1, iters, || a.matmul(&b))?;
+        let (ms, gpu_ms) = time_case(dev, 1, iters, || Ok(a.matmul(&b)))?;
         let gflops = 2.0 * (m * k * n) as f64 / ms / 1e6;
-        Ok(BenchResult { op: "matmul".into(), shape: format!("{m}x{k}x{n}"), median_ms: ms, gpu_ms, gflops })
+        Ok(BenchResult {
+            op: "matmul".into(),
+            shape: format!("{m}x{k}x{n}"),
+            median_ms: ms,
+            gpu_ms,
+            gflops,
+        })
     };
     out.push(mm(1024, 1024, 1024)?);
     out.push(mm(4794, 384, 1536)?);
@@ -79,22 +56,40 @@ pub fn kernels(dev: &Device, quick: bool) -> Result<Vec<BenchResult>> {
         let v = Tensor::rand_normal(dev, &[h, n, d], 0.0, 1.0, 5);
         crate::tensor::realize_all(&[q.clone(), k.clone(), v.clone()])?;
         let scale = 1.0 / (d as f32).sqrt();
-        let (ms, gpu_ms) = time_case(dev, 1, iters, || q.attention(&k, &v, scale))?;
+        let (ms, gpu_ms) = time_case(dev, 1, iters, || Ok(q.attention(&k, &v, scale)))?;
         let flops = 4.0 * (h * n * n * d) as f64;
-        Ok(BenchResult { op: "attention".into(), shape: format!("{h}x{n}x{d}"), median_ms: ms, gpu_ms, gflops: flops / ms / 1e6 })
+        Ok(BenchResult {
+            op: "attention".into(),
+            shape: format!("{h}x{n}x{d}"),
+            median_ms: ms,
+            gpu_ms,
+            gflops: flops / ms / 1e6,
+        })
     };
     out.push(attn(36, 1151, 64)?);
     out.push(attn(6, 197, 64)?);
     let x = Tensor::rand_normal(dev, &[4794, 384], 0.0, 1.0, 6);
     x.realize()?;
-    let (ms, gpu_ms) = time_case(dev, 1, iters, || x.layer_norm(None, None, 1e-6))?;
+    let (ms, gpu_ms) = time_case(dev, 1, iters, || Ok(x.layer_norm(None, None, 1e-6)))?;
     let gflops = 8.0 * 4794.0 * 384.0 / ms / 1e6;
-    out.push(BenchResult { op: "layer_norm".into(), shape: "4794x384".into(), median_ms: ms, gpu_ms, gflops });
+    out.push(BenchResult {
+        op: "layer_norm".into(),
+        shape: "4794x384".into(),
+        median_ms: ms,
+        gpu_ms,
+        gflops,
+    });
     let img = Tensor::rand_normal(dev, &[1, 64, 76, 134], 0.0, 1.0, 7);
     let w = Tensor::rand_normal(dev, &[64, 64, 3, 3], 0.0, 0.1, 8);
     crate::tensor::realize_all(&[img.clone(), w.clone()])?;
-    let (ms, gpu_ms) = time_case(dev, 1, iters, || img.conv2d(&w, None, (1, 1), (1, 1)))?;
+    let (ms, gpu_ms) = time_case(dev, 1, iters, || Ok(img.conv2d(&w, None, (1, 1), (1, 1))))?;
     let gflops = 2.0 * (64 * 64 * 9 * 76 * 134) as f64 / ms / 1e6;
-    out.push(BenchResult { op: "conv2d_3x3".into(), shape: "1x64x76x134->64".into(), median_ms: ms, gpu_ms, gflops });
+    out.push(BenchResult {
+        op: "conv2d_3x3".into(),
+        shape: "1x64x76x134->64".into(),
+        median_ms: ms,
+        gpu_ms,
+        gflops,
+    });
     Ok(out)
 }

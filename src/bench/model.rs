@@ -1,0 +1,337 @@
+//! `dino-sd bench model`: inference latency and training-step time of the DINOv2 encoder alone or
+//! of the whole DINO-SD (encoder + M-DPT decoder + head) with fresh weights, plus the peak bytes the
+//! buffer pool handed out while the measured runs ran. `tools/torch_peer.py` measures the same
+//! configuration in PyTorch and prints the same JSON fields.
+//!
+//! Shapes: V views (a multiple of 6 for the whole model: B = V / 6 samples), 3 x H x W pixels in
+//! [0, 1], H and W multiples of 14.
+
+use super::{flops, median};
+use crate::device::Device;
+use crate::error::{Error, Result};
+use crate::model::config::Dinov2Config;
+use crate::model::dinosd::{DinoSd, DinoSdConfig};
+use crate::model::dinov2::{check_input_size, Dinov2};
+use crate::model::mdpt::VIEWS;
+use crate::model::weights::WeightStore;
+use crate::nn::optim::{AdamW, AdamWConfig};
+use crate::rng::Rng;
+use crate::tensor::{no_grad, Tensor};
+use crate::train::source::{InMemory, TrainSample};
+use crate::train::{TrainConfig, Trainer};
+use serde::Serialize;
+use std::time::Instant;
+
+/// What is timed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    /// The DINOv2 forward on V x 3 x H x W (`last_hidden_state`).
+    Encoder,
+    /// DINO-SD: encoder, neck, cross-view attention, fusion and head.
+    Model,
+}
+
+impl Mode {
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Encoder => "encoder",
+            Mode::Model => "model",
+        }
+    }
+}
+
+/// Decoder widths for a preset.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Decoder {
+    /// The Depth Anything decoder of the encoder's size (transformers' depth-anything-{small,base,
+    /// large}-hf configs; V2 giant): vits14 neck [48, 96, 192, 384] / 64 features, vitb14 [96, 192,
+    /// 384, 768] / 128, vitl14 [256, 512, 1024, 1024] / 256, vitg14 [1536; 4] / 384.
+    DepthAnything,
+    /// DINO-SD's hard-coded neck [256, 512, 1024, 1024] / 256 features (REFERENCE 2.3).
+    DinoSd,
+}
+
+#[derive(Clone, Debug)]
+pub struct ModelBench {
+    /// tiny, vits14, vitb14, vitl14, vitg14 (optionally with `_reg`).
+    pub preset: String,
+    pub h: usize,
+    pub w: usize,
+    pub views: usize,
+    pub iters: usize,
+    pub warmup: usize,
+    pub mode: Mode,
+    pub train: bool,
+    pub decoder: Decoder,
+    pub seed: u64,
+    /// The adapter's peak GFLOP/s for the % of peak; None: not reported.
+    pub peak_gflops: Option<f64>,
+}
+
+/// One measured configuration, as one JSON line.
+#[derive(Clone, Debug, Serialize)]
+pub struct ModelBenchResult {
+    pub engine: &'static str,
+    pub adapter: String,
+    pub preset: String,
+    pub size: String,
+    pub views: usize,
+    pub mode: &'static str,
+    pub decoder: &'static str,
+    pub iters: usize,
+    pub warmup: usize,
+    /// Median wall milliseconds of graph build + realize + device sync.
+    pub infer_ms: f64,
+    /// Median summed GPU time of the passes (timestamp queries), where the adapter has them.
+    pub infer_gpu_ms: Option<f64>,
+    /// Median wall milliseconds of one training step (forward, backward, AdamW), with `--train`.
+    pub train_step_ms: Option<f64>,
+    pub train_gpu_ms: Option<f64>,
+    /// Peak bytes handed out by the pool during the measured inference runs (parameters included).
+    pub peak_bytes: u64,
+    /// The same during the measured training steps (parameters, moments and gradients included).
+    pub train_peak_bytes: Option<u64>,
+    /// Bytes of the parameters on the device.
+    pub param_bytes: u64,
+    /// Analytic forward GFLOP (see `flops`); a training step counts 3x.
+    pub gflop: f64,
+    pub infer_gflops: f64,
+    pub train_gflops: Option<f64>,
+    pub peak_gflops: Option<f64>,
+    /// Inference GFLOP/s as % of `peak_gflops`.
+    pub pct_peak: Option<f64>,
+}
+
+/// Peak GFLOP/s assumed for an adapter: for a CPU adapter (lavapipe) 95 per core, the 256-bit FMA
+/// peak of GPU-NOTES.md (about 190 on 2 cores); None for other adapters (pass `--peak-gflops`).
+pub fn default_peak_gflops(dev: &Device) -> Option<f64> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    dev.is_cpu().then_some(95.0 * cores as f64)
+}
+
+/// The DINO-SD configuration of a bench preset.
+pub fn preset_config(preset: &str, decoder: Decoder) -> Result<DinoSdConfig> {
+    if preset == "tiny" {
+        return Ok(DinoSdConfig::tiny());
+    }
+    let ec = Dinov2Config::by_name(preset).map_err(|_| Error::Config(format!("unknown preset {preset:?}; use tiny, vits14, vitb14, vitl14 or vitg14 (optionally with _reg)")))?;
+    let (neck, features) = match (decoder, ec.hidden_size) {
+        (Decoder::DinoSd, _) | (Decoder::DepthAnything, 1024) => (vec![256, 512, 1024, 1024], 256),
+        (Decoder::DepthAnything, 384) => (vec![48, 96, 192, 384], 64),
+        (Decoder::DepthAnything, 768) => (vec![96, 192, 384, 768], 128),
+        (Decoder::DepthAnything, _) => (vec![1536; 4], 384),
+    };
+    Ok(DinoSdConfig {
+        encoder: preset.into(),
+        hidden_size: ec.hidden_size,
+        layers: ec.num_hidden_layers,
+        heads: ec.num_attention_heads,
+        image_size: ec.image_size,
+        neck,
+        features,
+        ..DinoSdConfig::default()
+    })
+}
+
+/// Runs `f` `warmup` times, then `iters` times with the device synchronised before the clock is
+/// read: (median wall ms, median GPU ms where timestamps exist).
+fn time_fn(
+    dev: &Device,
+    warmup: usize,
+    iters: usize,
+    mut f: impl FnMut() -> Result<()>,
+) -> Result<(f64, Option<f64>)> {
+    for _ in 0..warmup {
+        f()?;
+    }
+    dev.sync()?;
+    dev.trim_pool();
+    dev.reset_pool_peak();
+    let (mut wall, mut gpu) = (Vec::new(), Vec::new());
+    for _ in 0..iters.max(1) {
+        let timing = dev.start_gpu_timer();
+        let start = Instant::now();
+        f()?;
+        dev.sync()?;
+        wall.push(start.elapsed().as_secs_f64() * 1e3);
+        if timing {
+            gpu.extend(dev.stop_gpu_timer()?);
+        }
+    }
+    Ok((median(wall), (!gpu.is_empty()).then(|| median(gpu))))
+}
+
+/// Six random views (and a smooth depth ground truth) per sample, for the training step.
+fn random_samples(h: usize, w: usize, samples: usize, seed: u64) -> InMemory {
+    let mut rng = Rng::new(seed);
+    let sample = |rng: &mut Rng| {
+        let views = (0..VIEWS)
+            .map(|_| {
+                image::RgbImage::from_fn(w as u32, h as u32, |_, _| {
+                    image::Rgb([0; 3].map(|_: u8| rng.below(256) as u8))
+                })
+            })
+            .collect();
+        let gt = (0..VIEWS * h * w)
+            .map(|i| 2.0 + 40.0 * ((i / w) % h) as f32 / h as f32)
+            .collect();
+        TrainSample {
+            views,
+            gt,
+            gt_h: h,
+            gt_w: w,
+        }
+    };
+    InMemory((0..samples).map(|_| sample(&mut rng)).collect())
+}
+
+fn param_bytes(params: &[Tensor]) -> u64 {
+    params.iter().map(|t| 4 * t.numel() as u64).sum()
+}
+
+/// What one mode measured: (wall ms, GPU ms) pairs and pool peaks.
+struct Measured {
+    infer: (f64, Option<f64>),
+    infer_peak: u64,
+    train: Option<(f64, Option<f64>)>,
+    train_peak: Option<u64>,
+    param_bytes: u64,
+}
+
+fn measure_encoder(dev: &Device, b: &ModelBench, ec: &Dinov2Config) -> Result<Measured> {
+    let enc = Dinov2::load(&WeightStore::fresh(b.seed), dev, ec, "")?;
+    let px = Tensor::rand_uniform(dev, &[b.views, 3, b.h, b.w], 0.0, 1.0, b.seed + 1);
+    px.realize()?;
+    let mut named = Vec::new();
+    enc.params("", &mut named);
+    let pbytes = param_bytes(&named.iter().map(|(_, t)| t.clone()).collect::<Vec<_>>());
+    let infer = time_fn(dev, b.warmup, b.iters, || {
+        let _g = no_grad();
+        enc.forward(&px)?.last_hidden_state.realize()
+    })?;
+    let infer_peak = dev.pool_stats().peak_in_use_bytes;
+    let (mut train, mut train_peak) = (None, None);
+    if b.train {
+        // A stand-in loss (mean square of the tokens): the encoder's backward and AdamW are the cost.
+        let mut opt = AdamW::new(
+            named.into_iter().map(|(n, t)| (0, n, t)).collect(),
+            vec![5e-6],
+            AdamWConfig::default(),
+        )?;
+        train = Some(time_fn(dev, b.warmup, b.iters, || {
+            let y = enc.forward(&px)?.last_hidden_state;
+            y.mul(&y).mean_all().backward()?;
+            opt.step(&[5e-6])?;
+            opt.zero_grad();
+            Ok(())
+        })?);
+        train_peak = Some(dev.pool_stats().peak_in_use_bytes);
+    }
+    Ok(Measured {
+        infer,
+        infer_peak,
+        train,
+        train_peak,
+        param_bytes: pbytes,
+    })
+}
+
+fn measure_model(dev: &Device, b: &ModelBench, cfg: &DinoSdConfig) -> Result<Measured> {
+    if !b.views.is_multiple_of(VIEWS) {
+        return Err(Error::Config(format!("the whole model takes {VIEWS} views per sample; got --views {} (use a multiple of 6, or --encoder-only)", b.views)));
+    }
+    let model = DinoSd::fresh(dev, cfg, b.seed)?;
+    let pbytes = param_bytes(
+        &model
+            .params()
+            .into_iter()
+            .map(|(_, _, t)| t)
+            .collect::<Vec<_>>(),
+    );
+    let px = Tensor::rand_uniform(dev, &[b.views, 3, b.h, b.w], 0.0, 1.0, b.seed + 1);
+    px.realize()?;
+    let infer = time_fn(dev, b.warmup, b.iters, || {
+        let _g = no_grad();
+        model.forward(&px, false)?.realize()
+    })?;
+    let infer_peak = dev.pool_stats().peak_in_use_bytes;
+    drop(px);
+    let (mut train, mut train_peak) = (None, None);
+    if b.train {
+        let samples = b.views / VIEWS;
+        let tc = TrainConfig {
+            model: cfg.clone(),
+            augmix: false,
+            samples_per_step: samples,
+            seed: b.seed,
+            ..TrainConfig::default()
+        };
+        let mut tr = Trainer::new(dev, tc, model)?;
+        let src = random_samples(b.h, b.w, samples, b.seed + 2);
+        train = Some(time_fn(dev, b.warmup, b.iters, || {
+            tr.step(&src).map(|_| ())
+        })?);
+        train_peak = Some(dev.pool_stats().peak_in_use_bytes);
+    }
+    Ok(Measured {
+        infer,
+        infer_peak,
+        train,
+        train_peak,
+        param_bytes: pbytes,
+    })
+}
+
+/// Builds the configuration with fresh weights and measures it.
+pub fn run(dev: &Device, b: &ModelBench) -> Result<ModelBenchResult> {
+    check_input_size(b.h, b.w, 14)?;
+    if b.views == 0 {
+        return Err(Error::Config("--views must be at least 1".into()));
+    }
+    let cfg = preset_config(&b.preset, b.decoder)?;
+    let ec = cfg.encoder_config()?;
+    let enc_flops = flops::encoder(&ec, b.h, b.w, b.views);
+    let (m, flop) = match b.mode {
+        Mode::Encoder => (measure_encoder(dev, b, &ec)?, enc_flops),
+        Mode::Model => (
+            measure_model(dev, b, &cfg)?,
+            enc_flops + flops::decoder(&cfg, ec.hidden_size, b.h, b.w, b.views),
+        ),
+    };
+    let gflop = flop / 1e9;
+    let infer_gflops = gflop / (m.infer.0 / 1e3);
+    Ok(ModelBenchResult {
+        engine: "dino-sd",
+        adapter: dev.info().name.clone(),
+        preset: b.preset.clone(),
+        size: format!("{}x{}", b.h, b.w),
+        views: b.views,
+        mode: b.mode.name(),
+        decoder: match b.mode {
+            Mode::Encoder => "none",
+            Mode::Model if b.preset == "tiny" => "tiny",
+            Mode::Model => decoder_name(b.decoder),
+        },
+        iters: b.iters.max(1),
+        warmup: b.warmup,
+        infer_ms: m.infer.0,
+        infer_gpu_ms: m.infer.1,
+        train_step_ms: m.train.map(|t| t.0),
+        train_gpu_ms: m.train.and_then(|t| t.1),
+        peak_bytes: m.infer_peak,
+        train_peak_bytes: m.train_peak,
+        param_bytes: m.param_bytes,
+        gflop,
+        infer_gflops,
+        train_gflops: m.train.map(|t| 3.0 * gflop / (t.0 / 1e3)),
+        peak_gflops: b.peak_gflops,
+        pct_peak: b.peak_gflops.map(|p| 100.0 * infer_gflops / p),
+    })
+}
+
+pub fn decoder_name(d: Decoder) -> &'static str {
+    match d {
+        Decoder::DepthAnything => "depth-anything",
+        Decoder::DinoSd => "dino-sd",
+    }
+}
