@@ -27,6 +27,37 @@ fn conv_ref(x: &Host, w: &Host, bias: Option<&Host>, s: (usize, usize), p: (usiz
     })
 }
 
+/// A conv whose columns exceed the binding limit is computed in chunks of images or bands of output
+/// rows (`conv2d_banded` with a tiny byte budget here); values and gradients match the reference.
+#[test]
+fn conv2d_split_into_image_chunks_and_row_bands_matches_reference() {
+    let Some(dev) = dev() else { return };
+    let cases = [([3, 3, 9, 11], [4, 3, 3, 3], (1, 1), (1, 1)), ([2, 2, 10, 7], [3, 2, 3, 3], (2, 2), (1, 1)), ([1, 2, 7, 9], [2, 2, 3, 2], (2, 1), (0, 1))];
+    for (i, (xs, ws, s, p)) in cases.iter().enumerate() {
+        let x = Host::new(&rand_vec(i as u64 + 70, xs.iter().product()), xs);
+        let w = Host::new(&rand_vec(i as u64 + 80, ws.iter().product()), ws);
+        let b = Host::new(&rand_vec(i as u64 + 90, ws[0]), &[ws[0]]);
+        let want = conv_ref(&x, &w, Some(&b), *s, *p);
+        let ow = want.shape[3];
+        let row = (4 * ws[1] * ws[2] * ws[3] * ow) as u64; // bytes of one output row's columns
+        // Budgets: two images' rows, one image's rows minus one (row bands), and a single row.
+        for budget in [row * 2 * want.shape[2] as u64, row * (want.shape[2] as u64 - 1), row] {
+            let (xt, wt) = (upload(dev, &x).requires_grad(), upload(dev, &w).requires_grad());
+            let got = xt.conv2d_banded(&wt, Some(&upload(dev, &b)), *s, *p, budget);
+            assert_eq!(got.shape(), want.shape.as_slice());
+            assert_close(&format!("banded conv2d {xs:?} budget {budget}"), &got.to_vec().unwrap(), &want.data, Tol::ACCUM);
+            got.mul(&got).sum_all().backward().unwrap();
+            let (x2, w2) = (upload(dev, &x).requires_grad(), upload(dev, &w).requires_grad());
+            let whole = x2.conv2d_banded(&w2, Some(&upload(dev, &b)), *s, *p, u64::MAX);
+            whole.mul(&whole).sum_all().backward().unwrap();
+            for (name, a, e) in [("dx", &xt, &x2), ("dw", &wt, &w2)] {
+                let expected: Vec<f64> = e.grad().unwrap().to_vec().unwrap().into_iter().map(f64::from).collect();
+                assert_close(&format!("banded conv2d {name} budget {budget}"), &a.grad().unwrap().to_vec().unwrap(), &expected, Tol::LOOSE);
+            }
+        }
+    }
+}
+
 /// PyTorch ConvTranspose2d by scattering each input pixel through the kernel.
 fn conv_t_ref(x: &Host, w: &Host, bias: Option<&Host>, s: (usize, usize), p: (usize, usize)) -> Host {
     let (b, ci, h, wd) = (x.shape[0], x.shape[1], x.shape[2], x.shape[3]);

@@ -27,12 +27,29 @@ impl Tensor {
         Tensor::pending(self.device(), Op::Col2im(g), vec![self.contiguous()], &[b, g.channels, g.in_h, g.in_w])
     }
 
-    /// `nn.Conv2d` (groups 1, dilation 1): weight [O, C, KH, KW], bias [O].
+    /// `nn.Conv2d` (groups 1, dilation 1): weight [O, C, KH, KW], bias [O]. Where the columns would
+    /// exceed the adapter's storage binding limit, the batch and then the output rows are split
+    /// (`conv2d_banded`).
     #[track_caller]
     pub fn conv2d(&self, weight: &Tensor, bias: Option<&Tensor>, stride: (usize, usize), pad: (usize, usize)) -> Tensor {
+        self.conv2d_banded(weight, bias, stride, pad, self.device().max_binding_bytes())
+    }
+
+    /// `conv2d` computed in pieces whose columns (B', C*KH*KW, rows*OW) and products stay within
+    /// `max_bytes`: chunks of images, and for an image too large alone, bands of output rows read
+    /// from the H-padded input (rows [r0*SH, (r1-1)*SH + KH)). Pieces are concatenated.
+    #[track_caller]
+    pub fn conv2d_banded(&self, weight: &Tensor, bias: Option<&Tensor>, stride: (usize, usize), pad: (usize, usize), max_bytes: u64) -> Tensor {
         assert_eq!(weight.rank(), 4, "conv2d weight must be [O, C, KH, KW], got {:?}", weight.shape());
         let (o, c, kh, kw) = (weight.dim(0), weight.dim(1), weight.dim(2), weight.dim(3));
         assert_eq!(self.dim(1), c, "conv2d: input {:?} has {} channels, weight {:?} expects {c}", self.shape(), self.dim(1), weight.shape());
+        let (b, oh) = (self.dim(0), (self.dim(2) + 2 * pad.0 - kh) / stride.0 + 1);
+        let ow = (self.dim(3) + 2 * pad.1 - kw) / stride.1 + 1;
+        let row_bytes = (4 * (c * kh * kw).max(o) * ow) as u64; // one output row of one image
+        let rows_fit = (max_bytes / row_bytes.max(1)).max(1) as usize;
+        if b * oh > rows_fit {
+            return self.conv2d_pieces(weight, bias, stride, pad, rows_fit);
+        }
         let cols = self.im2col((kh, kw), stride, pad);
         let b = self.dim(0);
         let h = (self.dim(2) + 2 * pad.0 - kh) / stride.0 + 1;
@@ -42,6 +59,33 @@ impl Tensor {
             Some(bi) => y.add(&bi.reshape(&[1, o, 1, 1])),
             None => y,
         }
+    }
+
+    /// The split behind `conv2d_banded`: at most `rows_fit` output rows (over all images) per piece.
+    fn conv2d_pieces(&self, weight: &Tensor, bias: Option<&Tensor>, stride: (usize, usize), pad: (usize, usize), rows_fit: usize) -> Tensor {
+        let (b, c, h, w) = (self.dim(0), self.dim(1), self.dim(2), self.dim(3));
+        let kh = weight.dim(2);
+        let oh = (h + 2 * pad.0 - kh) / stride.0 + 1;
+        let conv = |x: &Tensor, p0: usize| x.conv2d_banded(weight, bias, stride, (p0, pad.1), u64::MAX);
+        if rows_fit >= oh {
+            let per = rows_fit / oh;
+            let chunks: Vec<Tensor> = (0..b).step_by(per).map(|i| conv(&self.slice(0, i, (i + per).min(b)), pad.0)).collect();
+            return Tensor::concat(&chunks, 0);
+        }
+        let dev = self.device();
+        let zeros = Tensor::zeros(dev, &[1, c, pad.0, w]).expect("zero rows for conv padding");
+        let images: Vec<Tensor> = (0..b)
+            .map(|i| {
+                let x = self.slice(0, i, i + 1);
+                let xp = if pad.0 > 0 { Tensor::concat(&[zeros.clone(), x, zeros.clone()], 2) } else { x }; // (1, C, H + 2 PH, W)
+                let bands: Vec<Tensor> = (0..oh).step_by(rows_fit).map(|r0| {
+                    let r1 = (r0 + rows_fit).min(oh);
+                    conv(&xp.slice(2, r0 * stride.0, (r1 - 1) * stride.0 + kh), 0)
+                }).collect();
+                Tensor::concat(&bands, 2)
+            })
+            .collect();
+        Tensor::concat(&images, 0)
     }
 
     /// `nn.ConvTranspose2d` (groups 1, dilation 1, output_padding 0): weight [C_in, C_out, KH, KW].
