@@ -156,6 +156,8 @@ fn model_cmd(a: ModelArgs) -> Result<()> {
         peak_gflops: a.peak_gflops.or_else(|| model::default_peak_gflops(&dev)),
     };
     let r = model::run(&dev, &b)?;
+    // Free the engine's memory before the peer runs: a vits14 training step holds gigabytes.
+    drop(dev);
     print_result(&serde_json::to_string(&r)?, a.json)?;
     if let Some(py) = &a.peer {
         let line = run_peer(py, &a, decoder)?;
