@@ -35,7 +35,11 @@ fn tape_order(root: &Tensor) -> Vec<Tensor> {
         if !seen.insert(t.id()) {
             continue;
         }
-        let inputs: Vec<Tensor> = t.0.grad_fn.as_ref().map(|(_, i)| i.clone()).unwrap_or_default();
+        let inputs: Vec<Tensor> =
+            t.0.grad_fn
+                .as_ref()
+                .map(|(_, i)| i.clone())
+                .unwrap_or_default();
         stack.push((t, true));
         for i in inputs {
             if i.tracks_grad() && !seen.contains(&i.id()) {
@@ -51,22 +55,39 @@ impl Tensor {
     /// returns all gradients. The gradient values are realized in one batch.
     #[track_caller]
     pub fn backward(&self) -> crate::error::Result<Gradients> {
-        assert_eq!(self.numel(), 1, "backward() needs a scalar, got shape {:?}", self.shape());
-        assert!(self.tracks_grad(), "backward(): this tensor does not depend on any tensor that requires grad");
+        assert_eq!(
+            self.numel(),
+            1,
+            "backward() needs a scalar, got shape {:?}",
+            self.shape()
+        );
+        assert!(
+            self.tracks_grad(),
+            "backward(): this tensor does not depend on any tensor that requires grad"
+        );
         let _guard = no_grad();
         let order = tape_order(self);
         let mut grads: HashMap<u64, Tensor> = HashMap::new();
         grads.insert(self.id(), Tensor::full(self.device(), 1.0, self.shape())?);
         for t in order.iter().rev() {
-            let Some(g) = grads.get(&t.id()).cloned() else { continue };
-            let Some((op, inputs)) = &t.0.grad_fn else { continue };
+            let Some(g) = grads.get(&t.id()).cloned() else {
+                continue;
+            };
+            let Some((op, inputs)) = &t.0.grad_fn else {
+                continue;
+            };
             let gi = rule(op, inputs, t, &g);
             for (input, gin) in inputs.iter().zip(gi) {
                 let Some(gin) = gin else { continue };
                 if !input.tracks_grad() {
                     continue;
                 }
-                assert_eq!(gin.shape(), input.shape(), "backward of {}: gradient shape", op.name());
+                assert_eq!(
+                    gin.shape(),
+                    input.shape(),
+                    "backward of {}: gradient shape",
+                    op.name()
+                );
                 let acc = match grads.remove(&input.id()) {
                     Some(prev) => prev.add(&gin),
                     None => gin,
@@ -106,7 +127,9 @@ fn rule(op: &Op, x: &[Tensor], y: &Tensor, g: &Tensor) -> Vec<Option<Tensor>> {
             vec![Some(gy.sub(&y.mul(&gy.sum(&[y.rank() - 1], true))))]
         }
         Op::LayerNorm { eps } => layer_norm_rule(*eps, x, g),
-        Op::LayerNormGrad { .. } => panic!("second-order gradients of layer_norm are not supported"),
+        Op::LayerNormGrad { .. } => {
+            panic!("second-order gradients of layer_norm are not supported")
+        }
         Op::Matmul { bias, trans_b } => matmul_rule(*bias, *trans_b, x, g),
         Op::Im2col(geom) => vec![Some(g.col2im(*geom))],
         Op::Col2im(geom) => {
@@ -114,7 +137,9 @@ fn rule(op: &Op, x: &[Tensor], y: &Tensor, g: &Tensor) -> Vec<Option<Tensor>> {
             vec![Some(cols)]
         }
         Op::Resample { axis, table } => {
-            let adj = table.adjoint(g.device()).expect("upload of the adjoint resample table");
+            let adj = table
+                .adjoint(g.device())
+                .expect("upload of the adjoint resample table");
             vec![Some(g.resample(*axis, &adj))]
         }
         Op::Attention { scale } => {
@@ -165,7 +190,13 @@ fn rule(op: &Op, x: &[Tensor], y: &Tensor, g: &Tensor) -> Vec<Option<Tensor>> {
     }
 }
 
-fn binary_rule(op: BinaryOp, a: &Tensor, b: &Tensor, y: &Tensor, g: &Tensor) -> Vec<Option<Tensor>> {
+fn binary_rule(
+    op: BinaryOp,
+    a: &Tensor,
+    b: &Tensor,
+    y: &Tensor,
+    g: &Tensor,
+) -> Vec<Option<Tensor>> {
     let half_ties = |m: &Tensor, eq: &Tensor| m.add(&eq.scale(0.5));
     match op {
         BinaryOp::Add => vec![Some(g.clone()), Some(g.clone())],
@@ -182,13 +213,21 @@ fn binary_rule(op: BinaryOp, a: &Tensor, b: &Tensor, y: &Tensor, g: &Tensor) -> 
         // Ties split the gradient evenly, as torch.maximum / torch.minimum do.
         BinaryOp::Maximum => {
             let eq = a.eq(b);
-            vec![Some(g.mul(&half_ties(&a.gt(b), &eq))), Some(g.mul(&half_ties(&b.gt(a), &eq)))]
+            vec![
+                Some(g.mul(&half_ties(&a.gt(b), &eq))),
+                Some(g.mul(&half_ties(&b.gt(a), &eq))),
+            ]
         }
         BinaryOp::Minimum => {
             let eq = a.eq(b);
-            vec![Some(g.mul(&half_ties(&a.lt(b), &eq))), Some(g.mul(&half_ties(&b.lt(a), &eq)))]
+            vec![
+                Some(g.mul(&half_ties(&a.lt(b), &eq))),
+                Some(g.mul(&half_ties(&b.lt(a), &eq))),
+            ]
         }
-        BinaryOp::Lt | BinaryOp::Le | BinaryOp::Gt | BinaryOp::Ge | BinaryOp::Eq | BinaryOp::Ne => vec![None, None],
+        BinaryOp::Lt | BinaryOp::Le | BinaryOp::Gt | BinaryOp::Ge | BinaryOp::Eq | BinaryOp::Ne => {
+            vec![None, None]
+        }
     }
 }
 
@@ -213,14 +252,28 @@ fn layer_norm_rule(eps: f32, x: &[Tensor], g: &Tensor) -> Vec<Option<Tensor>> {
     let dev = g.device();
     let g = g.compact();
     if x.len() == 1 {
-        let dx = Tensor::pending(dev, Op::LayerNormGrad { eps }, vec![x[0].clone(), g], x[0].shape());
+        let dx = Tensor::pending(
+            dev,
+            Op::LayerNormGrad { eps },
+            vec![x[0].clone(), g],
+            x[0].shape(),
+        );
         return vec![Some(dx)];
     }
-    let dx = Tensor::pending(dev, Op::LayerNormGrad { eps }, vec![x[0].clone(), x[1].clone(), g.clone()], x[0].shape());
+    let dx = Tensor::pending(
+        dev,
+        Op::LayerNormGrad { eps },
+        vec![x[0].clone(), x[1].clone(), g.clone()],
+        x[0].shape(),
+    );
     let d = x[0].dim(x[0].rank() - 1);
     let xhat = x[0].layer_norm(None, None, eps).reshape(&[usize::MAX, d]);
     let g2 = g.reshape(&[usize::MAX, d]);
-    vec![Some(dx), Some(g2.mul(&xhat).sum(&[0], false)), Some(g2.sum(&[0], false))]
+    vec![
+        Some(dx),
+        Some(g2.mul(&xhat).sum(&[0], false)),
+        Some(g2.sum(&[0], false)),
+    ]
 }
 
 /// a3 [Ba, M, K], b3 [Bb, K, N] (or [Bb, N, K] when `trans_b`) with Ba, Bb in {1, batch};
@@ -229,9 +282,15 @@ fn matmul_rule(bias: bool, trans_b: bool, x: &[Tensor], g: &Tensor) -> Vec<Optio
     let (a, b) = (&x[0], &x[1]);
     let (da, db) = if trans_b {
         // y = a @ bt^T: da = g @ bt, dbt = g^T @ a.
-        (g.matmul(b).sum_to_shape(a.shape()), g.t().matmul(a).sum_to_shape(b.shape()))
+        (
+            g.matmul(b).sum_to_shape(a.shape()),
+            g.t().matmul(a).sum_to_shape(b.shape()),
+        )
     } else {
-        (g.matmul(&b.t()).sum_to_shape(a.shape()), a.t().matmul(g).sum_to_shape(b.shape()))
+        (
+            g.matmul(&b.t()).sum_to_shape(a.shape()),
+            a.t().matmul(g).sum_to_shape(b.shape()),
+        )
     };
     let mut out = vec![Some(da), Some(db)];
     if bias {

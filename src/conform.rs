@@ -22,13 +22,26 @@ pub struct Line {
 
 impl std::fmt::Display for Line {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{} {:.3e} {:.3e} {}", self.name, self.max_abs_err, self.max_rel_err, if self.ok { "ok" } else { "FAIL" })
+        write!(
+            f,
+            "{} {:.3e} {:.3e} {}",
+            self.name,
+            self.max_abs_err,
+            self.max_rel_err,
+            if self.ok { "ok" } else { "FAIL" }
+        )
     }
 }
 
 fn read_json(path: &Path) -> Result<serde_json::Value> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::BadFile { path: path.display().to_string(), message: format!("cannot read: {e}") })?;
-    serde_json::from_str(&text).map_err(|e| Error::BadFile { path: path.display().to_string(), message: format!("not JSON: {e}") })
+    let text = std::fs::read_to_string(path).map_err(|e| Error::BadFile {
+        path: path.display().to_string(),
+        message: format!("cannot read: {e}"),
+    })?;
+    serde_json::from_str(&text).map_err(|e| Error::BadFile {
+        path: path.display().to_string(),
+        message: format!("not JSON: {e}"),
+    })
 }
 
 /// Compares `got` with `want`: ok when max |got - want| <= tol * max(1, max |want|). The relative
@@ -44,7 +57,13 @@ pub fn compare(name: &str, got: &[f32], want: &[f32], tol: f64) -> Line {
         rel = rel.max(e / (w as f64).abs().max(1e-6 * scale).max(f64::MIN_POSITIVE));
     }
     let ok = got.len() == want.len() && abs <= tol * scale.max(1.0);
-    Line { name: name.into(), max_abs_err: abs, max_rel_err: rel, scale, ok }
+    Line {
+        name: name.into(),
+        max_abs_err: abs,
+        max_rel_err: rel,
+        scale,
+        ok,
+    }
 }
 
 /// Runs the case in `dir` (config.json, model.safetensors, io.safetensors).
@@ -54,7 +73,12 @@ pub fn run(dev: &Device, dir: &Path, tol: f64) -> Result<Vec<Line>> {
         .get("architectures")
         .and_then(|a| a.get(0))
         .and_then(|a| a.as_str())
-        .ok_or_else(|| Error::Config(format!("{}: no \"architectures\" entry", dir.join("config.json").display())))?
+        .ok_or_else(|| {
+            Error::Config(format!(
+                "{}: no \"architectures\" entry",
+                dir.join("config.json").display()
+            ))
+        })?
         .to_string();
     let ws = WeightStore::open(dir)?;
     let io = WeightStore::open(&dir.join("io.safetensors"))?;
@@ -83,7 +107,10 @@ pub fn run(dev: &Device, dir: &Path, tol: f64) -> Result<Vec<Line>> {
     }
     let expected: Vec<&(String, Tensor)> = outputs.iter().filter(|(n, _)| io.contains(n)).collect();
     if expected.is_empty() {
-        return Err(Error::BadFile { path: io.path.clone(), message: "holds none of the model's outputs".into() });
+        return Err(Error::BadFile {
+            path: io.path.clone(),
+            message: "holds none of the model's outputs".into(),
+        });
     }
     realize_all(&expected.iter().map(|(_, t)| t.clone()).collect::<Vec<_>>())?;
     let mut lines = Vec::new();
@@ -95,5 +122,9 @@ pub fn run(dev: &Device, dir: &Path, tol: f64) -> Result<Vec<Line>> {
 }
 
 fn io_shape(io: &WeightStore, key: &str) -> Result<Vec<usize>> {
-    io.shape(key).ok_or_else(|| Error::MissingKey { path: io.path.clone(), key: key.into(), closest: io.closest(key) })
+    io.shape(key).ok_or_else(|| Error::MissingKey {
+        path: io.path.clone(),
+        key: key.into(),
+        closest: io.closest(key),
+    })
 }

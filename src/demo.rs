@@ -11,7 +11,9 @@ use crate::data::synth::{write_dataset, SynthConfig, WriteOptions};
 use crate::device::Device;
 use crate::error::{Error, Result};
 use crate::eval::metrics::EvalOptions;
-use crate::eval::protocol::{parse_conditions, pipeline_name, run_suite, Condition, ProtocolOptions, SuiteReport};
+use crate::eval::protocol::{
+    parse_conditions, pipeline_name, run_suite, Condition, ProtocolOptions, SuiteReport,
+};
 use crate::eval::report::{error_map, Grid, Report};
 use crate::infer::{InputSize, Predictor};
 use crate::model::dinosd::DinoSdConfig;
@@ -43,7 +45,18 @@ pub struct DemoOptions {
 
 impl Default for DemoOptions {
     fn default() -> Self {
-        DemoOptions { out: PathBuf::from("out/demo"), seed: 0, samples: 10, size: (112, 56), steps: 200, preset: "tiny".into(), weights: None, data: None, eval_samples: 2, progress: true }
+        DemoOptions {
+            out: PathBuf::from("out/demo"),
+            seed: 0,
+            samples: 10,
+            size: (112, 56),
+            steps: 200,
+            preset: "tiny".into(),
+            weights: None,
+            data: None,
+            eval_samples: 2,
+            progress: true,
+        }
     }
 }
 
@@ -61,16 +74,27 @@ fn model_config(preset: &str) -> Result<DinoSdConfig> {
         "tiny" => DinoSdConfig::tiny(),
         p => {
             crate::model::config::Dinov2Config::by_name(p)?;
-            DinoSdConfig { encoder: p.into(), ..DinoSdConfig::default() }
+            DinoSdConfig {
+                encoder: p.into(),
+                ..DinoSdConfig::default()
+            }
         }
     })
 }
 
 fn train_config(o: &DemoOptions, data: &Path) -> Result<TrainConfig> {
     // From scratch the tiny model needs far larger steps than the paper's fine-tuning rates.
-    let (lr_enc, lr_dec) = if o.weights.is_some() { (5e-6, None) } else { (1e-3, Some(3e-3)) };
+    let (lr_enc, lr_dec) = if o.weights.is_some() {
+        (5e-6, None)
+    } else {
+        (1e-3, Some(3e-3))
+    };
     Ok(TrainConfig {
-        data: Some(DataSource::Dir { path: data.to_path_buf(), split: "train".into(), size: None }),
+        data: Some(DataSource::Dir {
+            path: data.to_path_buf(),
+            split: "train".into(),
+            size: None,
+        }),
         model: model_config(&o.preset)?,
         init: o.weights.clone(),
         recipe: Recipe::Paper,
@@ -87,43 +111,82 @@ fn train_config(o: &DemoOptions, data: &Path) -> Result<TrainConfig> {
 
 /// The paper's test-time pipeline: Donoho wavelet denoising (VisuShrink) then per-channel equalisation.
 pub fn paper_pipeline() -> Pipeline {
-    Pipeline { denoise: Denoise::WaveletVisu, equalize: Equalize::Cv2 }
+    Pipeline {
+        denoise: Denoise::WaveletVisu,
+        equalize: Equalize::Cv2,
+    }
 }
 
 /// Checks what the demo needs before any long work starts.
 pub fn validate(o: &DemoOptions) -> Result<()> {
     if o.size.0 % 14 != 0 || o.size.1 % 14 != 0 || o.size.0 < 56 || o.size.1 < 42 {
-        return Err(Error::Config(format!("size {}x{}: both sides must be multiples of 14, at least 56x42", o.size.0, o.size.1)));
+        return Err(Error::Config(format!(
+            "size {}x{}: both sides must be multiples of 14, at least 56x42",
+            o.size.0, o.size.1
+        )));
     }
     if o.samples < 2 || o.steps == 0 {
-        return Err(Error::Config("the demo needs at least 2 samples and 1 step".into()));
+        return Err(Error::Config(
+            "the demo needs at least 2 samples and 1 step".into(),
+        ));
     }
     model_config(&o.preset)?.validate()?;
     if let Some(w) = &o.weights {
         if !w.exists() {
-            return Err(Error::BadFile { path: w.display().to_string(), message: "weights not found".into() });
+            return Err(Error::BadFile {
+                path: w.display().to_string(),
+                message: "weights not found".into(),
+            });
         }
     }
-    std::fs::create_dir_all(&o.out).map_err(|e| Error::BadFile { path: o.out.display().to_string(), message: format!("cannot create the output directory: {e}") })?;
+    std::fs::create_dir_all(&o.out).map_err(|e| Error::BadFile {
+        path: o.out.display().to_string(),
+        message: format!("cannot create the output directory: {e}"),
+    })?;
     let probe = o.out.join(".write-test");
-    std::fs::write(&probe, b"").map_err(|e| Error::BadFile { path: o.out.display().to_string(), message: format!("not writable: {e}") })?;
+    std::fs::write(&probe, b"").map_err(|e| Error::BadFile {
+        path: o.out.display().to_string(),
+        message: format!("not writable: {e}"),
+    })?;
     let _ = std::fs::remove_file(probe);
     Ok(())
 }
 
 fn spinner(on: bool, msg: &str) -> indicatif::ProgressBar {
-    let b = if on { indicatif::ProgressBar::new_spinner() } else { indicatif::ProgressBar::hidden() };
+    let b = if on {
+        indicatif::ProgressBar::new_spinner()
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
     b.set_message(msg.to_string());
     b.enable_steady_tick(std::time::Duration::from_millis(200));
     b
 }
 
-fn suite(pred: &Predictor, data: &SurroundDataset, conds: &[Condition], o: &DemoOptions, what: &str) -> Result<SuiteReport> {
+fn suite(
+    pred: &Predictor,
+    data: &SurroundDataset,
+    conds: &[Condition],
+    o: &DemoOptions,
+    what: &str,
+) -> Result<SuiteReport> {
     let total = ((conds.len() + 1) * data.tokens.len()) as u64;
-    let bar = if o.progress { indicatif::ProgressBar::new(total) } else { indicatif::ProgressBar::hidden() };
-    bar.set_style(indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} ETA {eta}").unwrap().progress_chars("=> "));
+    let bar = if o.progress {
+        indicatif::ProgressBar::new(total)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} ETA {eta}")
+            .unwrap()
+            .progress_chars("=> "),
+    );
     bar.set_prefix(what.to_string());
-    let opts = ProtocolOptions { metrics: EvalOptions::default(), focal_scale: None, seed: o.seed };
+    let opts = ProtocolOptions {
+        metrics: EvalOptions::default(),
+        focal_scale: None,
+        seed: o.seed,
+    };
     let (_, rep) = run_suite(pred, data, conds, &opts, None, |l| {
         bar.set_message(l.to_string());
         bar.inc(1);
@@ -133,15 +196,33 @@ fn suite(pred: &Predictor, data: &SurroundDataset, conds: &[Condition], o: &Demo
 }
 
 /// Depth rows of one sample for the report grid.
-fn sample_grid(title: &str, views: &[image::RgbImage], gt: &[crate::data::sample::DepthMap], preds: &[(&str, &Predictor)]) -> Result<Grid> {
+fn sample_grid(
+    title: &str,
+    views: &[image::RgbImage],
+    gt: &[crate::data::sample::DepthMap],
+    preds: &[(&str, &Predictor)],
+) -> Result<Grid> {
     let mut rows = vec![("input views".to_string(), views.to_vec())];
     let (lo, hi) = auto_range(gt);
     for (name, p) in preds {
         let depth = p.predict(views)?;
-        rows.push((format!("{name}: depth (turbo, near red)"), depth.iter().map(|d| colorize(d, lo, hi)).collect()));
-        rows.push((format!("{name}: |error| / gt (0 to 50%, black = no ground truth)"), depth.iter().zip(gt).map(|(d, g)| error_map(&d.data, &g.data, g.width, g.height, 0.5)).collect()));
+        rows.push((
+            format!("{name}: depth (turbo, near red)"),
+            depth.iter().map(|d| colorize(d, lo, hi)).collect(),
+        ));
+        rows.push((
+            format!("{name}: |error| / gt (0 to 50%, black = no ground truth)"),
+            depth
+                .iter()
+                .zip(gt)
+                .map(|(d, g)| error_map(&d.data, &g.data, g.width, g.height, 0.5))
+                .collect(),
+        ));
     }
-    Ok(Grid { title: title.into(), rows })
+    Ok(Grid {
+        title: title.into(),
+        rows,
+    })
 }
 
 pub fn run(dev: &Device, o: &DemoOptions) -> Result<DemoSummary> {
@@ -152,7 +233,13 @@ pub fn run(dev: &Device, o: &DemoOptions) -> Result<DemoSummary> {
         Some(d) => d.clone(),
         None => {
             let dir = o.out.join("data");
-            let sp = spinner(o.progress, &format!("synthesising {} surround samples at {}x{}", o.samples, o.size.0, o.size.1));
+            let sp = spinner(
+                o.progress,
+                &format!(
+                    "synthesising {} surround samples at {}x{}",
+                    o.samples, o.size.0, o.size.1
+                ),
+            );
             let mut sc = SynthConfig::new(o.seed);
             (sc.width, sc.height) = o.size;
             write_dataset(&sc, &dir, o.samples, WriteOptions::default())?;
@@ -177,7 +264,13 @@ pub fn run(dev: &Device, o: &DemoOptions) -> Result<DemoSummary> {
     let mut tr = Trainer::new(dev, cfg.clone(), build_model(dev, &cfg)?)?;
     let log = o.out.join("metrics.jsonl");
     let _ = std::fs::remove_file(&log);
-    let losses = run_steps(&mut tr, &train_set, &log, &o.out.join("checkpoint.safetensors"), o.progress)?;
+    let losses = run_steps(
+        &mut tr,
+        &train_set,
+        &log,
+        &o.out.join("checkpoint.safetensors"),
+        o.progress,
+    )?;
     let model_path = o.out.join("model.safetensors");
     tr.save(&model_path)?;
     drop(tr);
@@ -186,7 +279,9 @@ pub fn run(dev: &Device, o: &DemoOptions) -> Result<DemoSummary> {
     let t = Instant::now();
     let trained = Predictor::from_checkpoint(dev, &model_path)?.with_input(input);
     let trained_rep = suite(&trained, &val, &conds, o, "eval trained")?;
-    let with_pipe = Predictor::from_checkpoint(dev, &model_path)?.with_input(input).with_pipeline(paper_pipeline());
+    let with_pipe = Predictor::from_checkpoint(dev, &model_path)?
+        .with_input(input)
+        .with_pipeline(paper_pipeline());
     let pipe_rep = suite(&with_pipe, &val, &conds, o, "eval trained + pipeline")?;
     seconds.push(("eval trained".to_string(), t.elapsed().as_secs_f64()));
 
@@ -195,32 +290,96 @@ pub fn run(dev: &Device, o: &DemoOptions) -> Result<DemoSummary> {
     for i in 0..val.tokens.len().min(2) {
         let s = val.sample(i)?;
         let views: Vec<image::RgbImage> = s.views.iter().map(|v| v.image.clone()).collect();
-        let gt: Vec<crate::data::sample::DepthMap> = s.views.iter().map(|v| v.dense_depth.clone().unwrap_or_else(|| v.depth.clone())).collect();
-        grids.push(sample_grid(&format!("validation sample {} (clean)", s.token), &views, &gt, &[("trained", &trained), ("untrained", &untrained)])?);
+        let gt: Vec<crate::data::sample::DepthMap> = s
+            .views
+            .iter()
+            .map(|v| v.dense_depth.clone().unwrap_or_else(|| v.depth.clone()))
+            .collect();
+        grids.push(sample_grid(
+            &format!("validation sample {} (clean)", s.token),
+            &views,
+            &gt,
+            &[("trained", &trained), ("untrained", &untrained)],
+        )?);
         if i == 0 {
-            let fog: Vec<image::RgbImage> = views.iter().enumerate().map(|(v, img)| corrupt(img, Kind::Fog, 3, o.seed + v as u64)).collect::<Result<_>>()?;
-            grids.push(sample_grid(&format!("validation sample {} under fog (severity 3)", s.token), &fog, &gt, &[("trained", &trained), ("trained + pipeline", &with_pipe)])?);
+            let fog: Vec<image::RgbImage> = views
+                .iter()
+                .enumerate()
+                .map(|(v, img)| corrupt(img, Kind::Fog, 3, o.seed + v as u64))
+                .collect::<Result<_>>()?;
+            grids.push(sample_grid(
+                &format!("validation sample {} under fog (severity 3)", s.token),
+                &fog,
+                &gt,
+                &[("trained", &trained), ("trained + pipeline", &with_pipe)],
+            )?);
         }
     }
     let pipe = pipeline_name(&paper_pipeline());
     let summary = vec![
-        ("adapter".to_string(), format!("{} ({:?})", dev.info().name, dev.info().backend)),
-        ("data".to_string(), format!("{} ({} train, {} val samples evaluated, 6 views of {}x{})", data_dir.display(), train_set.tokens.len(), val.tokens.len(), o.size.0, o.size.1)),
-        ("model".to_string(), format!("DINO-SD, encoder {}, attention {:?} on levels {:?}", cfg.model.encoder, cfg.model.attention, cfg.model.attention_levels)),
-        ("training".to_string(), format!("{} steps, paper recipe (SILog 0.85 + 1e-3 smoothness + 1e-2 AugMix JSD), seed {}", o.steps, o.seed)),
+        (
+            "adapter".to_string(),
+            format!("{} ({:?})", dev.info().name, dev.info().backend),
+        ),
+        (
+            "data".to_string(),
+            format!(
+                "{} ({} train, {} val samples evaluated, 6 views of {}x{})",
+                data_dir.display(),
+                train_set.tokens.len(),
+                val.tokens.len(),
+                o.size.0,
+                o.size.1
+            ),
+        ),
+        (
+            "model".to_string(),
+            format!(
+                "DINO-SD, encoder {}, attention {:?} on levels {:?}",
+                cfg.model.encoder, cfg.model.attention, cfg.model.attention_levels
+            ),
+        ),
+        (
+            "training".to_string(),
+            format!(
+                "{} steps, paper recipe (SILog 0.85 + 1e-3 smoothness + 1e-2 AugMix JSD), seed {}",
+                o.steps, o.seed
+            ),
+        ),
         ("test-time pipeline".to_string(), pipe.clone()),
         ("checkpoint".to_string(), model_path.display().to_string()),
-        ("time".to_string(), seconds.iter().map(|(k, v)| format!("{k} {v:.0} s")).collect::<Vec<_>>().join(", ")),
+        (
+            "time".to_string(),
+            seconds
+                .iter()
+                .map(|(k, v)| format!("{k} {v:.0} s"))
+                .collect::<Vec<_>>()
+                .join(", "),
+        ),
     ];
     let report = Report {
         title: "DINO-SD demo".into(),
         summary,
         grids,
         losses: &losses,
-        tables: vec![("Trained, no test-time pipeline".into(), &trained_rep), (format!("Trained, test-time pipeline {pipe}"), &pipe_rep), ("Untrained".into(), &untrained_rep)],
-        comparison: vec![("untrained", &untrained_rep), ("trained", &trained_rep), ("trained+pipeline", &pipe_rep)],
+        tables: vec![
+            ("Trained, no test-time pipeline".into(), &trained_rep),
+            (format!("Trained, test-time pipeline {pipe}"), &pipe_rep),
+            ("Untrained".into(), &untrained_rep),
+        ],
+        comparison: vec![
+            ("untrained", &untrained_rep),
+            ("trained", &trained_rep),
+            ("trained+pipeline", &pipe_rep),
+        ],
     };
     report.write(&o.out)?;
     seconds.push(("report".to_string(), t.elapsed().as_secs_f64()));
-    Ok(DemoSummary { untrained: untrained_rep, trained: trained_rep, trained_pipeline: pipe_rep, losses, seconds })
+    Ok(DemoSummary {
+        untrained: untrained_rep,
+        trained: trained_rep,
+        trained_pipeline: pipe_rep,
+        losses,
+        seconds,
+    })
 }

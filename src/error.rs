@@ -25,7 +25,11 @@ pub enum Error {
         "tensor {name} needs {bytes} bytes, more than this adapter's storage binding limit of {limit} bytes; \
          use a smaller batch or resolution, or split the tensor along its leading axis"
     )]
-    TooLarge { name: String, bytes: u64, limit: u64 },
+    TooLarge {
+        name: String,
+        bytes: u64,
+        limit: u64,
+    },
 
     #[error("the GPU device was lost ({reason}); recreate the engine. A driver reset or a too-long dispatch causes this")]
     DeviceLost { reason: String },
@@ -37,10 +41,19 @@ pub enum Error {
     Shader { name: String, message: String },
 
     #[error("{path}: no tensor named {key:?} (closest present key: {closest:?}); is this checkpoint for this model and size?")]
-    MissingKey { path: String, key: String, closest: String },
+    MissingKey {
+        path: String,
+        key: String,
+        closest: String,
+    },
 
     #[error("{path}: tensor {key:?} has shape {found:?}, the model expects {expected:?}; check that the config matches the checkpoint")]
-    ShapeMismatch { path: String, key: String, expected: Vec<usize>, found: Vec<usize> },
+    ShapeMismatch {
+        path: String,
+        key: String,
+        expected: Vec<usize>,
+        found: Vec<usize>,
+    },
 
     #[error("{path}: {message}")]
     BadFile { path: String, message: String },
@@ -49,15 +62,27 @@ pub enum Error {
         "sample {token}: a surround sample needs the 6 views CAM_FRONT, CAM_FRONT_LEFT, CAM_BACK_LEFT, CAM_BACK, \
          CAM_BACK_RIGHT, CAM_FRONT_RIGHT in this order; got {count}: [{listing}]"
     )]
-    ViewCount { token: String, count: usize, listing: String },
+    ViewCount {
+        token: String,
+        count: usize,
+        listing: String,
+    },
 
     #[error("sample {token}: the 6 views must share one image size (resize them first); got [{listing}]")]
     MixedSizes { token: String, listing: String },
 
     #[error("{path}: table {table} has no record {token:?}; the metadata tables do not match each other (re-export them)")]
-    MissingRecord { path: String, table: String, token: String },
+    MissingRecord {
+        path: String,
+        table: String,
+        token: String,
+    },
     #[error("unknown {what} {name:?}; valid names: {valid}")]
-    UnknownName { what: String, name: String, valid: String },
+    UnknownName {
+        what: String,
+        name: String,
+        valid: String,
+    },
 
     #[error("evaluation: {0}")]
     Eval(String),
@@ -72,12 +97,22 @@ pub enum Error {
         "input of {h}x{w} pixels: both sides must be multiples of the patch size {patch}; nearest valid sizes are \
          {lo_h}x{lo_w} (crop) or {hi_h}x{hi_w} (pad or resize)"
     )]
-    InputSize { h: usize, w: usize, patch: usize, lo_h: usize, lo_w: usize, hi_h: usize, hi_w: usize },
+    InputSize {
+        h: usize,
+        w: usize,
+        patch: usize,
+        lo_h: usize,
+        lo_w: usize,
+        hi_h: usize,
+        hi_w: usize,
+    },
 
     #[error("unknown corruption {name:?}; use one of the 18 RoboDepth names: {known}")]
     UnknownCorruption { name: String, known: String },
 
-    #[error("severity {severity} is out of range; use 1 (mildest) to 5 (strongest), as RoboDepth does")]
+    #[error(
+        "severity {severity} is out of range; use 1 (mildest) to 5 (strongest), as RoboDepth does"
+    )]
     BadSeverity { severity: u8 },
 
     #[error("image of {w}x{h} pixels is too small to corrupt; both sides must be at least {min} (the imagecorruptions limit), so resize it first")]

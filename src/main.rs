@@ -6,7 +6,11 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "dino-sd", version, about = "DINO-SD surround-view depth on a WGSL compute engine")]
+#[command(
+    name = "dino-sd",
+    version,
+    about = "DINO-SD surround-view depth on a WGSL compute engine"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,

@@ -12,9 +12,17 @@ use std::path::{Path, PathBuf};
 
 fn cases() -> Vec<PathBuf> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/conform");
-    let mut v: Vec<PathBuf> = std::fs::read_dir(&root).unwrap().map(|e| e.unwrap().path()).filter(|p| p.is_dir()).collect();
+    let mut v: Vec<PathBuf> = std::fs::read_dir(&root)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.is_dir())
+        .collect();
     v.sort();
-    assert!(v.len() >= 5, "expected at least 5 conformance cases in {}", root.display());
+    assert!(
+        v.len() >= 5,
+        "expected at least 5 conformance cases in {}",
+        root.display()
+    );
     v
 }
 
@@ -22,7 +30,8 @@ fn cases() -> Vec<PathBuf> {
 fn every_case_matches_transformers() {
     let Some(dev) = dev() else { return };
     for dir in cases() {
-        let lines = dino_sd::conform::run(dev, &dir, 1e-4).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+        let lines = dino_sd::conform::run(dev, &dir, 1e-4)
+            .unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
         for l in &lines {
             assert!(l.ok, "{}: {l}", dir.display());
         }
@@ -34,13 +43,34 @@ fn conform_command_exits_zero_and_prints_one_line_per_tensor() {
     if dev().is_none() {
         return;
     }
-    let dir = cases().into_iter().find(|d| d.ends_with("dinov2_nonsquare")).expect("dinov2_nonsquare case");
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dino-sd")).arg("conform").arg(&dir).output().unwrap();
+    let dir = cases()
+        .into_iter()
+        .find(|d| d.ends_with("dinov2_nonsquare"))
+        .expect("dinov2_nonsquare case");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dino-sd"))
+        .arg("conform")
+        .arg(&dir)
+        .output()
+        .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "conform failed: {stdout}{}", String::from_utf8_lossy(&out.stderr));
-    assert!(stdout.lines().any(|l| l.starts_with("last_hidden_state ") && l.ends_with(" ok")), "{stdout}");
+    assert!(
+        out.status.success(),
+        "conform failed: {stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout
+            .lines()
+            .any(|l| l.starts_with("last_hidden_state ") && l.ends_with(" ok")),
+        "{stdout}"
+    );
     // A tolerance no float computation can meet must fail the command.
-    let strict = std::process::Command::new(env!("CARGO_BIN_EXE_dino-sd")).arg("conform").arg(&dir).args(["--tol", "1e-12"]).output().unwrap();
+    let strict = std::process::Command::new(env!("CARGO_BIN_EXE_dino-sd"))
+        .arg("conform")
+        .arg(&dir)
+        .args(["--tol", "1e-12"])
+        .output()
+        .unwrap();
     assert!(!strict.status.success());
     assert!(String::from_utf8_lossy(&strict.stdout).contains("FAIL"));
 }
@@ -52,40 +82,74 @@ fn tiny_store(dir: &Path) -> WeightStore {
 #[test]
 fn missing_key_names_the_closest_present_key() {
     let Some(dev) = dev() else { return };
-    let dir = cases().into_iter().find(|d| d.ends_with("dinov2_native_square")).unwrap();
-    let cfg_json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+    let dir = cases()
+        .into_iter()
+        .find(|d| d.ends_with("dinov2_native_square"))
+        .unwrap();
+    let cfg_json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
     let mut cfg = Dinov2Config::from_json(&cfg_json).unwrap();
     cfg.num_hidden_layers += 1; // asks for a block the checkpoint lacks
-    let err = Dinov2::load(&tiny_store(&dir), dev, &cfg, "").err().expect("loading must fail");
+    let err = Dinov2::load(&tiny_store(&dir), dev, &cfg, "")
+        .err()
+        .expect("loading must fail");
     let msg = err.to_string();
     assert!(matches!(err, Error::MissingKey { .. }), "{msg}");
     let last = cfg.num_hidden_layers - 1;
-    assert!(msg.contains(&format!("encoder.layer.{last}.")) && msg.contains("closest present key") && msg.contains("encoder.layer."), "{msg}");
+    assert!(
+        msg.contains(&format!("encoder.layer.{last}."))
+            && msg.contains("closest present key")
+            && msg.contains("encoder.layer."),
+        "{msg}"
+    );
 }
 
 #[test]
 fn shape_mismatch_names_key_and_both_shapes() {
     let Some(dev) = dev() else { return };
-    let dir = cases().into_iter().find(|d| d.ends_with("dinov2_native_square")).unwrap();
-    let cfg_json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+    let dir = cases()
+        .into_iter()
+        .find(|d| d.ends_with("dinov2_native_square"))
+        .unwrap();
+    let cfg_json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
     let mut cfg = Dinov2Config::from_json(&cfg_json).unwrap();
     let d = cfg.hidden_size;
     cfg.hidden_size = d * 2;
     cfg.num_attention_heads *= 2;
-    let msg = Dinov2::load(&tiny_store(&dir), dev, &cfg, "").err().expect("must fail").to_string();
-    assert!(msg.contains("embeddings.cls_token") && msg.contains(&format!("[1, 1, {d}]")) && msg.contains(&format!("[1, 1, {}]", 2 * d)), "{msg}");
+    let msg = Dinov2::load(&tiny_store(&dir), dev, &cfg, "")
+        .err()
+        .expect("must fail")
+        .to_string();
+    assert!(
+        msg.contains("embeddings.cls_token")
+            && msg.contains(&format!("[1, 1, {d}]"))
+            && msg.contains(&format!("[1, 1, {}]", 2 * d)),
+        "{msg}"
+    );
 }
 
 #[test]
 fn input_not_a_multiple_of_the_patch_names_valid_sizes() {
     let Some(dev) = dev() else { return };
-    let dir = cases().into_iter().find(|d| d.ends_with("dinov2_native_square")).unwrap();
-    let cfg_json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+    let dir = cases()
+        .into_iter()
+        .find(|d| d.ends_with("dinov2_native_square"))
+        .unwrap();
+    let cfg_json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
     let cfg = Dinov2Config::from_json(&cfg_json).unwrap();
     let model = Dinov2::load(&tiny_store(&dir), dev, &cfg, "").unwrap();
     let px = Tensor::zeros(dev, &[1, 3, 50, 30]).unwrap();
-    let msg = model.forward(&px).err().expect("50x30 is not a multiple of 14").to_string();
-    assert!(msg.contains("50x30") && msg.contains("42x28") && msg.contains("56x42"), "{msg}");
+    let msg = model
+        .forward(&px)
+        .err()
+        .expect("50x30 is not a multiple of 14")
+        .to_string();
+    assert!(
+        msg.contains("50x30") && msg.contains("42x28") && msg.contains("56x42"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -95,6 +159,9 @@ fn bad_files_name_themselves() {
     let f = dir.join("model.safetensors");
     std::fs::write(&f, b"not a safetensors file").unwrap();
     let msg = WeightStore::open(&dir).err().unwrap().to_string();
-    assert!(msg.contains(&f.display().to_string()) && msg.contains("not a safetensors file"), "{msg}");
+    assert!(
+        msg.contains(&f.display().to_string()) && msg.contains("not a safetensors file"),
+        "{msg}"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -9,7 +9,15 @@ use dino_sd::demo::{run, DemoOptions};
 fn demo_writes_every_report_section_and_a_usable_checkpoint() {
     let Some(dev) = dev() else { return };
     let out = std::env::temp_dir().join(format!("dino-sd-demo-{}", std::process::id()));
-    let opts = DemoOptions { out: out.clone(), samples: 3, size: (56, 42), steps: 4, eval_samples: 1, progress: false, ..DemoOptions::default() };
+    let opts = DemoOptions {
+        out: out.clone(),
+        samples: 3,
+        size: (56, 42),
+        steps: 4,
+        eval_samples: 1,
+        progress: false,
+        ..DemoOptions::default()
+    };
     let s = run(dev, &opts).unwrap();
     assert_eq!(s.losses.len(), 4);
     // Clean plus the 18 corruptions, for each of the three evaluations.
@@ -18,22 +26,42 @@ fn demo_writes_every_report_section_and_a_usable_checkpoint() {
         assert!(rep.mrr.is_some());
     }
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
-    for section in ["## Samples", "## Training loss", "## Robustness (paper Table 2 layout)", "## Untrained beside trained", "| jpeg_compression | 3 |", "img/sample_0.png"] {
+    for section in [
+        "## Samples",
+        "## Training loss",
+        "## Robustness (paper Table 2 layout)",
+        "## Untrained beside trained",
+        "| jpeg_compression | 3 |",
+        "img/sample_0.png",
+    ] {
         assert!(md.contains(section), "report.md lacks {section:?}");
     }
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(html.contains("<svg") && html.contains("<table>") && html.contains("img/sample_1.png"));
-    for f in ["img/sample_0.png", "img/loss.png", "model.safetensors", "metrics.jsonl"] {
+    for f in [
+        "img/sample_0.png",
+        "img/loss.png",
+        "model.safetensors",
+        "metrics.jsonl",
+    ] {
         assert!(out.join(f).is_file(), "missing {f}");
     }
     // The checkpoint resumes training and loads for prediction.
     let mut tr = dino_sd::train::Trainer::resume(dev, &out.join("model.safetensors")).unwrap();
     assert_eq!(tr.step, 4);
     tr.cfg.steps = 5;
-    let data = dino_sd::data::dataset::SurroundDataset::open(&out.join("data"), "train", None).unwrap();
+    let data =
+        dino_sd::data::dataset::SurroundDataset::open(&out.join("data"), "train", None).unwrap();
     tr.step(&data).unwrap();
-    let pred = dino_sd::infer::Predictor::from_checkpoint(dev, &out.join("model.safetensors")).unwrap();
-    let views: Vec<image::RgbImage> = data.sample(0).unwrap().views.into_iter().map(|v| v.image).collect();
+    let pred =
+        dino_sd::infer::Predictor::from_checkpoint(dev, &out.join("model.safetensors")).unwrap();
+    let views: Vec<image::RgbImage> = data
+        .sample(0)
+        .unwrap()
+        .views
+        .into_iter()
+        .map(|v| v.image)
+        .collect();
     assert_eq!(pred.predict(&views).unwrap().len(), 6);
     std::fs::remove_dir_all(&out).unwrap();
 }
@@ -46,8 +74,15 @@ fn api_example_runs() {
     // `cargo test` builds the examples next to the test binaries: target/<profile>/examples/.
     let exe = std::env::current_exe().unwrap();
     let profile_dir = exe.parent().and_then(|p| p.parent()).unwrap();
-    let example = profile_dir.join("examples").join(format!("surround_depth{}", std::env::consts::EXE_SUFFIX));
+    let example = profile_dir
+        .join("examples")
+        .join(format!("surround_depth{}", std::env::consts::EXE_SUFFIX));
     assert!(example.is_file(), "{} was not built", example.display());
     let out = std::process::Command::new(&example).output().unwrap();
-    assert!(out.status.success(), "the example failed:\n{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "the example failed:\n{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
 }

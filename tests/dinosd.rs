@@ -12,23 +12,42 @@ const H: usize = 28;
 const W: usize = 42;
 
 fn pixels(dev: &dino_sd::Device, seed: u64) -> Tensor {
-    Tensor::from_slice(dev, &rand_range(seed, 6 * 3 * H * W, 0.0, 1.0), &[6, 3, H, W]).unwrap()
+    Tensor::from_slice(
+        dev,
+        &rand_range(seed, 6 * 3 * H * W, 0.0, 1.0),
+        &[6, 3, H, W],
+    )
+    .unwrap()
 }
 
 #[test]
 fn every_attention_mode_runs_and_keeps_shapes() {
     let Some(dev) = dev() else { return };
     let px = pixels(dev, 1);
-    for mode in [AttentionMode::None, AttentionMode::SelfJoint, AttentionMode::Adjacent, AttentionMode::Reference] {
-        let cfg = DinoSdConfig { attention: mode, ..DinoSdConfig::tiny() };
+    for mode in [
+        AttentionMode::None,
+        AttentionMode::SelfJoint,
+        AttentionMode::Adjacent,
+        AttentionMode::Reference,
+    ] {
+        let cfg = DinoSdConfig {
+            attention: mode,
+            ..DinoSdConfig::tiny()
+        };
         let model = DinoSd::fresh(dev, &cfg, 3).unwrap();
         let _g = no_grad();
         let disp = model.forward(&px, false).unwrap();
         assert_eq!(disp.shape(), [6, 1, H, W], "{mode:?}");
         let v = disp.to_vec().unwrap();
-        assert!(v.iter().all(|&x| x > 0.0 && x < 1.0), "{mode:?}: sigmoid disparity out of (0, 1)");
+        assert!(
+            v.iter().all(|&x| x > 0.0 && x < 1.0),
+            "{mode:?}: sigmoid disparity out of (0, 1)"
+        );
         let depth = model.depth(&disp).to_vec().unwrap();
-        assert!(depth.iter().all(|&d| (0.1..=80.0).contains(&d)), "{mode:?}: depth outside [min, max]");
+        assert!(
+            depth.iter().all(|&d| (0.1..=80.0).contains(&d)),
+            "{mode:?}: depth outside [min, max]"
+        );
     }
 }
 
@@ -37,7 +56,11 @@ fn adjacent_attention_mixes_only_ring_neighbours() {
     let Some(dev) = dev() else { return };
     // Changing view 3 changes views 2, 3 and 4 of the attention level's output, not 0 (two steps away
     // only through the attention's single hop: the coarse levels see neighbours, fusion is per view).
-    let cfg = DinoSdConfig { attention: AttentionMode::Adjacent, attention_levels: vec![3], ..DinoSdConfig::tiny() };
+    let cfg = DinoSdConfig {
+        attention: AttentionMode::Adjacent,
+        attention_levels: vec![3],
+        ..DinoSdConfig::tiny()
+    };
     let model = DinoSd::fresh(dev, &cfg, 5).unwrap();
     let _g = no_grad();
     let a = pixels(dev, 7);
@@ -49,13 +72,23 @@ fn adjacent_attention_mixes_only_ring_neighbours() {
     let da = model.forward(&a, false).unwrap().to_vec().unwrap();
     let db = model.forward(&b, false).unwrap().to_vec().unwrap();
     let per = H * W;
-    let changed: Vec<bool> = (0..6).map(|v| da[v * per..(v + 1) * per].iter().zip(&db[v * per..(v + 1) * per]).any(|(x, y)| (x - y).abs() > 1e-6)).collect();
+    let changed: Vec<bool> = (0..6)
+        .map(|v| {
+            da[v * per..(v + 1) * per]
+                .iter()
+                .zip(&db[v * per..(v + 1) * per])
+                .any(|(x, y)| (x - y).abs() > 1e-6)
+        })
+        .collect();
     assert_eq!(changed, [false, false, true, true, true, false]);
 }
 
 /// The full training loss of the paper recipe for fixed inputs.
 fn loss(model: &DinoSd, px: &[Tensor; 3], gt: &Tensor) -> Tensor {
-    let disp: Vec<Tensor> = px.iter().map(|p| model.forward(p, false).unwrap()).collect();
+    let disp: Vec<Tensor> = px
+        .iter()
+        .map(|p| model.forward(p, false).unwrap())
+        .collect();
     let depth: Vec<Tensor> = disp.iter().map(|d| model.depth(d)).collect();
     let s = silog(&depth[0], gt, 0.1, 80.0, SilogForm::PAPER).unwrap();
     let sm = smooth_loss(&disp[0], &px[0]);
@@ -66,21 +99,41 @@ fn loss(model: &DinoSd, px: &[Tensor; 3], gt: &Tensor) -> Tensor {
 #[test]
 fn finite_differences_through_the_whole_model() {
     let Some(dev) = dev() else { return };
-    let cfg = DinoSdConfig { attention: AttentionMode::Adjacent, ..DinoSdConfig::tiny() };
+    let cfg = DinoSdConfig {
+        attention: AttentionMode::Adjacent,
+        ..DinoSdConfig::tiny()
+    };
     let model = DinoSd::fresh(dev, &cfg, 11).unwrap();
     let px = [pixels(dev, 21), pixels(dev, 22), pixels(dev, 23)];
-    let gtv: Vec<f32> = rand_range(24, 6 * H * W, -20.0, 60.0).into_iter().map(|v| if v < 2.0 { 0.0 } else { v }).collect();
+    let gtv: Vec<f32> = rand_range(24, 6 * H * W, -20.0, 60.0)
+        .into_iter()
+        .map(|v| if v < 2.0 { 0.0 } else { v })
+        .collect();
     let gt = Tensor::from_slice(dev, &gtv, &[6, 1, H, W]).unwrap();
     let params = model.params();
-    let chosen = ["backbone.embeddings.patch_embeddings.projection.weight", "backbone.encoder.layer.3.attention.qkv.weight^T", "neck.convs.3.weight", "mdpt.2.block.attn.q.weight^T", "neck.fusion_stage.layers.1.residual_layer2.convolution1.bias", "head.conv3.weight"];
+    let chosen = [
+        "backbone.embeddings.patch_embeddings.projection.weight",
+        "backbone.encoder.layer.3.attention.qkv.weight^T",
+        "neck.convs.3.weight",
+        "mdpt.2.block.attn.q.weight^T",
+        "neck.fusion_stage.layers.1.residual_layer2.convolution1.bias",
+        "head.conv3.weight",
+    ];
     for (_, name, p) in &params {
         p.set_requires_grad(chosen.contains(&name.as_str()));
     }
     let l = loss(&model, &px, &gt);
     l.backward().unwrap();
     let eps = 1e-2f32;
-    for (_, name, p) in params.iter().filter(|(_, n, _)| chosen.contains(&n.as_str())) {
-        let grad = p.grad().unwrap_or_else(|| panic!("{name}: no gradient")).to_vec().unwrap();
+    for (_, name, p) in params
+        .iter()
+        .filter(|(_, n, _)| chosen.contains(&n.as_str()))
+    {
+        let grad = p
+            .grad()
+            .unwrap_or_else(|| panic!("{name}: no gradient"))
+            .to_vec()
+            .unwrap();
         let orig = p.to_vec().unwrap();
         let n = orig.len();
         for s in 0..3 {
@@ -96,7 +149,10 @@ fn finite_differences_through_the_whole_model() {
             p.write(&orig).unwrap();
             let ana = grad[i] as f64;
             let err = (num - ana).abs();
-            assert!(err <= 2e-3 + 5e-2 * num.abs().max(ana.abs()), "{name}[{i}]: analytic {ana:.6e}, finite difference {num:.6e}");
+            assert!(
+                err <= 2e-3 + 5e-2 * num.abs().max(ana.abs()),
+                "{name}[{i}]: analytic {ana:.6e}, finite difference {num:.6e}"
+            );
         }
     }
 }

@@ -22,7 +22,10 @@ fn fixture(dir: &Path, dev: &dino_sd::Device) -> PathBuf {
     let mut sc = SynthConfig::new(3);
     (sc.width, sc.height) = (56, 42);
     write_dataset(&sc, &dir.join("data"), 5, WriteOptions::default()).unwrap();
-    let cfg = TrainConfig { model: DinoSdConfig::tiny(), ..TrainConfig::default() };
+    let cfg = TrainConfig {
+        model: DinoSdConfig::tiny(),
+        ..TrainConfig::default()
+    };
     let tr = Trainer::new(dev, cfg.clone(), DinoSd::fresh(dev, &cfg.model, 1).unwrap()).unwrap();
     let ckpt = dir.join("model.safetensors");
     tr.save(&ckpt).unwrap();
@@ -30,7 +33,11 @@ fn fixture(dir: &Path, dev: &dino_sd::Device) -> PathBuf {
 }
 
 fn eval(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_dino-sd")).arg("eval").args(args).output().unwrap()
+    Command::new(env!("CARGO_BIN_EXE_dino-sd"))
+        .arg("eval")
+        .args(args)
+        .output()
+        .unwrap()
 }
 
 #[test]
@@ -39,19 +46,66 @@ fn eval_command_prints_table_and_writes_json() {
     let dir = scratch("cli");
     let ckpt = fixture(&dir, dev);
     let (data, out) = (dir.join("data"), dir.join("out"));
-    let o = eval(&["--weights", ckpt.to_str().unwrap(), "--data", data.to_str().unwrap(), "--corruptions", "fog,pixelate", "--severity", "1,3", "--denoise", "nlm", "--equalize", "cv2", "--flip-tta", "--out", out.to_str().unwrap()]);
+    let o = eval(&[
+        "--weights",
+        ckpt.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--corruptions",
+        "fog,pixelate",
+        "--severity",
+        "1,3",
+        "--denoise",
+        "nlm",
+        "--equalize",
+        "cv2",
+        "--flip-tta",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "{stdout}{}", String::from_utf8_lossy(&o.stderr));
-    for row in ["| clean | - | nlm+cv2 |", "| fog | 1 |", "| pixelate | 3 |", "mRR", "Ground truth:"] {
+    assert!(
+        o.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    for row in [
+        "| clean | - | nlm+cv2 |",
+        "| fog | 1 |",
+        "| pixelate | 3 |",
+        "mRR",
+        "Ground truth:",
+    ] {
         assert!(stdout.contains(row), "missing {row:?} in\n{stdout}");
     }
-    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("eval.json")).unwrap()).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("eval.json")).unwrap()).unwrap();
     assert_eq!(json["rows"].as_array().unwrap().len(), 5);
     let abs = json["rows"][0]["metrics"]["abs_rel"].as_f64().unwrap();
     assert!(abs.is_finite() && abs > 0.0);
     // mCE of the run against itself is exactly 100%.
-    let o = eval(&["--weights", ckpt.to_str().unwrap(), "--data", data.to_str().unwrap(), "--corruptions", "fog,pixelate", "--severity", "1,3", "--denoise", "nlm", "--equalize", "cv2", "--flip-tta", "--baseline", out.join("eval.json").to_str().unwrap()]);
-    assert!(String::from_utf8_lossy(&o.stdout).contains("mCE 100.00%"), "{}", String::from_utf8_lossy(&o.stdout));
+    let o = eval(&[
+        "--weights",
+        ckpt.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--corruptions",
+        "fog,pixelate",
+        "--severity",
+        "1,3",
+        "--denoise",
+        "nlm",
+        "--equalize",
+        "cv2",
+        "--flip-tta",
+        "--baseline",
+        out.join("eval.json").to_str().unwrap(),
+    ]);
+    assert!(
+        String::from_utf8_lossy(&o.stdout).contains("mCE 100.00%"),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -67,25 +121,71 @@ fn robodrive_folders_and_bad_inputs() {
         let kind = dino_sd::data::corrupt::Kind::from_name(name).unwrap();
         for entry in std::fs::read_dir(data.join("samples")).unwrap() {
             let cam = entry.unwrap().path();
-            if !cam.file_name().unwrap().to_string_lossy().starts_with("CAM_") {
+            if !cam
+                .file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with("CAM_")
+            {
                 continue;
             }
-            let dst = root.join(name).join("samples").join(cam.file_name().unwrap());
+            let dst = root
+                .join(name)
+                .join("samples")
+                .join(cam.file_name().unwrap());
             std::fs::create_dir_all(&dst).unwrap();
             for img in std::fs::read_dir(&cam).unwrap() {
                 let p = img.unwrap().path();
-                let c = dino_sd::data::corrupt::corrupt(&dino_sd::data::io::read_rgb(&p).unwrap(), kind, 3, 0).unwrap();
+                let c = dino_sd::data::corrupt::corrupt(
+                    &dino_sd::data::io::read_rgb(&p).unwrap(),
+                    kind,
+                    3,
+                    0,
+                )
+                .unwrap();
                 c.save(dst.join(p.file_name().unwrap())).unwrap();
             }
         }
     }
-    let o = eval(&["--weights", ckpt.to_str().unwrap(), "--data", data.to_str().unwrap(), "--robodrive", root.to_str().unwrap()]);
+    let o = eval(&[
+        "--weights",
+        ckpt.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--robodrive",
+        root.to_str().unwrap(),
+    ]);
     let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success() && stdout.contains("| brightness | - |") && stdout.contains("| dark | - |"), "{stdout}{}", String::from_utf8_lossy(&o.stderr));
-    let bad = eval(&["--weights", ckpt.to_str().unwrap(), "--data", data.to_str().unwrap(), "--corruptions", "haze"]);
+    assert!(
+        o.status.success()
+            && stdout.contains("| brightness | - |")
+            && stdout.contains("| dark | - |"),
+        "{stdout}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let bad = eval(&[
+        "--weights",
+        ckpt.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--corruptions",
+        "haze",
+    ]);
     let err = String::from_utf8_lossy(&bad.stderr);
-    assert!(!bad.status.success() && err.contains("haze") && err.contains("jpeg_compression"), "{err}");
-    let bad = eval(&["--weights", ckpt.to_str().unwrap(), "--data", data.to_str().unwrap(), "--corruptions", "fog", "--severity", "6"]);
+    assert!(
+        !bad.status.success() && err.contains("haze") && err.contains("jpeg_compression"),
+        "{err}"
+    );
+    let bad = eval(&[
+        "--weights",
+        ckpt.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--corruptions",
+        "fog",
+        "--severity",
+        "6",
+    ]);
     assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains('6'));
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -11,7 +11,14 @@ fn plain_dev() -> Option<&'static Device> {
     static D: OnceLock<Option<Device>> = OnceLock::new();
     D.get_or_init(|| {
         dev()?;
-        let d = Device::with_options(std::env::var("DINO_SD_ADAPTER").ok().as_deref().filter(|s| !s.is_empty()), true).unwrap();
+        let d = Device::with_options(
+            std::env::var("DINO_SD_ADAPTER")
+                .ok()
+                .as_deref()
+                .filter(|s| !s.is_empty()),
+            true,
+        )
+        .unwrap();
         assert!(!d.caps().subgroups);
         Some(d)
     })
@@ -25,7 +32,9 @@ fn matmul_without_subgroups() {
         let a = Host::new(&rand_vec(1, m * k), &[m, k]);
         let b = Host::new(&rand_vec(2, k * n), &[k, n]);
         let got = upload(dev, &a).matmul(&upload(dev, &b)).to_vec().unwrap();
-        let want = Host::from_fn(&[m, n], |c| (0..k).map(|l| a.get(&[c[0], l]) * b.get(&[l, c[1]])).sum());
+        let want = Host::from_fn(&[m, n], |c| {
+            (0..k).map(|l| a.get(&[c[0], l]) * b.get(&[l, c[1]])).sum()
+        });
         assert_close(&format!("matmul {m}x{k}x{n}"), &got, &want.data, Tol::ACCUM);
     }
 }
@@ -38,15 +47,32 @@ fn attention_without_subgroups() {
         let k = Host::new(&rand_vec(4, b * nk * d), &[b, nk, d]);
         let v = Host::new(&rand_vec(5, b * nk * d), &[b, nk, d]);
         let scale = 1.0 / (d as f64).sqrt();
-        let got = upload(dev, &q).attention(&upload(dev, &k), &upload(dev, &v), scale as f32).to_vec().unwrap();
+        let got = upload(dev, &q)
+            .attention(&upload(dev, &k), &upload(dev, &v), scale as f32)
+            .to_vec()
+            .unwrap();
         // Reference through the composed path on the CPU.
         let want = Host::from_fn(&[b, nq, d], |c| {
-            let s: Vec<f64> = (0..nk).map(|j| (0..d).map(|e| q.get(&[c[0], c[1], e]) * k.get(&[c[0], j, e])).sum::<f64>() * scale).collect();
+            let s: Vec<f64> = (0..nk)
+                .map(|j| {
+                    (0..d)
+                        .map(|e| q.get(&[c[0], c[1], e]) * k.get(&[c[0], j, e]))
+                        .sum::<f64>()
+                        * scale
+                })
+                .collect();
             let m = s.iter().cloned().fold(f64::MIN, f64::max);
             let z: f64 = s.iter().map(|x| (x - m).exp()).sum();
-            (0..nk).map(|j| (s[j] - m).exp() / z * v.get(&[c[0], j, c[2]])).sum()
+            (0..nk)
+                .map(|j| (s[j] - m).exp() / z * v.get(&[c[0], j, c[2]]))
+                .sum()
         });
-        assert_close(&format!("attention b{b} nq{nq} nk{nk} d{d}"), &got, &want.data, Tol::ACCUM);
+        assert_close(
+            &format!("attention b{b} nq{nq} nk{nk} d{d}"),
+            &got,
+            &want.data,
+            Tol::ACCUM,
+        );
     }
     let t = Tensor::zeros(dev, &[1, 4, 8]).unwrap();
     assert_eq!(t.attention(&t, &t, 1.0).shape(), [1, 4, 8]);

@@ -15,14 +15,24 @@ fn h(seed: u64, shape: &[usize], lo: f32, hi: f32) -> Host {
 
 /// Values in [lo, hi) with magnitude at least 0.2, so kinks (relu, abs, clamp) are far from eps.
 fn h_away(seed: u64, shape: &[usize]) -> Host {
-    h(seed, shape, -1.5, 1.5).map(|v| if v.abs() < 0.2 { v.signum() * 0.2 + v } else { v })
+    h(seed, shape, -1.5, 1.5).map(|v| {
+        if v.abs() < 0.2 {
+            v.signum() * 0.2 + v
+        } else {
+            v
+        }
+    })
 }
 
 #[test]
 fn unary_rules() {
     let Some(dev) = dev() else { return };
     for (k, u) in UnaryOp::ALL.into_iter().enumerate() {
-        let x = if matches!(u, UnaryOp::Log | UnaryOp::Sqrt | UnaryOp::Rsqrt) { h(k as u64, &[3, 5], 0.5, 2.0) } else { h_away(k as u64, &[3, 5]) };
+        let x = if matches!(u, UnaryOp::Log | UnaryOp::Sqrt | UnaryOp::Rsqrt) {
+            h(k as u64, &[3, 5], 0.5, 2.0)
+        } else {
+            h_away(k as u64, &[3, 5])
+        };
         grad_check(u.name(), dev, &[x], &|t| t[0].unary(u), EPS, TOL);
     }
 }
@@ -30,10 +40,29 @@ fn unary_rules() {
 #[test]
 fn binary_rules_with_broadcasting() {
     let Some(dev) = dev() else { return };
-    for op in [BinaryOp::Add, BinaryOp::Sub, BinaryOp::Mul, BinaryOp::Div, BinaryOp::Pow, BinaryOp::Maximum, BinaryOp::Minimum] {
+    for op in [
+        BinaryOp::Add,
+        BinaryOp::Sub,
+        BinaryOp::Mul,
+        BinaryOp::Div,
+        BinaryOp::Pow,
+        BinaryOp::Maximum,
+        BinaryOp::Minimum,
+    ] {
         let a = h(1, &[2, 3, 4], 0.5, 2.0);
-        let b = if op == BinaryOp::Pow { h(2, &[3, 1], -1.5, 1.5) } else { h(2, &[3, 1], 0.6, 1.9).map(|v| v + 0.013) };
-        grad_check(op.name(), dev, &[a, b], &|t| t[0].binary(op, &t[1]), EPS, TOL);
+        let b = if op == BinaryOp::Pow {
+            h(2, &[3, 1], -1.5, 1.5)
+        } else {
+            h(2, &[3, 1], 0.6, 1.9).map(|v| v + 0.013)
+        };
+        grad_check(
+            op.name(),
+            dev,
+            &[a, b],
+            &|t| t[0].binary(op, &t[1]),
+            EPS,
+            TOL,
+        );
     }
 }
 
@@ -43,25 +72,62 @@ fn comparisons_and_where() {
     let a = h_away(3, &[4, 5]);
     let b = h_away(4, &[4, 5]);
     // where(a > b, a * 2, b^2): gradient flows through the selected branch only.
-    grad_check("where", dev, &[a, b], &|t| Tensor::where_(&t[0].gt(&t[1]), &t[0].scale(2.0), &t[1].mul(&t[1])), EPS, TOL);
+    grad_check(
+        "where",
+        dev,
+        &[a, b],
+        &|t| Tensor::where_(&t[0].gt(&t[1]), &t[0].scale(2.0), &t[1].mul(&t[1])),
+        EPS,
+        TOL,
+    );
 }
 
 #[test]
 fn reduction_rules() {
     let Some(dev) = dev() else { return };
     let x = h(5, &[3, 4, 5], -1.0, 1.0);
-    grad_check("sum axes", dev, &[x.clone()], &|t| t[0].sum(&[0, 2], false), EPS, TOL);
-    grad_check("mean", dev, &[x.clone()], &|t| t[0].mean(&[1], true), EPS, TOL);
-    grad_check("max", dev, &[x.clone()], &|t| t[0].max(&[2], false), 1e-3, TOL);
+    grad_check(
+        "sum axes",
+        dev,
+        &[x.clone()],
+        &|t| t[0].sum(&[0, 2], false),
+        EPS,
+        TOL,
+    );
+    grad_check(
+        "mean",
+        dev,
+        &[x.clone()],
+        &|t| t[0].mean(&[1], true),
+        EPS,
+        TOL,
+    );
+    grad_check(
+        "max",
+        dev,
+        &[x.clone()],
+        &|t| t[0].max(&[2], false),
+        1e-3,
+        TOL,
+    );
     grad_check("sum_all", dev, &[x.clone()], &|t| t[0].sum_all(), EPS, TOL);
     grad_check("softmax", dev, &[x.clone()], &|t| t[0].softmax(), EPS, TOL);
-    grad_check("max over long rows", dev, &[h(6, &[2, 300], -1.0, 1.0)], &|t| t[0].max(&[1], false), 1e-4, TOL);
+    grad_check(
+        "max over long rows",
+        dev,
+        &[h(6, &[2, 300], -1.0, 1.0)],
+        &|t| t[0].max(&[1], false),
+        1e-4,
+        TOL,
+    );
 }
 
 #[test]
 fn max_splits_ties_evenly() {
     let Some(dev) = dev() else { return };
-    let x = Tensor::from_slice(dev, &[1.0, 3.0, 3.0, 0.0], &[4]).unwrap().requires_grad();
+    let x = Tensor::from_slice(dev, &[1.0, 3.0, 3.0, 0.0], &[4])
+        .unwrap()
+        .requires_grad();
     x.max_all().backward().unwrap();
     assert_eq!(x.grad().unwrap().to_vec().unwrap(), [0.0, 0.5, 0.5, 0.0]);
 }
@@ -72,11 +138,32 @@ fn norm_rules() {
     let x = h(7, &[3, 19], -2.0, 2.0);
     let w = h(8, &[19], 0.5, 1.5);
     let b = h(9, &[19], -0.5, 0.5);
-    grad_check("layer_norm affine", dev, &[x.clone(), w, b], &|t| t[0].layer_norm(Some(&t[1]), Some(&t[2]), 1e-5), EPS, TOL);
-    grad_check("layer_norm", dev, &[x], &|t| t[0].layer_norm(None, None, 1e-5), EPS, TOL);
+    grad_check(
+        "layer_norm affine",
+        dev,
+        &[x.clone(), w, b],
+        &|t| t[0].layer_norm(Some(&t[1]), Some(&t[2]), 1e-5),
+        EPS,
+        TOL,
+    );
+    grad_check(
+        "layer_norm",
+        dev,
+        &[x],
+        &|t| t[0].layer_norm(None, None, 1e-5),
+        EPS,
+        TOL,
+    );
     let img = h(10, &[2, 3, 4, 5], -1.0, 1.0);
     let (g, bb) = (h(11, &[3], 0.5, 1.5), h(12, &[3], -0.5, 0.5));
-    grad_check("batch_norm", dev, &[img, g, bb], &|t| t[0].batch_norm(&t[1], &t[2], None, 1e-5).0, EPS, TOL);
+    grad_check(
+        "batch_norm",
+        dev,
+        &[img, g, bb],
+        &|t| t[0].batch_norm(&t[1], &t[2], None, 1e-5).0,
+        EPS,
+        TOL,
+    );
 }
 
 #[test]
@@ -85,13 +172,41 @@ fn matmul_rules() {
     let a = h(13, &[2, 5, 8], -1.0, 1.0);
     let b = h(14, &[8, 7], -1.0, 1.0);
     let bias = h(15, &[7], -1.0, 1.0);
-    grad_check("matmul broadcast", dev, &[a.clone(), b.clone()], &|t| t[0].matmul(&t[1]), EPS, TOL);
-    grad_check("matmul bias", dev, &[a.clone(), b, bias], &|t| t[0].matmul_bias(&t[1], &t[2]), EPS, TOL);
+    grad_check(
+        "matmul broadcast",
+        dev,
+        &[a.clone(), b.clone()],
+        &|t| t[0].matmul(&t[1]),
+        EPS,
+        TOL,
+    );
+    grad_check(
+        "matmul bias",
+        dev,
+        &[a.clone(), b, bias],
+        &|t| t[0].matmul_bias(&t[1], &t[2]),
+        EPS,
+        TOL,
+    );
     let w = h(16, &[4, 8], -1.0, 1.0);
-    grad_check("linear (transposed weight)", dev, &[a, w], &|t| t[0].linear(&t[1], None), EPS, TOL);
+    grad_check(
+        "linear (transposed weight)",
+        dev,
+        &[a, w],
+        &|t| t[0].linear(&t[1], None),
+        EPS,
+        TOL,
+    );
     let c = h(17, &[3, 4, 4], -1.0, 1.0);
     let d = h(18, &[3, 4, 8], -1.0, 1.0);
-    grad_check("batched matmul, vec4 path", dev, &[c, d], &|t| t[0].matmul(&t[1]), EPS, TOL);
+    grad_check(
+        "batched matmul, vec4 path",
+        dev,
+        &[c, d],
+        &|t| t[0].matmul(&t[1]),
+        EPS,
+        TOL,
+    );
 }
 
 #[test]
@@ -100,21 +215,67 @@ fn conv_rules() {
     let x = h(19, &[2, 3, 6, 7], -1.0, 1.0);
     let w = h(20, &[4, 3, 3, 3], -0.5, 0.5);
     let b = h(21, &[4], -0.5, 0.5);
-    grad_check("conv2d s2 p1", dev, &[x.clone(), w, b], &|t| t[0].conv2d(&t[1], Some(&t[2]), (2, 2), (1, 1)), EPS, TOL);
+    grad_check(
+        "conv2d s2 p1",
+        dev,
+        &[x.clone(), w, b],
+        &|t| t[0].conv2d(&t[1], Some(&t[2]), (2, 2), (1, 1)),
+        EPS,
+        TOL,
+    );
     let wt = h(22, &[3, 2, 4, 4], -0.5, 0.5);
-    grad_check("conv_transpose2d x4", dev, &[x.clone(), wt], &|t| t[0].conv_transpose2d(&t[1], None, (4, 4), (0, 0)), EPS, TOL);
+    grad_check(
+        "conv_transpose2d x4",
+        dev,
+        &[x.clone(), wt],
+        &|t| t[0].conv_transpose2d(&t[1], None, (4, 4), (0, 0)),
+        EPS,
+        TOL,
+    );
     let wt = h(23, &[3, 2, 3, 3], -0.5, 0.5);
     let bt = h(24, &[2], -0.5, 0.5);
-    grad_check("conv_transpose2d s2 p1", dev, &[x, wt, bt], &|t| t[0].conv_transpose2d(&t[1], Some(&t[2]), (2, 2), (1, 1)), EPS, TOL);
+    grad_check(
+        "conv_transpose2d s2 p1",
+        dev,
+        &[x, wt, bt],
+        &|t| t[0].conv_transpose2d(&t[1], Some(&t[2]), (2, 2), (1, 1)),
+        EPS,
+        TOL,
+    );
 }
 
 #[test]
 fn interpolation_rules() {
     let Some(dev) = dev() else { return };
     let x = h(25, &[1, 2, 5, 6], -1.0, 1.0);
-    for mode in [Interp::Nearest, Interp::Bilinear { align_corners: true }, Interp::Bilinear { align_corners: false }, Interp::Bicubic { align_corners: false }] {
-        grad_check(&format!("{mode:?} up"), dev, &[x.clone()], &|t| t[0].interpolate(mode, Resize::Size(9, 13)).unwrap(), EPS, TOL);
-        grad_check(&format!("{mode:?} down"), dev, &[x.clone()], &|t| t[0].interpolate(mode, Resize::Scale(0.5, 0.7)).unwrap(), EPS, TOL);
+    for mode in [
+        Interp::Nearest,
+        Interp::Bilinear {
+            align_corners: true,
+        },
+        Interp::Bilinear {
+            align_corners: false,
+        },
+        Interp::Bicubic {
+            align_corners: false,
+        },
+    ] {
+        grad_check(
+            &format!("{mode:?} up"),
+            dev,
+            &[x.clone()],
+            &|t| t[0].interpolate(mode, Resize::Size(9, 13)).unwrap(),
+            EPS,
+            TOL,
+        );
+        grad_check(
+            &format!("{mode:?} down"),
+            dev,
+            &[x.clone()],
+            &|t| t[0].interpolate(mode, Resize::Scale(0.5, 0.7)).unwrap(),
+            EPS,
+            TOL,
+        );
     }
 }
 
@@ -124,13 +285,34 @@ fn attention_rules() {
     let q = h(26, &[2, 6, 8], -1.0, 1.0);
     let k = h(27, &[2, 9, 8], -1.0, 1.0);
     let v = h(28, &[2, 9, 8], -1.0, 1.0);
-    grad_check("fused attention", dev, &[q.clone(), k.clone(), v.clone()], &|t| t[0].attention(&t[1], &t[2], 0.5), EPS, TOL);
+    grad_check(
+        "fused attention",
+        dev,
+        &[q.clone(), k.clone(), v.clone()],
+        &|t| t[0].attention(&t[1], &t[2], 0.5),
+        EPS,
+        TOL,
+    );
     let q6 = h(29, &[2, 6, 6], -1.0, 1.0);
     let k6 = h(30, &[2, 9, 6], -1.0, 1.0);
     let v6 = h(31, &[2, 9, 6], -1.0, 1.0);
-    grad_check("composed attention", dev, &[q6, k6, v6], &|t| t[0].attention(&t[1], &t[2], 0.5), EPS, TOL);
+    grad_check(
+        "composed attention",
+        dev,
+        &[q6, k6, v6],
+        &|t| t[0].attention(&t[1], &t[2], 0.5),
+        EPS,
+        TOL,
+    );
     // Self-attention: q, k and v are one tensor, so three gradients accumulate into it.
-    grad_check("self attention", dev, &[q], &|t| t[0].attention(&t[0], &t[0], 0.5), EPS, TOL);
+    grad_check(
+        "self attention",
+        dev,
+        &[q],
+        &|t| t[0].attention(&t[0], &t[0], 0.5),
+        EPS,
+        TOL,
+    );
 }
 
 #[test]
@@ -138,16 +320,83 @@ fn shape_rules() {
     let Some(dev) = dev() else { return };
     let x = h(32, &[2, 3, 4], -1.0, 1.0);
     let y = h(33, &[2, 2, 4], -1.0, 1.0);
-    grad_check("permute+contiguous", dev, &[x.clone()], &|t| t[0].permute(&[2, 0, 1]).contiguous(), EPS, TOL);
-    grad_check("reshape", dev, &[x.clone()], &|t| t[0].t().reshape(&[6, 4]), EPS, TOL);
-    grad_check("expand", dev, &[h(34, &[3, 1], -1.0, 1.0)], &|t| t[0].expand(&[2, 3, 5]).mul(&t[0]), EPS, TOL);
-    grad_check("slice", dev, &[x.clone()], &|t| t[0].slice(2, 1, 3).exp(), EPS, TOL);
-    grad_check("flip", dev, &[x.clone()], &|t| t[0].flip(1).mul(&t[0]), EPS, TOL);
-    grad_check("concat", dev, &[x.clone(), y], &|t| Tensor::concat(&[t[0].clone(), t[1].clone()], 1).sin(), EPS, TOL);
-    grad_check("pad", dev, &[x.clone()], &|t| t[0].pad(&[0, 1, 2], &[1, 0, 1], 0.5).mul(&t[0].pad(&[0, 1, 2], &[1, 0, 1], 0.5)), EPS, TOL);
-    let idx = |t: &Tensor| Tensor::from_slice(t.device(), &[2.0, 0.0, 2.0, 1.0, 2.0], &[5]).unwrap();
-    grad_check("index_select", dev, &[x.clone()], &|t| t[0].index_select(1, &idx(&t[0])), EPS, TOL);
-    grad_check("index_add", dev, &[h(35, &[2, 5, 4], -1.0, 1.0)], &|t| t[0].index_add(1, &idx(&t[0]), 3).sin(), EPS, TOL);
+    grad_check(
+        "permute+contiguous",
+        dev,
+        &[x.clone()],
+        &|t| t[0].permute(&[2, 0, 1]).contiguous(),
+        EPS,
+        TOL,
+    );
+    grad_check(
+        "reshape",
+        dev,
+        &[x.clone()],
+        &|t| t[0].t().reshape(&[6, 4]),
+        EPS,
+        TOL,
+    );
+    grad_check(
+        "expand",
+        dev,
+        &[h(34, &[3, 1], -1.0, 1.0)],
+        &|t| t[0].expand(&[2, 3, 5]).mul(&t[0]),
+        EPS,
+        TOL,
+    );
+    grad_check(
+        "slice",
+        dev,
+        &[x.clone()],
+        &|t| t[0].slice(2, 1, 3).exp(),
+        EPS,
+        TOL,
+    );
+    grad_check(
+        "flip",
+        dev,
+        &[x.clone()],
+        &|t| t[0].flip(1).mul(&t[0]),
+        EPS,
+        TOL,
+    );
+    grad_check(
+        "concat",
+        dev,
+        &[x.clone(), y],
+        &|t| Tensor::concat(&[t[0].clone(), t[1].clone()], 1).sin(),
+        EPS,
+        TOL,
+    );
+    grad_check(
+        "pad",
+        dev,
+        &[x.clone()],
+        &|t| {
+            t[0].pad(&[0, 1, 2], &[1, 0, 1], 0.5)
+                .mul(&t[0].pad(&[0, 1, 2], &[1, 0, 1], 0.5))
+        },
+        EPS,
+        TOL,
+    );
+    let idx =
+        |t: &Tensor| Tensor::from_slice(t.device(), &[2.0, 0.0, 2.0, 1.0, 2.0], &[5]).unwrap();
+    grad_check(
+        "index_select",
+        dev,
+        &[x.clone()],
+        &|t| t[0].index_select(1, &idx(&t[0])),
+        EPS,
+        TOL,
+    );
+    grad_check(
+        "index_add",
+        dev,
+        &[h(35, &[2, 5, 4], -1.0, 1.0)],
+        &|t| t[0].index_add(1, &idx(&t[0]), 3).sin(),
+        EPS,
+        TOL,
+    );
 }
 
 #[test]
@@ -170,7 +419,9 @@ fn gradient_accumulates_over_uses_closed_form() {
 #[test]
 fn no_grad_records_no_tape() {
     let Some(dev) = dev() else { return };
-    let x = Tensor::from_slice(dev, &[1.0, 2.0], &[2]).unwrap().requires_grad();
+    let x = Tensor::from_slice(dev, &[1.0, 2.0], &[2])
+        .unwrap()
+        .requires_grad();
     let y = {
         let _g = dino_sd::no_grad();
         x.exp()

@@ -13,7 +13,10 @@ fn step(params: &[Tensor], x: &Tensor) -> f32 {
         let w = &params[2 * layer];
         let b = &params[2 * layer + 1];
         let a = h.layer_norm(None, None, 1e-6).linear(w, Some(b)).gelu();
-        let att = a.reshape(&[2, 10, 32]).attention(&a.reshape(&[2, 10, 32]), &a.reshape(&[2, 10, 32]), 0.2).reshape(&[20, 32]);
+        let att = a
+            .reshape(&[2, 10, 32])
+            .attention(&a.reshape(&[2, 10, 32]), &a.reshape(&[2, 10, 32]), 0.2)
+            .reshape(&[20, 32]);
         h = h.add(&att.softmax().mul(&a));
     }
     let loss = h.mul(&h).mean_all();
@@ -27,7 +30,11 @@ fn pool_memory_is_flat_over_100_iterations() {
     let params: Vec<Tensor> = (0..12)
         .map(|i| {
             let shape: &[usize] = if i % 2 == 0 { &[32, 32] } else { &[32] };
-            upload(dev, &Host::new(&rand_vec(i, shape.iter().product()), shape).map(|v| v * 0.2)).requires_grad()
+            upload(
+                dev,
+                &Host::new(&rand_vec(i, shape.iter().product()), shape).map(|v| v * 0.2),
+            )
+            .requires_grad()
         })
         .collect();
     let x = upload(dev, &Host::new(&rand_vec(99, 20 * 32), &[20, 32]));
@@ -45,9 +52,19 @@ fn pool_memory_is_flat_over_100_iterations() {
         }
     }
     let (start, end) = (after_warmup.unwrap(), dev.pool_stats());
-    assert_eq!(start.allocated_bytes, end.allocated_bytes, "pool grew from {start:?} to {end:?}");
-    assert_eq!(start.created, end.created, "buffers created after warm-up: {start:?} -> {end:?}");
-    assert_eq!(pipelines, dev.pipeline_count(), "pipelines compiled after warm-up");
+    assert_eq!(
+        start.allocated_bytes, end.allocated_bytes,
+        "pool grew from {start:?} to {end:?}"
+    );
+    assert_eq!(
+        start.created, end.created,
+        "buffers created after warm-up: {start:?} -> {end:?}"
+    );
+    assert_eq!(
+        pipelines,
+        dev.pipeline_count(),
+        "pipelines compiled after warm-up"
+    );
 }
 
 #[test]
@@ -59,8 +76,17 @@ fn oversized_tensor_is_refused_with_name_size_and_limit() {
     let err = big.realize().unwrap_err();
     assert!(matches!(err, Error::TooLarge { .. }), "{err}");
     let msg = err.to_string();
-    assert!(msg.contains("rand") && msg.contains(&(n * 4).to_string()) && msg.contains(&limit.to_string()), "{msg}");
+    assert!(
+        msg.contains("rand")
+            && msg.contains(&(n * 4).to_string())
+            && msg.contains(&limit.to_string()),
+        "{msg}"
+    );
     // A failed realize leaves the graph usable.
-    let ok = Tensor::from_slice(dev, &[1.0, 2.0], &[2]).unwrap().exp().to_vec().unwrap();
+    let ok = Tensor::from_slice(dev, &[1.0, 2.0], &[2])
+        .unwrap()
+        .exp()
+        .to_vec()
+        .unwrap();
     assert!((ok[1] - 2f32.exp()).abs() < 1e-6);
 }

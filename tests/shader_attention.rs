@@ -38,8 +38,16 @@ fn check(b: usize, nq: usize, nk: usize, d: usize, seed: u64) {
     // Scores of a few units, as trained ViTs have, so the softmax is not flat.
     let q = q.map(|x| x * 2.0);
     let scale = 1.0 / (d as f64).sqrt();
-    let got = upload(dev, &q).attention(&upload(dev, &k), &upload(dev, &v), scale as f32).to_vec().unwrap();
-    assert_close(&format!("attention b{b} nq{nq} nk{nk} d{d}"), &got, &attention_ref(&q, &k, &v, scale), Tol::ACCUM);
+    let got = upload(dev, &q)
+        .attention(&upload(dev, &k), &upload(dev, &v), scale as f32)
+        .to_vec()
+        .unwrap();
+    assert_close(
+        &format!("attention b{b} nq{nq} nk{nk} d{d}"),
+        &got,
+        &attention_ref(&q, &k, &v, scale),
+        Tol::ACCUM,
+    );
 }
 
 #[test]
@@ -79,7 +87,15 @@ fn multi_head_layout() {
     let t = upload(dev, &x).permute(&[0, 2, 1, 3]);
     let got = t.attention(&t, &t, 0.25).to_vec().unwrap();
     let xp = x.permute(&[0, 2, 1, 3]);
-    let flat = Host { shape: vec![b * h, n, d], data: xp.data.clone() };
-    assert_close("multi-head self-attention", &got, &attention_ref(&flat, &flat, &flat, 0.25), Tol::ACCUM);
+    let flat = Host {
+        shape: vec![b * h, n, d],
+        data: xp.data.clone(),
+    };
+    assert_close(
+        "multi-head self-attention",
+        &got,
+        &attention_ref(&flat, &flat, &flat, 0.25),
+        Tol::ACCUM,
+    );
     assert_eq!(Tensor::attention(&t, &t, &t, 1.0).shape(), [b, h, n, d]);
 }

@@ -66,11 +66,19 @@ fn unary_ops_match_reference_on_awkward_shapes() {
         // Positive inputs where the op needs them; a 3-D shape with a size-1 axis and odd sizes.
         let shape = [3, 1, 67];
         let positive = matches!(u, UnaryOp::Log | UnaryOp::Sqrt | UnaryOp::Rsqrt);
-        let data = if positive { rand_range(k as u64, 201, 0.05, 4.0) } else { rand_range(k as u64, 201, -4.0, 4.0) };
+        let data = if positive {
+            rand_range(k as u64, 201, 0.05, 4.0)
+        } else {
+            rand_range(k as u64, 201, -4.0, 4.0)
+        };
         let h = Host::new(&data, &shape);
         let got = upload(dev, &h).unary(u).to_vec().unwrap();
         let want = h.map(|x| unary_ref(u, x));
-        let tol = if matches!(u, UnaryOp::Exp | UnaryOp::PowScalar(_)) { Tol::ACCUM } else { Tol::ELEMENTWISE };
+        let tol = if matches!(u, UnaryOp::Exp | UnaryOp::PowScalar(_)) {
+            Tol::ACCUM
+        } else {
+            Tol::ELEMENTWISE
+        };
         assert_close(u.name(), &got, &want.data, tol);
     }
 }
@@ -80,10 +88,23 @@ fn unary_on_non_contiguous_views() {
     let Some(dev) = dev() else { return };
     let h = Host::new(&rand_vec(1, 5 * 7 * 3), &[5, 7, 3]);
     let t = upload(dev, &h);
-    let got = t.permute(&[2, 0, 1]).slice(2, 1, 6).flip(1).exp().to_vec().unwrap();
+    let got = t
+        .permute(&[2, 0, 1])
+        .slice(2, 1, 6)
+        .flip(1)
+        .exp()
+        .to_vec()
+        .unwrap();
     let v = h.permute(&[2, 0, 1]).slice(2, 1, 6);
-    let want = Host::from_fn(&v.shape, |c| v.get(&[c[0], v.shape[1] - 1 - c[1], c[2]]).exp());
-    assert_close("exp of permuted, sliced, flipped view", &got, &want.data, Tol::ELEMENTWISE);
+    let want = Host::from_fn(&v.shape, |c| {
+        v.get(&[c[0], v.shape[1] - 1 - c[1], c[2]]).exp()
+    });
+    assert_close(
+        "exp of permuted, sliced, flipped view",
+        &got,
+        &want.data,
+        Tol::ELEMENTWISE,
+    );
 }
 
 #[test]
@@ -115,11 +136,24 @@ fn binary_ops_broadcast() {
                 b.iter_mut().for_each(|v| *v = v.abs() + 0.25);
             }
             let (ha, hb) = (Host::new(&a, sa), Host::new(&b, sb));
-            let got = upload(dev, &ha).binary(op, &upload(dev, &hb)).to_vec().unwrap();
+            let got = upload(dev, &ha)
+                .binary(op, &upload(dev, &hb))
+                .to_vec()
+                .unwrap();
             let shape = dino_sd::tensor::layout::broadcast_shapes(sa, sb).unwrap();
             let (ea, eb) = (ha.expand(&shape), hb.expand(&shape));
-            let want: Vec<f64> = ea.data.iter().zip(&eb.data).map(|(&x, &y)| binary_ref(op, x, y)).collect();
-            assert_close(&format!("{} {sa:?} {sb:?}", op.name()), &got, &want, Tol::ACCUM);
+            let want: Vec<f64> = ea
+                .data
+                .iter()
+                .zip(&eb.data)
+                .map(|(&x, &y)| binary_ref(op, x, y))
+                .collect();
+            assert_close(
+                &format!("{} {sa:?} {sb:?}", op.name()),
+                &got,
+                &want,
+                Tol::ACCUM,
+            );
         }
     }
 }
@@ -129,7 +163,11 @@ fn binary_on_transposed_views_and_negative_pow_bases() {
     let Some(dev) = dev() else { return };
     let ha = Host::new(&rand_vec(5, 9 * 11), &[9, 11]);
     let hb = Host::new(&rand_vec(6, 11 * 9), &[11, 9]);
-    let got = upload(dev, &ha).t().mul(&upload(dev, &hb)).to_vec().unwrap();
+    let got = upload(dev, &ha)
+        .t()
+        .mul(&upload(dev, &hb))
+        .to_vec()
+        .unwrap();
     let at = ha.permute(&[1, 0]);
     let want: Vec<f64> = at.data.iter().zip(&hb.data).map(|(x, y)| x * y).collect();
     assert_close("a^T * b", &got, &want, Tol::ELEMENTWISE);
@@ -137,7 +175,10 @@ fn binary_on_transposed_views_and_negative_pow_bases() {
     let base = Tensor::from_slice(dev, &[-2.0, -2.0, -1.5, 0.0], &[4]).unwrap();
     let exp = Tensor::from_slice(dev, &[3.0, 2.0, 0.5, 2.0], &[4]).unwrap();
     let v = base.pow(&exp).to_vec().unwrap();
-    assert!((v[0] + 8.0).abs() < 1e-5 && (v[1] - 4.0).abs() < 1e-5 && v[2].is_nan() && v[3] == 0.0, "{v:?}");
+    assert!(
+        (v[0] + 8.0).abs() < 1e-5 && (v[1] - 4.0).abs() < 1e-5 && v[2].is_nan() && v[3] == 0.0,
+        "{v:?}"
+    );
 }
 
 #[test]
@@ -146,8 +187,16 @@ fn where_selects_with_broadcast_mask() {
     let m = Host::new(&[1.0, 0.0, 1.0], &[3, 1]);
     let a = Host::new(&rand_vec(7, 12), &[3, 4]);
     let b = Host::new(&rand_vec(8, 4), &[4]);
-    let got = Tensor::where_(&upload(dev, &m), &upload(dev, &a), &upload(dev, &b)).to_vec().unwrap();
-    let want = Host::from_fn(&[3, 4], |c| if m.get(&[c[0], 0]) != 0.0 { a.get(c) } else { b.get(&[c[1]]) });
+    let got = Tensor::where_(&upload(dev, &m), &upload(dev, &a), &upload(dev, &b))
+        .to_vec()
+        .unwrap();
+    let want = Host::from_fn(&[3, 4], |c| {
+        if m.get(&[c[0], 0]) != 0.0 {
+            a.get(c)
+        } else {
+            b.get(&[c[1]])
+        }
+    });
     assert_close("where", &got, &want.data, Tol::ELEMENTWISE);
 }
 
@@ -155,16 +204,28 @@ fn where_selects_with_broadcast_mask() {
 fn seeded_random_is_deterministic_with_the_right_moments() {
     let Some(dev) = dev() else { return };
     let n = 200_003;
-    let u1 = Tensor::rand_uniform(dev, &[n], -1.0, 3.0, 42).to_vec().unwrap();
-    let u2 = Tensor::rand_uniform(dev, &[n], -1.0, 3.0, 42).to_vec().unwrap();
-    let u3 = Tensor::rand_uniform(dev, &[n], -1.0, 3.0, 43).to_vec().unwrap();
+    let u1 = Tensor::rand_uniform(dev, &[n], -1.0, 3.0, 42)
+        .to_vec()
+        .unwrap();
+    let u2 = Tensor::rand_uniform(dev, &[n], -1.0, 3.0, 42)
+        .to_vec()
+        .unwrap();
+    let u3 = Tensor::rand_uniform(dev, &[n], -1.0, 3.0, 43)
+        .to_vec()
+        .unwrap();
     assert_eq!(u1, u2, "same seed, same values");
     assert_ne!(u1, u3, "different seed, different values");
     assert!(u1.iter().all(|&v| (-1.0..3.0).contains(&v)));
     let mean = u1.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
     assert!((mean - 1.0).abs() < 0.01, "uniform mean {mean}");
-    let z = Tensor::rand_normal(dev, &[n], 2.0, 0.5, 7).to_vec().unwrap();
+    let z = Tensor::rand_normal(dev, &[n], 2.0, 0.5, 7)
+        .to_vec()
+        .unwrap();
     let zm = z.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
     let zv = z.iter().map(|&v| (v as f64 - zm).powi(2)).sum::<f64>() / n as f64;
-    assert!((zm - 2.0).abs() < 0.01 && (zv.sqrt() - 0.5).abs() < 0.01, "normal mean {zm} std {}", zv.sqrt());
+    assert!(
+        (zm - 2.0).abs() < 0.01 && (zv.sqrt() - 0.5).abs() < 0.01,
+        "normal mean {zm} std {}",
+        zv.sqrt()
+    );
 }

@@ -10,10 +10,15 @@ fn matmul_ref(a: &Host, b: &Host, batch: usize) -> Vec<f64> {
     let n = b.shape[2];
     let mut out = vec![0.0; batch * m * n];
     for z in 0..batch {
-        let (za, zb) = (if a.shape[0] == 1 { 0 } else { z }, if b.shape[0] == 1 { 0 } else { z });
+        let (za, zb) = (
+            if a.shape[0] == 1 { 0 } else { z },
+            if b.shape[0] == 1 { 0 } else { z },
+        );
         for i in 0..m {
             for j in 0..n {
-                out[(z * m + i) * n + j] = (0..k).map(|l| a.get(&[za, i, l]) * b.get(&[zb, l, j])).sum();
+                out[(z * m + i) * n + j] = (0..k)
+                    .map(|l| a.get(&[za, i, l]) * b.get(&[zb, l, j]))
+                    .sum();
             }
         }
     }
@@ -23,12 +28,26 @@ fn matmul_ref(a: &Host, b: &Host, batch: usize) -> Vec<f64> {
 #[test]
 fn matmul_shapes() {
     let Some(dev) = dev() else { return };
-    let cases = [(1, 1, 1, 1, 1), (1, 5, 7, 3, 1), (1, 37, 29, 45, 1), (1, 64, 64, 64, 1), (3, 33, 128, 20, 3), (4, 9, 12, 16, 1), (1, 2, 3, 8, 5), (2, 130, 68, 72, 2)];
+    let cases = [
+        (1, 1, 1, 1, 1),
+        (1, 5, 7, 3, 1),
+        (1, 37, 29, 45, 1),
+        (1, 64, 64, 64, 1),
+        (3, 33, 128, 20, 3),
+        (4, 9, 12, 16, 1),
+        (1, 2, 3, 8, 5),
+        (2, 130, 68, 72, 2),
+    ];
     for (ci, &(ba, m, k, n, bb)) in cases.iter().enumerate() {
         let a = Host::new(&rand_vec(ci as u64 * 2 + 1, ba * m * k), &[ba, m, k]);
         let b = Host::new(&rand_vec(ci as u64 * 2 + 2, bb * k * n), &[bb, k, n]);
         let got = upload(dev, &a).matmul(&upload(dev, &b)).to_vec().unwrap();
-        assert_close(&format!("matmul [{ba},{m},{k}]@[{bb},{k},{n}]"), &got, &matmul_ref(&a, &b, ba.max(bb)), Tol::ACCUM);
+        assert_close(
+            &format!("matmul [{ba},{m},{k}]@[{bb},{k},{n}]"),
+            &got,
+            &matmul_ref(&a, &b, ba.max(bb)),
+            Tol::ACCUM,
+        );
     }
 }
 
@@ -39,10 +58,24 @@ fn matmul_transposed_operands_and_bias() {
     let at = Host::new(&rand_vec(3, k * m), &[k, m]);
     let bt = Host::new(&rand_vec(4, n * k), &[n, k]);
     let bias = Host::new(&rand_vec(5, n), &[n]);
-    let got = upload(dev, &at).t().matmul_bias(&upload(dev, &bt).t(), &upload(dev, &bias)).to_vec().unwrap();
+    let got = upload(dev, &at)
+        .t()
+        .matmul_bias(&upload(dev, &bt).t(), &upload(dev, &bias))
+        .to_vec()
+        .unwrap();
     let a = at.permute(&[1, 0]);
     let b = bt.permute(&[1, 0]);
-    let mut want = matmul_ref(&Host { shape: vec![1, m, k], data: a.data.clone() }, &Host { shape: vec![1, k, n], data: b.data.clone() }, 1);
+    let mut want = matmul_ref(
+        &Host {
+            shape: vec![1, m, k],
+            data: a.data.clone(),
+        },
+        &Host {
+            shape: vec![1, k, n],
+            data: b.data.clone(),
+        },
+        1,
+    );
     for (i, w) in want.iter_mut().enumerate() {
         *w += bias.data[i % n];
     }
@@ -51,9 +84,20 @@ fn matmul_transposed_operands_and_bias() {
     let x = Host::new(&rand_vec(6, 2 * 3 * k), &[2, 3, k]);
     let w = Host::new(&rand_vec(7, 7 * k), &[7, k]);
     let bb = Host::new(&rand_vec(8, 7), &[7]);
-    let got = upload(dev, &x).linear(&upload(dev, &w), Some(&upload(dev, &bb))).to_vec().unwrap();
-    let want = Host::from_fn(&[2, 3, 7], |c| (0..k).map(|l| x.get(&[c[0], c[1], l]) * w.get(&[c[2], l])).sum::<f64>() + bb.data[c[2]]);
-    assert_eq!(upload(dev, &x).linear(&upload(dev, &w), None).shape(), [2, 3, 7]);
+    let got = upload(dev, &x)
+        .linear(&upload(dev, &w), Some(&upload(dev, &bb)))
+        .to_vec()
+        .unwrap();
+    let want = Host::from_fn(&[2, 3, 7], |c| {
+        (0..k)
+            .map(|l| x.get(&[c[0], c[1], l]) * w.get(&[c[2], l]))
+            .sum::<f64>()
+            + bb.data[c[2]]
+    });
+    assert_eq!(
+        upload(dev, &x).linear(&upload(dev, &w), None).shape(),
+        [2, 3, 7]
+    );
     assert_close("linear", &got, &want.data, Tol::ACCUM);
 }
 
@@ -64,14 +108,25 @@ fn matmul_broadcasts_multi_axis_batches() {
     let b = Host::new(&rand_vec(10, 3 * 6 * 4), &[3, 6, 4]);
     let t = upload(dev, &a).matmul(&upload(dev, &b));
     assert_eq!(t.shape(), [2, 3, 5, 4]);
-    let want = Host::from_fn(&[2, 3, 5, 4], |c| (0..6).map(|l| a.get(&[c[0], 0, c[2], l]) * b.get(&[c[1], l, c[3]])).sum());
-    assert_close("broadcast batch matmul", &t.to_vec().unwrap(), &want.data, Tol::ACCUM);
+    let want = Host::from_fn(&[2, 3, 5, 4], |c| {
+        (0..6)
+            .map(|l| a.get(&[c[0], 0, c[2], l]) * b.get(&[c[1], l, c[3]]))
+            .sum()
+    });
+    assert_close(
+        "broadcast batch matmul",
+        &t.to_vec().unwrap(),
+        &want.data,
+        Tol::ACCUM,
+    );
 }
 
 #[test]
 #[should_panic(expected = "matmul: inner dimensions differ in [2, 3] @ [4, 5]")]
 fn matmul_shape_mismatch_names_both_shapes() {
-    let Some(dev) = dev() else { panic!("matmul: inner dimensions differ in [2, 3] @ [4, 5] (no adapter)") };
+    let Some(dev) = dev() else {
+        panic!("matmul: inner dimensions differ in [2, 3] @ [4, 5] (no adapter)")
+    };
     let a = dino_sd::Tensor::zeros(dev, &[2, 3]).unwrap();
     let b = dino_sd::Tensor::zeros(dev, &[4, 5]).unwrap();
     let _ = a.matmul(&b);
@@ -87,7 +142,16 @@ fn matmul_with_transposed_b_read_in_place() {
         let bview = upload(dev, &bt).t();
         assert!(!bview.is_contiguous());
         let got = upload(dev, &a).matmul(&bview).to_vec().unwrap();
-        let want = Host::from_fn(&[bz, m, n], |c| (0..k).map(|l| a.get(&[c[0], c[1], l]) * bt.get(&[c[0], c[2], l])).sum());
-        assert_close(&format!("a @ b^T [{bz},{m},{k}] x [{bz},{n},{k}]"), &got, &want.data, Tol::ACCUM);
+        let want = Host::from_fn(&[bz, m, n], |c| {
+            (0..k)
+                .map(|l| a.get(&[c[0], c[1], l]) * bt.get(&[c[0], c[2], l]))
+                .sum()
+        });
+        assert_close(
+            &format!("a @ b^T [{bz},{m},{k}] x [{bz},{n},{k}]"),
+            &got,
+            &want.data,
+            Tol::ACCUM,
+        );
     }
 }

@@ -12,16 +12,26 @@ fn every_shader_file_is_embedded() {
             let p = e.unwrap().path();
             if p.extension().is_some_and(|x| x == "wgsl") {
                 let name = p.file_name().unwrap().to_string_lossy().to_string();
-                files.push(if sub.is_empty() { name } else { format!("{sub}/{name}") });
+                files.push(if sub.is_empty() {
+                    name
+                } else {
+                    format!("{sub}/{name}")
+                });
             }
         }
     }
     for f in &files {
-        assert!(shader::SOURCES.iter().any(|(n, _)| n == f), "shaders/{f} is not in device::shader::SOURCES");
+        assert!(
+            shader::SOURCES.iter().any(|(n, _)| n == f),
+            "shaders/{f} is not in device::shader::SOURCES"
+        );
     }
     let entries: Vec<&str> = shader::variants().iter().map(|(f, _)| *f).collect();
     for f in files.iter().filter(|f| !f.starts_with("common/")) {
-        assert!(entries.contains(&f.as_str()), "shaders/{f} has no variant in device::shader::variants()");
+        assert!(
+            entries.contains(&f.as_str()),
+            "shaders/{f} has no variant in device::shader::variants()"
+        );
     }
 }
 
@@ -36,7 +46,13 @@ fn every_variant_validates_with_naga() {
             Err(e) => failures.push(format!("{label}: {e}")),
         }
     }
-    assert!(failures.is_empty(), "{} of {} variants fail:\n{}", failures.len(), variants.len(), failures.join("\n"));
+    assert!(
+        failures.is_empty(),
+        "{} of {} variants fail:\n{}",
+        failures.len(),
+        variants.len(),
+        failures.join("\n")
+    );
 }
 
 #[test]

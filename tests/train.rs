@@ -34,12 +34,20 @@ fn sample(seed: u64) -> TrainSample {
         }
         views.push(img);
     }
-    TrainSample { views, gt, gt_h: H, gt_w: W }
+    TrainSample {
+        views,
+        gt,
+        gt_h: H,
+        gt_w: W,
+    }
 }
 
 fn config(steps: u64, augmix: bool) -> TrainConfig {
     TrainConfig {
-        model: DinoSdConfig { attention: AttentionMode::Adjacent, ..DinoSdConfig::tiny() },
+        model: DinoSdConfig {
+            attention: AttentionMode::Adjacent,
+            ..DinoSdConfig::tiny()
+        },
         recipe: Recipe::Paper,
         steps,
         lr_encoder: 1e-3,
@@ -77,7 +85,11 @@ fn tiny_model_cuts_silog_five_times_within_200_steps() {
         }
     }
     println!("SILog {first:.4} -> {best:.4} after {} steps", tr.step);
-    assert!(best * 5.0 <= first, "SILog only went from {first} to {best} in {} steps", tr.step);
+    assert!(
+        best * 5.0 <= first,
+        "SILog only went from {first} to {best} in {} steps",
+        tr.step
+    );
 }
 
 #[test]
@@ -86,7 +98,9 @@ fn resume_reproduces_the_uninterrupted_run() {
     let data = InMemory(vec![sample(3), sample(4)]);
     let n = 3;
     let mut straight = trainer(dev, config(2 * n, true));
-    let losses: Vec<f32> = (0..2 * n).map(|_| applied(straight.step(&data).unwrap()).total).collect();
+    let losses: Vec<f32> = (0..2 * n)
+        .map(|_| applied(straight.step(&data).unwrap()).total)
+        .collect();
     let dir = std::env::temp_dir().join(format!("dino-sd-resume-{}", std::process::id()));
     let ckpt = dir.join("ckpt.safetensors");
     let mut first = trainer(dev, config(2 * n, true));
@@ -99,7 +113,10 @@ fn resume_reproduces_the_uninterrupted_run() {
     assert_eq!(resumed.step, n as u64);
     for (k, want) in losses.iter().enumerate().skip(n as usize) {
         let got = applied(resumed.step(&data).unwrap()).total;
-        assert!((got - want).abs() <= 1e-5 * want.abs().max(1.0), "step {k}: resumed loss {got} vs uninterrupted {want}");
+        assert!(
+            (got - want).abs() <= 1e-5 * want.abs().max(1.0),
+            "step {k}: resumed loss {got} vs uninterrupted {want}"
+        );
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -122,7 +139,10 @@ fn non_finite_steps_are_skipped_then_stop_the_run() {
     assert!(matches!(second, StepOutcome::Skipped), "{second:?}");
     assert_eq!(tr.skipped_total, 1);
     let err = tr.step(&good).unwrap_err().to_string();
-    assert!(err.contains("step 2") && err.contains("2 consecutive"), "{err}");
+    assert!(
+        err.contains("step 2") && err.contains("2 consecutive"),
+        "{err}"
+    );
     // The last good checkpoint still loads and trains.
     let mut again = Trainer::resume(dev, &ckpt).unwrap();
     assert_eq!(again.step, 0);
@@ -144,43 +164,88 @@ fn failed_checkpoint_write_keeps_the_previous_checkpoint() {
     // Simulate an interrupted write: the temporary file cannot be created (a directory is in its way).
     std::fs::create_dir_all(dino_sd::data::io::temp_path(&ckpt)).unwrap();
     assert!(tr.save(&ckpt).is_err());
-    assert_eq!(std::fs::read(&ckpt).unwrap(), before, "the previous checkpoint changed");
+    assert_eq!(
+        std::fs::read(&ckpt).unwrap(),
+        before,
+        "the previous checkpoint changed"
+    );
     let resumed = Trainer::resume(dev, &ckpt).unwrap();
     assert_eq!(resumed.step, 1);
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
 fn da_fixture() -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/conform/depth_anything_relative")
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/conform/depth_anything_relative")
 }
 
 /// DINO-SD shaped like the Depth Anything fixture (encoder 32 wide, 4 layers; neck [8, 16, 24, 32]).
 fn da_shaped() -> DinoSdConfig {
-    DinoSdConfig { neck: vec![8, 16, 24, 32], ..DinoSdConfig::tiny() }
+    DinoSdConfig {
+        neck: vec![8, 16, 24, 32],
+        ..DinoSdConfig::tiny()
+    }
 }
 
 #[test]
 fn initialises_from_depth_anything_and_dinov2_checkpoints() {
     let Some(dev) = dev() else { return };
     use dino_sd::model::weights::WeightStore;
-    let cfg = TrainConfig { model: da_shaped(), init: Some(da_fixture()), ..config(2, false) };
+    let cfg = TrainConfig {
+        model: da_shaped(),
+        init: Some(da_fixture()),
+        ..config(2, false)
+    };
     let model = dino_sd::train::build_model(dev, &cfg).unwrap();
     // The encoder and DPT weights are the checkpoint's; the attention blocks are fresh.
     let ws = WeightStore::open(&da_fixture()).unwrap();
-    let want = ws.host("neck.convs.2.weight", &[16, 24, 3, 3]).unwrap().to_vec();
-    let got = model.params().into_iter().find(|(_, n, _)| n == "neck.convs.2.weight").unwrap().2.to_vec().unwrap();
+    let want = ws
+        .host("neck.convs.2.weight", &[16, 24, 3, 3])
+        .unwrap()
+        .to_vec();
+    let got = model
+        .params()
+        .into_iter()
+        .find(|(_, n, _)| n == "neck.convs.2.weight")
+        .unwrap()
+        .2
+        .to_vec()
+        .unwrap();
     assert_eq!(got, want);
-    assert!(model.params().iter().any(|(_, n, _)| n.starts_with("mdpt.3.")));
+    assert!(model
+        .params()
+        .iter()
+        .any(|(_, n, _)| n.starts_with("mdpt.3.")));
     // The same backbone as a bare DINOv2 checkpoint: the decoder starts fresh.
     let dir = std::env::temp_dir().join(format!("dino-sd-init-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let bytes = std::fs::read(da_fixture().join("model.safetensors")).unwrap();
     let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-    let kept: Vec<(String, safetensors::tensor::TensorView)> = st.tensors().into_iter().filter_map(|(n, v)| n.strip_prefix("backbone.").map(|s| (s.to_string(), v))).collect();
-    std::fs::write(dir.join("model.safetensors"), safetensors::serialize(kept, None).unwrap()).unwrap();
-    let cfg = TrainConfig { model: da_shaped(), init: Some(dir.join("model.safetensors")), ..config(2, false) };
-    let mut tr = Trainer::new(dev, cfg.clone(), dino_sd::train::build_model(dev, &cfg).unwrap()).unwrap();
-    assert!(matches!(tr.step(&InMemory(vec![sample(8)])).unwrap(), StepOutcome::Applied(_)));
+    let kept: Vec<(String, safetensors::tensor::TensorView)> = st
+        .tensors()
+        .into_iter()
+        .filter_map(|(n, v)| n.strip_prefix("backbone.").map(|s| (s.to_string(), v)))
+        .collect();
+    std::fs::write(
+        dir.join("model.safetensors"),
+        safetensors::serialize(kept, None).unwrap(),
+    )
+    .unwrap();
+    let cfg = TrainConfig {
+        model: da_shaped(),
+        init: Some(dir.join("model.safetensors")),
+        ..config(2, false)
+    };
+    let mut tr = Trainer::new(
+        dev,
+        cfg.clone(),
+        dino_sd::train::build_model(dev, &cfg).unwrap(),
+    )
+    .unwrap();
+    assert!(matches!(
+        tr.step(&InMemory(vec![sample(8)])).unwrap(),
+        StepOutcome::Applied(_)
+    ));
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -190,13 +255,40 @@ fn reference_recipe_and_encoder_presets_train() {
     let data = InMemory(vec![sample(9)]);
     // The authors' recipe: SimpleAdj attention, BatchNorm in the fusion units, sqrt SILog on the
     // mean of the clean and AugMix depths, raw [0, 1] input.
-    let model = DinoSdConfig { attention: AttentionMode::Reference, batch_norm: true, normalize: false, ..DinoSdConfig::tiny() };
-    let mut tr = trainer(dev, TrainConfig { model, recipe: Recipe::Reference, ..config(3, true) });
-    let losses: Vec<f32> = (0..3).map(|_| applied(tr.step(&data).unwrap()).total).collect();
+    let model = DinoSdConfig {
+        attention: AttentionMode::Reference,
+        batch_norm: true,
+        normalize: false,
+        ..DinoSdConfig::tiny()
+    };
+    let mut tr = trainer(
+        dev,
+        TrainConfig {
+            model,
+            recipe: Recipe::Reference,
+            ..config(3, true)
+        },
+    );
+    let losses: Vec<f32> = (0..3)
+        .map(|_| applied(tr.step(&data).unwrap()).total)
+        .collect();
     assert!(losses.iter().all(|l| l.is_finite()), "{losses:?}");
     // The ViT-S/14 preset with the Depth Anything small decoder, joint self-attention.
-    let model = DinoSdConfig { encoder: "vits14".into(), neck: vec![48, 96, 192, 384], features: 64, attention: AttentionMode::SelfJoint, attention_heads: 4, ..DinoSdConfig::default() };
-    let mut tr = trainer(dev, TrainConfig { model, ..config(1, false) });
+    let model = DinoSdConfig {
+        encoder: "vits14".into(),
+        neck: vec![48, 96, 192, 384],
+        features: 64,
+        attention: AttentionMode::SelfJoint,
+        attention_heads: 4,
+        ..DinoSdConfig::default()
+    };
+    let mut tr = trainer(
+        dev,
+        TrainConfig {
+            model,
+            ..config(1, false)
+        },
+    );
     assert!(applied(tr.step(&data).unwrap()).total.is_finite());
 }
 
@@ -211,10 +303,17 @@ fn short_synthetic_run_lowers_validation_absrel() {
     dino_sd::data::synth::write_dataset(&sc, &dir, 6, Default::default()).unwrap();
     let train = SurroundDataset::open(&dir, "train", None).unwrap();
     let val = SurroundDataset::open(&dir, "val", None).unwrap();
-    let opts = ProtocolOptions { metrics: Default::default(), focal_scale: None, seed: 0 };
+    let opts = ProtocolOptions {
+        metrics: Default::default(),
+        focal_scale: None,
+        seed: 0,
+    };
     let absrel = |m: DinoSd| {
         let p = dino_sd::infer::Predictor::new(dev, m);
-        evaluate_condition(&p, &val, &Condition::Clean, &opts, || {}).unwrap().metrics.abs_rel
+        evaluate_condition(&p, &val, &Condition::Clean, &opts, || {})
+            .unwrap()
+            .metrics
+            .abs_rel
     };
     let cfg = config(40, true);
     let before = absrel(DinoSd::fresh(dev, &cfg.model, 1).unwrap());
@@ -224,8 +323,15 @@ fn short_synthetic_run_lowers_validation_absrel() {
     }
     let ckpt = dir.join("m.safetensors");
     tr.save(&ckpt).unwrap();
-    let after = absrel(dino_sd::infer::Predictor::from_checkpoint(dev, &ckpt).unwrap().model);
+    let after = absrel(
+        dino_sd::infer::Predictor::from_checkpoint(dev, &ckpt)
+            .unwrap()
+            .model,
+    );
     println!("validation AbsRel {before:.3} -> {after:.3}");
-    assert!(after < before, "validation AbsRel went from {before} to {after}");
+    assert!(
+        after < before,
+        "validation AbsRel went from {before} to {after}"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -11,18 +11,39 @@ use std::path::{Path, PathBuf};
 type Tensors = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
 
 fn case(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/conform").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/conform")
+        .join(name)
 }
 
 fn read(path: &Path) -> Tensors {
     let bytes = std::fs::read(path).unwrap();
     let st = SafeTensors::deserialize(&bytes).unwrap();
-    st.tensors().into_iter().map(|(n, v)| (n, (v.shape().to_vec(), bytemuck::pod_collect_to_vec(v.data())))).collect()
+    st.tensors()
+        .into_iter()
+        .map(|(n, v)| {
+            (
+                n,
+                (v.shape().to_vec(), bytemuck::pod_collect_to_vec(v.data())),
+            )
+        })
+        .collect()
 }
 
 fn write(path: &Path, t: &Tensors) {
-    let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = t.iter().map(|(n, (s, v))| (n.clone(), bytemuck::cast_slice(v).to_vec(), s.clone())).collect();
-    let views: Vec<(String, TensorView)> = bytes.iter().map(|(n, b, s)| (n.clone(), TensorView::new(Dtype::F32, s.clone(), b).unwrap())).collect();
+    let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = t
+        .iter()
+        .map(|(n, (s, v))| (n.clone(), bytemuck::cast_slice(v).to_vec(), s.clone()))
+        .collect();
+    let views: Vec<(String, TensorView)> = bytes
+        .iter()
+        .map(|(n, b, s)| {
+            (
+                n.clone(),
+                TensorView::new(Dtype::F32, s.clone(), b).unwrap(),
+            )
+        })
+        .collect();
     std::fs::write(path, safetensors::serialize(views, None).unwrap()).unwrap();
 }
 
@@ -52,9 +73,17 @@ fn sharded_checkpoint_with_index() {
     let (mut a, mut b) = (Tensors::new(), Tensors::new());
     let mut map = serde_json::Map::new();
     for (i, (k, v)) in all.into_iter().enumerate() {
-        let file = if i % 2 == 0 { "model-00001-of-00002.safetensors" } else { "model-00002-of-00002.safetensors" };
+        let file = if i % 2 == 0 {
+            "model-00001-of-00002.safetensors"
+        } else {
+            "model-00002-of-00002.safetensors"
+        };
         map.insert(k.clone(), file.into());
-        if i % 2 == 0 { a.insert(k, v) } else { b.insert(k, v) };
+        if i % 2 == 0 {
+            a.insert(k, v)
+        } else {
+            b.insert(k, v)
+        };
     }
     write(&dir.join("model-00001-of-00002.safetensors"), &a);
     write(&dir.join("model-00002-of-00002.safetensors"), &b);
@@ -73,7 +102,9 @@ fn to_original(hub: &Tensors) -> Tensors {
             "embeddings.cls_token" => Some("cls_token".to_string()),
             "embeddings.position_embeddings" => Some("pos_embed".into()),
             "embeddings.mask_token" => Some("mask_token".into()),
-            "embeddings.patch_embeddings.projection.weight" => Some("patch_embed.proj.weight".into()),
+            "embeddings.patch_embeddings.projection.weight" => {
+                Some("patch_embed.proj.weight".into())
+            }
             "embeddings.patch_embeddings.projection.bias" => Some("patch_embed.proj.bias".into()),
             "layernorm.weight" => Some("norm.weight".into()),
             "layernorm.bias" => Some("norm.bias".into()),
@@ -83,12 +114,18 @@ fn to_original(hub: &Tensors) -> Tensors {
             out.insert(n, v.clone());
             continue;
         }
-        let rest = k.strip_prefix("encoder.layer.").unwrap_or_else(|| panic!("unexpected key {k}"));
+        let rest = k
+            .strip_prefix("encoder.layer.")
+            .unwrap_or_else(|| panic!("unexpected key {k}"));
         let (n, tail) = rest.split_once('.').unwrap();
         if let Some(t) = tail.strip_prefix("attention.attention.") {
             let (which, kind) = t.split_once('.').unwrap();
-            let slot = ["query", "key", "value"].iter().position(|w| *w == which).unwrap();
-            qkv.entry(format!("blocks.{n}.attn.qkv.{kind}")).or_default()[slot] = Some(v.clone());
+            let slot = ["query", "key", "value"]
+                .iter()
+                .position(|w| *w == which)
+                .unwrap();
+            qkv.entry(format!("blocks.{n}.attn.qkv.{kind}"))
+                .or_default()[slot] = Some(v.clone());
             continue;
         }
         let t = tail
@@ -112,7 +149,9 @@ fn original_dinov2_key_names() {
     let src = case("dinov2_nonsquare");
     let dir = scratch(&src, "original");
     let orig = to_original(&read(&src.join("model.safetensors")));
-    assert!(orig.contains_key("blocks.0.attn.qkv.weight") && orig.contains_key("blocks.2.ls2.gamma"));
+    assert!(
+        orig.contains_key("blocks.0.attn.qkv.weight") && orig.contains_key("blocks.2.ls2.gamma")
+    );
     write(&dir.join("model.safetensors"), &orig);
     assert_conforms(dev, &dir);
     std::fs::remove_dir_all(&dir).unwrap();

@@ -15,7 +15,10 @@ pub struct ConformArgs {
 pub fn run(args: ConformArgs) -> Result<()> {
     let dir = &args.dir;
     if !dir.is_dir() {
-        bail!("{}: not a directory (expected config.json, model.safetensors, io.safetensors)", dir.display());
+        bail!(
+            "{}: not a directory (expected config.json, model.safetensors, io.safetensors)",
+            dir.display()
+        );
     }
     let dev = Device::new()?;
     let lines = dino_sd::conform::run(&dev, dir, args.tol)?;
@@ -23,7 +26,11 @@ pub fn run(args: ConformArgs) -> Result<()> {
         println!("{l}");
     }
     if lines.iter().any(|l| !l.ok) {
-        bail!("{}: outputs differ from the reference beyond tol {:e}", dir.display(), args.tol);
+        bail!(
+            "{}: outputs differ from the reference beyond tol {:e}",
+            dir.display(),
+            args.tol
+        );
     }
     Ok(())
 }

@@ -36,25 +36,62 @@ pub struct DemoArgs {
 
 pub fn run_cli(a: DemoArgs) -> Result<()> {
     let size = super::eval::parse_size(&a.size)?;
-    let opts = DemoOptions { out: a.out, seed: a.seed, samples: a.samples, size, steps: a.steps, preset: a.preset, weights: a.weights, data: a.data, eval_samples: a.eval_samples, progress: true };
+    let opts = DemoOptions {
+        out: a.out,
+        seed: a.seed,
+        samples: a.samples,
+        size,
+        steps: a.steps,
+        preset: a.preset,
+        weights: a.weights,
+        data: a.data,
+        eval_samples: a.eval_samples,
+        progress: true,
+    };
     dino_sd::demo::validate(&opts)?;
     let dev = Device::new()?;
     super::info::print_info(&dev);
     super::info::self_check(&dev)?;
     let s = run(&dev, &opts)?;
     let clean = |r: &dino_sd::eval::protocol::SuiteReport| r.rows[0].metrics;
-    let (u, t, p) = (clean(&s.untrained), clean(&s.trained), clean(&s.trained_pipeline));
-    println!("training SILog {:.3} -> {:.3} over {} steps", s.losses.first().unwrap_or(&0.0), s.losses.last().unwrap_or(&0.0), s.losses.len());
-    println!("clean AbsRel: untrained {:.3}, trained {:.3}, trained + pipeline {:.3}", u.abs_rel, t.abs_rel, p.abs_rel);
+    let (u, t, p) = (
+        clean(&s.untrained),
+        clean(&s.trained),
+        clean(&s.trained_pipeline),
+    );
+    println!(
+        "training SILog {:.3} -> {:.3} over {} steps",
+        s.losses.first().unwrap_or(&0.0),
+        s.losses.last().unwrap_or(&0.0),
+        s.losses.len()
+    );
+    println!(
+        "clean AbsRel: untrained {:.3}, trained {:.3}, trained + pipeline {:.3}",
+        u.abs_rel, t.abs_rel, p.abs_rel
+    );
     println!(
         "mean AbsRel over the 18 corruptions (severity 3): untrained {:.3}, trained {:.3}, trained + pipeline {:.3}",
         mean_corrupt(&s.untrained),
         mean_corrupt(&s.trained),
         mean_corrupt(&s.trained_pipeline)
     );
-    println!("mRR: trained {:.1}%, trained + pipeline {:.1}%", 100.0 * s.trained.mrr.unwrap_or(0.0), 100.0 * s.trained_pipeline.mrr.unwrap_or(0.0));
-    println!("time: {}", s.seconds.iter().map(|(k, v)| format!("{k} {v:.0} s")).collect::<Vec<_>>().join(", "));
-    println!("wrote {0}/report.html, {0}/report.md and {0}/model.safetensors", opts.out.display());
+    println!(
+        "mRR: trained {:.1}%, trained + pipeline {:.1}%",
+        100.0 * s.trained.mrr.unwrap_or(0.0),
+        100.0 * s.trained_pipeline.mrr.unwrap_or(0.0)
+    );
+    println!(
+        "time: {}",
+        s.seconds
+            .iter()
+            .map(|(k, v)| format!("{k} {v:.0} s"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    println!(
+        "wrote {0}/report.html, {0}/report.md and {0}/model.safetensors",
+        opts.out.display()
+    );
     Ok(())
 }
 

@@ -6,7 +6,9 @@ use dino_sd::data::dataset::SurroundDataset;
 use dino_sd::data::nuscenes::robodrive_corruptions;
 use dino_sd::data::preprocess::{Denoise, Equalize, Pipeline};
 use dino_sd::eval::metrics::EvalOptions;
-use dino_sd::eval::protocol::{markdown_table, parse_conditions, run_suite, Condition, ProtocolOptions, SuiteReport};
+use dino_sd::eval::protocol::{
+    markdown_table, parse_conditions, run_suite, Condition, ProtocolOptions, SuiteReport,
+};
 use dino_sd::infer::{InputSize, Predictor};
 use dino_sd::Device;
 use std::path::PathBuf;
@@ -64,32 +66,61 @@ pub struct EvalArgs {
 
 /// "532x294" -> (532, 294).
 pub fn parse_size(s: &str) -> Result<(u32, u32)> {
-    let (w, h) = s.split_once('x').with_context(|| format!("size {s:?} is not WxH"))?;
-    Ok((w.trim().parse().with_context(|| format!("bad width in {s:?}"))?, h.trim().parse().with_context(|| format!("bad height in {s:?}"))?))
+    let (w, h) = s
+        .split_once('x')
+        .with_context(|| format!("size {s:?} is not WxH"))?;
+    Ok((
+        w.trim()
+            .parse()
+            .with_context(|| format!("bad width in {s:?}"))?,
+        h.trim()
+            .parse()
+            .with_context(|| format!("bad height in {s:?}"))?,
+    ))
 }
 
 pub fn run(a: EvalArgs) -> Result<()> {
-    let pipeline = Pipeline { denoise: Denoise::from_name(&a.denoise)?, equalize: Equalize::from_name(&a.equalize)? };
+    let pipeline = Pipeline {
+        denoise: Denoise::from_name(&a.denoise)?,
+        equalize: Equalize::from_name(&a.equalize)?,
+    };
     let conditions: Vec<Condition> = match &a.robodrive {
-        Some(root) => robodrive_corruptions(root)?.into_iter().map(|n| Condition::Folder(n.clone(), root.join(n))).collect(),
+        Some(root) => robodrive_corruptions(root)?
+            .into_iter()
+            .map(|n| Condition::Folder(n.clone(), root.join(n)))
+            .collect(),
         None => parse_conditions(&a.corruptions, &a.severity)?,
     };
     let baseline: Option<SuiteReport> = match &a.baseline {
-        Some(p) => Some(serde_json::from_str(&std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?).with_context(|| format!("{}: not an eval.json", p.display()))?),
+        Some(p) => Some(
+            serde_json::from_str(
+                &std::fs::read_to_string(p)
+                    .with_context(|| format!("{}: cannot read", p.display()))?,
+            )
+            .with_context(|| format!("{}: not an eval.json", p.display()))?,
+        ),
         None => None,
     };
     if let Some(out) = &a.out {
-        std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create", out.display()))?;
+        std::fs::create_dir_all(out)
+            .with_context(|| format!("{}: cannot create", out.display()))?;
     }
     let data = SurroundDataset::open(&a.data, &a.split, None)?;
     let dev = Device::new()?;
-    let mut pred = Predictor::from_checkpoint(&dev, &a.weights)?.with_pipeline(pipeline).with_flip_tta(a.flip_tta);
+    let mut pred = Predictor::from_checkpoint(&dev, &a.weights)?
+        .with_pipeline(pipeline)
+        .with_flip_tta(a.flip_tta);
     if let Some(s) = &a.input_size {
         let (w, h) = parse_size(s)?;
         pred = pred.with_input(InputSize::fixed(h as usize, w as usize)?);
     }
     let opts = ProtocolOptions {
-        metrics: EvalOptions { min_depth: a.min_depth, max_depth: a.max_depth, median_scaling: a.median_scaling, pred_scale: 1.0 },
+        metrics: EvalOptions {
+            min_depth: a.min_depth,
+            max_depth: a.max_depth,
+            median_scaling: a.median_scaling,
+            pred_scale: 1.0,
+        },
         focal_scale: a.focal_scale,
         seed: a.seed,
     };
@@ -98,22 +129,40 @@ pub fn run(a: EvalArgs) -> Result<()> {
     }
     let total = ((conditions.len() + 1) * data.tokens.len()) as u64;
     let bar = indicatif::ProgressBar::new(total);
-    bar.set_style(indicatif::ProgressStyle::with_template("eval [{bar:30}] {pos}/{len} {msg} ETA {eta}").unwrap().progress_chars("=> "));
-    let (_, report) = run_suite(&pred, &data, &conditions, &opts, baseline.as_ref(), |label| {
-        bar.set_message(label.to_string());
-        bar.inc(1);
-    })?;
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("eval [{bar:30}] {pos}/{len} {msg} ETA {eta}")
+            .unwrap()
+            .progress_chars("=> "),
+    );
+    let (_, report) = run_suite(
+        &pred,
+        &data,
+        &conditions,
+        &opts,
+        baseline.as_ref(),
+        |label| {
+            bar.set_message(label.to_string());
+            bar.inc(1);
+        },
+    )?;
     bar.finish_and_clear();
     let md = format!(
         "{}\n{}{}\nGround truth: {}.\n",
         markdown_table(&report.rows),
-        report.mrr.map_or(String::new(), |m| format!("mRR {:.2}%\n", 100.0 * m)),
-        report.mce.map_or(String::new(), |m| format!("mCE {:.2}%\n", 100.0 * m)),
+        report
+            .mrr
+            .map_or(String::new(), |m| format!("mRR {:.2}%\n", 100.0 * m)),
+        report
+            .mce
+            .map_or(String::new(), |m| format!("mCE {:.2}%\n", 100.0 * m)),
         report.resolution_note
     );
     print!("{md}");
     if let Some(out) = &a.out {
-        dino_sd::data::io::write_atomic(&out.join("eval.json"), serde_json::to_string_pretty(&report)?.as_bytes())?;
+        dino_sd::data::io::write_atomic(
+            &out.join("eval.json"),
+            serde_json::to_string_pretty(&report)?.as_bytes(),
+        )?;
         dino_sd::data::io::write_atomic(&out.join("eval.md"), md.as_bytes())?;
     }
     Ok(())

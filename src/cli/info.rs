@@ -28,7 +28,12 @@ pub fn print_info(dev: &Device) {
     );
     println!(
         "features: shader_f16 {}, subgroups {} (size {}..{}), timestamps {}, pipeline_cache {}",
-        c.shader_f16, c.subgroups, c.subgroup_min_size, c.subgroup_max_size, c.timestamps, c.pipeline_cache
+        c.shader_f16,
+        c.subgroups,
+        c.subgroup_min_size,
+        c.subgroup_max_size,
+        c.timestamps,
+        c.pipeline_cache
     );
 }
 
@@ -36,7 +41,13 @@ pub fn self_check(dev: &Device) -> Result<()> {
     let lines = dino_sd::selfcheck::run(dev)?;
     let mut ok = true;
     for l in &lines {
-        println!("check {:<22} max_abs_err {:.2e} (tol {:.0e}) {}", l.name, l.max_err, l.tol, if l.ok() { "ok" } else { "FAIL" });
+        println!(
+            "check {:<22} max_abs_err {:.2e} (tol {:.0e}) {}",
+            l.name,
+            l.max_err,
+            l.tol,
+            if l.ok() { "ok" } else { "FAIL" }
+        );
         ok &= l.ok();
     }
     if !ok {

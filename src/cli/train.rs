@@ -29,7 +29,9 @@ pub fn open_source(cfg: &TrainConfig) -> Result<SurroundDataset> {
 pub fn run(args: TrainArgs) -> Result<()> {
     let dev = Device::new()?;
     let mut tr = match (&args.resume, &args.config) {
-        (Some(ck), _) => Trainer::resume(&dev, ck).with_context(|| format!("resuming from {}", ck.display()))?,
+        (Some(ck), _) => {
+            Trainer::resume(&dev, ck).with_context(|| format!("resuming from {}", ck.display()))?
+        }
         (None, Some(cfg)) => {
             let cfg = TrainConfig::from_file(cfg)?;
             let model = build_model(&dev, &cfg)?;
@@ -44,12 +46,24 @@ pub fn run(args: TrainArgs) -> Result<()> {
         tr.cfg.steps = epochs * src.len().div_ceil(per_step) as u64;
     }
     let out = tr.cfg.out.clone();
-    std::fs::create_dir_all(&out).with_context(|| format!("{}: cannot create the output directory", out.display()))?;
+    std::fs::create_dir_all(&out)
+        .with_context(|| format!("{}: cannot create the output directory", out.display()))?;
     let ckpt = out.join("checkpoint.safetensors");
-    println!("training {} steps from step {} on {} samples; checkpoints to {}", tr.cfg.steps, tr.step, src.len(), ckpt.display());
+    println!(
+        "training {} steps from step {} on {} samples; checkpoints to {}",
+        tr.cfg.steps,
+        tr.step,
+        src.len(),
+        ckpt.display()
+    );
     dino_sd::train::run_steps(&mut tr, &src, &out.join("metrics.jsonl"), &ckpt, true)?;
     let model = out.join("model.safetensors");
     tr.save(&model)?;
-    println!("saved {} (step {}, {} skipped steps)", model.display(), tr.step, tr.skipped_total);
+    println!(
+        "saved {} (step {}, {} skipped steps)",
+        model.display(),
+        tr.step,
+        tr.skipped_total
+    );
     Ok(())
 }

@@ -27,17 +27,34 @@ impl SurroundDataset {
             return Err(Error::BadFile { path: root.display().to_string(), message: "not a directory; expected a SurroundDepth nuScenes layout (dino-sd synth writes one)".into() });
         }
         let nusc = NuScenes::open(root, None)?;
-        let list = if Path::new(split).is_file() { PathBuf::from(split) } else { root.join("datasets").join("nusc").join(format!("{split}.txt")) };
+        let list = if Path::new(split).is_file() {
+            PathBuf::from(split)
+        } else {
+            root.join("datasets")
+                .join("nusc")
+                .join(format!("{split}.txt"))
+        };
         let tokens = read_split(&list)?;
         if tokens.is_empty() {
-            return Err(Error::BadFile { path: list.display().to_string(), message: "the split list is empty".into() });
+            return Err(Error::BadFile {
+                path: list.display().to_string(),
+                message: "the split list is empty".into(),
+            });
         }
         if let Some((w, h)) = input {
             if w % 14 != 0 || h % 14 != 0 {
-                return Err(Error::Config(format!("input size {w}x{h} is not a multiple of 14 on both sides")));
+                return Err(Error::Config(format!(
+                    "input size {w}x{h} is not a multiple of 14 on both sides"
+                )));
             }
         }
-        Ok(SurroundDataset { nusc, tokens, image_root: root.to_path_buf(), depth_root: root.join("depth"), input })
+        Ok(SurroundDataset {
+            nusc,
+            tokens,
+            image_root: root.to_path_buf(),
+            depth_root: root.join("depth"),
+            input,
+        })
     }
 
     /// Reads the images from a corruption folder of the same layout instead (RoboDrive).
@@ -55,13 +72,20 @@ impl SurroundDataset {
     pub fn sample_from(&self, i: usize, image_root: &Path) -> Result<SurroundSample> {
         let dense = self.nusc.root.join("depth_dense");
         let dense = dense.is_dir().then_some(dense);
-        self.nusc.load_sample(&self.tokens[i], image_root, Some(&self.depth_root), dense.as_deref())
+        self.nusc.load_sample(
+            &self.tokens[i],
+            image_root,
+            Some(&self.depth_root),
+            dense.as_deref(),
+        )
     }
 
     /// Resizes a view to the model input size if needed.
     pub fn to_input(&self, img: &image::RgbImage) -> image::RgbImage {
         match self.input {
-            Some((w, h)) if (img.width(), img.height()) != (w, h) => image::imageops::resize(img, w, h, image::imageops::FilterType::Lanczos3),
+            Some((w, h)) if (img.width(), img.height()) != (w, h) => {
+                image::imageops::resize(img, w, h, image::imageops::FilterType::Lanczos3)
+            }
             _ => img.clone(),
         }
     }
@@ -78,11 +102,19 @@ impl SurroundSource for SurroundDataset {
         let mut gt = Vec::with_capacity(6 * gt_w * gt_h);
         for v in &s.views {
             if (v.depth.width, v.depth.height) != (gt_w, gt_h) {
-                return Err(Error::BadFile { path: self.depth_root.display().to_string(), message: format!("sample {}: ground-truth maps of different sizes", s.token) });
+                return Err(Error::BadFile {
+                    path: self.depth_root.display().to_string(),
+                    message: format!("sample {}: ground-truth maps of different sizes", s.token),
+                });
             }
             gt.extend_from_slice(&v.depth.data);
         }
         let views = s.views.iter().map(|v| self.to_input(&v.image)).collect();
-        Ok(TrainSample { views, gt, gt_h, gt_w })
+        Ok(TrainSample {
+            views,
+            gt,
+            gt_h,
+            gt_w,
+        })
     }
 }

@@ -5,7 +5,10 @@ use crate::error::{Error, Result};
 use std::path::{Path, PathBuf};
 
 fn bad(path: &Path, message: impl std::fmt::Display) -> Error {
-    Error::BadFile { path: path.display().to_string(), message: message.to_string() }
+    Error::BadFile {
+        path: path.display().to_string(),
+        message: message.to_string(),
+    }
 }
 
 /// Reads any image the `image` crate decodes (PNG, JPEG) as 8-bit RGB.
@@ -15,13 +18,21 @@ pub fn read_rgb(path: &Path) -> Result<image::RgbImage> {
         .with_guessed_format()
         .map_err(|e| bad(path, format!("cannot read: {e}")))?
         .decode()
-        .map_err(|e| bad(path, format!("not a readable image (truncated or unsupported?): {e}")))?;
+        .map_err(|e| {
+            bad(
+                path,
+                format!("not a readable image (truncated or unsupported?): {e}"),
+            )
+        })?;
     Ok(img.to_rgb8())
 }
 
 /// The temporary sibling used while `path` is being written.
 pub fn temp_path(path: &Path) -> PathBuf {
-    let name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
     path.with_file_name(format!(".{name}.partial-{}", std::process::id()))
 }
 
@@ -31,22 +42,31 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::write(&tmp, bytes).map_err(|e| bad(&tmp, format!("cannot write: {e}")))?;
     std::fs::rename(&tmp, path).map_err(|e| {
         let _ = std::fs::remove_file(&tmp);
-        bad(path, format!("cannot move the finished file into place: {e}"))
+        bad(
+            path,
+            format!("cannot move the finished file into place: {e}"),
+        )
     })
 }
 
 /// Saves an image (format from the extension) atomically.
 pub fn save_image(path: &Path, img: &image::DynamicImage) -> Result<()> {
-    let fmt = image::ImageFormat::from_path(path).map_err(|e| bad(path, format!("unknown image format: {e}")))?;
+    let fmt = image::ImageFormat::from_path(path)
+        .map_err(|e| bad(path, format!("unknown image format: {e}")))?;
     let mut buf = std::io::Cursor::new(Vec::new());
-    img.write_to(&mut buf, fmt).map_err(|e| bad(path, format!("cannot encode: {e}")))?;
+    img.write_to(&mut buf, fmt)
+        .map_err(|e| bad(path, format!("cannot encode: {e}")))?;
     write_atomic(path, buf.get_ref())
 }
 
 /// A little-endian float32 `.npy` (NumPy format 1.0) of `shape`.
 pub fn npy_bytes(data: &[f32], shape: &[usize]) -> Vec<u8> {
     let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
-    let shape_s = if dims.len() == 1 { format!("({},)", dims[0]) } else { format!("({})", dims.join(", ")) };
+    let shape_s = if dims.len() == 1 {
+        format!("({},)", dims[0])
+    } else {
+        format!("({})", dims.join(", "))
+    };
     let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': {shape_s}, }}");
     // Pad so that magic (6) + version (2) + length (2) + header ends on a multiple of 64, with '\n'.
     while (10 + header.len() + 1) % 64 != 0 {
@@ -75,26 +95,56 @@ pub fn read_npy(path: &Path) -> Result<(Vec<f32>, Vec<usize>)> {
         2 | 3 => (u32::from_le_bytes([b[8], b[9], b[10], b[11]]) as usize, 12),
         v => return Err(bad(path, format!("unsupported .npy version {v}"))),
     };
-    let header = std::str::from_utf8(b.get(start..start + hlen).ok_or_else(|| bad(path, "truncated header"))?).map_err(|_| bad(path, "bad header"))?;
+    let header = std::str::from_utf8(
+        b.get(start..start + hlen)
+            .ok_or_else(|| bad(path, "truncated header"))?,
+    )
+    .map_err(|_| bad(path, "bad header"))?;
     if header.contains("'fortran_order': True") {
         return Err(bad(path, "Fortran-order arrays are not supported"));
     }
-    let shape_s = header.split("'shape':").nth(1).and_then(|s| s.split(')').next()).ok_or_else(|| bad(path, "no shape in header"))?;
-    let shape: Vec<usize> = shape_s.trim().trim_start_matches('(').split(',').filter(|s| !s.trim().is_empty()).map(|s| s.trim().parse::<usize>()).collect::<std::result::Result<_, _>>().map_err(|_| bad(path, "bad shape"))?;
+    let shape_s = header
+        .split("'shape':")
+        .nth(1)
+        .and_then(|s| s.split(')').next())
+        .ok_or_else(|| bad(path, "no shape in header"))?;
+    let shape: Vec<usize> = shape_s
+        .trim()
+        .trim_start_matches('(')
+        .split(',')
+        .filter(|s| !s.trim().is_empty())
+        .map(|s| s.trim().parse::<usize>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|_| bad(path, "bad shape"))?;
     let n: usize = shape.iter().product();
     let body = &b[start + hlen..];
     let data: Vec<f32> = if header.contains("'<f4'") {
         if body.len() < n * 4 {
-            return Err(bad(path, format!("truncated: {} bytes for {n} float32 values", body.len())));
+            return Err(bad(
+                path,
+                format!("truncated: {} bytes for {n} float32 values", body.len()),
+            ));
         }
-        body[..n * 4].chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+        body[..n * 4]
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect()
     } else if header.contains("'<f8'") {
         if body.len() < n * 8 {
-            return Err(bad(path, format!("truncated: {} bytes for {n} float64 values", body.len())));
+            return Err(bad(
+                path,
+                format!("truncated: {} bytes for {n} float64 values", body.len()),
+            ));
         }
-        body[..n * 8].chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap()) as f32).collect()
+        body[..n * 8]
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().unwrap()) as f32)
+            .collect()
     } else {
-        return Err(bad(path, format!("dtype in {header:?} is not float32 or float64")));
+        return Err(bad(
+            path,
+            format!("dtype in {header:?} is not float32 or float64"),
+        ));
     };
     Ok((data, shape))
 }

@@ -88,7 +88,9 @@ fn adapter_rank(info: &wgpu::AdapterInfo) -> u32 {
 impl Device {
     /// Creates a device on the best adapter (see the module docs for the order).
     pub fn new() -> Result<Self> {
-        let wanted = std::env::var("DINO_SD_ADAPTER").ok().filter(|s| !s.is_empty());
+        let wanted = std::env::var("DINO_SD_ADAPTER")
+            .ok()
+            .filter(|s| !s.is_empty());
         Self::with_adapter(wanted.as_deref())
     }
 
@@ -108,18 +110,26 @@ impl Device {
         let instance = wgpu::Instance::new(desc);
         let mut adapters = pollster::block_on(instance.enumerate_adapters(backends));
         if adapters.is_empty() {
-            return Err(Error::NoAdapter { detail: String::new() });
+            return Err(Error::NoAdapter {
+                detail: String::new(),
+            });
         }
         adapters.sort_by_key(|a| adapter_rank(&a.get_info()));
         let adapter = match wanted {
             Some(w) => {
                 let lw = w.to_lowercase();
-                let pos = adapters.iter().position(|a| a.get_info().name.to_lowercase().contains(&lw));
+                let pos = adapters
+                    .iter()
+                    .position(|a| a.get_info().name.to_lowercase().contains(&lw));
                 match pos {
                     Some(i) => adapters.swap_remove(i),
                     None => {
-                        let names: Vec<String> = adapters.iter().map(|a| a.get_info().name).collect();
-                        return Err(Error::AdapterNotFound { wanted: w.into(), available: names.join(", ") });
+                        let names: Vec<String> =
+                            adapters.iter().map(|a| a.get_info().name).collect();
+                        return Err(Error::AdapterNotFound {
+                            wanted: w.into(),
+                            available: names.join(", "),
+                        });
                     }
                 }
             }
@@ -149,12 +159,17 @@ impl Device {
             memory_hints: wgpu::MemoryHints::Performance,
             trace: wgpu::Trace::Off,
         }))
-        .map_err(|source| Error::RequestDevice { adapter: info.name.clone(), source })?;
+        .map_err(|source| Error::RequestDevice {
+            adapter: info.name.clone(),
+            source,
+        })?;
         let errors = Arc::new(Mutex::new(Vec::new()));
         let lost = Arc::new(Mutex::new(None));
         {
             let errors = errors.clone();
-            device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| errors.lock().unwrap().push(e.to_string())));
+            device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+                errors.lock().unwrap().push(e.to_string())
+            }));
             let lost = lost.clone();
             device.set_device_lost_callback(move |reason, msg| {
                 *lost.lock().unwrap() = Some(format!("{reason:?}: {msg}"));
@@ -168,7 +183,8 @@ impl Device {
             timestamps: features.contains(wgpu::Features::TIMESTAMP_QUERY),
             pipeline_cache: features.contains(wgpu::Features::PIPELINE_CACHE),
         };
-        let checked_shaders = cfg!(debug_assertions) || std::env::var_os("DINO_SD_CHECKED_SHADERS").is_some();
+        let checked_shaders =
+            cfg!(debug_assertions) || std::env::var_os("DINO_SD_CHECKED_SHADERS").is_some();
         Ok(Device {
             inner: Arc::new(Inner {
                 device,
@@ -220,22 +236,34 @@ impl Device {
 
     /// The largest buffer one shader binding may cover.
     pub fn max_binding_bytes(&self) -> u64 {
-        (self.inner.limits.max_storage_buffer_binding_size as u64).min(self.inner.limits.max_buffer_size)
+        (self.inner.limits.max_storage_buffer_binding_size as u64)
+            .min(self.inner.limits.max_buffer_size)
     }
 
     /// Takes a storage buffer of at least `bytes` from the pool; `name` labels errors.
     pub fn alloc(&self, bytes: u64, name: &str) -> Result<PooledBuffer> {
         let limit = self.max_binding_bytes();
         if bytes > limit {
-            return Err(Error::TooLarge { name: name.into(), bytes, limit });
+            return Err(Error::TooLarge {
+                name: name.into(),
+                bytes,
+                limit,
+            });
         }
-        Ok(pool::acquire(&self.inner.pool, &self.inner.device, bytes, name))
+        Ok(pool::acquire(
+            &self.inner.pool,
+            &self.inner.device,
+            bytes,
+            name,
+        ))
     }
 
     pub fn upload(&self, data: &[f32], name: &str) -> Result<PooledBuffer> {
         let buf = self.alloc((data.len() * 4) as u64, name)?;
         if !data.is_empty() {
-            self.inner.queue.write_buffer(buf.buffer(), 0, bytemuck::cast_slice(data));
+            self.inner
+                .queue
+                .write_buffer(buf.buffer(), 0, bytemuck::cast_slice(data));
         }
         Ok(buf)
     }
@@ -252,7 +280,9 @@ impl Device {
 
     /// Stops timing and returns the summed GPU milliseconds of the passes since `start_gpu_timer`.
     pub fn stop_gpu_timer(&self) -> Result<Option<f64>> {
-        let Some(bufs) = self.inner.timer.lock().unwrap().take() else { return Ok(None) };
+        let Some(bufs) = self.inner.timer.lock().unwrap().take() else {
+            return Ok(None);
+        };
         self.sync()?;
         let period = self.inner.queue.get_timestamp_period() as f64;
         let mut total = 0.0;
@@ -261,7 +291,10 @@ impl Device {
         }
         self.sync()?;
         for b in bufs {
-            let view = b.get_mapped_range(..).map_err(|e| Error::Gpu { context: "timestamps".into(), message: e.to_string() })?;
+            let view = b.get_mapped_range(..).map_err(|e| Error::Gpu {
+                context: "timestamps".into(),
+                message: e.to_string(),
+            })?;
             let t: &[u64] = bytemuck::cast_slice(&view);
             total += t[1].saturating_sub(t[0]) as f64 * period / 1e6;
         }
@@ -277,7 +310,10 @@ impl Device {
         if !errs.is_empty() {
             let message = errs.join("; ");
             errs.clear();
-            return Err(Error::Gpu { context: context.into(), message });
+            return Err(Error::Gpu {
+                context: context.into(),
+                message,
+            });
         }
         Ok(())
     }
@@ -287,7 +323,9 @@ impl Device {
         self.inner
             .device
             .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| Error::DeviceLost { reason: e.to_string() })?;
+            .map_err(|e| Error::DeviceLost {
+                reason: e.to_string(),
+            })?;
         self.check("sync")
     }
 
@@ -303,7 +341,10 @@ impl Device {
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let mut enc = self.inner.device.create_command_encoder(&Default::default());
+        let mut enc = self
+            .inner
+            .device
+            .create_command_encoder(&Default::default());
         enc.copy_buffer_to_buffer(buf, (offset * 4) as u64, &staging, 0, bytes);
         self.inner.queue.submit([enc.finish()]);
         let (tx, rx) = std::sync::mpsc::channel();
@@ -312,16 +353,27 @@ impl Device {
         });
         self.sync()?;
         rx.recv()
-            .map_err(|_| Error::DeviceLost { reason: "readback callback dropped".into() })?
-            .map_err(|e| Error::DeviceLost { reason: e.to_string() })?;
-        let view = staging.get_mapped_range(..).map_err(|e| Error::Gpu { context: "readback".into(), message: e.to_string() })?;
+            .map_err(|_| Error::DeviceLost {
+                reason: "readback callback dropped".into(),
+            })?
+            .map_err(|e| Error::DeviceLost {
+                reason: e.to_string(),
+            })?;
+        let view = staging.get_mapped_range(..).map_err(|e| Error::Gpu {
+            context: "readback".into(),
+            message: e.to_string(),
+        })?;
         let out = bytemuck::cast_slice::<u8, f32>(&view).to_vec();
         drop(view);
         staging.unmap();
         Ok(out)
     }
 
-    fn layout(&self, reads: usize, writes: usize) -> Arc<(wgpu::BindGroupLayout, wgpu::PipelineLayout)> {
+    fn layout(
+        &self,
+        reads: usize,
+        writes: usize,
+    ) -> Arc<(wgpu::BindGroupLayout, wgpu::PipelineLayout)> {
         let mut map = self.inner.layouts.lock().unwrap();
         map.entry((reads, writes))
             .or_insert_with(|| {
@@ -338,15 +390,21 @@ impl Device {
                 let mut entries = vec![entry(0, true)];
                 entries.extend((0..reads).map(|i| entry(1 + i as u32, true)));
                 entries.extend((0..writes).map(|i| entry((1 + reads + i) as u32, false)));
-                let bgl = self.inner.device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-                    label: Some("dino-sd layout"),
-                    entries: &entries,
-                });
-                let pl = self.inner.device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-                    label: Some("dino-sd layout"),
-                    bind_group_layouts: &[Some(&bgl)],
-                    immediate_size: 0,
-                });
+                let bgl =
+                    self.inner
+                        .device
+                        .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                            label: Some("dino-sd layout"),
+                            entries: &entries,
+                        });
+                let pl =
+                    self.inner
+                        .device
+                        .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                            label: Some("dino-sd layout"),
+                            bind_group_layouts: &[Some(&bgl)],
+                            immediate_size: 0,
+                        });
                 Arc::new((bgl, pl))
             })
             .clone()
@@ -356,20 +414,32 @@ impl Device {
     pub(crate) fn pipeline(&self, d: &Dispatch) -> Result<Arc<wgpu::ComputePipeline>> {
         let mut defs = d.defines.clone();
         defs.sort();
-        let key = format!("{}:{}:{:?}:{}/{}", d.shader, d.entry, defs, d.reads.len(), d.writes.len());
+        let key = format!(
+            "{}:{}:{:?}:{}/{}",
+            d.shader,
+            d.entry,
+            defs,
+            d.reads.len(),
+            d.writes.len()
+        );
         if let Some(p) = self.inner.pipelines.lock().unwrap().get(&key) {
             return Ok(p.clone());
         }
         let src = shader::preprocess(d.shader, &defs)?;
         let dev = &self.inner.device;
         let scope = dev.push_error_scope(wgpu::ErrorFilter::Validation);
-        let desc = wgpu::ShaderModuleDescriptor { label: Some(&key), source: wgpu::ShaderSource::Wgsl(src.into()) };
+        let desc = wgpu::ShaderModuleDescriptor {
+            label: Some(&key),
+            source: wgpu::ShaderSource::Wgsl(src.into()),
+        };
         let module = if self.inner.checked_shaders {
             dev.create_shader_module(desc)
         } else {
             // SAFETY: every kernel bounds-checks its own indices against the parameter block, and the
             // checked path runs the same sources in debug builds and under DINO_SD_CHECKED_SHADERS.
-            unsafe { dev.create_shader_module_trusted(desc, wgpu::ShaderRuntimeChecks::unchecked()) }
+            unsafe {
+                dev.create_shader_module_trusted(desc, wgpu::ShaderRuntimeChecks::unchecked())
+            }
         };
         let layout = self.layout(d.reads.len(), d.writes.len());
         let pipeline = dev.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
@@ -384,7 +454,10 @@ impl Device {
             cache: None,
         });
         if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(Error::Shader { name: key, message: e.to_string() });
+            return Err(Error::Shader {
+                name: key,
+                message: e.to_string(),
+            });
         }
         let p = Arc::new(pipeline);
         self.inner.pipelines.lock().unwrap().insert(key, p.clone());
@@ -405,11 +478,21 @@ pub(crate) struct Recorder {
 impl Recorder {
     pub fn new(dev: &Device) -> Result<Self> {
         let params_buf = dev.alloc(PARAM_SLOT * MAX_DISPATCHES_PER_SUBMIT as u64, "params")?;
-        Ok(Recorder { dev: dev.clone(), params: Vec::new(), params_buf, recorded: Vec::new(), hold: Vec::new() })
+        Ok(Recorder {
+            dev: dev.clone(),
+            params: Vec::new(),
+            params_buf,
+            recorded: Vec::new(),
+            hold: Vec::new(),
+        })
     }
 
     pub fn dispatch(&mut self, d: Dispatch) -> Result<()> {
-        assert!(d.params.len() * 4 <= PARAM_SLOT as usize, "{}: parameter block too large", d.entry);
+        assert!(
+            d.params.len() * 4 <= PARAM_SLOT as usize,
+            "{}: parameter block too large",
+            d.entry
+        );
         let pipeline = self.dev.pipeline(&d)?;
         let slot = self.recorded.len() as u64;
         let words = (PARAM_SLOT / 4) as usize;
@@ -426,13 +509,20 @@ impl Recorder {
             }),
         }];
         for (i, b) in d.reads.iter().chain(d.writes.iter()).enumerate() {
-            entries.push(wgpu::BindGroupEntry { binding: 1 + i as u32, resource: b.as_entire_binding() });
+            entries.push(wgpu::BindGroupEntry {
+                binding: 1 + i as u32,
+                resource: b.as_entire_binding(),
+            });
         }
-        let bg = self.dev.inner.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some(d.entry),
-            layout: &layout.0,
-            entries: &entries,
-        });
+        let bg = self
+            .dev
+            .inner
+            .device
+            .create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some(d.entry),
+                layout: &layout.0,
+                entries: &entries,
+            });
         self.recorded.push((pipeline, bg, grid(d.workgroups)));
         if self.recorded.len() == MAX_DISPATCHES_PER_SUBMIT {
             self.flush()?;
@@ -447,11 +537,23 @@ impl Recorder {
             return Ok(());
         }
         let inner = &self.dev.inner;
-        inner.queue.write_buffer(self.params_buf.buffer(), 0, bytemuck::cast_slice(&self.params));
-        let mut enc = inner.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("dino-sd batch") });
+        inner.queue.write_buffer(
+            self.params_buf.buffer(),
+            0,
+            bytemuck::cast_slice(&self.params),
+        );
+        let mut enc = inner
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("dino-sd batch"),
+            });
         let timing = inner.timer.lock().unwrap().is_some();
         let queries = timing.then(|| {
-            inner.device.create_query_set(&wgpu::QuerySetDescriptor { label: Some("pass time"), ty: wgpu::QueryType::Timestamp, count: 2 })
+            inner.device.create_query_set(&wgpu::QuerySetDescriptor {
+                label: Some("pass time"),
+                ty: wgpu::QueryType::Timestamp,
+                count: 2,
+            })
         });
         {
             let timestamp_writes = queries.as_ref().map(|q| wgpu::ComputePassTimestampWrites {
@@ -459,7 +561,10 @@ impl Recorder {
                 beginning_of_pass_write_index: Some(0),
                 end_of_pass_write_index: Some(1),
             });
-            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("dino-sd"), timestamp_writes });
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("dino-sd"),
+                timestamp_writes,
+            });
             for (p, bg, (x, y)) in &self.recorded {
                 pass.set_pipeline(p);
                 pass.set_bind_group(0, bg, &[]);
@@ -467,7 +572,14 @@ impl Recorder {
             }
         }
         if let Some(q) = &queries {
-            let mk = |usage| inner.device.create_buffer(&wgpu::BufferDescriptor { label: Some("timestamps"), size: 16, usage, mapped_at_creation: false });
+            let mk = |usage| {
+                inner.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("timestamps"),
+                    size: 16,
+                    usage,
+                    mapped_at_creation: false,
+                })
+            };
             let resolve = mk(wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC);
             let read = mk(wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
             enc.resolve_query_set(q, 0..2, &resolve, 0);
@@ -480,7 +592,9 @@ impl Recorder {
         self.recorded.clear();
         self.params.clear();
         // The parameter buffer of the submitted batch goes back to the pool with the held tensors.
-        let fresh = self.dev.alloc(PARAM_SLOT * MAX_DISPATCHES_PER_SUBMIT as u64, "params")?;
+        let fresh = self
+            .dev
+            .alloc(PARAM_SLOT * MAX_DISPATCHES_PER_SUBMIT as u64, "params")?;
         let old = std::mem::replace(&mut self.params_buf, fresh);
         drop(old);
         self.hold.clear();

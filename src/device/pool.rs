@@ -45,7 +45,9 @@ pub struct PooledBuffer {
 
 impl PooledBuffer {
     pub fn buffer(&self) -> &wgpu::Buffer {
-        self.buffer.as_ref().expect("pooled buffer present until drop")
+        self.buffer
+            .as_ref()
+            .expect("pooled buffer present until drop")
     }
     pub fn size(&self) -> u64 {
         self.size
@@ -74,14 +76,20 @@ pub(crate) fn acquire(pool: &Pool, device: &wgpu::Device, bytes: u64, label: &st
             device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some(label),
                 size,
-                usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+                usage: wgpu::BufferUsages::STORAGE
+                    | wgpu::BufferUsages::COPY_SRC
+                    | wgpu::BufferUsages::COPY_DST,
                 mapped_at_creation: false,
             })
         }
     };
     p.stats.in_use_bytes += size;
     p.stats.peak_in_use_bytes = p.stats.peak_in_use_bytes.max(p.stats.in_use_bytes);
-    PooledBuffer { buffer: Some(buffer), size, pool: pool.clone() }
+    PooledBuffer {
+        buffer: Some(buffer),
+        size,
+        pool: pool.clone(),
+    }
 }
 
 /// Destroys every free buffer (the pool keeps no memory afterwards).

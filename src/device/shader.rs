@@ -6,16 +6,28 @@ use crate::error::{Error, Result};
 
 /// Every shader file, by its path under `shaders/`.
 pub const SOURCES: &[(&str, &str)] = &[
-    ("common/index.wgsl", include_str!("../../shaders/common/index.wgsl")),
-    ("common/math.wgsl", include_str!("../../shaders/common/math.wgsl")),
-    ("elementwise.wgsl", include_str!("../../shaders/elementwise.wgsl")),
+    (
+        "common/index.wgsl",
+        include_str!("../../shaders/common/index.wgsl"),
+    ),
+    (
+        "common/math.wgsl",
+        include_str!("../../shaders/common/math.wgsl"),
+    ),
+    (
+        "elementwise.wgsl",
+        include_str!("../../shaders/elementwise.wgsl"),
+    ),
     ("reduce.wgsl", include_str!("../../shaders/reduce.wgsl")),
     ("softmax.wgsl", include_str!("../../shaders/softmax.wgsl")),
     ("norm.wgsl", include_str!("../../shaders/norm.wgsl")),
     ("matmul.wgsl", include_str!("../../shaders/matmul.wgsl")),
     ("conv.wgsl", include_str!("../../shaders/conv.wgsl")),
     ("resample.wgsl", include_str!("../../shaders/resample.wgsl")),
-    ("attention.wgsl", include_str!("../../shaders/attention.wgsl")),
+    (
+        "attention.wgsl",
+        include_str!("../../shaders/attention.wgsl"),
+    ),
     ("shape.wgsl", include_str!("../../shaders/shape.wgsl")),
     ("random.wgsl", include_str!("../../shaders/random.wgsl")),
     ("optim.wgsl", include_str!("../../shaders/optim.wgsl")),
@@ -25,18 +37,40 @@ pub const SOURCES: &[(&str, &str)] = &[
 /// launcher's variants are listed here next to the sources.
 pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
     use crate::ops::{BinaryOp, UnaryOp};
-    let flag = |names: &[&'static str]| names.iter().map(|n| (*n, String::new())).collect::<Vec<_>>();
+    let flag = |names: &[&'static str]| {
+        names
+            .iter()
+            .map(|n| (*n, String::new()))
+            .collect::<Vec<_>>()
+    };
     let mut v = Vec::new();
     let layouts = [("NDIM", "3u"), ("FLAT4", "")];
     for (lk, lv) in layouts {
         let l = (lk, lv.to_string());
         for u in UnaryOp::ALL {
             let (f, d) = u.wgsl();
-            v.push(("elementwise.wgsl", vec![("UNARY", String::new()), ("OP", f.to_string()), l.clone()]));
-            v.push(("elementwise.wgsl", vec![("UNARY_GRAD", String::new()), ("DOP", d.to_string()), l.clone()]));
+            v.push((
+                "elementwise.wgsl",
+                vec![("UNARY", String::new()), ("OP", f.to_string()), l.clone()],
+            ));
+            v.push((
+                "elementwise.wgsl",
+                vec![
+                    ("UNARY_GRAD", String::new()),
+                    ("DOP", d.to_string()),
+                    l.clone(),
+                ],
+            ));
         }
         for b in BinaryOp::ALL {
-            v.push(("elementwise.wgsl", vec![("BINARY", String::new()), ("OP", b.wgsl().to_string()), l.clone()]));
+            v.push((
+                "elementwise.wgsl",
+                vec![
+                    ("BINARY", String::new()),
+                    ("OP", b.wgsl().to_string()),
+                    l.clone(),
+                ],
+            ));
         }
         v.push(("elementwise.wgsl", vec![("WHERE", String::new()), l]));
     }
@@ -52,13 +86,28 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
         rpt.push("ROW_PER_THREAD");
         v.push(("norm.wgsl", flag(&rpt)));
     }
-    for f in [&[][..], &["BIAS"], &["VEC"], &["VEC", "BIAS"], &["TRANS_B"], &["TRANS_B", "KVEC"], &["TRANS_B", "KVEC", "BIAS"], &["TRANS_B", "BIAS"]] {
+    for f in [
+        &[][..],
+        &["BIAS"],
+        &["VEC"],
+        &["VEC", "BIAS"],
+        &["TRANS_B"],
+        &["TRANS_B", "KVEC"],
+        &["TRANS_B", "KVEC", "BIAS"],
+        &["TRANS_B", "BIAS"],
+    ] {
         v.push(("matmul.wgsl", flag(f)));
     }
     v.push(("conv.wgsl", flag(&["IM2COL"])));
     v.push(("conv.wgsl", flag(&["COL2IM"])));
     v.push(("resample.wgsl", vec![]));
-    for (variant, extra) in [("FORWARD", None), ("FORWARD", Some("SG8")), ("LSE", None), ("GRAD_Q", Some("GRAD")), ("GRAD_KV", Some("GRAD"))] {
+    for (variant, extra) in [
+        ("FORWARD", None),
+        ("FORWARD", Some("SG8")),
+        ("LSE", None),
+        ("GRAD_Q", Some("GRAD")),
+        ("GRAD_KV", Some("GRAD")),
+    ] {
         for d4 in [1, 8, 16, 64] {
             let mut defs = vec![(variant, String::new()), ("D4", d4.to_string())];
             if let Some(e) = extra {
@@ -83,20 +132,33 @@ pub fn source(name: &str) -> Result<&'static str> {
         .iter()
         .find(|(n, _)| *n == name)
         .map(|(_, s)| *s)
-        .ok_or_else(|| Error::Shader { name: name.into(), message: "no such shader file".into() })
+        .ok_or_else(|| Error::Shader {
+            name: name.into(),
+            message: "no such shader file".into(),
+        })
 }
 
 /// Expands includes and conditionals of `name` under `defines`.
 pub fn preprocess(name: &str, defines: &[(&str, String)]) -> Result<String> {
-    let mut defs: Vec<(String, String)> =
-        defines.iter().map(|(k, v)| (k.to_string(), v.clone())).collect();
+    let mut defs: Vec<(String, String)> = defines
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.clone()))
+        .collect();
     let mut out = String::new();
     expand(name, &mut defs, &mut out, 0)?;
     Ok(out)
 }
 
-fn expand(name: &str, defs: &mut Vec<(String, String)>, out: &mut String, depth: usize) -> Result<()> {
-    let err = |m: String| Error::Shader { name: name.into(), message: m };
+fn expand(
+    name: &str,
+    defs: &mut Vec<(String, String)>,
+    out: &mut String,
+    depth: usize,
+) -> Result<()> {
+    let err = |m: String| Error::Shader {
+        name: name.into(),
+        message: m,
+    };
     if depth > 8 {
         return Err(err("#include nested too deeply".into()));
     }
@@ -109,16 +171,22 @@ fn expand(name: &str, defs: &mut Vec<(String, String)>, out: &mut String, depth:
         let mut words = t.split_whitespace();
         match words.next() {
             Some("#ifdef") | Some("#ifndef") => {
-                let key = words.next().ok_or_else(|| err(format!("line {}: #ifdef needs a name", lineno + 1)))?;
+                let key = words
+                    .next()
+                    .ok_or_else(|| err(format!("line {}: #ifdef needs a name", lineno + 1)))?;
                 let has = defs.iter().any(|(k, _)| k == key);
                 stack.push(if t.starts_with("#ifdef") { has } else { !has });
             }
             Some("#else") => {
-                let top = stack.last_mut().ok_or_else(|| err(format!("line {}: #else without #ifdef", lineno + 1)))?;
+                let top = stack
+                    .last_mut()
+                    .ok_or_else(|| err(format!("line {}: #else without #ifdef", lineno + 1)))?;
                 *top = !*top;
             }
             Some("#endif") => {
-                stack.pop().ok_or_else(|| err(format!("line {}: #endif without #ifdef", lineno + 1)))?;
+                stack
+                    .pop()
+                    .ok_or_else(|| err(format!("line {}: #endif without #ifdef", lineno + 1)))?;
             }
             _ if !active(&stack) => {}
             Some("#include") => {
@@ -126,7 +194,9 @@ fn expand(name: &str, defs: &mut Vec<(String, String)>, out: &mut String, depth:
                 expand(file, defs, out, depth + 1)?;
             }
             Some("#define") => {
-                let key = words.next().ok_or_else(|| err(format!("line {}: #define needs a name", lineno + 1)))?;
+                let key = words
+                    .next()
+                    .ok_or_else(|| err(format!("line {}: #define needs a name", lineno + 1)))?;
                 let value: Vec<&str> = words.collect();
                 if !defs.iter().any(|(k, _)| k == key) {
                     defs.push((key.to_string(), value.join(" ")));
@@ -185,11 +255,19 @@ fn substitute(line: &str, defs: &[(String, String)]) -> String {
 
 /// Parses and validates WGSL with naga; no GPU needed.
 pub fn validate(label: &str, wgsl: &str) -> Result<()> {
-    let module = naga::front::wgsl::parse_str(wgsl)
-        .map_err(|e| Error::Shader { name: label.into(), message: e.emit_to_string(wgsl) })?;
-    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
-        .validate(&module)
-        .map_err(|e| Error::Shader { name: label.into(), message: e.emit_to_string(wgsl) })?;
+    let module = naga::front::wgsl::parse_str(wgsl).map_err(|e| Error::Shader {
+        name: label.into(),
+        message: e.emit_to_string(wgsl),
+    })?;
+    naga::valid::Validator::new(
+        naga::valid::ValidationFlags::all(),
+        naga::valid::Capabilities::all(),
+    )
+    .validate(&module)
+    .map_err(|e| Error::Shader {
+        name: label.into(),
+        message: e.emit_to_string(wgsl),
+    })?;
     Ok(())
 }
 
@@ -199,6 +277,9 @@ mod tests {
     #[test]
     fn substitutes_whole_words_only() {
         let defs = vec![("OP".to_string(), "exp(x)".to_string())];
-        assert_eq!(substitute("let y = OP; let OPX = 1;", &defs), "let y = exp(x); let OPX = 1;");
+        assert_eq!(
+            substitute("let y = OP; let OPX = 1;", &defs),
+            "let y = exp(x); let OPX = 1;"
+        );
     }
 }

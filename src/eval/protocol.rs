@@ -66,11 +66,18 @@ pub struct ConditionResult {
 
 /// A per-view seed for the corruption streams.
 fn view_seed(seed: u64, sample: usize, view: usize) -> u64 {
-    seed.wrapping_mul(1_000_003).wrapping_add((sample * 6 + view) as u64) & 0xffff_ffff
+    seed.wrapping_mul(1_000_003)
+        .wrapping_add((sample * 6 + view) as u64)
+        & 0xffff_ffff
 }
 
 /// Sample `i` and its six views under `cond`, at their stored resolution.
-pub fn prepare_views(data: &SurroundDataset, i: usize, cond: &Condition, opts: &ProtocolOptions) -> Result<(SurroundSample, Vec<RgbImage>)> {
+pub fn prepare_views(
+    data: &SurroundDataset,
+    i: usize,
+    cond: &Condition,
+    opts: &ProtocolOptions,
+) -> Result<(SurroundSample, Vec<RgbImage>)> {
     let sample = match cond {
         Condition::Folder(_, root) => data.sample_from(i, root)?,
         _ => data.sample(i)?,
@@ -78,7 +85,9 @@ pub fn prepare_views(data: &SurroundDataset, i: usize, cond: &Condition, opts: &
     let mut views = Vec::with_capacity(6);
     for (v, view) in sample.views.iter().enumerate() {
         let img = match cond {
-            Condition::Corrupt(kind, sev) => corrupt(&view.image, *kind, *sev, view_seed(opts.seed, i, v))?,
+            Condition::Corrupt(kind, sev) => {
+                corrupt(&view.image, *kind, *sev, view_seed(opts.seed, i, v))?
+            }
             _ => view.image.clone(),
         };
         views.push(img);
@@ -87,7 +96,13 @@ pub fn prepare_views(data: &SurroundDataset, i: usize, cond: &Condition, opts: &
 }
 
 /// Evaluates `pred` on every sample of `data` under `cond`.
-pub fn evaluate_condition(pred: &Predictor, data: &SurroundDataset, cond: &Condition, opts: &ProtocolOptions, mut progress: impl FnMut()) -> Result<ConditionResult> {
+pub fn evaluate_condition(
+    pred: &Predictor,
+    data: &SurroundDataset,
+    cond: &Condition,
+    opts: &ProtocolOptions,
+    mut progress: impl FnMut(),
+) -> Result<ConditionResult> {
     let mut per_cam: Vec<Vec<DepthMetrics>> = vec![Vec::new(); 6];
     let mut note = String::new();
     for i in 0..data.tokens.len() {
@@ -108,7 +123,19 @@ pub fn evaluate_condition(pred: &Predictor, data: &SurroundDataset, cond: &Condi
                     format!("prediction {h}x{w} resized bilinearly (cv2.resize convention) to the ground truth's {}x{}", gt.height, gt.width)
                 };
             }
-            let e = evaluate(DepthMap { h, w, data: &depths[v].data }, DepthMap { h: gt.height, w: gt.width, data: &gt.data }, &m)?;
+            let e = evaluate(
+                DepthMap {
+                    h,
+                    w,
+                    data: &depths[v].data,
+                },
+                DepthMap {
+                    h: gt.height,
+                    w: gt.width,
+                    data: &gt.data,
+                },
+                &m,
+            )?;
             per_cam[v].push(e.metrics);
         }
         progress();
@@ -124,7 +151,11 @@ pub fn evaluate_condition(pred: &Predictor, data: &SurroundDataset, cond: &Condi
         pipeline: pipeline_name(&pred.pipeline),
         dee: metrics.dee(),
         metrics,
-        per_camera: Camera::RING.iter().zip(cams).map(|(c, m)| (c.name().to_string(), m)).collect(),
+        per_camera: Camera::RING
+            .iter()
+            .zip(cams)
+            .map(|(c, m)| (c.name().to_string(), m))
+            .collect(),
         images: per_cam.iter().map(Vec::len).sum(),
         resolution_note: note,
     })
@@ -181,7 +212,13 @@ pub struct SuiteRow {
 
 impl From<&ConditionResult> for SuiteRow {
     fn from(r: &ConditionResult) -> Self {
-        SuiteRow { condition: r.condition.clone(), severity: r.severity, pipeline: r.pipeline.clone(), metrics: r.metrics, dee: r.dee }
+        SuiteRow {
+            condition: r.condition.clone(),
+            severity: r.severity,
+            pipeline: r.pipeline.clone(),
+            metrics: r.metrics,
+            dee: r.dee,
+        }
     }
 }
 
@@ -198,32 +235,52 @@ fn dee_by_corruption(rows: &[SuiteRow]) -> Vec<(String, Vec<(Option<u8>, f64)>)>
 }
 
 /// Runs the clean condition and then `conditions`, and summarises them.
-pub fn run_suite(pred: &Predictor, data: &SurroundDataset, conditions: &[Condition], opts: &ProtocolOptions, baseline: Option<&SuiteReport>, mut progress: impl FnMut(&str)) -> Result<(Vec<ConditionResult>, SuiteReport)> {
+pub fn run_suite(
+    pred: &Predictor,
+    data: &SurroundDataset,
+    conditions: &[Condition],
+    opts: &ProtocolOptions,
+    baseline: Option<&SuiteReport>,
+    mut progress: impl FnMut(&str),
+) -> Result<(Vec<ConditionResult>, SuiteReport)> {
     let mut results = Vec::new();
     for cond in std::iter::once(&Condition::Clean).chain(conditions) {
         let label = match cond.severity() {
             Some(s) => format!("{} s{s}", cond.name()),
             None => cond.name(),
         };
-        results.push(evaluate_condition(pred, data, cond, opts, || progress(&label))?);
+        results.push(evaluate_condition(pred, data, cond, opts, || {
+            progress(&label)
+        })?);
     }
     let rows: Vec<SuiteRow> = results.iter().map(SuiteRow::from).collect();
     let clean_dee = rows[0].dee;
     let per = dee_by_corruption(&rows);
-    let mrr = (!per.is_empty()).then(|| super::metrics::mrr(&per.iter().map(|(_, v)| v.iter().map(|x| x.1).collect()).collect::<Vec<_>>(), clean_dee));
+    let mrr = (!per.is_empty()).then(|| {
+        super::metrics::mrr(
+            &per.iter()
+                .map(|(_, v)| v.iter().map(|x| x.1).collect())
+                .collect::<Vec<_>>(),
+            clean_dee,
+        )
+    });
     let mce = match baseline {
         Some(b) => {
             let base = dee_by_corruption(&b.rows);
             let mut pairs = Vec::new();
             for (name, levels) in &per {
                 let Some((_, bl)) = base.iter().find(|(n, _)| n == name) else {
-                    return Err(Error::Eval(format!("the baseline run has no {name} rows; run it with the same corruptions")));
+                    return Err(Error::Eval(format!(
+                        "the baseline run has no {name} rows; run it with the same corruptions"
+                    )));
                 };
                 let mut m = Vec::new();
                 let mut bv = Vec::new();
                 for (sev, d) in levels {
                     let Some((_, bd)) = bl.iter().find(|(s, _)| s == sev) else {
-                        return Err(Error::Eval(format!("the baseline run has no {name} at severity {sev:?}")));
+                        return Err(Error::Eval(format!(
+                            "the baseline run has no {name} at severity {sev:?}"
+                        )));
                     };
                     m.push(*d);
                     bv.push(*bd);
@@ -235,7 +292,15 @@ pub fn run_suite(pred: &Predictor, data: &SurroundDataset, conditions: &[Conditi
         None => None,
     };
     let resolution_note = results[0].resolution_note.clone();
-    Ok((results, SuiteReport { rows, mrr, mce, resolution_note }))
+    Ok((
+        results,
+        SuiteReport {
+            rows,
+            mrr,
+            mce,
+            resolution_note,
+        },
+    ))
 }
 
 /// `--corruptions all|none|a,b,c` x `--severity 1,3,5` -> conditions.
@@ -243,10 +308,16 @@ pub fn parse_conditions(corruptions: &str, severities: &[u8]) -> Result<Vec<Cond
     let kinds: Vec<Kind> = match corruptions {
         "none" | "" => vec![],
         "all" => Kind::ALL.to_vec(),
-        list => list.split(',').map(|n| Kind::from_name(n.trim())).collect::<Result<_>>()?,
+        list => list
+            .split(',')
+            .map(|n| Kind::from_name(n.trim()))
+            .collect::<Result<_>>()?,
     };
     for &s in severities {
         crate::data::corrupt::check_severity(s)?;
     }
-    Ok(kinds.iter().flat_map(|&k| severities.iter().map(move |&s| Condition::Corrupt(k, s))).collect())
+    Ok(kinds
+        .iter()
+        .flat_map(|&k| severities.iter().map(move |&s| Condition::Corrupt(k, s)))
+        .collect())
 }

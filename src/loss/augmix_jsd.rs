@@ -14,9 +14,17 @@ fn log_softmax(x: &Tensor) -> Tensor {
 
 pub fn augmix_jsd(depths: [&Tensor; 3]) -> Tensor {
     let n = depths[0].dim(0);
-    let logp: Vec<Tensor> = depths.iter().map(|d| log_softmax(&d.reshape(&[n, usize::MAX]))).collect();
+    let logp: Vec<Tensor> = depths
+        .iter()
+        .map(|d| log_softmax(&d.reshape(&[n, usize::MAX])))
+        .collect();
     let p: Vec<Tensor> = logp.iter().map(|l| l.exp()).collect();
-    let m = p[0].add(&p[1]).add(&p[2]).scale(1.0 / 3.0).clamp(1e-7, 1.0).log();
+    let m = p[0]
+        .add(&p[1])
+        .add(&p[2])
+        .scale(1.0 / 3.0)
+        .clamp(1e-7, 1.0)
+        .log();
     let kl = |k: usize| p[k].mul(&logp[k].sub(&m)).sum_all().scale(1.0 / n as f32);
     kl(0).add(&kl(1)).add(&kl(2)).scale(1.0 / 3.0)
 }

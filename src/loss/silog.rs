@@ -32,7 +32,16 @@ pub fn valid_mask(gt: &Tensor, min: f32, max: f32) -> Result<Tensor> {
 
 pub fn silog(pred: &Tensor, gt: &Tensor, min: f32, max: f32, form: SilogForm) -> Result<Tensor> {
     let (h, w) = (gt.dim(2), gt.dim(3));
-    let pred = if pred.shape()[2..] == [h, w] { pred.clone() } else { pred.interpolate(Interp::Bilinear { align_corners: true }, Resize::Size(h, w))? };
+    let pred = if pred.shape()[2..] == [h, w] {
+        pred.clone()
+    } else {
+        pred.interpolate(
+            Interp::Bilinear {
+                align_corners: true,
+            },
+            Resize::Size(h, w),
+        )?
+    };
     let mask = valid_mask(gt, min, max)?;
     let one = Tensor::scalar(gt.device(), 1.0)?;
     // log of invalid ground truth would be -inf; those pixels are masked out, so read them as 1.

@@ -37,21 +37,28 @@ pub struct Dinov2Config {
 fn get_usize(v: &Value, k: &str, default: usize) -> Result<usize> {
     match v.get(k) {
         None | Some(Value::Null) => Ok(default),
-        Some(x) => x.as_u64().map(|n| n as usize).ok_or_else(|| Error::Config(format!("{k} must be a non-negative integer, got {x}"))),
+        Some(x) => x
+            .as_u64()
+            .map(|n| n as usize)
+            .ok_or_else(|| Error::Config(format!("{k} must be a non-negative integer, got {x}"))),
     }
 }
 
 fn get_f64(v: &Value, k: &str, default: f64) -> Result<f64> {
     match v.get(k) {
         None | Some(Value::Null) => Ok(default),
-        Some(x) => x.as_f64().ok_or_else(|| Error::Config(format!("{k} must be a number, got {x}"))),
+        Some(x) => x
+            .as_f64()
+            .ok_or_else(|| Error::Config(format!("{k} must be a number, got {x}"))),
     }
 }
 
 fn get_bool(v: &Value, k: &str, default: bool) -> Result<bool> {
     match v.get(k) {
         None | Some(Value::Null) => Ok(default),
-        Some(x) => x.as_bool().ok_or_else(|| Error::Config(format!("{k} must be true or false, got {x}"))),
+        Some(x) => x
+            .as_bool()
+            .ok_or_else(|| Error::Config(format!("{k} must be true or false, got {x}"))),
     }
 }
 
@@ -84,24 +91,34 @@ impl Dinov2Config {
         Self::preset(1024, 24, 16)
     }
     pub fn vitg14() -> Self {
-        Dinov2Config { use_swiglu_ffn: true, ..Self::preset(1536, 40, 24) }
+        Dinov2Config {
+            use_swiglu_ffn: true,
+            ..Self::preset(1536, 40, 24)
+        }
     }
     /// The `_reg` variants: 4 register tokens, antialiased interpolation without offset.
     pub fn with_registers(self) -> Self {
-        Dinov2Config { num_register_tokens: 4, pos_interp: PosInterp::SizeAntialias, ..self }
+        Dinov2Config {
+            num_register_tokens: 4,
+            pos_interp: PosInterp::SizeAntialias,
+            ..self
+        }
     }
     pub fn by_name(name: &str) -> Result<Self> {
         let (base, reg) = match name.strip_suffix("_reg") {
             Some(b) => (b, true),
             None => (name, false),
         };
-        let c = match base {
-            "vits14" => Self::vits14(),
-            "vitb14" => Self::vitb14(),
-            "vitl14" => Self::vitl14(),
-            "vitg14" => Self::vitg14(),
-            _ => return Err(Error::Config(format!("unknown preset {name:?}; use vits14, vitb14, vitl14, vitg14 or one with _reg"))),
-        };
+        let c =
+            match base {
+                "vits14" => Self::vits14(),
+                "vitb14" => Self::vitb14(),
+                "vitl14" => Self::vitl14(),
+                "vitg14" => Self::vitg14(),
+                _ => return Err(Error::Config(format!(
+                    "unknown preset {name:?}; use vits14, vitb14, vitl14, vitg14 or one with _reg"
+                ))),
+            };
         Ok(if reg { c.with_registers() } else { c })
     }
 
@@ -124,11 +141,19 @@ impl Dinov2Config {
     /// From a transformers `config.json` object (Dinov2Model or Dinov2WithRegistersModel). An extra
     /// `interpolate_offset` key selects the original DINOv2 scale-factor interpolation.
     pub fn from_json(v: &Value) -> Result<Self> {
-        let model_type = v.get("model_type").and_then(Value::as_str).unwrap_or("dinov2");
+        let model_type = v
+            .get("model_type")
+            .and_then(Value::as_str)
+            .unwrap_or("dinov2");
         let registers = model_type == "dinov2_with_registers";
-        let act = v.get("hidden_act").and_then(Value::as_str).unwrap_or("gelu");
+        let act = v
+            .get("hidden_act")
+            .and_then(Value::as_str)
+            .unwrap_or("gelu");
         if act != "gelu" {
-            return Err(Error::Config(format!("hidden_act {act:?} is not supported (DINOv2 uses exact \"gelu\")")));
+            return Err(Error::Config(format!(
+                "hidden_act {act:?} is not supported (DINOv2 uses exact \"gelu\")"
+            )));
         }
         let offset = get_f64(v, "interpolate_offset", 0.0)?;
         let pos_interp = if registers {
@@ -140,7 +165,11 @@ impl Dinov2Config {
         };
         let layers = get_usize(v, "num_hidden_layers", 12)?;
         let out_indices = match v.get("out_indices").and_then(Value::as_array) {
-            Some(a) => a.iter().map(|x| x.as_u64().map(|n| n as usize)).collect::<Option<Vec<_>>>().ok_or_else(|| Error::Config("out_indices must be integers".into()))?,
+            Some(a) => a
+                .iter()
+                .map(|x| x.as_u64().map(|n| n as usize))
+                .collect::<Option<Vec<_>>>()
+                .ok_or_else(|| Error::Config("out_indices must be integers".into()))?,
             None => vec![layers],
         };
         let c = Dinov2Config {
@@ -154,12 +183,19 @@ impl Dinov2Config {
             layer_norm_eps: get_f64(v, "layer_norm_eps", 1e-6)? as f32,
             qkv_bias: get_bool(v, "qkv_bias", true)?,
             use_swiglu_ffn: get_bool(v, "use_swiglu_ffn", false)?,
-            num_register_tokens: if registers { get_usize(v, "num_register_tokens", 4)? } else { 0 },
+            num_register_tokens: if registers {
+                get_usize(v, "num_register_tokens", 4)?
+            } else {
+                0
+            },
             pos_interp,
             out_indices,
         };
         if c.num_attention_heads == 0 || c.hidden_size % c.num_attention_heads != 0 {
-            return Err(Error::Config(format!("hidden_size {} is not divisible by num_attention_heads {}", c.hidden_size, c.num_attention_heads)));
+            return Err(Error::Config(format!(
+                "hidden_size {} is not divisible by num_attention_heads {}",
+                c.hidden_size, c.num_attention_heads
+            )));
         }
         Ok(c)
     }
@@ -186,20 +222,38 @@ impl DptConfig {
     pub fn from_json(v: &Value) -> Result<Self> {
         let list_f = |k: &str, d: Vec<f64>| -> Result<Vec<f64>> {
             match v.get(k).and_then(Value::as_array) {
-                Some(a) => a.iter().map(Value::as_f64).collect::<Option<Vec<_>>>().ok_or_else(|| Error::Config(format!("{k} must be numbers"))),
+                Some(a) => a
+                    .iter()
+                    .map(Value::as_f64)
+                    .collect::<Option<Vec<_>>>()
+                    .ok_or_else(|| Error::Config(format!("{k} must be numbers"))),
                 None => Ok(d),
             }
         };
-        let kind = v.get("depth_estimation_type").and_then(Value::as_str).unwrap_or("relative");
+        let kind = v
+            .get("depth_estimation_type")
+            .and_then(Value::as_str)
+            .unwrap_or("relative");
         let metric = match kind {
             "relative" => false,
             "metric" => true,
-            k => return Err(Error::Config(format!("depth_estimation_type {k:?} is neither \"relative\" nor \"metric\""))),
+            k => {
+                return Err(Error::Config(format!(
+                    "depth_estimation_type {k:?} is neither \"relative\" nor \"metric\""
+                )))
+            }
         };
-        let neck: Vec<usize> = list_f("neck_hidden_sizes", vec![96.0, 192.0, 384.0, 768.0])?.into_iter().map(|x| x as usize).collect();
+        let neck: Vec<usize> = list_f("neck_hidden_sizes", vec![96.0, 192.0, 384.0, 768.0])?
+            .into_iter()
+            .map(|x| x as usize)
+            .collect();
         let factors = list_f("reassemble_factors", vec![4.0, 2.0, 1.0, 0.5])?;
         if neck.len() != factors.len() {
-            return Err(Error::Config(format!("{} neck_hidden_sizes but {} reassemble_factors", neck.len(), factors.len())));
+            return Err(Error::Config(format!(
+                "{} neck_hidden_sizes but {} reassemble_factors",
+                neck.len(),
+                factors.len()
+            )));
         }
         Ok(DptConfig {
             reassemble_hidden_size: get_usize(v, "reassemble_hidden_size", 384)?,

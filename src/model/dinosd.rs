@@ -98,12 +98,17 @@ impl DinoSdConfig {
             Dinov2Config::by_name(&self.encoder)?
         };
         if c.hidden_size % c.num_attention_heads != 0 {
-            return Err(Error::Config(format!("hidden_size {} not divisible by heads {}", c.hidden_size, c.num_attention_heads)));
+            return Err(Error::Config(format!(
+                "hidden_size {} not divisible by heads {}",
+                c.hidden_size, c.num_attention_heads
+            )));
         }
         // get_intermediate_layers(x, 4): the last four blocks (hidden_states indices L-3..=L).
         let l = c.num_hidden_layers;
         if l < 4 {
-            return Err(Error::Config(format!("DINO-SD decodes the last 4 encoder blocks; the encoder has only {l} layers")));
+            return Err(Error::Config(format!(
+                "DINO-SD decodes the last 4 encoder blocks; the encoder has only {l} layers"
+            )));
         }
         c.out_indices = (l - 3..=l).collect();
         Ok(c)
@@ -126,16 +131,29 @@ impl DinoSdConfig {
 
     pub fn validate(&self) -> Result<()> {
         if self.neck.len() != 4 {
-            return Err(Error::Config(format!("neck needs 4 widths (x4, x2, x1, x0.5 levels), got {:?}", self.neck)));
+            return Err(Error::Config(format!(
+                "neck needs 4 widths (x4, x2, x1, x0.5 levels), got {:?}",
+                self.neck
+            )));
         }
         if let Some(l) = self.attention_levels.iter().find(|&&l| l > 3) {
-            return Err(Error::Config(format!("attention level {l} does not exist (levels are 0..=3)")));
+            return Err(Error::Config(format!(
+                "attention level {l} does not exist (levels are 0..=3)"
+            )));
         }
-        if self.attention != AttentionMode::None && (self.attention_heads == 0 || self.features % self.attention_heads != 0) {
-            return Err(Error::Config(format!("features {} not divisible by attention_heads {}", self.features, self.attention_heads)));
+        if self.attention != AttentionMode::None
+            && (self.attention_heads == 0 || self.features % self.attention_heads != 0)
+        {
+            return Err(Error::Config(format!(
+                "features {} not divisible by attention_heads {}",
+                self.features, self.attention_heads
+            )));
         }
         if !(self.min_depth > 0.0 && self.max_depth > self.min_depth) {
-            return Err(Error::Config(format!("need 0 < min_depth < max_depth, got {} and {}", self.min_depth, self.max_depth)));
+            return Err(Error::Config(format!(
+                "need 0 < min_depth < max_depth, got {} and {}",
+                self.min_depth, self.max_depth
+            )));
         }
         Ok(())
     }
@@ -163,11 +181,26 @@ impl DinoSd {
         let dpt = DepthAnything::load(ws, dev, &ec, &cfg.dpt_config(ec.hidden_size))?;
         let mdpt = (0..4)
             .map(|l| {
-                let mode = if cfg.attention_levels.contains(&l) { cfg.attention } else { AttentionMode::None };
-                CrossView::load(ws, dev, &format!("mdpt.{l}"), mode, cfg.features, cfg.attention_heads)
+                let mode = if cfg.attention_levels.contains(&l) {
+                    cfg.attention
+                } else {
+                    AttentionMode::None
+                };
+                CrossView::load(
+                    ws,
+                    dev,
+                    &format!("mdpt.{l}"),
+                    mode,
+                    cfg.features,
+                    cfg.attention_heads,
+                )
             })
             .collect::<Result<Vec<_>>>()?;
-        Ok(DinoSd { cfg: cfg.clone(), dpt, mdpt })
+        Ok(DinoSd {
+            cfg: cfg.clone(),
+            dpt,
+            mdpt,
+        })
     }
 
     /// A freshly initialised model.
@@ -179,7 +212,9 @@ impl DinoSd {
     pub fn forward(&self, pixels: &Tensor, training: bool) -> Result<Tensor> {
         let (n, h, w) = (pixels.dim(0), pixels.dim(2), pixels.dim(3));
         if n % VIEWS != 0 {
-            return Err(Error::Config(format!("DINO-SD takes batches of {VIEWS} views per sample, got {n} images")));
+            return Err(Error::Config(format!(
+                "DINO-SD takes batches of {VIEWS} views per sample, got {n} images"
+            )));
         }
         check_input_size(h, w, 14)?;
         let x = if self.cfg.normalize {
@@ -198,7 +233,12 @@ impl DinoSd {
         }
         let fused = self.dpt.fuse(&levels, training)?;
         let head = &self.dpt.head;
-        let y = head.conv1.forward(&fused).interpolate(Interp::Bilinear { align_corners: true }, Resize::Size(h, w))?;
+        let y = head.conv1.forward(&fused).interpolate(
+            Interp::Bilinear {
+                align_corners: true,
+            },
+            Resize::Size(h, w),
+        )?;
         Ok(head.conv3.forward(&head.conv2.forward(&y).relu()).sigmoid())
     }
 
@@ -216,7 +256,9 @@ impl DinoSd {
                 b.params(&format!("mdpt.{l}"), &mut all);
             }
         }
-        all.into_iter().map(|(n, t)| (n.starts_with("backbone."), n, t)).collect()
+        all.into_iter()
+            .map(|(n, t)| (n.starts_with("backbone."), n, t))
+            .collect()
     }
 
     /// Non-trained state saved with checkpoints (BatchNorm running statistics).

@@ -14,18 +14,25 @@ use crate::ops::resample::{Interp, Resize};
 use crate::tensor::Tensor;
 
 pub struct Embeddings {
-    pub cls_token: Tensor,           // (1, 1, D)
-    pub mask_token: Option<Tensor>,  // (1, D)
+    pub cls_token: Tensor,               // (1, 1, D)
+    pub mask_token: Option<Tensor>,      // (1, D)
     pub register_tokens: Option<Tensor>, // (1, R, D)
-    pub position_embeddings: Tensor, // (1, 1 + M*M, D)
-    pub patch_weight: Tensor,        // (D, 3, P, P)
-    pub patch_bias: Tensor,          // (D)
+    pub position_embeddings: Tensor,     // (1, 1 + M*M, D)
+    pub patch_weight: Tensor,            // (D, 3, P, P)
+    pub patch_bias: Tensor,              // (D)
 }
 
 pub enum Mlp {
-    Gelu { fc1: Linear, fc2: Linear },
+    Gelu {
+        fc1: Linear,
+        fc2: Linear,
+    },
     /// SwiGLU: silu(x W_gate) * (x W_up), then W_out (hub `weights_in` holds gate then up).
-    SwiGlu { gate: Linear, up: Linear, out: Linear },
+    SwiGlu {
+        gate: Linear,
+        up: Linear,
+        out: Linear,
+    },
 }
 
 pub struct Layer {
@@ -62,10 +69,24 @@ pub fn check_input_size(h: usize, w: usize, patch: usize) -> Result<()> {
     }
     let lo = |x: usize| (x / patch).max(1) * patch;
     let hi = |x: usize| x.div_ceil(patch).max(1) * patch;
-    Err(Error::InputSize { h, w, patch, lo_h: lo(h), lo_w: lo(w), hi_h: hi(h), hi_w: hi(w) })
+    Err(Error::InputSize {
+        h,
+        w,
+        patch,
+        lo_h: lo(h),
+        lo_w: lo(w),
+        hi_h: hi(h),
+        hi_w: hi(w),
+    })
 }
 
-fn load_linear_qkv(ws: &WeightStore, dev: &Device, base: &str, d: usize, bias: bool) -> Result<Linear> {
+fn load_linear_qkv(
+    ws: &WeightStore,
+    dev: &Device,
+    base: &str,
+    d: usize,
+    bias: bool,
+) -> Result<Linear> {
     // Fuse q, k and v into one [D, 3D] product: columns 0..D query, D..2D key, 2D..3D value.
     let mut wt = vec![0f32; d * 3 * d];
     let mut b = vec![0f32; 3 * d];
@@ -77,16 +98,27 @@ fn load_linear_qkv(ws: &WeightStore, dev: &Device, base: &str, d: usize, bias: b
             }
         }
         if bias {
-            b[j * d..(j + 1) * d].copy_from_slice(&ws.host(&format!("{base}.attention.attention.{n}.bias"), &[d])?);
+            b[j * d..(j + 1) * d]
+                .copy_from_slice(&ws.host(&format!("{base}.attention.attention.{n}.bias"), &[d])?);
         }
     }
-    Ok(Linear { wt: Tensor::from_slice(dev, &wt, &[d, 3 * d])?, bias: if bias { Some(Tensor::from_slice(dev, &b, &[3 * d])?) } else { None } })
+    Ok(Linear {
+        wt: Tensor::from_slice(dev, &wt, &[d, 3 * d])?,
+        bias: if bias {
+            Some(Tensor::from_slice(dev, &b, &[3 * d])?)
+        } else {
+            None
+        },
+    })
 }
 
 fn load_mlp(ws: &WeightStore, dev: &Device, base: &str, cfg: &Dinov2Config) -> Result<Mlp> {
     let (d, h) = (cfg.hidden_size, cfg.mlp_hidden());
     if !cfg.use_swiglu_ffn {
-        return Ok(Mlp::Gelu { fc1: Linear::load(ws, dev, &format!("{base}.mlp.fc1"), d, h, true)?, fc2: Linear::load(ws, dev, &format!("{base}.mlp.fc2"), h, d, true)? });
+        return Ok(Mlp::Gelu {
+            fc1: Linear::load(ws, dev, &format!("{base}.mlp.fc1"), d, h, true)?,
+            fc2: Linear::load(ws, dev, &format!("{base}.mlp.fc2"), h, d, true)?,
+        });
     }
     let out = Linear::load(ws, dev, &format!("{base}.mlp.weights_out"), h, d, true)?;
     let gate_key = format!("{base}.mlp.gate_proj");
@@ -104,9 +136,16 @@ fn load_mlp(ws: &WeightStore, dev: &Device, base: &str, cfg: &Dinov2Config) -> R
                 wt[i * h + o] = w[(k * h + o) * d + i];
             }
         }
-        Ok(Linear { wt: Tensor::from_slice(dev, &wt, &[d, h])?, bias: Some(Tensor::from_slice(dev, &b[k * h..(k + 1) * h], &[h])?) })
+        Ok(Linear {
+            wt: Tensor::from_slice(dev, &wt, &[d, h])?,
+            bias: Some(Tensor::from_slice(dev, &b[k * h..(k + 1) * h], &[h])?),
+        })
     };
-    Ok(Mlp::SwiGlu { gate: half(0)?, up: half(1)?, out })
+    Ok(Mlp::SwiGlu {
+        gate: half(0)?,
+        up: half(1)?,
+        out,
+    })
 }
 
 impl Layer {
@@ -115,7 +154,14 @@ impl Layer {
         Ok(Layer {
             norm1: LayerNorm::load(ws, dev, &format!("{base}.norm1"), d, eps)?,
             qkv: load_linear_qkv(ws, dev, base, d, cfg.qkv_bias)?,
-            out: Linear::load(ws, dev, &format!("{base}.attention.output.dense"), d, d, true)?,
+            out: Linear::load(
+                ws,
+                dev,
+                &format!("{base}.attention.output.dense"),
+                d,
+                d,
+                true,
+            )?,
             layer_scale1: ws.tensor(dev, &format!("{base}.layer_scale1.lambda1"), &[d])?,
             norm2: LayerNorm::load(ws, dev, &format!("{base}.norm2"), d, eps)?,
             mlp: load_mlp(ws, dev, base, cfg)?,
@@ -127,8 +173,15 @@ impl Layer {
     pub fn forward(&self, x: &Tensor, heads: usize) -> Tensor {
         let (b, t, d) = (x.dim(0), x.dim(1), x.dim(2));
         let hd = d / heads;
-        let qkv = self.qkv.forward(&self.norm1.forward(x)).reshape(&[b, t, 3, heads, hd]); // (B, T, 3, Hd, d)
-        let part = |i: usize| qkv.slice(2, i, i + 1).reshape(&[b, t, heads, hd]).permute(&[0, 2, 1, 3]); // (B, Hd, T, d)
+        let qkv = self
+            .qkv
+            .forward(&self.norm1.forward(x))
+            .reshape(&[b, t, 3, heads, hd]); // (B, T, 3, Hd, d)
+        let part = |i: usize| {
+            qkv.slice(2, i, i + 1)
+                .reshape(&[b, t, heads, hd])
+                .permute(&[0, 2, 1, 3])
+        }; // (B, Hd, T, d)
         let o = part(0).attention(&part(1), &part(2), 1.0 / (hd as f32).sqrt()); // (B, Hd, T, d)
         let o = o.permute(&[0, 2, 1, 3]).reshape(&[b, t, d]);
         let x = x.add(&self.out.forward(&o).mul(&self.layer_scale1));
@@ -146,7 +199,12 @@ impl Layer {
 
 impl Dinov2 {
     /// Loads from `ws` with key `prefix` ("" for Dinov2Model, "backbone." for Depth Anything).
-    pub fn load(ws: &WeightStore, dev: &Device, cfg: &Dinov2Config, prefix: &str) -> Result<Dinov2> {
+    pub fn load(
+        ws: &WeightStore,
+        dev: &Device,
+        cfg: &Dinov2Config,
+        prefix: &str,
+    ) -> Result<Dinov2> {
         let (d, p) = (cfg.hidden_size, cfg.patch_size);
         let m = cfg.grid();
         let k = |s: &str| format!("{prefix}{s}");
@@ -161,17 +219,36 @@ impl Dinov2 {
             cls_token: ws.tensor(dev, &k("embeddings.cls_token"), &[1, 1, d])?,
             mask_token: opt(k("embeddings.mask_token"), &[1, d])?,
             register_tokens: if cfg.num_register_tokens > 0 {
-                Some(ws.tensor(dev, &k("embeddings.register_tokens"), &[1, cfg.num_register_tokens, d])?)
+                Some(ws.tensor(
+                    dev,
+                    &k("embeddings.register_tokens"),
+                    &[1, cfg.num_register_tokens, d],
+                )?)
             } else {
                 None
             },
-            position_embeddings: ws.tensor(dev, &k("embeddings.position_embeddings"), &[1, 1 + m * m, d])?,
-            patch_weight: ws.tensor(dev, &k("embeddings.patch_embeddings.projection.weight"), &[d, cfg.num_channels, p, p])?,
+            position_embeddings: ws.tensor(
+                dev,
+                &k("embeddings.position_embeddings"),
+                &[1, 1 + m * m, d],
+            )?,
+            patch_weight: ws.tensor(
+                dev,
+                &k("embeddings.patch_embeddings.projection.weight"),
+                &[d, cfg.num_channels, p, p],
+            )?,
             patch_bias: ws.tensor(dev, &k("embeddings.patch_embeddings.projection.bias"), &[d])?,
         };
-        let layers = (0..cfg.num_hidden_layers).map(|i| Layer::load(ws, dev, &k(&format!("encoder.layer.{i}")), cfg)).collect::<Result<Vec<_>>>()?;
+        let layers = (0..cfg.num_hidden_layers)
+            .map(|i| Layer::load(ws, dev, &k(&format!("encoder.layer.{i}")), cfg))
+            .collect::<Result<Vec<_>>>()?;
         let layernorm = LayerNorm::load(ws, dev, &k("layernorm"), d, cfg.layer_norm_eps)?;
-        Ok(Dinov2 { cfg: cfg.clone(), embeddings, layers, layernorm })
+        Ok(Dinov2 {
+            cfg: cfg.clone(),
+            embeddings,
+            layers,
+            layernorm,
+        })
     }
 
     /// Position embeddings for an h x w patch grid: (1, 1 + h*w, D).
@@ -183,16 +260,31 @@ impl Dinov2 {
             return Ok(pos.clone());
         }
         let cls = pos.slice(1, 0, 1);
-        let grid = pos.slice(1, 1, 1 + m * m).reshape(&[1, m, m, d]).permute(&[0, 3, 1, 2]); // (1, D, M, M)
-        let bicubic = Interp::Bicubic { align_corners: false };
+        let grid = pos
+            .slice(1, 1, 1 + m * m)
+            .reshape(&[1, m, m, d])
+            .permute(&[0, 3, 1, 2]); // (1, D, M, M)
+        let bicubic = Interp::Bicubic {
+            align_corners: false,
+        };
         let resized = match self.cfg.pos_interp {
             PosInterp::Size => grid.interpolate(bicubic, Resize::Size(h, w))?,
             PosInterp::ScaleOffset(off) => {
-                let r = grid.interpolate(bicubic, Resize::Scale((h as f64 + off) / m as f64, (w as f64 + off) / m as f64))?;
-                assert_eq!(&r.shape()[2..], [h, w], "scale-factor interpolation gave {:?} for a {h}x{w} grid", r.shape());
+                let r = grid.interpolate(
+                    bicubic,
+                    Resize::Scale((h as f64 + off) / m as f64, (w as f64 + off) / m as f64),
+                )?;
+                assert_eq!(
+                    &r.shape()[2..],
+                    [h, w],
+                    "scale-factor interpolation gave {:?} for a {h}x{w} grid",
+                    r.shape()
+                );
                 r
             }
-            PosInterp::SizeAntialias => grid.interpolate(Interp::BicubicAntialias, Resize::Size(h, w))?,
+            PosInterp::SizeAntialias => {
+                grid.interpolate(Interp::BicubicAntialias, Resize::Size(h, w))?
+            }
         };
         let patches = resized.permute(&[0, 2, 3, 1]).reshape(&[1, h * w, d]);
         Ok(Tensor::concat(&[cls, patches], 1))
@@ -228,19 +320,34 @@ impl Dinov2 {
         }
         let last = self.layernorm.forward(&x);
         let pooler_output = last.slice(1, 0, 1).squeeze(1);
-        Ok(Dinov2Output { last_hidden_state: last, pooler_output, hidden_states })
+        Ok(Dinov2Output {
+            last_hidden_state: last,
+            pooler_output,
+            hidden_states,
+        })
     }
 
     /// `get_intermediate_layers`: the outputs of blocks `indices` (0-based), final-normed when `norm`,
     /// with CLS and registers dropped: each (B, N, D), plus the CLS tokens (B, D).
-    pub fn intermediate_layers(&self, pixels: &Tensor, indices: &[usize], norm: bool) -> Result<Vec<(Tensor, Tensor)>> {
+    pub fn intermediate_layers(
+        &self,
+        pixels: &Tensor,
+        indices: &[usize],
+        norm: bool,
+    ) -> Result<Vec<(Tensor, Tensor)>> {
         let out = self.forward(pixels)?;
         let skip = 1 + self.cfg.num_register_tokens;
         indices
             .iter()
             .map(|&i| {
-                let hs = out.hidden_states.get(i + 1).ok_or_else(|| Error::Config(format!("block index {i} >= {} blocks", self.layers.len())))?;
-                let t = if norm { self.layernorm.forward(hs) } else { hs.clone() };
+                let hs = out.hidden_states.get(i + 1).ok_or_else(|| {
+                    Error::Config(format!("block index {i} >= {} blocks", self.layers.len()))
+                })?;
+                let t = if norm {
+                    self.layernorm.forward(hs)
+                } else {
+                    hs.clone()
+                };
                 let n = t.dim(1);
                 Ok((t.slice(1, skip, n), t.slice(1, 0, 1).squeeze(1)))
             })
@@ -256,9 +363,18 @@ impl Dinov2 {
     pub fn params(&self, prefix: &str, out: &mut Named) {
         let e = &self.embeddings;
         out.push((format!("{prefix}embeddings.cls_token"), e.cls_token.clone()));
-        out.push((format!("{prefix}embeddings.position_embeddings"), e.position_embeddings.clone()));
-        out.push((format!("{prefix}embeddings.patch_embeddings.projection.weight"), e.patch_weight.clone()));
-        out.push((format!("{prefix}embeddings.patch_embeddings.projection.bias"), e.patch_bias.clone()));
+        out.push((
+            format!("{prefix}embeddings.position_embeddings"),
+            e.position_embeddings.clone(),
+        ));
+        out.push((
+            format!("{prefix}embeddings.patch_embeddings.projection.weight"),
+            e.patch_weight.clone(),
+        ));
+        out.push((
+            format!("{prefix}embeddings.patch_embeddings.projection.bias"),
+            e.patch_bias.clone(),
+        ));
         if let Some(r) = &e.register_tokens {
             out.push((format!("{prefix}embeddings.register_tokens"), r.clone()));
         }

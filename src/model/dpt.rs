@@ -5,7 +5,7 @@
 //!
 //! Shapes: B batch, ph x pw patch grid, D backbone width, C_i neck widths, F fusion width.
 
-use super::config::{DptConfig, Dinov2Config};
+use super::config::{Dinov2Config, DptConfig};
 use super::dinov2::Dinov2;
 use super::weights::WeightStore;
 use crate::device::Device;
@@ -60,7 +60,10 @@ pub struct DepthAnything {
 impl ResidualUnit {
     pub fn load(ws: &WeightStore, dev: &Device, key: &str, f: usize, bn: bool) -> Result<Self> {
         let bn = if bn {
-            Some((BatchNorm2d::load(ws, dev, &format!("{key}.batch_norm1"), f)?, BatchNorm2d::load(ws, dev, &format!("{key}.batch_norm2"), f)?))
+            Some((
+                BatchNorm2d::load(ws, dev, &format!("{key}.batch_norm1"), f)?,
+                BatchNorm2d::load(ws, dev, &format!("{key}.batch_norm2"), f)?,
+            ))
         } else {
             None
         };
@@ -99,12 +102,23 @@ impl ResidualUnit {
 
 impl FusionLayer {
     /// (fused, residual feature, output size) -> the next fused map; size None upsamples x2.
-    pub fn forward(&self, h: &Tensor, residual: Option<&Tensor>, size: Option<(usize, usize)>, training: bool) -> Result<Tensor> {
+    pub fn forward(
+        &self,
+        h: &Tensor,
+        residual: Option<&Tensor>,
+        size: Option<(usize, usize)>,
+        training: bool,
+    ) -> Result<Tensor> {
         let mut h = h.clone();
         if let Some(r) = residual {
             let r = if r.shape() != h.shape() {
                 // transformers resizes the residual when shapes differ (align_corners False).
-                r.interpolate(Interp::Bilinear { align_corners: false }, Resize::Size(h.dim(2), h.dim(3)))?
+                r.interpolate(
+                    Interp::Bilinear {
+                        align_corners: false,
+                    },
+                    Resize::Size(h.dim(2), h.dim(3)),
+                )?
             } else {
                 r.clone()
             };
@@ -112,83 +126,205 @@ impl FusionLayer {
         }
         let h = self.residual2.forward(&h, training);
         let resize = size.map_or(Resize::Scale(2.0, 2.0), |(a, b)| Resize::Size(a, b));
-        Ok(self.projection.forward(&h.interpolate(Interp::Bilinear { align_corners: true }, resize)?))
+        Ok(self.projection.forward(&h.interpolate(
+            Interp::Bilinear {
+                align_corners: true,
+            },
+            resize,
+        )?))
     }
 }
 
 impl Head {
     /// fused (B, F, h, w) -> depth (B, ph*P, pw*P).
     pub fn forward(&self, x: &Tensor, ph: usize, pw: usize) -> Result<Tensor> {
-        let y = self.conv1.forward(x).interpolate(Interp::Bilinear { align_corners: true }, Resize::Size(ph * self.patch, pw * self.patch))?;
+        let y = self.conv1.forward(x).interpolate(
+            Interp::Bilinear {
+                align_corners: true,
+            },
+            Resize::Size(ph * self.patch, pw * self.patch),
+        )?;
         let y = self.conv3.forward(&self.conv2.forward(&y).relu());
-        let y = if self.metric { y.sigmoid().scale(self.max_depth) } else { y.relu().scale(self.max_depth) };
+        let y = if self.metric {
+            y.sigmoid().scale(self.max_depth)
+        } else {
+            y.relu().scale(self.max_depth)
+        };
         Ok(y.squeeze(1))
     }
 }
 
 fn out_indices(bc: &serde_json::Value) -> Result<Vec<usize>> {
     if let Some(a) = bc.get("out_indices").and_then(|v| v.as_array()) {
-        return a.iter().map(|x| x.as_u64().map(|n| n as usize)).collect::<Option<Vec<_>>>().ok_or_else(|| Error::Config("out_indices must be integers".into()));
+        return a
+            .iter()
+            .map(|x| x.as_u64().map(|n| n as usize))
+            .collect::<Option<Vec<_>>>()
+            .ok_or_else(|| Error::Config("out_indices must be integers".into()));
     }
     if let Some(a) = bc.get("out_features").and_then(|v| v.as_array()) {
         return a
             .iter()
-            .map(|x| x.as_str().and_then(|s| s.strip_prefix("stage")).and_then(|n| n.parse().ok()))
+            .map(|x| {
+                x.as_str()
+                    .and_then(|s| s.strip_prefix("stage"))
+                    .and_then(|n| n.parse().ok())
+            })
             .collect::<Option<Vec<_>>>()
-            .ok_or_else(|| Error::Config("out_features must be stage names like \"stage9\"".into()));
+            .ok_or_else(|| {
+                Error::Config("out_features must be stage names like \"stage9\"".into())
+            });
     }
-    Err(Error::Config("backbone_config has neither out_indices nor out_features".into()))
+    Err(Error::Config(
+        "backbone_config has neither out_indices nor out_features".into(),
+    ))
 }
 
 impl DepthAnything {
     /// Configs from a transformers `DepthAnythingForDepthEstimation` config.json.
     pub fn configs(json: &serde_json::Value) -> Result<(Dinov2Config, DptConfig)> {
-        let bc = json.get("backbone_config").ok_or_else(|| Error::Config("no backbone_config".into()))?;
+        let bc = json
+            .get("backbone_config")
+            .ok_or_else(|| Error::Config("no backbone_config".into()))?;
         let mut dc = Dinov2Config::from_json(bc)?;
         dc.out_indices = out_indices(bc)?;
         let cfg = DptConfig::from_json(json)?;
         if dc.out_indices.len() != cfg.neck_hidden_sizes.len() {
-            return Err(Error::Config(format!("{} backbone out_indices for {} neck levels", dc.out_indices.len(), cfg.neck_hidden_sizes.len())));
+            return Err(Error::Config(format!(
+                "{} backbone out_indices for {} neck levels",
+                dc.out_indices.len(),
+                cfg.neck_hidden_sizes.len()
+            )));
         }
         Ok((dc, cfg))
     }
 
-    pub fn load(ws: &WeightStore, dev: &Device, dc: &Dinov2Config, cfg: &DptConfig) -> Result<Self> {
+    pub fn load(
+        ws: &WeightStore,
+        dev: &Device,
+        dc: &Dinov2Config,
+        cfg: &DptConfig,
+    ) -> Result<Self> {
         let backbone = Dinov2::load(ws, dev, dc, "backbone.")?;
         let f = cfg.fusion_hidden_size;
         let mut reassemble = Vec::new();
-        for (i, (&c, &factor)) in cfg.neck_hidden_sizes.iter().zip(&cfg.reassemble_factors).enumerate() {
+        for (i, (&c, &factor)) in cfg
+            .neck_hidden_sizes
+            .iter()
+            .zip(&cfg.reassemble_factors)
+            .enumerate()
+        {
             let key = format!("neck.reassemble_stage.layers.{i}");
-            let projection = Conv2d::load(ws, dev, &format!("{key}.projection"), cfg.reassemble_hidden_size, c, 1, 1, 0, true)?;
+            let projection = Conv2d::load(
+                ws,
+                dev,
+                &format!("{key}.projection"),
+                cfg.reassemble_hidden_size,
+                c,
+                1,
+                1,
+                0,
+                true,
+            )?;
             let resize = if factor > 1.0 {
-                Resample::Up(ConvTranspose2d::load(ws, dev, &format!("{key}.resize"), c, factor as usize)?)
+                Resample::Up(ConvTranspose2d::load(
+                    ws,
+                    dev,
+                    &format!("{key}.resize"),
+                    c,
+                    factor as usize,
+                )?)
             } else if factor == 1.0 {
                 Resample::Identity
             } else {
-                Resample::Down(Conv2d::load(ws, dev, &format!("{key}.resize"), c, c, 3, (1.0 / factor) as usize, 1, true)?)
+                Resample::Down(Conv2d::load(
+                    ws,
+                    dev,
+                    &format!("{key}.resize"),
+                    c,
+                    c,
+                    3,
+                    (1.0 / factor) as usize,
+                    1,
+                    true,
+                )?)
             };
             reassemble.push(ReassembleLayer { projection, resize });
         }
-        let convs = cfg.neck_hidden_sizes.iter().enumerate().map(|(i, &c)| Conv2d::load(ws, dev, &format!("neck.convs.{i}"), c, f, 3, 1, 1, false)).collect::<Result<Vec<_>>>()?;
+        let convs = cfg
+            .neck_hidden_sizes
+            .iter()
+            .enumerate()
+            .map(|(i, &c)| Conv2d::load(ws, dev, &format!("neck.convs.{i}"), c, f, 3, 1, 1, false))
+            .collect::<Result<Vec<_>>>()?;
         let fusion = (0..cfg.neck_hidden_sizes.len())
             .map(|j| {
                 let key = format!("neck.fusion_stage.layers.{j}");
                 Ok(FusionLayer {
-                    projection: Conv2d::load(ws, dev, &format!("{key}.projection"), f, f, 1, 1, 0, true)?,
-                    residual1: ResidualUnit::load(ws, dev, &format!("{key}.residual_layer1"), f, cfg.use_bn)?,
-                    residual2: ResidualUnit::load(ws, dev, &format!("{key}.residual_layer2"), f, cfg.use_bn)?,
+                    projection: Conv2d::load(
+                        ws,
+                        dev,
+                        &format!("{key}.projection"),
+                        f,
+                        f,
+                        1,
+                        1,
+                        0,
+                        true,
+                    )?,
+                    residual1: ResidualUnit::load(
+                        ws,
+                        dev,
+                        &format!("{key}.residual_layer1"),
+                        f,
+                        cfg.use_bn,
+                    )?,
+                    residual2: ResidualUnit::load(
+                        ws,
+                        dev,
+                        &format!("{key}.residual_layer2"),
+                        f,
+                        cfg.use_bn,
+                    )?,
                 })
             })
             .collect::<Result<Vec<_>>>()?;
         let head = Head {
             conv1: Conv2d::load(ws, dev, "head.conv1", f, f / 2, 3, 1, 1, true)?,
-            conv2: Conv2d::load(ws, dev, "head.conv2", f / 2, cfg.head_hidden_size, 3, 1, 1, true)?,
-            conv3: Conv2d::load(ws, dev, "head.conv3", cfg.head_hidden_size, 1, 1, 1, 0, true)?,
+            conv2: Conv2d::load(
+                ws,
+                dev,
+                "head.conv2",
+                f / 2,
+                cfg.head_hidden_size,
+                3,
+                1,
+                1,
+                true,
+            )?,
+            conv3: Conv2d::load(
+                ws,
+                dev,
+                "head.conv3",
+                cfg.head_hidden_size,
+                1,
+                1,
+                1,
+                0,
+                true,
+            )?,
             metric: cfg.metric,
             max_depth: cfg.max_depth,
             patch: cfg.patch_size,
         };
-        Ok(DepthAnything { backbone, cfg: cfg.clone(), reassemble, convs, fusion, head })
+        Ok(DepthAnything {
+            backbone,
+            cfg: cfg.clone(),
+            reassemble,
+            convs,
+            fusion,
+            head,
+        })
     }
 
     /// The backbone's feature maps as DPT takes them: stage outputs, final-normed, CLS dropped,
@@ -204,9 +340,16 @@ impl DepthAnything {
             .out_indices
             .iter()
             .map(|&i| {
-                let hs = out.hidden_states.get(i).ok_or_else(|| Error::Config(format!("out index {i} beyond {} hidden states", out.hidden_states.len())))?;
+                let hs = out.hidden_states.get(i).ok_or_else(|| {
+                    Error::Config(format!(
+                        "out index {i} beyond {} hidden states",
+                        out.hidden_states.len()
+                    ))
+                })?;
                 let t = self.backbone.layernorm.forward(hs);
-                Ok(t.slice(1, skip, skip + ph * pw).permute(&[0, 2, 1]).reshape(&[b, d, ph, pw]))
+                Ok(t.slice(1, skip, skip + ph * pw)
+                    .permute(&[0, 2, 1])
+                    .reshape(&[b, d, ph, pw]))
             })
             .collect()
     }
@@ -214,8 +357,14 @@ impl DepthAnything {
     /// BatchNorm running statistics of the fusion stage.
     pub fn buffers(&self, out: &mut Named) {
         for (j, l) in self.fusion.iter().enumerate() {
-            l.residual1.buffers(&format!("neck.fusion_stage.layers.{j}.residual_layer1"), out);
-            l.residual2.buffers(&format!("neck.fusion_stage.layers.{j}.residual_layer2"), out);
+            l.residual1.buffers(
+                &format!("neck.fusion_stage.layers.{j}.residual_layer1"),
+                out,
+            );
+            l.residual2.buffers(
+                &format!("neck.fusion_stage.layers.{j}.residual_layer2"),
+                out,
+            );
         }
     }
 
@@ -257,7 +406,10 @@ impl DepthAnything {
         let (ph, pw) = (pixels.dim(2) / p, pixels.dim(3) / p);
         let levels = self.neck_levels(&self.features(pixels)?);
         if self.cfg.head_in_index != -1 {
-            return Err(Error::Config(format!("head_in_index {} is not supported (Depth Anything uses -1)", self.cfg.head_in_index)));
+            return Err(Error::Config(format!(
+                "head_in_index {} is not supported (Depth Anything uses -1)",
+                self.cfg.head_in_index
+            )));
         }
         self.head.forward(&self.fuse(&levels, false)?, ph, pw)
     }

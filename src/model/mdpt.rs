@@ -36,7 +36,14 @@ pub struct Attn {
 }
 
 impl Attn {
-    fn load(ws: &WeightStore, dev: &Device, key: &str, c: usize, heads: usize, qkv_bias: bool) -> Result<Attn> {
+    fn load(
+        ws: &WeightStore,
+        dev: &Device,
+        key: &str,
+        c: usize,
+        heads: usize,
+        qkv_bias: bool,
+    ) -> Result<Attn> {
         Ok(Attn {
             q: Linear::load(ws, dev, &format!("{key}.q"), c, c, qkv_bias)?,
             k: Linear::load(ws, dev, &format!("{key}.k"), c, c, qkv_bias)?,
@@ -51,16 +58,25 @@ impl Attn {
         let (n, tq, c) = (q_in.dim(0), q_in.dim(1), q_in.dim(2));
         let tk = k_in.dim(1);
         let hd = c / self.heads;
-        let split = |t: Tensor, len: usize| t.reshape(&[n, len, self.heads, hd]).permute(&[0, 2, 1, 3]);
+        let split =
+            |t: Tensor, len: usize| t.reshape(&[n, len, self.heads, hd]).permute(&[0, 2, 1, 3]);
         let q = split(self.q.forward(q_in), tq);
         let k = split(self.k.forward(k_in), tk);
         let v = split(self.v.forward(v_in), tk);
-        let o = q.attention(&k, &v, 1.0 / (hd as f32).sqrt()).permute(&[0, 2, 1, 3]).reshape(&[n, tq, c]);
+        let o = q
+            .attention(&k, &v, 1.0 / (hd as f32).sqrt())
+            .permute(&[0, 2, 1, 3])
+            .reshape(&[n, tq, c]);
         self.proj.forward(&o)
     }
 
     fn params(&self, key: &str, out: &mut Named) {
-        for (n, l) in [("q", &self.q), ("k", &self.k), ("v", &self.v), ("proj", &self.proj)] {
+        for (n, l) in [
+            ("q", &self.q),
+            ("k", &self.k),
+            ("v", &self.v),
+            ("proj", &self.proj),
+        ] {
             l.params(&format!("{key}.{n}"), out);
         }
     }
@@ -73,7 +89,10 @@ pub struct Mlp {
 
 impl Mlp {
     fn load(ws: &WeightStore, dev: &Device, key: &str, c: usize) -> Result<Mlp> {
-        Ok(Mlp { fc1: Linear::load(ws, dev, &format!("{key}.fc1"), c, 4 * c, true)?, fc2: Linear::load(ws, dev, &format!("{key}.fc2"), 4 * c, c, true)? })
+        Ok(Mlp {
+            fc1: Linear::load(ws, dev, &format!("{key}.fc1"), c, 4 * c, true)?,
+            fc2: Linear::load(ws, dev, &format!("{key}.fc2"), 4 * c, c, true)?,
+        })
     }
     fn forward(&self, x: &Tensor) -> Tensor {
         self.fc2.forward(&self.fc1.forward(x).gelu())
@@ -94,7 +113,15 @@ pub struct Block {
 }
 
 impl Block {
-    fn load(ws: &WeightStore, dev: &Device, key: &str, c: usize, heads: usize, cross: bool, qkv_bias: bool) -> Result<Block> {
+    fn load(
+        ws: &WeightStore,
+        dev: &Device,
+        key: &str,
+        c: usize,
+        heads: usize,
+        cross: bool,
+        qkv_bias: bool,
+    ) -> Result<Block> {
         let ln = |n: &str| LayerNorm::load(ws, dev, &format!("{key}.{n}"), c, 1e-5);
         Ok(Block {
             norm_q: ln("norm1")?,
@@ -140,7 +167,9 @@ fn untokens(t: &Tensor, h: usize, w: usize) -> Tensor {
 
 /// Indices of each view's previous and next neighbour on the b-major view axis.
 fn neighbours(dev: &Device, n: usize, step: usize) -> Result<Tensor> {
-    let idx: Vec<f32> = (0..n).map(|i| ((i / VIEWS) * VIEWS + (i % VIEWS + step) % VIEWS) as f32).collect();
+    let idx: Vec<f32> = (0..n)
+        .map(|i| ((i / VIEWS) * VIEWS + (i % VIEWS + step) % VIEWS) as f32)
+        .collect();
     Tensor::from_slice(dev, &idx, &[n])
 }
 
@@ -164,16 +193,49 @@ pub fn sine_position(h: usize, w: usize, c: usize) -> Vec<f32> {
 }
 
 impl CrossView {
-    pub fn load(ws: &WeightStore, dev: &Device, key: &str, mode: AttentionMode, c: usize, heads: usize) -> Result<Option<CrossView>> {
+    pub fn load(
+        ws: &WeightStore,
+        dev: &Device,
+        key: &str,
+        mode: AttentionMode,
+        c: usize,
+        heads: usize,
+    ) -> Result<Option<CrossView>> {
         Ok(match mode {
             AttentionMode::None => None,
-            AttentionMode::SelfJoint | AttentionMode::Adjacent => {
-                Some(CrossView { mode, block: Block::load(ws, dev, &format!("{key}.block"), c, heads, mode == AttentionMode::Adjacent, true)?, cross: None })
-            }
+            AttentionMode::SelfJoint | AttentionMode::Adjacent => Some(CrossView {
+                mode,
+                block: Block::load(
+                    ws,
+                    dev,
+                    &format!("{key}.block"),
+                    c,
+                    heads,
+                    mode == AttentionMode::Adjacent,
+                    true,
+                )?,
+                cross: None,
+            }),
             AttentionMode::Reference => Some(CrossView {
                 mode,
-                block: Block::load(ws, dev, &format!("{key}.self_block"), c, heads, false, false)?,
-                cross: Some(Block::load(ws, dev, &format!("{key}.cross_block"), c, heads, true, false)?),
+                block: Block::load(
+                    ws,
+                    dev,
+                    &format!("{key}.self_block"),
+                    c,
+                    heads,
+                    false,
+                    false,
+                )?,
+                cross: Some(Block::load(
+                    ws,
+                    dev,
+                    &format!("{key}.cross_block"),
+                    c,
+                    heads,
+                    true,
+                    false,
+                )?),
             }),
         })
     }
@@ -181,7 +243,11 @@ impl CrossView {
     /// level (B*6, C, H, W) -> (B*6, C, H, W), including the residual.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let (n, c, h, w) = (x.dim(0), x.dim(1), x.dim(2), x.dim(3));
-        assert_eq!(n % VIEWS, 0, "cross-view attention needs batches of {VIEWS} views, got {n}");
+        assert_eq!(
+            n % VIEWS,
+            0,
+            "cross-view attention needs batches of {VIEWS} views, got {n}"
+        );
         let t = tokens(x);
         let dev = x.device();
         let out = match self.mode {
@@ -189,19 +255,37 @@ impl CrossView {
             AttentionMode::SelfJoint => {
                 let joint = t.reshape(&[n / VIEWS, VIEWS * h * w, c]);
                 let y = self.block.norm_q.forward(&joint);
-                let y = self.block.finish(joint.add(&self.block.attn.forward(&y, &y, &y)));
+                let y = self
+                    .block
+                    .finish(joint.add(&self.block.attn.forward(&y, &y, &y)));
                 y.reshape(&[n, h * w, c])
             }
             AttentionMode::Adjacent => {
-                let adj = Tensor::concat(&[t.index_select(0, &neighbours(dev, n, VIEWS - 1)?), t.index_select(0, &neighbours(dev, n, 1)?)], 1);
+                let adj = Tensor::concat(
+                    &[
+                        t.index_select(0, &neighbours(dev, n, VIEWS - 1)?),
+                        t.index_select(0, &neighbours(dev, n, 1)?),
+                    ],
+                    1,
+                );
                 let q = self.block.norm_q.forward(&t);
-                let kv = self.block.norm_kv.as_ref().expect("adjacent block has norm_adj").forward(&adj);
-                self.block.finish(t.add(&self.block.attn.forward(&q, &kv, &kv)))
+                let kv = self
+                    .block
+                    .norm_kv
+                    .as_ref()
+                    .expect("adjacent block has norm_adj")
+                    .forward(&adj);
+                self.block
+                    .finish(t.add(&self.block.attn.forward(&q, &kv, &kv)))
             }
             AttentionMode::Reference => self.reference(&t, h, w)?,
         };
         let y = untokens(&out, h, w);
-        Ok(if self.mode == AttentionMode::Reference { x.add(&y) } else { y })
+        Ok(if self.mode == AttentionMode::Reference {
+            x.add(&y)
+        } else {
+            y
+        })
     }
 
     /// SimpleAdj with one iteration: self_out + cross(prev) + cross(next).
@@ -213,11 +297,18 @@ impl CrossView {
         let y = sb.norm_q.forward(t);
         let qk = y.add(&pos);
         let self_out = sb.finish(t.add(&sb.attn.forward(&qk, &qk, &y)));
-        let cb = self.cross.as_ref().expect("reference mode has a cross block");
+        let cb = self
+            .cross
+            .as_ref()
+            .expect("reference mode has a cross block");
         let cur = cb.norm_q.forward(t);
         let mut total = self_out;
         for step in [VIEWS - 1, 1] {
-            let adj = cb.norm_kv.as_ref().expect("cross block has norm_adj").forward(&t.index_select(0, &neighbours(dev, n, step)?));
+            let adj = cb
+                .norm_kv
+                .as_ref()
+                .expect("cross block has norm_adj")
+                .forward(&t.index_select(0, &neighbours(dev, n, step)?));
             let qk = adj.add(&pos);
             total = total.add(&cb.finish(t.add(&cb.attn.forward(&qk, &qk, &cur))));
         }

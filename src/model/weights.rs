@@ -39,7 +39,9 @@ pub fn fresh_value(key: &str, shape: &[usize], seed: u64) -> Vec<f32> {
         return constant(0.0);
     }
     // SplitMix64 over (seed, key) so every key gets its own stream.
-    let mut state = key.bytes().fold(seed ^ 0x9E37_79B9_7F4A_7C15, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01B3));
+    let mut state = key.bytes().fold(seed ^ 0x9E37_79B9_7F4A_7C15, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01B3)
+    });
     let mut next = move || {
         state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
         let mut z = state;
@@ -48,15 +50,26 @@ pub fn fresh_value(key: &str, shape: &[usize], seed: u64) -> Vec<f32> {
         ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
     };
     if leaf.ends_with("token") || leaf == "position_embeddings" || leaf == "register_tokens" {
-        return (0..n).map(|_| ((-2.0 * next().max(1e-300).ln()).sqrt() * (std::f64::consts::TAU * next()).cos() * 0.02) as f32).collect();
+        return (0..n)
+            .map(|_| {
+                ((-2.0 * next().max(1e-300).ln()).sqrt()
+                    * (std::f64::consts::TAU * next()).cos()
+                    * 0.02) as f32
+            })
+            .collect();
     }
     let fan_in: usize = shape.iter().skip(1).product::<usize>().max(1);
     let bound = 1.0 / (fan_in as f64).sqrt();
-    (0..n).map(|_| ((next() * 2.0 - 1.0) * bound) as f32).collect()
+    (0..n)
+        .map(|_| ((next() * 2.0 - 1.0) * bound) as f32)
+        .collect()
 }
 
 fn bad(path: &Path, message: impl Into<String>) -> Error {
-    Error::BadFile { path: path.display().to_string(), message: message.into() }
+    Error::BadFile {
+        path: path.display().to_string(),
+        message: message.into(),
+    }
 }
 
 fn f16_to_f32(h: u16) -> f32 {
@@ -80,11 +93,30 @@ fn decode(path: &Path, name: &str, v: &safetensors::tensor::TensorView) -> Resul
     use safetensors::Dtype;
     let d = v.data();
     Ok(match v.dtype() {
-        Dtype::F32 => d.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
-        Dtype::F16 => d.chunks_exact(2).map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]]))).collect(),
-        Dtype::BF16 => d.chunks_exact(2).map(|c| f32::from_bits((u16::from_le_bytes([c[0], c[1]]) as u32) << 16)).collect(),
-        Dtype::F64 => d.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap()) as f32).collect(),
-        other => return Err(bad(path, format!("tensor {name:?} has dtype {other:?}; only f32, f16, bf16 and f64 are read"))),
+        Dtype::F32 => d
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect(),
+        Dtype::F16 => d
+            .chunks_exact(2)
+            .map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]])))
+            .collect(),
+        Dtype::BF16 => d
+            .chunks_exact(2)
+            .map(|c| f32::from_bits((u16::from_le_bytes([c[0], c[1]]) as u32) << 16))
+            .collect(),
+        Dtype::F64 => d
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().unwrap()) as f32)
+            .collect(),
+        other => {
+            return Err(bad(
+                path,
+                format!(
+                    "tensor {name:?} has dtype {other:?}; only f32, f16, bf16 and f64 are read"
+                ),
+            ))
+        }
     })
 }
 
@@ -100,12 +132,20 @@ impl WeightStore {
             } else if index.exists() {
                 index
             } else {
-                return Err(bad(path, "directory holds neither model.safetensors nor model.safetensors.index.json"));
+                return Err(bad(
+                    path,
+                    "directory holds neither model.safetensors nor model.safetensors.index.json",
+                ));
             }
         } else {
             path.to_path_buf()
         };
-        let mut store = WeightStore { path: file.display().to_string(), tensors: HashMap::new(), metadata: HashMap::new(), fresh: None };
+        let mut store = WeightStore {
+            path: file.display().to_string(),
+            tensors: HashMap::new(),
+            metadata: HashMap::new(),
+            fresh: None,
+        };
         if file.extension().is_some_and(|e| e == "json") {
             for shard in shards(&file)? {
                 store.read_file(&shard)?;
@@ -119,10 +159,12 @@ impl WeightStore {
 
     fn read_file(&mut self, file: &Path) -> Result<()> {
         let bytes = std::fs::read(file).map_err(|e| bad(file, format!("cannot read: {e}")))?;
-        let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| bad(file, format!("not a safetensors file: {e}")))?;
+        let st = safetensors::SafeTensors::deserialize(&bytes)
+            .map_err(|e| bad(file, format!("not a safetensors file: {e}")))?;
         if let Ok((_, meta)) = safetensors::SafeTensors::read_metadata(&bytes) {
             if let Some(m) = meta.metadata() {
-                self.metadata.extend(m.iter().map(|(k, v)| (k.clone(), v.clone())));
+                self.metadata
+                    .extend(m.iter().map(|(k, v)| (k.clone(), v.clone())));
             }
         }
         for (name, view) in st.tensors() {
@@ -134,17 +176,31 @@ impl WeightStore {
 
     /// Builds a store from host tensors (tests, checkpoints written by this crate).
     pub fn from_map(path: &str, tensors: HashMap<String, (Vec<usize>, Vec<f32>)>) -> WeightStore {
-        WeightStore { path: path.into(), tensors, metadata: HashMap::new(), fresh: None }
+        WeightStore {
+            path: path.into(),
+            tensors,
+            metadata: HashMap::new(),
+            fresh: None,
+        }
     }
 
     /// A store with no file: every key is freshly initialised from `seed`.
     pub fn fresh(seed: u64) -> WeightStore {
-        WeightStore { path: "(fresh initialisation)".into(), tensors: HashMap::new(), metadata: HashMap::new(), fresh: Some((vec![String::new()], seed)) }
+        WeightStore {
+            path: "(fresh initialisation)".into(),
+            tensors: HashMap::new(),
+            metadata: HashMap::new(),
+            fresh: Some((vec![String::new()], seed)),
+        }
     }
 
     /// Puts every key under `prefix` (a bare DINOv2 checkpoint used as a backbone).
     pub fn with_prefix(mut self, prefix: &str) -> WeightStore {
-        self.tensors = self.tensors.into_iter().map(|(k, v)| (format!("{prefix}{k}"), v)).collect();
+        self.tensors = self
+            .tensors
+            .into_iter()
+            .map(|(k, v)| (format!("{prefix}{k}"), v))
+            .collect();
         self
     }
 
@@ -155,7 +211,11 @@ impl WeightStore {
     }
 
     fn fresh_for(&self, key: &str) -> Option<u64> {
-        self.fresh.as_ref().and_then(|(ps, seed)| ps.iter().any(|p| key.starts_with(p.as_str())).then_some(*seed))
+        self.fresh.as_ref().and_then(|(ps, seed)| {
+            ps.iter()
+                .any(|p| key.starts_with(p.as_str()))
+                .then_some(*seed)
+        })
     }
 
     pub fn keys(&self) -> impl Iterator<Item = &String> {
@@ -174,10 +234,19 @@ impl WeightStore {
     pub fn host(&self, key: &str, shape: &[usize]) -> Result<Cow<'_, [f32]>> {
         match self.tensors.get(key) {
             Some((s, v)) if s == shape => Ok(Cow::Borrowed(v)),
-            Some((s, _)) => Err(Error::ShapeMismatch { path: self.path.clone(), key: key.into(), expected: shape.to_vec(), found: s.clone() }),
+            Some((s, _)) => Err(Error::ShapeMismatch {
+                path: self.path.clone(),
+                key: key.into(),
+                expected: shape.to_vec(),
+                found: s.clone(),
+            }),
             None => match self.fresh_for(key) {
                 Some(seed) => Ok(Cow::Owned(fresh_value(key, shape, seed))),
-                None => Err(Error::MissingKey { path: self.path.clone(), key: key.into(), closest: self.closest(key) }),
+                None => Err(Error::MissingKey {
+                    path: self.path.clone(),
+                    key: key.into(),
+                    closest: self.closest(key),
+                }),
             },
         }
     }
@@ -206,14 +275,21 @@ impl WeightStore {
 
     /// The present key nearest to `key` by edit distance.
     pub fn closest(&self, key: &str) -> String {
-        self.tensors.keys().min_by_key(|k| (edit_distance(k, key), k.len())).cloned().unwrap_or_else(|| "(file has no tensors)".into())
+        self.tensors
+            .keys()
+            .min_by_key(|k| (edit_distance(k, key), k.len()))
+            .cloned()
+            .unwrap_or_else(|| "(file has no tensors)".into())
     }
 
     /// Renames known alternative layouts to the hub names (see the module docs).
     fn canonicalize(&mut self) -> Result<()> {
         let old = std::mem::take(&mut self.tensors);
         for (k, v) in old {
-            for (nk, nv) in canonical(&k, v).map_err(|m| Error::BadFile { path: self.path.clone(), message: m })? {
+            for (nk, nv) in canonical(&k, v).map_err(|m| Error::BadFile {
+                path: self.path.clone(),
+                message: m,
+            })? {
                 self.tensors.insert(nk, nv);
             }
         }
@@ -222,11 +298,20 @@ impl WeightStore {
 }
 
 fn shards(index: &Path) -> Result<Vec<PathBuf>> {
-    let text = std::fs::read_to_string(index).map_err(|e| bad(index, format!("cannot read: {e}")))?;
-    let json: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(index, format!("not JSON: {e}")))?;
-    let map = json.get("weight_map").and_then(|m| m.as_object()).ok_or_else(|| bad(index, "no \"weight_map\" object"))?;
+    let text =
+        std::fs::read_to_string(index).map_err(|e| bad(index, format!("cannot read: {e}")))?;
+    let json: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| bad(index, format!("not JSON: {e}")))?;
+    let map = json
+        .get("weight_map")
+        .and_then(|m| m.as_object())
+        .ok_or_else(|| bad(index, "no \"weight_map\" object"))?;
     let dir = index.parent().unwrap_or(Path::new("."));
-    let mut files: Vec<PathBuf> = map.values().filter_map(|v| v.as_str()).map(|f| dir.join(f)).collect();
+    let mut files: Vec<PathBuf> = map
+        .values()
+        .filter_map(|v| v.as_str())
+        .map(|f| dir.join(f))
+        .collect();
     files.sort();
     files.dedup();
     Ok(files)
@@ -263,17 +348,25 @@ fn canonical(key: &str, v: Entry) -> std::result::Result<Vec<(String, Entry)>, S
         "pos_embed" => return simple("embeddings.position_embeddings"),
         "mask_token" => return simple("embeddings.mask_token"),
         "register_tokens" => return simple("embeddings.register_tokens"),
-        "patch_embed.proj.weight" => return simple("embeddings.patch_embeddings.projection.weight"),
+        "patch_embed.proj.weight" => {
+            return simple("embeddings.patch_embeddings.projection.weight")
+        }
         "patch_embed.proj.bias" => return simple("embeddings.patch_embeddings.projection.bias"),
         "norm.weight" => return simple("layernorm.weight"),
         "norm.bias" => return simple("layernorm.bias"),
         _ => {}
     }
-    let Some(rest) = k.strip_prefix("blocks.") else { return Ok(vec![(p(k.to_string()), v)]) };
-    let (n, tail) = rest.split_once('.').ok_or_else(|| format!("unrecognised key {key:?}"))?;
+    let Some(rest) = k.strip_prefix("blocks.") else {
+        return Ok(vec![(p(k.to_string()), v)]);
+    };
+    let (n, tail) = rest
+        .split_once('.')
+        .ok_or_else(|| format!("unrecognised key {key:?}"))?;
     let base = format!("encoder.layer.{n}.");
     let renamed = match tail {
-        "attn.qkv.weight" | "attn.qkv.bias" => return split_qkv(&p(base), tail.ends_with("weight"), v),
+        "attn.qkv.weight" | "attn.qkv.bias" => {
+            return split_qkv(&p(base), tail.ends_with("weight"), v)
+        }
         "mlp.w12.weight" => "mlp.weights_in.weight",
         "mlp.w12.bias" => "mlp.weights_in.bias",
         "mlp.w3.weight" => "mlp.weights_out.weight",
@@ -288,10 +381,16 @@ fn canonical(key: &str, v: Entry) -> std::result::Result<Vec<(String, Entry)>, S
 }
 
 /// The fused [3D, D] qkv projection as separate query, key and value (rows 0..D, D..2D, 2D..3D).
-fn split_qkv(base: &str, weight: bool, (shape, data): Entry) -> std::result::Result<Vec<(String, Entry)>, String> {
+fn split_qkv(
+    base: &str,
+    weight: bool,
+    (shape, data): Entry,
+) -> std::result::Result<Vec<(String, Entry)>, String> {
     let rows = shape[0];
     if rows % 3 != 0 {
-        return Err(format!("{base}attn.qkv has {rows} rows, not a multiple of 3"));
+        return Err(format!(
+            "{base}attn.qkv has {rows} rows, not a multiple of 3"
+        ));
     }
     let d = rows / 3;
     let per = data.len() / 3;
@@ -301,7 +400,12 @@ fn split_qkv(base: &str, weight: bool, (shape, data): Entry) -> std::result::Res
     Ok(["query", "key", "value"]
         .iter()
         .enumerate()
-        .map(|(i, n)| (format!("{base}attention.attention.{n}.{suffix}"), (s.clone(), data[i * per..(i + 1) * per].to_vec())))
+        .map(|(i, n)| {
+            (
+                format!("{base}attention.attention.{n}.{suffix}"),
+                (s.clone(), data[i * per..(i + 1) * per].to_vec()),
+            )
+        })
         .collect())
 }
 
@@ -312,7 +416,9 @@ pub fn edit_distance(a: &str, b: &str) -> usize {
     for (i, &ca) in a.iter().enumerate() {
         let mut cur = vec![i + 1; b.len() + 1];
         for (j, &cb) in b.iter().enumerate() {
-            cur[j + 1] = (prev[j] + (ca != cb) as usize).min(prev[j + 1] + 1).min(cur[j] + 1);
+            cur[j + 1] = (prev[j] + (ca != cb) as usize)
+                .min(prev[j + 1] + 1)
+                .min(cur[j] + 1);
         }
         prev = cur;
     }
@@ -326,14 +432,33 @@ mod tests {
     #[test]
     fn original_names_map_to_hub_names() {
         let v = |n: usize| (vec![n], vec![0.0; n]);
-        assert_eq!(canonical("pos_embed", v(1)).unwrap()[0].0, "embeddings.position_embeddings");
-        assert_eq!(canonical("blocks.3.ls1.gamma", v(1)).unwrap()[0].0, "encoder.layer.3.layer_scale1.lambda1");
-        assert_eq!(canonical("pretrained.blocks.0.mlp.fc1.bias", v(1)).unwrap()[0].0, "backbone.encoder.layer.0.mlp.fc1.bias");
-        assert_eq!(canonical("backbone.encoder.layer.1.attention.q_proj.weight", v(1)).unwrap()[0].0, "backbone.encoder.layer.1.attention.attention.query.weight");
-        let qkv = canonical("blocks.2.attn.qkv.bias", (vec![6], vec![1., 2., 3., 4., 5., 6.])).unwrap();
+        assert_eq!(
+            canonical("pos_embed", v(1)).unwrap()[0].0,
+            "embeddings.position_embeddings"
+        );
+        assert_eq!(
+            canonical("blocks.3.ls1.gamma", v(1)).unwrap()[0].0,
+            "encoder.layer.3.layer_scale1.lambda1"
+        );
+        assert_eq!(
+            canonical("pretrained.blocks.0.mlp.fc1.bias", v(1)).unwrap()[0].0,
+            "backbone.encoder.layer.0.mlp.fc1.bias"
+        );
+        assert_eq!(
+            canonical("backbone.encoder.layer.1.attention.q_proj.weight", v(1)).unwrap()[0].0,
+            "backbone.encoder.layer.1.attention.attention.query.weight"
+        );
+        let qkv = canonical(
+            "blocks.2.attn.qkv.bias",
+            (vec![6], vec![1., 2., 3., 4., 5., 6.]),
+        )
+        .unwrap();
         assert_eq!(qkv[1].0, "encoder.layer.2.attention.attention.key.bias");
         assert_eq!(qkv[2].1 .1, vec![5.0, 6.0]);
-        assert_eq!(canonical("neck.convs.0.weight", v(1)).unwrap()[0].0, "neck.convs.0.weight");
+        assert_eq!(
+            canonical("neck.convs.0.weight", v(1)).unwrap()[0].0,
+            "neck.convs.0.weight"
+        );
     }
 
     #[test]

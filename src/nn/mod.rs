@@ -19,9 +19,20 @@ pub struct Linear {
 }
 
 impl Linear {
-    pub fn load(ws: &WeightStore, dev: &Device, key: &str, inp: usize, out: usize, bias: bool) -> Result<Linear> {
+    pub fn load(
+        ws: &WeightStore,
+        dev: &Device,
+        key: &str,
+        inp: usize,
+        out: usize,
+        bias: bool,
+    ) -> Result<Linear> {
         let wt = ws.linear_t(dev, &format!("{key}.weight"), out, inp)?;
-        let bias = if bias { Some(ws.tensor(dev, &format!("{key}.bias"), &[out])?) } else { None };
+        let bias = if bias {
+            Some(ws.tensor(dev, &format!("{key}.bias"), &[out])?)
+        } else {
+            None
+        };
         Ok(Linear { wt, bias })
     }
     /// x [.., in] -> [.., out]
@@ -46,8 +57,18 @@ pub struct LayerNorm {
 }
 
 impl LayerNorm {
-    pub fn load(ws: &WeightStore, dev: &Device, key: &str, d: usize, eps: f32) -> Result<LayerNorm> {
-        Ok(LayerNorm { weight: ws.tensor(dev, &format!("{key}.weight"), &[d])?, bias: ws.tensor(dev, &format!("{key}.bias"), &[d])?, eps })
+    pub fn load(
+        ws: &WeightStore,
+        dev: &Device,
+        key: &str,
+        d: usize,
+        eps: f32,
+    ) -> Result<LayerNorm> {
+        Ok(LayerNorm {
+            weight: ws.tensor(dev, &format!("{key}.weight"), &[d])?,
+            bias: ws.tensor(dev, &format!("{key}.bias"), &[d])?,
+            eps,
+        })
     }
     pub fn forward(&self, x: &Tensor) -> Tensor {
         x.layer_norm(Some(&self.weight), Some(&self.bias), self.eps)
@@ -68,13 +89,37 @@ pub struct Conv2d {
 
 impl Conv2d {
     #[allow(clippy::too_many_arguments)]
-    pub fn load(ws: &WeightStore, dev: &Device, key: &str, cin: usize, cout: usize, k: usize, stride: usize, pad: usize, bias: bool) -> Result<Conv2d> {
+    pub fn load(
+        ws: &WeightStore,
+        dev: &Device,
+        key: &str,
+        cin: usize,
+        cout: usize,
+        k: usize,
+        stride: usize,
+        pad: usize,
+        bias: bool,
+    ) -> Result<Conv2d> {
         let weight = ws.tensor(dev, &format!("{key}.weight"), &[cout, cin, k, k])?;
-        let bias = if bias { Some(ws.tensor(dev, &format!("{key}.bias"), &[cout])?) } else { None };
-        Ok(Conv2d { weight, bias, stride, pad })
+        let bias = if bias {
+            Some(ws.tensor(dev, &format!("{key}.bias"), &[cout])?)
+        } else {
+            None
+        };
+        Ok(Conv2d {
+            weight,
+            bias,
+            stride,
+            pad,
+        })
     }
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        x.conv2d(&self.weight, self.bias.as_ref(), (self.stride, self.stride), (self.pad, self.pad))
+        x.conv2d(
+            &self.weight,
+            self.bias.as_ref(),
+            (self.stride, self.stride),
+            (self.pad, self.pad),
+        )
     }
     pub fn params(&self, key: &str, out: &mut Named) {
         out.push((format!("{key}.weight"), self.weight.clone()));
@@ -92,7 +137,13 @@ pub struct ConvTranspose2d {
 }
 
 impl ConvTranspose2d {
-    pub fn load(ws: &WeightStore, dev: &Device, key: &str, c: usize, k: usize) -> Result<ConvTranspose2d> {
+    pub fn load(
+        ws: &WeightStore,
+        dev: &Device,
+        key: &str,
+        c: usize,
+        k: usize,
+    ) -> Result<ConvTranspose2d> {
         Ok(ConvTranspose2d {
             weight: ws.tensor(dev, &format!("{key}.weight"), &[c, c, k, k])?,
             bias: ws.tensor(dev, &format!("{key}.bias"), &[c])?,
@@ -100,7 +151,12 @@ impl ConvTranspose2d {
         })
     }
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        x.conv_transpose2d(&self.weight, Some(&self.bias), (self.stride, self.stride), (0, 0))
+        x.conv_transpose2d(
+            &self.weight,
+            Some(&self.bias),
+            (self.stride, self.stride),
+            (0, 0),
+        )
     }
     pub fn params(&self, key: &str, out: &mut Named) {
         out.push((format!("{key}.weight"), self.weight.clone()));
@@ -133,16 +189,33 @@ impl BatchNorm2d {
 
     pub fn forward(&self, x: &Tensor, training: bool) -> Tensor {
         if !training {
-            let (rm, rv) = (self.running_mean.borrow().clone(), self.running_var.borrow().clone());
-            return x.batch_norm(&self.weight, &self.bias, Some((&rm, &rv)), self.eps).0;
+            let (rm, rv) = (
+                self.running_mean.borrow().clone(),
+                self.running_var.borrow().clone(),
+            );
+            return x
+                .batch_norm(&self.weight, &self.bias, Some((&rm, &rv)), self.eps)
+                .0;
         }
         let (y, mean, var) = x.batch_norm(&self.weight, &self.bias, None, self.eps);
         let count = (x.numel() / x.dim(1)) as f32;
-        let unbias = if count > 1.0 { count / (count - 1.0) } else { 1.0 };
+        let unbias = if count > 1.0 {
+            count / (count - 1.0)
+        } else {
+            1.0
+        };
         let _g = crate::tensor::no_grad();
         let m = self.momentum;
-        let rm = self.running_mean.borrow().scale(1.0 - m).add(&mean.detach().scale(m));
-        let rv = self.running_var.borrow().scale(1.0 - m).add(&var.detach().scale(m * unbias));
+        let rm = self
+            .running_mean
+            .borrow()
+            .scale(1.0 - m)
+            .add(&mean.detach().scale(m));
+        let rv = self
+            .running_var
+            .borrow()
+            .scale(1.0 - m)
+            .add(&var.detach().scale(m * unbias));
         *self.running_mean.borrow_mut() = rm;
         *self.running_var.borrow_mut() = rv;
         y
@@ -155,7 +228,13 @@ impl BatchNorm2d {
 
     /// Running statistics (saved with checkpoints, not trained).
     pub fn buffers(&self, key: &str, out: &mut Named) {
-        out.push((format!("{key}.running_mean"), self.running_mean.borrow().clone()));
-        out.push((format!("{key}.running_var"), self.running_var.borrow().clone()));
+        out.push((
+            format!("{key}.running_mean"),
+            self.running_mean.borrow().clone(),
+        ));
+        out.push((
+            format!("{key}.running_var"),
+            self.running_var.borrow().clone(),
+        ));
     }
 }

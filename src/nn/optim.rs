@@ -16,7 +16,11 @@ pub struct AdamWConfig {
 impl Default for AdamWConfig {
     /// torch.optim.AdamW defaults except weight decay 0.01 (its default too).
     fn default() -> Self {
-        AdamWConfig { betas: (0.9, 0.999), eps: 1e-8, weight_decay: 0.01 }
+        AdamWConfig {
+            betas: (0.9, 0.999),
+            eps: 1e-8,
+            weight_decay: 0.01,
+        }
     }
 }
 
@@ -39,15 +43,34 @@ pub struct AdamW {
 
 impl AdamW {
     /// `params`: (group, name, tensor); each tensor becomes trainable.
-    pub fn new(params: Vec<(usize, String, Tensor)>, base_lr: Vec<f32>, cfg: AdamWConfig) -> Result<AdamW> {
+    pub fn new(
+        params: Vec<(usize, String, Tensor)>,
+        base_lr: Vec<f32>,
+        cfg: AdamWConfig,
+    ) -> Result<AdamW> {
         let mut states = Vec::with_capacity(params.len());
         for (group, name, param) in params {
-            assert!(group < base_lr.len(), "parameter {name} in group {group} of {}", base_lr.len());
+            assert!(
+                group < base_lr.len(),
+                "parameter {name} in group {group} of {}",
+                base_lr.len()
+            );
             param.set_requires_grad(true);
             let dev = param.device().clone();
-            states.push(ParamState { name, group, m: Tensor::zeros(&dev, param.shape())?, v: Tensor::zeros(&dev, param.shape())?, param });
+            states.push(ParamState {
+                name,
+                group,
+                m: Tensor::zeros(&dev, param.shape())?,
+                v: Tensor::zeros(&dev, param.shape())?,
+                param,
+            });
         }
-        Ok(AdamW { cfg, base_lr, states, step: 0 })
+        Ok(AdamW {
+            cfg,
+            base_lr,
+            states,
+            step: 0,
+        })
     }
 
     /// One step with learning rate `lrs[group]`, from the gradients stored by `backward()`.
@@ -57,11 +80,17 @@ impl AdamW {
         let (b1, b2) = self.cfg.betas;
         let bc1 = 1.0 - b1.powi(t);
         let bc2_sqrt = (1.0 - b2.powi(t)).sqrt();
-        let Some(first) = self.states.first() else { return Ok(()) };
+        let Some(first) = self.states.first() else {
+            return Ok(());
+        };
         let dev = first.param.device().clone();
         let grads: Vec<Option<Tensor>> = self.states.iter().map(|s| s.param.grad()).collect();
         let mut pending: Vec<Tensor> = grads.iter().flatten().cloned().collect();
-        pending.extend(self.states.iter().flat_map(|s| [s.param.clone(), s.m.clone(), s.v.clone()]));
+        pending.extend(
+            self.states
+                .iter()
+                .flat_map(|s| [s.param.clone(), s.m.clone(), s.v.clone()]),
+        );
         realize_all(&pending)?;
         let mut rec = Recorder::new(&dev)?;
         for (s, g) in self.states.iter().zip(&grads) {
@@ -81,7 +110,11 @@ impl AdamW {
                 .u(g.layout().offset);
             let bufs = [buffer(&g), buffer(&s.param), buffer(&s.m), buffer(&s.v)];
             for t in [&s.param, &s.m, &s.v] {
-                assert!(t.is_contiguous() && t.layout().offset == 0, "optimizer state {} must be a whole buffer", s.name);
+                assert!(
+                    t.is_contiguous() && t.layout().offset == 0,
+                    "optimizer state {} must be a whole buffer",
+                    s.name
+                );
             }
             rec.dispatch(Dispatch {
                 shader: "optim.wgsl",
@@ -124,5 +157,7 @@ pub fn cosine_warm_restarts(base: f32, eta_min: f32, t0: u64, t_mult: u64, t: u6
         }
         (t - start, len)
     };
-    eta_min + (base - eta_min) * (1.0 + (std::f64::consts::PI * t_cur as f64 / t_i as f64).cos() as f32) / 2.0
+    eta_min
+        + (base - eta_min) * (1.0 + (std::f64::consts::PI * t_cur as f64 / t_i as f64).cos() as f32)
+            / 2.0
 }

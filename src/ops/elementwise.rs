@@ -10,7 +10,12 @@ use crate::tensor::Tensor;
 
 impl Tensor {
     pub fn unary(&self, u: UnaryOp) -> Tensor {
-        Tensor::pending(self.device(), Op::Unary(u), vec![self.clone()], self.shape())
+        Tensor::pending(
+            self.device(),
+            Op::Unary(u),
+            vec![self.clone()],
+            self.shape(),
+        )
     }
     pub fn exp(&self) -> Tensor {
         self.unary(UnaryOp::Exp)
@@ -70,7 +75,12 @@ impl Tensor {
     #[track_caller]
     pub fn binary(&self, op: BinaryOp, other: &Tensor) -> Tensor {
         let shape = broadcast_shapes(self.shape(), other.shape()).unwrap_or_else(|| {
-            panic!("{}: shapes {:?} and {:?} do not broadcast", op.name(), self.shape(), other.shape())
+            panic!(
+                "{}: shapes {:?} and {:?} do not broadcast",
+                op.name(),
+                self.shape(),
+                other.shape()
+            )
         });
         let a = self.expand(&shape);
         let b = other.expand(&shape);
@@ -134,7 +144,14 @@ impl Tensor {
     pub fn where_(mask: &Tensor, a: &Tensor, b: &Tensor) -> Tensor {
         let s = broadcast_shapes(mask.shape(), a.shape())
             .and_then(|s| broadcast_shapes(&s, b.shape()))
-            .unwrap_or_else(|| panic!("where: shapes {:?}, {:?}, {:?} do not broadcast", mask.shape(), a.shape(), b.shape()));
+            .unwrap_or_else(|| {
+                panic!(
+                    "where: shapes {:?}, {:?}, {:?} do not broadcast",
+                    mask.shape(),
+                    a.shape(),
+                    b.shape()
+                )
+            });
         let ins = vec![mask.expand(&s), a.expand(&s), b.expand(&s)];
         Tensor::pending(a.device(), Op::Where, ins, &s)
     }
@@ -142,7 +159,12 @@ impl Tensor {
     /// g * f'(x) for the backward of unary op `u`.
     pub(crate) fn unary_grad(u: UnaryOp, x: &Tensor, g: &Tensor) -> Tensor {
         assert_eq!(x.shape(), g.shape(), "unary_grad shapes");
-        Tensor::pending(x.device(), Op::UnaryGrad(u), vec![x.clone(), g.clone()], x.shape())
+        Tensor::pending(
+            x.device(),
+            Op::UnaryGrad(u),
+            vec![x.clone(), g.clone()],
+            x.shape(),
+        )
     }
 }
 
@@ -152,7 +174,9 @@ fn flat_pattern(out_shape: &[usize], t: &Tensor) -> Option<[isize; 3]> {
     let l = t.layout();
     let n: usize = out_shape.iter().product();
     // The axes the input varies along must be consecutive and laid out contiguously.
-    let varying: Vec<usize> = (0..out_shape.len()).filter(|&a| l.strides[a] != 0 && out_shape[a] > 1).collect();
+    let varying: Vec<usize> = (0..out_shape.len())
+        .filter(|&a| l.strides[a] != 0 && out_shape[a] > 1)
+        .collect();
     let (first, last) = match (varying.first(), varying.last()) {
         (Some(&f), Some(&e)) => (f, e),
         _ => return Some([0, n.max(1) as isize, 1]), // a single value
@@ -180,9 +204,18 @@ fn flat_pattern(out_shape: &[usize], t: &Tensor) -> Option<[isize; 3]> {
 
 /// Params for up to three strided inputs over a contiguous output of `shape`, and the layout
 /// define: FLAT4 when every input follows a FLAT4 pattern, else NDIM with the collapsed rank.
-fn strided_params(shape: &[usize], ins: &[&Tensor], p0: f32, p1: f32) -> (Params, (&'static str, String)) {
+fn strided_params(
+    shape: &[usize],
+    ins: &[&Tensor],
+    p0: f32,
+    p1: f32,
+) -> (Params, (&'static str, String)) {
     let n: usize = shape.iter().product();
-    let flat: Option<Vec<[isize; 3]>> = if n % 4 == 0 { ins.iter().map(|t| flat_pattern(shape, t)).collect() } else { None };
+    let flat: Option<Vec<[isize; 3]>> = if n % 4 == 0 {
+        ins.iter().map(|t| flat_pattern(shape, t)).collect()
+    } else {
+        None
+    };
     let out_strides = contiguous_strides(shape);
     let mut sets: Vec<&[isize]> = vec![&out_strides];
     sets.extend(ins.iter().map(|t| t.layout().strides.as_slice()));
@@ -199,7 +232,11 @@ fn strided_params(shape: &[usize], ins: &[&Tensor], p0: f32, p1: f32) -> (Params
     for k in 0..3 {
         p = p.u(ins.get(k).map_or(0, |t| t.layout().offset));
     }
-    let layout = if flat.is_some() { ("FLAT4", String::new()) } else { ("NDIM", format!("{}u", cshape.len())) };
+    let layout = if flat.is_some() {
+        ("FLAT4", String::new())
+    } else {
+        ("NDIM", format!("{}u", cshape.len()))
+    };
     (p, layout)
 }
 
@@ -212,7 +249,13 @@ fn layout_groups(n: usize, defs: &[(&'static str, String)]) -> u32 {
     }
 }
 
-pub(crate) fn encode_unary(rec: &mut Recorder, u: UnaryOp, x: &Tensor, out: &wgpu::Buffer, shape: &[usize]) -> Result<()> {
+pub(crate) fn encode_unary(
+    rec: &mut Recorder,
+    u: UnaryOp,
+    x: &Tensor,
+    out: &wgpu::Buffer,
+    shape: &[usize],
+) -> Result<()> {
     let (p0, p1) = u.params();
     let n: usize = shape.iter().product();
     let (p, nd) = strided_params(shape, &[x], p0, p1);
@@ -232,9 +275,21 @@ pub(crate) fn encode_unary_grad(
     let (p0, p1) = u.params();
     let n: usize = shape.iter().product();
     let (p, nd) = strided_params(shape, &[x, g], p0, p1);
-    let defs = vec![("UNARY_GRAD", String::new()), ("DOP", u.wgsl().1.to_string()), nd];
+    let defs = vec![
+        ("UNARY_GRAD", String::new()),
+        ("DOP", u.wgsl().1.to_string()),
+        nd,
+    ];
     let groups = layout_groups(n, &defs);
-    dispatch(rec, "elementwise.wgsl", defs, p, &[&buffer(x), &buffer(g)], out, groups)
+    dispatch(
+        rec,
+        "elementwise.wgsl",
+        defs,
+        p,
+        &[&buffer(x), &buffer(g)],
+        out,
+        groups,
+    )
 }
 
 pub(crate) fn encode_binary(
@@ -249,16 +304,37 @@ pub(crate) fn encode_binary(
     let (p, nd) = strided_params(shape, &[a, b], 0.0, 0.0);
     let defs = vec![("BINARY", String::new()), ("OP", op.wgsl().to_string()), nd];
     let groups = layout_groups(n, &defs);
-    dispatch(rec, "elementwise.wgsl", defs, p, &[&buffer(a), &buffer(b)], out, groups)
+    dispatch(
+        rec,
+        "elementwise.wgsl",
+        defs,
+        p,
+        &[&buffer(a), &buffer(b)],
+        out,
+        groups,
+    )
 }
 
-pub(crate) fn encode_where(rec: &mut Recorder, x: &[Tensor], out: &wgpu::Buffer, shape: &[usize]) -> Result<()> {
+pub(crate) fn encode_where(
+    rec: &mut Recorder,
+    x: &[Tensor],
+    out: &wgpu::Buffer,
+    shape: &[usize],
+) -> Result<()> {
     let n: usize = shape.iter().product();
     let (p, nd) = strided_params(shape, &[&x[0], &x[1], &x[2]], 0.0, 0.0);
     let bufs = [buffer(&x[0]), buffer(&x[1]), buffer(&x[2])];
     let defs = vec![("WHERE", String::new()), nd];
     let groups = layout_groups(n, &defs);
-    dispatch(rec, "elementwise.wgsl", defs, p, &[&bufs[0], &bufs[1], &bufs[2]], out, groups)
+    dispatch(
+        rec,
+        "elementwise.wgsl",
+        defs,
+        p,
+        &[&bufs[0], &bufs[1], &bufs[2]],
+        out,
+        groups,
+    )
 }
 
 pub(crate) fn encode_rand(
@@ -271,7 +347,16 @@ pub(crate) fn encode_rand(
     shape: &[usize],
 ) -> Result<()> {
     let n: usize = shape.iter().product();
-    let p = Params::default().u(n).u((seed & 0xffff_ffff) as usize).u((seed >> 32) as usize).f(a).f(b);
-    let defs = if normal { vec![("NORMAL", String::new())] } else { vec![] };
+    let p = Params::default()
+        .u(n)
+        .u((seed & 0xffff_ffff) as usize)
+        .u((seed >> 32) as usize)
+        .f(a)
+        .f(b);
+    let defs = if normal {
+        vec![("NORMAL", String::new())]
+    } else {
+        vec![]
+    };
     dispatch(rec, "random.wgsl", defs, p, &[], out, groups_elem(n))
 }

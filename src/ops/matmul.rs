@@ -30,14 +30,30 @@ impl Tensor {
     #[track_caller]
     fn matmul_impl(&self, b: &Tensor, bias: Option<&Tensor>) -> Tensor {
         let a = self;
-        assert!(a.rank() >= 2 && b.rank() >= 2, "matmul needs matrices, got {:?} @ {:?}", a.shape(), b.shape());
+        assert!(
+            a.rank() >= 2 && b.rank() >= 2,
+            "matmul needs matrices, got {:?} @ {:?}",
+            a.shape(),
+            b.shape()
+        );
         let (m, k) = (a.dim(a.rank() - 2), a.dim(a.rank() - 1));
         let (k2, n) = (b.dim(b.rank() - 2), b.dim(b.rank() - 1));
-        assert_eq!(k, k2, "matmul: inner dimensions differ in {:?} @ {:?}", a.shape(), b.shape());
+        assert_eq!(
+            k,
+            k2,
+            "matmul: inner dimensions differ in {:?} @ {:?}",
+            a.shape(),
+            b.shape()
+        );
         let ba = &a.shape()[..a.rank() - 2];
         let bb = &b.shape()[..b.rank() - 2];
-        let bs = broadcast_shapes(ba, bb)
-            .unwrap_or_else(|| panic!("matmul: batch shapes of {:?} and {:?} do not broadcast", a.shape(), b.shape()));
+        let bs = broadcast_shapes(ba, bb).unwrap_or_else(|| {
+            panic!(
+                "matmul: batch shapes of {:?} and {:?} do not broadcast",
+                a.shape(),
+                b.shape()
+            )
+        });
         let batch: usize = bs.iter().product();
         let flat = |t: &Tensor, tb: &[usize], rows: usize, cols: usize| -> Tensor {
             if tb.iter().product::<usize>() == 1 {
@@ -51,13 +67,30 @@ impl Tensor {
         let a3 = flat(a, ba, m, k);
         // A transposed view of contiguous data is read in place by the TRANS_B kernel.
         let trans_b = !b.is_contiguous() && b.t().is_contiguous();
-        let b3 = if trans_b { flat(&b.t(), bb, n, k) } else { flat(b, bb, k, n) };
+        let b3 = if trans_b {
+            flat(&b.t(), bb, n, k)
+        } else {
+            flat(b, bb, k, n)
+        };
         let mut ins = vec![a3, b3];
         if let Some(bias) = bias {
-            assert_eq!(bias.shape(), [n], "matmul bias must be [N] = [{n}], got {:?}", bias.shape());
+            assert_eq!(
+                bias.shape(),
+                [n],
+                "matmul bias must be [N] = [{n}], got {:?}",
+                bias.shape()
+            );
             ins.push(bias.compact());
         }
-        let out = Tensor::pending(a.device(), Op::Matmul { bias: bias.is_some(), trans_b }, ins, &[batch, m, n]);
+        let out = Tensor::pending(
+            a.device(),
+            Op::Matmul {
+                bias: bias.is_some(),
+                trans_b,
+            },
+            ins,
+            &[batch, m, n],
+        );
         let mut shape = bs;
         shape.extend([m, n]);
         out.reshape(&shape)
@@ -66,7 +99,14 @@ impl Tensor {
 
 /// Inputs a3 [Ba, M, K], b3 [Bb, K, N] (or [Bb, N, K] with `trans_b`; Ba, Bb in {1, batch}),
 /// optional bias [N]; out [batch, M, N].
-pub(crate) fn encode_matmul(rec: &mut Recorder, bias: bool, trans_b: bool, xs: &[Tensor], out: &wgpu::Buffer, shape: &[usize]) -> Result<()> {
+pub(crate) fn encode_matmul(
+    rec: &mut Recorder,
+    bias: bool,
+    trans_b: bool,
+    xs: &[Tensor],
+    out: &wgpu::Buffer,
+    shape: &[usize],
+) -> Result<()> {
     let (a, b) = (&xs[0], &xs[1]);
     let (batch, m, n) = (shape[0], shape[1], shape[2]);
     let k = a.dim(2);
@@ -85,9 +125,22 @@ pub(crate) fn encode_matmul(rec: &mut Recorder, bias: bool, trans_b: bool, xs: &
     let vec = sub8 && k % 4 == 0 && n % 4 == 0 && ao % 4 == 0 && bo % 4 == 0 && k > 0;
     // (row tiles, column tiles, threads per tile): VEC tiles are 32 rows x (64 lanes x 8 columns)
     // computed by one workgroup; scalar tiles are 4 x 4 computed by one thread.
-    let (tiles_m, tiles_n, threads) =
-        if vec { (m.div_ceil(32), (n / 4).div_ceil(128), 64) } else { (m.div_ceil(4), n.div_ceil(4), 1) };
-    let p = Params::default().u(m).u(n).u(k).u(batch).u(ao).u(bo).u(a_bs).u(b_bs).u(tiles_m).u(tiles_n);
+    let (tiles_m, tiles_n, threads) = if vec {
+        (m.div_ceil(32), (n / 4).div_ceil(128), 64)
+    } else {
+        (m.div_ceil(4), n.div_ceil(4), 1)
+    };
+    let p = Params::default()
+        .u(m)
+        .u(n)
+        .u(k)
+        .u(batch)
+        .u(ao)
+        .u(bo)
+        .u(a_bs)
+        .u(b_bs)
+        .u(tiles_m)
+        .u(tiles_n);
     let mut defs = vec![];
     if vec {
         defs.push(("VEC", String::new()));
@@ -97,17 +150,41 @@ pub(crate) fn encode_matmul(rec: &mut Recorder, bias: bool, trans_b: bool, xs: &
         defs.push(("BIAS", String::new()));
     }
     let refs: Vec<&wgpu::Buffer> = bufs.iter().collect();
-    dispatch(rec, "matmul.wgsl", defs, p, &refs, out, groups64(batch * tiles_m * tiles_n * threads))
+    dispatch(
+        rec,
+        "matmul.wgsl",
+        defs,
+        p,
+        &refs,
+        out,
+        groups64(batch * tiles_m * tiles_n * threads),
+    )
 }
 
 /// C = A @ B^T with B stored [Bb, N, K]: 4 x 4 blocks of dot products along K.
-fn encode_trans_b(rec: &mut Recorder, bias: bool, xs: &[Tensor], out: &wgpu::Buffer, (batch, m, n, k): (usize, usize, usize, usize)) -> Result<()> {
+fn encode_trans_b(
+    rec: &mut Recorder,
+    bias: bool,
+    xs: &[Tensor],
+    out: &wgpu::Buffer,
+    (batch, m, n, k): (usize, usize, usize, usize),
+) -> Result<()> {
     let (a, b) = (&xs[0], &xs[1]);
     let a_bs = if a.dim(0) == 1 { 0 } else { m * k };
     let b_bs = if b.dim(0) == 1 { 0 } else { n * k };
     let (ao, bo) = (a.layout().offset, b.layout().offset);
     let (tiles_m, tiles_n) = (m.div_ceil(4), n.div_ceil(4));
-    let p = Params::default().u(m).u(n).u(k).u(batch).u(ao).u(bo).u(a_bs).u(b_bs).u(tiles_m).u(tiles_n);
+    let p = Params::default()
+        .u(m)
+        .u(n)
+        .u(k)
+        .u(batch)
+        .u(ao)
+        .u(bo)
+        .u(a_bs)
+        .u(b_bs)
+        .u(tiles_m)
+        .u(tiles_n);
     let mut defs = vec![("TRANS_B", String::new())];
     if k % 4 == 0 && ao % 4 == 0 && bo % 4 == 0 && k > 0 {
         defs.push(("KVEC", String::new()));
@@ -117,5 +194,13 @@ fn encode_trans_b(rec: &mut Recorder, bias: bool, xs: &[Tensor], out: &wgpu::Buf
     }
     let bufs: Vec<wgpu::Buffer> = xs.iter().map(buffer).collect();
     let refs: Vec<&wgpu::Buffer> = bufs.iter().collect();
-    dispatch(rec, "matmul.wgsl", defs, p, &refs, out, groups64(batch * tiles_m * tiles_n))
+    dispatch(
+        rec,
+        "matmul.wgsl",
+        defs,
+        p,
+        &refs,
+        out,
+        groups64(batch * tiles_m * tiles_n),
+    )
 }

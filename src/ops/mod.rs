@@ -92,7 +92,12 @@ pub struct ConvGeom {
 pub enum Op {
     // Data sources.
     Upload,
-    Rand { seed: u64, normal: bool, a: f32, b: f32 },
+    Rand {
+        seed: u64,
+        normal: bool,
+        a: f32,
+        b: f32,
+    },
     // Elementwise (strided inputs, contiguous output).
     Copy,
     Unary(UnaryOp),
@@ -102,36 +107,71 @@ pub enum Op {
     /// Inputs (mask, a, b): mask != 0 ? a : b.
     Where,
     // Reductions over the trailing `axes` dimensions of a (permuted) view.
-    Reduce { op: ReduceOp, axes: usize },
+    Reduce {
+        op: ReduceOp,
+        axes: usize,
+    },
     Softmax,
     /// Inputs (x) or (x, weight, bias); normalises the last axis.
-    LayerNorm { eps: f32 },
+    LayerNorm {
+        eps: f32,
+    },
     /// Inputs (x, g) or (x, weight, g): the input gradient of LayerNorm.
-    LayerNormGrad { eps: f32 },
+    LayerNormGrad {
+        eps: f32,
+    },
     /// Inputs (a [Ba, M, K], b [Bb, K, N]) or with bias [N]; with `trans_b` b is stored [Bb, N, K].
-    Matmul { bias: bool, trans_b: bool },
+    Matmul {
+        bias: bool,
+        trans_b: bool,
+    },
     Im2col(ConvGeom),
     Col2im(ConvGeom),
-    Resample { axis: usize, table: Rc<ResampleTable> },
+    Resample {
+        axis: usize,
+        table: Rc<ResampleTable>,
+    },
     /// Inputs (q [B, Nq, d], k [B, Nk, d], v [B, Nk, dv]).
-    Attention { scale: f32 },
+    Attention {
+        scale: f32,
+    },
     /// Inputs (q, k): log-sum-exp of each scaled score row, [B, Nq].
-    AttentionLse { scale: f32 },
+    AttentionLse {
+        scale: f32,
+    },
     /// Inputs (q, k, v, dO, lse, delta): dQ.
-    AttentionGradQ { scale: f32 },
+    AttentionGradQ {
+        scale: f32,
+    },
     /// Inputs (q, k, v, dO, lse, delta): dK and dV stacked as [2, B, Nk, d].
-    AttentionGradKV { scale: f32 },
-    Concat { axis: usize },
-    Pad { before: Vec<usize>, after: Vec<usize>, value: f32 },
+    AttentionGradKV {
+        scale: f32,
+    },
+    Concat {
+        axis: usize,
+    },
+    Pad {
+        before: Vec<usize>,
+        after: Vec<usize>,
+        value: f32,
+    },
     /// Inputs (x, idx as f32).
-    IndexSelect { axis: usize },
+    IndexSelect {
+        axis: usize,
+    },
     /// Inputs (g, idx): the adjoint of IndexSelect, with `size` rows on `axis`.
-    IndexAdd { axis: usize, size: usize },
+    IndexAdd {
+        axis: usize,
+        size: usize,
+    },
     // Views: layout changes with no kernel.
     Reshape,
     Permute(Vec<usize>),
     Expand,
-    Slice { axis: usize, start: usize },
+    Slice {
+        axis: usize,
+        start: usize,
+    },
     Flip(usize),
 }
 
@@ -146,8 +186,12 @@ impl Op {
             Op::UnaryGrad(_) => "unary_grad",
             Op::Binary(b) => b.name(),
             Op::Where => "where",
-            Op::Reduce { op: ReduceOp::Sum, .. } => "sum",
-            Op::Reduce { op: ReduceOp::Max, .. } => "max",
+            Op::Reduce {
+                op: ReduceOp::Sum, ..
+            } => "sum",
+            Op::Reduce {
+                op: ReduceOp::Max, ..
+            } => "max",
             Op::Softmax => "softmax",
             Op::LayerNorm { .. } => "layer_norm",
             Op::LayerNormGrad { .. } => "layer_norm_grad",
@@ -293,6 +337,9 @@ impl BinaryOp {
         }
     }
     pub fn is_comparison(&self) -> bool {
-        matches!(self, BinaryOp::Lt | BinaryOp::Le | BinaryOp::Gt | BinaryOp::Ge | BinaryOp::Eq | BinaryOp::Ne)
+        matches!(
+            self,
+            BinaryOp::Lt | BinaryOp::Le | BinaryOp::Gt | BinaryOp::Ge | BinaryOp::Eq | BinaryOp::Ne
+        )
     }
 }

@@ -10,7 +10,12 @@ use crate::tensor::Tensor;
 impl Tensor {
     /// Max-subtracted softmax over the last axis.
     pub fn softmax(&self) -> Tensor {
-        Tensor::pending(self.device(), Op::Softmax, vec![self.contiguous()], self.shape())
+        Tensor::pending(
+            self.device(),
+            Op::Softmax,
+            vec![self.contiguous()],
+            self.shape(),
+        )
     }
 
     /// LayerNorm over the last axis with optional affine weight and bias of shape [D].
@@ -20,7 +25,12 @@ impl Tensor {
         let mut ins = vec![self.compact()];
         match (weight, bias) {
             (Some(w), Some(b)) => {
-                assert!(w.shape() == [d] && b.shape() == [d], "layer_norm: weight {:?} / bias {:?} for D = {d}", w.shape(), b.shape());
+                assert!(
+                    w.shape() == [d] && b.shape() == [d],
+                    "layer_norm: weight {:?} / bias {:?} for D = {d}",
+                    w.shape(),
+                    b.shape()
+                );
                 ins.push(w.compact());
                 ins.push(b.compact());
             }
@@ -33,8 +43,19 @@ impl Tensor {
     /// BatchNorm2d over (B, C, H, W). Training: batch statistics (biased variance, as PyTorch uses to
     /// normalise) and returns them for the caller's running-average update; eval: the given running
     /// statistics.
-    pub fn batch_norm(&self, weight: &Tensor, bias: &Tensor, running: Option<(&Tensor, &Tensor)>, eps: f32) -> (Tensor, Tensor, Tensor) {
-        assert_eq!(self.rank(), 4, "batch_norm expects (B, C, H, W), got {:?}", self.shape());
+    pub fn batch_norm(
+        &self,
+        weight: &Tensor,
+        bias: &Tensor,
+        running: Option<(&Tensor, &Tensor)>,
+        eps: f32,
+    ) -> (Tensor, Tensor, Tensor) {
+        assert_eq!(
+            self.rank(),
+            4,
+            "batch_norm expects (B, C, H, W), got {:?}",
+            self.shape()
+        );
         let c = self.dim(1);
         let (mean, var) = match running {
             Some((m, v)) => (m.reshape(&[1, c, 1, 1]), v.reshape(&[1, c, 1, 1])),
@@ -45,7 +66,9 @@ impl Tensor {
             }
         };
         let y = self.sub(&mean).mul(&var.add_scalar(eps).rsqrt());
-        let y = y.mul(&weight.reshape(&[1, c, 1, 1])).add(&bias.reshape(&[1, c, 1, 1]));
+        let y = y
+            .mul(&weight.reshape(&[1, c, 1, 1]))
+            .add(&bias.reshape(&[1, c, 1, 1]));
         (y, mean.reshape(&[c]), var.reshape(&[c]))
     }
 }
@@ -61,13 +84,35 @@ pub(crate) fn encode_softmax(rec: &mut Recorder, x: &Tensor, out: &wgpu::Buffer)
     let rows = x.numel() / d.max(1);
     let p = Params::default().u(rows).u(d).u(x.layout().offset);
     if row_per_thread(x, d) {
-        return dispatch(rec, "softmax.wgsl", vec![("ROW_PER_THREAD", String::new())], p, &[&buffer(x)], out, groups64(rows));
+        return dispatch(
+            rec,
+            "softmax.wgsl",
+            vec![("ROW_PER_THREAD", String::new())],
+            p,
+            &[&buffer(x)],
+            out,
+            groups64(rows),
+        );
     }
-    dispatch(rec, "softmax.wgsl", vec![], p, &[&buffer(x)], out, rows as u32)
+    dispatch(
+        rec,
+        "softmax.wgsl",
+        vec![],
+        p,
+        &[&buffer(x)],
+        out,
+        rows as u32,
+    )
 }
 
 /// Inputs: forward (x[, w, b]); backward (x[, w], g); all compact (see `Tensor::compact`).
-pub(crate) fn encode_layer_norm(rec: &mut Recorder, eps: f32, xs: &[Tensor], out: &wgpu::Buffer, forward: bool) -> Result<()> {
+pub(crate) fn encode_layer_norm(
+    rec: &mut Recorder,
+    eps: f32,
+    xs: &[Tensor],
+    out: &wgpu::Buffer,
+    forward: bool,
+) -> Result<()> {
     let d = *xs[0].shape().last().unwrap_or(&1);
     let rows = xs[0].numel() / d.max(1);
     let p = Params::default().u(rows).u(d).f(eps);

@@ -18,14 +18,32 @@ impl Tensor {
         let mut axes = axes.to_vec();
         axes.sort_unstable();
         axes.dedup();
-        assert!(axes.iter().all(|&a| a < r), "reduce over axes {axes:?} of {:?}", self.shape());
+        assert!(
+            axes.iter().all(|&a| a < r),
+            "reduce over axes {axes:?} of {:?}",
+            self.shape()
+        );
         let kept: Vec<usize> = (0..r).filter(|a| !axes.contains(a)).collect();
         let perm: Vec<usize> = kept.iter().chain(axes.iter()).copied().collect();
-        let v = if perm.iter().enumerate().all(|(i, &p)| i == p) { self.clone() } else { self.permute(&perm) };
+        let v = if perm.iter().enumerate().all(|(i, &p)| i == p) {
+            self.clone()
+        } else {
+            self.permute(&perm)
+        };
         let out_shape: Vec<usize> = kept.iter().map(|&a| self.dim(a)).collect();
-        let out = Tensor::pending(self.device(), Op::Reduce { op, axes: axes.len() }, vec![v], &out_shape);
+        let out = Tensor::pending(
+            self.device(),
+            Op::Reduce {
+                op,
+                axes: axes.len(),
+            },
+            vec![v],
+            &out_shape,
+        );
         if keepdim {
-            let ks: Vec<usize> = (0..r).map(|a| if axes.contains(&a) { 1 } else { self.dim(a) }).collect();
+            let ks: Vec<usize> = (0..r)
+                .map(|a| if axes.contains(&a) { 1 } else { self.dim(a) })
+                .collect();
             out.reshape(&ks)
         } else {
             out
@@ -62,20 +80,43 @@ impl Tensor {
             return self.clone();
         }
         let lead = self.rank() - shape.len();
-        let axes: Vec<usize> =
-            (0..self.rank()).filter(|&i| i < lead || (shape[i - lead] == 1 && self.dim(i) != 1)).collect();
+        let axes: Vec<usize> = (0..self.rank())
+            .filter(|&i| i < lead || (shape[i - lead] == 1 && self.dim(i) != 1))
+            .collect();
         self.sum(&axes, true).reshape(shape)
     }
 }
 
-pub(crate) fn encode_reduce(rec: &mut Recorder, op: ReduceOp, axes: usize, x: &Tensor, out: &wgpu::Buffer) -> Result<()> {
+pub(crate) fn encode_reduce(
+    rec: &mut Recorder,
+    op: ReduceOp,
+    axes: usize,
+    x: &Tensor,
+    out: &wgpu::Buffer,
+) -> Result<()> {
     let l = x.layout();
     let rank = l.shape.len();
     let r: usize = l.shape[rank - axes..].iter().product();
     let n_out: usize = l.shape[..rank - axes].iter().product();
     let (shape, strides) = l.collapsed();
-    let p = Params::default().u(n_out).u(r).u(shape.len()).u(l.offset).dims(&shape).strides(&strides);
-    let mut defs = vec![(if op == ReduceOp::Sum { "OP_SUM" } else { "OP_MAX" }, String::new()), ("NDIM", format!("{}u", shape.len()))];
+    let p = Params::default()
+        .u(n_out)
+        .u(r)
+        .u(shape.len())
+        .u(l.offset)
+        .dims(&shape)
+        .strides(&strides);
+    let mut defs = vec![
+        (
+            if op == ReduceOp::Sum {
+                "OP_SUM"
+            } else {
+                "OP_MAX"
+            },
+            String::new(),
+        ),
+        ("NDIM", format!("{}u", shape.len())),
+    ];
     let groups = if r < ROW_PER_THREAD_MAX {
         defs.push(("ROW_PER_THREAD", String::new()));
         groups64(n_out)

@@ -12,8 +12,12 @@ use std::rc::Rc;
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Interp {
     Nearest,
-    Bilinear { align_corners: bool },
-    Bicubic { align_corners: bool },
+    Bilinear {
+        align_corners: bool,
+    },
+    Bicubic {
+        align_corners: bool,
+    },
     /// `mode="bicubic", antialias=True` (align_corners False): PyTorch's separable anti-aliased
     /// filter, Keys cubic with A = -0.5 stretched by the downscale factor, weights normalised.
     BicubicAntialias,
@@ -37,11 +41,20 @@ fn cubic_weights(t: f64) -> [f64; 4] {
 
 /// The (index, weight) taps of each output position, PyTorch's CPU kernels in f64. `scale` is the
 /// user's scale factor if one was given.
-pub fn table_1d(mode: Interp, in_len: usize, out_len: usize, scale: Option<f64>) -> (usize, Vec<(u32, f32)>) {
+pub fn table_1d(
+    mode: Interp,
+    in_len: usize,
+    out_len: usize,
+    scale: Option<f64>,
+) -> (usize, Vec<(u32, f32)>) {
     // area_pixel_compute_scale
     let ratio = |align: bool| -> f64 {
         if align {
-            if out_len > 1 { (in_len as f64 - 1.0) / (out_len as f64 - 1.0) } else { 0.0 }
+            if out_len > 1 {
+                (in_len as f64 - 1.0) / (out_len as f64 - 1.0)
+            } else {
+                0.0
+            }
         } else {
             match scale {
                 Some(s) if s > 0.0 => 1.0 / s,
@@ -57,7 +70,11 @@ pub fn table_1d(mode: Interp, in_len: usize, out_len: usize, scale: Option<f64>)
             let r = ratio(false) as f32;
             for j in 0..out_len {
                 // nearest_idx: floor(j * scale) in float, clamped.
-                let src = if out_len == in_len { j as i64 } else { ((j as f32) * r).floor() as i64 };
+                let src = if out_len == in_len {
+                    j as i64
+                } else {
+                    ((j as f32) * r).floor() as i64
+                };
                 taps.push((clampi(src), 1.0));
             }
             1
@@ -65,7 +82,11 @@ pub fn table_1d(mode: Interp, in_len: usize, out_len: usize, scale: Option<f64>)
         Interp::Bilinear { align_corners } => {
             let r = ratio(align_corners);
             for j in 0..out_len {
-                let src = if align_corners { r * j as f64 } else { (r * (j as f64 + 0.5) - 0.5).max(0.0) };
+                let src = if align_corners {
+                    r * j as f64
+                } else {
+                    (r * (j as f64 + 0.5) - 0.5).max(0.0)
+                };
                 let i0 = (src.floor() as i64).min(last);
                 let i1 = (i0 + 1).min(last);
                 let l = src - i0 as f64;
@@ -77,7 +98,11 @@ pub fn table_1d(mode: Interp, in_len: usize, out_len: usize, scale: Option<f64>)
         Interp::Bicubic { align_corners } => {
             let r = ratio(align_corners);
             for j in 0..out_len {
-                let src = if align_corners { r * j as f64 } else { r * (j as f64 + 0.5) - 0.5 };
+                let src = if align_corners {
+                    r * j as f64
+                } else {
+                    r * (j as f64 + 0.5) - 0.5
+                };
                 let i = src.floor() as i64;
                 let w = cubic_weights(src - i as f64);
                 for (k, wk) in w.iter().enumerate() {
@@ -106,8 +131,11 @@ pub fn table_1d(mode: Interp, in_len: usize, out_len: usize, scale: Option<f64>)
             for j in 0..out_len {
                 let center = scale * (j as f64 + 0.5);
                 let xmin = ((center - support + 0.5) as i64).max(0);
-                let xsize = (((center + support + 0.5) as i64).min(in_len as i64) - xmin).clamp(0, max_taps as i64);
-                let w: Vec<f64> = (0..xsize).map(|k| filter(((k + xmin) as f64 - center + 0.5) * invscale)).collect();
+                let xsize = (((center + support + 0.5) as i64).min(in_len as i64) - xmin)
+                    .clamp(0, max_taps as i64);
+                let w: Vec<f64> = (0..xsize)
+                    .map(|k| filter(((k + xmin) as f64 - center + 0.5) * invscale))
+                    .collect();
                 let total: f64 = w.iter().sum();
                 let norm = if total != 0.0 { total } else { 1.0 };
                 for k in 0..max_taps {
@@ -124,10 +152,23 @@ pub fn table_1d(mode: Interp, in_len: usize, out_len: usize, scale: Option<f64>)
 }
 
 impl ResampleTable {
-    pub fn new(dev: &crate::device::Device, in_len: usize, out_len: usize, taps: usize, host: Vec<(u32, f32)>) -> Result<Rc<Self>> {
+    pub fn new(
+        dev: &crate::device::Device,
+        in_len: usize,
+        out_len: usize,
+        taps: usize,
+        host: Vec<(u32, f32)>,
+    ) -> Result<Rc<Self>> {
         let flat: Vec<f32> = host.iter().flat_map(|&(i, w)| [i as f32, w]).collect();
         let table = Tensor::from_slice(dev, &flat, &[out_len, taps, 2])?;
-        Ok(Rc::new(ResampleTable { in_len, out_len, taps, table, adjoint: Default::default(), host }))
+        Ok(Rc::new(ResampleTable {
+            in_len,
+            out_len,
+            taps,
+            table,
+            adjoint: Default::default(),
+            host,
+        }))
     }
 
     /// The transposed table (input position i gathers every output tap that read it).
@@ -145,7 +186,13 @@ impl ResampleTable {
             }
         }
         let taps = rows.iter().map(Vec::len).max().unwrap_or(0).max(1);
-        let host: Vec<(u32, f32)> = rows.into_iter().flat_map(|mut r| { r.resize(taps, (0, 0.0)); r }).collect();
+        let host: Vec<(u32, f32)> = rows
+            .into_iter()
+            .flat_map(|mut r| {
+                r.resize(taps, (0, 0.0));
+                r
+            })
+            .collect();
         let a = ResampleTable::new(dev, self.out_len, self.in_len, taps, host)?;
         let _ = self.adjoint.set(a.clone());
         Ok(a)
@@ -155,21 +202,48 @@ impl ResampleTable {
 impl Tensor {
     /// Applies a 1-D table along `axis`.
     pub fn resample(&self, axis: usize, table: &Rc<ResampleTable>) -> Tensor {
-        assert_eq!(self.dim(axis), table.in_len, "resample: axis {axis} of {:?} is not {}", self.shape(), table.in_len);
+        assert_eq!(
+            self.dim(axis),
+            table.in_len,
+            "resample: axis {axis} of {:?} is not {}",
+            self.shape(),
+            table.in_len
+        );
         let mut shape = self.shape().to_vec();
         shape[axis] = table.out_len;
-        Tensor::pending(self.device(), Op::Resample { axis, table: table.clone() }, vec![self.contiguous()], &shape)
+        Tensor::pending(
+            self.device(),
+            Op::Resample {
+                axis,
+                table: table.clone(),
+            },
+            vec![self.contiguous()],
+            &shape,
+        )
     }
 
     /// `F.interpolate` on (B, C, H, W).
     pub fn interpolate(&self, mode: Interp, resize: Resize) -> Result<Tensor> {
-        assert_eq!(self.rank(), 4, "interpolate expects (B, C, H, W), got {:?}", self.shape());
+        assert_eq!(
+            self.rank(),
+            4,
+            "interpolate expects (B, C, H, W), got {:?}",
+            self.shape()
+        );
         let (h, w) = (self.dim(2), self.dim(3));
         let (oh, ow, sh, sw) = match resize {
             Resize::Size(oh, ow) => (oh, ow, None, None),
-            Resize::Scale(sh, sw) => ((h as f64 * sh).floor() as usize, (w as f64 * sw).floor() as usize, Some(sh), Some(sw)),
+            Resize::Scale(sh, sw) => (
+                (h as f64 * sh).floor() as usize,
+                (w as f64 * sw).floor() as usize,
+                Some(sh),
+                Some(sw),
+            ),
         };
-        assert!(oh > 0 && ow > 0, "interpolate: output size {oh}x{ow} is empty");
+        assert!(
+            oh > 0 && ow > 0,
+            "interpolate: output size {oh}x{ow} is empty"
+        );
         let dev = self.device();
         let mut y = self.clone();
         if oh != h || sh.is_some() {
@@ -184,12 +258,32 @@ impl Tensor {
     }
 }
 
-pub(crate) fn encode_resample(rec: &mut Recorder, axis: usize, t: &ResampleTable, x: &Tensor, out: &wgpu::Buffer) -> Result<()> {
+pub(crate) fn encode_resample(
+    rec: &mut Recorder,
+    axis: usize,
+    t: &ResampleTable,
+    x: &Tensor,
+    out: &wgpu::Buffer,
+) -> Result<()> {
     let outer: usize = x.shape()[..axis].iter().product();
     let inner: usize = x.shape()[axis + 1..].iter().product();
     let n = outer * t.out_len * inner;
     let table = &t.table;
     table.realize()?;
-    let p = Params::default().u(n).u(t.in_len).u(t.out_len).u(inner).u(t.taps).u(x.layout().offset);
-    dispatch(rec, "resample.wgsl", vec![], p, &[&buffer(x), &buffer(table)], out, groups_elem(n))
+    let p = Params::default()
+        .u(n)
+        .u(t.in_len)
+        .u(t.out_len)
+        .u(inner)
+        .u(t.taps)
+        .u(x.layout().offset);
+    dispatch(
+        rec,
+        "resample.wgsl",
+        vec![],
+        p,
+        &[&buffer(x), &buffer(table)],
+        out,
+        groups_elem(n),
+    )
 }

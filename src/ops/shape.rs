@@ -15,15 +15,30 @@ impl Tensor {
     pub fn reshape(&self, shape: &[usize]) -> Tensor {
         let mut shape = shape.to_vec();
         if let Some(pos) = shape.iter().position(|&d| d == usize::MAX) {
-            let rest: usize = shape.iter().enumerate().filter(|(i, _)| *i != pos).map(|(_, d)| d).product();
+            let rest: usize = shape
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| *i != pos)
+                .map(|(_, d)| d)
+                .product();
             shape[pos] = if rest == 0 { 0 } else { self.numel() / rest };
         }
-        assert_eq!(numel(&shape), self.numel(), "reshape: cannot view {:?} as {:?}", self.shape(), shape);
+        assert_eq!(
+            numel(&shape),
+            self.numel(),
+            "reshape: cannot view {:?} as {:?}",
+            self.shape(),
+            shape
+        );
         if shape == self.shape() {
             return self.clone();
         }
         let src = self.contiguous();
-        let layout = Layout { shape: shape.clone(), strides: contiguous_strides(&shape), offset: src.layout().offset };
+        let layout = Layout {
+            shape: shape.clone(),
+            strides: contiguous_strides(&shape),
+            offset: src.layout().offset,
+        };
         src.view(Op::Reshape, layout)
     }
 
@@ -31,8 +46,14 @@ impl Tensor {
     pub fn permute(&self, perm: &[usize]) -> Tensor {
         let r = self.rank();
         let mut seen = vec![false; r];
-        assert!(perm.len() == r && perm.iter().all(|&p| p < r && !std::mem::replace(&mut seen[p], true)),
-            "permute: {perm:?} is not a permutation of the axes of {:?}", self.shape());
+        assert!(
+            perm.len() == r
+                && perm
+                    .iter()
+                    .all(|&p| p < r && !std::mem::replace(&mut seen[p], true)),
+            "permute: {perm:?} is not a permutation of the axes of {:?}",
+            self.shape()
+        );
         let l = self.layout();
         let layout = Layout {
             shape: perm.iter().map(|&p| l.shape[p]).collect(),
@@ -58,22 +79,42 @@ impl Tensor {
             return self.clone();
         }
         let l = self.layout();
-        assert!(shape.len() >= l.shape.len(), "expand: {:?} to {:?}", l.shape, shape);
+        assert!(
+            shape.len() >= l.shape.len(),
+            "expand: {:?} to {:?}",
+            l.shape,
+            shape
+        );
         let lead = shape.len() - l.shape.len();
         let mut strides = vec![0isize; shape.len()];
         for i in 0..l.shape.len() {
             let (have, want) = (l.shape[i], shape[lead + i]);
-            assert!(have == want || have == 1, "expand: cannot broadcast {:?} to {:?}", l.shape, shape);
+            assert!(
+                have == want || have == 1,
+                "expand: cannot broadcast {:?} to {:?}",
+                l.shape,
+                shape
+            );
             strides[lead + i] = if have == want { l.strides[i] } else { 0 };
         }
-        self.view(Op::Expand, Layout { shape: shape.to_vec(), strides, offset: l.offset })
+        self.view(
+            Op::Expand,
+            Layout {
+                shape: shape.to_vec(),
+                strides,
+                offset: l.offset,
+            },
+        )
     }
 
     /// Elements `start..end` along `axis`.
     #[track_caller]
     pub fn slice(&self, axis: usize, start: usize, end: usize) -> Tensor {
-        assert!(axis < self.rank() && start <= end && end <= self.dim(axis),
-            "slice: {start}..{end} on axis {axis} of {:?}", self.shape());
+        assert!(
+            axis < self.rank() && start <= end && end <= self.dim(axis),
+            "slice: {start}..{end} on axis {axis} of {:?}",
+            self.shape()
+        );
         let l = self.layout();
         let mut layout = l.clone();
         layout.shape[axis] = end - start;
@@ -99,7 +140,12 @@ impl Tensor {
     }
 
     pub fn squeeze(&self, axis: usize) -> Tensor {
-        assert_eq!(self.dim(axis), 1, "squeeze: axis {axis} of {:?} is not 1", self.shape());
+        assert_eq!(
+            self.dim(axis),
+            1,
+            "squeeze: axis {axis} of {:?} is not 1",
+            self.shape()
+        );
         let mut s = self.shape().to_vec();
         s.remove(axis);
         self.reshape(&s)
@@ -127,8 +173,14 @@ impl Tensor {
         assert!(!ts.is_empty(), "concat of no tensors");
         let mut shape = ts[0].shape().to_vec();
         for t in &ts[1..] {
-            let ok = t.rank() == shape.len() && (0..shape.len()).all(|i| i == axis || t.dim(i) == shape[i]);
-            assert!(ok, "concat on axis {axis}: {:?} and {:?}", ts[0].shape(), t.shape());
+            let ok = t.rank() == shape.len()
+                && (0..shape.len()).all(|i| i == axis || t.dim(i) == shape[i]);
+            assert!(
+                ok,
+                "concat on axis {axis}: {:?} and {:?}",
+                ts[0].shape(),
+                t.shape()
+            );
         }
         shape[axis] = ts.iter().map(|t| t.dim(axis)).sum();
         Tensor::pending(ts[0].device(), Op::Concat { axis }, ts.to_vec(), &shape)
@@ -142,19 +194,40 @@ impl Tensor {
     /// Constant padding: `before[i]` and `after[i]` elements on axis i.
     #[track_caller]
     pub fn pad(&self, before: &[usize], after: &[usize], value: f32) -> Tensor {
-        assert!(before.len() == self.rank() && after.len() == self.rank(), "pad: {} axes for {:?}", before.len(), self.shape());
-        let shape: Vec<usize> = (0..self.rank()).map(|i| self.dim(i) + before[i] + after[i]).collect();
-        let op = Op::Pad { before: before.to_vec(), after: after.to_vec(), value };
+        assert!(
+            before.len() == self.rank() && after.len() == self.rank(),
+            "pad: {} axes for {:?}",
+            before.len(),
+            self.shape()
+        );
+        let shape: Vec<usize> = (0..self.rank())
+            .map(|i| self.dim(i) + before[i] + after[i])
+            .collect();
+        let op = Op::Pad {
+            before: before.to_vec(),
+            after: after.to_vec(),
+            value,
+        };
         Tensor::pending(self.device(), op, vec![self.clone()], &shape)
     }
 
     /// Rows `idx` (integer values stored as f32) along `axis`.
     #[track_caller]
     pub fn index_select(&self, axis: usize, idx: &Tensor) -> Tensor {
-        assert_eq!(idx.rank(), 1, "index_select: indices must be 1-D, got {:?}", idx.shape());
+        assert_eq!(
+            idx.rank(),
+            1,
+            "index_select: indices must be 1-D, got {:?}",
+            idx.shape()
+        );
         let mut shape = self.shape().to_vec();
         shape[axis] = idx.numel();
-        Tensor::pending(self.device(), Op::IndexSelect { axis }, vec![self.contiguous(), idx.compact()], &shape)
+        Tensor::pending(
+            self.device(),
+            Op::IndexSelect { axis },
+            vec![self.contiguous(), idx.compact()],
+            &shape,
+        )
     }
 
     /// The adjoint of `index_select`: row i of `self` is added to row idx[i] of a zero tensor with
@@ -162,48 +235,133 @@ impl Tensor {
     pub fn index_add(&self, axis: usize, idx: &Tensor, size: usize) -> Tensor {
         let mut shape = self.shape().to_vec();
         shape[axis] = size;
-        Tensor::pending(self.device(), Op::IndexAdd { axis, size }, vec![self.contiguous(), idx.compact()], &shape)
+        Tensor::pending(
+            self.device(),
+            Op::IndexAdd { axis, size },
+            vec![self.contiguous(), idx.compact()],
+            &shape,
+        )
     }
 }
 
 /// Copies the strided view `src` into `dst` laid out as `dst_layout` (same shape).
-pub(crate) fn encode_copy(rec: &mut Recorder, src: &Tensor, out: &wgpu::Buffer, dst_layout: &Layout) -> Result<()> {
+pub(crate) fn encode_copy(
+    rec: &mut Recorder,
+    src: &Tensor,
+    out: &wgpu::Buffer,
+    dst_layout: &Layout,
+) -> Result<()> {
     let l = src.layout();
     let (shape, st) = collapse(&l.shape, &[&dst_layout.strides, &l.strides]).expect("collapse");
     let n = l.numel();
     if n == 0 {
         return Ok(());
     }
-    let p = Params::default().u(n).u(shape.len()).u(l.offset).u(dst_layout.offset).dims(&shape).strides(&st[1]).strides(&st[0]);
-    let defs = vec![("COPY", String::new()), ("NDIM", format!("{}u", shape.len()))];
-    dispatch(rec, "shape.wgsl", defs, p, &[&buffer(src)], out, groups_elem(n))
+    let p = Params::default()
+        .u(n)
+        .u(shape.len())
+        .u(l.offset)
+        .u(dst_layout.offset)
+        .dims(&shape)
+        .strides(&st[1])
+        .strides(&st[0]);
+    let defs = vec![
+        ("COPY", String::new()),
+        ("NDIM", format!("{}u", shape.len())),
+    ];
+    dispatch(
+        rec,
+        "shape.wgsl",
+        defs,
+        p,
+        &[&buffer(src)],
+        out,
+        groups_elem(n),
+    )
 }
 
-pub(crate) fn encode_concat(rec: &mut Recorder, axis: usize, xs: &[Tensor], out: &wgpu::Buffer, shape: &[usize]) -> Result<()> {
+pub(crate) fn encode_concat(
+    rec: &mut Recorder,
+    axis: usize,
+    xs: &[Tensor],
+    out: &wgpu::Buffer,
+    shape: &[usize],
+) -> Result<()> {
     let strides = contiguous_strides(shape);
     let mut start = 0;
     for x in xs {
-        let dst = Layout { shape: x.shape().to_vec(), strides: strides.clone(), offset: start * strides[axis] as usize };
+        let dst = Layout {
+            shape: x.shape().to_vec(),
+            strides: strides.clone(),
+            offset: start * strides[axis] as usize,
+        };
         encode_copy(rec, x, out, &dst)?;
         start += x.dim(axis);
     }
     Ok(())
 }
 
-pub(crate) fn encode_pad(rec: &mut Recorder, before: &[usize], value: f32, x: &Tensor, out: &wgpu::Buffer, shape: &[usize]) -> Result<()> {
+pub(crate) fn encode_pad(
+    rec: &mut Recorder,
+    before: &[usize],
+    value: f32,
+    x: &Tensor,
+    out: &wgpu::Buffer,
+    shape: &[usize],
+) -> Result<()> {
     let l = x.layout();
     let n = numel(shape);
-    let p = Params::default().u(n).u(shape.len()).u(l.offset).f(value).dims(shape).dims(before).dims(&l.shape).strides(&l.strides);
-    let defs = vec![("PAD", String::new()), ("NDIM", format!("{}u", shape.len()))];
-    dispatch(rec, "shape.wgsl", defs, p, &[&buffer(x)], out, groups_elem(n))
+    let p = Params::default()
+        .u(n)
+        .u(shape.len())
+        .u(l.offset)
+        .f(value)
+        .dims(shape)
+        .dims(before)
+        .dims(&l.shape)
+        .strides(&l.strides);
+    let defs = vec![
+        ("PAD", String::new()),
+        ("NDIM", format!("{}u", shape.len())),
+    ];
+    dispatch(
+        rec,
+        "shape.wgsl",
+        defs,
+        p,
+        &[&buffer(x)],
+        out,
+        groups_elem(n),
+    )
 }
 
-pub(crate) fn encode_index(rec: &mut Recorder, axis: usize, xs: &[Tensor], out: &wgpu::Buffer, shape: &[usize], select: bool) -> Result<()> {
+pub(crate) fn encode_index(
+    rec: &mut Recorder,
+    axis: usize,
+    xs: &[Tensor],
+    out: &wgpu::Buffer,
+    shape: &[usize],
+    select: bool,
+) -> Result<()> {
     let (src, idx) = (&xs[0], &xs[1]);
     let inner: usize = shape[axis + 1..].iter().product();
     let n = numel(shape);
-    let p = Params::default().u(n).u(src.dim(axis)).u(shape[axis]).u(inner.max(1)).u(idx.numel()).u(src.layout().offset);
+    let p = Params::default()
+        .u(n)
+        .u(src.dim(axis))
+        .u(shape[axis])
+        .u(inner.max(1))
+        .u(idx.numel())
+        .u(src.layout().offset);
     let variant = if select { "INDEX_SELECT" } else { "INDEX_ADD" };
     let defs = vec![("INDEX", String::new()), (variant, String::new())];
-    dispatch(rec, "shape.wgsl", defs, p, &[&buffer(src), &buffer(idx)], out, groups_elem(n))
+    dispatch(
+        rec,
+        "shape.wgsl",
+        defs,
+        p,
+        &[&buffer(src), &buffer(idx)],
+        out,
+        groups_elem(n),
+    )
 }

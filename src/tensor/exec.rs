@@ -24,7 +24,10 @@ impl Params {
     }
     /// Six unsigned entries (dimensions beyond the view's rank are 1).
     pub fn dims(mut self, d: &[usize]) -> Self {
-        assert!(d.len() <= 6, "at most 6 dimensions in a strided kernel, got {d:?}");
+        assert!(
+            d.len() <= 6,
+            "at most 6 dimensions in a strided kernel, got {d:?}"
+        );
         for i in 0..6 {
             self.0.push(*d.get(i).unwrap_or(&1) as u32);
         }
@@ -52,7 +55,10 @@ pub(crate) fn buffer(t: &Tensor) -> wgpu::Buffer {
 fn schedule(targets: &[Tensor]) -> Vec<Rc<Storage>> {
     let mut order = Vec::new();
     let mut seen = HashSet::new();
-    let mut stack: Vec<(Rc<Storage>, bool)> = targets.iter().map(|t| (t.0.storage.clone(), false)).collect();
+    let mut stack: Vec<(Rc<Storage>, bool)> = targets
+        .iter()
+        .map(|t| (t.0.storage.clone(), false))
+        .collect();
     while let Some((st, expanded)) = stack.pop() {
         if expanded {
             order.push(st);
@@ -89,7 +95,8 @@ pub fn profile_start() {
 /// (op name with output shape class, total ms, count), slowest first.
 pub fn profile_report() -> Vec<(String, f64, usize)> {
     let map = PROFILE.with(|p| p.borrow_mut().take()).unwrap_or_default();
-    let mut v: Vec<(String, f64, usize)> = map.into_iter().map(|(k, (s, n))| (k, s * 1e3, n)).collect();
+    let mut v: Vec<(String, f64, usize)> =
+        map.into_iter().map(|(k, (s, n))| (k, s * 1e3, n)).collect();
     v.sort_by(|a, b| b.1.partial_cmp(&a.1).unwrap());
     v
 }
@@ -108,7 +115,12 @@ pub(crate) fn realize(dev: &Device, targets: &[Tensor]) -> Result<()> {
     for st in order {
         let start = std::time::Instant::now();
         let name = profile.then(|| match &*st.state.borrow() {
-            State::Pending { op, inputs } => format!("{} {:?}<-{:?}", op.name(), st.shape, inputs.first().map(|t| t.layout().strides.clone())),
+            State::Pending { op, inputs } => format!(
+                "{} {:?}<-{:?}",
+                op.name(),
+                st.shape,
+                inputs.first().map(|t| t.layout().strides.clone())
+            ),
             State::Ready(_) => String::new(),
         });
         if let Err(e) = run_node(dev, &mut rec, &st) {
@@ -148,14 +160,24 @@ fn run_node(dev: &Device, rec: &mut Recorder, st: &Rc<Storage>) -> Result<()> {
 }
 
 /// Records the kernel(s) of one node. Exhaustive over `Op`.
-fn encode(rec: &mut Recorder, op: &Op, x: &[Tensor], out: &wgpu::Buffer, shape: &[usize]) -> Result<()> {
+fn encode(
+    rec: &mut Recorder,
+    op: &Op,
+    x: &[Tensor],
+    out: &wgpu::Buffer,
+    shape: &[usize],
+) -> Result<()> {
     match op {
         Op::Upload => unreachable!("uploads are created realized"),
         Op::Reshape | Op::Permute(_) | Op::Expand | Op::Slice { .. } | Op::Flip(_) => {
             unreachable!("view op {} has no kernel", op.name())
         }
-        Op::Rand { seed, normal, a, b } => ops::elementwise::encode_rand(rec, *seed, *normal, *a, *b, out, shape),
-        Op::Copy => ops::shape::encode_copy(rec, &x[0], out, &crate::tensor::Layout::contiguous(shape)),
+        Op::Rand { seed, normal, a, b } => {
+            ops::elementwise::encode_rand(rec, *seed, *normal, *a, *b, out, shape)
+        }
+        Op::Copy => {
+            ops::shape::encode_copy(rec, &x[0], out, &crate::tensor::Layout::contiguous(shape))
+        }
         Op::Unary(u) => ops::elementwise::encode_unary(rec, *u, &x[0], out, shape),
         Op::UnaryGrad(u) => ops::elementwise::encode_unary_grad(rec, *u, &x[0], &x[1], out, shape),
         Op::Binary(b) => ops::elementwise::encode_binary(rec, *b, &x[0], &x[1], out, shape),
@@ -164,16 +186,22 @@ fn encode(rec: &mut Recorder, op: &Op, x: &[Tensor], out: &wgpu::Buffer, shape: 
         Op::Softmax => ops::norm::encode_softmax(rec, &x[0], out),
         Op::LayerNorm { eps } => ops::norm::encode_layer_norm(rec, *eps, x, out, true),
         Op::LayerNormGrad { eps } => ops::norm::encode_layer_norm(rec, *eps, x, out, false),
-        Op::Matmul { bias, trans_b } => ops::matmul::encode_matmul(rec, *bias, *trans_b, x, out, shape),
+        Op::Matmul { bias, trans_b } => {
+            ops::matmul::encode_matmul(rec, *bias, *trans_b, x, out, shape)
+        }
         Op::Im2col(g) => ops::conv::encode_im2col(rec, g, &x[0], out, true),
         Op::Col2im(g) => ops::conv::encode_im2col(rec, g, &x[0], out, false),
-        Op::Resample { axis, table } => ops::resample::encode_resample(rec, *axis, table, &x[0], out),
+        Op::Resample { axis, table } => {
+            ops::resample::encode_resample(rec, *axis, table, &x[0], out)
+        }
         Op::Attention { scale } => ops::attention::encode(rec, "FORWARD", *scale, x, out),
         Op::AttentionLse { scale } => ops::attention::encode(rec, "LSE", *scale, x, out),
         Op::AttentionGradQ { scale } => ops::attention::encode(rec, "GRAD_Q", *scale, x, out),
         Op::AttentionGradKV { scale } => ops::attention::encode(rec, "GRAD_KV", *scale, x, out),
         Op::Concat { axis } => ops::shape::encode_concat(rec, *axis, x, out, shape),
-        Op::Pad { before, value, .. } => ops::shape::encode_pad(rec, before, *value, &x[0], out, shape),
+        Op::Pad { before, value, .. } => {
+            ops::shape::encode_pad(rec, before, *value, &x[0], out, shape)
+        }
         Op::IndexSelect { axis } => ops::shape::encode_index(rec, *axis, x, out, shape, true),
         Op::IndexAdd { axis, .. } => ops::shape::encode_index(rec, *axis, x, out, shape, false),
     }
@@ -184,13 +212,19 @@ pub(crate) const ELEMS_PER_THREAD: usize = 8;
 
 /// Workgroups of 64 invocations of ELEMS_PER_THREAD elements each for `n` elements.
 pub(crate) fn groups_elem(n: usize) -> u32 {
-    assert!(n <= u32::MAX as usize, "dispatch of {n} elements exceeds 32-bit indexing");
+    assert!(
+        n <= u32::MAX as usize,
+        "dispatch of {n} elements exceeds 32-bit indexing"
+    );
     n.div_ceil(64 * ELEMS_PER_THREAD) as u32
 }
 
 /// Workgroups of 64 for `n` threads.
 pub(crate) fn groups64(n: usize) -> u32 {
-    assert!(n <= u32::MAX as usize, "dispatch of {n} threads exceeds 32-bit indexing");
+    assert!(
+        n <= u32::MAX as usize,
+        "dispatch of {n} threads exceeds 32-bit indexing"
+    );
     (n as u32).div_ceil(64)
 }
 

@@ -27,7 +27,11 @@ pub fn contiguous_strides(shape: &[usize]) -> Vec<isize> {
 
 impl Layout {
     pub fn contiguous(shape: &[usize]) -> Self {
-        Layout { shape: shape.to_vec(), strides: contiguous_strides(shape), offset: 0 }
+        Layout {
+            shape: shape.to_vec(),
+            strides: contiguous_strides(shape),
+            offset: 0,
+        }
     }
     pub fn numel(&self) -> usize {
         numel(&self.shape)
@@ -35,7 +39,10 @@ impl Layout {
     /// Row-major with no gaps (size-1 axes may have any stride).
     pub fn is_contiguous(&self) -> bool {
         let want = contiguous_strides(&self.shape);
-        self.shape.iter().zip(self.strides.iter().zip(&want)).all(|(&n, (&s, &w))| n == 1 || s == w)
+        self.shape
+            .iter()
+            .zip(self.strides.iter().zip(&want))
+            .all(|(&n, (&s, &w))| n == 1 || s == w)
     }
     /// Element offset of a multi-index.
     pub fn index(&self, idx: &[usize]) -> usize {
@@ -95,8 +102,16 @@ pub fn broadcast_shapes(a: &[usize], b: &[usize]) -> Option<Vec<usize>> {
     let n = a.len().max(b.len());
     let mut out = vec![0; n];
     for i in 0..n {
-        let da = if i + a.len() >= n { a[i + a.len() - n] } else { 1 };
-        let db = if i + b.len() >= n { b[i + b.len() - n] } else { 1 };
+        let da = if i + a.len() >= n {
+            a[i + a.len() - n]
+        } else {
+            1
+        };
+        let db = if i + b.len() >= n {
+            b[i + b.len() - n]
+        } else {
+            1
+        };
         out[i] = match (da, db) {
             (x, y) if x == y => x,
             (1, y) => y,
@@ -114,7 +129,11 @@ mod tests {
     fn collapse_merges_contiguous_axes() {
         let l = Layout::contiguous(&[2, 3, 4]);
         assert_eq!(l.collapsed(), (vec![24], vec![1]));
-        let t = Layout { shape: vec![3, 2], strides: vec![1, 3], offset: 0 };
+        let t = Layout {
+            shape: vec![3, 2],
+            strides: vec![1, 3],
+            offset: 0,
+        };
         assert_eq!(t.collapsed(), (vec![3, 2], vec![1, 3]));
         assert_eq!(broadcast_shapes(&[3, 1], &[4]), Some(vec![3, 4]));
         assert_eq!(broadcast_shapes(&[3], &[4]), None);

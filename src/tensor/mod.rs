@@ -82,7 +82,13 @@ impl Tensor {
     /// Uploads `data` with `shape` (row-major).
     #[track_caller]
     pub fn from_slice(dev: &Device, data: &[f32], shape: &[usize]) -> Result<Tensor> {
-        assert_eq!(data.len(), layout::numel(shape), "from_slice: {} values for shape {:?}", data.len(), shape);
+        assert_eq!(
+            data.len(),
+            layout::numel(shape),
+            "from_slice: {} values for shape {:?}",
+            data.len(),
+            shape
+        );
         let buf = dev.upload(data, &format!("upload{shape:?}"))?;
         Ok(Tensor::ready(dev, buf, shape))
     }
@@ -101,16 +107,40 @@ impl Tensor {
 
     /// Seeded uniform values in [lo, hi), from a counter-based generator on the device.
     pub fn rand_uniform(dev: &Device, shape: &[usize], lo: f32, hi: f32, seed: u64) -> Tensor {
-        Tensor::pending(dev, Op::Rand { seed, normal: false, a: lo, b: hi }, vec![], shape)
+        Tensor::pending(
+            dev,
+            Op::Rand {
+                seed,
+                normal: false,
+                a: lo,
+                b: hi,
+            },
+            vec![],
+            shape,
+        )
     }
 
     /// Seeded normal values N(mean, std^2) (Box-Muller over the same generator).
     pub fn rand_normal(dev: &Device, shape: &[usize], mean: f32, std: f32, seed: u64) -> Tensor {
-        Tensor::pending(dev, Op::Rand { seed, normal: true, a: mean, b: std }, vec![], shape)
+        Tensor::pending(
+            dev,
+            Op::Rand {
+                seed,
+                normal: true,
+                a: mean,
+                b: std,
+            },
+            vec![],
+            shape,
+        )
     }
 
     pub(crate) fn ready(dev: &Device, buf: PooledBuffer, shape: &[usize]) -> Tensor {
-        let storage = Rc::new(Storage { id: next_id(), shape: shape.to_vec(), state: RefCell::new(State::Ready(buf)) });
+        let storage = Rc::new(Storage {
+            id: next_id(),
+            shape: shape.to_vec(),
+            state: RefCell::new(State::Ready(buf)),
+        });
         Tensor(Rc::new(Node {
             id: next_id(),
             device: dev.clone(),
@@ -209,7 +239,11 @@ impl Tensor {
     /// Marks this leaf (a parameter) as trainable, or not; ops recorded afterwards follow it.
     #[track_caller]
     pub fn set_requires_grad(&self, on: bool) {
-        assert!(self.0.grad_fn.is_none(), "set_requires_grad on a non-leaf tensor {:?}", self.shape());
+        assert!(
+            self.0.grad_fn.is_none(),
+            "set_requires_grad on a non-leaf tensor {:?}",
+            self.shape()
+        );
         self.0.requires_grad.set(on);
     }
     pub fn is_realized(&self) -> bool {
@@ -231,10 +265,16 @@ impl Tensor {
 
     /// Realizes and copies the values back in row-major order of the view.
     pub fn to_vec(&self) -> Result<Vec<f32>> {
-        let t = if self.is_contiguous() { self.clone() } else { self.contiguous() };
+        let t = if self.is_contiguous() {
+            self.clone()
+        } else {
+            self.contiguous()
+        };
         t.realize()?;
         let state = t.0.storage.state.borrow();
-        let State::Ready(buf) = &*state else { unreachable!("realized tensor has a buffer") };
+        let State::Ready(buf) = &*state else {
+            unreachable!("realized tensor has a buffer")
+        };
         t.0.device.read(buf.buffer(), t.0.layout.offset, t.numel())
     }
 
@@ -242,11 +282,22 @@ impl Tensor {
     /// perturbing them in checks). Work already queued reads the old values.
     #[track_caller]
     pub fn write(&self, data: &[f32]) -> Result<()> {
-        assert_eq!(data.len(), self.numel(), "write: {} values for shape {:?}", data.len(), self.shape());
-        assert!(self.is_contiguous() && self.0.layout.offset == 0, "write: the tensor must be a whole contiguous buffer");
+        assert_eq!(
+            data.len(),
+            self.numel(),
+            "write: {} values for shape {:?}",
+            data.len(),
+            self.shape()
+        );
+        assert!(
+            self.is_contiguous() && self.0.layout.offset == 0,
+            "write: the tensor must be a whole contiguous buffer"
+        );
         self.realize()?;
         let state = self.0.storage.state.borrow();
-        let State::Ready(buf) = &*state else { unreachable!("realized tensor has a buffer") };
+        let State::Ready(buf) = &*state else {
+            unreachable!("realized tensor has a buffer")
+        };
         let (_, queue) = self.0.device.wgpu();
         queue.write_buffer(buf.buffer(), 0, bytemuck::cast_slice(data));
         Ok(())
@@ -254,7 +305,12 @@ impl Tensor {
 
     /// The single value of a one-element tensor.
     pub fn item(&self) -> Result<f32> {
-        assert_eq!(self.numel(), 1, "item() on a tensor of shape {:?}", self.shape());
+        assert_eq!(
+            self.numel(),
+            1,
+            "item() on a tensor of shape {:?}",
+            self.shape()
+        );
         Ok(self.to_vec()?[0])
     }
 }

@@ -40,12 +40,28 @@ fn export(name: &str, t: &Tensor) -> Result<Vec<HostTensor>> {
         return Ok(["query", "key", "value"]
             .iter()
             .enumerate()
-            .map(|(j, n)| (format!("{base}.attention.attention.{n}.weight"), vec![d, d], w[j * d * d..(j + 1) * d * d].to_vec()))
+            .map(|(j, n)| {
+                (
+                    format!("{base}.attention.attention.{n}.weight"),
+                    vec![d, d],
+                    w[j * d * d..(j + 1) * d * d].to_vec(),
+                )
+            })
             .collect());
     }
     if let Some(base) = name.strip_suffix(".attention.qkv.bias") {
         let d = shape[0] / 3;
-        return Ok(["query", "key", "value"].iter().enumerate().map(|(j, n)| (format!("{base}.attention.attention.{n}.bias"), vec![d], v[j * d..(j + 1) * d].to_vec())).collect());
+        return Ok(["query", "key", "value"]
+            .iter()
+            .enumerate()
+            .map(|(j, n)| {
+                (
+                    format!("{base}.attention.attention.{n}.bias"),
+                    vec![d],
+                    v[j * d..(j + 1) * d].to_vec(),
+                )
+            })
+            .collect());
     }
     if let Some(base) = name.strip_suffix("^T") {
         let (i, o) = (shape[0], shape[1]);
@@ -61,31 +77,57 @@ pub struct Snapshot {
 }
 
 impl Snapshot {
-    pub fn capture(params: &[(String, Tensor)], buffers: &[(String, Tensor)], opt: Option<&AdamW>, meta: serde_json::Value) -> Result<Snapshot> {
+    pub fn capture(
+        params: &[(String, Tensor)],
+        buffers: &[(String, Tensor)],
+        opt: Option<&AdamW>,
+        meta: serde_json::Value,
+    ) -> Result<Snapshot> {
         let mut tensors = Vec::new();
         for (n, t) in params.iter().chain(buffers) {
             tensors.extend(export(n, t)?);
         }
         if let Some(opt) = opt {
             for s in &opt.states {
-                tensors.push((format!("optim.m.{}", s.name), s.m.shape().to_vec(), s.m.to_vec()?));
-                tensors.push((format!("optim.v.{}", s.name), s.v.shape().to_vec(), s.v.to_vec()?));
+                tensors.push((
+                    format!("optim.m.{}", s.name),
+                    s.m.shape().to_vec(),
+                    s.m.to_vec()?,
+                ));
+                tensors.push((
+                    format!("optim.v.{}", s.name),
+                    s.v.shape().to_vec(),
+                    s.v.to_vec()?,
+                ));
             }
         }
         Ok(Snapshot { tensors, meta })
     }
 
     pub fn write(&self, path: &Path) -> Result<()> {
-        let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = self.tensors.iter().map(|(n, s, v)| (n.clone(), bytemuck::cast_slice(v).to_vec(), s.clone())).collect();
+        let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = self
+            .tensors
+            .iter()
+            .map(|(n, s, v)| (n.clone(), bytemuck::cast_slice(v).to_vec(), s.clone()))
+            .collect();
         let views = bytes
             .iter()
             .map(|(n, b, s)| TensorView::new(Dtype::F32, s.clone(), b).map(|v| (n.clone(), v)))
             .collect::<std::result::Result<Vec<_>, _>>()
-            .map_err(|e| Error::BadFile { path: path.display().to_string(), message: e.to_string() })?;
+            .map_err(|e| Error::BadFile {
+                path: path.display().to_string(),
+                message: e.to_string(),
+            })?;
         let meta: HashMap<String, String> = [(META_KEY.to_string(), self.meta.to_string())].into();
-        let data = safetensors::serialize(views, Some(meta)).map_err(|e| Error::BadFile { path: path.display().to_string(), message: e.to_string() })?;
+        let data = safetensors::serialize(views, Some(meta)).map_err(|e| Error::BadFile {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(|e| Error::BadFile { path: dir.display().to_string(), message: format!("cannot create: {e}") })?;
+            std::fs::create_dir_all(dir).map_err(|e| Error::BadFile {
+                path: dir.display().to_string(),
+                message: format!("cannot create: {e}"),
+            })?;
         }
         write_atomic(path, &data)
     }
@@ -93,8 +135,14 @@ impl Snapshot {
 
 /// The JSON state of a checkpoint written by this crate.
 pub fn read_meta(ws: &WeightStore) -> Result<serde_json::Value> {
-    let text = ws.metadata.get(META_KEY).ok_or_else(|| Error::BadFile { path: ws.path.clone(), message: format!("no {META_KEY:?} metadata: not a dino-sd checkpoint") })?;
-    serde_json::from_str(text).map_err(|e| Error::BadFile { path: ws.path.clone(), message: format!("bad {META_KEY:?} metadata: {e}") })
+    let text = ws.metadata.get(META_KEY).ok_or_else(|| Error::BadFile {
+        path: ws.path.clone(),
+        message: format!("no {META_KEY:?} metadata: not a dino-sd checkpoint"),
+    })?;
+    serde_json::from_str(text).map_err(|e| Error::BadFile {
+        path: ws.path.clone(),
+        message: format!("bad {META_KEY:?} metadata: {e}"),
+    })
 }
 
 /// Restores the AdamW moments and step from a checkpoint.

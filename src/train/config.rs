@@ -104,12 +104,19 @@ impl TrainConfig {
 
     /// Reads TOML (`.toml`) or JSON (anything else).
     pub fn from_file(path: &Path) -> Result<TrainConfig> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::BadFile { path: path.display().to_string(), message: format!("cannot read: {e}") })?;
-        let bad = |m: String| Error::BadFile { path: path.display().to_string(), message: m };
+        let text = std::fs::read_to_string(path).map_err(|e| Error::BadFile {
+            path: path.display().to_string(),
+            message: format!("cannot read: {e}"),
+        })?;
+        let bad = |m: String| Error::BadFile {
+            path: path.display().to_string(),
+            message: m,
+        };
         let cfg: TrainConfig = if path.extension().is_some_and(|e| e == "toml") {
             toml::from_str(&text).map_err(|e| bad(format!("not a valid training config: {e}")))?
         } else {
-            serde_json::from_str(&text).map_err(|e| bad(format!("not a valid training config: {e}")))?
+            serde_json::from_str(&text)
+                .map_err(|e| bad(format!("not a valid training config: {e}")))?
         };
         cfg.validate()?;
         Ok(cfg)
@@ -125,7 +132,11 @@ impl TrainConfig {
             return bad("steps (or epochs) must be at least 1".into());
         }
         if !(self.lr_encoder >= 0.0 && self.lr_decoder() > 0.0) {
-            return bad(format!("learning rates must be positive, got encoder {} decoder {}", self.lr_encoder, self.lr_decoder()));
+            return bad(format!(
+                "learning rates must be positive, got encoder {} decoder {}",
+                self.lr_encoder,
+                self.lr_decoder()
+            ));
         }
         if self.max_bad_steps == 0 {
             return bad("max_bad_steps must be at least 1".into());

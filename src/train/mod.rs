@@ -20,10 +20,10 @@ use crate::nn::optim::{cosine_warm_restarts, AdamW, AdamWConfig};
 use crate::rng::Rng;
 use crate::tensor::{realize_all, Tensor};
 use checkpoint::Snapshot;
-use std::io::Write;
-use std::path::Path;
 pub use config::{Recipe, TrainConfig};
 use source::{SurroundSource, TrainSample};
+use std::io::Write;
+use std::path::Path;
 
 /// The loss terms of one step.
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
@@ -76,11 +76,34 @@ impl Trainer {
     /// A trainer for `model` (its parameters become trainable).
     pub fn new(dev: &Device, cfg: TrainConfig, model: DinoSd) -> Result<Trainer> {
         cfg.validate()?;
-        let params: Vec<(usize, String, Tensor)> = model.params().into_iter().map(|(enc, n, t)| (if enc { 0 } else { 1 }, n, t)).collect();
-        let adamw = AdamWConfig { weight_decay: cfg.weight_decay, ..AdamWConfig::default() };
+        let params: Vec<(usize, String, Tensor)> = model
+            .params()
+            .into_iter()
+            .map(|(enc, n, t)| (if enc { 0 } else { 1 }, n, t))
+            .collect();
+        let adamw = AdamWConfig {
+            weight_decay: cfg.weight_decay,
+            ..AdamWConfig::default()
+        };
         let opt = AdamW::new(params, vec![cfg.lr_encoder, cfg.lr_decoder()], adamw)?;
-        let augmix = cfg.augmix.then(|| if cfg.recipe == Recipe::Reference { AugMix::reference() } else { AugMix::paper() });
-        Ok(Trainer { cfg, model, opt, augmix, step: 0, skipped_total: 0, skipped_in_row: 0, input_size: None, dev: dev.clone() })
+        let augmix = cfg.augmix.then(|| {
+            if cfg.recipe == Recipe::Reference {
+                AugMix::reference()
+            } else {
+                AugMix::paper()
+            }
+        });
+        Ok(Trainer {
+            cfg,
+            model,
+            opt,
+            augmix,
+            step: 0,
+            skipped_total: 0,
+            skipped_in_row: 0,
+            input_size: None,
+            dev: dev.clone(),
+        })
     }
 
     /// The learning rates of step `t`: (encoder, decoder).
@@ -103,12 +126,28 @@ impl Trainer {
         let (mut h, mut w, mut gh, mut gw) = (0, 0, 0, 0);
         for _ in 0..self.cfg.samples_per_step {
             let i = rng.below(src.len() as u64) as usize;
-            let TrainSample { views, gt, gt_h, gt_w } = src.get(i)?;
-            (h, w, gh, gw) = (views[0].height() as usize, views[0].width() as usize, gt_h, gt_w);
+            let TrainSample {
+                views,
+                gt,
+                gt_h,
+                gt_w,
+            } = src.get(i)?;
+            (h, w, gh, gw) = (
+                views[0].height() as usize,
+                views[0].width() as usize,
+                gt_h,
+                gt_w,
+            );
             clean.extend(views.iter().map(rgb_f32));
             if let Some(am) = &self.augmix {
                 for a in aug.iter_mut() {
-                    a.extend(views.iter().map(|v| if am.reference_quirks { rgb_f32(&am.apply(v, &mut rng)) } else { am.apply_f32(v, &mut rng) }));
+                    a.extend(views.iter().map(|v| {
+                        if am.reference_quirks {
+                            rgb_f32(&am.apply(v, &mut rng))
+                        } else {
+                            am.apply_f32(v, &mut rng)
+                        }
+                    }));
                 }
             }
             gts.extend(gt);
@@ -138,14 +177,29 @@ impl Trainer {
             let sup = match self.cfg.recipe {
                 Recipe::Paper => silog(&d0, gt, c.min_depth, c.max_depth, SilogForm::PAPER)?,
                 // The authors supervise the mean of the clean and the two augmented depths.
-                Recipe::Reference => silog(&d0.add(&d1).add(&d2).scale(1.0 / 3.0), gt, c.min_depth, c.max_depth, SilogForm::REFERENCE)?,
+                Recipe::Reference => silog(
+                    &d0.add(&d1).add(&d2).scale(1.0 / 3.0),
+                    gt,
+                    c.min_depth,
+                    c.max_depth,
+                    SilogForm::REFERENCE,
+                )?,
             };
             (sup, jsd)
         } else {
-            let form = if self.cfg.recipe == Recipe::Paper { SilogForm::PAPER } else { SilogForm::REFERENCE };
-            (silog(&d0, gt, c.min_depth, c.max_depth, form)?, Tensor::scalar(&self.dev, 0.0)?)
+            let form = if self.cfg.recipe == Recipe::Paper {
+                SilogForm::PAPER
+            } else {
+                SilogForm::REFERENCE
+            };
+            (
+                silog(&d0, gt, c.min_depth, c.max_depth, form)?,
+                Tensor::scalar(&self.dev, 0.0)?,
+            )
         };
-        let total = sup.add(&smooth.scale(SMOOTH_WEIGHT)).add(&jsd.scale(JSD_WEIGHT));
+        let total = sup
+            .add(&smooth.scale(SMOOTH_WEIGHT))
+            .add(&jsd.scale(JSD_WEIGHT));
         Ok((total, [sup, smooth, jsd]))
     }
 
@@ -168,7 +222,12 @@ impl Trainer {
                     });
                 }
             }
-            let vals = [total.item()?, parts[0].item()?, parts[1].item()?, parts[2].item()?];
+            let vals = [
+                total.item()?,
+                parts[0].item()?,
+                parts[1].item()?,
+                parts[2].item()?,
+            ];
             for (t, v) in terms.iter_mut().zip(vals) {
                 *t += v / accum as f32;
             }
@@ -194,7 +253,12 @@ impl Trainer {
         self.opt.zero_grad();
         let buffers: Vec<Tensor> = self.model.buffers().into_iter().map(|(_, b)| b).collect();
         realize_all(&buffers)?;
-        Ok(StepOutcome::Applied(StepLoss { total: terms[0], silog: terms[1], smooth: terms[2], jsd: terms[3] }))
+        Ok(StepOutcome::Applied(StepLoss {
+            total: terms[0],
+            silog: terms[1],
+            smooth: terms[2],
+            jsd: terms[3],
+        }))
     }
 
     /// True when the sum of squares of every gradient is finite (one readback).
@@ -226,7 +290,12 @@ impl Trainer {
 
     /// Writes a checkpoint atomically.
     pub fn save(&self, path: &std::path::Path) -> Result<()> {
-        let params: Vec<(String, Tensor)> = self.opt.states.iter().map(|s| (s.name.clone(), s.param.clone())).collect();
+        let params: Vec<(String, Tensor)> = self
+            .opt
+            .states
+            .iter()
+            .map(|s| (s.name.clone(), s.param.clone()))
+            .collect();
         Snapshot::capture(&params, &self.model.buffers(), Some(&self.opt), self.meta())?.write(path)
     }
 
@@ -234,13 +303,20 @@ impl Trainer {
     pub fn resume(dev: &Device, path: &std::path::Path) -> Result<Trainer> {
         let ws = WeightStore::open(path)?;
         let meta = checkpoint::read_meta(&ws)?;
-        let bad = |m: &str| Error::BadFile { path: ws.path.clone(), message: m.into() };
-        let cfg: TrainConfig = serde_json::from_value(meta["train"].clone()).map_err(|e| bad(&format!("train config: {e}")))?;
-        let mcfg = serde_json::from_value(meta["model"].clone()).map_err(|e| bad(&format!("model config: {e}")))?;
+        let bad = |m: &str| Error::BadFile {
+            path: ws.path.clone(),
+            message: m.into(),
+        };
+        let cfg: TrainConfig = serde_json::from_value(meta["train"].clone())
+            .map_err(|e| bad(&format!("train config: {e}")))?;
+        let mcfg = serde_json::from_value(meta["model"].clone())
+            .map_err(|e| bad(&format!("model config: {e}")))?;
         let step = meta["step"].as_u64().ok_or_else(|| bad("no step"))?;
         let model = DinoSd::load(&ws, dev, &mcfg)?;
         let mut tr = Trainer::new(dev, cfg, model)?;
-        let opt_steps = meta["optimizer_steps"].as_u64().ok_or_else(|| bad("no optimizer_steps"))?;
+        let opt_steps = meta["optimizer_steps"]
+            .as_u64()
+            .ok_or_else(|| bad("no optimizer_steps"))?;
         checkpoint::restore_optimizer(&ws, &mut tr.opt, opt_steps)?;
         tr.step = step;
         tr.skipped_total = meta["skipped_total"].as_u64().unwrap_or(0);
@@ -252,16 +328,35 @@ impl Trainer {
 /// Runs `tr` to `tr.cfg.steps` with a progress bar (loss terms, samples/s, ETA); appends one JSON
 /// line per step to `log` and checkpoints to `ckpt` every `checkpoint_every` steps. Returns the
 /// SILog of every applied step.
-pub fn run_steps(tr: &mut Trainer, src: &dyn SurroundSource, log: &Path, ckpt: &Path, progress: bool) -> Result<Vec<f32>> {
+pub fn run_steps(
+    tr: &mut Trainer,
+    src: &dyn SurroundSource,
+    log: &Path,
+    ckpt: &Path,
+    progress: bool,
+) -> Result<Vec<f32>> {
     let total = tr.cfg.steps;
-    let bar = if progress { indicatif::ProgressBar::new(total) } else { indicatif::ProgressBar::hidden() };
-    bar.set_style(indicatif::ProgressStyle::with_template("{spinner} train [{bar:30}] {pos}/{len} {msg} ETA {eta}").unwrap().progress_chars("=> "));
+    let bar = if progress {
+        indicatif::ProgressBar::new(total)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} train [{bar:30}] {pos}/{len} {msg} ETA {eta}",
+        )
+        .unwrap()
+        .progress_chars("=> "),
+    );
     bar.set_position(tr.step);
     let mut log_file = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
         .open(log)
-        .map_err(|e| Error::BadFile { path: log.display().to_string(), message: format!("cannot open the metrics log: {e}") })?;
+        .map_err(|e| Error::BadFile {
+            path: log.display().to_string(),
+            message: format!("cannot open the metrics log: {e}"),
+        })?;
     let mut losses = Vec::new();
     let per_step = (tr.cfg.samples_per_step * tr.cfg.grad_accum) as f64;
     while tr.step < total {
@@ -273,12 +368,20 @@ pub fn run_steps(tr: &mut Trainer, src: &dyn SurroundSource, log: &Path, ckpt: &
         let line = match outcome {
             StepOutcome::Applied(l) => {
                 losses.push(l.silog);
-                bar.set_message(format!("loss {:.4} silog {:.4} smooth {:.4} jsd {:.4} | {sps:.2} samples/s", l.total, l.silog, l.smooth, l.jsd));
+                bar.set_message(format!(
+                    "loss {:.4} silog {:.4} smooth {:.4} jsd {:.4} | {sps:.2} samples/s",
+                    l.total, l.silog, l.smooth, l.jsd
+                ));
                 serde_json::json!({"step": step, "loss": l.total, "silog": l.silog, "smooth": l.smooth, "jsd": l.jsd, "lr_encoder": lrs[0], "lr_decoder": lrs[1], "samples_per_s": sps})
             }
-            StepOutcome::Skipped => serde_json::json!({"step": step, "skipped": true, "skipped_total": tr.skipped_total}),
+            StepOutcome::Skipped => {
+                serde_json::json!({"step": step, "skipped": true, "skipped_total": tr.skipped_total})
+            }
         };
-        writeln!(log_file, "{line}").map_err(|e| Error::BadFile { path: log.display().to_string(), message: format!("cannot append: {e}") })?;
+        writeln!(log_file, "{line}").map_err(|e| Error::BadFile {
+            path: log.display().to_string(),
+            message: format!("cannot append: {e}"),
+        })?;
         bar.inc(1);
         if tr.cfg.checkpoint_every > 0 && tr.step % tr.cfg.checkpoint_every == 0 {
             tr.save(ckpt)?;
@@ -291,14 +394,21 @@ pub fn run_steps(tr: &mut Trainer, src: &dyn SurroundSource, log: &Path, ckpt: &
 /// Builds the model a config asks for: fresh, or the encoder (a DINOv2 checkpoint) or encoder and
 /// DPT (a Depth Anything checkpoint) from `cfg.init` with the other parts fresh.
 pub fn build_model(dev: &Device, cfg: &TrainConfig) -> Result<DinoSd> {
-    let Some(init) = &cfg.init else { return DinoSd::fresh(dev, &cfg.model, cfg.seed) };
+    let Some(init) = &cfg.init else {
+        return DinoSd::fresh(dev, &cfg.model, cfg.seed);
+    };
     let ws = WeightStore::open(init)?;
     let ws = if ws.contains("backbone.embeddings.cls_token") {
         ws.with_fresh(&["mdpt.", "neck.fusion_stage."], cfg.seed)
     } else if ws.contains("embeddings.cls_token") {
-        ws.with_prefix("backbone.").with_fresh(&["neck.", "head.", "mdpt."], cfg.seed)
+        ws.with_prefix("backbone.")
+            .with_fresh(&["neck.", "head.", "mdpt."], cfg.seed)
     } else {
-        return Err(Error::BadFile { path: init.display().to_string(), message: "neither a DINOv2 nor a Depth Anything checkpoint (no embeddings.cls_token)".into() });
+        return Err(Error::BadFile {
+            path: init.display().to_string(),
+            message: "neither a DINOv2 nor a Depth Anything checkpoint (no embeddings.cls_token)"
+                .into(),
+        });
     };
     DinoSd::load(&ws, dev, &cfg.model)
 }

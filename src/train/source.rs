@@ -28,6 +28,11 @@ impl SurroundSource for InMemory {
     }
     fn get(&self, i: usize) -> Result<TrainSample> {
         let s = &self.0[i];
-        Ok(TrainSample { views: s.views.clone(), gt: s.gt.clone(), gt_h: s.gt_h, gt_w: s.gt_w })
+        Ok(TrainSample {
+            views: s.views.clone(),
+            gt: s.gt.clone(),
+            gt_h: s.gt_h,
+            gt_w: s.gt_w,
+        })
     }
 }

@@ -38,7 +38,10 @@ pub fn rand_vec(seed: u64, n: usize) -> Vec<f32> {
 
 /// Values in [lo, hi).
 pub fn rand_range(seed: u64, n: usize, lo: f32, hi: f32) -> Vec<f32> {
-    rand_vec(seed, n).into_iter().map(|v| lo + (hi - lo) * (v + 1.0) * 0.5).collect()
+    rand_vec(seed, n)
+        .into_iter()
+        .map(|v| lo + (hi - lo) * (v + 1.0) * 0.5)
+        .collect()
 }
 
 /// A host array for references: row-major f64 data with a shape.
@@ -68,7 +71,10 @@ pub fn unravel(mut i: usize, shape: &[usize]) -> Vec<usize> {
 impl Host {
     pub fn new(data: &[f32], shape: &[usize]) -> Host {
         assert_eq!(data.len(), shape.iter().product::<usize>());
-        Host { shape: shape.to_vec(), data: data.iter().map(|&v| v as f64).collect() }
+        Host {
+            shape: shape.to_vec(),
+            data: data.iter().map(|&v| v as f64).collect(),
+        }
     }
     pub fn numel(&self) -> usize {
         self.data.len()
@@ -80,7 +86,10 @@ impl Host {
     /// Builds a new array by evaluating `f` at every coordinate of `shape`.
     pub fn from_fn(shape: &[usize], f: impl Fn(&[usize]) -> f64) -> Host {
         let n = shape.iter().product();
-        Host { shape: shape.to_vec(), data: (0..n).map(|i| f(&unravel(i, shape))).collect() }
+        Host {
+            shape: shape.to_vec(),
+            data: (0..n).map(|i| f(&unravel(i, shape))).collect(),
+        }
     }
     pub fn permute(&self, perm: &[usize]) -> Host {
         let shape: Vec<usize> = perm.iter().map(|&p| self.shape[p]).collect();
@@ -96,7 +105,9 @@ impl Host {
     pub fn expand(&self, shape: &[usize]) -> Host {
         let lead = shape.len() - self.shape.len();
         Host::from_fn(shape, |c| {
-            let src: Vec<usize> = (0..self.shape.len()).map(|i| if self.shape[i] == 1 { 0 } else { c[lead + i] }).collect();
+            let src: Vec<usize> = (0..self.shape.len())
+                .map(|i| if self.shape[i] == 1 { 0 } else { c[lead + i] })
+                .collect();
             self.get(&src)
         })
     }
@@ -110,7 +121,10 @@ impl Host {
         })
     }
     pub fn map(&self, f: impl Fn(f64) -> f64) -> Host {
-        Host { shape: self.shape.clone(), data: self.data.iter().map(|&v| f(v)).collect() }
+        Host {
+            shape: self.shape.clone(),
+            data: self.data.iter().map(|&v| f(v)).collect(),
+        }
     }
 }
 
@@ -123,18 +137,33 @@ pub struct Tol {
 
 impl Tol {
     /// Elementwise maths on f32.
-    pub const ELEMENTWISE: Tol = Tol { abs: 1e-6, rel: 1e-5 };
+    pub const ELEMENTWISE: Tol = Tol {
+        abs: 1e-6,
+        rel: 1e-5,
+    };
     /// Reductions and products over up to a few thousand terms.
-    pub const ACCUM: Tol = Tol { abs: 1e-5, rel: 1e-4 };
+    pub const ACCUM: Tol = Tol {
+        abs: 1e-5,
+        rel: 1e-4,
+    };
     /// Transcendentals near their f32 limits, long accumulations.
-    pub const LOOSE: Tol = Tol { abs: 1e-4, rel: 1e-3 };
+    pub const LOOSE: Tol = Tol {
+        abs: 1e-4,
+        rel: 1e-3,
+    };
 }
 
 /// Compares element by element, skipping non-finite references, and panics with the worst index,
 /// its values and the maximum error.
 #[track_caller]
 pub fn assert_close(what: &str, got: &[f32], want: &[f64], tol: Tol) {
-    assert_eq!(got.len(), want.len(), "{what}: {} values, expected {}", got.len(), want.len());
+    assert_eq!(
+        got.len(),
+        want.len(),
+        "{what}: {} values, expected {}",
+        got.len(),
+        want.len()
+    );
     let mut worst: Option<(usize, f64)> = None;
     let mut max_err = 0f64;
     for (i, (&g, &w)) in got.iter().zip(want).enumerate() {
@@ -165,8 +194,18 @@ pub fn upload(dev: &Device, h: &Host) -> Tensor {
 /// The loss is sum(f(x) * r) with a fixed random r, so gradients are not all alike. Checks up to
 /// `samples` elements of each input with central differences (step `eps`).
 #[track_caller]
-pub fn grad_check(name: &str, dev: &Device, inputs: &[Host], f: &dyn Fn(&[Tensor]) -> Tensor, eps: f64, tol: f64) {
-    let leaves: Vec<Tensor> = inputs.iter().map(|h| upload(dev, h).requires_grad()).collect();
+pub fn grad_check(
+    name: &str,
+    dev: &Device,
+    inputs: &[Host],
+    f: &dyn Fn(&[Tensor]) -> Tensor,
+    eps: f64,
+    tol: f64,
+) {
+    let leaves: Vec<Tensor> = inputs
+        .iter()
+        .map(|h| upload(dev, h).requires_grad())
+        .collect();
     let y = f(&leaves);
     let r = Tensor::from_slice(dev, &rand_vec(977, y.numel()), y.shape()).unwrap();
     let loss = y.mul(&r).sum_all();
@@ -176,10 +215,17 @@ pub fn grad_check(name: &str, dev: &Device, inputs: &[Host], f: &dyn Fn(&[Tensor
         let _g = dino_sd::no_grad();
         let ts: Vec<Tensor> = xs.iter().map(|h| upload(dev, h)).collect();
         let out = f(&ts).to_vec().unwrap();
-        out.iter().zip(&rv).map(|(a, b)| *a as f64 * *b as f64).sum()
+        out.iter()
+            .zip(&rv)
+            .map(|(a, b)| *a as f64 * *b as f64)
+            .sum()
     };
     for (k, leaf) in leaves.iter().enumerate() {
-        let grad = leaf.grad().unwrap_or_else(|| panic!("{name}: input {k} got no gradient")).to_vec().unwrap();
+        let grad = leaf
+            .grad()
+            .unwrap_or_else(|| panic!("{name}: input {k} got no gradient"))
+            .to_vec()
+            .unwrap();
         let n = inputs[k].numel();
         let samples = 12.min(n);
         for s in 0..samples {
