@@ -4,7 +4,7 @@ Peers (versions as generated; the script prints them into the JSON too):
   imagecorruptions 1.1.2 (Hendrycks' ImageNet-C functions, `corruptions.py`)
   numpy 2.4.6, Pillow 13.0.0, opencv-python-headless 5.1.0 (cv2), scikit-image 0.26.0, scipy 1.17.1
   dark / color_quant / iso_noise: RoboDepth `corruptions/utils.py` (`low_light`, `color_quant`,
-  `iso_noise`), restated below from REFERENCE.md section 5.
+  `iso_noise`), restated below from RoboDepth and the RoboDrive toolkit.
 
 Run:  /work/main/tools/.venv/bin/python tools/gen_corrupt_golden.py
 Writes tests/fixtures/corrupt/: clean.png (a 64x96 procedural test image with texture and edges),
@@ -74,7 +74,7 @@ def test_image():
 
 
 def robodepth(name, x, severity):
-    """RoboDepth's three own corruptions, as REFERENCE.md section 5 states them."""
+    """RoboDepth's three own corruptions, as RoboDepth and the RoboDrive toolkit states them."""
     if name == "color_quant":
         return np.array(PIL.ImageOps.posterize(Image.fromarray(x), 6 - severity))
     if name == "iso_noise":

@@ -47,7 +47,7 @@ pub enum Decoder {
     /// large}-hf configs; V2 giant): vits14 neck [48, 96, 192, 384] / 64 features, vitb14 [96, 192,
     /// 384, 768] / 128, vitl14 [256, 512, 1024, 1024] / 256, vitg14 [1536; 4] / 384.
     DepthAnything,
-    /// DINO-SD's hard-coded neck [256, 512, 1024, 1024] / 256 features (REFERENCE 2.3).
+    /// DINO-SD's hard-coded neck [256, 512, 1024, 1024] / 256 features (DINO-SD dpt_decoder_adj.py).
     DinoSd,
 }
 

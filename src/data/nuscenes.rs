@@ -1,7 +1,7 @@
 //! Readers for nuScenes as SurroundDepth uses it: the v1.0 metadata tables (`sample`,
 //! `sample_data`, `calibrated_sensor`, `ego_pose`, `sensor`) for intrinsics, extrinsics and poses,
 //! the images under `samples/CAM_*/`, the ground truth `depth/samples/CAM_*/<name>.npy`
-//! (REFERENCE.md section 4), the split lists (one sample token a line, as SurroundDepth's
+//! (SurroundDepth), the split lists (one sample token a line, as SurroundDepth's
 //! `datasets/nusc/{train,val}.txt`), LIDAR_TOP `.pcd.bin` clouds, and the RoboDrive layout
 //! `<root>/<corruption>/samples/CAM_*/<name>.jpg`.
 //!

@@ -10,7 +10,7 @@ use crate::error::{Error, Result};
 use glam::{DMat3, DMat4};
 
 /// The six nuScenes cameras. The declaration order is the ring order of SurroundDepth
-/// (`datasets/nusc_dataset.py` `camera_names`, REFERENCE.md section 4): going round the car
+/// (`datasets/nusc_dataset.py` `camera_names`, SurroundDepth): going round the car
 /// counter-clockwise seen from above, so the index grows with the camera's yaw.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Camera {

@@ -11,7 +11,7 @@ use super::sample::{Camera, DepthMap};
 use super::synth_scene::{Hit, Scene};
 use glam::{DMat3, DMat4, DQuat, DVec3};
 
-/// Depth beyond which a pixel is sky: the protocol's max depth (REFERENCE.md section 4, 0.1 to 80 m).
+/// Depth beyond which a pixel is sky: the protocol's max depth (SurroundDepth, 0.1 to 80 m).
 pub const MAX_DEPTH: f64 = 80.0;
 /// Horizontal fields of view of the nuScenes cameras (nuScenes sensor spec: 70 degrees, CAM_BACK 110).
 pub const HFOV_DEG: f64 = 70.0;

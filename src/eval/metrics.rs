@@ -4,7 +4,7 @@
 //! Per image ([`evaluate`]), in the order of `runner.py`:
 //! 1. the prediction (depth, h x w) is resized to the ground truth's H x W when they differ, with
 //!    `cv2.resize(pred, (W, H))` = bilinear `INTER_LINEAR`, half-pixel centres, edge clamp
-//!    ([`resize_bilinear`], the convention of REFERENCE.md §8.3 "Eval uses cv2.resize");
+//!    ([`resize_bilinear`], the convention of SurroundDepth runner.py "Eval uses cv2.resize");
 //! 2. it is multiplied by `pred_scale` (SurroundDepth's `fx / focal_scale` when `--focal`; 1 otherwise);
 //! 3. only pixels with `min < gt < max` count;
 //! 4. scale-ambiguous: `ratio = median(gt) / median(pred)` over those pixels, `pred *= ratio`;

@@ -1,5 +1,5 @@
 //! Evaluation: the SurroundDepth / Monodepth2 depth metrics and the RoboDepth robustness scores
-//! (REFERENCE.md §4 and §5). CPU code over plain `f32` depth maps (H x W, row-major, metres).
+//! (SurroundDepth; RoboDepth). CPU code over plain `f32` depth maps (H x W, row-major, metres).
 
 pub mod metrics;
 pub mod protocol;

@@ -1,5 +1,5 @@
 //! The evaluation protocol (SurroundDepth `runner.py::val`, DINO-SD's test-time pipeline,
-//! REFERENCE.md 3.3-5): for each sample of a split, optionally corrupt every view (RoboDepth kind
+//! DINO-SD corruption_dataset.py and denoise.py; RoboDepth and the RoboDrive toolkit): for each sample of a split, optionally corrupt every view (RoboDepth kind
 //! and severity, seeded per sample and view) or read a RoboDrive corruption folder, run the
 //! test-time pipeline (denoise, equalise), predict with optional flip test-time augmentation
 //! (PackNet `post_process_inv_depth` on the disparity) through the [`Predictor`], and score each

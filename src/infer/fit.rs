@@ -3,10 +3,10 @@
 //! resampling both ways, and PackNet's flip test-time fusion.
 //!
 //! Resampling choices. Into the model: Lanczos-3 (`image::imageops::FilterType::Lanczos3`), because
-//! the reference pipeline resizes with PIL LANCZOS (REFERENCE.md 3.2 and 3.3: 1600x900 -> 532x294)
+//! the reference pipeline resizes with PIL LANCZOS (DINO-SD runner_dinosd.py and augmentation/; DINO-SD corruption_dataset.py and denoise.py: 1600x900 -> 532x294)
 //! and, when shrinking, a windowed sinc is the filter that neither aliases nor blurs much. Out of
 //! the model: bilinear with half-pixel centres (cv2 `INTER_LINEAR`, what SurroundDepth's
-//! evaluation resizes the predicted depth with, REFERENCE.md 4), because Lanczos overshoots at depth
+//! evaluation resizes the predicted depth with, SurroundDepth), because Lanczos overshoots at depth
 //! edges and would invent depths between a car and the wall behind it (even negative ones).
 
 use crate::error::{Error, Result};
@@ -161,7 +161,7 @@ pub fn resize_bilinear(src: &[f32], w: usize, h: usize, nw: usize, nh: usize) ->
     out
 }
 
-/// PackNet `post_process_inv_depth` (REFERENCE.md 3.3) on one (h, w) inverse-depth map `d` and the
+/// PackNet `post_process_inv_depth` (DINO-SD corruption_dataset.py and denoise.py) on one (h, w) inverse-depth map `d` and the
 /// map `d_flip` predicted for the mirrored image (still mirrored): the mean of the two, except near
 /// the left and right borders, where each side takes the prediction that saw context beyond it.
 /// `mask = 1 - clamp(20 (x - 0.05), 0, 1)` over x = linspace(0, 1, w).

@@ -1,5 +1,5 @@
 //! Inference: six camera images of any size in, six depth maps in metres out, each at its own
-//! image's resolution (REFERENCE.md 3.3, the test-time pipeline):
+//! image's resolution (DINO-SD corruption_dataset.py and denoise.py, the test-time pipeline):
 //!
 //! ```text
 //! 6 x RgbImage (W x H, ring order)

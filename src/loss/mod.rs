@@ -1,4 +1,4 @@
-//! DINO-SD's training losses (paper section "Training Pipeline"; REFERENCE.md 3.2), built from engine
+//! DINO-SD's training losses (paper section "Training Pipeline"; DINO-SD runner_dinosd.py and augmentation/), built from engine
 //! ops so their backward passes come from the op rules: SILog against sparse LiDAR ground truth,
 //! edge-aware smoothness of the disparity, and the AugMix Jensen-Shannon consistency.
 //! Total: L = SILog + 1e-3 smooth + 1e-2 JSD.

@@ -1,11 +1,11 @@
 //! Model configurations: read from a Hugging Face `config.json` or built from presets.
 //! Field names and defaults follow transformers' `Dinov2Config`, `Dinov2WithRegistersConfig` and
-//! `DepthAnythingConfig` (REFERENCE.md 1.4, 2.7); magic numbers cite facebookresearch/dinov2.
+//! `DepthAnythingConfig` (the dinov2 and transformers key names; Depth-Anything dpt.py and transformers modeling_depth_anything.py); magic numbers cite facebookresearch/dinov2.
 
 use crate::error::{Error, Result};
 use serde_json::Value;
 
-/// How the position-embedding grid is resized for a new input size (REFERENCE.md 1.2).
+/// How the position-embedding grid is resized for a new input size (dinov2 vision_transformer.py interpolate_pos_encoding).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum PosInterp {
     /// Current transformers: bicubic to `size = (h, w)`, align_corners False.
@@ -109,16 +109,17 @@ impl Dinov2Config {
             Some(b) => (b, true),
             None => (name, false),
         };
-        let c =
-            match base {
-                "vits14" => Self::vits14(),
-                "vitb14" => Self::vitb14(),
-                "vitl14" => Self::vitl14(),
-                "vitg14" => Self::vitg14(),
-                _ => return Err(Error::Config(format!(
+        let c = match base {
+            "vits14" => Self::vits14(),
+            "vitb14" => Self::vitb14(),
+            "vitl14" => Self::vitl14(),
+            "vitg14" => Self::vitg14(),
+            _ => {
+                return Err(Error::Config(format!(
                     "unknown preset {name:?}; use vits14, vitb14, vitl14, vitg14 or one with _reg"
-                ))),
-            };
+                )))
+            }
+        };
         Ok(if reg { c.with_registers() } else { c })
     }
 

@@ -1,4 +1,4 @@
-//! DINO-SD (paper `dino-sd.tex`; REFERENCE.md 3): a DINOv2 encoder, the Depth Anything DPT neck with
+//! DINO-SD (paper `dino-sd.tex`; the DINO-SD code): a DINOv2 encoder, the Depth Anything DPT neck with
 //! M-DPT cross-view attention on chosen levels (by default the resample x1 and x0.5 levels, fed by
 //! the two deepest blocks), DPT fusion and a sigmoid disparity head.
 //!
@@ -31,7 +31,7 @@ pub struct DinoSdConfig {
     pub layers: usize,
     pub heads: usize,
     pub image_size: usize,
-    /// Neck widths per level (REFERENCE 2.3: DINO-SD hard-codes [256, 512, 1024, 1024]).
+    /// Neck widths per level (DINO-SD dpt_decoder_adj.py hard-codes [256, 512, 1024, 1024]).
     pub neck: Vec<usize>,
     pub features: usize,
     pub head_hidden: usize,

@@ -1,6 +1,6 @@
 //! DINOv2 ViT (facebookresearch/dinov2, transformers `Dinov2Model`): patch embedding, CLS token,
 //! interpolated position embeddings, optional register tokens, pre-norm blocks with LayerScale, final
-//! LayerNorm. One struct per checkpoint module; names follow the hub keys (REFERENCE.md 1.1-1.4).
+//! LayerNorm. One struct per checkpoint module; names follow the hub keys (facebookresearch/dinov2 vision_transformer.py; the dinov2 and transformers key names).
 //!
 //! Shapes: B batch, 3 x H x W pixels, P patch (14), h = H/P, w = W/P, N = h*w patches,
 //! T = 1 + R + N tokens (R registers), D embed dim, Hd heads, d = D/Hd head dim.

@@ -1,5 +1,5 @@
 //! M-DPT: attention between the six cameras on coarse DPT levels (paper section "M-DPT";
-//! REFERENCE.md 3.1). Features of the V = 6 views of a sample sit b-major on the batch axis
+//! DINO-SD networks/transformer.py). Features of the V = 6 views of a sample sit b-major on the batch axis
 //! (index = b * 6 + view), views in ring order, so view j's neighbours are (j - 1) mod 6 and
 //! (j + 1) mod 6. Each mode maps a level (B*6, C, H, W) to the same shape:
 //! - `SelfJoint`: one pre-norm attention + MLP block over all 6*H*W tokens of a sample (SurroundDepth).

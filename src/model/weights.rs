@@ -1,6 +1,6 @@
 //! Checkpoint reading: safetensors files (single or sharded with `model.safetensors.index.json`),
 //! f32 / f16 / bf16 tensors, and the key maps from the published layouts to the one this crate uses
-//! (Hugging Face hub names, REFERENCE.md 1.4 and 2.7):
+//! (Hugging Face hub names, the dinov2 and transformers key names; Depth-Anything dpt.py and transformers modeling_depth_anything.py):
 //! - transformers `Dinov2Model` (`embeddings.*`, `encoder.layer.N.*`, `layernorm.*`) and the newer
 //!   in-memory names (`attention.q_proj`, `mlp.gate_proj`, ...);
 //! - `DepthAnythingForDepthEstimation` (`backbone.` + the above, `neck.*`, `head.*`);

@@ -1,5 +1,5 @@
 //! Training configuration, read from TOML or JSON (`dino-sd train --config FILE`). The recipe
-//! chooses between the paper's text and the authors' code where they differ (REFERENCE.md 3.2).
+//! chooses between the paper's text and the authors' code where they differ (DINO-SD runner_dinosd.py and augmentation/).
 
 use crate::error::{Error, Result};
 use crate::model::dinosd::DinoSdConfig;

@@ -1,4 +1,4 @@
-//! The DINO-SD training loop (REFERENCE.md 3.2): batches of surround samples, two AugMix copies of
+//! The DINO-SD training loop (DINO-SD runner_dinosd.py and augmentation/): batches of surround samples, two AugMix copies of
 //! every view, one forward pass over clean and augmented views, the recipe's loss, AdamW with
 //! encoder and decoder learning-rate groups under CosineAnnealingWarmRestarts, non-finite steps
 //! skipped and counted, checkpoints written atomically, exact resumption.

@@ -1,6 +1,6 @@
 //! AugMix (Hendrycks et al. 2020) as DINO-SD trains with it: google-research/augmix `augmentations.py` and
 //! `augment_and_mix.py`, in the variant DINO-SD ships (`augmentation/augmentations.py`, `augmix.py`,
-//! `config.py`; REFERENCE.md 3.2 and 6).
+//! `config.py`; DINO-SD runner_dinosd.py and augmentation/; AugMix and scikit-image).
 //!
 //! * [`ops`]: the Pillow image ops, bit-exact.
 //! * [`Op`]: one augmentation with its level sampling (`int_parameter`, `float_parameter`, `sample_level`, the
@@ -51,7 +51,7 @@ pub fn random_sign<T: std::ops::Neg<Output = T>>(v: T, rng: &mut Rng) -> T {
     }
 }
 
-/// DINO-SD's translate offset: `int(np.random.uniform(0.1, severity / 10) * size / 5)` pixels (REFERENCE 3.2;
+/// DINO-SD's translate offset: `int(np.random.uniform(0.1, severity / 10) * size / 5)` pixels (DINO-SD augmentation/augmentations.py;
 /// the original AugMix uses `int_parameter(sample_level(severity), IMAGE_SIZE / 3)`).
 pub fn dino_sd_translate_pixels(severity: u32, size: u32, rng: &mut Rng) -> i32 {
     (rng.uniform_range(0.1, severity as f64 / PARAMETER_MAX) * size as f64 / 5.0) as i32
@@ -184,7 +184,7 @@ pub struct AugMix {
     pub alpha: f32,
     pub ops: Vec<Op>,
     /// Reproduce augmix.py's output bytes: normalise with the swapped MEAN/STD and write the normalised mix to
-    /// uint8 (`clip(mixed * 255).astype(uint8)`), a contrast-stretched image (REFERENCE 3.2).
+    /// uint8 (`clip(mixed * 255).astype(uint8)`), a contrast-stretched image (DINO-SD augmentation/augmix.py).
     pub reference_quirks: bool,
 }
 

@@ -1,4 +1,4 @@
-//! The RoboDrive / RoboDepth training rule (toolkit FAQ Q7/Q17, T&C rule 2; REFERENCE.md 5): no evaluation
+//! The RoboDrive / RoboDepth training rule (toolkit FAQ Q7/Q17, T&C rule 2; RoboDepth and the RoboDrive toolkit): no evaluation
 //! corruption, nor any atomic operation of one, may be used as a training augmentation.
 //!
 //! [`EVALUATION_CORRUPTIONS`] breaks each of the 18 corruptions into the atomic image operations of its recipe
@@ -85,7 +85,7 @@ pub enum Atomic {
 
 use Atomic::*;
 
-/// The 18 RoboDepth evaluation corruptions (REFERENCE.md 5) and the atomic operations of each recipe.
+/// The 18 RoboDepth evaluation corruptions (RoboDepth and the RoboDrive toolkit) and the atomic operations of each recipe.
 pub const EVALUATION_CORRUPTIONS: [(&str, &[Atomic]); 18] = [
     ("brightness", &[HsvValueShift]),
     (

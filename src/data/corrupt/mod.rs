@@ -1,4 +1,4 @@
-//! The 18 RoboDepth / RoboDrive corruptions (REFERENCE.md section 5), one [`Kind`] each, applied by
+//! The 18 RoboDepth / RoboDrive corruptions (RoboDepth and the RoboDrive toolkit), one [`Kind`] each, applied by
 //! [`corrupt`] at severities 1 to 5.
 //!
 //! Fifteen reproduce the ImageNet-C functions as packaged by `imagecorruptions` 1.1.2

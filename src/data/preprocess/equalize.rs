@@ -4,7 +4,7 @@
 //!   `convertScaleAbs(alpha=1.0)` afterwards is the identity on uint8);
 //! * Pillow `PIL.ImageOps.equalize(image)` (Pillow 13 `ImageOps.py`), AugMix's `equalize` op.
 //!
-//! Both are per channel but the LUTs differ (REFERENCE.md §6): OpenCV maps the first occupied bin
+//! Both are per channel but the LUTs differ (AugMix and scikit-image): OpenCV maps the first occupied bin
 //! to 0 and scales the rest of the cumulative histogram to 255 in float32 with round-half-even;
 //! Pillow uses integer steps `(total - count of the last occupied bin) // 255`.
 

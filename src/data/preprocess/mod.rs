@@ -1,4 +1,4 @@
-//! Test-time preprocessing of DINO-SD (REFERENCE.md §3.3 and §6): noise estimation, denoising and
+//! Test-time preprocessing of DINO-SD (DINO-SD corruption_dataset.py and denoise.py; scikit-image): noise estimation, denoising and
 //! histogram equalisation, each a bit-faithful port of the Python function the authors (or the
 //! RoboDepth/AugMix code) call:
 //!

@@ -4,7 +4,7 @@
 //! on a port of the PyWavelets 1.8 transforms it calls (`dwt`/`idwt` with mode 'symmetric',
 //! `dwtn`, `wavedecn`, `waverecn`, `threshold(mode='soft')`).
 //!
-//! DINO-SD itself never calls `denoise_wavelet` (REFERENCE.md §6); these are the skimage defaults
+//! DINO-SD itself never calls `denoise_wavelet` (AugMix and scikit-image); these are the skimage defaults
 //! (`convert2ycbcr=False`, so each RGB channel is denoised on its own). With `sigma=None` the noise
 //! is estimated per channel from the finest 'dd' band, so `rescale_sigma` has nothing to rescale.
 //!
