@@ -130,17 +130,7 @@ pub(crate) fn encode_matmul(
     } else {
         (m.div_ceil(4), n.div_ceil(4), 1)
     };
-    let p = Params::default()
-        .u(m)
-        .u(n)
-        .u(k)
-        .u(batch)
-        .u(ao)
-        .u(bo)
-        .u(a_bs)
-        .u(b_bs)
-        .u(tiles_m)
-        .u(tiles_n);
+    let p = matmul_params((batch, m, n, k), (ao, bo), (a_bs, b_bs), (tiles_m, tiles_n));
     let mut defs = vec![];
     if vec {
         defs.push(("VEC", String::new()));
@@ -174,17 +164,7 @@ fn encode_trans_b(
     let b_bs = if b.dim(0) == 1 { 0 } else { n * k };
     let (ao, bo) = (a.layout().offset, b.layout().offset);
     let (tiles_m, tiles_n) = (m.div_ceil(4), n.div_ceil(4));
-    let p = Params::default()
-        .u(m)
-        .u(n)
-        .u(k)
-        .u(batch)
-        .u(ao)
-        .u(bo)
-        .u(a_bs)
-        .u(b_bs)
-        .u(tiles_m)
-        .u(tiles_n);
+    let p = matmul_params((batch, m, n, k), (ao, bo), (a_bs, b_bs), (tiles_m, tiles_n));
     let mut defs = vec![("TRANS_B", String::new())];
     if k % 4 == 0 && ao % 4 == 0 && bo % 4 == 0 && k > 0 {
         defs.push(("KVEC", String::new()));
@@ -203,4 +183,24 @@ fn encode_trans_b(
         out,
         groups64(batch * tiles_m * tiles_n),
     )
+}
+
+/// The parameter block shared by every matmul variant (matmul.wgsl `Params`).
+fn matmul_params(
+    (batch, m, n, k): (usize, usize, usize, usize),
+    (a_off, b_off): (usize, usize),
+    (a_bs, b_bs): (usize, usize),
+    (tiles_m, tiles_n): (usize, usize),
+) -> Params {
+    Params::default()
+        .u(m)
+        .u(n)
+        .u(k)
+        .u(batch)
+        .u(a_off)
+        .u(b_off)
+        .u(a_bs)
+        .u(b_bs)
+        .u(tiles_m)
+        .u(tiles_n)
 }
