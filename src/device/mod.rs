@@ -13,8 +13,12 @@ use pool::{Pool, PoolStats, PooledBuffer};
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
-/// The most dispatches recorded into one command buffer before it is submitted.
-pub const MAX_DISPATCHES_PER_SUBMIT: usize = 256;
+/// The most dispatches recorded into one command buffer before it is submitted. The inputs of a
+/// batch's nodes stay alive until the batch is queued (so that a freed buffer is never reused by
+/// another thread's upload ahead of its last reader), so this bounds the intermediate memory: on a
+/// ViT-S encoder over 6 x 799 tokens, 32 instead of 256 cut the pool peak from 2.7 to 0.6 GB and the
+/// time by a quarter on lavapipe (BENCHMARKS.md).
+pub const MAX_DISPATCHES_PER_SUBMIT: usize = 32;
 /// Each dispatch's parameter block occupies one slot of this size in the batch's parameter buffer.
 pub const PARAM_SLOT: u64 = 256;
 /// Largest workgroup count on one grid axis (the WebGPU minimum of `max_compute_workgroups_per_dimension`).
