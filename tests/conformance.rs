@@ -75,6 +75,17 @@ fn conform_command_exits_zero_and_prints_one_line_per_tensor() {
     assert!(String::from_utf8_lossy(&strict.stdout).contains("FAIL"));
 }
 
+/// The native-square Dinov2 case: its directory and config.json.
+fn native_square() -> (PathBuf, serde_json::Value) {
+    let dir = cases()
+        .into_iter()
+        .find(|d| d.ends_with("dinov2_native_square"))
+        .unwrap();
+    let cfg =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+    (dir, cfg)
+}
+
 fn tiny_store(dir: &Path) -> WeightStore {
     WeightStore::open(dir).unwrap()
 }
@@ -82,12 +93,7 @@ fn tiny_store(dir: &Path) -> WeightStore {
 #[test]
 fn missing_key_names_the_closest_present_key() {
     let Some(dev) = dev() else { return };
-    let dir = cases()
-        .into_iter()
-        .find(|d| d.ends_with("dinov2_native_square"))
-        .unwrap();
-    let cfg_json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+    let (dir, cfg_json) = native_square();
     let mut cfg = Dinov2Config::from_json(&cfg_json).unwrap();
     cfg.num_hidden_layers += 1; // asks for a block the checkpoint lacks
     let err = Dinov2::load(&tiny_store(&dir), dev, &cfg, "")
@@ -107,12 +113,7 @@ fn missing_key_names_the_closest_present_key() {
 #[test]
 fn shape_mismatch_names_key_and_both_shapes() {
     let Some(dev) = dev() else { return };
-    let dir = cases()
-        .into_iter()
-        .find(|d| d.ends_with("dinov2_native_square"))
-        .unwrap();
-    let cfg_json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+    let (dir, cfg_json) = native_square();
     let mut cfg = Dinov2Config::from_json(&cfg_json).unwrap();
     let d = cfg.hidden_size;
     cfg.hidden_size = d * 2;
@@ -132,12 +133,7 @@ fn shape_mismatch_names_key_and_both_shapes() {
 #[test]
 fn input_not_a_multiple_of_the_patch_names_valid_sizes() {
     let Some(dev) = dev() else { return };
-    let dir = cases()
-        .into_iter()
-        .find(|d| d.ends_with("dinov2_native_square"))
-        .unwrap();
-    let cfg_json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+    let (dir, cfg_json) = native_square();
     let cfg = Dinov2Config::from_json(&cfg_json).unwrap();
     let model = Dinov2::load(&tiny_store(&dir), dev, &cfg, "").unwrap();
     let px = Tensor::zeros(dev, &[1, 3, 50, 30]).unwrap();

@@ -46,23 +46,24 @@ fn eval_command_prints_table_and_writes_json() {
     let dir = scratch("cli");
     let ckpt = fixture(&dir, dev);
     let (data, out) = (dir.join("data"), dir.join("out"));
-    let o = eval(&[
-        "--weights",
-        ckpt.to_str().unwrap(),
-        "--data",
-        data.to_str().unwrap(),
-        "--corruptions",
-        "fog,pixelate",
-        "--severity",
-        "1,3",
-        "--denoise",
-        "nlm",
-        "--equalize",
-        "cv2",
-        "--flip-tta",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let json_path = out.join("eval.json");
+    let (ckpt_s, data_s) = (ckpt.to_str().unwrap(), data.to_str().unwrap());
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "--weights",
+            ckpt_s,
+            "--data",
+            data_s,
+            "--corruptions",
+            "fog,pixelate",
+            "--severity",
+            "1,3",
+        ];
+        args.extend(["--denoise", "nlm", "--equalize", "cv2", "--flip-tta"]);
+        args.extend(extra);
+        eval(&args)
+    };
+    let o = run(&["--out", out.to_str().unwrap()]);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(
         o.status.success(),
@@ -79,28 +80,12 @@ fn eval_command_prints_table_and_writes_json() {
         assert!(stdout.contains(row), "missing {row:?} in\n{stdout}");
     }
     let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("eval.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(&json_path).unwrap()).unwrap();
     assert_eq!(json["rows"].as_array().unwrap().len(), 5);
     let abs = json["rows"][0]["metrics"]["abs_rel"].as_f64().unwrap();
     assert!(abs.is_finite() && abs > 0.0);
     // mCE of the run against itself is exactly 100%.
-    let o = eval(&[
-        "--weights",
-        ckpt.to_str().unwrap(),
-        "--data",
-        data.to_str().unwrap(),
-        "--corruptions",
-        "fog,pixelate",
-        "--severity",
-        "1,3",
-        "--denoise",
-        "nlm",
-        "--equalize",
-        "cv2",
-        "--flip-tta",
-        "--baseline",
-        out.join("eval.json").to_str().unwrap(),
-    ]);
+    let o = run(&["--baseline", json_path.to_str().unwrap()]);
     assert!(
         String::from_utf8_lossy(&o.stdout).contains("mCE 100.00%"),
         "{}",
