@@ -1,13 +1,21 @@
-//! Reverse-mode autodiff over the recorded graph. `backward` walks the tape from a scalar in reverse
-//! topological order; each op's rule below returns the gradient of each input (None where an input
-//! is not differentiable). Gradients of a tensor used several times are summed. Rules build ordinary
-//! graph nodes, so backward runs on the same kernels and batches as the forward pass.
+//! Reverse-mode autodiff over the recorded tape. Each op's entry saves only what its rule reads
+//! (`saves`, PyTorch's saved tensors); `backward` walks the tape from a scalar in reverse
+//! topological order, takes each node's saved tensors and upstream gradient as it uses them, and
+//! realizes the gradients built so far every `CHUNK` nodes, so a step holds its saved activations
+//! plus one chunk's working set rather than every forward output and every gradient at once.
+//! Leaf gradients are summed in place into one buffer per leaf (`.grad()`), across `backward` calls
+//! until cleared, as PyTorch accumulates `.grad`.
 
-use crate::ops::{attention, BinaryOp, Op, ReduceOp};
-use crate::tensor::{no_grad, Tensor};
-use std::collections::HashMap;
+use crate::error::Result;
+use crate::ops::{attention, BinaryOp, ConvGeom, Op, ReduceOp};
+use crate::tensor::{no_grad, Meta, Saved, Tensor};
+use std::collections::{BTreeMap, HashMap};
+use std::rc::Rc;
 
-/// Gradients by tensor id, for every tensor on the tape that requires grad.
+/// Tape nodes walked between two realizations of the pending gradients.
+const CHUNK: usize = 24;
+
+/// The leaves' gradients after a `backward`, by tensor id.
 pub struct Gradients(HashMap<u64, Tensor>);
 
 impl Gradients {
@@ -22,27 +30,76 @@ impl Gradients {
     }
 }
 
-/// Nodes with a tape entry reachable from `root`, inputs before users.
-fn tape_order(root: &Tensor) -> Vec<Tensor> {
+/// Which inputs (by position) and whether the output a node's rule reads, given which inputs need
+/// a gradient. Exhaustive over `Op`; kept next to `rule` so the two agree.
+pub(crate) fn saves(op: &Op, needs: &[bool]) -> (Vec<bool>, bool) {
+    let n = needs.len();
+    let none = (vec![false; n], false);
+    let need = |i: usize| needs.get(i).copied().unwrap_or(false);
+    match op {
+        Op::Upload | Op::Fill { .. } | Op::Rand { .. } | Op::Copy => none,
+        Op::Unary(_) => (vec![true], false),
+        Op::Binary(b) => match b {
+            BinaryOp::Add | BinaryOp::Sub => none,
+            BinaryOp::Mul => (vec![need(1), need(0)], false),
+            BinaryOp::Div => (vec![false, true], need(1)),
+            BinaryOp::Pow => (vec![true, true], need(1)),
+            BinaryOp::Maximum | BinaryOp::Minimum => (vec![true, true], false),
+            BinaryOp::Lt | BinaryOp::Le | BinaryOp::Gt | BinaryOp::Ge | BinaryOp::Eq | BinaryOp::Ne => {
+                none
+            }
+        },
+        Op::Where => (vec![true, false, false], false),
+        Op::Reduce { op, .. } => match op {
+            ReduceOp::Sum => none,
+            ReduceOp::Max => (vec![true], true),
+        },
+        Op::Softmax => (vec![false], true),
+        // x for dx and dgamma; the weight for dx; never the bias.
+        Op::LayerNorm { .. } => ((0..n).map(|i| i < 2).collect(), false),
+        Op::Matmul { .. } | Op::Conv2d { .. } | Op::ConvTranspose2d { .. } => {
+            ((0..n).map(|i| i < 2 && need(1 - i)).collect(), false)
+        }
+        Op::Attention { .. } => (vec![true; 3], true),
+        Op::IndexSelect { .. } | Op::IndexAdd { .. } => (vec![false, true], false),
+        Op::UnaryGrad(_)
+        | Op::LayerNormGrad { .. }
+        | Op::AttentionLse { .. }
+        | Op::AttentionGradQ { .. }
+        | Op::AttentionGradKV { .. }
+        | Op::ConvGradWeight { .. }
+        | Op::Resample { .. }
+        | Op::Concat { .. }
+        | Op::Pad { .. }
+        | Op::Reshape
+        | Op::Permute(_)
+        | Op::Expand
+        | Op::Slice { .. }
+        | Op::Flip(_) => none,
+    }
+}
+
+/// Tape entries reachable from `root`, inputs before users.
+fn tape_order(root: &Rc<Meta>) -> Vec<Rc<Meta>> {
     let mut order = Vec::new();
     let mut seen = std::collections::HashSet::new();
     let mut stack = vec![(root.clone(), false)];
-    while let Some((t, expanded)) = stack.pop() {
+    while let Some((m, expanded)) = stack.pop() {
         if expanded {
-            order.push(t);
+            order.push(m);
             continue;
         }
-        if !seen.insert(t.id()) {
+        if !seen.insert(m.id) {
             continue;
         }
-        let inputs: Vec<Tensor> =
-            t.0.grad_fn
-                .as_ref()
-                .map(|(_, i)| i.clone())
-                .unwrap_or_default();
-        stack.push((t, true));
-        for i in inputs {
-            if i.tracks_grad() && !seen.contains(&i.id()) {
+        let next: Vec<Rc<Meta>> = m
+            .grad_fn
+            .as_ref()
+            .map(|f| f.next.iter().flatten().cloned().collect())
+            .unwrap_or_default();
+        stack.push((m, true));
+        for i in next {
+            if !seen.contains(&i.id) {
                 stack.push((i, false));
             }
         }
@@ -51,10 +108,11 @@ fn tape_order(root: &Tensor) -> Vec<Tensor> {
 }
 
 impl Tensor {
-    /// Back-propagates from this scalar; stores `.grad()` on every leaf that requires grad and
-    /// returns all gradients. The gradient values are realized in one batch.
+    /// Back-propagates from this scalar and adds the result into `.grad()` of every leaf that
+    /// requires grad. The tape's saved tensors are released as the walk uses them, so a graph can
+    /// be walked once (build it again to differentiate again).
     #[track_caller]
-    pub fn backward(&self) -> crate::error::Result<Gradients> {
+    pub fn backward(&self) -> Result<Gradients> {
         assert_eq!(
             self.numel(),
             1,
@@ -66,84 +124,181 @@ impl Tensor {
             "backward(): this tensor does not depend on any tensor that requires grad"
         );
         let _guard = no_grad();
-        let order = tape_order(self);
-        let mut grads: HashMap<u64, Tensor> = HashMap::new();
-        grads.insert(self.id(), Tensor::full(self.device(), 1.0, self.shape())?);
-        for t in order.iter().rev() {
-            let Some(g) = grads.get(&t.id()).cloned() else {
-                continue;
-            };
-            let Some((op, inputs)) = &t.0.grad_fn else {
-                continue;
-            };
-            let gi = rule(op, inputs, t, &g);
-            for (input, gin) in inputs.iter().zip(gi) {
-                let Some(gin) = gin else { continue };
-                if !input.tracks_grad() {
-                    continue;
+        let dev = self.device().clone();
+        let order = tape_order(&self.0.meta);
+        let mut grads: BTreeMap<u64, Tensor> = BTreeMap::new();
+        grads.insert(self.id(), Tensor::fill(&dev, 1.0, self.shape()));
+        let mut leaves: Vec<(Rc<Meta>, Tensor)> = Vec::new();
+        let mut result = HashMap::new();
+        for (walked, m) in order.iter().rev().enumerate() {
+            if let Some(g) = grads.remove(&m.id) {
+                match &m.grad_fn {
+                    None => leaves.push((m.clone(), g)),
+                    Some(f) => {
+                        let saved = f.saved.borrow_mut().take().unwrap_or_else(|| {
+                            panic!(
+                                "backward through {} a second time: its saved tensors were released by the first backward",
+                                f.op.name()
+                            )
+                        });
+                        let ctx = Ctx {
+                            op: &f.op,
+                            shapes: &f.shapes,
+                            saved,
+                            needs: f.next.iter().map(Option::is_some).collect(),
+                        };
+                        let gi = rule(&ctx, &g);
+                        drop(ctx);
+                        for (next, gin) in f.next.iter().zip(gi) {
+                            let (Some(next), Some(gin)) = (next, gin) else {
+                                continue;
+                            };
+                            assert_eq!(
+                                gin.shape(),
+                                next.shape.as_slice(),
+                                "backward of {}: gradient shape",
+                                f.op.name()
+                            );
+                            let acc = match grads.remove(&next.id) {
+                                Some(prev) => prev.add(&gin),
+                                None => gin,
+                            };
+                            grads.insert(next.id, acc);
+                        }
+                    }
                 }
-                assert_eq!(
-                    gin.shape(),
-                    input.shape(),
-                    "backward of {}: gradient shape",
-                    op.name()
-                );
-                let acc = match grads.remove(&input.id()) {
-                    Some(prev) => prev.add(&gin),
-                    None => gin,
-                };
-                grads.insert(input.id(), acc);
+            }
+            if (walked + 1) % CHUNK == 0 {
+                flush(&grads, &mut leaves, &mut result)?;
             }
         }
-        let mut leaves = Vec::new();
-        for t in &order {
-            if t.0.grad_fn.is_none() {
-                if let Some(g) = grads.get(&t.id()) {
-                    t.set_grad(Some(g.clone()));
-                    leaves.push(g.clone());
-                }
-            }
-        }
-        crate::tensor::realize_all(&leaves)?;
-        Ok(Gradients(grads))
+        flush(&grads, &mut leaves, &mut result)?;
+        Ok(Gradients(result))
     }
 }
 
-/// d(input_i) for one node with output `y` and upstream gradient `g`. One short arm per op.
-fn rule(op: &Op, x: &[Tensor], y: &Tensor, g: &Tensor) -> Vec<Option<Tensor>> {
-    match op {
-        Op::Upload | Op::Rand { .. } => vec![],
-        Op::Copy => vec![Some(g.clone())],
-        Op::Unary(u) => vec![Some(Tensor::unary_grad(*u, &x[0], g))],
-        Op::UnaryGrad(_) => panic!("second-order gradients of {} are not supported", op.name()),
-        Op::Binary(b) => binary_rule(*b, &x[0], &x[1], y, g),
-        Op::Where => {
-            let m = x[0].ne(&Tensor::scalar(x[0].device(), 0.0).expect("scalar upload"));
-            vec![None, Some(g.mul(&m)), Some(g.mul(&m.affine(-1.0, 1.0)))]
+/// Realizes every pending gradient, then sums the leaves' contributions into their `.grad()`
+/// buffers: the first contribution is copied into a buffer of the leaf's own, later ones are added
+/// in place.
+fn flush(
+    grads: &BTreeMap<u64, Tensor>,
+    leaves: &mut Vec<(Rc<Meta>, Tensor)>,
+    result: &mut HashMap<u64, Tensor>,
+) -> Result<()> {
+    let mut targets: Vec<Tensor> = grads.values().cloned().collect();
+    let mut adds = Vec::new();
+    for (m, g) in leaves.drain(..) {
+        let mut slot = m.grad.borrow_mut();
+        match &*slot {
+            Some(acc) if acc.is_contiguous() && acc.layout().offset == 0 => {
+                let g = g.contiguous();
+                targets.push(g.clone());
+                adds.push((acc.clone(), g));
+            }
+            Some(acc) => {
+                let sum = acc.add(&g);
+                targets.push(sum.clone());
+                *slot = Some(sum);
+            }
+            None => {
+                let own = g.copy_owned();
+                targets.push(own.clone());
+                *slot = Some(own);
+            }
         }
-        Op::Reduce { op, axes } => vec![Some(reduce_rule(*op, *axes, &x[0], y, g))],
+        result.insert(m.id, slot.clone().expect("set above"));
+    }
+    crate::tensor::realize_all(&targets)?;
+    if let Some((acc, _)) = adds.first() {
+        let dev = acc.device().clone();
+        acc.realize()?;
+        crate::tensor::exec::accumulate(&dev, &adds)?;
+    }
+    Ok(())
+}
+
+/// A node's view of its tape entry while its rule runs.
+struct Ctx<'a> {
+    op: &'a Op,
+    shapes: &'a [Vec<usize>],
+    saved: Saved,
+    needs: Vec<bool>,
+}
+
+impl Ctx<'_> {
+    /// Saved input `i`.
+    fn x(&self, i: usize) -> &Tensor {
+        self.saved.inputs[i].as_ref().unwrap_or_else(|| {
+            panic!(
+                "backward of {}: input {i} was not saved (autodiff::saves)",
+                self.op.name()
+            )
+        })
+    }
+    /// The saved output.
+    fn y(&self) -> &Tensor {
+        self.saved.output.as_ref().unwrap_or_else(|| {
+            panic!(
+                "backward of {}: the output was not saved (autodiff::saves)",
+                self.op.name()
+            )
+        })
+    }
+    fn shape(&self, i: usize) -> &[usize] {
+        &self.shapes[i]
+    }
+    fn need(&self, i: usize) -> bool {
+        self.needs[i]
+    }
+    /// `f()` where input `i` needs a gradient.
+    fn when(&self, i: usize, f: impl FnOnce() -> Tensor) -> Option<Tensor> {
+        self.need(i).then(f)
+    }
+}
+
+/// d(input_i) for one node with upstream gradient `g` (None where an input needs none). One short
+/// arm per op.
+fn rule(c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
+    let dev = g.device();
+    match c.op {
+        Op::Upload | Op::Fill { .. } | Op::Rand { .. } => vec![],
+        Op::Copy => vec![Some(g.clone())],
+        Op::Unary(u) => vec![Some(Tensor::unary_grad(*u, c.x(0), g))],
+        Op::UnaryGrad(_) => panic!("second-order gradients of {} are not supported", c.op.name()),
+        Op::Binary(b) => binary_rule(*b, c, g),
+        Op::Where => {
+            let m = c.x(0).ne(&Tensor::fill(dev, 0.0, &[]));
+            vec![
+                None,
+                c.when(1, || g.mul(&m)),
+                c.when(2, || g.mul(&m.affine(-1.0, 1.0))),
+            ]
+        }
+        Op::Reduce { op, axes } => vec![Some(reduce_rule(*op, *axes, c, g))],
         Op::Softmax => {
+            let y = c.y();
             let gy = g.mul(y);
             vec![Some(gy.sub(&y.mul(&gy.sum(&[y.rank() - 1], true))))]
         }
-        Op::LayerNorm { eps } => layer_norm_rule(*eps, x, g),
+        Op::LayerNorm { eps } => layer_norm_rule(*eps, c, g),
         Op::LayerNormGrad { .. } => {
             panic!("second-order gradients of layer_norm are not supported")
         }
-        Op::Matmul { bias, trans_b } => matmul_rule(*bias, *trans_b, x, g),
-        Op::Im2col(geom) => vec![Some(g.col2im(*geom))],
-        Op::Col2im(geom) => {
-            let cols = g.im2col((geom.kh, geom.kw), geom.stride, geom.pad);
-            vec![Some(cols)]
+        Op::Matmul { bias, trans_b } => matmul_rule(*bias, *trans_b, c, g),
+        Op::Conv2d { geom, bias } => conv_rule(*geom, *bias, false, c, g),
+        Op::ConvTranspose2d { geom, bias } => conv_rule(*geom, *bias, true, c, g),
+        Op::ConvGradWeight { .. } => {
+            panic!("second-order gradients of convolutions are not supported")
         }
         Op::Resample { axis, table } => {
             let adj = table
-                .adjoint(g.device())
+                .adjoint(dev)
                 .expect("upload of the adjoint resample table");
             vec![Some(g.resample(*axis, &adj))]
         }
         Op::Attention { scale } => {
-            let [dq, dk, dv] = attention::attention_backward(&x[0], &x[1], &x[2], y, g, *scale);
+            let [dq, dk, dv] =
+                attention::attention_backward(c.x(0), c.x(1), c.x(2), c.y(), g, *scale);
             vec![Some(dq), Some(dk), Some(dv)]
         }
         Op::AttentionLse { .. } | Op::AttentionGradQ { .. } | Op::AttentionGradKV { .. } => {
@@ -151,24 +306,27 @@ fn rule(op: &Op, x: &[Tensor], y: &Tensor, g: &Tensor) -> Vec<Option<Tensor>> {
         }
         Op::Concat { axis } => {
             let mut start = 0;
-            x.iter()
-                .map(|t| {
-                    let s = g.slice(*axis, start, start + t.dim(*axis));
-                    start += t.dim(*axis);
-                    Some(s)
+            (0..c.shapes.len())
+                .map(|i| {
+                    let len = c.shape(i)[*axis];
+                    let s = c.when(i, || g.slice(*axis, start, start + len));
+                    start += len;
+                    s
                 })
                 .collect()
         }
         Op::Pad { before, .. } => {
             let mut s = g.clone();
             for (ax, &b) in before.iter().enumerate() {
-                s = s.slice(ax, b, b + x[0].dim(ax));
+                s = s.slice(ax, b, b + c.shape(0)[ax]);
             }
             vec![Some(s)]
         }
-        Op::IndexSelect { axis } => vec![Some(g.index_add(*axis, &x[1], x[0].dim(*axis))), None],
-        Op::IndexAdd { axis, .. } => vec![Some(g.index_select(*axis, &x[1])), None],
-        Op::Reshape => vec![Some(g.reshape(x[0].shape()))],
+        Op::IndexSelect { axis } => {
+            vec![Some(g.index_add(*axis, c.x(1), c.shape(0)[*axis])), None]
+        }
+        Op::IndexAdd { axis, .. } => vec![Some(g.index_select(*axis, c.x(1))), None],
+        Op::Reshape => vec![Some(g.reshape(c.shape(0)))],
         Op::Permute(perm) => {
             let mut inv = vec![0; perm.len()];
             for (i, &p) in perm.iter().enumerate() {
@@ -176,53 +334,53 @@ fn rule(op: &Op, x: &[Tensor], y: &Tensor, g: &Tensor) -> Vec<Option<Tensor>> {
             }
             vec![Some(g.permute(&inv))]
         }
-        Op::Expand => vec![Some(g.sum_to_shape(x[0].shape()))],
+        Op::Expand => vec![Some(g.sum_to_shape(c.shape(0)))],
         Op::Slice { axis, start } => {
-            let (ax, s) = (*axis, *start);
-            let r = x[0].rank();
-            let mut before = vec![0; r];
-            let mut after = vec![0; r];
+            let (ax, s, x) = (*axis, *start, c.shape(0));
+            let mut before = vec![0; x.len()];
+            let mut after = vec![0; x.len()];
             before[ax] = s;
-            after[ax] = x[0].dim(ax) - s - g.dim(ax);
+            after[ax] = x[ax] - s - g.dim(ax);
             vec![Some(g.pad(&before, &after, 0.0))]
         }
         Op::Flip(axis) => vec![Some(g.flip(*axis))],
     }
 }
 
-fn binary_rule(
-    op: BinaryOp,
-    a: &Tensor,
-    b: &Tensor,
-    y: &Tensor,
-    g: &Tensor,
-) -> Vec<Option<Tensor>> {
+fn binary_rule(op: BinaryOp, c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
     let half_ties = |m: &Tensor, eq: &Tensor| m.add(&eq.scale(0.5));
     match op {
         BinaryOp::Add => vec![Some(g.clone()), Some(g.clone())],
-        BinaryOp::Sub => vec![Some(g.clone()), Some(g.neg())],
-        BinaryOp::Mul => vec![Some(g.mul(b)), Some(g.mul(a))],
-        BinaryOp::Div => vec![Some(g.div(b)), Some(g.mul(y).div(b).neg())],
+        BinaryOp::Sub => vec![Some(g.clone()), c.when(1, || g.neg())],
+        BinaryOp::Mul => vec![c.when(0, || g.mul(c.x(1))), c.when(1, || g.mul(c.x(0)))],
+        BinaryOp::Div => vec![
+            c.when(0, || g.div(c.x(1))),
+            c.when(1, || g.mul(c.y()).div(c.x(1)).neg()),
+        ],
         // d/da a^b = b a^(b-1); d/db a^b = a^b ln a (PyTorch masks a == 0 to 0 for the exponent).
         BinaryOp::Pow => {
-            let da = g.mul(b).mul(&a.pow(&b.add_scalar(-1.0)));
-            let zero = Tensor::scalar(a.device(), 0.0).expect("scalar upload");
-            let ln = Tensor::where_(&a.gt(&zero), &a.log(), &zero);
-            vec![Some(da), Some(g.mul(y).mul(&ln))]
-        }
-        // Ties split the gradient evenly, as torch.maximum / torch.minimum do.
-        BinaryOp::Maximum => {
-            let eq = a.eq(b);
+            let (a, b) = (c.x(0), c.x(1));
+            let zero = Tensor::fill(g.device(), 0.0, &[]);
             vec![
-                Some(g.mul(&half_ties(&a.gt(b), &eq))),
-                Some(g.mul(&half_ties(&b.gt(a), &eq))),
+                c.when(0, || g.mul(b).mul(&a.pow(&b.add_scalar(-1.0)))),
+                c.when(1, || {
+                    g.mul(c.y())
+                        .mul(&Tensor::where_(&a.gt(&zero), &a.log(), &zero))
+                }),
             ]
         }
-        BinaryOp::Minimum => {
+        // Ties split the gradient evenly, as torch.maximum / torch.minimum do.
+        BinaryOp::Maximum | BinaryOp::Minimum => {
+            let (a, b) = (c.x(0), c.x(1));
             let eq = a.eq(b);
+            let (wa, wb) = if op == BinaryOp::Maximum {
+                (a.gt(b), b.gt(a))
+            } else {
+                (a.lt(b), b.lt(a))
+            };
             vec![
-                Some(g.mul(&half_ties(&a.lt(b), &eq))),
-                Some(g.mul(&half_ties(&b.lt(a), &eq))),
+                c.when(0, || g.mul(&half_ties(&wa, &eq))),
+                c.when(1, || g.mul(&half_ties(&wb, &eq))),
             ]
         }
         BinaryOp::Lt | BinaryOp::Le | BinaryOp::Gt | BinaryOp::Ge | BinaryOp::Eq | BinaryOp::Ne => {
@@ -232,15 +390,17 @@ fn binary_rule(
 }
 
 /// Sum: broadcast g back. Max: g goes to the maximal elements, split evenly between ties (amax).
-fn reduce_rule(op: ReduceOp, axes: usize, x: &Tensor, y: &Tensor, g: &Tensor) -> Tensor {
-    let r = x.rank();
-    let mut keep = y.shape().to_vec();
+fn reduce_rule(op: ReduceOp, axes: usize, c: &Ctx, g: &Tensor) -> Tensor {
+    let xs = c.shape(0);
+    let r = xs.len();
+    let mut keep = xs[..r - axes].to_vec();
     keep.extend(std::iter::repeat_n(1, axes));
-    let ge = g.reshape(&keep).expand(x.shape());
+    let ge = g.reshape(&keep).expand(xs);
     match op {
         ReduceOp::Sum => ge,
         ReduceOp::Max => {
-            let mask = x.eq(&y.reshape(&keep).expand(x.shape()));
+            let x = c.x(0);
+            let mask = x.eq(&c.y().reshape(&keep).expand(xs));
             let trailing: Vec<usize> = (r - axes..r).collect();
             let count = mask.sum(&trailing, true);
             ge.mul(&mask).div(&count)
@@ -248,54 +408,73 @@ fn reduce_rule(op: ReduceOp, axes: usize, x: &Tensor, y: &Tensor, g: &Tensor) ->
     }
 }
 
-fn layer_norm_rule(eps: f32, x: &[Tensor], g: &Tensor) -> Vec<Option<Tensor>> {
+fn layer_norm_rule(eps: f32, c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
     let dev = g.device();
     let g = g.compact();
-    if x.len() == 1 {
-        let dx = Tensor::pending(
-            dev,
-            Op::LayerNormGrad { eps },
-            vec![x[0].clone(), g],
-            x[0].shape(),
-        );
+    let x = c.x(0);
+    if c.shapes.len() == 1 {
+        let dx = Tensor::pending(dev, Op::LayerNormGrad { eps }, vec![x.clone(), g], x.shape());
         return vec![Some(dx)];
     }
-    let dx = Tensor::pending(
-        dev,
-        Op::LayerNormGrad { eps },
-        vec![x[0].clone(), x[1].clone(), g.clone()],
-        x[0].shape(),
-    );
-    let d = x[0].dim(x[0].rank() - 1);
-    let xhat = x[0].layer_norm(None, None, eps).reshape(&[usize::MAX, d]);
+    let dx = c.when(0, || {
+        Tensor::pending(
+            dev,
+            Op::LayerNormGrad { eps },
+            vec![x.clone(), c.x(1).clone(), g.clone()],
+            x.shape(),
+        )
+    });
+    let d = x.dim(x.rank() - 1);
     let g2 = g.reshape(&[usize::MAX, d]);
-    vec![
-        Some(dx),
-        Some(g2.mul(&xhat).sum(&[0], false)),
-        Some(g2.sum(&[0], false)),
-    ]
+    let dw = c.when(1, || {
+        let xhat = x.layer_norm(None, None, eps).reshape(&[usize::MAX, d]);
+        g2.mul(&xhat).sum(&[0], false)
+    });
+    vec![dx, dw, c.when(2, || g2.sum(&[0], false))]
+}
+
+/// Conv2d: dx = conv_transpose2d(g, w), dw = conv_grad_weight(x, g). ConvTranspose2d: dx =
+/// conv2d(g, w), dw = conv_grad_weight(g, x). Bias: g summed over (B, H, W).
+fn conv_rule(geom: ConvGeom, bias: bool, transposed: bool, c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
+    let g = g.contiguous();
+    let (dx, dw) = if transposed {
+        (
+            c.when(0, || g.conv2d_geom(c.x(1), None, geom)),
+            c.when(1, || Tensor::conv_grad_weight(&g, c.x(0), geom)),
+        )
+    } else {
+        (
+            c.when(0, || g.conv_transpose2d_geom(c.x(1), None, geom)),
+            c.when(1, || Tensor::conv_grad_weight(c.x(0), &g, geom)),
+        )
+    };
+    let mut out = vec![dx, dw];
+    if bias {
+        out.push(c.when(2, || g.sum(&[0, 2, 3], false)));
+    }
+    out
 }
 
 /// a3 [Ba, M, K], b3 [Bb, K, N] (or [Bb, N, K] when `trans_b`) with Ba, Bb in {1, batch};
 /// g [batch, M, N].
-fn matmul_rule(bias: bool, trans_b: bool, x: &[Tensor], g: &Tensor) -> Vec<Option<Tensor>> {
-    let (a, b) = (&x[0], &x[1]);
+fn matmul_rule(bias: bool, trans_b: bool, c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
+    let (sa, sb) = (c.shape(0), c.shape(1));
     let (da, db) = if trans_b {
         // y = a @ bt^T: da = g @ bt, dbt = g^T @ a.
         (
-            g.matmul(b).sum_to_shape(a.shape()),
-            g.t().matmul(a).sum_to_shape(b.shape()),
+            c.when(0, || g.matmul(c.x(1)).sum_to_shape(sa)),
+            c.when(1, || g.t().matmul(c.x(0)).sum_to_shape(sb)),
         )
     } else {
         (
-            g.matmul(&b.t()).sum_to_shape(a.shape()),
-            a.t().matmul(g).sum_to_shape(b.shape()),
+            c.when(0, || g.matmul(&c.x(1).t()).sum_to_shape(sa)),
+            c.when(1, || c.x(0).t().matmul(g).sum_to_shape(sb)),
         )
     };
-    let mut out = vec![Some(da), Some(db)];
+    let mut out = vec![da, db];
     if bias {
         let n = g.dim(2);
-        out.push(Some(g.reshape(&[usize::MAX, n]).sum(&[0], false)));
+        out.push(c.when(2, || g.reshape(&[usize::MAX, n]).sum(&[0], false)));
     }
     out
 }

@@ -31,6 +31,7 @@ pub const SOURCES: &[(&str, &str)] = &[
     ("shape.wgsl", include_str!("../../shaders/shape.wgsl")),
     ("random.wgsl", include_str!("../../shaders/random.wgsl")),
     ("optim.wgsl", include_str!("../../shaders/optim.wgsl")),
+    ("store.wgsl", include_str!("../../shaders/store.wgsl")),
 ];
 
 /// Every (entry shader, define set) the launchers use, for offline validation without a GPU. Each
@@ -98,8 +99,15 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
     ] {
         v.push(("matmul.wgsl", flag(f)));
     }
-    v.push(("conv.wgsl", flag(&["IM2COL"])));
-    v.push(("conv.wgsl", flag(&["COL2IM"])));
+    for f in [
+        &["CONV"][..],
+        &["CONV", "BIAS"],
+        &["CONVT"],
+        &["CONVT", "BIAS"],
+        &["CONV_DW"],
+    ] {
+        v.push(("conv.wgsl", flag(f)));
+    }
     v.push(("resample.wgsl", vec![]));
     for (variant, extra) in [
         ("FORWARD", None),
@@ -123,6 +131,8 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
     v.push(("random.wgsl", vec![]));
     v.push(("random.wgsl", flag(&["NORMAL"])));
     v.push(("optim.wgsl", vec![]));
+    v.push(("store.wgsl", flag(&["FILL"])));
+    v.push(("store.wgsl", flag(&["ACCUMULATE"])));
     v
 }
 

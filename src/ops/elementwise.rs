@@ -360,3 +360,35 @@ pub(crate) fn encode_rand(
     };
     dispatch(rec, "random.wgsl", defs, p, &[], out, groups_elem(n))
 }
+
+/// `out` (contiguous, `shape`) <- `value`.
+pub(crate) fn encode_fill(
+    rec: &mut Recorder,
+    value: f32,
+    out: &wgpu::Buffer,
+    shape: &[usize],
+) -> Result<()> {
+    let n: usize = shape.iter().product();
+    let p = Params::default().u(n).f(value).u(0);
+    dispatch(rec, "store.wgsl", vec![("FILL", String::new())], p, &[], out, groups_elem(n))
+}
+
+/// `dst[0..n] += src[src_off..src_off + n]` in place (gradient accumulation into a leaf's buffer).
+pub(crate) fn encode_accumulate(
+    rec: &mut Recorder,
+    src: &wgpu::Buffer,
+    src_off: usize,
+    dst: &wgpu::Buffer,
+    n: usize,
+) -> Result<()> {
+    let p = Params::default().u(n).f(0.0).u(src_off);
+    dispatch(
+        rec,
+        "store.wgsl",
+        vec![("ACCUMULATE", String::new())],
+        p,
+        &[src],
+        dst,
+        groups_elem(n),
+    )
+}

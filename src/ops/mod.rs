@@ -74,10 +74,10 @@ pub struct ResampleTable {
     pub host: Vec<(u32, f32)>,
 }
 
-/// Geometry shared by im2col and its adjoint col2im.
+/// A convolution's geometry, shared by the convolution, its transpose and its weight gradient:
+/// an image (in_h, in_w) maps to (out_h, out_w) through iy = oy * stride - pad + ky.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ConvGeom {
-    pub channels: usize,
     pub in_h: usize,
     pub in_w: usize,
     pub kh: usize,
@@ -92,6 +92,10 @@ pub struct ConvGeom {
 pub enum Op {
     // Data sources.
     Upload,
+    /// Every element `value` (constants are nodes, so backward rules upload nothing).
+    Fill {
+        value: f32,
+    },
     Rand {
         seed: u64,
         normal: bool,
@@ -125,8 +129,22 @@ pub enum Op {
         bias: bool,
         trans_b: bool,
     },
-    Im2col(ConvGeom),
-    Col2im(ConvGeom),
+    /// Inputs (x [B, C, in_h, in_w], w [O, C, KH, KW]) or with bias [O]: y [B, O, out_h, out_w].
+    Conv2d {
+        geom: ConvGeom,
+        bias: bool,
+    },
+    /// Inputs (x [B, C, out_h, out_w], w [C, O, KH, KW]) or with bias [O]: y [B, O, in_h, in_w].
+    ConvTranspose2d {
+        geom: ConvGeom,
+        bias: bool,
+    },
+    /// Inputs (img [B, C, in_h, in_w], gy [B, O, out_h, out_w]): the weight gradient
+    /// [O, C, KH, KW] as `splits` partial sums [splits, O, C*KH*KW].
+    ConvGradWeight {
+        geom: ConvGeom,
+        splits: usize,
+    },
     Resample {
         axis: usize,
         table: Rc<ResampleTable>,
@@ -180,6 +198,7 @@ impl Op {
     pub fn name(&self) -> &'static str {
         match self {
             Op::Upload => "upload",
+            Op::Fill { .. } => "fill",
             Op::Rand { .. } => "rand",
             Op::Copy => "copy",
             Op::Unary(u) => u.name(),
@@ -196,8 +215,9 @@ impl Op {
             Op::LayerNorm { .. } => "layer_norm",
             Op::LayerNormGrad { .. } => "layer_norm_grad",
             Op::Matmul { .. } => "matmul",
-            Op::Im2col(_) => "im2col",
-            Op::Col2im(_) => "col2im",
+            Op::Conv2d { .. } => "conv2d",
+            Op::ConvTranspose2d { .. } => "conv_transpose2d",
+            Op::ConvGradWeight { .. } => "conv_grad_weight",
             Op::Resample { .. } => "resample",
             Op::Attention { .. } => "attention",
             Op::AttentionLse { .. } => "attention_lse",

@@ -159,6 +159,11 @@ impl Tensor {
         Tensor::pending(self.device(), Op::Copy, vec![self.clone()], self.shape())
     }
 
+    /// A contiguous copy in a buffer of its own, whatever the layout.
+    pub fn copy_owned(&self) -> Tensor {
+        Tensor::pending(self.device(), Op::Copy, vec![self.clone()], self.shape())
+    }
+
     /// Row-major and starting at element 0 of its buffer (copies otherwise); for kernels that take
     /// whole buffers.
     pub fn compact(&self) -> Tensor {

@@ -159,6 +159,24 @@ fn run_node(dev: &Device, rec: &mut Recorder, st: &Rc<Storage>) -> Result<()> {
     Ok(())
 }
 
+/// `acc += g` in place for each pair: `acc` a realized whole contiguous buffer, `g` realized and
+/// contiguous with the same shape. One batch of dispatches.
+pub(crate) fn accumulate(dev: &Device, pairs: &[(Tensor, Tensor)]) -> Result<()> {
+    let mut rec = Recorder::new(dev)?;
+    for (acc, g) in pairs {
+        assert_eq!(acc.shape(), g.shape(), "accumulate: gradient shape");
+        ops::elementwise::encode_accumulate(
+            &mut rec,
+            &buffer(g),
+            g.layout().offset,
+            &buffer(acc),
+            acc.numel(),
+        )?;
+        rec.hold.push(Box::new(g.clone()));
+    }
+    rec.flush()
+}
+
 /// Records the kernel(s) of one node. Exhaustive over `Op`.
 fn encode(
     rec: &mut Recorder,
@@ -172,6 +190,7 @@ fn encode(
         Op::Reshape | Op::Permute(_) | Op::Expand | Op::Slice { .. } | Op::Flip(_) => {
             unreachable!("view op {} has no kernel", op.name())
         }
+        Op::Fill { value } => ops::elementwise::encode_fill(rec, *value, out, shape),
         Op::Rand { seed, normal, a, b } => {
             ops::elementwise::encode_rand(rec, *seed, *normal, *a, *b, out, shape)
         }
@@ -189,8 +208,13 @@ fn encode(
         Op::Matmul { bias, trans_b } => {
             ops::matmul::encode_matmul(rec, *bias, *trans_b, x, out, shape)
         }
-        Op::Im2col(g) => ops::conv::encode_im2col(rec, g, &x[0], out, true),
-        Op::Col2im(g) => ops::conv::encode_im2col(rec, g, &x[0], out, false),
+        Op::Conv2d { geom, .. } => ops::conv::encode(rec, ops::conv::Kind::Conv, geom, x, out),
+        Op::ConvTranspose2d { geom, .. } => {
+            ops::conv::encode(rec, ops::conv::Kind::Transposed, geom, x, out)
+        }
+        Op::ConvGradWeight { geom, splits } => {
+            ops::conv::encode(rec, ops::conv::Kind::GradWeight(*splits), geom, x, out)
+        }
         Op::Resample { axis, table } => {
             ops::resample::encode_resample(rec, *axis, table, &x[0], out)
         }

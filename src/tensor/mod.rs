@@ -55,14 +55,40 @@ pub(crate) struct Storage {
 }
 
 pub(crate) struct Node {
-    pub id: u64,
     pub device: Device,
     pub layout: Layout,
     pub storage: Rc<Storage>,
-    /// The op and inputs for the backward pass, when the tape is on.
-    pub grad_fn: Option<(Op, Vec<Tensor>)>,
+    /// The tensor's autograd identity: shared by the tape edges of its users, which must not keep
+    /// its data alive.
+    pub meta: Rc<Meta>,
+}
+
+/// What the backward walk knows of a tensor, without its data (PyTorch's autograd meta).
+pub(crate) struct Meta {
+    pub id: u64,
+    pub shape: Vec<usize>,
     pub requires_grad: Cell<bool>,
+    /// The tape entry of a non-leaf that requires grad.
+    pub grad_fn: Option<GradFn>,
+    /// A leaf's accumulated gradient (one buffer, summed into in place by `backward`).
     pub grad: RefCell<Option<Tensor>>,
+}
+
+/// One tape entry: the op, the autograd identities of its inputs (None where an input needs no
+/// gradient), their shapes, and only the tensors the op's backward rule reads
+/// (`autodiff::saves`). `backward` takes the saved tensors once used, so their buffers go back to
+/// the pool as the walk proceeds.
+pub(crate) struct GradFn {
+    pub op: Op,
+    pub next: Vec<Option<Rc<Meta>>>,
+    pub shapes: Vec<Vec<usize>>,
+    pub saved: RefCell<Option<Saved>>,
+}
+
+/// Saved inputs by position (None where the rule does not read them) and the saved output.
+pub(crate) struct Saved {
+    pub inputs: Vec<Option<Tensor>>,
+    pub output: Option<Tensor>,
 }
 
 #[derive(Clone)]
@@ -70,7 +96,7 @@ pub struct Tensor(pub(crate) Rc<Node>);
 
 impl std::fmt::Debug for Tensor {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "Tensor#{}{:?}", self.0.id, self.shape())
+        write!(f, "Tensor#{}{:?}", self.0.meta.id, self.shape())
     }
 }
 
@@ -94,15 +120,20 @@ impl Tensor {
     }
 
     pub fn zeros(dev: &Device, shape: &[usize]) -> Result<Tensor> {
-        Tensor::from_slice(dev, &vec![0.0; layout::numel(shape)], shape)
+        Ok(Tensor::fill(dev, 0.0, shape))
     }
 
     pub fn full(dev: &Device, value: f32, shape: &[usize]) -> Result<Tensor> {
-        Tensor::from_slice(dev, &vec![value; layout::numel(shape)], shape)
+        Ok(Tensor::fill(dev, value, shape))
     }
 
     pub fn scalar(dev: &Device, value: f32) -> Result<Tensor> {
-        Tensor::from_slice(dev, &[value], &[])
+        Ok(Tensor::fill(dev, value, &[]))
+    }
+
+    /// A constant node: every element `value`, written on the device when realized.
+    pub fn fill(dev: &Device, value: f32, shape: &[usize]) -> Tensor {
+        Tensor::pending(dev, Op::Fill { value }, vec![], shape)
     }
 
     /// Seeded uniform values in [lo, hi), from a counter-based generator on the device.
@@ -141,49 +172,87 @@ impl Tensor {
             shape: shape.to_vec(),
             state: RefCell::new(State::Ready(buf)),
         });
-        Tensor(Rc::new(Node {
+        Tensor::with_meta(dev, Layout::contiguous(shape), storage, false, None)
+    }
+
+    fn with_meta(
+        dev: &Device,
+        layout: Layout,
+        storage: Rc<Storage>,
+        requires_grad: bool,
+        grad_fn: Option<GradFn>,
+    ) -> Tensor {
+        let meta = Rc::new(Meta {
             id: next_id(),
-            device: dev.clone(),
-            layout: Layout::contiguous(shape),
-            storage,
-            grad_fn: None,
-            requires_grad: Cell::new(false),
+            shape: layout.shape.clone(),
+            requires_grad: Cell::new(requires_grad),
+            grad_fn,
             grad: RefCell::new(None),
+        });
+        Tensor(Rc::new(Node {
+            device: dev.clone(),
+            layout,
+            storage,
+            meta,
         }))
+    }
+
+    /// The tape entry for `op` over `inputs` whose output will live in `storage` (with `layout`).
+    fn grad_fn(op: &Op, inputs: &[Tensor], storage: &Rc<Storage>, layout: &Layout) -> GradFn {
+        let needs: Vec<bool> = inputs.iter().map(|t| t.tracks_grad()).collect();
+        let (save_in, save_out) = crate::autodiff::saves(op, &needs);
+        let saved_inputs = inputs
+            .iter()
+            .zip(&save_in)
+            .map(|(t, &s)| s.then(|| t.detach()))
+            .collect();
+        let output = save_out.then(|| {
+            Tensor::with_meta(&inputs[0].0.device, layout.clone(), storage.clone(), false, None)
+        });
+        GradFn {
+            op: op.clone(),
+            next: inputs
+                .iter()
+                .map(|t| t.tracks_grad().then(|| t.0.meta.clone()))
+                .collect(),
+            shapes: inputs.iter().map(|t| t.shape().to_vec()).collect(),
+            saved: RefCell::new(Some(Saved {
+                inputs: saved_inputs,
+                output,
+            })),
+        }
     }
 
     /// Records a compute node whose contiguous output has `shape`.
     pub(crate) fn pending(dev: &Device, op: Op, inputs: Vec<Tensor>, shape: &[usize]) -> Tensor {
-        let requires_grad = grad_enabled() && inputs.iter().any(|t| t.0.requires_grad.get());
-        let grad_fn = requires_grad.then(|| (op.clone(), inputs.clone()));
+        let requires_grad = grad_enabled() && inputs.iter().any(|t| t.tracks_grad());
+        let layout = Layout::contiguous(shape);
         let storage = Rc::new(Storage {
             id: next_id(),
             shape: shape.to_vec(),
-            state: RefCell::new(State::Pending { op, inputs }),
+            state: RefCell::new(State::Pending {
+                op: op.clone(),
+                inputs: Vec::new(),
+            }),
         });
-        Tensor(Rc::new(Node {
-            id: next_id(),
-            device: dev.clone(),
-            layout: Layout::contiguous(shape),
-            storage,
-            grad_fn,
-            requires_grad: Cell::new(requires_grad),
-            grad: RefCell::new(None),
-        }))
+        let grad_fn = requires_grad.then(|| Tensor::grad_fn(&op, &inputs, &storage, &layout));
+        *storage.state.borrow_mut() = State::Pending { op, inputs };
+        Tensor::with_meta(dev, layout, storage, requires_grad, grad_fn)
     }
 
     /// Records a view of this tensor's storage with a new layout.
     pub(crate) fn view(&self, op: Op, layout: Layout) -> Tensor {
-        let requires_grad = grad_enabled() && self.0.requires_grad.get();
-        Tensor(Rc::new(Node {
-            id: next_id(),
-            device: self.0.device.clone(),
+        let requires_grad = grad_enabled() && self.tracks_grad();
+        let grad_fn = requires_grad.then(|| {
+            Tensor::grad_fn(&op, std::slice::from_ref(self), &self.0.storage, &layout)
+        });
+        Tensor::with_meta(
+            &self.0.device,
             layout,
-            storage: self.0.storage.clone(),
-            grad_fn: requires_grad.then(|| (op, vec![self.clone()])),
-            requires_grad: Cell::new(requires_grad),
-            grad: RefCell::new(None),
-        }))
+            self.0.storage.clone(),
+            requires_grad,
+            grad_fn,
+        )
     }
 
     /// A leaf that shares this tensor's data and records gradients (a trainable parameter).
@@ -197,19 +266,17 @@ impl Tensor {
     }
 
     fn leaf(&self, requires_grad: bool) -> Tensor {
-        Tensor(Rc::new(Node {
-            id: next_id(),
-            device: self.0.device.clone(),
-            layout: self.0.layout.clone(),
-            storage: self.0.storage.clone(),
-            grad_fn: None,
-            requires_grad: Cell::new(requires_grad),
-            grad: RefCell::new(None),
-        }))
+        Tensor::with_meta(
+            &self.0.device,
+            self.0.layout.clone(),
+            self.0.storage.clone(),
+            requires_grad,
+            None,
+        )
     }
 
     pub fn id(&self) -> u64 {
-        self.0.id
+        self.0.meta.id
     }
     pub fn device(&self) -> &Device {
         &self.0.device
@@ -233,29 +300,30 @@ impl Tensor {
         self.0.layout.is_contiguous()
     }
     pub fn tracks_grad(&self) -> bool {
-        self.0.requires_grad.get()
+        self.0.meta.requires_grad.get()
     }
 
     /// Marks this leaf (a parameter) as trainable, or not; ops recorded afterwards follow it.
     #[track_caller]
     pub fn set_requires_grad(&self, on: bool) {
         assert!(
-            self.0.grad_fn.is_none(),
+            self.0.meta.grad_fn.is_none(),
             "set_requires_grad on a non-leaf tensor {:?}",
             self.shape()
         );
-        self.0.requires_grad.set(on);
+        self.0.meta.requires_grad.set(on);
     }
     pub fn is_realized(&self) -> bool {
         matches!(*self.0.storage.state.borrow(), State::Ready(_))
     }
 
-    /// The gradient stored by the last `backward()` on a leaf that requires grad.
+    /// The gradient a leaf that requires grad has accumulated over the `backward()` calls since it
+    /// was last cleared (`set_grad(None)`), as PyTorch's `.grad`.
     pub fn grad(&self) -> Option<Tensor> {
-        self.0.grad.borrow().clone()
+        self.0.meta.grad.borrow().clone()
     }
     pub fn set_grad(&self, g: Option<Tensor>) {
-        *self.0.grad.borrow_mut() = g;
+        *self.0.meta.grad.borrow_mut() = g;
     }
 
     /// Runs every pending op this tensor depends on.

@@ -207,36 +207,25 @@ impl Trainer {
     pub fn step(&mut self, src: &dyn SurroundSource) -> Result<StepOutcome> {
         let t = self.step;
         let accum = self.cfg.grad_accum.max(1);
-        let mut sums: Vec<Option<Tensor>> = vec![None; self.opt.states.len()];
         let mut terms = [0f32; 4];
+        self.opt.zero_grad();
         for micro in 0..accum {
             let (px, gt, n) = self.batch(src, t * accum as u64 + micro as u64)?;
             self.input_size = Some([px.dim(2), px.dim(3)]);
             let (total, parts) = self.loss(&px, &gt, n)?;
+            // The parameters' .grad() buffers sum the micro-batches in place.
             total.scale(1.0 / accum as f32).backward()?;
-            for (acc, s) in sums.iter_mut().zip(&self.opt.states) {
-                if let Some(g) = s.param.grad() {
-                    *acc = Some(match acc.take() {
-                        Some(a) => a.add(&g),
-                        None => g,
-                    });
-                }
-            }
-            let vals = [
-                total.item()?,
-                parts[0].item()?,
-                parts[1].item()?,
-                parts[2].item()?,
-            ];
+            let logged: Vec<Tensor> = [&total, &parts[0], &parts[1], &parts[2]]
+                .iter()
+                .map(|t| t.reshape(&[1]))
+                .collect();
+            let vals = Tensor::concat(&logged, 0).to_vec()?; // one readback
             for (t, v) in terms.iter_mut().zip(vals) {
                 *t += v / accum as f32;
             }
         }
-        for (s, g) in self.opt.states.iter().zip(&sums) {
-            s.param.set_grad(g.clone());
-        }
         self.step += 1;
-        if !terms[0].is_finite() || !self.grads_finite(&sums)? {
+        if !terms[0].is_finite() || !self.grads_finite()? {
             self.opt.zero_grad();
             self.skipped_total += 1;
             self.skipped_in_row += 1;
@@ -262,10 +251,10 @@ impl Trainer {
     }
 
     /// True when the sum of squares of every gradient is finite (one readback).
-    fn grads_finite(&self, grads: &[Option<Tensor>]) -> Result<bool> {
+    fn grads_finite(&self) -> Result<bool> {
         let mut total: Option<Tensor> = None;
-        for g in grads.iter().flatten() {
-            let s = g.mul(g).sum_all();
+        for g in self.opt.states.iter().filter_map(|s| s.param.grad()) {
+            let s = g.mul(&g).sum_all();
             total = Some(match total {
                 Some(t) => t.add(&s),
                 None => s,

@@ -1,0 +1,38 @@
+// Stores that need no input tensor, or that update one buffer in place.
+// FILL: dst (n) <- value (constants are graph nodes, not uploads).
+// ACCUMULATE: dst (n) += src[src_off ..] (a leaf's gradient buffer summing one more contribution).
+#include "common/index.wgsl"
+
+struct Params {
+    n: u32,
+    value: f32,
+    src_off: u32,
+}
+@group(0) @binding(0) var<storage, read> p: Params;
+
+#ifdef FILL
+@group(0) @binding(1) var<storage, read_write> dst: array<f32>;   // (n)
+
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    for (var k = 0u; k < ELEMS_PER_THREAD; k++) {
+        let i = chunk_id(wg, nwg, lid, k);
+        if (i >= p.n) { return; }
+        dst[i] = p.value;
+    }
+}
+#endif
+
+#ifdef ACCUMULATE
+@group(0) @binding(1) var<storage, read> src: array<f32>;          // (n), from src_off
+@group(0) @binding(2) var<storage, read_write> dst: array<f32>;    // (n)
+
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    for (var k = 0u; k < ELEMS_PER_THREAD; k++) {
+        let i = chunk_id(wg, nwg, lid, k);
+        if (i >= p.n) { return; }
+        dst[i] = dst[i] + src[p.src_off + i];
+    }
+}
+#endif
