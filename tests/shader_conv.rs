@@ -28,64 +28,141 @@ fn conv_ref(x: &Host, w: &Host, bias: Option<&Host>, s: (usize, usize), p: (usiz
     })
 }
 
-/// A conv whose columns exceed the binding limit is computed in chunks of images or bands of output
-/// rows (`conv2d_banded` with a tiny byte budget here); values and gradients match the reference.
-#[test]
-fn conv2d_split_into_image_chunks_and_row_bands_matches_reference() {
-    let Some(dev) = dev() else { return };
-    let cases = [
-        ([3, 3, 9, 11], [4, 3, 3, 3], (1, 1), (1, 1)),
-        ([2, 2, 10, 7], [3, 2, 3, 3], (2, 2), (1, 1)),
-        ([1, 2, 7, 9], [2, 2, 3, 2], (2, 1), (0, 1)),
-    ];
-    for (i, (xs, ws, s, p)) in cases.iter().enumerate() {
-        let x = Host::new(&rand_vec(i as u64 + 70, xs.iter().product()), xs);
-        let w = Host::new(&rand_vec(i as u64 + 80, ws.iter().product()), ws);
-        let b = Host::new(&rand_vec(i as u64 + 90, ws[0]), &[ws[0]]);
-        let want = conv_ref(&x, &w, Some(&b), *s, *p);
-        let ow = want.shape[3];
-        let row = (4 * ws[1] * ws[2] * ws[3] * ow) as u64; // bytes of one output row's columns
-                                                           // Budgets: two images' rows, one image's rows minus one (row bands), and a single row.
-        for budget in [
-            row * 2 * want.shape[2] as u64,
-            row * (want.shape[2] as u64 - 1),
-            row,
-        ] {
-            let (xt, wt) = (
-                upload(dev, &x).requires_grad(),
-                upload(dev, &w).requires_grad(),
-            );
-            let got = xt.conv2d_banded(&wt, Some(&upload(dev, &b)), *s, *p, budget);
-            assert_eq!(got.shape(), want.shape.as_slice());
-            assert_close(
-                &format!("banded conv2d {xs:?} budget {budget}"),
-                &got.to_vec().unwrap(),
-                &want.data,
-                Tol::ACCUM,
-            );
-            got.mul(&got).sum_all().backward().unwrap();
-            let (x2, w2) = (
-                upload(dev, &x).requires_grad(),
-                upload(dev, &w).requires_grad(),
-            );
-            let whole = x2.conv2d_banded(&w2, Some(&upload(dev, &b)), *s, *p, u64::MAX);
-            whole.mul(&whole).sum_all().backward().unwrap();
-            for (name, a, e) in [("dx", &xt, &x2), ("dw", &wt, &w2)] {
-                let expected: Vec<f64> = e
-                    .grad()
-                    .unwrap()
-                    .to_vec()
-                    .unwrap()
-                    .into_iter()
-                    .map(f64::from)
-                    .collect();
-                assert_close(
-                    &format!("banded conv2d {name} budget {budget}"),
-                    &a.grad().unwrap().to_vec().unwrap(),
-                    &expected,
-                    Tol::LOOSE,
-                );
+/// Every (b, o, oy, ox, c, ky, kx, iy, ix) of a convolution over an (h, w) image whose tap lands
+/// inside it: the one loop that defines conv2d, its transpose and both gradients below.
+#[allow(clippy::too_many_arguments)]
+fn conv_taps(
+    b: usize,
+    o: usize,
+    c: usize,
+    (h, w): (usize, usize),
+    (kh, kw): (usize, usize),
+    s: (usize, usize),
+    p: (usize, usize),
+    mut f: impl FnMut([usize; 9]),
+) -> (usize, usize) {
+    let oh = (h + 2 * p.0 - kh) / s.0 + 1;
+    let ow = (w + 2 * p.1 - kw) / s.1 + 1;
+    for bz in 0..b {
+        for oo in 0..o {
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    for cc in 0..c {
+                        for ky in 0..kh {
+                            for kx in 0..kw {
+                                let iy = (oy * s.0 + ky) as isize - p.0 as isize;
+                                let ix = (ox * s.1 + kx) as isize - p.1 as isize;
+                                if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < w {
+                                    f([bz, oo, oy, ox, cc, ky, kx, iy as usize, ix as usize]);
+                                }
+                            }
+                        }
+                    }
+                }
             }
+        }
+    }
+    (oh, ow)
+}
+
+fn flat(shape: &[usize], idx: &[usize]) -> usize {
+    idx.iter().zip(shape).fold(0, |acc, (&i, &n)| acc * n + i)
+}
+
+/// conv2d and conv_transpose2d with bias: values, and input / weight / bias gradients of
+/// sum(y * r), against plain loops (1x1, 3x3, stride 2, odd widths, uneven strides, padding).
+#[test]
+fn direct_convolutions_values_and_gradients_match_loops() {
+    let Some(dev) = dev() else { return };
+    // (B, C, H, W), (O, KH, KW), stride, pad
+    let cases = [
+        ([2, 3, 7, 9], (4, 1, 1), (1, 1), (0, 0)),
+        ([2, 5, 9, 11], (6, 3, 3), (1, 1), (1, 1)),
+        ([1, 4, 10, 7], (5, 3, 3), (2, 2), (1, 1)),
+        ([1, 2, 7, 9], (3, 3, 2), (2, 1), (0, 1)),
+        ([3, 3, 13, 5], (9, 4, 4), (4, 4), (0, 0)),
+        ([1, 6, 5, 13], (2, 2, 2), (2, 2), (0, 0)),
+        // B*OH*OW = 2640: the weight gradient is summed from several partial reductions.
+        ([2, 3, 40, 33], (5, 3, 3), (1, 1), (1, 1)),
+    ];
+    for (i, (xs, (o, kh, kw), s, p)) in cases.iter().enumerate() {
+        let (b, c, h, w) = (xs[0], xs[1], xs[2], xs[3]);
+        let seed = 200 + 10 * i as u64;
+        let x = Host::new(&rand_vec(seed, xs.iter().product()), xs);
+        let wconv = Host::new(&rand_vec(seed + 1, o * c * kh * kw), &[*o, c, *kh, *kw]);
+        let bias = Host::new(&rand_vec(seed + 2, *o), &[*o]);
+        let (oh, ow) = conv_taps(b, *o, c, (h, w), (*kh, *kw), *s, *p, |_| {});
+        let ys = [b, *o, oh, ow];
+        let r = Host::new(&rand_vec(seed + 3, ys.iter().product()), &ys);
+        let ws = [*o, c, *kh, *kw];
+        // conv2d: x (B, C, H, W) -> y (B, O, OH, OW).
+        let mut y = vec![0.0; ys.iter().product()];
+        let (mut dx, mut dw) = (vec![0.0; x.numel()], vec![0.0; wconv.numel()]);
+        conv_taps(b, *o, c, (h, w), (*kh, *kw), *s, *p, |t| {
+            let [bz, oo, oy, ox, cc, ky, kx, iy, ix] = t;
+            let (yi, xi, wi) = (
+                flat(&ys, &[bz, oo, oy, ox]),
+                flat(xs, &[bz, cc, iy, ix]),
+                flat(&ws, &[oo, cc, ky, kx]),
+            );
+            y[yi] += x.data[xi] * wconv.data[wi];
+            dx[xi] += r.data[yi] * wconv.data[wi];
+            dw[wi] += r.data[yi] * x.data[xi];
+        });
+        for (k, v) in y.iter_mut().enumerate() {
+            *v += bias.data[(k / (oh * ow)) % o];
+        }
+        let db: Vec<f64> = (0..*o)
+            .map(|oo| (0..r.numel()).filter(|k| (k / (oh * ow)) % o == oo).map(|k| r.data[k]).sum())
+            .collect();
+        let name = format!("conv2d {xs:?} w{ws:?} s{s:?} p{p:?}");
+        let (xt, wt, bt) = (
+            upload(dev, &x).requires_grad(),
+            upload(dev, &wconv).requires_grad(),
+            upload(dev, &bias).requires_grad(),
+        );
+        let got = xt.conv2d(&wt, Some(&bt), *s, *p);
+        assert_eq!(got.shape(), ys.as_slice(), "{name}");
+        assert_close(&name, &got.to_vec().unwrap(), &y, Tol::ACCUM);
+        got.mul(&upload(dev, &r)).sum_all().backward().unwrap();
+        for (what, t, want) in [("dx", &xt, &dx), ("dw", &wt, &dw), ("db", &bt, &db)] {
+            let g = t.grad().unwrap().to_vec().unwrap();
+            assert_close(&format!("{name} {what}"), &g, want, Tol::ACCUM);
+        }
+        // conv_transpose2d of the same geometry: r-shaped input (B, O, OH, OW) with weight
+        // [O, C, KH, KW] read as [C_in, C_out] -> (B, C, H', W'), H' the transposed size.
+        let (th, tw) = ((oh - 1) * s.0 + kh - 2 * p.0, (ow - 1) * s.1 + kw - 2 * p.1);
+        let ts = [b, c, th, tw];
+        let rt = Host::new(&rand_vec(seed + 4, ts.iter().product()), &ts);
+        let bias_t = Host::new(&rand_vec(seed + 5, c), &[c]);
+        let mut yt = vec![0.0; ts.iter().product()];
+        let (mut dxt, mut dwt) = (vec![0.0; r.numel()], vec![0.0; wconv.numel()]);
+        conv_taps(b, *o, c, (th, tw), (*kh, *kw), *s, *p, |t| {
+            let [bz, oo, oy, ox, cc, ky, kx, iy, ix] = t;
+            if oy >= oh || ox >= ow {
+                return;
+            }
+            let (xi, yi, wi) = (
+                flat(&ys, &[bz, oo, oy, ox]),
+                flat(&ts, &[bz, cc, iy, ix]),
+                flat(&ws, &[oo, cc, ky, kx]),
+            );
+            yt[yi] += r.data[xi] * wconv.data[wi];
+            dxt[xi] += rt.data[yi] * wconv.data[wi];
+            dwt[wi] += r.data[xi] * rt.data[yi];
+        });
+        for (k, v) in yt.iter_mut().enumerate() {
+            *v += bias_t.data[(k / (th * tw)) % c];
+        }
+        let name = format!("conv_transpose2d {ys:?} w{ws:?} s{s:?} p{p:?}");
+        let (xt, wt) = (upload(dev, &r).requires_grad(), upload(dev, &wconv).requires_grad());
+        let got = xt.conv_transpose2d(&wt, Some(&upload(dev, &bias_t)), *s, *p);
+        assert_eq!(got.shape(), ts.as_slice(), "{name}");
+        assert_close(&name, &got.to_vec().unwrap(), &yt, Tol::ACCUM);
+        got.mul(&upload(dev, &rt)).sum_all().backward().unwrap();
+        for (what, t, want) in [("dx", &xt, &dxt), ("dw", &wt, &dwt)] {
+            let g = t.grad().unwrap().to_vec().unwrap();
+            assert_close(&format!("{name} {what}"), &g, want, Tol::ACCUM);
         }
     }
 }

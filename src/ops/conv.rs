@@ -1,6 +1,11 @@
-//! 2-D convolution as im2col + matmul, and transposed convolution as matmul + col2im (the adjoint
-//! of im2col). PyTorch layouts: conv weight [O, C, KH, KW]; transposed weight [C_in, C_out, KH, KW].
-//! Shader: conv.wgsl (im2col, col2im); the products run in matmul.wgsl.
+//! 2-D convolution, transposed convolution and the convolution weight gradient as direct kernels
+//! that index the image in place (shaders/conv.wgsl): no column buffers, no splitting under the
+//! binding limit (only the tensors themselves must fit it). PyTorch layouts: conv weight
+//! [O, C, KH, KW]; transposed weight [C_in, C_out, KH, KW]. Groups 1, dilation 1.
+//!
+//! The three kernels are each other's adjoints: d conv2d / dx is conv_transpose2d with the same
+//! weight and geometry, d conv_transpose2d / dx is conv2d, and both weight gradients are one
+//! CONV_DW reduction over (B, OH, OW) with the roles of image and output gradient swapped.
 
 use super::{ConvGeom, Op};
 use crate::device::Recorder;
@@ -8,61 +13,51 @@ use crate::error::Result;
 use crate::tensor::exec::{buffer, dispatch, groups64, Params};
 use crate::tensor::Tensor;
 
-impl Tensor {
-    /// x (B, C, H, W) -> columns (B, C*KH*KW, OH*OW).
-    pub fn im2col(
-        &self,
-        kernel: (usize, usize),
+/// Threads the weight-gradient kernel aims for (the B*OH*OW reduction is split to reach them).
+const GRAD_WEIGHT_THREADS: usize = 16384;
+/// The fewest reduction elements one split of the weight gradient sums.
+const GRAD_WEIGHT_MIN_SPLIT: usize = 512;
+
+impl ConvGeom {
+    /// The geometry of a convolution over an (h, w) image; panics when the kernel does not fit.
+    #[track_caller]
+    pub fn conv(
+        (h, w): (usize, usize),
+        (kh, kw): (usize, usize),
         stride: (usize, usize),
         pad: (usize, usize),
-    ) -> Tensor {
-        assert_eq!(
-            self.rank(),
-            4,
-            "im2col expects (B, C, H, W), got {:?}",
-            self.shape()
-        );
-        let (b, c, h, w) = (self.dim(0), self.dim(1), self.dim(2), self.dim(3));
+    ) -> ConvGeom {
         assert!(
-            h + 2 * pad.0 >= kernel.0 && w + 2 * pad.1 >= kernel.1,
-            "conv: kernel {kernel:?} larger than padded input {:?}",
-            self.shape()
+            h + 2 * pad.0 >= kh && w + 2 * pad.1 >= kw,
+            "conv: kernel {:?} larger than the padded input {:?}",
+            (kh, kw),
+            (h, w)
         );
-        let out_h = (h + 2 * pad.0 - kernel.0) / stride.0 + 1;
-        let out_w = (w + 2 * pad.1 - kernel.1) / stride.1 + 1;
-        let g = ConvGeom {
-            channels: c,
+        assert!(stride.0 > 0 && stride.1 > 0, "conv: stride {stride:?}");
+        ConvGeom {
             in_h: h,
             in_w: w,
-            kh: kernel.0,
-            kw: kernel.1,
+            kh,
+            kw,
             stride,
             pad,
-            out_h,
-            out_w,
-        };
-        Tensor::pending(
-            self.device(),
-            Op::Im2col(g),
-            vec![self.contiguous()],
-            &[b, c * g.kh * g.kw, out_h * out_w],
-        )
+            out_h: (h + 2 * pad.0 - kh) / stride.0 + 1,
+            out_w: (w + 2 * pad.1 - kw) / stride.1 + 1,
+        }
     }
+}
 
-    /// The adjoint of im2col: columns (B, C*KH*KW, OH*OW) -> image (B, C, H, W).
-    pub(crate) fn col2im(&self, g: ConvGeom) -> Tensor {
-        let b = self.dim(0);
-        Tensor::pending(
-            self.device(),
-            Op::Col2im(g),
-            vec![self.contiguous()],
-            &[b, g.channels, g.in_h, g.in_w],
-        )
-    }
+fn check4(t: &Tensor, what: &str) {
+    assert_eq!(
+        t.rank(),
+        4,
+        "{what} must be 4-D (B, C, H, W) / [O, C, KH, KW], got {:?}",
+        t.shape()
+    );
+}
 
-    /// `nn.Conv2d` (groups 1, dilation 1): weight [O, C, KH, KW], bias [O]. Where the columns would
-    /// exceed the adapter's storage binding limit, the batch and then the output rows are split
-    /// (`conv2d_banded`).
+impl Tensor {
+    /// `nn.Conv2d` (groups 1, dilation 1): x (B, C, H, W), weight [O, C, KH, KW], bias [O].
     #[track_caller]
     pub fn conv2d(
         &self,
@@ -71,28 +66,21 @@ impl Tensor {
         stride: (usize, usize),
         pad: (usize, usize),
     ) -> Tensor {
-        self.conv2d_banded(weight, bias, stride, pad, self.device().max_binding_bytes())
+        check4(self, "conv2d input");
+        check4(weight, "conv2d weight");
+        let geom = ConvGeom::conv(
+            (self.dim(2), self.dim(3)),
+            (weight.dim(2), weight.dim(3)),
+            stride,
+            pad,
+        );
+        self.conv2d_geom(weight, bias, geom)
     }
 
-    /// `conv2d` computed in pieces whose columns (B', C*KH*KW, rows*OW) and products stay within
-    /// `max_bytes`: chunks of images, and for an image too large alone, bands of output rows read
-    /// from the H-padded input (rows [r0*SH, (r1-1)*SH + KH)). Pieces are concatenated.
+    /// `conv2d` over an image of exactly (geom.in_h, geom.in_w).
     #[track_caller]
-    pub fn conv2d_banded(
-        &self,
-        weight: &Tensor,
-        bias: Option<&Tensor>,
-        stride: (usize, usize),
-        pad: (usize, usize),
-        max_bytes: u64,
-    ) -> Tensor {
-        assert_eq!(
-            weight.rank(),
-            4,
-            "conv2d weight must be [O, C, KH, KW], got {:?}",
-            weight.shape()
-        );
-        let (o, c, kh, kw) = (weight.dim(0), weight.dim(1), weight.dim(2), weight.dim(3));
+    pub(crate) fn conv2d_geom(&self, weight: &Tensor, bias: Option<&Tensor>, geom: ConvGeom) -> Tensor {
+        let (o, c) = (weight.dim(0), weight.dim(1));
         assert_eq!(
             self.dim(1),
             c,
@@ -101,73 +89,22 @@ impl Tensor {
             self.dim(1),
             weight.shape()
         );
-        let (b, oh) = (self.dim(0), (self.dim(2) + 2 * pad.0 - kh) / stride.0 + 1);
-        let ow = (self.dim(3) + 2 * pad.1 - kw) / stride.1 + 1;
-        let row_bytes = (4 * (c * kh * kw).max(o) * ow) as u64; // one output row of one image
-        let rows_fit = (max_bytes / row_bytes.max(1)).max(1) as usize;
-        if b * oh > rows_fit {
-            return self.conv2d_pieces(weight, bias, stride, pad, rows_fit);
-        }
-        let cols = self.im2col((kh, kw), stride, pad);
-        let b = self.dim(0);
-        let h = (self.dim(2) + 2 * pad.0 - kh) / stride.0 + 1;
-        let w = (self.dim(3) + 2 * pad.1 - kw) / stride.1 + 1;
-        let y = weight
-            .reshape(&[o, c * kh * kw])
-            .matmul(&cols)
-            .reshape(&[b, o, h, w]);
-        match bias {
-            Some(bi) => y.add(&bi.reshape(&[1, o, 1, 1])),
-            None => y,
-        }
+        assert_eq!((self.dim(2), self.dim(3)), (geom.in_h, geom.in_w));
+        let mut inputs = vec![self.contiguous(), weight.contiguous()];
+        inputs.extend(bias.map(|b| b.reshape(&[o]).compact()));
+        Tensor::pending(
+            self.device(),
+            Op::Conv2d {
+                geom,
+                bias: bias.is_some(),
+            },
+            inputs,
+            &[self.dim(0), o, geom.out_h, geom.out_w],
+        )
     }
 
-    /// The split behind `conv2d_banded`: at most `rows_fit` output rows (over all images) per piece.
-    fn conv2d_pieces(
-        &self,
-        weight: &Tensor,
-        bias: Option<&Tensor>,
-        stride: (usize, usize),
-        pad: (usize, usize),
-        rows_fit: usize,
-    ) -> Tensor {
-        let (b, c, h, w) = (self.dim(0), self.dim(1), self.dim(2), self.dim(3));
-        let kh = weight.dim(2);
-        let oh = (h + 2 * pad.0 - kh) / stride.0 + 1;
-        let conv =
-            |x: &Tensor, p0: usize| x.conv2d_banded(weight, bias, stride, (p0, pad.1), u64::MAX);
-        if rows_fit >= oh {
-            let per = rows_fit / oh;
-            let chunks: Vec<Tensor> = (0..b)
-                .step_by(per)
-                .map(|i| conv(&self.slice(0, i, (i + per).min(b)), pad.0))
-                .collect();
-            return Tensor::concat(&chunks, 0);
-        }
-        let dev = self.device();
-        let zeros = Tensor::zeros(dev, &[1, c, pad.0, w]).expect("zero rows for conv padding");
-        let images: Vec<Tensor> = (0..b)
-            .map(|i| {
-                let x = self.slice(0, i, i + 1);
-                let xp = if pad.0 > 0 {
-                    Tensor::concat(&[zeros.clone(), x, zeros.clone()], 2)
-                } else {
-                    x
-                }; // (1, C, H + 2 PH, W)
-                let bands: Vec<Tensor> = (0..oh)
-                    .step_by(rows_fit)
-                    .map(|r0| {
-                        let r1 = (r0 + rows_fit).min(oh);
-                        conv(&xp.slice(2, r0 * stride.0, (r1 - 1) * stride.0 + kh), 0)
-                    })
-                    .collect();
-                Tensor::concat(&bands, 2)
-            })
-            .collect();
-        Tensor::concat(&images, 0)
-    }
-
-    /// `nn.ConvTranspose2d` (groups 1, dilation 1, output_padding 0): weight [C_in, C_out, KH, KW].
+    /// `nn.ConvTranspose2d` (groups 1, dilation 1, output_padding 0): x (B, C_in, H, W), weight
+    /// [C_in, C_out, KH, KW], bias [C_out]; the output is ((H - 1) * stride - 2 * pad + KH, ...).
     #[track_caller]
     pub fn conv_transpose2d(
         &self,
@@ -176,36 +113,19 @@ impl Tensor {
         stride: (usize, usize),
         pad: (usize, usize),
     ) -> Tensor {
-        assert_eq!(
-            weight.rank(),
-            4,
-            "conv_transpose2d weight must be [C_in, C_out, KH, KW], got {:?}",
-            weight.shape()
-        );
-        let (ci, co, kh, kw) = (weight.dim(0), weight.dim(1), weight.dim(2), weight.dim(3));
-        assert_eq!(
-            self.dim(1),
-            ci,
-            "conv_transpose2d: input {:?} vs weight {:?}",
+        check4(self, "conv_transpose2d input");
+        check4(weight, "conv_transpose2d weight");
+        let (h, w, kh, kw) = (self.dim(2), self.dim(3), weight.dim(2), weight.dim(3));
+        let (full_h, full_w) = ((h - 1) * stride.0 + kh, (w - 1) * stride.1 + kw);
+        assert!(
+            full_h > 2 * pad.0 && full_w > 2 * pad.1,
+            "conv_transpose2d: padding {pad:?} too large for input {:?} and kernel {:?}",
             self.shape(),
             weight.shape()
         );
-        let (b, h, w) = (self.dim(0), self.dim(2), self.dim(3));
-        let out_h = (h - 1) * stride.0 + kh;
-        let out_w = (w - 1) * stride.1 + kw;
-        assert!(
-            out_h > 2 * pad.0 && out_w > 2 * pad.1,
-            "conv_transpose2d: padding {pad:?} too large"
-        );
-        let (out_h, out_w) = (out_h - 2 * pad.0, out_w - 2 * pad.1);
-        let cols = weight
-            .reshape(&[ci, co * kh * kw])
-            .t()
-            .matmul(&self.reshape(&[b, ci, h * w]));
-        let g = ConvGeom {
-            channels: co,
-            in_h: out_h,
-            in_w: out_w,
+        let geom = ConvGeom {
+            in_h: full_h - 2 * pad.0,
+            in_w: full_w - 2 * pad.1,
             kh,
             kw,
             stride,
@@ -213,51 +133,129 @@ impl Tensor {
             out_h: h,
             out_w: w,
         };
-        let y = cols.col2im(g);
-        match bias {
-            Some(bi) => y.add(&bi.reshape(&[1, co, 1, 1])),
-            None => y,
-        }
+        self.conv_transpose2d_geom(weight, bias, geom)
+    }
+
+    /// The transposed convolution of `geom`: x (B, C, out_h, out_w) -> (B, O, in_h, in_w).
+    #[track_caller]
+    pub(crate) fn conv_transpose2d_geom(
+        &self,
+        weight: &Tensor,
+        bias: Option<&Tensor>,
+        geom: ConvGeom,
+    ) -> Tensor {
+        let (c, o) = (weight.dim(0), weight.dim(1));
+        assert_eq!(
+            self.dim(1),
+            c,
+            "conv_transpose2d: input {:?} vs weight {:?}",
+            self.shape(),
+            weight.shape()
+        );
+        assert_eq!((self.dim(2), self.dim(3)), (geom.out_h, geom.out_w));
+        let mut inputs = vec![self.contiguous(), weight.contiguous()];
+        inputs.extend(bias.map(|b| b.reshape(&[o]).compact()));
+        Tensor::pending(
+            self.device(),
+            Op::ConvTranspose2d {
+                geom,
+                bias: bias.is_some(),
+            },
+            inputs,
+            &[self.dim(0), o, geom.in_h, geom.in_w],
+        )
+    }
+
+    /// The weight gradient of a convolution with `geom`: sum over (b, oy, ox) of
+    /// gy[b, o, oy, ox] * img[b, c, oy * s - p + ky, ox * s - p + kx], shaped [O, C, KH, KW].
+    pub(crate) fn conv_grad_weight(img: &Tensor, gy: &Tensor, geom: ConvGeom) -> Tensor {
+        let (b, c, o) = (img.dim(0), img.dim(1), gy.dim(1));
+        let cols = c * geom.kh * geom.kw;
+        let blocks = o.div_ceil(4) * cols.div_ceil(4);
+        let reduction = b * geom.out_h * geom.out_w;
+        let splits = GRAD_WEIGHT_THREADS
+            .div_ceil(blocks)
+            .min(reduction / GRAD_WEIGHT_MIN_SPLIT)
+            .max(1);
+        let parts = Tensor::pending(
+            img.device(),
+            Op::ConvGradWeight { geom, splits },
+            vec![img.contiguous(), gy.contiguous()],
+            &[splits, o, cols],
+        );
+        let sum = if splits > 1 {
+            parts.sum(&[0], false)
+        } else {
+            parts.reshape(&[o, cols])
+        };
+        sum.reshape(&[o, c, geom.kh, geom.kw])
     }
 }
 
-/// IM2COL reads the image and writes columns; COL2IM the reverse. `g` is always the conv geometry.
-pub(crate) fn encode_im2col(
+/// Which kernel of conv.wgsl.
+pub(crate) enum Kind {
+    Conv,
+    Transposed,
+    /// With the number of partial sums.
+    GradWeight(usize),
+}
+
+/// Records one convolution kernel: inputs as the `Op` variant lists them.
+pub(crate) fn encode(
     rec: &mut Recorder,
+    kind: Kind,
     g: &ConvGeom,
-    x: &Tensor,
+    x: &[Tensor],
     out: &wgpu::Buffer,
-    im2col: bool,
 ) -> Result<()> {
-    let b = x.dim(0);
-    // One thread per output row: (b, kernel row, oy) for im2col, (b, c, y) for col2im.
-    let n = if im2col {
-        b * g.channels * g.kh * g.kw * g.out_h
-    } else {
-        b * g.channels * g.in_h
+    let (img, second) = (&x[0], &x[1]);
+    let b = img.dim(0);
+    let c = img.dim(1);
+    let (variant, o, blocks_x, n, r_len) = match kind {
+        Kind::Conv => {
+            let o = second.dim(0);
+            let bx = g.out_w.div_ceil(4);
+            ("CONV", o, bx, b * o.div_ceil(4) * g.out_h * bx, 0)
+        }
+        Kind::Transposed => {
+            let o = second.dim(1);
+            let bx = g.in_w.div_ceil(g.stride.1).div_ceil(4);
+            let n = b * o.div_ceil(4) * g.in_h * g.stride.1 * bx;
+            ("CONVT", o, bx, n, 0)
+        }
+        Kind::GradWeight(splits) => {
+            let o = second.dim(1);
+            let cols = c * g.kh * g.kw;
+            let reduction = b * g.out_h * g.out_w;
+            let n = splits * o.div_ceil(4) * cols.div_ceil(4);
+            ("CONV_DW", o, 0, n, reduction.div_ceil(splits))
+        }
     };
     let p = Params::default()
         .u(n)
-        .u(g.channels)
+        .u(b)
+        .u(c)
+        .u(o)
         .u(g.in_h)
         .u(g.in_w)
+        .u(g.out_h)
+        .u(g.out_w)
         .u(g.kh)
         .u(g.kw)
         .u(g.stride.0)
         .u(g.stride.1)
         .u(g.pad.0)
         .u(g.pad.1)
-        .u(g.out_h)
-        .u(g.out_w)
-        .u(x.layout().offset);
-    let variant = if im2col { "IM2COL" } else { "COL2IM" };
-    dispatch(
-        rec,
-        "conv.wgsl",
-        vec![(variant, String::new())],
-        p,
-        &[&buffer(x)],
-        out,
-        groups64(n),
-    )
+        .u(img.layout().offset)
+        .u(second.layout().offset)
+        .u(blocks_x)
+        .u(r_len);
+    let mut defs = vec![(variant, String::new())];
+    let mut reads = vec![buffer(img), buffer(second)];
+    if let Some(bias) = x.get(2) {
+        defs.push(("BIAS", String::new()));
+        reads.push(buffer(bias));
+    }
+    let reads: Vec<&wgpu::Buffer> = reads.iter().collect();
+    dispatch(rec, "conv.wgsl", defs, p, &reads, out, groups64(n))
 }
