@@ -5,6 +5,9 @@
 // subgroup and shared by subgroupBroadcast. On lavapipe every load a lane issues costs a loop over the
 // 8 SIMD lanes while a broadcast is one shuffle, so the kernel is shaped to minimise loads per FMA
 // (workgroup-memory tiling does not pay there). Otherwise one thread computes a scalar 4 x 4 block.
+// ASTRIDE (with VEC): A is any strided view, element (m, k) at a_off + z a_bs + m a_rs + k a_ks, read
+// as scalars (a transposed operand such as x^T in a weight gradient, read in place), and K may be any
+// length: the last step of 4 masks the missing k (B rows clamped, A read as 0).
 // TRANS_B: B is stored transposed, (batch?, N, K) row-major, and C = A @ B^T (the weight gradient
 // g @ cols^T of a convolution, attention's q k^T): one thread computes a 4 x 4 block of dot products
 // along K, with vec4 loads of both operands when K and the offsets are multiples of 4 (KVEC).
@@ -21,6 +24,8 @@ struct Params {
     b_bs: u32,
     tiles_m: u32,
     tiles_n: u32,
+    a_rs: u32,      // ASTRIDE: element strides of A's rows and along K
+    a_ks: u32,
 }
 @group(0) @binding(0) var<storage, read> p: Params;
 
@@ -97,7 +102,11 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 }
 #else
 #ifdef VEC
+#ifdef ASTRIDE
+@group(0) @binding(1) var<storage, read> a: array<f32>;           // strided (batch?, M, K)
+#else
 @group(0) @binding(1) var<storage, read> a: array<vec4<f32>>;     // (batch?, M, K/4)
+#endif
 @group(0) @binding(2) var<storage, read> b: array<vec4<f32>>;     // (batch?, K, N/4)
 #ifdef BIAS
 @group(0) @binding(3) var<storage, read> bias: array<vec4<f32>>;  // (N/4)
@@ -118,6 +127,18 @@ fn put(cb: u32, r: u32, c0: u32, n4: u32, v0: vec4<f32>, v1: vec4<f32>) {
     if (c0 + 1u < n4) { c[cb + r * n4 + c0 + 1u] = v1; }
 }
 
+// A[row, 4 kk .. 4 kk + 3]: `row` is the row's first element (ASTRIDE) or vec4 (otherwise).
+fn aload(row: u32, kk: u32) -> vec4<f32> {
+#ifdef ASTRIDE
+    let k0 = kk * 4u;
+    let kc = min(vec4<u32>(k0, k0 + 1u, k0 + 2u, k0 + 3u), vec4<u32>(p.k - 1u));
+    let v = vec4<f32>(a[row + kc.x * p.a_ks], a[row + kc.y * p.a_ks], a[row + kc.z * p.a_ks], a[row + kc.w * p.a_ks]);
+    return select(vec4<f32>(0.0), v, vec4<u32>(k0, k0 + 1u, k0 + 2u, k0 + 3u) < vec4<u32>(p.k));
+#else
+    return a[row + kk];
+#endif
+}
+
 // A workgroup computes 32 rows x (64 lanes x 8 columns). Every lane of a subgroup needs the same 32
 // A rows: lane s loads rows s, 8 + s, 16 + s, 24 + s (one vec4 along K each) and the others read them
 // with subgroupBroadcast, so per 4 k steps a lane issues 4 A loads and 8 B loads for 1024 FMAs.
@@ -129,18 +150,26 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let tn = g % p.tiles_n;
     let tm = (g / p.tiles_n) % p.tiles_m;
     let z = min(g / (p.tiles_n * p.tiles_m), p.batch - 1u);
-    let k4 = p.k / 4u;
     let n4 = p.n / 4u;
     let r0 = tm * 32u;
     let c0 = (tn * 64u + lid) * 2u;
     let cl0 = min(c0, n4 - 1u);
     let cl1 = min(c0 + 1u, n4 - 1u);
-    let abase = (p.a_off + z * p.a_bs) / 4u;
     let bbase = (p.b_off + z * p.b_bs) / 4u;
-    let arow0 = abase + min(r0 + 0u + sid % 8u, p.m - 1u) * k4;
-    let arow1 = abase + min(r0 + 8u + sid % 8u, p.m - 1u) * k4;
-    let arow2 = abase + min(r0 + 16u + sid % 8u, p.m - 1u) * k4;
-    let arow3 = abase + min(r0 + 24u + sid % 8u, p.m - 1u) * k4;
+#ifdef ASTRIDE
+    let k4 = (p.k + 3u) / 4u;
+    let abase = p.a_off + z * p.a_bs;
+    let rs = p.a_rs;
+#else
+    let k4 = p.k / 4u;
+    let abase = (p.a_off + z * p.a_bs) / 4u;
+    let rs = k4;
+#endif
+    let arow0 = abase + min(r0 + 0u + sid % 8u, p.m - 1u) * rs;
+    let arow1 = abase + min(r0 + 8u + sid % 8u, p.m - 1u) * rs;
+    let arow2 = abase + min(r0 + 16u + sid % 8u, p.m - 1u) * rs;
+    let arow3 = abase + min(r0 + 24u + sid % 8u, p.m - 1u) * rs;
+    let klast = p.k - 1u;
     var acc0_0 = vec4<f32>(0.0); var acc0_1 = vec4<f32>(0.0); var acc1_0 = vec4<f32>(0.0); var acc1_1 = vec4<f32>(0.0); var acc2_0 = vec4<f32>(0.0); var acc2_1 = vec4<f32>(0.0); var acc3_0 = vec4<f32>(0.0); var acc3_1 = vec4<f32>(0.0);
     var acc4_0 = vec4<f32>(0.0); var acc4_1 = vec4<f32>(0.0); var acc5_0 = vec4<f32>(0.0); var acc5_1 = vec4<f32>(0.0); var acc6_0 = vec4<f32>(0.0); var acc6_1 = vec4<f32>(0.0); var acc7_0 = vec4<f32>(0.0); var acc7_1 = vec4<f32>(0.0);
     var acc8_0 = vec4<f32>(0.0); var acc8_1 = vec4<f32>(0.0); var acc9_0 = vec4<f32>(0.0); var acc9_1 = vec4<f32>(0.0); var acc10_0 = vec4<f32>(0.0); var acc10_1 = vec4<f32>(0.0); var acc11_0 = vec4<f32>(0.0); var acc11_1 = vec4<f32>(0.0);
@@ -150,15 +179,16 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var acc24_0 = vec4<f32>(0.0); var acc24_1 = vec4<f32>(0.0); var acc25_0 = vec4<f32>(0.0); var acc25_1 = vec4<f32>(0.0); var acc26_0 = vec4<f32>(0.0); var acc26_1 = vec4<f32>(0.0); var acc27_0 = vec4<f32>(0.0); var acc27_1 = vec4<f32>(0.0);
     var acc28_0 = vec4<f32>(0.0); var acc28_1 = vec4<f32>(0.0); var acc29_0 = vec4<f32>(0.0); var acc29_1 = vec4<f32>(0.0); var acc30_0 = vec4<f32>(0.0); var acc30_1 = vec4<f32>(0.0); var acc31_0 = vec4<f32>(0.0); var acc31_1 = vec4<f32>(0.0);
     for (var kk = 0u; kk < k4; kk++) {
-        let brow = bbase + kk * 4u * n4;
-        let b0_0 = b[brow + cl0]; let b0_1 = b[brow + cl1];
-        let b1_0 = b[brow + n4 + cl0]; let b1_1 = b[brow + n4 + cl1];
-        let b2_0 = b[brow + 2u * n4 + cl0]; let b2_1 = b[brow + 2u * n4 + cl1];
-        let b3_0 = b[brow + 3u * n4 + cl0]; let b3_1 = b[brow + 3u * n4 + cl1];
-        let av0 = a[arow0 + kk];
-        let av1 = a[arow1 + kk];
-        let av2 = a[arow2 + kk];
-        let av3 = a[arow3 + kk];
+        // B rows 4 kk .. 4 kk + 3 (clamped to the last row in a K tail, where A reads 0).
+        let bk = min(vec4<u32>(kk * 4u, kk * 4u + 1u, kk * 4u + 2u, kk * 4u + 3u), vec4<u32>(klast)) * n4 + bbase;
+        let b0_0 = b[bk.x + cl0]; let b0_1 = b[bk.x + cl1];
+        let b1_0 = b[bk.y + cl0]; let b1_1 = b[bk.y + cl1];
+        let b2_0 = b[bk.z + cl0]; let b2_1 = b[bk.z + cl1];
+        let b3_0 = b[bk.w + cl0]; let b3_1 = b[bk.w + cl1];
+        let av0 = aload(arow0, kk);
+        let av1 = aload(arow1, kk);
+        let av2 = aload(arow2, kk);
+        let av3 = aload(arow3, kk);
         let a0 = subgroupBroadcast(av0, 0u); acc0_0 = mac(acc0_0, a0, b0_0, b1_0, b2_0, b3_0); acc0_1 = mac(acc0_1, a0, b0_1, b1_1, b2_1, b3_1);
         let a1 = subgroupBroadcast(av0, 1u); acc1_0 = mac(acc1_0, a1, b0_0, b1_0, b2_0, b3_0); acc1_1 = mac(acc1_1, a1, b0_1, b1_1, b2_1, b3_1);
         let a2 = subgroupBroadcast(av0, 2u); acc2_0 = mac(acc2_0, a2, b0_0, b1_0, b2_0, b3_0); acc2_1 = mac(acc2_1, a2, b0_1, b1_1, b2_1, b3_1);

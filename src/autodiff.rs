@@ -45,9 +45,12 @@ pub(crate) fn saves(op: &Op, needs: &[bool]) -> (Vec<bool>, bool) {
             BinaryOp::Div => (vec![false, true], need(1)),
             BinaryOp::Pow => (vec![true, true], need(1)),
             BinaryOp::Maximum | BinaryOp::Minimum => (vec![true, true], false),
-            BinaryOp::Lt | BinaryOp::Le | BinaryOp::Gt | BinaryOp::Ge | BinaryOp::Eq | BinaryOp::Ne => {
-                none
-            }
+            BinaryOp::Lt
+            | BinaryOp::Le
+            | BinaryOp::Gt
+            | BinaryOp::Ge
+            | BinaryOp::Eq
+            | BinaryOp::Ne => none,
         },
         Op::Where => (vec![true, false, false], false),
         Op::Reduce { op, .. } => match op {
@@ -107,7 +110,49 @@ fn tape_order(root: &Rc<Meta>) -> Vec<Rc<Meta>> {
     order
 }
 
+/// What the tape behind a tensor holds, in pool bytes (each buffer rounded to its pool bucket).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TapeBytes {
+    /// The distinct buffers the backward rules saved.
+    pub saved: u64,
+    /// The outputs of every non-view node on the tape: what a tape that kept every input and
+    /// output would hold.
+    pub outputs: u64,
+    /// Tape nodes.
+    pub nodes: usize,
+}
+
 impl Tensor {
+    /// Measures the tape behind this tensor (before `backward` releases it).
+    pub fn tape_bytes(&self) -> TapeBytes {
+        let bucket = |shape: &[usize]| {
+            crate::device::pool::bucket_size(4 * shape.iter().product::<usize>() as u64)
+        };
+        let (mut saved, mut outputs, mut seen) = (0, 0, std::collections::HashSet::new());
+        let order = tape_order(&self.0.meta);
+        for m in &order {
+            let Some(f) = &m.grad_fn else { continue };
+            if !matches!(
+                f.op,
+                Op::Reshape | Op::Permute(_) | Op::Expand | Op::Slice { .. } | Op::Flip(_)
+            ) {
+                outputs += bucket(&m.shape);
+            }
+            if let Some(sv) = &*f.saved.borrow() {
+                for t in sv.inputs.iter().flatten().chain(&sv.output) {
+                    if seen.insert(t.0.storage.id) {
+                        saved += bucket(&t.0.storage.shape);
+                    }
+                }
+            }
+        }
+        TapeBytes {
+            saved,
+            outputs,
+            nodes: order.len(),
+        }
+    }
+
     /// Back-propagates from this scalar and adds the result into `.grad()` of every leaf that
     /// requires grad. The tape's saved tensors are released as the walk uses them, so a graph can
     /// be walked once (build it again to differentiate again).
@@ -264,7 +309,10 @@ fn rule(c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
         Op::Upload | Op::Fill { .. } | Op::Rand { .. } => vec![],
         Op::Copy => vec![Some(g.clone())],
         Op::Unary(u) => vec![Some(Tensor::unary_grad(*u, c.x(0), g))],
-        Op::UnaryGrad(_) => panic!("second-order gradients of {} are not supported", c.op.name()),
+        Op::UnaryGrad(_) => panic!(
+            "second-order gradients of {} are not supported",
+            c.op.name()
+        ),
         Op::Binary(b) => binary_rule(*b, c, g),
         Op::Where => {
             let m = c.x(0).ne(&Tensor::fill(dev, 0.0, &[]));
@@ -413,7 +461,12 @@ fn layer_norm_rule(eps: f32, c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
     let g = g.compact();
     let x = c.x(0);
     if c.shapes.len() == 1 {
-        let dx = Tensor::pending(dev, Op::LayerNormGrad { eps }, vec![x.clone(), g], x.shape());
+        let dx = Tensor::pending(
+            dev,
+            Op::LayerNormGrad { eps },
+            vec![x.clone(), g],
+            x.shape(),
+        );
         return vec![Some(dx)];
     }
     let dx = c.when(0, || {
@@ -435,7 +488,13 @@ fn layer_norm_rule(eps: f32, c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
 
 /// Conv2d: dx = conv_transpose2d(g, w), dw = conv_grad_weight(x, g). ConvTranspose2d: dx =
 /// conv2d(g, w), dw = conv_grad_weight(g, x). Bias: g summed over (B, H, W).
-fn conv_rule(geom: ConvGeom, bias: bool, transposed: bool, c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
+fn conv_rule(
+    geom: ConvGeom,
+    bias: bool,
+    transposed: bool,
+    c: &Ctx,
+    g: &Tensor,
+) -> Vec<Option<Tensor>> {
     let g = g.contiguous();
     let (dx, dw) = if transposed {
         (

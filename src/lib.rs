@@ -98,7 +98,7 @@ pub mod tensor;
 pub mod train;
 pub mod viz;
 
-pub use autodiff::Gradients;
+pub use autodiff::{Gradients, TapeBytes};
 pub use device::Device;
 pub use error::{Error, Result};
 pub use infer::Predictor;

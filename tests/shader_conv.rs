@@ -113,7 +113,12 @@ fn direct_convolutions_values_and_gradients_match_loops() {
             *v += bias.data[(k / (oh * ow)) % o];
         }
         let db: Vec<f64> = (0..*o)
-            .map(|oo| (0..r.numel()).filter(|k| (k / (oh * ow)) % o == oo).map(|k| r.data[k]).sum())
+            .map(|oo| {
+                (0..r.numel())
+                    .filter(|k| (k / (oh * ow)) % o == oo)
+                    .map(|k| r.data[k])
+                    .sum()
+            })
             .collect();
         let name = format!("conv2d {xs:?} w{ws:?} s{s:?} p{p:?}");
         let (xt, wt, bt) = (
@@ -155,7 +160,10 @@ fn direct_convolutions_values_and_gradients_match_loops() {
             *v += bias_t.data[(k / (th * tw)) % c];
         }
         let name = format!("conv_transpose2d {ys:?} w{ws:?} s{s:?} p{p:?}");
-        let (xt, wt) = (upload(dev, &r).requires_grad(), upload(dev, &wconv).requires_grad());
+        let (xt, wt) = (
+            upload(dev, &r).requires_grad(),
+            upload(dev, &wconv).requires_grad(),
+        );
         let got = xt.conv_transpose2d(&wt, Some(&upload(dev, &bias_t)), *s, *p);
         assert_eq!(got.shape(), ts.as_slice(), "{name}");
         assert_close(&name, &got.to_vec().unwrap(), &yt, Tol::ACCUM);

@@ -155,3 +155,42 @@ fn matmul_with_transposed_b_read_in_place() {
         );
     }
 }
+
+/// The VEC kernel's strided-A path: a transposed A read in place (weight gradients x^T g) and any K,
+/// including K tails of 1-3 elements and K < 4, with and without batches and bias.
+#[test]
+fn matmul_strided_a_and_k_tails() {
+    let Some(dev) = dev() else { return };
+    for (ci, &(batch, m, k, n)) in [
+        (1, 9, 1, 8),
+        (1, 7, 3, 4),
+        (1, 33, 799, 20),
+        (2, 40, 13, 12),
+        (3, 5, 6, 36),
+    ]
+    .iter()
+    .enumerate()
+    {
+        let seed = 40 + 3 * ci as u64;
+        // A stored [batch, K, M] and used transposed; B contiguous [batch, K, N].
+        let at = Host::new(&rand_vec(seed, batch * k * m), &[batch, k, m]);
+        let b = Host::new(&rand_vec(seed + 1, batch * k * n), &[batch, k, n]);
+        let bias = Host::new(&rand_vec(seed + 2, n), &[n]);
+        let a = at.permute(&[0, 2, 1]);
+        let mut want = matmul_ref(&a, &b, batch);
+        let got = upload(dev, &at).t().matmul(&upload(dev, &b));
+        let name = format!("strided A [{batch},{m},{k}]@[{batch},{k},{n}]");
+        assert_close(&name, &got.to_vec().unwrap(), &want, Tol::ACCUM);
+        // The same A made contiguous: K tails on the plain layout, with the fused bias.
+        for (i, w) in want.iter_mut().enumerate() {
+            *w += bias.data[i % n];
+        }
+        let got = upload(dev, &a).matmul_bias(&upload(dev, &b), &upload(dev, &bias));
+        assert_close(
+            &format!("{name} + bias"),
+            &got.to_vec().unwrap(),
+            &want,
+            Tol::ACCUM,
+        );
+    }
+}

@@ -25,7 +25,8 @@ Timing: `--warmup` untimed runs (at least one; the first under torch.utils.flop_
 2 x multiply-adds of matmuls, convolutions and attention, the same quantities src/bench/flops.rs counts), then
 `--iters` timed runs; the median is reported. On CUDA the device is synchronised before the clock is read, GPU time
 comes from CUDA events and peak bytes from torch.cuda.max_memory_allocated (reset before the measured runs); on the
-CPU "infer_gpu_ms" and "peak_bytes" are null. Inference runs under torch.no_grad() in eval mode.
+CPU "infer_gpu_ms" is null and "peak_bytes" is the growth of the process's peak resident set (getrusage ru_maxrss,
+which includes the warm-up runs of the same work) over its resident set just before the measured runs. Inference runs under torch.no_grad() in eval mode.
 
 Versions this was written and run with: Python 3.11, torch 2.15.0 (CPU wheel; CUDA where present),
 transformers 5.27.1 (tools/requirements.txt). Threads: torch's default (one per core) unless `--threads N`.
@@ -37,7 +38,9 @@ transformers 5.27.1 (tools/requirements.txt). Threads: torch's default (one per 
 import argparse
 import json
 import math
+import os
 import platform
+import resource
 import statistics
 import time
 
@@ -167,6 +170,12 @@ def paper_loss(disp, gt, img):
     return silog + 1e-3 * smooth
 
 
+def resident_bytes():
+    """The process's current resident set (Linux /proc/self/statm)."""
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
 def timed(fn, warmup, iters, device):
     """Median wall ms (device synchronised before each clock read), median GPU ms (CUDA events), flops of run 0."""
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
@@ -178,6 +187,7 @@ def timed(fn, warmup, iters, device):
     sync()
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats()
+    rss_before = resident_bytes()
     wall, gpu = [], []
     for _ in range(max(iters, 1)):
         if device.type == "cuda":
@@ -191,7 +201,10 @@ def timed(fn, warmup, iters, device):
             end_ev.record()
             end_ev.synchronize()
             gpu.append(start_ev.elapsed_time(end_ev))
-    peak = torch.cuda.max_memory_allocated() if device.type == "cuda" else None
+    if device.type == "cuda":
+        peak = torch.cuda.max_memory_allocated()
+    else:
+        peak = max(0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - rss_before)
     return statistics.median(wall), (statistics.median(gpu) if gpu else None), peak, counter.get_total_flops()
 
 

@@ -84,9 +84,15 @@ pub struct ModelBenchResult {
     pub infer_ms: f64,
     /// Median summed GPU time of the passes (timestamp queries), where the adapter has them.
     pub infer_gpu_ms: Option<f64>,
+    /// Kernel dispatches and queue submissions of one inference run.
+    pub infer_dispatches: u64,
+    pub infer_submissions: u64,
     /// Median wall milliseconds of one training step (forward, backward, AdamW), with `--train`.
     pub train_step_ms: Option<f64>,
     pub train_gpu_ms: Option<f64>,
+    /// Kernel dispatches and queue submissions of one training step.
+    pub train_dispatches: Option<u64>,
+    pub train_submissions: Option<u64>,
     /// Peak bytes handed out by the pool during the measured inference runs (parameters included).
     pub peak_bytes: u64,
     /// The same during the measured training steps (parameters, moments and gradients included).
@@ -133,14 +139,23 @@ pub fn preset_config(preset: &str, decoder: Decoder) -> Result<DinoSdConfig> {
     })
 }
 
+/// What `time_fn` measured: medians, and launches per run.
+#[derive(Clone, Copy)]
+struct Timing {
+    wall_ms: f64,
+    gpu_ms: Option<f64>,
+    dispatches: u64,
+    submissions: u64,
+}
+
 /// Runs `f` `warmup` times, then `iters` times with the device synchronised before the clock is
-/// read: (median wall ms, median GPU ms where timestamps exist).
+/// read: median wall ms, median GPU ms where timestamps exist, dispatches and submissions per run.
 fn time_fn(
     dev: &Device,
     warmup: usize,
     iters: usize,
     mut f: impl FnMut() -> Result<()>,
-) -> Result<(f64, Option<f64>)> {
+) -> Result<Timing> {
     for _ in 0..warmup {
         f()?;
     }
@@ -148,6 +163,7 @@ fn time_fn(
     dev.trim_pool();
     dev.reset_pool_peak();
     let (mut wall, mut gpu) = (Vec::new(), Vec::new());
+    let before = dev.counters();
     for _ in 0..iters.max(1) {
         let timing = dev.start_gpu_timer();
         let start = Instant::now();
@@ -158,7 +174,14 @@ fn time_fn(
             gpu.extend(dev.stop_gpu_timer()?);
         }
     }
-    Ok((median(wall), (!gpu.is_empty()).then(|| median(gpu))))
+    let after = dev.counters();
+    let n = iters.max(1) as u64;
+    Ok(Timing {
+        wall_ms: median(wall),
+        gpu_ms: (!gpu.is_empty()).then(|| median(gpu)),
+        dispatches: (after.dispatches - before.dispatches) / n,
+        submissions: (after.submissions - before.submissions) / n,
+    })
 }
 
 /// Six random views (and a smooth depth ground truth) per sample, for the training step.
@@ -191,9 +214,9 @@ fn param_bytes(params: &[Tensor]) -> u64 {
 
 /// What one mode measured: (wall ms, GPU ms) pairs and pool peaks.
 struct Measured {
-    infer: (f64, Option<f64>),
+    infer: Timing,
     infer_peak: u64,
-    train: Option<(f64, Option<f64>)>,
+    train: Option<Timing>,
     train_peak: Option<u64>,
     param_bytes: u64,
 }
@@ -299,7 +322,7 @@ pub fn run(dev: &Device, b: &ModelBench) -> Result<ModelBenchResult> {
         ),
     };
     let gflop = flop / 1e9;
-    let infer_gflops = gflop / (m.infer.0 / 1e3);
+    let infer_gflops = gflop / (m.infer.wall_ms / 1e3);
     Ok(ModelBenchResult {
         engine: "dino-sd",
         adapter: dev.info().name.clone(),
@@ -314,16 +337,20 @@ pub fn run(dev: &Device, b: &ModelBench) -> Result<ModelBenchResult> {
         },
         iters: b.iters.max(1),
         warmup: b.warmup,
-        infer_ms: m.infer.0,
-        infer_gpu_ms: m.infer.1,
-        train_step_ms: m.train.map(|t| t.0),
-        train_gpu_ms: m.train.and_then(|t| t.1),
+        infer_ms: m.infer.wall_ms,
+        infer_gpu_ms: m.infer.gpu_ms,
+        infer_dispatches: m.infer.dispatches,
+        infer_submissions: m.infer.submissions,
+        train_step_ms: m.train.map(|t| t.wall_ms),
+        train_gpu_ms: m.train.and_then(|t| t.gpu_ms),
+        train_dispatches: m.train.map(|t| t.dispatches),
+        train_submissions: m.train.map(|t| t.submissions),
         peak_bytes: m.infer_peak,
         train_peak_bytes: m.train_peak,
         param_bytes: m.param_bytes,
         gflop,
         infer_gflops,
-        train_gflops: m.train.map(|t| 3.0 * gflop / (t.0 / 1e3)),
+        train_gflops: m.train.map(|t| 3.0 * gflop / (t.wall_ms / 1e3)),
         peak_gflops: b.peak_gflops,
         pct_peak: b.peak_gflops.map(|p| 100.0 * infer_gflops / p),
     })

@@ -230,10 +230,19 @@ fn print_result(line: &str, json: bool) -> Result<serde_json::Value> {
         })
     };
     let opt = |k: &str| ms(&v, k).map_or("-".to_string(), |x| format!("{x:.1}"));
-    let peak = v
-        .get("peak_bytes")
-        .and_then(|x| x.as_f64())
-        .map_or("-".to_string(), |b| format!("{:.1} MiB", b / 1048576.0));
+    let mib = |k: &str| {
+        v.get(k)
+            .and_then(|x| x.as_f64())
+            .map_or("-".to_string(), |b| format!("{:.1} MiB", b / 1048576.0))
+    };
+    let (peak, train_peak) = (mib("peak_bytes"), mib("train_peak_bytes"));
+    let launches = |d: &str, sub: &str| match (
+        v.get(d).and_then(|x| x.as_u64()),
+        v.get(sub).and_then(|x| x.as_u64()),
+    ) {
+        (Some(d), Some(s)) => format!(" ({d} dispatches, {s} submissions)"),
+        _ => String::new(),
+    };
     let who = if s("engine") == "pytorch" {
         format!(
             "{} ({}, {} threads, {} attention)",
@@ -246,7 +255,7 @@ fn print_result(line: &str, json: bool) -> Result<serde_json::Value> {
         s("adapter")
     };
     println!(
-        "{} {} {} x{} {}: infer {} ms (gpu {} ms), train step {} ms, peak {peak}, {:.1} GFLOP, {} GFLOP/s",
+        "{} {} {} x{} {}: infer {} ms (gpu {} ms){}, peak {peak}; train step {} ms{}, peak {train_peak}; {:.1} GFLOP, {} GFLOP/s",
         s("engine"),
         who,
         s("preset"),
@@ -254,7 +263,9 @@ fn print_result(line: &str, json: bool) -> Result<serde_json::Value> {
         s("size") + " " + &s("mode"),
         opt("infer_ms"),
         opt("infer_gpu_ms"),
+        launches("infer_dispatches", "infer_submissions"),
         opt("train_step_ms"),
+        launches("train_dispatches", "train_submissions"),
         ms(&v, "gflop").unwrap_or(0.0),
         opt("infer_gflops"),
     );

@@ -11,6 +11,7 @@ pub mod shader;
 use crate::error::{Error, Result};
 use pool::{Pool, PoolStats, PooledBuffer};
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 /// The most dispatches recorded into one command buffer before it is submitted. The inputs of a
@@ -54,6 +55,15 @@ pub(crate) struct Inner {
     checked_shaders: bool,
     /// While GPU timing is on: one readback buffer of two timestamps per submitted pass.
     timer: Mutex<Option<Vec<wgpu::Buffer>>>,
+    dispatches: AtomicU64,
+    submissions: AtomicU64,
+}
+
+/// Kernel launches and queue submissions (readbacks included) since the device was created.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Counters {
+    pub dispatches: u64,
+    pub submissions: u64,
 }
 
 /// One kernel launch: shader file, entry point, specialisation defines, a parameter block (32-bit
@@ -203,6 +213,8 @@ impl Device {
                 lost,
                 checked_shaders,
                 timer: Mutex::new(None),
+                dispatches: AtomicU64::new(0),
+                submissions: AtomicU64::new(0),
             }),
         })
     }
@@ -232,6 +244,13 @@ impl Device {
     /// Starts a new window for `pool_stats().peak_in_use_bytes` (benchmarks measure one case).
     pub fn reset_pool_peak(&self) {
         pool::reset_peak(&self.inner.pool);
+    }
+    /// Dispatches and submissions so far (benchmarks report them per step).
+    pub fn counters(&self) -> Counters {
+        Counters {
+            dispatches: self.inner.dispatches.load(Ordering::Relaxed),
+            submissions: self.inner.submissions.load(Ordering::Relaxed),
+        }
     }
     /// Number of distinct compiled pipelines.
     pub fn pipeline_count(&self) -> usize {
@@ -351,6 +370,7 @@ impl Device {
             .create_command_encoder(&Default::default());
         enc.copy_buffer_to_buffer(buf, (offset * 4) as u64, &staging, 0, bytes);
         self.inner.queue.submit([enc.finish()]);
+        self.inner.submissions.fetch_add(1, Ordering::Relaxed);
         let (tx, rx) = std::sync::mpsc::channel();
         staging.slice(..).map_async(wgpu::MapMode::Read, move |r| {
             let _ = tx.send(r);
@@ -593,6 +613,10 @@ impl Recorder {
             }
         }
         inner.queue.submit([enc.finish()]);
+        inner
+            .dispatches
+            .fetch_add(self.recorded.len() as u64, Ordering::Relaxed);
+        inner.submissions.fetch_add(1, Ordering::Relaxed);
         self.recorded.clear();
         self.params.clear();
         // The parameter buffer of the submitted batch goes back to the pool with the held tensors.

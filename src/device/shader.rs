@@ -92,6 +92,8 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
         &["BIAS"],
         &["VEC"],
         &["VEC", "BIAS"],
+        &["VEC", "ASTRIDE"],
+        &["VEC", "ASTRIDE", "BIAS"],
         &["TRANS_B"],
         &["TRANS_B", "KVEC"],
         &["TRANS_B", "KVEC", "BIAS"],

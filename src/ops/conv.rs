@@ -79,7 +79,12 @@ impl Tensor {
 
     /// `conv2d` over an image of exactly (geom.in_h, geom.in_w).
     #[track_caller]
-    pub(crate) fn conv2d_geom(&self, weight: &Tensor, bias: Option<&Tensor>, geom: ConvGeom) -> Tensor {
+    pub(crate) fn conv2d_geom(
+        &self,
+        weight: &Tensor,
+        bias: Option<&Tensor>,
+        geom: ConvGeom,
+    ) -> Tensor {
         let (o, c) = (weight.dim(0), weight.dim(1));
         assert_eq!(
             self.dim(1),

@@ -370,7 +370,15 @@ pub(crate) fn encode_fill(
 ) -> Result<()> {
     let n: usize = shape.iter().product();
     let p = Params::default().u(n).f(value).u(0);
-    dispatch(rec, "store.wgsl", vec![("FILL", String::new())], p, &[], out, groups_elem(n))
+    dispatch(
+        rec,
+        "store.wgsl",
+        vec![("FILL", String::new())],
+        p,
+        &[],
+        out,
+        groups_elem(n),
+    )
 }
 
 /// `dst[0..n] += src[src_off..src_off + n]` in place (gradient accumulation into a leaf's buffer).

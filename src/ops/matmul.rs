@@ -64,13 +64,17 @@ impl Tensor {
                 t.expand(&full).contiguous().reshape(&[batch, rows, cols])
             }
         };
-        let a3 = flat(a, ba, m, k);
         // A transposed view of contiguous data is read in place by the TRANS_B kernel.
         let trans_b = !b.is_contiguous() && b.t().is_contiguous();
         let b3 = if trans_b {
             flat(&b.t(), bb, n, k)
         } else {
             flat(b, bb, k, n)
+        };
+        // The VEC kernel reads any strided A in place (ASTRIDE); the others need it contiguous.
+        let a3 = match (trans_b, vec_b_ok(&b3, n, k)) {
+            (false, true) => strided_a3(a, &bs, m, k).unwrap_or_else(|| flat(a, ba, m, k)),
+            _ => flat(a, ba, m, k),
         };
         let mut ins = vec![a3, b3];
         if let Some(bias) = bias {
@@ -116,13 +120,25 @@ pub(crate) fn encode_matmul(
     if trans_b {
         return encode_trans_b(rec, bias, xs, out, (batch, m, n, k));
     }
-    let a_bs = if a.dim(0) == 1 { 0 } else { m * k };
     let b_bs = if b.dim(0) == 1 { 0 } else { k * n };
     let (ao, bo) = (a.layout().offset, b.layout().offset);
-    // VEC shares A rows across a subgroup with subgroupBroadcast: it needs subgroups of at least 8 lanes.
-    let caps = a.device().caps();
-    let sub8 = caps.subgroups && caps.subgroup_min_size >= 8;
-    let vec = sub8 && k % 4 == 0 && n % 4 == 0 && ao % 4 == 0 && bo % 4 == 0 && k > 0;
+    let vec = vec_b_ok(b, n, k);
+    let a_fast = a.is_contiguous() && k % 4 == 0 && ao % 4 == 0;
+    let st = &a.layout().strides;
+    let (a_bs, a_rs, a_ks) = if a.dim(0) == 1 {
+        (0, st[1], st[2])
+    } else {
+        (st[0], st[1], st[2])
+    };
+    assert!(
+        vec && !a_fast || a.is_contiguous(),
+        "matmul: a strided A operand needs the VEC kernel"
+    );
+    let (a_bs, a_rs, a_ks) = if a.is_contiguous() {
+        (if a.dim(0) == 1 { 0 } else { m * k }, k, 1)
+    } else {
+        (a_bs as usize, a_rs as usize, a_ks as usize)
+    };
     // (row tiles, column tiles, threads per tile): VEC tiles are 32 rows x (64 lanes x 8 columns)
     // computed by one workgroup; scalar tiles are 4 x 4 computed by one thread.
     let (tiles_m, tiles_n, threads) = if vec {
@@ -130,10 +146,15 @@ pub(crate) fn encode_matmul(
     } else {
         (m.div_ceil(4), n.div_ceil(4), 1)
     };
-    let p = matmul_params((batch, m, n, k), (ao, bo), (a_bs, b_bs), (tiles_m, tiles_n));
+    let p = matmul_params((batch, m, n, k), (ao, bo), (a_bs, b_bs), (tiles_m, tiles_n))
+        .u(a_rs)
+        .u(a_ks);
     let mut defs = vec![];
     if vec {
         defs.push(("VEC", String::new()));
+        if !a_fast {
+            defs.push(("ASTRIDE", String::new()));
+        }
     }
     let bufs: Vec<wgpu::Buffer> = xs.iter().map(buffer).collect();
     if bias {
@@ -151,6 +172,43 @@ pub(crate) fn encode_matmul(
     )
 }
 
+/// Whether the VEC kernel can take B3 [Bb, K, N] (contiguous) on its device: it shares A rows across
+/// a subgroup with subgroupBroadcast (subgroups of at least 8 lanes) and reads B as vec4 along N.
+fn vec_b_ok(b3: &Tensor, n: usize, k: usize) -> bool {
+    let caps = b3.device().caps();
+    caps.subgroups
+        && caps.subgroup_min_size >= 8
+        && n % 4 == 0
+        && b3.layout().offset % 4 == 0
+        && b3.is_contiguous()
+        && k > 0
+}
+
+/// `a` [.., M, K] as a [Ba, M, K] view of its own storage (no copy) when its strides are
+/// non-negative and its batch axes are none, all 1, or the single broadcast batch axis.
+fn strided_a3(a: &Tensor, bs: &[usize], m: usize, k: usize) -> Option<Tensor> {
+    let l = a.layout();
+    let r = a.rank();
+    if l.strides.iter().any(|&s| s < 0) {
+        return None;
+    }
+    let (sm, sk) = (l.strides[r - 2], l.strides[r - 1]);
+    let batch_of_a: usize = a.shape()[..r - 2].iter().product();
+    let (shape, strides) = if batch_of_a == 1 {
+        (vec![1, m, k], vec![0, sm, sk])
+    } else if r == 3 && bs == &a.shape()[..1] {
+        (vec![a.dim(0), m, k], vec![l.strides[0], sm, sk])
+    } else {
+        return None;
+    };
+    let layout = crate::tensor::Layout {
+        shape,
+        strides,
+        offset: l.offset,
+    };
+    Some(a.view(Op::Reshape, layout))
+}
+
 /// C = A @ B^T with B stored [Bb, N, K]: 4 x 4 blocks of dot products along K.
 fn encode_trans_b(
     rec: &mut Recorder,
@@ -164,7 +222,9 @@ fn encode_trans_b(
     let b_bs = if b.dim(0) == 1 { 0 } else { n * k };
     let (ao, bo) = (a.layout().offset, b.layout().offset);
     let (tiles_m, tiles_n) = (m.div_ceil(4), n.div_ceil(4));
-    let p = matmul_params((batch, m, n, k), (ao, bo), (a_bs, b_bs), (tiles_m, tiles_n));
+    let p = matmul_params((batch, m, n, k), (ao, bo), (a_bs, b_bs), (tiles_m, tiles_n))
+        .u(k)
+        .u(1);
     let mut defs = vec![("TRANS_B", String::new())];
     if k % 4 == 0 && ao % 4 == 0 && bo % 4 == 0 && k > 0 {
         defs.push(("KVEC", String::new()));

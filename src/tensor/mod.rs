@@ -207,7 +207,13 @@ impl Tensor {
             .map(|(t, &s)| s.then(|| t.detach()))
             .collect();
         let output = save_out.then(|| {
-            Tensor::with_meta(&inputs[0].0.device, layout.clone(), storage.clone(), false, None)
+            Tensor::with_meta(
+                &inputs[0].0.device,
+                layout.clone(),
+                storage.clone(),
+                false,
+                None,
+            )
         });
         GradFn {
             op: op.clone(),
@@ -243,9 +249,8 @@ impl Tensor {
     /// Records a view of this tensor's storage with a new layout.
     pub(crate) fn view(&self, op: Op, layout: Layout) -> Tensor {
         let requires_grad = grad_enabled() && self.tracks_grad();
-        let grad_fn = requires_grad.then(|| {
-            Tensor::grad_fn(&op, std::slice::from_ref(self), &self.0.storage, &layout)
-        });
+        let grad_fn = requires_grad
+            .then(|| Tensor::grad_fn(&op, std::slice::from_ref(self), &self.0.storage, &layout));
         Tensor::with_meta(
             &self.0.device,
             layout,
