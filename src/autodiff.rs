@@ -7,8 +7,8 @@
 //! until cleared, as PyTorch accumulates `.grad`.
 
 use crate::error::Result;
-use crate::ops::{attention, BinaryOp, ConvGeom, Op, ReduceOp};
-use crate::tensor::{no_grad, Meta, Saved, Tensor};
+use crate::ops::{attention, BinaryOp, Checkpoint, ConvGeom, Op, ReduceOp};
+use crate::tensor::{enable_grad, no_grad, Meta, SavedTensor, Tensor};
 use std::collections::{BTreeMap, HashMap};
 use std::rc::Rc;
 
@@ -64,6 +64,7 @@ pub(crate) fn saves(op: &Op, needs: &[bool]) -> (Vec<bool>, bool) {
             ((0..n).map(|i| i < 2 && need(1 - i)).collect(), false)
         }
         Op::Attention { .. } => (vec![true; 3], true),
+        Op::Checkpoint(_) => (vec![true], false),
         Op::IndexSelect { .. } | Op::IndexAdd { .. } => (vec![false, true], false),
         Op::UnaryGrad(_)
         | Op::LayerNormGrad { .. }
@@ -71,6 +72,8 @@ pub(crate) fn saves(op: &Op, needs: &[bool]) -> (Vec<bool>, bool) {
         | Op::AttentionGradQ { .. }
         | Op::AttentionGradKV { .. }
         | Op::ConvGradWeight { .. }
+        | Op::PackF16
+        | Op::UnpackF16
         | Op::Resample { .. }
         | Op::Concat { .. }
         | Op::Pad { .. }
@@ -140,8 +143,9 @@ impl Tensor {
             }
             if let Some(sv) = &*f.saved.borrow() {
                 for t in sv.inputs.iter().flatten().chain(&sv.output) {
-                    if seen.insert(t.0.storage.id) {
-                        saved += bucket(&t.0.storage.shape);
+                    let st = t.storage();
+                    if seen.insert(st.id) {
+                        saved += bucket(&st.shape);
                     }
                 }
             }
@@ -168,11 +172,18 @@ impl Tensor {
             self.tracks_grad(),
             "backward(): this tensor does not depend on any tensor that requires grad"
         );
+        self.backward_from(Tensor::fill(self.device(), 1.0, self.shape()))
+    }
+
+    /// Back-propagates `seed` (the gradient of some scalar with respect to this tensor, of its
+    /// shape) into `.grad()` of every leaf that requires grad.
+    #[track_caller]
+    pub fn backward_from(&self, seed: Tensor) -> Result<Gradients> {
+        assert_eq!(seed.shape(), self.shape(), "backward_from: seed shape");
         let _guard = no_grad();
-        let dev = self.device().clone();
         let order = tape_order(&self.0.meta);
         let mut grads: BTreeMap<u64, Tensor> = BTreeMap::new();
-        grads.insert(self.id(), Tensor::fill(&dev, 1.0, self.shape()));
+        grads.insert(self.id(), seed);
         let mut leaves: Vec<(Rc<Meta>, Tensor)> = Vec::new();
         let mut result = HashMap::new();
         for (walked, m) in order.iter().rev().enumerate() {
@@ -189,10 +200,19 @@ impl Tensor {
                         let ctx = Ctx {
                             op: &f.op,
                             shapes: &f.shapes,
-                            saved,
+                            inputs: saved
+                                .inputs
+                                .iter()
+                                .map(|s| s.as_ref().map(SavedTensor::restore))
+                                .collect(),
+                            output: saved.output.as_ref().map(SavedTensor::restore),
                             needs: f.next.iter().map(Option::is_some).collect(),
                         };
-                        let gi = rule(&ctx, &g);
+                        drop(saved);
+                        let gi = match &f.op {
+                            Op::Checkpoint(ck) => checkpoint_rule(ck, &ctx, &g)?,
+                            _ => rule(&ctx, &g),
+                        };
                         drop(ctx);
                         for (next, gin) in f.next.iter().zip(gi) {
                             let (Some(next), Some(gin)) = (next, gin) else {
@@ -213,7 +233,9 @@ impl Tensor {
                     }
                 }
             }
-            if (walked + 1) % CHUNK == 0 {
+            if (walked + 1) % CHUNK == 0
+                || matches!(m.grad_fn.as_ref().map(|f| &f.op), Some(Op::Checkpoint(_)))
+            {
                 flush(&grads, &mut leaves, &mut result)?;
             }
         }
@@ -262,18 +284,33 @@ fn flush(
     Ok(())
 }
 
+/// Runs the block again with a tape from a fresh leaf holding its saved input, back-propagates `g`
+/// through it (the parameters it uses accumulate their gradients), and returns the input's.
+fn checkpoint_rule(ck: &Checkpoint, c: &Ctx, g: &Tensor) -> Result<Vec<Option<Tensor>>> {
+    let x = c.x(0).requires_grad();
+    let y = {
+        let _g = enable_grad();
+        (ck.0)(&x)
+    };
+    if y.tracks_grad() {
+        y.backward_from(g.clone())?;
+    }
+    Ok(vec![x.grad()])
+}
+
 /// A node's view of its tape entry while its rule runs.
 struct Ctx<'a> {
     op: &'a Op,
     shapes: &'a [Vec<usize>],
-    saved: Saved,
+    inputs: Vec<Option<Tensor>>,
+    output: Option<Tensor>,
     needs: Vec<bool>,
 }
 
 impl Ctx<'_> {
     /// Saved input `i`.
     fn x(&self, i: usize) -> &Tensor {
-        self.saved.inputs[i].as_ref().unwrap_or_else(|| {
+        self.inputs[i].as_ref().unwrap_or_else(|| {
             panic!(
                 "backward of {}: input {i} was not saved (autodiff::saves)",
                 self.op.name()
@@ -282,7 +319,7 @@ impl Ctx<'_> {
     }
     /// The saved output.
     fn y(&self) -> &Tensor {
-        self.saved.output.as_ref().unwrap_or_else(|| {
+        self.output.as_ref().unwrap_or_else(|| {
             panic!(
                 "backward of {}: the output was not saved (autodiff::saves)",
                 self.op.name()
@@ -392,6 +429,8 @@ fn rule(c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
             vec![Some(g.pad(&before, &after, 0.0))]
         }
         Op::Flip(axis) => vec![Some(g.flip(*axis))],
+        Op::Checkpoint(_) => unreachable!("checkpoint_rule runs checkpoints"),
+        Op::PackF16 | Op::UnpackF16 => panic!("{} is not differentiable", c.op.name()),
     }
 }
 

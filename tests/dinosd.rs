@@ -156,3 +156,82 @@ fn finite_differences_through_the_whole_model() {
         }
     }
 }
+
+/// Gradients of every parameter with and without activation checkpointing of the encoder blocks
+/// agree (the recomputation runs the same kernels), and the checkpointed tape keeps less.
+#[test]
+fn checkpointed_encoder_blocks_give_the_same_gradients() {
+    let Some(dev) = dev() else { return };
+    let px = pixels(dev, 11);
+    let gt = Tensor::from_slice(dev, &rand_range(12, 6 * H * W, 2.0, 30.0), &[6, 1, H, W]).unwrap();
+    let run = |checkpoint_blocks: bool| {
+        let cfg = DinoSdConfig {
+            checkpoint_blocks,
+            ..DinoSdConfig::tiny()
+        };
+        let model = DinoSd::fresh(dev, &cfg, 4).unwrap();
+        let params = model.params();
+        for (_, _, p) in &params {
+            p.set_requires_grad(true);
+        }
+        let depth = model.depth(&model.forward(&px, true).unwrap());
+        let loss = silog(&depth, &gt, 0.1, 80.0, SilogForm::PAPER).unwrap();
+        let tape = loss.tape_bytes();
+        loss.backward().unwrap();
+        // (Parameters the loss does not reach, such as the unused final encoder norm, get none.)
+        let grads: Vec<Option<Vec<f32>>> = params
+            .iter()
+            .map(|(_, _, p)| p.grad().map(|g| g.to_vec().unwrap()))
+            .collect();
+        (grads, tape)
+    };
+    let (plain, plain_tape) = run(false);
+    let (ckpt, ckpt_tape) = run(true);
+    assert!(plain.iter().filter(|g| g.is_some()).count() > 20);
+    for (k, (a, b)) in plain.iter().zip(&ckpt).enumerate() {
+        let (Some(a), Some(b)) = (a, b) else {
+            assert_eq!(
+                a.is_some(),
+                b.is_some(),
+                "parameter {k}: gradient in one run only"
+            );
+            continue;
+        };
+        let scale = a.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-30);
+        let diff = a.iter().zip(b).fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+        assert!(
+            diff <= 1e-6 * scale,
+            "parameter {k}: checkpointed gradient differs by {diff:e} (max |g| {scale:e})"
+        );
+    }
+    assert!(
+        ckpt_tape.saved < plain_tape.saved,
+        "checkpointing saved {} B, without {} B",
+        ckpt_tape.saved,
+        plain_tape.saved
+    );
+}
+
+/// With `f16_saved` the tape keeps the large activations at half the bytes.
+#[test]
+fn f16_saved_activations_halve_the_tape() {
+    let Some(dev) = dev() else { return };
+    let px = pixels(dev, 13);
+    let saved = |f16_saved: bool| {
+        let cfg = DinoSdConfig {
+            f16_saved,
+            ..DinoSdConfig::tiny()
+        };
+        let model = DinoSd::fresh(dev, &cfg, 5).unwrap();
+        for (_, _, p) in model.params() {
+            p.set_requires_grad(true);
+        }
+        let disp = model.forward(&px, true).unwrap();
+        disp.mul(&disp).mean_all().tape_bytes().saved
+    };
+    let (full, half) = (saved(false), saved(true));
+    assert!(
+        (half as f64) < 0.75 * full as f64,
+        "saved {half} B with f16 storage, {full} B without"
+    );
+}

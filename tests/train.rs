@@ -335,3 +335,30 @@ fn short_synthetic_run_lowers_validation_absrel() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Saved activations stored as f16 keep a 20-step training loss curve within 1e-2 (relative) of
+/// the f32 run.
+#[test]
+fn f16_saved_activations_follow_the_f32_loss_curve() {
+    let Some(dev) = dev() else { return };
+    let data = InMemory(vec![sample(7), sample(8)]);
+    let curve = |f16_saved: bool| -> Vec<f32> {
+        let mut cfg = config(20, false);
+        cfg.model.f16_saved = f16_saved;
+        let mut tr = trainer(dev, cfg);
+        (0..20)
+            .map(|_| applied(tr.step(&data).unwrap()).total)
+            .collect()
+    };
+    let (full, half) = (curve(false), curve(true));
+    for (k, (a, b)) in full.iter().zip(&half).enumerate() {
+        assert!(
+            (a - b).abs() <= 1e-2 * a.abs(),
+            "step {k}: loss {b} with f16 saved activations, {a} with f32"
+        );
+    }
+    assert_ne!(
+        full, half,
+        "f16 storage changed nothing: nothing was stored at half size"
+    );
+}

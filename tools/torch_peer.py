@@ -170,6 +170,15 @@ def paper_loss(disp, gt, img):
     return silog + 1e-3 * smooth
 
 
+def augmix_jsd(disps, n):
+    """AugMix consistency of src/loss/augmix_jsd.rs on the depths of the clean and two augmented copies."""
+    depth = [1.0 / (1.0 / 80.0 + (1.0 / 0.1 - 1.0 / 80.0) * d).reshape(n, -1) for d in disps]
+    logp = [F.log_softmax(d, dim=1) for d in depth]
+    p = [lp.exp() for lp in logp]
+    m = ((p[0] + p[1] + p[2]) / 3.0).clamp(1e-7, 1.0).log()
+    return sum(F.kl_div(m, pk, reduction="batchmean") for pk in p) / 3.0
+
+
 def resident_bytes():
     """The process's current resident set (Linux /proc/self/statm)."""
     with open("/proc/self/statm") as f:
@@ -223,6 +232,10 @@ def main():
     p.add_argument("--warmup", type=int, default=1)
     p.add_argument("--encoder-only", action="store_true")
     p.add_argument("--train", action="store_true")
+    p.add_argument("--augmix", action="store_true", help="train on the views plus two AugMix copies (3x the images) with the JSD term")
+    p.add_argument("--checkpoint", action="store_true", help="gradient checkpointing of every encoder block while training")
+    p.add_argument("--f16-saved", action="store_true", help="saved activations (not parameters, >= 4096 elements) kept as float16 "
+                   "by torch.autograd.graph.saved_tensors_hooks, as the engine's --f16-saved")
     p.add_argument("--decoder", default="depth-anything", choices=["depth-anything", "dino-sd"])
     p.add_argument("--attn", default="sdpa", choices=["sdpa", "eager"])
     p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
@@ -257,14 +270,41 @@ def main():
         opt = torch.optim.AdamW([{"params": enc, "lr": 5e-6}, {"params": dec, "lr": 2e-5}], weight_decay=0.01)
         gt = (2.0 + 40.0 * torch.arange(h, device=device, dtype=torch.float32) / h).view(1, 1, h, 1).expand(args.views, 1, h, w)
 
+        if args.checkpoint:
+            (model if args.encoder_only else model.backbone).gradient_checkpointing_enable()
+        # AugMix: the two augmented copies are made on the host in the engine; here two perturbed
+        # copies of the same views, so the network sees 3x the images as it does there.
+        batch = torch.cat([pixels, (pixels * 0.9).clamp(0, 1), (pixels + 0.05).clamp(0, 1)]) if args.augmix and not args.encoder_only else pixels
+
         def step():
-            out = forward()
-            loss = (out ** 2).mean() if args.encoder_only else paper_loss(out, gt, pixels)
+            if args.encoder_only:
+                out = model(pixel_values=batch).last_hidden_state
+                loss = (out ** 2).mean()
+            else:
+                out = model(batch)
+                n = args.views
+                loss = paper_loss(out[:n], gt, pixels)
+                if args.augmix:
+                    loss = loss + 1e-2 * augmix_jsd([out[:n], out[n:2 * n], out[2 * n:]], n)
             loss.backward()
             opt.step()
             opt.zero_grad(set_to_none=True)
 
-        train_ms, train_gpu, train_peak, _ = timed(step, args.warmup, args.iters, device)
+        if args.f16_saved:
+            params = {id(q) for q in model.parameters()}
+
+            def pack(t):
+                if id(t) in params or t.dtype != torch.float32 or t.numel() < 4096:
+                    return t
+                return (t.half(),)
+
+            def unpack(t):
+                return t[0].float() if isinstance(t, tuple) else t
+
+            with torch.autograd.graph.saved_tensors_hooks(pack, unpack):
+                train_ms, train_gpu, train_peak, _ = timed(step, args.warmup, args.iters, device)
+        else:
+            train_ms, train_gpu, train_peak, _ = timed(step, args.warmup, args.iters, device)
     gflop = flop / 1e9
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else (platform.processor() or platform.machine())
     out = {
@@ -273,7 +313,7 @@ def main():
         "preset": args.preset, "size": f"{h}x{w}", "views": args.views,
         "mode": "encoder" if args.encoder_only else "model",
         "decoder": "none" if args.encoder_only else ("tiny" if args.preset == "tiny" else args.decoder),
-        "iters": max(args.iters, 1), "warmup": args.warmup,
+        "iters": max(args.iters, 1), "warmup": args.warmup, "augmix": args.augmix, "checkpoint": args.checkpoint, "f16_saved": args.f16_saved,
         "infer_ms": infer_ms, "infer_gpu_ms": infer_gpu, "train_step_ms": train_ms, "train_gpu_ms": train_gpu,
         "peak_bytes": peak, "train_peak_bytes": train_peak,
         "param_bytes": sum(4 * q.numel() for q in model.parameters()),

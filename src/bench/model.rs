@@ -62,6 +62,12 @@ pub struct ModelBench {
     pub warmup: usize,
     pub mode: Mode,
     pub train: bool,
+    /// Training steps see the views plus two AugMix copies.
+    pub augmix: bool,
+    /// Activation checkpointing of the encoder blocks.
+    pub checkpoint: bool,
+    /// Saved activations stored as f16.
+    pub f16_saved: bool,
     pub decoder: Decoder,
     pub seed: u64,
     /// The adapter's peak GFLOP/s for the % of peak; None: not reported.
@@ -80,6 +86,9 @@ pub struct ModelBenchResult {
     pub decoder: &'static str,
     pub iters: usize,
     pub warmup: usize,
+    pub augmix: bool,
+    pub checkpoint: bool,
+    pub f16_saved: bool,
     /// Median wall milliseconds of graph build + realize + device sync.
     pub infer_ms: f64,
     /// Median summed GPU time of the passes (timestamp queries), where the adapter has them.
@@ -222,7 +231,8 @@ struct Measured {
 }
 
 fn measure_encoder(dev: &Device, b: &ModelBench, ec: &Dinov2Config) -> Result<Measured> {
-    let enc = Dinov2::load(&WeightStore::fresh(b.seed), dev, ec, "")?;
+    let mut enc = Dinov2::load(&WeightStore::fresh(b.seed), dev, ec, "")?;
+    enc.checkpoint_blocks = b.checkpoint;
     let px = Tensor::rand_uniform(dev, &[b.views, 3, b.h, b.w], 0.0, 1.0, b.seed + 1);
     px.realize()?;
     let mut named = Vec::new();
@@ -242,6 +252,7 @@ fn measure_encoder(dev: &Device, b: &ModelBench, ec: &Dinov2Config) -> Result<Me
             AdamWConfig::default(),
         )?;
         train = Some(time_fn(dev, b.warmup, b.iters, || {
+            let _half = b.f16_saved.then(crate::tensor::save_f16);
             let y = enc.forward(&px)?.last_hidden_state;
             y.mul(&y).mean_all().backward()?;
             opt.step(&[5e-6])?;
@@ -284,7 +295,7 @@ fn measure_model(dev: &Device, b: &ModelBench, cfg: &DinoSdConfig) -> Result<Mea
         let samples = b.views / VIEWS;
         let tc = TrainConfig {
             model: cfg.clone(),
-            augmix: false,
+            augmix: b.augmix,
             samples_per_step: samples,
             seed: b.seed,
             ..TrainConfig::default()
@@ -311,7 +322,9 @@ pub fn run(dev: &Device, b: &ModelBench) -> Result<ModelBenchResult> {
     if b.views == 0 {
         return Err(Error::Config("--views must be at least 1".into()));
     }
-    let cfg = preset_config(&b.preset, b.decoder)?;
+    let mut cfg = preset_config(&b.preset, b.decoder)?;
+    cfg.checkpoint_blocks = b.checkpoint;
+    cfg.f16_saved = b.f16_saved;
     let ec = cfg.encoder_config()?;
     let enc_flops = flops::encoder(&ec, b.h, b.w, b.views);
     let (m, flop) = match b.mode {
@@ -337,6 +350,9 @@ pub fn run(dev: &Device, b: &ModelBench) -> Result<ModelBenchResult> {
         },
         iters: b.iters.max(1),
         warmup: b.warmup,
+        augmix: b.augmix,
+        checkpoint: b.checkpoint,
+        f16_saved: b.f16_saved,
         infer_ms: m.infer.wall_ms,
         infer_gpu_ms: m.infer.gpu_ms,
         infer_dispatches: m.infer.dispatches,

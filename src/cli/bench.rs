@@ -49,6 +49,16 @@ pub struct ModelArgs {
     /// Also time one training step (forward, backward, AdamW; one sample of 6 views, no AugMix).
     #[arg(long)]
     train: bool,
+    /// Train on the views plus two AugMix copies (3x the images, with the JSD term), as the paper
+    /// (whole model only).
+    #[arg(long)]
+    augmix: bool,
+    /// Activation checkpointing of every encoder block while training.
+    #[arg(long)]
+    checkpoint: bool,
+    /// Store the activations a training step saves for its backward pass as f16.
+    #[arg(long)]
+    f16_saved: bool,
     #[arg(long, value_enum, default_value = "depth-anything")]
     decoder: DecoderArg,
     /// Peak GFLOP/s of the adapter for the % of peak (default: 95 per core on a CPU adapter).
@@ -151,6 +161,9 @@ fn model_cmd(a: ModelArgs) -> Result<()> {
             Mode::Model
         },
         train: a.train,
+        augmix: a.augmix,
+        checkpoint: a.checkpoint,
+        f16_saved: a.f16_saved,
         decoder,
         seed: a.seed,
         peak_gflops: a.peak_gflops.or_else(|| model::default_peak_gflops(&dev)),
@@ -190,8 +203,15 @@ fn run_peer(py: &Path, a: &ModelArgs, decoder: Decoder) -> Result<String> {
     if a.encoder_only {
         cmd.arg("--encoder-only");
     }
-    if a.train {
-        cmd.arg("--train");
+    for (on, flag) in [
+        (a.train, "--train"),
+        (a.augmix, "--augmix"),
+        (a.checkpoint, "--checkpoint"),
+        (a.f16_saved, "--f16-saved"),
+    ] {
+        if on {
+            cmd.arg(flag);
+        }
     }
     let out = cmd
         .stderr(std::process::Stdio::inherit())

@@ -135,6 +135,8 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
     v.push(("optim.wgsl", vec![]));
     v.push(("store.wgsl", flag(&["FILL"])));
     v.push(("store.wgsl", flag(&["ACCUMULATE"])));
+    v.push(("store.wgsl", flag(&["PACK_F16"])));
+    v.push(("store.wgsl", flag(&["UNPACK_F16"])));
     v
 }
 

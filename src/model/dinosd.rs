@@ -45,6 +45,12 @@ pub struct DinoSdConfig {
     pub batch_norm: bool,
     /// ImageNet normalisation of the [0, 1] input (the paper); the authors' code feeds raw [0, 1].
     pub normalize: bool,
+    /// Activation checkpointing of every encoder block while training: about a third more encoder
+    /// FLOPs for keeping one activation per block instead of about twenty.
+    pub checkpoint_blocks: bool,
+    /// While training, store the activations the backward pass reads as IEEE f16 (half the bytes;
+    /// the forward, parameters, gradients and optimizer state stay f32).
+    pub f16_saved: bool,
 }
 
 impl Default for DinoSdConfig {
@@ -65,6 +71,8 @@ impl Default for DinoSdConfig {
             max_depth: 80.0,
             batch_norm: false,
             normalize: true,
+            checkpoint_blocks: false,
+            f16_saved: false,
         }
     }
 }
@@ -178,7 +186,8 @@ impl DinoSd {
     pub fn load(ws: &WeightStore, dev: &Device, cfg: &DinoSdConfig) -> Result<DinoSd> {
         cfg.validate()?;
         let ec = cfg.encoder_config()?;
-        let dpt = DepthAnything::load(ws, dev, &ec, &cfg.dpt_config(ec.hidden_size))?;
+        let mut dpt = DepthAnything::load(ws, dev, &ec, &cfg.dpt_config(ec.hidden_size))?;
+        dpt.backbone.checkpoint_blocks = cfg.checkpoint_blocks;
         let mdpt = (0..4)
             .map(|l| {
                 let mode = if cfg.attention_levels.contains(&l) {
@@ -217,6 +226,7 @@ impl DinoSd {
             )));
         }
         check_input_size(h, w, 14)?;
+        let _half = (training && self.cfg.f16_saved).then(crate::tensor::save_f16);
         let x = if self.cfg.normalize {
             let dev = pixels.device();
             let mean = Tensor::from_slice(dev, &IMAGENET_MEAN, &[1, 3, 1, 1])?;

@@ -22,6 +22,7 @@ pub struct Embeddings {
     pub patch_bias: Tensor,              // (D)
 }
 
+#[derive(Clone)]
 pub enum Mlp {
     Gelu {
         fc1: Linear,
@@ -35,6 +36,7 @@ pub enum Mlp {
     },
 }
 
+#[derive(Clone)]
 pub struct Layer {
     pub norm1: LayerNorm,
     pub qkv: Linear, // query, key, value fused: [D, 3D]
@@ -50,6 +52,9 @@ pub struct Dinov2 {
     pub embeddings: Embeddings,
     pub layers: Vec<Layer>,
     pub layernorm: LayerNorm,
+    /// Activation checkpointing per block while training (`Tensor::checkpoint`): each block keeps
+    /// only its input for the backward pass and is recomputed there.
+    pub checkpoint_blocks: bool,
 }
 
 /// What a forward pass returns (transformers' `BaseModelOutputWithPooling` with hidden states).
@@ -248,6 +253,7 @@ impl Dinov2 {
             embeddings,
             layers,
             layernorm,
+            checkpoint_blocks: false,
         })
     }
 
@@ -314,8 +320,14 @@ impl Dinov2 {
     pub fn forward(&self, pixels: &Tensor) -> Result<Dinov2Output> {
         let mut x = self.embed(pixels)?;
         let mut hidden_states = vec![x.clone()];
+        let heads = self.cfg.num_attention_heads;
         for layer in &self.layers {
-            x = layer.forward(&x, self.cfg.num_attention_heads);
+            x = if self.checkpoint_blocks {
+                let layer = layer.clone();
+                x.checkpoint(std::rc::Rc::new(move |t: &Tensor| layer.forward(t, heads)))
+            } else {
+                layer.forward(&x, heads)
+            };
             hidden_states.push(x.clone());
         }
         let last = self.layernorm.forward(&x);

@@ -12,6 +12,7 @@ use crate::tensor::Tensor;
 /// Parameters under their checkpoint key names.
 pub type Named = Vec<(String, Tensor)>;
 
+#[derive(Clone)]
 pub struct Linear {
     /// [in, out]: the transpose of PyTorch's [out, in].
     pub wt: Tensor,
@@ -50,6 +51,7 @@ impl Linear {
     }
 }
 
+#[derive(Clone)]
 pub struct LayerNorm {
     pub weight: Tensor,
     pub bias: Tensor,

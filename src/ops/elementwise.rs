@@ -400,3 +400,28 @@ pub(crate) fn encode_accumulate(
         groups_elem(n),
     )
 }
+
+/// PACK (`x` f32 (n) -> `out` ceil(n / 2) half pairs) or UNPACK (`x` packed -> `out` f32 (n)).
+pub(crate) fn encode_half(
+    rec: &mut Recorder,
+    pack: bool,
+    x: &Tensor,
+    out: &wgpu::Buffer,
+    n: usize,
+) -> Result<()> {
+    let p = Params::default().u(n).f(0.0).u(x.layout().offset);
+    let (variant, threads) = if pack {
+        ("PACK_F16", n.div_ceil(2))
+    } else {
+        ("UNPACK_F16", n)
+    };
+    dispatch(
+        rec,
+        "store.wgsl",
+        vec![(variant, String::new())],
+        p,
+        &[&buffer(x)],
+        out,
+        groups_elem(threads),
+    )
+}

@@ -88,6 +88,16 @@ pub struct ConvGeom {
     pub out_w: usize,
 }
 
+/// A block recomputed in the backward pass: `f` maps the block's input to its output.
+#[derive(Clone)]
+pub struct Checkpoint(pub Rc<dyn Fn(&Tensor) -> Tensor>);
+
+impl std::fmt::Debug for Checkpoint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Checkpoint")
+    }
+}
+
 #[derive(Clone, Debug)]
 pub enum Op {
     // Data sources.
@@ -182,6 +192,14 @@ pub enum Op {
         axis: usize,
         size: usize,
     },
+    /// Input f32 (n) contiguous -> (ceil(n / 2)) words of IEEE half pairs (a saved activation
+    /// stored at half size).
+    PackF16,
+    /// Input packed words -> f32 of the node's shape.
+    UnpackF16,
+    /// Tape-only: the output of a block run without a tape, recomputed with one by `backward`
+    /// (activation checkpointing); input (x). Its storage is the block's own output.
+    Checkpoint(Checkpoint),
     // Views: layout changes with no kernel.
     Reshape,
     Permute(Vec<usize>),
@@ -227,6 +245,9 @@ impl Op {
             Op::Pad { .. } => "pad",
             Op::IndexSelect { .. } => "index_select",
             Op::IndexAdd { .. } => "index_add",
+            Op::PackF16 => "pack_f16",
+            Op::UnpackF16 => "unpack_f16",
+            Op::Checkpoint(_) => "checkpoint",
             Op::Reshape => "reshape",
             Op::Permute(_) => "permute",
             Op::Expand => "expand",

@@ -106,7 +106,11 @@ fn profiling() -> bool {
 }
 
 pub(crate) fn realize(dev: &Device, targets: &[Tensor]) -> Result<()> {
-    let order = schedule(targets);
+    // Half-size copies of saved activations run with the first realize after they are recorded,
+    // so the f32 activations they copy can be freed.
+    let mut targets = targets.to_vec();
+    targets.extend(super::take_pending_packs(dev));
+    let order = schedule(&targets);
     if order.is_empty() {
         return Ok(());
     }
@@ -190,6 +194,11 @@ fn encode(
         Op::Reshape | Op::Permute(_) | Op::Expand | Op::Slice { .. } | Op::Flip(_) => {
             unreachable!("view op {} has no kernel", op.name())
         }
+        Op::PackF16 => ops::elementwise::encode_half(rec, true, &x[0], out, x[0].numel()),
+        Op::UnpackF16 => {
+            ops::elementwise::encode_half(rec, false, &x[0], out, shape.iter().product())
+        }
+        Op::Checkpoint(_) => unreachable!("checkpoint is a tape entry, never a pending op"),
         Op::Fill { value } => ops::elementwise::encode_fill(rec, *value, out, shape),
         Op::Rand { seed, normal, a, b } => {
             ops::elementwise::encode_rand(rec, *seed, *normal, *a, *b, out, shape)

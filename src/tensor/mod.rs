@@ -17,11 +17,14 @@ pub use layout::Layout;
 use std::cell::{Cell, RefCell};
 use std::rc::Rc;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
 
 static NEXT_ID: AtomicU64 = AtomicU64::new(1);
 
 thread_local! {
     static GRAD_ENABLED: Cell<bool> = const { Cell::new(true) };
+    static SAVE_F16: Cell<bool> = const { Cell::new(false) };
+    static PENDING_PACKS: RefCell<Vec<std::rc::Weak<Node>>> = const { RefCell::new(Vec::new()) };
 }
 
 /// While alive, new nodes record no tape (inference mode).
@@ -35,6 +38,11 @@ impl Drop for NoGradGuard {
     fn drop(&mut self) {
         GRAD_ENABLED.with(|g| g.set(self.0));
     }
+}
+
+/// While alive, nodes record a tape again (inside a `no_grad` region).
+pub fn enable_grad() -> NoGradGuard {
+    NoGradGuard(GRAD_ENABLED.with(|g| g.replace(true)))
 }
 
 pub fn grad_enabled() -> bool {
@@ -87,8 +95,89 @@ pub(crate) struct GradFn {
 
 /// Saved inputs by position (None where the rule does not read them) and the saved output.
 pub(crate) struct Saved {
-    pub inputs: Vec<Option<Tensor>>,
-    pub output: Option<Tensor>,
+    pub inputs: Vec<Option<SavedTensor>>,
+    pub output: Option<SavedTensor>,
+}
+
+/// A tensor kept for the backward pass: as it is, or (inside a `save_f16` region, for an
+/// activation of at least `HALF_MIN` elements) as IEEE half pairs at half the bytes.
+pub(crate) enum SavedTensor {
+    Full(Tensor),
+    Half { packed: Tensor, shape: Vec<usize> },
+}
+
+/// The smallest activation stored at half size (smaller ones are not worth two extra dispatches).
+const HALF_MIN: usize = 4096;
+
+impl SavedTensor {
+    /// `activation`: a value computed on the tape (not a parameter or an input).
+    fn new(t: &Tensor, activation: bool) -> SavedTensor {
+        if !SAVE_F16.with(|s| s.get()) || !activation || t.numel() < HALF_MIN {
+            return SavedTensor::Full(t.detach());
+        }
+        let src = t.detach().contiguous();
+        let packed = Tensor::pending(
+            &t.0.device,
+            Op::PackF16,
+            vec![src],
+            &[t.numel().div_ceil(2)],
+        );
+        PENDING_PACKS.with(|p| p.borrow_mut().push(Rc::downgrade(&packed.0)));
+        SavedTensor::Half {
+            packed,
+            shape: t.shape().to_vec(),
+        }
+    }
+
+    /// The f32 tensor the rule reads (unpacked on the device where stored at half size).
+    pub fn restore(&self) -> Tensor {
+        match self {
+            SavedTensor::Full(t) => t.clone(),
+            SavedTensor::Half { packed, shape } => {
+                Tensor::pending(&packed.0.device, Op::UnpackF16, vec![packed.clone()], shape)
+            }
+        }
+    }
+
+    /// The storage that holds the saved values.
+    pub fn storage(&self) -> &Rc<Storage> {
+        match self {
+            SavedTensor::Full(t) => &t.0.storage,
+            SavedTensor::Half { packed, .. } => &packed.0.storage,
+        }
+    }
+}
+
+/// Half-size copies recorded and not yet realized (`exec::realize` runs them with any realize).
+pub(crate) fn take_pending_packs(dev: &Device) -> Vec<Tensor> {
+    PENDING_PACKS.with(|p| {
+        let mut v = p.borrow_mut();
+        let mut out = Vec::new();
+        v.retain(|w| match w.upgrade() {
+            Some(n) if Arc::ptr_eq(&n.device.inner, &dev.inner) => {
+                out.push(Tensor(n));
+                false
+            }
+            Some(_) => true,
+            None => false,
+        });
+        out
+    })
+}
+
+/// While alive, tape entries store the activations they save at half size (IEEE f16 pairs;
+/// parameters, gradients and the forward's own values stay f32). Values beyond the f16 range
+/// (65504) become infinite, and the step's non-finite check skips it.
+pub fn save_f16() -> SaveF16Guard {
+    SaveF16Guard(SAVE_F16.with(|s| s.replace(true)))
+}
+
+pub struct SaveF16Guard(bool);
+
+impl Drop for SaveF16Guard {
+    fn drop(&mut self) {
+        SAVE_F16.with(|s| s.set(self.0));
+    }
 }
 
 #[derive(Clone)]
@@ -204,16 +293,17 @@ impl Tensor {
         let saved_inputs = inputs
             .iter()
             .zip(&save_in)
-            .map(|(t, &s)| s.then(|| t.detach()))
+            .map(|(t, &s)| s.then(|| SavedTensor::new(t, t.0.meta.grad_fn.is_some())))
             .collect();
         let output = save_out.then(|| {
-            Tensor::with_meta(
+            let y = Tensor::with_meta(
                 &inputs[0].0.device,
                 layout.clone(),
                 storage.clone(),
                 false,
                 None,
-            )
+            );
+            SavedTensor::new(&y, true)
         });
         GradFn {
             op: op.clone(),
@@ -257,6 +347,36 @@ impl Tensor {
             self.0.storage.clone(),
             requires_grad,
             grad_fn,
+        )
+    }
+
+    /// `f(self)` with activation checkpointing: the block runs without a tape (its intermediate
+    /// results are freed as soon as they are used), and `backward` runs it again with one to get
+    /// the gradients of its input and of the parameters it uses. The tape keeps only the input.
+    /// `f` must be deterministic and must not update state (no BatchNorm running statistics).
+    pub fn checkpoint(&self, f: Rc<dyn Fn(&Tensor) -> Tensor>) -> Tensor {
+        if !(grad_enabled() && self.tracks_grad()) {
+            return f(self);
+        }
+        let y = {
+            let _g = no_grad();
+            f(self)
+        };
+        let grad_fn = GradFn {
+            op: Op::Checkpoint(crate::ops::Checkpoint(f)),
+            next: vec![Some(self.0.meta.clone())],
+            shapes: vec![self.shape().to_vec()],
+            saved: RefCell::new(Some(Saved {
+                inputs: vec![Some(SavedTensor::Full(self.detach()))],
+                output: None,
+            })),
+        };
+        Tensor::with_meta(
+            &self.0.device,
+            y.0.layout.clone(),
+            y.0.storage.clone(),
+            true,
+            Some(grad_fn),
         )
     }
 
