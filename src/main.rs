@@ -23,6 +23,9 @@ enum Cmd {
     Demo(cli::demo::DemoArgs),
     /// Print adapter, backend, driver, limits and features.
     Info(cli::info::InfoArgs),
+    /// Check the kernels (with --all: every variant and every backward rule, with and without
+    /// subgroups) against CPU references on this adapter.
+    Selfcheck(cli::info::SelfcheckArgs),
     /// Depth for six camera images of any size: 16-bit mm PNG, float32 .npy, turbo PNG per view, and
     /// a fused point cloud with --ply.
     Infer(cli::infer::InferArgs),
@@ -55,6 +58,7 @@ fn main() -> Result<()> {
     match Cli::parse().cmd {
         Cmd::Demo(a) => cli::demo::run_cli(a)?,
         Cmd::Info(a) => cli::info::run(a)?,
+        Cmd::Selfcheck(a) => cli::info::run_selfcheck(a)?,
         Cmd::Infer(a) => cli::infer::run(a)?,
         Cmd::Conform(a) => cli::conform::run(a)?,
         Cmd::Corrupt(a) => cli::corrupt::run(a)?,

@@ -77,3 +77,17 @@ fn attention_without_subgroups() {
     let t = Tensor::zeros(dev, &[1, 4, 8]).unwrap();
     assert_eq!(t.attention(&t, &t, 1.0).shape(), [1, 4, 8]);
 }
+
+/// `dino-sd selfcheck --all`: every kernel variant and backward rule, with and without subgroups.
+#[test]
+fn selfcheck_all_passes() {
+    let Some(dev) = dev() else { return };
+    let lines = dino_sd::selfcheck::full::run_all(dev).unwrap();
+    let failed: Vec<String> = lines
+        .iter()
+        .filter(|l| !l.ok())
+        .map(|l| format!("{} ({:.2e} > {:.0e})", l.name, l.max_err, l.tol))
+        .collect();
+    assert!(lines.len() > 100, "only {} checks", lines.len());
+    assert!(failed.is_empty(), "failed: {failed:?}");
+}

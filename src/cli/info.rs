@@ -37,12 +37,34 @@ pub fn print_info(dev: &Device) {
     );
 }
 
+/// `dino-sd selfcheck`: the kernels (every variant with `--all`) and the backward rules against CPU
+/// references on the chosen adapter (`DINO_SD_ADAPTER` picks one).
+#[derive(clap::Args)]
+pub struct SelfcheckArgs {
+    /// Every kernel variant and every backward rule, with and without subgroups.
+    #[arg(long)]
+    pub all: bool,
+}
+
+pub fn run_selfcheck(args: SelfcheckArgs) -> Result<()> {
+    let dev = Device::new()?;
+    print_info(&dev);
+    if args.all {
+        report(&dev, dino_sd::selfcheck::full::run_all(&dev)?)
+    } else {
+        self_check(&dev)
+    }
+}
+
 pub fn self_check(dev: &Device) -> Result<()> {
-    let lines = dino_sd::selfcheck::run(dev)?;
+    report(dev, dino_sd::selfcheck::run(dev)?)
+}
+
+fn report(dev: &Device, lines: Vec<dino_sd::selfcheck::CheckLine>) -> Result<()> {
     let mut ok = true;
     for l in &lines {
         println!(
-            "check {:<22} max_abs_err {:.2e} (tol {:.0e}) {}",
+            "check {:<44} max_err {:.2e} (tol {:.0e}) {}",
             l.name,
             l.max_err,
             l.tol,
@@ -53,7 +75,7 @@ pub fn self_check(dev: &Device) -> Result<()> {
     if !ok {
         bail!("kernel self-check failed on {}", dev.info().name);
     }
-    println!("all kernels match the CPU reference");
+    println!("all {} checks match the CPU reference", lines.len());
     Ok(())
 }
 

@@ -1,5 +1,8 @@
 //! A quick kernel self-check against plain CPU loops, run by `dino-sd demo` and `dino-sd info
 //! --check`: matmul, softmax, layer norm, conv2d and fused attention on small awkward shapes.
+//! `full` (`dino-sd selfcheck --all`) covers every kernel variant and every backward rule.
+
+pub mod full;
 
 use crate::device::Device;
 use crate::error::Result;
@@ -7,7 +10,7 @@ use crate::tensor::Tensor;
 
 /// One line of the check: name, max abs error, tolerance.
 pub struct CheckLine {
-    pub name: &'static str,
+    pub name: String,
     pub max_err: f32,
     pub tol: f32,
 }
@@ -18,7 +21,7 @@ impl CheckLine {
     }
 }
 
-fn lcg(seed: u64, n: usize) -> Vec<f32> {
+pub(crate) fn lcg(seed: u64, n: usize) -> Vec<f32> {
     let mut s = seed
         .wrapping_mul(6364136223846793005)
         .wrapping_add(1442695040888963407);
@@ -32,7 +35,7 @@ fn lcg(seed: u64, n: usize) -> Vec<f32> {
         .collect()
 }
 
-fn max_err(a: &[f32], b: &[f64]) -> f32 {
+pub(crate) fn max_err(a: &[f32], b: &[f64]) -> f32 {
     a.iter()
         .zip(b)
         .map(|(x, y)| (*x as f64 - y).abs() as f32)
@@ -55,7 +58,7 @@ pub fn run(dev: &Device) -> Result<Vec<CheckLine>> {
         }
     }
     out.push(CheckLine {
-        name: "matmul 37x29x45",
+        name: "matmul 37x29x45".into(),
         max_err: max_err(&got, &want),
         tol: 1e-4,
     });
@@ -75,7 +78,7 @@ pub fn run(dev: &Device) -> Result<Vec<CheckLine>> {
         }
     }
     out.push(CheckLine {
-        name: "softmax 5x67",
+        name: "softmax 5x67".into(),
         max_err: max_err(&got, &want),
         tol: 1e-6,
     });
@@ -92,7 +95,7 @@ pub fn run(dev: &Device) -> Result<Vec<CheckLine>> {
         }
     }
     out.push(CheckLine {
-        name: "layer_norm 5x67",
+        name: "layer_norm 5x67".into(),
         max_err: max_err(&got, &want),
         tol: 1e-5,
     });
@@ -123,7 +126,7 @@ pub fn run(dev: &Device) -> Result<Vec<CheckLine>> {
         }
     }
     out.push(CheckLine {
-        name: "attention 7x13x64",
+        name: "attention 7x13x64".into(),
         max_err: max_err(&got, &want),
         tol: 1e-5,
     });
