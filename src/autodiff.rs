@@ -7,7 +7,7 @@
 //! until cleared, as PyTorch accumulates `.grad`.
 
 use crate::error::Result;
-use crate::ops::{attention, BinaryOp, Checkpoint, ConvGeom, Op, ReduceOp};
+use crate::ops::{attention, BinaryOp, Checkpoint, ConvGeom, Op, ReduceOp, UnaryOp};
 use crate::tensor::{enable_grad, no_grad, Meta, SavedTensor, Tensor};
 use std::collections::{BTreeMap, HashMap};
 use std::rc::Rc;
@@ -38,6 +38,9 @@ pub(crate) fn saves(op: &Op, needs: &[bool]) -> (Vec<bool>, bool) {
     let need = |i: usize| needs.get(i).copied().unwrap_or(false);
     match op {
         Op::Upload | Op::Fill { .. } | Op::Rand { .. } | Op::Copy => none,
+        // ReLU's derivative reads as well from its output, which its user usually saves anyway
+        // (the next convolution's input): one buffer instead of two.
+        Op::Unary(UnaryOp::Relu) => (vec![false], true),
         Op::Unary(_) => (vec![true], false),
         Op::Binary(b) => match b {
             BinaryOp::Add | BinaryOp::Sub => none,
@@ -345,6 +348,8 @@ fn rule(c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
     match c.op {
         Op::Upload | Op::Fill { .. } | Op::Rand { .. } => vec![],
         Op::Copy => vec![Some(g.clone())],
+        // relu'(x) = [x > 0] = [relu(x) > 0]
+        Op::Unary(UnaryOp::Relu) => vec![Some(Tensor::unary_grad(UnaryOp::Relu, c.y(), g))],
         Op::Unary(u) => vec![Some(Tensor::unary_grad(*u, c.x(0), g))],
         Op::UnaryGrad(_) => panic!(
             "second-order gradients of {} are not supported",

@@ -230,6 +230,7 @@ fn f16_saved_activations_halve_the_tape() {
         disp.mul(&disp).mean_all().tape_bytes().saved
     };
     let (full, half) = (saved(false), saved(true));
+    eprintln!("tape: {full} B saved in f32, {half} B with f16 storage");
     assert!(
         (half as f64) < 0.75 * full as f64,
         "saved {half} B with f16 storage, {full} B without"

@@ -4,7 +4,7 @@
 /// The most dimensions a strided kernel decodes.
 pub const MAX_DIMS: usize = 6;
 
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq, Eq, Hash)]
 pub struct Layout {
     pub shape: Vec<usize>,
     pub strides: Vec<isize>,

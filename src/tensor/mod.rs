@@ -11,7 +11,7 @@ pub mod layout;
 use crate::device::pool::PooledBuffer;
 use crate::device::Device;
 use crate::error::Result;
-use crate::ops::Op;
+use crate::ops::{Op, UnaryOp};
 pub use exec::{profile_report, profile_start};
 pub use layout::Layout;
 use std::cell::{Cell, RefCell};
@@ -25,6 +25,9 @@ thread_local! {
     static GRAD_ENABLED: Cell<bool> = const { Cell::new(true) };
     static SAVE_F16: Cell<bool> = const { Cell::new(false) };
     static PENDING_PACKS: RefCell<Vec<std::rc::Weak<Node>>> = const { RefCell::new(Vec::new()) };
+    /// The half-size copy of each saved view, by (storage, layout), while it lives.
+    static PACKED: RefCell<std::collections::HashMap<(u64, Layout), std::rc::Weak<Node>>> =
+        RefCell::new(std::collections::HashMap::new());
 }
 
 /// While alive, new nodes record no tape (inference mode).
@@ -101,9 +104,19 @@ pub(crate) struct Saved {
 
 /// A tensor kept for the backward pass: as it is, or (inside a `save_f16` region, for an
 /// activation of at least `HALF_MIN` elements) as IEEE half pairs at half the bytes.
+#[derive(Clone)]
 pub(crate) enum SavedTensor {
     Full(Tensor),
-    Half { packed: Tensor, shape: Vec<usize> },
+    Half {
+        packed: Tensor,
+        shape: Vec<usize>,
+    },
+    /// GELU's output, recomputed from the input its own tape entry saves (as llm.c does): the
+    /// 4D-wide MLP activation is kept once, not twice.
+    Recompute {
+        input: Box<SavedTensor>,
+        op: UnaryOp,
+    },
 }
 
 /// The smallest activation stored at half size (smaller ones are not worth two extra dispatches).
@@ -112,26 +125,63 @@ const HALF_MIN: usize = 4096;
 impl SavedTensor {
     /// `activation`: a value computed on the tape (not a parameter or an input).
     fn new(t: &Tensor, activation: bool) -> SavedTensor {
+        if let Some(r) = SavedTensor::recompute(t) {
+            return r;
+        }
         if !SAVE_F16.with(|s| s.get()) || !activation || t.numel() < HALF_MIN {
             return SavedTensor::Full(t.detach());
         }
-        let src = t.detach().contiguous();
-        let packed = Tensor::pending(
-            &t.0.device,
-            Op::PackF16,
-            vec![src],
-            &[t.numel().div_ceil(2)],
-        );
-        PENDING_PACKS.with(|p| p.borrow_mut().push(Rc::downgrade(&packed.0)));
+        // One half-size copy per view, however many rules save it (ReLU and the next conv).
+        let key = (t.0.storage.id, t.0.layout.clone());
+        let cached = PACKED.with(|c| c.borrow().get(&key).and_then(std::rc::Weak::upgrade));
+        let packed = match cached {
+            Some(n) => Tensor(n),
+            None => {
+                let src = t.detach().contiguous();
+                let packed = Tensor::pending(
+                    &t.0.device,
+                    Op::PackF16,
+                    vec![src],
+                    &[t.numel().div_ceil(2)],
+                );
+                PENDING_PACKS.with(|p| p.borrow_mut().push(Rc::downgrade(&packed.0)));
+                PACKED.with(|c| {
+                    let mut c = c.borrow_mut();
+                    if c.len() > 4096 {
+                        c.retain(|_, w| w.strong_count() > 0);
+                    }
+                    c.insert(key, Rc::downgrade(&packed.0));
+                });
+                packed
+            }
+        };
         SavedTensor::Half {
             packed,
             shape: t.shape().to_vec(),
         }
     }
 
+    /// `t` as a recomputation when it is the whole output of a GELU whose input is saved.
+    fn recompute(t: &Tensor) -> Option<SavedTensor> {
+        let f = t.0.meta.grad_fn.as_ref()?;
+        let Op::Unary(op @ UnaryOp::Gelu) = f.op else {
+            return None;
+        };
+        if !t.is_contiguous() || t.0.layout.offset != 0 {
+            return None;
+        }
+        let saved = f.saved.borrow();
+        let input = saved.as_ref()?.inputs.first()?.clone()?;
+        Some(SavedTensor::Recompute {
+            input: Box::new(input),
+            op,
+        })
+    }
+
     /// The f32 tensor the rule reads (unpacked on the device where stored at half size).
     pub fn restore(&self) -> Tensor {
         match self {
+            SavedTensor::Recompute { input, op } => input.restore().unary(*op),
             SavedTensor::Full(t) => t.clone(),
             SavedTensor::Half { packed, shape } => {
                 Tensor::pending(&packed.0.device, Op::UnpackF16, vec![packed.clone()], shape)
@@ -142,6 +192,7 @@ impl SavedTensor {
     /// The storage that holds the saved values.
     pub fn storage(&self) -> &Rc<Storage> {
         match self {
+            SavedTensor::Recompute { input, .. } => input.storage(),
             SavedTensor::Full(t) => &t.0.storage,
             SavedTensor::Half { packed, .. } => &packed.0.storage,
         }
