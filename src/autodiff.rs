@@ -271,7 +271,8 @@ fn flush(
                 *slot = Some(sum);
             }
             None => {
-                let own = g.copy_owned();
+                // A gradient nobody else holds becomes the leaf's buffer as it is.
+                let own = if g.is_sole_owner() { g } else { g.copy_owned() };
                 targets.push(own.clone());
                 *slot = Some(own);
             }

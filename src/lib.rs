@@ -103,4 +103,4 @@ pub use device::Device;
 pub use error::{Error, Result};
 pub use infer::Predictor;
 pub use ops::resample::{Interp, Resize};
-pub use tensor::{no_grad, realize_all, save_f16, Tensor};
+pub use tensor::{all_finite, no_grad, realize_all, save_f16, Tensor};

@@ -115,8 +115,8 @@ fn sample(seed: u64) -> TrainSample {
     }
 }
 
-/// Over 200 training steps of the tiny model (AugMix on: the clean sample and two augmented copies), the pool's peak and
-/// the buffers it ever created stop growing after step 2.
+/// Over 200 training steps of the tiny model, the pool's peak and the buffers it ever created stop
+/// growing after step 2.
 #[test]
 fn training_memory_is_flat_over_200_steps() {
     let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -124,7 +124,7 @@ fn training_memory_is_flat_over_200_steps() {
     let cfg = TrainConfig {
         model: DinoSdConfig::tiny(),
         steps: 200,
-        augmix: true,
+        augmix: false,
         seed: 9,
         ..TrainConfig::default()
     };

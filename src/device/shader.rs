@@ -137,6 +137,7 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
     v.push(("store.wgsl", flag(&["ACCUMULATE"])));
     v.push(("store.wgsl", flag(&["PACK_F16"])));
     v.push(("store.wgsl", flag(&["UNPACK_F16"])));
+    v.push(("store.wgsl", flag(&["NONFINITE"])));
     v
 }
 

@@ -425,3 +425,23 @@ pub(crate) fn encode_half(
         groups_elem(threads),
     )
 }
+
+/// Sets `flag` (one u32 word) when `src[off..off + n]` holds a NaN or an infinity.
+pub(crate) fn encode_nonfinite(
+    rec: &mut Recorder,
+    src: &wgpu::Buffer,
+    off: usize,
+    flag: &wgpu::Buffer,
+    n: usize,
+) -> Result<()> {
+    let p = Params::default().u(n).f(0.0).u(off);
+    dispatch(
+        rec,
+        "store.wgsl",
+        vec![("NONFINITE", String::new())],
+        p,
+        &[src],
+        flag,
+        groups_elem(n),
+    )
+}

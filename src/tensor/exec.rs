@@ -181,6 +181,31 @@ pub(crate) fn accumulate(dev: &Device, pairs: &[(Tensor, Tensor)]) -> Result<()>
     rec.flush()
 }
 
+/// True when every element of every tensor is finite: one dispatch per tensor into one flag word,
+/// one readback.
+pub(crate) fn all_finite(dev: &Device, ts: &[Tensor]) -> Result<bool> {
+    let ts: Vec<Tensor> = ts.iter().map(|t| t.contiguous()).collect();
+    let flag = Tensor::fill(dev, 0.0, &[1]);
+    let mut targets = ts.clone();
+    targets.push(flag.clone());
+    realize(dev, &targets)?;
+    let mut rec = Recorder::new(dev)?;
+    let fb = buffer(&flag);
+    for t in &ts {
+        ops::elementwise::encode_nonfinite(
+            &mut rec,
+            &buffer(t),
+            t.layout().offset,
+            &fb,
+            t.numel(),
+        )?;
+        rec.hold.push(Box::new(t.clone()));
+    }
+    rec.flush()?;
+    // The flag holds the bits of u32 0 or 1, read as f32 (0.0 or a denormal).
+    Ok(flag.to_vec()?[0].to_bits() == 0)
+}
+
 /// Records the kernel(s) of one node. Exhaustive over `Op`.
 fn encode(
     rec: &mut Recorder,

@@ -489,6 +489,15 @@ impl Tensor {
         );
         self.0.meta.requires_grad.set(on);
     }
+    /// No other handle, view or pending node shares this tensor's buffer, and it covers the whole
+    /// buffer contiguously: it may be written in place.
+    pub(crate) fn is_sole_owner(&self) -> bool {
+        Rc::strong_count(&self.0) == 1
+            && Rc::strong_count(&self.0.storage) == 1
+            && self.is_contiguous()
+            && self.0.layout.offset == 0
+            && layout::numel(&self.0.storage.shape) == self.numel()
+    }
     pub fn is_realized(&self) -> bool {
         matches!(*self.0.storage.state.borrow(), State::Ready(_))
     }
@@ -556,6 +565,14 @@ impl Tensor {
             self.shape()
         );
         Ok(self.to_vec()?[0])
+    }
+}
+
+/// True when no element of `tensors` is NaN or infinite (one small kernel per tensor, one readback).
+pub fn all_finite(tensors: &[Tensor]) -> Result<bool> {
+    match tensors.first() {
+        Some(t) => exec::all_finite(&t.0.device, tensors),
+        None => Ok(true),
     }
 }
 

@@ -250,17 +250,15 @@ impl Trainer {
         }))
     }
 
-    /// True when the sum of squares of every gradient is finite (one readback).
+    /// True when every gradient is finite (one dispatch per gradient, one readback).
     fn grads_finite(&self) -> Result<bool> {
-        let mut total: Option<Tensor> = None;
-        for g in self.opt.states.iter().filter_map(|s| s.param.grad()) {
-            let s = g.mul(&g).sum_all();
-            total = Some(match total {
-                Some(t) => t.add(&s),
-                None => s,
-            });
-        }
-        Ok(total.map_or(Ok(0.0), |t| t.item())?.is_finite())
+        let grads: Vec<Tensor> = self
+            .opt
+            .states
+            .iter()
+            .filter_map(|s| s.param.grad())
+            .collect();
+        crate::tensor::all_finite(&grads)
     }
 
     /// The checkpoint's JSON state.
