@@ -7,8 +7,8 @@
 // CONV_DW: img (B, C, H, W), gy (B, O, OH, OW) -> partial weight gradients (S, O, C*KH*KW), split
 //          over S chunks of the B*OH*OW reduction (summed by the caller); the weight gradient of
 //          CONV (img = x) and of CONVT (img = dy, gy = x).
-// Each thread computes a 4 x 4 register block: 4 output channels x 4 pixels of one output row
-// (CONV, CONVT) or 4 output channels x 4 consecutive (c, ky, kx) (CONV_DW), with vec4 accumulators;
+// Each thread computes a register block: 8 output channels x 8 pixels of one output row (CONV),
+// 4 x 4 (CONVT) or 4 output channels x 4 consecutive (c, ky, kx) (CONV_DW), with vec4 accumulators;
 // out-of-image taps read a clamped index and are masked to 0 (every load stays in bounds).
 #include "common/index.wgsl"
 
@@ -42,11 +42,6 @@ struct Params {
 @group(0) @binding(3) var<storage, read_write> y: array<f32>;
 #endif
 
-// x[i] where ok, else 0, never reading out of bounds.
-fn tap(i: i32, ok: bool) -> f32 {
-    return select(0.0, x[u32(max(i, 0))], ok);
-}
-
 // Writes the 4 x 4 block: rows are channels o0..o0+3, columns pixels (col0 + j * step) of row base.
 fn store(block: array<vec4<f32>, 4>, o0: u32, bz: u32, row: u32, rows: u32, cols: u32, col0: u32, step: u32) {
     var acc = block;
@@ -68,41 +63,102 @@ fn store(block: array<vec4<f32>, 4>, o0: u32, bz: u32, row: u32, rows: u32, cols
 }
 
 #ifdef CONV
+// 8 output channels x 8 pixels of one output row per thread (16 vec4 accumulators): per tap and
+// input channel 8 image loads and 8 weight loads feed 64 FMAs. Parameters are hoisted into
+// registers and the channel loop steps its indices (storage loads are what lavapipe pays for).
+// SGW (subgroups of 8 to 64 lanes): each (image, channel block) owns whole subgroups (r_len threads,
+// a multiple of the largest subgroup size), so a subgroup shares its 8 weight rows: lane s loads row o0 + s % 8
+// and the others read it by subgroupBroadcast (one weight load instead of eight per step).
 @compute @workgroup_size(64)
-fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32,
+#ifdef SGW
+        @builtin(subgroup_invocation_id) sid: u32
+#endif
+        ) {
     let t = linear_id(wg, nwg, lid, 64u);
-    if (t >= p.n) { return; }
-    let xb = t % p.blocks_x;
-    let oy = (t / p.blocks_x) % p.oh;
-    let ob = (t / (p.blocks_x * p.oh)) % ((p.o + 3u) / 4u);
-    let bz = t / (p.blocks_x * p.oh * ((p.o + 3u) / 4u));
-    let o0 = ob * 4u;
-    let ox0 = xb * 4u;
-    let kk = p.kh * p.kw;
-    // Weight rows of the 4 channels (clamped; the extra rows are never stored).
-    let wr = vec4<u32>(min(o0, p.o - 1u), min(o0 + 1u, p.o - 1u), min(o0 + 2u, p.o - 1u), min(o0 + 3u, p.o - 1u)) * (p.c * kk) + p.w_off;
-    let ix0 = i32(ox0 * p.sw) - i32(p.pw);
+    let cin = p.c;
+    let nout = p.o;
+    let h = p.h;
+    let w = i32(p.w);
+    let kh = p.kh;
+    let kw = p.kw;
+    let bx = p.blocks_x;
+    let ohh = p.oh;
+    let per = p.r_len;            // threads per (image, channel block): bx * OH (SGW: rounded up)
+    let nob = (nout + 7u) / 8u;
+    let blk = min(t / per, p.b * nob - 1u);
+    let idx = min(t % per, bx * ohh - 1u);
+    let live = t < p.n && t % per < bx * ohh;
+#ifndef SGW
+    if (!live) { return; }
+#endif
+    let xb = idx % bx;
+    let oy = idx / bx;
+    let ob = blk % nob;
+    let bz = blk / nob;
+    let o0 = ob * 8u;
+    let ox0 = xb * 8u;
+    let kk = kh * kw;
+    let hw = i32(h * p.w);
+    let cstride = cin * kk;
+    // Weight rows of the 8 channels (clamped; the extra rows are never stored).
+    let wlast = nout - 1u;
+    let wa = vec4<u32>(min(o0, wlast), min(o0 + 1u, wlast), min(o0 + 2u, wlast), min(o0 + 3u, wlast)) * cstride + p.w_off;
+    let wb = vec4<u32>(min(o0 + 4u, wlast), min(o0 + 5u, wlast), min(o0 + 6u, wlast), min(o0 + 7u, wlast)) * cstride + p.w_off;
+#ifdef SGW
+    let wlane = min(o0 + sid % 8u, wlast) * cstride + p.w_off;
+#endif
     let sw = i32(p.sw);
-    var acc = array<vec4<f32>, 4>(vec4<f32>(0.0), vec4<f32>(0.0), vec4<f32>(0.0), vec4<f32>(0.0));
-    for (var ky = 0u; ky < p.kh; ky++) {
+    let ix0 = i32(ox0 * p.sw) - i32(p.pw);
+    let xbase = i32(p.x_off + bz * cin * h * p.w);
+    var a0 = vec4<f32>(0.0); var a1 = vec4<f32>(0.0); var a2 = vec4<f32>(0.0); var a3 = vec4<f32>(0.0);
+    var a4 = vec4<f32>(0.0); var a5 = vec4<f32>(0.0); var a6 = vec4<f32>(0.0); var a7 = vec4<f32>(0.0);
+    var c0 = vec4<f32>(0.0); var c1 = vec4<f32>(0.0); var c2 = vec4<f32>(0.0); var c3 = vec4<f32>(0.0);
+    var c4 = vec4<f32>(0.0); var c5 = vec4<f32>(0.0); var c6 = vec4<f32>(0.0); var c7 = vec4<f32>(0.0);
+    // Every lane runs every tap (the broadcasts need the whole subgroup): rows outside the image
+    // are masked, not skipped.
+    for (var ky = 0u; ky < kh; ky++) {
         let iy = i32(oy * p.sh + ky) - i32(p.ph);
-        if (iy < 0 || iy >= i32(p.h)) { continue; }
-        for (var kx = 0u; kx < p.kw; kx++) {
-            let ix = vec4<i32>(ix0, ix0 + sw, ix0 + 2 * sw, ix0 + 3 * sw) + i32(kx);
-            let ok = (ix >= vec4<i32>(0)) & (ix < vec4<i32>(i32(p.w)));
-            let wk = ky * p.kw + kx;
-            for (var c = 0u; c < p.c; c++) {
-                let row = i32(p.x_off + ((bz * p.c + c) * p.h + u32(iy)) * p.w);
-                let xv = vec4<f32>(tap(row + ix.x, ok.x), tap(row + ix.y, ok.y), tap(row + ix.z, ok.z), tap(row + ix.w, ok.w));
-                let wi = c * kk + wk;
-                acc[0] += wt[wr.x + wi] * xv;
-                acc[1] += wt[wr.y + wi] * xv;
-                acc[2] += wt[wr.z + wi] * xv;
-                acc[3] += wt[wr.w + wi] * xv;
+        let rowok = vec4<bool>(iy >= 0 && iy < i32(h));
+        let row = xbase + clamp(iy, 0, i32(h) - 1) * w;
+        for (var kx = 0u; kx < kw; kx++) {
+            let ixa = vec4<i32>(ix0, ix0 + sw, ix0 + 2 * sw, ix0 + 3 * sw) + i32(kx);
+            let ixb = ixa + 4 * sw;
+            let oka = (ixa >= vec4<i32>(0)) & (ixa < vec4<i32>(w)) & rowok;
+            let okb = (ixb >= vec4<i32>(0)) & (ixb < vec4<i32>(w)) & rowok;
+            let pa = row + select(vec4<i32>(0), ixa, oka);
+            let pb = row + select(vec4<i32>(0), ixb, okb);
+            var xo = 0;
+            var wi = ky * kw + kx;
+            for (var c = 0u; c < cin; c++) {
+                let xa = select(vec4<f32>(0.0), vec4<f32>(x[pa.x + xo], x[pa.y + xo], x[pa.z + xo], x[pa.w + xo]), oka);
+                let xv = select(vec4<f32>(0.0), vec4<f32>(x[pb.x + xo], x[pb.y + xo], x[pb.z + xo], x[pb.w + xo]), okb);
+#ifdef SGW
+                let wl = wt[wlane + wi];
+                let w0 = subgroupBroadcast(wl, 0u); let w1 = subgroupBroadcast(wl, 1u); let w2 = subgroupBroadcast(wl, 2u); let w3 = subgroupBroadcast(wl, 3u);
+                let w4 = subgroupBroadcast(wl, 4u); let w5 = subgroupBroadcast(wl, 5u); let w6 = subgroupBroadcast(wl, 6u); let w7 = subgroupBroadcast(wl, 7u);
+#else
+                let w0 = wt[wa.x + wi]; let w1 = wt[wa.y + wi]; let w2 = wt[wa.z + wi]; let w3 = wt[wa.w + wi];
+                let w4 = wt[wb.x + wi]; let w5 = wt[wb.y + wi]; let w6 = wt[wb.z + wi]; let w7 = wt[wb.w + wi];
+#endif
+                a0 = fma(vec4<f32>(w0), xa, a0); c0 = fma(vec4<f32>(w0), xv, c0);
+                a1 = fma(vec4<f32>(w1), xa, a1); c1 = fma(vec4<f32>(w1), xv, c1);
+                a2 = fma(vec4<f32>(w2), xa, a2); c2 = fma(vec4<f32>(w2), xv, c2);
+                a3 = fma(vec4<f32>(w3), xa, a3); c3 = fma(vec4<f32>(w3), xv, c3);
+                a4 = fma(vec4<f32>(w4), xa, a4); c4 = fma(vec4<f32>(w4), xv, c4);
+                a5 = fma(vec4<f32>(w5), xa, a5); c5 = fma(vec4<f32>(w5), xv, c5);
+                a6 = fma(vec4<f32>(w6), xa, a6); c6 = fma(vec4<f32>(w6), xv, c6);
+                a7 = fma(vec4<f32>(w7), xa, a7); c7 = fma(vec4<f32>(w7), xv, c7);
+                xo += hw;
+                wi += kk;
             }
         }
     }
-    store(acc, o0, bz, oy, p.oh, p.ow, ox0, 1u);
+    if (!live) { return; }
+    store(array<vec4<f32>, 4>(a0, a1, a2, a3), o0, bz, oy, ohh, p.ow, ox0, 1u);
+    store(array<vec4<f32>, 4>(c0, c1, c2, c3), o0, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
+    store(array<vec4<f32>, 4>(a4, a5, a6, a7), o0 + 4u, bz, oy, ohh, p.ow, ox0, 1u);
+    store(array<vec4<f32>, 4>(c4, c5, c6, c7), o0 + 4u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
 }
 #endif
 
@@ -126,28 +182,39 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let sw = i32(p.sw);
     // w is (C, O, KH, KW): the 4 output channels are KH*KW apart.
     let wc = vec4<u32>(min(o0, p.o - 1u), min(o0 + 1u, p.o - 1u), min(o0 + 2u, p.o - 1u), min(o0 + 3u, p.o - 1u)) * kk + p.w_off;
-    var acc = array<vec4<f32>, 4>(vec4<f32>(0.0), vec4<f32>(0.0), vec4<f32>(0.0), vec4<f32>(0.0));
-    for (var ky = 0u; ky < p.kh; ky++) {
+    let cin = p.c;
+    let kh = p.kh;
+    let kw = p.kw;
+    let ohh = i32(p.oh);
+    let oww = i32(p.ow);
+    let plane = ohh * oww;
+    let wstep = p.o * kk;
+    let xbase = i32(p.x_off + bz * cin * p.oh * p.ow);
+    var a0 = vec4<f32>(0.0); var a1 = vec4<f32>(0.0); var a2 = vec4<f32>(0.0); var a3 = vec4<f32>(0.0);
+    for (var ky = 0u; ky < kh; ky++) {
         let ty = i32(iy + p.ph) - i32(ky);
-        if (ty < 0 || ty % sh != 0 || ty / sh >= i32(p.oh)) { continue; }
-        let oy = u32(ty / sh);
-        for (var kx = 0u; kx < p.kw; kx++) {
+        if (ty < 0 || ty % sh != 0 || ty / sh >= ohh) { continue; }
+        let row = xbase + (ty / sh) * oww;
+        for (var kx = 0u; kx < kw; kx++) {
             let u = i32(r + p.pw) - i32(kx);
             if (((u % sw) + sw) % sw != 0) { continue; }
             let ox = vec4<i32>(q0, q0 + 1, q0 + 2, q0 + 3) + u / sw;
-            let ok = (ox >= vec4<i32>(0)) & (ox < vec4<i32>(i32(p.ow)));
-            let wk = ky * p.kw + kx;
-            for (var c = 0u; c < p.c; c++) {
-                let row = i32(p.x_off + ((bz * p.c + c) * p.oh + oy) * p.ow);
-                let xv = vec4<f32>(tap(row + ox.x, ok.x), tap(row + ox.y, ok.y), tap(row + ox.z, ok.z), tap(row + ox.w, ok.w));
-                let wi = c * p.o * kk + wk;
-                acc[0] += wt[wc.x + wi] * xv;
-                acc[1] += wt[wc.y + wi] * xv;
-                acc[2] += wt[wc.z + wi] * xv;
-                acc[3] += wt[wc.w + wi] * xv;
+            let ok = (ox >= vec4<i32>(0)) & (ox < vec4<i32>(oww));
+            let px = row + select(vec4<i32>(0), ox, ok);
+            var xo = 0;
+            var wi = ky * kw + kx;
+            for (var c = 0u; c < cin; c++) {
+                let xv = select(vec4<f32>(0.0), vec4<f32>(x[px.x + xo], x[px.y + xo], x[px.z + xo], x[px.w + xo]), ok);
+                a0 = fma(vec4<f32>(wt[wc.x + wi]), xv, a0);
+                a1 = fma(vec4<f32>(wt[wc.y + wi]), xv, a1);
+                a2 = fma(vec4<f32>(wt[wc.z + wi]), xv, a2);
+                a3 = fma(vec4<f32>(wt[wc.w + wi]), xv, a3);
+                xo += plane;
+                wi += wstep;
             }
         }
     }
+    let acc = array<vec4<f32>, 4>(a0, a1, a2, a3);
     store(acc, o0, bz, iy, p.h, p.w, r + qb * 4u * p.sw, p.sw);
 }
 #endif
@@ -182,30 +249,41 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let total = p.b * plane;
     let r_start = split * p.r_len;
     let r_end = min(r_start + p.r_len, total);
-    var acc = array<vec4<f32>, 4>(vec4<f32>(0.0), vec4<f32>(0.0), vec4<f32>(0.0), vec4<f32>(0.0));
+    let ow = p.ow;
+    let sh = p.sh;
+    let sw = p.sw;
+    let hh = i32(p.h);
+    let ww = i32(p.w);
+    let cimg = p.c;
+    let cout = p.o;
+    let xoff = i32(p.x_off);
+    let goff = p.w_off;
+    var a0 = vec4<f32>(0.0); var a1 = vec4<f32>(0.0); var a2 = vec4<f32>(0.0); var a3 = vec4<f32>(0.0);
     for (var rr = r_start; rr < r_end; rr++) {
         let bz = rr / plane;
         let pix = rr % plane;
-        let oy = pix / p.ow;
-        let ox = pix % p.ow;
-        let iy = vec4<i32>(i32(oy * p.sh)) + dy;
-        let ix = vec4<i32>(i32(ox * p.sw)) + dx;
-        let ok = (iy >= vec4<i32>(0)) & (iy < vec4<i32>(i32(p.h))) & (ix >= vec4<i32>(0)) & (ix < vec4<i32>(i32(p.w)));
-        let ch = (vec4<u32>(bz * p.c) + cc) * p.h;
-        let at = vec4<i32>(ch) * i32(p.w) + iy * i32(p.w) + ix + vec4<i32>(i32(p.x_off));
-        let iv = vec4<f32>(tap(at.x, ok.x), tap(at.y, ok.y), tap(at.z, ok.z), tap(at.w, ok.w));
-        let gb = (vec4<u32>(bz * p.o) + og) * plane + pix + p.w_off;
-        acc[0] += wt[gb.x] * iv;
-        acc[1] += wt[gb.y] * iv;
-        acc[2] += wt[gb.z] * iv;
-        acc[3] += wt[gb.w] * iv;
+        let oy = pix / ow;
+        let ox = pix % ow;
+        let iy = vec4<i32>(i32(oy * sh)) + dy;
+        let ix = vec4<i32>(i32(ox * sw)) + dx;
+        let ok = (iy >= vec4<i32>(0)) & (iy < vec4<i32>(hh)) & (ix >= vec4<i32>(0)) & (ix < vec4<i32>(ww));
+        let at = (vec4<i32>((vec4<u32>(bz * cimg) + cc)) * hh + iy) * ww + ix + vec4<i32>(xoff);
+        let pa = select(vec4<i32>(0), at, ok);
+        let iv = select(vec4<f32>(0.0), vec4<f32>(x[pa.x], x[pa.y], x[pa.z], x[pa.w]), ok);
+        let gb = (vec4<u32>(bz * cout) + og) * plane + pix + goff;
+        a0 = fma(vec4<f32>(wt[gb.x]), iv, a0);
+        a1 = fma(vec4<f32>(wt[gb.y]), iv, a1);
+        a2 = fma(vec4<f32>(wt[gb.z]), iv, a2);
+        a3 = fma(vec4<f32>(wt[gb.w]), iv, a3);
     }
+    let acc = array<vec4<f32>, 4>(a0, a1, a2, a3);
     // Partial block of split `split`: rows o, columns n (the (S, O, C*KH*KW) layout).
     for (var i = 0u; i < 4u; i++) {
         let o = o0 + i;
         if (o >= p.o) { break; }
         let base = (split * p.o + o) * ncols;
-        let a = acc[i];
+        var a = acc[0];
+        if (i == 1u) { a = acc[1]; } else if (i == 2u) { a = acc[2]; } else if (i == 3u) { a = acc[3]; }
         for (var j = 0u; j < 4u; j++) {
             if (n0 + j < ncols) { y[base + n0 + j] = a[j]; }
         }

@@ -68,6 +68,8 @@ pub struct ModelBench {
     pub checkpoint: bool,
     /// Saved activations stored as f16.
     pub f16_saved: bool,
+    /// After timing, profile one more training step per op (printed to stderr).
+    pub profile: bool,
     pub decoder: Decoder,
     pub seed: u64,
     /// The adapter's peak GFLOP/s for the % of peak; None: not reported.
@@ -217,6 +219,28 @@ fn random_samples(h: usize, w: usize, samples: usize, seed: u64) -> InMemory {
     InMemory((0..samples).map(|_| sample(&mut rng)).collect())
 }
 
+/// The per-op profile of one step, by op name (shape classes summed), slowest first, to stderr.
+fn print_profile(rows: &[(String, f64, usize)]) {
+    let mut by_op: std::collections::BTreeMap<&str, (f64, usize)> = Default::default();
+    for (name, ms, n) in rows {
+        let e = by_op
+            .entry(name.split(' ').next().unwrap_or(name))
+            .or_default();
+        e.0 += ms;
+        e.1 += n;
+    }
+    let mut v: Vec<_> = by_op.into_iter().collect();
+    v.sort_by(|a, b| b.1 .0.total_cmp(&a.1 .0));
+    let total: f64 = v.iter().map(|(_, (ms, _))| ms).sum();
+    eprintln!("profile of one training step (each node synchronised on its own): {total:.1} ms");
+    for (op, (ms, n)) in v {
+        eprintln!(
+            "  {op:<20} {n:>6} nodes {ms:>10.1} ms {:>5.1}%",
+            100.0 * ms / total
+        );
+    }
+}
+
 fn param_bytes(params: &[Tensor]) -> u64 {
     params.iter().map(|t| 4 * t.numel() as u64).sum()
 }
@@ -306,6 +330,11 @@ fn measure_model(dev: &Device, b: &ModelBench, cfg: &DinoSdConfig) -> Result<Mea
             tr.step(&src).map(|_| ())
         })?);
         train_peak = Some(dev.pool_stats().peak_in_use_bytes);
+        if b.profile {
+            crate::tensor::profile_start();
+            tr.step(&src)?;
+            print_profile(&crate::tensor::profile_report());
+        }
     }
     Ok(Measured {
         infer,
@@ -313,6 +342,76 @@ fn measure_model(dev: &Device, b: &ModelBench, cfg: &DinoSdConfig) -> Result<Mea
         train,
         train_peak,
         param_bytes: pbytes,
+    })
+}
+
+/// What a training step of the whole model would hold, from its tape alone (nothing runs).
+#[derive(Clone, Debug, Serialize)]
+pub struct TapeEstimate {
+    pub engine: &'static str,
+    pub preset: String,
+    pub decoder: &'static str,
+    pub size: String,
+    pub views: usize,
+    pub augmix: bool,
+    pub checkpoint: bool,
+    pub f16_saved: bool,
+    /// Pool bytes of the tensors the backward rules save.
+    pub saved_bytes: u64,
+    pub tape_nodes: usize,
+    pub param_bytes: u64,
+    /// saved + 4 x parameters (the parameters, their gradients and AdamW's two moments): the
+    /// resident part of a step's peak; the measured peak adds one chunk's working set.
+    pub resident_bytes: u64,
+}
+
+/// Builds the configuration's training graph for one step and measures its tape.
+pub fn tape_estimate(dev: &Device, b: &ModelBench) -> Result<TapeEstimate> {
+    check_input_size(b.h, b.w, 14)?;
+    if b.views == 0 || !b.views.is_multiple_of(VIEWS) {
+        return Err(Error::Config(format!(
+            "--tape-only builds the whole model on samples of {VIEWS} views; got --views {}",
+            b.views
+        )));
+    }
+    let mut cfg = preset_config(&b.preset, b.decoder)?;
+    cfg.checkpoint_blocks = b.checkpoint;
+    cfg.f16_saved = b.f16_saved;
+    let model = DinoSd::fresh(dev, &cfg, b.seed)?;
+    let pbytes = param_bytes(
+        &model
+            .params()
+            .into_iter()
+            .map(|(_, _, t)| t)
+            .collect::<Vec<_>>(),
+    );
+    let samples = b.views / VIEWS;
+    let tc = TrainConfig {
+        model: cfg,
+        augmix: b.augmix,
+        samples_per_step: samples,
+        seed: b.seed,
+        ..TrainConfig::default()
+    };
+    let mut tr = Trainer::new(dev, tc, model)?;
+    let tape = tr.step_tape(&random_samples(b.h, b.w, samples, b.seed + 2))?;
+    Ok(TapeEstimate {
+        engine: "dino-sd",
+        preset: b.preset.clone(),
+        decoder: if b.preset == "tiny" {
+            "tiny"
+        } else {
+            decoder_name(b.decoder)
+        },
+        size: format!("{}x{}", b.h, b.w),
+        views: b.views,
+        augmix: b.augmix,
+        checkpoint: b.checkpoint,
+        f16_saved: b.f16_saved,
+        saved_bytes: tape.saved,
+        tape_nodes: tape.nodes,
+        param_bytes: pbytes,
+        resident_bytes: tape.saved + 4 * pbytes,
     })
 }
 

@@ -59,6 +59,13 @@ pub struct ModelArgs {
     /// Store the activations a training step saves for its backward pass as f16.
     #[arg(long)]
     f16_saved: bool,
+    /// Profile one more training step per op after timing (stderr; each node synchronised).
+    #[arg(long)]
+    profile: bool,
+    /// Build one training step's graph and report what its tape saves, without running it (an
+    /// estimate for configurations too slow for this adapter).
+    #[arg(long)]
+    tape_only: bool,
     #[arg(long, value_enum, default_value = "depth-anything")]
     decoder: DecoderArg,
     /// Peak GFLOP/s of the adapter for the % of peak (default: 95 per core on a CPU adapter).
@@ -164,10 +171,28 @@ fn model_cmd(a: ModelArgs) -> Result<()> {
         augmix: a.augmix,
         checkpoint: a.checkpoint,
         f16_saved: a.f16_saved,
+        profile: a.profile,
         decoder,
         seed: a.seed,
         peak_gflops: a.peak_gflops.or_else(|| model::default_peak_gflops(&dev)),
     };
+    if a.tape_only {
+        let t = model::tape_estimate(&dev, &b)?;
+        if a.json {
+            println!("{}", serde_json::to_string(&t)?);
+        } else {
+            let gb = |x: u64| x as f64 / 1e9;
+            println!(
+                "dino-sd tape of one training step, {} ({} decoder) x{} {}{}{}{}: saved {:.2} GB in {} nodes, parameters {:.2} GB, saved + 4 x parameters {:.2} GB",
+                t.preset, t.decoder, t.views, t.size,
+                if t.augmix { " + 2 AugMix copies" } else { "" },
+                if t.checkpoint { ", checkpointed blocks" } else { "" },
+                if t.f16_saved { ", f16 saved" } else { "" },
+                gb(t.saved_bytes), t.tape_nodes, gb(t.param_bytes), gb(t.resident_bytes)
+            );
+        }
+        return Ok(());
+    }
     let r = model::run(&dev, &b)?;
     // Free the engine's memory before the peer runs: a vits14 training step holds gigabytes.
     drop(dev);

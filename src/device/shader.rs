@@ -104,6 +104,8 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
     for f in [
         &["CONV"][..],
         &["CONV", "BIAS"],
+        &["CONV", "SGW"],
+        &["CONV", "SGW", "BIAS"],
         &["CONVT"],
         &["CONVT", "BIAS"],
         &["CONV_DW"],

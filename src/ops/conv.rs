@@ -216,11 +216,24 @@ pub(crate) fn encode(
     let (img, second) = (&x[0], &x[1]);
     let b = img.dim(0);
     let c = img.dim(1);
-    let (variant, o, blocks_x, n, r_len) = match kind {
+    let caps = img.device().caps();
+    // Subgroups of 8 to 64 lanes (a subgroup never spans two 64-invocation workgroups).
+    let sgw = matches!(kind, Kind::Conv)
+        && caps.subgroups
+        && caps.subgroup_min_size >= 8
+        && caps.subgroup_max_size <= 64;
+    let sg_max = caps.subgroup_max_size.max(1) as usize;
+    let (variant, o, blocks_x, n, r_len) = match &kind {
         Kind::Conv => {
+            // With SGW each (image, block of 8 channels) takes whole subgroups (its thread count
+            // rounded up to the largest subgroup size), so that a subgroup shares its weights.
             let o = second.dim(0);
-            let bx = g.out_w.div_ceil(4);
-            ("CONV", o, bx, b * o.div_ceil(4) * g.out_h * bx, 0)
+            let bx = g.out_w.div_ceil(8);
+            let per = match sgw {
+                true => (bx * g.out_h).div_ceil(sg_max) * sg_max,
+                false => bx * g.out_h,
+            };
+            ("CONV", o, bx, b * o.div_ceil(8) * per, per)
         }
         Kind::Transposed => {
             let o = second.dim(1);
@@ -229,6 +242,7 @@ pub(crate) fn encode(
             ("CONVT", o, bx, n, 0)
         }
         Kind::GradWeight(splits) => {
+            let splits = *splits;
             let o = second.dim(1);
             let cols = c * g.kh * g.kw;
             let reduction = b * g.out_h * g.out_w;
@@ -256,6 +270,9 @@ pub(crate) fn encode(
         .u(blocks_x)
         .u(r_len);
     let mut defs = vec![(variant, String::new())];
+    if sgw {
+        defs.push(("SGW", String::new()));
+    }
     let mut reads = vec![buffer(img), buffer(second)];
     if let Some(bias) = x.get(2) {
         defs.push(("BIAS", String::new()));
