@@ -294,18 +294,30 @@ fn measure_encoder(dev: &Device, b: &ModelBench, ec: &Dinov2Config) -> Result<Me
     })
 }
 
+/// A fresh model of `cfg` and its parameter bytes.
+fn fresh_model(dev: &Device, b: &ModelBench, cfg: &DinoSdConfig) -> Result<(DinoSd, u64)> {
+    let model = DinoSd::fresh(dev, cfg, b.seed)?;
+    let params: Vec<Tensor> = model.params().into_iter().map(|(_, _, t)| t).collect();
+    let bytes = param_bytes(&params);
+    Ok((model, bytes))
+}
+
+/// One training step per sample of `b.views`, the paper recipe, AugMix as `b` says.
+fn train_config(b: &ModelBench, cfg: &DinoSdConfig) -> TrainConfig {
+    TrainConfig {
+        model: cfg.clone(),
+        augmix: b.augmix,
+        samples_per_step: b.views / VIEWS,
+        seed: b.seed,
+        ..TrainConfig::default()
+    }
+}
+
 fn measure_model(dev: &Device, b: &ModelBench, cfg: &DinoSdConfig) -> Result<Measured> {
     if !b.views.is_multiple_of(VIEWS) {
         return Err(Error::Config(format!("the whole model takes {VIEWS} views per sample; got --views {} (use a multiple of 6, or --encoder-only)", b.views)));
     }
-    let model = DinoSd::fresh(dev, cfg, b.seed)?;
-    let pbytes = param_bytes(
-        &model
-            .params()
-            .into_iter()
-            .map(|(_, _, t)| t)
-            .collect::<Vec<_>>(),
-    );
+    let (model, pbytes) = fresh_model(dev, b, cfg)?;
     let px = Tensor::rand_uniform(dev, &[b.views, 3, b.h, b.w], 0.0, 1.0, b.seed + 1);
     px.realize()?;
     let infer = time_fn(dev, b.warmup, b.iters, || {
@@ -317,14 +329,7 @@ fn measure_model(dev: &Device, b: &ModelBench, cfg: &DinoSdConfig) -> Result<Mea
     let (mut train, mut train_peak) = (None, None);
     if b.train {
         let samples = b.views / VIEWS;
-        let tc = TrainConfig {
-            model: cfg.clone(),
-            augmix: b.augmix,
-            samples_per_step: samples,
-            seed: b.seed,
-            ..TrainConfig::default()
-        };
-        let mut tr = Trainer::new(dev, tc, model)?;
+        let mut tr = Trainer::new(dev, train_config(b, cfg), model)?;
         let src = random_samples(b.h, b.w, samples, b.seed + 2);
         train = Some(time_fn(dev, b.warmup, b.iters, || {
             tr.step(&src).map(|_| ())
@@ -377,23 +382,9 @@ pub fn tape_estimate(dev: &Device, b: &ModelBench) -> Result<TapeEstimate> {
     let mut cfg = preset_config(&b.preset, b.decoder)?;
     cfg.checkpoint_blocks = b.checkpoint;
     cfg.f16_saved = b.f16_saved;
-    let model = DinoSd::fresh(dev, &cfg, b.seed)?;
-    let pbytes = param_bytes(
-        &model
-            .params()
-            .into_iter()
-            .map(|(_, _, t)| t)
-            .collect::<Vec<_>>(),
-    );
+    let (model, pbytes) = fresh_model(dev, b, &cfg)?;
     let samples = b.views / VIEWS;
-    let tc = TrainConfig {
-        model: cfg,
-        augmix: b.augmix,
-        samples_per_step: samples,
-        seed: b.seed,
-        ..TrainConfig::default()
-    };
-    let mut tr = Trainer::new(dev, tc, model)?;
+    let mut tr = Trainer::new(dev, train_config(b, &cfg), model)?;
     let tape = tr.step_tape(&random_samples(b.h, b.w, samples, b.seed + 2))?;
     Ok(TapeEstimate {
         engine: "dino-sd",

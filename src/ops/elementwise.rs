@@ -361,6 +361,31 @@ pub(crate) fn encode_rand(
     dispatch(rec, "random.wgsl", defs, p, &[], out, groups_elem(n))
 }
 
+/// One store.wgsl kernel: `n` elements, a scalar, the source's element offset, at most one source
+/// buffer, the written buffer, and the invocations' element count.
+#[allow(clippy::too_many_arguments)]
+fn encode_store(
+    rec: &mut Recorder,
+    variant: &'static str,
+    n: usize,
+    value: f32,
+    src: Option<(&wgpu::Buffer, usize)>,
+    dst: &wgpu::Buffer,
+    elems: usize,
+) -> Result<()> {
+    let p = Params::default().u(n).f(value).u(src.map_or(0, |s| s.1));
+    let reads: Vec<&wgpu::Buffer> = src.map(|s| s.0).into_iter().collect();
+    dispatch(
+        rec,
+        "store.wgsl",
+        vec![(variant, String::new())],
+        p,
+        &reads,
+        dst,
+        groups_elem(elems),
+    )
+}
+
 /// `out` (contiguous, `shape`) <- `value`.
 pub(crate) fn encode_fill(
     rec: &mut Recorder,
@@ -369,16 +394,7 @@ pub(crate) fn encode_fill(
     shape: &[usize],
 ) -> Result<()> {
     let n: usize = shape.iter().product();
-    let p = Params::default().u(n).f(value).u(0);
-    dispatch(
-        rec,
-        "store.wgsl",
-        vec![("FILL", String::new())],
-        p,
-        &[],
-        out,
-        groups_elem(n),
-    )
+    encode_store(rec, "FILL", n, value, None, out, n)
 }
 
 /// `dst[0..n] += src[src_off..src_off + n]` in place (gradient accumulation into a leaf's buffer).
@@ -389,16 +405,7 @@ pub(crate) fn encode_accumulate(
     dst: &wgpu::Buffer,
     n: usize,
 ) -> Result<()> {
-    let p = Params::default().u(n).f(0.0).u(src_off);
-    dispatch(
-        rec,
-        "store.wgsl",
-        vec![("ACCUMULATE", String::new())],
-        p,
-        &[src],
-        dst,
-        groups_elem(n),
-    )
+    encode_store(rec, "ACCUMULATE", n, 0.0, Some((src, src_off)), dst, n)
 }
 
 /// PACK (`x` f32 (n) -> `out` ceil(n / 2) half pairs) or UNPACK (`x` packed -> `out` f32 (n)).
@@ -409,20 +416,20 @@ pub(crate) fn encode_half(
     out: &wgpu::Buffer,
     n: usize,
 ) -> Result<()> {
-    let p = Params::default().u(n).f(0.0).u(x.layout().offset);
-    let (variant, threads) = if pack {
+    let (variant, elems) = if pack {
         ("PACK_F16", n.div_ceil(2))
     } else {
         ("UNPACK_F16", n)
     };
-    dispatch(
+    let b = buffer(x);
+    encode_store(
         rec,
-        "store.wgsl",
-        vec![(variant, String::new())],
-        p,
-        &[&buffer(x)],
+        variant,
+        n,
+        0.0,
+        Some((&b, x.layout().offset)),
         out,
-        groups_elem(threads),
+        elems,
     )
 }
 
@@ -434,14 +441,5 @@ pub(crate) fn encode_nonfinite(
     flag: &wgpu::Buffer,
     n: usize,
 ) -> Result<()> {
-    let p = Params::default().u(n).f(0.0).u(off);
-    dispatch(
-        rec,
-        "store.wgsl",
-        vec![("NONFINITE", String::new())],
-        p,
-        &[src],
-        flag,
-        groups_elem(n),
-    )
+    encode_store(rec, "NONFINITE", n, 0.0, Some((src, off)), flag, n)
 }
