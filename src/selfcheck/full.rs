@@ -281,15 +281,7 @@ fn cases() -> Vec<Case> {
             Box::new(move |t| t[0].unary(u)),
         );
     }
-    for op in [
-        BinaryOp::Add,
-        BinaryOp::Sub,
-        BinaryOp::Mul,
-        BinaryOp::Div,
-        BinaryOp::Pow,
-        BinaryOp::Maximum,
-        BinaryOp::Minimum,
-    ] {
+    for op in BinaryOp::ALL.into_iter().filter(|b| !b.is_comparison()) {
         add(
             op.name(),
             &[(&[2, 3, 4], 0.5, 2.0), (&[3, 1], 0.6, 1.9)],
