@@ -236,9 +236,7 @@ impl Tensor {
                     }
                 }
             }
-            if (walked + 1) % CHUNK == 0
-                || matches!(m.grad_fn.as_ref().map(|f| &f.op), Some(Op::Checkpoint(_)))
-            {
+            if (walked + 1) % CHUNK == 0 {
                 flush(&grads, &mut leaves, &mut result)?;
             }
         }
@@ -262,7 +260,7 @@ fn flush(
         match &*slot {
             Some(acc) if acc.is_contiguous() && acc.layout().offset == 0 => {
                 let g = g.contiguous();
-                targets.push(g.clone());
+                targets.extend([acc.clone(), g.clone()]);
                 adds.push((acc.clone(), g));
             }
             Some(acc) => {
@@ -280,12 +278,10 @@ fn flush(
         result.insert(m.id, slot.clone().expect("set above"));
     }
     crate::tensor::realize_all(&targets)?;
-    if let Some((acc, _)) = adds.first() {
-        let dev = acc.device().clone();
-        acc.realize()?;
-        crate::tensor::exec::accumulate(&dev, &adds)?;
+    match adds.first() {
+        Some((acc, _)) => crate::tensor::exec::accumulate(acc.device(), &adds),
+        None => Ok(()),
     }
-    Ok(())
 }
 
 /// Runs the block again with a tape from a fresh leaf holding its saved input, back-propagates `g`

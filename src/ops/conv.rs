@@ -95,17 +95,25 @@ impl Tensor {
             weight.shape()
         );
         assert_eq!((self.dim(2), self.dim(3)), (geom.in_h, geom.in_w));
+        let op = Op::Conv2d {
+            geom,
+            bias: bias.is_some(),
+        };
+        self.conv_node(op, weight, bias, [o, geom.out_h, geom.out_w])
+    }
+
+    /// The node of a convolution op with `o` output channels: inputs (x, w[, bias]) as its kernel
+    /// reads them, output (B, o, h, w).
+    fn conv_node(
+        &self,
+        op: Op,
+        weight: &Tensor,
+        bias: Option<&Tensor>,
+        [o, h, w]: [usize; 3],
+    ) -> Tensor {
         let mut inputs = vec![self.contiguous(), weight.contiguous()];
         inputs.extend(bias.map(|b| b.reshape(&[o]).compact()));
-        Tensor::pending(
-            self.device(),
-            Op::Conv2d {
-                geom,
-                bias: bias.is_some(),
-            },
-            inputs,
-            &[self.dim(0), o, geom.out_h, geom.out_w],
-        )
+        Tensor::pending(self.device(), op, inputs, &[self.dim(0), o, h, w])
     }
 
     /// `nn.ConvTranspose2d` (groups 1, dilation 1, output_padding 0): x (B, C_in, H, W), weight
@@ -158,17 +166,11 @@ impl Tensor {
             weight.shape()
         );
         assert_eq!((self.dim(2), self.dim(3)), (geom.out_h, geom.out_w));
-        let mut inputs = vec![self.contiguous(), weight.contiguous()];
-        inputs.extend(bias.map(|b| b.reshape(&[o]).compact()));
-        Tensor::pending(
-            self.device(),
-            Op::ConvTranspose2d {
-                geom,
-                bias: bias.is_some(),
-            },
-            inputs,
-            &[self.dim(0), o, geom.in_h, geom.in_w],
-        )
+        let op = Op::ConvTranspose2d {
+            geom,
+            bias: bias.is_some(),
+        };
+        self.conv_node(op, weight, bias, [o, geom.in_h, geom.in_w])
     }
 
     /// The weight gradient of a convolution with `geom`: sum over (b, oy, ox) of

@@ -124,20 +124,14 @@ pub(crate) fn encode_matmul(
     let (ao, bo) = (a.layout().offset, b.layout().offset);
     let vec = vec_b_ok(b, n, k);
     let a_fast = a.is_contiguous() && k % 4 == 0 && ao % 4 == 0;
-    let st = &a.layout().strides;
-    let (a_bs, a_rs, a_ks) = if a.dim(0) == 1 {
-        (0, st[1], st[2])
-    } else {
-        (st[0], st[1], st[2])
-    };
-    assert!(
-        vec && !a_fast || a.is_contiguous(),
-        "matmul: a strided A operand needs the VEC kernel"
-    );
+    // Element strides of A's batch, rows and K (the builder keeps A strided only for VEC).
     let (a_bs, a_rs, a_ks) = if a.is_contiguous() {
         (if a.dim(0) == 1 { 0 } else { m * k }, k, 1)
     } else {
-        (a_bs as usize, a_rs as usize, a_ks as usize)
+        assert!(vec, "matmul: a strided A operand needs the VEC kernel");
+        let st = &a.layout().strides;
+        let bs = if a.dim(0) == 1 { 0 } else { st[0] as usize };
+        (bs, st[1] as usize, st[2] as usize)
     };
     // (row tiles, column tiles, threads per tile): VEC tiles are 32 rows x (64 lanes x 8 columns)
     // computed by one workgroup; scalar tiles are 4 x 4 computed by one thread.

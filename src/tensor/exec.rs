@@ -108,9 +108,12 @@ fn profiling() -> bool {
 pub(crate) fn realize(dev: &Device, targets: &[Tensor]) -> Result<()> {
     // Half-size copies of saved activations run with the first realize after they are recorded,
     // so the f32 activations they copy can be freed.
-    let mut targets = targets.to_vec();
-    targets.extend(super::take_pending_packs(dev));
-    let order = schedule(&targets);
+    let packs = super::take_pending_packs(dev);
+    let order = if packs.is_empty() {
+        schedule(targets)
+    } else {
+        schedule(&[targets, &packs].concat())
+    };
     if order.is_empty() {
         return Ok(());
     }
