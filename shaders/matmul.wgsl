@@ -8,6 +8,9 @@
 // ASTRIDE (with VEC): A is any strided view, element (m, k) at a_off + z a_bs + m a_rs + k a_ks, read
 // as scalars (a transposed operand such as x^T in a weight gradient, read in place), and K may be any
 // length: the last step of 4 masks the missing k (B rows clamped, A read as 0).
+// BT (with VEC): B is stored transposed, (batch?, N, K) row-major with K % 4 == 0 (C = A @ B^T, the
+// input gradient g @ W of a linear layer): a lane loads one vec4 along K per column and the four
+// k rows of its 8 columns are those loads' components (a register transpose, no extra loads).
 // TRANS_B: B is stored transposed, (batch?, N, K) row-major, and C = A @ B^T (the weight gradient
 // g @ cols^T of a convolution, attention's q k^T): one thread computes a 4 x 4 block of dot products
 // along K, with vec4 loads of both operands when K and the offsets are multiples of 4 (KVEC).
@@ -107,7 +110,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 #else
 @group(0) @binding(1) var<storage, read> a: array<vec4<f32>>;     // (batch?, M, K/4)
 #endif
-@group(0) @binding(2) var<storage, read> b: array<vec4<f32>>;     // (batch?, K, N/4)
+@group(0) @binding(2) var<storage, read> b: array<vec4<f32>>;     // (batch?, K, N/4); BT: (batch?, N, K/4)
 #ifdef BIAS
 @group(0) @binding(3) var<storage, read> bias: array<vec4<f32>>;  // (N/4)
 @group(0) @binding(4) var<storage, read_write> c: array<vec4<f32>>; // (batch, M, N/4)
@@ -170,6 +173,13 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let arow2 = abase + min(r0 + 16u + sid % 8u, p.m - 1u) * rs;
     let arow3 = abase + min(r0 + 24u + sid % 8u, p.m - 1u) * rs;
     let klast = p.k - 1u;
+#ifdef BT
+    // Rows of the stored B^T for the lane's 8 columns (clamped to the last column, never stored).
+    let bt0 = bbase + (cl0 * 4u + 0u) * k4; let bt1 = bbase + (cl0 * 4u + 1u) * k4;
+    let bt2 = bbase + (cl0 * 4u + 2u) * k4; let bt3 = bbase + (cl0 * 4u + 3u) * k4;
+    let bt4 = bbase + (cl1 * 4u + 0u) * k4; let bt5 = bbase + (cl1 * 4u + 1u) * k4;
+    let bt6 = bbase + (cl1 * 4u + 2u) * k4; let bt7 = bbase + (cl1 * 4u + 3u) * k4;
+#endif
     var acc0_0 = vec4<f32>(0.0); var acc0_1 = vec4<f32>(0.0); var acc1_0 = vec4<f32>(0.0); var acc1_1 = vec4<f32>(0.0); var acc2_0 = vec4<f32>(0.0); var acc2_1 = vec4<f32>(0.0); var acc3_0 = vec4<f32>(0.0); var acc3_1 = vec4<f32>(0.0);
     var acc4_0 = vec4<f32>(0.0); var acc4_1 = vec4<f32>(0.0); var acc5_0 = vec4<f32>(0.0); var acc5_1 = vec4<f32>(0.0); var acc6_0 = vec4<f32>(0.0); var acc6_1 = vec4<f32>(0.0); var acc7_0 = vec4<f32>(0.0); var acc7_1 = vec4<f32>(0.0);
     var acc8_0 = vec4<f32>(0.0); var acc8_1 = vec4<f32>(0.0); var acc9_0 = vec4<f32>(0.0); var acc9_1 = vec4<f32>(0.0); var acc10_0 = vec4<f32>(0.0); var acc10_1 = vec4<f32>(0.0); var acc11_0 = vec4<f32>(0.0); var acc11_1 = vec4<f32>(0.0);
@@ -179,12 +189,21 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var acc24_0 = vec4<f32>(0.0); var acc24_1 = vec4<f32>(0.0); var acc25_0 = vec4<f32>(0.0); var acc25_1 = vec4<f32>(0.0); var acc26_0 = vec4<f32>(0.0); var acc26_1 = vec4<f32>(0.0); var acc27_0 = vec4<f32>(0.0); var acc27_1 = vec4<f32>(0.0);
     var acc28_0 = vec4<f32>(0.0); var acc28_1 = vec4<f32>(0.0); var acc29_0 = vec4<f32>(0.0); var acc29_1 = vec4<f32>(0.0); var acc30_0 = vec4<f32>(0.0); var acc30_1 = vec4<f32>(0.0); var acc31_0 = vec4<f32>(0.0); var acc31_1 = vec4<f32>(0.0);
     for (var kk = 0u; kk < k4; kk++) {
+#ifdef BT
+        let t0 = b[bt0 + kk]; let t1 = b[bt1 + kk]; let t2 = b[bt2 + kk]; let t3 = b[bt3 + kk];
+        let t4 = b[bt4 + kk]; let t5 = b[bt5 + kk]; let t6 = b[bt6 + kk]; let t7 = b[bt7 + kk];
+        let b0_0 = vec4<f32>(t0.x, t1.x, t2.x, t3.x); let b0_1 = vec4<f32>(t4.x, t5.x, t6.x, t7.x);
+        let b1_0 = vec4<f32>(t0.y, t1.y, t2.y, t3.y); let b1_1 = vec4<f32>(t4.y, t5.y, t6.y, t7.y);
+        let b2_0 = vec4<f32>(t0.z, t1.z, t2.z, t3.z); let b2_1 = vec4<f32>(t4.z, t5.z, t6.z, t7.z);
+        let b3_0 = vec4<f32>(t0.w, t1.w, t2.w, t3.w); let b3_1 = vec4<f32>(t4.w, t5.w, t6.w, t7.w);
+#else
         // B rows 4 kk .. 4 kk + 3 (clamped to the last row in a K tail, where A reads 0).
         let bk = min(vec4<u32>(kk * 4u, kk * 4u + 1u, kk * 4u + 2u, kk * 4u + 3u), vec4<u32>(klast)) * n4 + bbase;
         let b0_0 = b[bk.x + cl0]; let b0_1 = b[bk.x + cl1];
         let b1_0 = b[bk.y + cl0]; let b1_1 = b[bk.y + cl1];
         let b2_0 = b[bk.z + cl0]; let b2_1 = b[bk.z + cl1];
         let b3_0 = b[bk.w + cl0]; let b3_1 = b[bk.w + cl1];
+#endif
         let av0 = aload(arow0, kk);
         let av1 = aload(arow1, kk);
         let av2 = aload(arow2, kk);

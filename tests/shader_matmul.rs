@@ -135,8 +135,16 @@ fn matmul_shape_mismatch_names_both_shapes() {
 #[test]
 fn matmul_with_transposed_b_read_in_place() {
     let Some(dev) = dev() else { return };
-    // B given as a transposed view takes the TRANS_B kernel: K aligned (vec4) and not, batched.
-    for (bz, m, k, n) in [(1, 5, 13, 7), (3, 9, 16, 6), (2, 1, 6272, 8)] {
+    // B given as a transposed view is read in place: by the TRANS_B kernel (K aligned to vec4 and
+    // not, batched) or, with N and K multiples of 4, by VEC with BT (M past one 32-row tile, N past
+    // one 512-column tile, a strided A).
+    for (bz, m, k, n) in [
+        (1, 5, 13, 7),
+        (3, 9, 16, 6),
+        (2, 1, 6272, 8),
+        (2, 37, 12, 20),
+        (1, 70, 96, 520),
+    ] {
         let a = Host::new(&rand_vec(11, bz * m * k), &[bz, m, k]);
         let bt = Host::new(&rand_vec(12, bz * n * k), &[bz, n, k]);
         let bview = upload(dev, &bt).t();
@@ -149,6 +157,15 @@ fn matmul_with_transposed_b_read_in_place() {
         });
         assert_close(
             &format!("a @ b^T [{bz},{m},{k}] x [{bz},{n},{k}]"),
+            &got,
+            &want.data,
+            Tol::ACCUM,
+        );
+        // A stored [bz, K, M] and used transposed: both operands read in place.
+        let at = Host::from_fn(&[bz, k, m], |c| a.get(&[c[0], c[2], c[1]]));
+        let got = upload(dev, &at).t().matmul(&bview).to_vec().unwrap();
+        assert_close(
+            &format!("a^T @ b^T [{bz},{k},{m}] x [{bz},{n},{k}]"),
             &got,
             &want.data,
             Tol::ACCUM,

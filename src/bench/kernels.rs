@@ -34,22 +34,41 @@ impl BenchResult {
 pub fn kernels(dev: &Device, quick: bool) -> Result<Vec<BenchResult>> {
     let iters = if quick { 2 } else { 5 };
     let mut out = Vec::new();
-    let mm = |m: usize, k: usize, n: usize| -> Result<BenchResult> {
-        let a = Tensor::rand_uniform(dev, &[m, k], -1.0, 1.0, 1);
-        let b = Tensor::rand_uniform(dev, &[k, n], -1.0, 1.0, 2);
+    // (M, K, N, A stored transposed, B stored transposed): the operands of a linear layer's
+    // forward (x W^T as [M, K] @ [K, N]), input gradient (g W, B stored transposed) and weight
+    // gradient (x^T g, A stored transposed), each read in place.
+    let mm = |m: usize, k: usize, n: usize, at: bool, bt: bool| -> Result<BenchResult> {
+        let a = match at {
+            true => Tensor::rand_uniform(dev, &[k, m], -1.0, 1.0, 1),
+            false => Tensor::rand_uniform(dev, &[m, k], -1.0, 1.0, 1),
+        };
+        let b = match bt {
+            true => Tensor::rand_uniform(dev, &[n, k], -1.0, 1.0, 2),
+            false => Tensor::rand_uniform(dev, &[k, n], -1.0, 1.0, 2),
+        };
         crate::tensor::realize_all(&[a.clone(), b.clone()])?;
-        let (ms, gpu_ms) = time_case(dev, 1, iters, || Ok(a.matmul(&b)))?;
+        let av = if at { a.t() } else { a.clone() };
+        let bv = if bt { b.t() } else { b.clone() };
+        let (ms, gpu_ms) = time_case(dev, 1, iters, || Ok(av.matmul(&bv)))?;
         let gflops = 2.0 * (m * k * n) as f64 / ms / 1e6;
+        let op = match (at, bt) {
+            (false, false) => "matmul",
+            (false, true) => "matmul A@B^T",
+            (true, false) => "matmul A^T@B",
+            (true, true) => "matmul A^T@B^T",
+        };
         Ok(BenchResult {
-            op: "matmul".into(),
+            op: op.into(),
             shape: format!("{m}x{k}x{n}"),
             median_ms: ms,
             gpu_ms,
             gflops,
         })
     };
-    out.push(mm(1024, 1024, 1024)?);
-    out.push(mm(4794, 384, 1536)?);
+    out.push(mm(1024, 1024, 1024, false, false)?);
+    out.push(mm(4794, 384, 1536, false, false)?);
+    out.push(mm(4794, 1536, 384, false, true)?);
+    out.push(mm(384, 4794, 1536, true, false)?);
     let attn = |h: usize, n: usize, d: usize| -> Result<BenchResult> {
         let q = Tensor::rand_normal(dev, &[h, n, d], 0.0, 1.0, 3);
         let k = Tensor::rand_normal(dev, &[h, n, d], 0.0, 1.0, 4);

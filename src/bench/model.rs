@@ -239,7 +239,14 @@ fn print_profile(rows: &[(String, f64, usize)]) {
             100.0 * ms / total
         );
     }
+    eprintln!("slowest shape classes (op [output shape] <- first input's strides):");
+    for (name, ms, n) in rows.iter().take(PROFILE_TOP) {
+        eprintln!("  {ms:>10.1} ms {n:>5}x  {name}");
+    }
 }
+
+/// How many shape classes the profile lists after its per-op totals.
+const PROFILE_TOP: usize = 30;
 
 fn param_bytes(params: &[Tensor]) -> u64 {
     params.iter().map(|t| 4 * t.numel() as u64).sum()

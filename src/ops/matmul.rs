@@ -71,10 +71,15 @@ impl Tensor {
         } else {
             flat(b, bb, k, n)
         };
-        // The VEC kernel reads any strided A in place (ASTRIDE); the others need it contiguous.
-        let a3 = match (trans_b, vec_b_ok(&b3, n, k)) {
-            (false, true) => strided_a3(a, &bs, m, k).unwrap_or_else(|| flat(a, ba, m, k)),
-            _ => flat(a, ba, m, k),
+        // The VEC kernel (BT for a transposed B) reads any strided A in place (ASTRIDE); the
+        // scalar kernels need it contiguous.
+        let vec = match trans_b {
+            false => vec_b_ok(&b3, n, k),
+            true => vec_bt_ok(&b3, n, k),
+        };
+        let a3 = match vec {
+            true => strided_a3(a, &bs, m, k).unwrap_or_else(|| flat(a, ba, m, k)),
+            false => flat(a, ba, m, k),
         };
         let mut ins = vec![a3, b3];
         if let Some(bias) = bias {
@@ -117,12 +122,15 @@ pub(crate) fn encode_matmul(
     if batch * m * n == 0 {
         return Ok(());
     }
-    if trans_b {
+    let vec = match trans_b {
+        false => vec_b_ok(b, n, k),
+        true => vec_bt_ok(b, n, k),
+    };
+    if trans_b && !vec {
         return encode_trans_b(rec, bias, xs, out, (batch, m, n, k));
     }
     let b_bs = if b.dim(0) == 1 { 0 } else { k * n };
     let (ao, bo) = (a.layout().offset, b.layout().offset);
-    let vec = vec_b_ok(b, n, k);
     let a_fast = a.is_contiguous() && k % 4 == 0 && ao % 4 == 0;
     // Element strides of A's batch, rows and K (the builder keeps A strided only for VEC).
     let (a_bs, a_rs, a_ks) = if a.is_contiguous() {
@@ -148,6 +156,9 @@ pub(crate) fn encode_matmul(
         defs.push(("VEC", String::new()));
         if !a_fast {
             defs.push(("ASTRIDE", String::new()));
+        }
+        if trans_b {
+            defs.push(("BT", String::new()));
         }
     }
     let bufs: Vec<wgpu::Buffer> = xs.iter().map(buffer).collect();
@@ -175,6 +186,19 @@ fn vec_b_ok(b3: &Tensor, n: usize, k: usize) -> bool {
         && n % 4 == 0
         && b3.layout().offset % 4 == 0
         && b3.is_contiguous()
+        && k > 0
+}
+
+/// Whether the VEC kernel can take a transposed B stored [Bb, N, K] (BT): as `vec_b_ok`, with
+/// vec4 loads along K (K and the offset multiples of 4).
+fn vec_bt_ok(bt3: &Tensor, n: usize, k: usize) -> bool {
+    let caps = bt3.device().caps();
+    caps.subgroups
+        && caps.subgroup_min_size >= 8
+        && n % 4 == 0
+        && k % 4 == 0
+        && bt3.layout().offset % 4 == 0
+        && bt3.is_contiguous()
         && k > 0
 }
 

@@ -54,12 +54,14 @@ fn mm_ref(
 fn variants(dev: &Device, tag: &str) -> Result<Vec<CheckLine>> {
     let mut out = Vec::new();
     // (batch, M, K, N): N % 4 != 0 takes the scalar kernel; N % 4 == 0 VEC (K % 4 == 0) or VEC with
-    // a K tail; A stored transposed takes VEC with a strided A; B stored transposed TRANS_B.
+    // a K tail; A stored transposed takes VEC with a strided A; B stored transposed TRANS_B, or VEC
+    // with BT where N and K are multiples of 4.
     for (i, &(batch, m, k, n)) in [
         (1, 37, 29, 45),
         (2, 33, 64, 36),
         (1, 33, 30, 20),
         (1, 9, 799, 8),
+        (1, 70, 96, 520),
     ]
     .iter()
     .enumerate()
