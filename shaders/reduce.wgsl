@@ -1,6 +1,7 @@
 // Sum or max over the trailing `r` elements of each of `n_out` rows of a strided view.
 // The view's logical index of (row o, element k) is o * r + k, decoded through (shape, strides).
-// Variants: ROW_PER_THREAD (short rows) or one 64-wide workgroup per row; OP_SUM or OP_MAX.
+// Variants: ROWS2D (a 2-D view, one thread per row, no decoding), ROW_PER_THREAD (short rows) or one
+// 64-wide workgroup per row; OP_SUM or OP_MAX.
 #include "common/index.wgsl"
 
 // NDIM: the (collapsed) rank, a define so the index loops unroll; the parameter block's ndim otherwise.
@@ -33,6 +34,25 @@ const INIT: f32 = -3.4028234663852886e38;
 fn combine(a: f32, b: f32) -> f32 { return max(a, b); }
 #endif
 
+#ifdef ROWS2D
+// A 2-D view (n_out, r) with strides (strides[0], strides[1]): one thread per output row walks it by
+// pointer steps, with no index decoding (the column sums of a bias gradient, where neighbouring
+// threads read neighbouring elements).
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let o = linear_id(wg, nwg, lid, 64u);
+    if (o >= p.n_out) { return; }
+    var e = i32(p.offset) + i32(o) * p.strides[0];
+    let step = p.strides[1];
+    let r = p.r;
+    var acc = INIT;
+    for (var k = 0u; k < r; k++) {
+        acc = combine(acc, x[u32(e)]);
+        e += step;
+    }
+    out[o] = acc;
+}
+#else
 #ifdef ROW_PER_THREAD
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
@@ -62,4 +82,5 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     }
     if (lid == 0u) { out[o] = part[0]; }
 }
+#endif
 #endif

@@ -559,22 +559,32 @@ fn conv_rule(
 /// g [batch, M, N].
 fn matmul_rule(bias: bool, trans_b: bool, c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
     let (sa, sb) = (c.shape(0), c.shape(1));
+    let (batch, m, n) = (g.dim(0), g.dim(1), g.dim(2));
+    // A B shared by every batch (a linear layer's weight): its gradient is one product over all
+    // batch rows, [batch * M, K]^T @ [batch * M, N], not a product per batch summed afterwards.
+    let shared_b = sb[0] == 1 && sa[0] == batch && batch > 1;
+    let rows = |t: &Tensor, w: usize| t.reshape(&[batch * m, w]);
     let (da, db) = if trans_b {
         // y = a @ bt^T: da = g @ bt, dbt = g^T @ a.
         (
             c.when(0, || g.matmul(c.x(1)).sum_to_shape(sa)),
-            c.when(1, || g.t().matmul(c.x(0)).sum_to_shape(sb)),
+            c.when(1, || match shared_b {
+                true => rows(g, n).t().matmul(&rows(c.x(0), sa[2])).reshape(sb),
+                false => g.t().matmul(c.x(0)).sum_to_shape(sb),
+            }),
         )
     } else {
         (
             c.when(0, || g.matmul(&c.x(1).t()).sum_to_shape(sa)),
-            c.when(1, || c.x(0).t().matmul(g).sum_to_shape(sb)),
+            c.when(1, || match shared_b {
+                true => rows(c.x(0), sa[2]).t().matmul(&rows(g, n)).reshape(sb),
+                false => c.x(0).t().matmul(g).sum_to_shape(sb),
+            }),
         )
     };
     let mut out = vec![da, db];
     if bias {
-        let n = g.dim(2);
-        out.push(c.when(2, || g.reshape(&[usize::MAX, n]).sum(&[0], false)));
+        out.push(c.when(2, || rows(g, n).sum(&[0], false)));
     }
     out
 }

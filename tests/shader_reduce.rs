@@ -77,6 +77,21 @@ fn reductions_of_views() {
         &reduce_ref(&v, &[1], false).data,
         Tol::ACCUM,
     );
+    // Column sums and maxima of a tall matrix (a bias gradient): 160 long strided rows.
+    let h = Host::new(&rand_vec(13, 1300 * 160), &[1300, 160]);
+    let t = upload(dev, &h);
+    for max in [false, true] {
+        let got = match max {
+            false => t.sum(&[0], false),
+            true => t.max(&[0], false),
+        };
+        assert_close(
+            &format!("column {} of [1300, 160]", if max { "max" } else { "sum" }),
+            &got.to_vec().unwrap(),
+            &reduce_ref(&h, &[0], max).data,
+            Tol::ACCUM,
+        );
+    }
     let e = upload(dev, &Host::new(&[1.0, 2.0, 3.0], &[3, 1])).expand(&[3, 513]);
     let want: Vec<f64> = vec![513.0, 1026.0, 1539.0];
     assert_close(

@@ -11,6 +11,9 @@ use crate::tensor::Tensor;
 /// Rows shorter than this are reduced by one thread each; longer rows get a 64-wide workgroup.
 const ROW_PER_THREAD_MAX: usize = 256;
 
+/// Long rows of a 2-D view are walked one per thread when there are at least this many of them.
+const ROWS2D_MIN_ROWS: usize = 128;
+
 impl Tensor {
     #[track_caller]
     fn reduce(&self, op: ReduceOp, axes: &[usize], keepdim: bool) -> Tensor {
@@ -117,7 +120,15 @@ pub(crate) fn encode_reduce(
         ),
         ("NDIM", format!("{}u", shape.len())),
     ];
-    let groups = if r < ROW_PER_THREAD_MAX {
+    // A 2-D view split exactly at (n_out, r) walks its rows by pointer steps where there are
+    // enough rows to fill the device (or the rows are short).
+    let rows2d = shape.len() == 2
+        && shape[0] == n_out
+        && (r < ROW_PER_THREAD_MAX || n_out >= ROWS2D_MIN_ROWS);
+    let groups = if rows2d {
+        defs.push(("ROWS2D", String::new()));
+        groups64(n_out)
+    } else if r < ROW_PER_THREAD_MAX {
         defs.push(("ROW_PER_THREAD", String::new()));
         groups64(n_out)
     } else {
