@@ -4,11 +4,14 @@
 // CONV:    x (B, C, H, W), w (O, C, KH, KW) [, bias (O)] -> y (B, O, OH, OW)   (nn.Conv2d)
 // CONVT:   x (B, C, OH, OW), w (C, O, KH, KW) [, bias (O)] -> y (B, O, H, W)   (nn.ConvTranspose2d;
 //          also the input gradient of CONV)
+// CONV with FLIP: x (B, C, OH', OW'), w (C, O, KH, KW) -> y (B, O, H', W'), the stride-1 transposed
+//          convolution as a convolution with the flipped kernel (padding KH-1-PH): the CONV kernel
+//          computes the input gradient of every stride-1 nn.Conv2d.
 // CONV_DW: img (B, C, H, W), gy (B, O, OH, OW) -> partial weight gradients (S, O, C*KH*KW), split
 //          over S chunks of the B*OH*OW reduction (summed by the caller); the weight gradient of
 //          CONV (img = x) and of CONVT (img = dy, gy = x).
 // Each thread computes a register block: 8 output channels x 8 pixels of one output row (CONV),
-// 4 x 4 (CONVT) or 4 output channels x 4 consecutive (c, ky, kx) (CONV_DW), with vec4 accumulators;
+// 4 x 4 (CONVT) or 8 output channels x 8 consecutive (c, ky, kx) (CONV_DW), with vec4 accumulators;
 // out-of-image taps read a clamped index and are masked to 0 (every load stays in bounds).
 #include "common/index.wgsl"
 
@@ -100,7 +103,14 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let ox0 = xb * 8u;
     let kk = kh * kw;
     let hw = i32(h * p.w);
+#ifdef FLIP
+    // w is (C, O, KH, KW) read as the flipped kernel w[c, o, KH-1-ky, KW-1-kx].
+    let cstride = kk;
+    let cstep = nout * kk;
+#else
     let cstride = cin * kk;
+    let cstep = kk;
+#endif
     // Weight rows of the 8 channels (clamped; the extra rows are never stored).
     let wlast = nout - 1u;
     let wa = vec4<u32>(min(o0, wlast), min(o0 + 1u, wlast), min(o0 + 2u, wlast), min(o0 + 3u, wlast)) * cstride + p.w_off;
@@ -129,7 +139,11 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
             let pa = row + select(vec4<i32>(0), ixa, oka);
             let pb = row + select(vec4<i32>(0), ixb, okb);
             var xo = 0;
+#ifdef FLIP
+            var wi = kk - 1u - (ky * kw + kx);
+#else
             var wi = ky * kw + kx;
+#endif
             for (var c = 0u; c < cin; c++) {
                 let xa = select(vec4<f32>(0.0), vec4<f32>(x[pa.x + xo], x[pa.y + xo], x[pa.z + xo], x[pa.w + xo]), oka);
                 let xv = select(vec4<f32>(0.0), vec4<f32>(x[pb.x + xo], x[pb.y + xo], x[pb.z + xo], x[pb.w + xo]), okb);
@@ -150,7 +164,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
                 a6 = fma(vec4<f32>(w6), xa, a6); c6 = fma(vec4<f32>(w6), xv, c6);
                 a7 = fma(vec4<f32>(w7), xa, a7); c7 = fma(vec4<f32>(w7), xv, c7);
                 xo += hw;
-                wi += kk;
+                wi += cstep;
             }
         }
     }
@@ -220,72 +234,133 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 #endif
 
 #ifdef CONV_DW
-// Here x is the image (B, C, H, W) and wt the output gradient gy (B, O, OH, OW) at w_off.
+// Here x is the image (B, C, H, W) and wt the output gradient gy (B, O, OH, OW) at w_off. A thread
+// sums 8 output channels x 8 consecutive columns (c, ky, kx) over one split of the (b, oy, ox)
+// reduction: per pixel 8 image loads and 8 gradient loads feed 64 FMAs, and the pixel counters step
+// without divisions. SGW (subgroups of 8 to 64 lanes): the threads of one (split, channel block)
+// are whole subgroups (blocks_x of them, a multiple of the largest subgroup size), so they share
+// the pixel loop and the 8 gradient values: lane s loads channel o0 + s % 8, the others broadcast.
 @compute @workgroup_size(64)
-fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32,
+#ifdef SGW
+        @builtin(subgroup_invocation_id) sid: u32
+#endif
+        ) {
     let t = linear_id(wg, nwg, lid, 64u);
     if (t >= p.n) { return; }
     let kk = p.kh * p.kw;
     let ncols = p.c * kk;
-    let nb = (ncols + 3u) / 4u;
-    let ob_count = (p.o + 3u) / 4u;
-    let nblk = t % nb;
-    let ob = (t / nb) % ob_count;
-    let split = t / (nb * ob_count);
-    let o0 = ob * 4u;
-    let n0 = nblk * 4u;
-    // The 4 columns' (c, ky, kx), clamped to the last column (never stored).
-    var cc = vec4<u32>(0u);
-    var dy = vec4<i32>(0);
-    var dx = vec4<i32>(0);
-    for (var j = 0u; j < 4u; j++) {
-        let col = min(n0 + j, ncols - 1u);
-        cc[j] = col / kk;
-        dy[j] = i32((col % kk) / p.kw) - i32(p.ph);
-        dx[j] = i32(col % p.kw) - i32(p.pw);
-    }
-    let og = vec4<u32>(min(o0, p.o - 1u), min(o0 + 1u, p.o - 1u), min(o0 + 2u, p.o - 1u), min(o0 + 3u, p.o - 1u));
-    let plane = p.oh * p.ow;
-    let total = p.b * plane;
-    let r_start = split * p.r_len;
-    let r_end = min(r_start + p.r_len, total);
-    let ow = p.ow;
-    let sh = p.sh;
-    let sw = p.sw;
+    let ncb = (ncols + 7u) / 8u;
+    let nob = (p.o + 7u) / 8u;
+    let per = p.blocks_x;
+    let grp = t / per;
+    let cb = t % per;
+    let live = cb < ncb;
+#ifndef SGW
+    if (!live) { return; }
+#endif
+    let ob = grp % nob;
+    let split = grp / nob;
+    let o0 = ob * 8u;
+    let n0 = min(cb, ncb - 1u) * 8u;
     let hh = i32(p.h);
     let ww = i32(p.w);
-    let cimg = p.c;
-    let cout = p.o;
-    let xoff = i32(p.x_off);
-    let goff = p.w_off;
-    var a0 = vec4<f32>(0.0); var a1 = vec4<f32>(0.0); var a2 = vec4<f32>(0.0); var a3 = vec4<f32>(0.0);
-    for (var rr = r_start; rr < r_end; rr++) {
-        let bz = rr / plane;
-        let pix = rr % plane;
-        let oy = pix / ow;
-        let ox = pix % ow;
-        let iy = vec4<i32>(i32(oy * sh)) + dy;
-        let ix = vec4<i32>(i32(ox * sw)) + dx;
-        let ok = (iy >= vec4<i32>(0)) & (iy < vec4<i32>(hh)) & (ix >= vec4<i32>(0)) & (ix < vec4<i32>(ww));
-        let at = (vec4<i32>((vec4<u32>(bz * cimg) + cc)) * hh + iy) * ww + ix + vec4<i32>(xoff);
-        let pa = select(vec4<i32>(0), at, ok);
-        let iv = select(vec4<f32>(0.0), vec4<f32>(x[pa.x], x[pa.y], x[pa.z], x[pa.w]), ok);
-        let gb = (vec4<u32>(bz * cout) + og) * plane + pix + goff;
-        a0 = fma(vec4<f32>(wt[gb.x]), iv, a0);
-        a1 = fma(vec4<f32>(wt[gb.y]), iv, a1);
-        a2 = fma(vec4<f32>(wt[gb.z]), iv, a2);
-        a3 = fma(vec4<f32>(wt[gb.w]), iv, a3);
+    let chw = i32(p.h * p.w);
+    // The 8 columns' channel planes and tap offsets, clamped to the last column (never stored).
+    var pa = vec4<i32>(0); var pb = vec4<i32>(0);
+    var dya = vec4<i32>(0); var dyb = vec4<i32>(0);
+    var dxa = vec4<i32>(0); var dxb = vec4<i32>(0);
+    for (var j = 0u; j < 4u; j++) {
+        let ca = min(n0 + j, ncols - 1u);
+        let cbb = min(n0 + 4u + j, ncols - 1u);
+        pa[j] = i32(ca / kk) * chw + i32(p.x_off);
+        pb[j] = i32(cbb / kk) * chw + i32(p.x_off);
+        dya[j] = i32((ca % kk) / p.kw) - i32(p.ph);
+        dyb[j] = i32((cbb % kk) / p.kw) - i32(p.ph);
+        dxa[j] = i32(ca % p.kw) - i32(p.pw);
+        dxb[j] = i32(cbb % p.kw) - i32(p.pw);
     }
-    let acc = array<vec4<f32>, 4>(a0, a1, a2, a3);
+    let plane = p.oh * p.ow;
+    let total = p.b * plane;
+    let r_start = min(split * p.r_len, total);
+    let r_end = min(r_start + p.r_len, total);
+    let ow = p.ow;
+    let oh = p.oh;
+    let sh = i32(p.sh);
+    let sw = i32(p.sw);
+    let cimg = i32(p.c) * chw;
+    let cout = p.o;
+    let olast = cout - 1u;
+    let goff = p.w_off;
+#ifdef SGW
+    let glane = min(o0 + sid % 8u, olast) * plane + goff;
+#else
+    let ga = vec4<u32>(min(o0, olast), min(o0 + 1u, olast), min(o0 + 2u, olast), min(o0 + 3u, olast)) * plane + goff;
+    let gb = vec4<u32>(min(o0 + 4u, olast), min(o0 + 5u, olast), min(o0 + 6u, olast), min(o0 + 7u, olast)) * plane + goff;
+#endif
+    var bz = r_start / plane;
+    var pix = r_start % plane;
+    var oy = pix / ow;
+    var ox = pix % ow;
+    var a0 = vec4<f32>(0.0); var a1 = vec4<f32>(0.0); var a2 = vec4<f32>(0.0); var a3 = vec4<f32>(0.0);
+    var a4 = vec4<f32>(0.0); var a5 = vec4<f32>(0.0); var a6 = vec4<f32>(0.0); var a7 = vec4<f32>(0.0);
+    var c0 = vec4<f32>(0.0); var c1 = vec4<f32>(0.0); var c2 = vec4<f32>(0.0); var c3 = vec4<f32>(0.0);
+    var c4 = vec4<f32>(0.0); var c5 = vec4<f32>(0.0); var c6 = vec4<f32>(0.0); var c7 = vec4<f32>(0.0);
+    for (var rr = r_start; rr < r_end; rr++) {
+        let iya = vec4<i32>(i32(oy) * sh) + dya;
+        let iyb = vec4<i32>(i32(oy) * sh) + dyb;
+        let ixa = vec4<i32>(i32(ox) * sw) + dxa;
+        let ixb = vec4<i32>(i32(ox) * sw) + dxb;
+        let oka = (iya >= vec4<i32>(0)) & (iya < vec4<i32>(hh)) & (ixa >= vec4<i32>(0)) & (ixa < vec4<i32>(ww));
+        let okb = (iyb >= vec4<i32>(0)) & (iyb < vec4<i32>(hh)) & (ixb >= vec4<i32>(0)) & (ixb < vec4<i32>(ww));
+        let img = i32(bz) * cimg;
+        let qa = select(vec4<i32>(0), pa + iya * ww + ixa + vec4<i32>(img), oka);
+        let qb = select(vec4<i32>(0), pb + iyb * ww + ixb + vec4<i32>(img), okb);
+        let iva = select(vec4<f32>(0.0), vec4<f32>(x[qa.x], x[qa.y], x[qa.z], x[qa.w]), oka);
+        let ivb = select(vec4<f32>(0.0), vec4<f32>(x[qb.x], x[qb.y], x[qb.z], x[qb.w]), okb);
+        let gz = bz * cout * plane + pix;
+#ifdef SGW
+        let gl = wt[glane + gz];
+        let g0 = subgroupBroadcast(gl, 0u); let g1 = subgroupBroadcast(gl, 1u); let g2 = subgroupBroadcast(gl, 2u); let g3 = subgroupBroadcast(gl, 3u);
+        let g4 = subgroupBroadcast(gl, 4u); let g5 = subgroupBroadcast(gl, 5u); let g6 = subgroupBroadcast(gl, 6u); let g7 = subgroupBroadcast(gl, 7u);
+#else
+        let g0 = wt[ga.x + gz]; let g1 = wt[ga.y + gz]; let g2 = wt[ga.z + gz]; let g3 = wt[ga.w + gz];
+        let g4 = wt[gb.x + gz]; let g5 = wt[gb.y + gz]; let g6 = wt[gb.z + gz]; let g7 = wt[gb.w + gz];
+#endif
+        a0 = fma(vec4<f32>(g0), iva, a0); c0 = fma(vec4<f32>(g0), ivb, c0);
+        a1 = fma(vec4<f32>(g1), iva, a1); c1 = fma(vec4<f32>(g1), ivb, c1);
+        a2 = fma(vec4<f32>(g2), iva, a2); c2 = fma(vec4<f32>(g2), ivb, c2);
+        a3 = fma(vec4<f32>(g3), iva, a3); c3 = fma(vec4<f32>(g3), ivb, c3);
+        a4 = fma(vec4<f32>(g4), iva, a4); c4 = fma(vec4<f32>(g4), ivb, c4);
+        a5 = fma(vec4<f32>(g5), iva, a5); c5 = fma(vec4<f32>(g5), ivb, c5);
+        a6 = fma(vec4<f32>(g6), iva, a6); c6 = fma(vec4<f32>(g6), ivb, c6);
+        a7 = fma(vec4<f32>(g7), iva, a7); c7 = fma(vec4<f32>(g7), ivb, c7);
+        // The next pixel: (bz, oy, ox) and pix step without divisions.
+        ox += 1u;
+        pix += 1u;
+        if (ox == ow) {
+            ox = 0u;
+            oy += 1u;
+            if (oy == oh) {
+                oy = 0u;
+                bz += 1u;
+                pix = 0u;
+            }
+        }
+    }
+    if (!live) { return; }
     // Partial block of split `split`: rows o, columns n (the (S, O, C*KH*KW) layout).
-    for (var i = 0u; i < 4u; i++) {
+    let accs = array<vec4<f32>, 16>(a0, c0, a1, c1, a2, c2, a3, c3, a4, c4, a5, c5, a6, c6, a7, c7);
+    for (var i = 0u; i < 8u; i++) {
         let o = o0 + i;
         if (o >= p.o) { break; }
         let base = (split * p.o + o) * ncols;
-        var a = acc[0];
-        if (i == 1u) { a = acc[1]; } else if (i == 2u) { a = acc[2]; } else if (i == 3u) { a = acc[3]; }
-        for (var j = 0u; j < 4u; j++) {
-            if (n0 + j < ncols) { y[base + n0 + j] = a[j]; }
+        for (var h = 0u; h < 2u; h++) {
+            let v = accs[2u * i + h];
+            for (var j = 0u; j < 4u; j++) {
+                let col = n0 + 4u * h + j;
+                if (col < ncols) { y[base + col] = v[j]; }
+            }
         }
     }
 }

@@ -84,6 +84,8 @@ fn direct_convolutions_values_and_gradients_match_loops() {
         ([1, 6, 5, 13], (2, 2, 2), (2, 2), (0, 0)),
         // B*OH*OW = 2640: the weight gradient is summed from several partial reductions.
         ([2, 3, 40, 33], (5, 3, 3), (1, 1), (1, 1)),
+        // Channel and column blocks past one block of 8 (11 outputs, 90 columns), pad 2 > 1.
+        ([1, 10, 12, 14], (11, 3, 3), (1, 1), (2, 2)),
     ];
     for (i, (xs, (o, kh, kw), s, p)) in cases.iter().enumerate() {
         let (b, c, h, w) = (xs[0], xs[1], xs[2], xs[3]);

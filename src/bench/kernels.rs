@@ -110,5 +110,27 @@ pub fn kernels(dev: &Device, quick: bool) -> Result<Vec<BenchResult>> {
         gpu_ms,
         gflops,
     });
+    // The same convolution's input gradient (a stride-1 transposed convolution) and weight gradient.
+    let (ms, gpu_ms) = time_case(dev, 1, iters, || {
+        Ok(img.conv_transpose2d(&w, None, (1, 1), (1, 1)))
+    })?;
+    out.push(BenchResult {
+        op: "conv2d_3x3 dx".into(),
+        shape: "1x64x76x134->64".into(),
+        median_ms: ms,
+        gpu_ms,
+        gflops: 2.0 * (64 * 64 * 9 * 76 * 134) as f64 / ms / 1e6,
+    });
+    let geom = crate::ops::ConvGeom::conv((76, 134), (3, 3), (1, 1), (1, 1));
+    let (ms, gpu_ms) = time_case(dev, 1, iters, || {
+        Ok(Tensor::conv_grad_weight(&img, &img, geom))
+    })?;
+    out.push(BenchResult {
+        op: "conv2d_3x3 dw".into(),
+        shape: "1x64x76x134->64".into(),
+        median_ms: ms,
+        gpu_ms,
+        gflops: 2.0 * (64 * 64 * 9 * 76 * 134) as f64 / ms / 1e6,
+    });
     Ok(out)
 }

@@ -111,9 +111,14 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
         &["CONV", "BIAS"],
         &["CONV", "SGW"],
         &["CONV", "SGW", "BIAS"],
+        &["CONV", "FLIP"],
+        &["CONV", "FLIP", "BIAS"],
+        &["CONV", "FLIP", "SGW"],
+        &["CONV", "FLIP", "SGW", "BIAS"],
         &["CONVT"],
         &["CONVT", "BIAS"],
         &["CONV_DW"],
+        &["CONV_DW", "SGW"],
     ] {
         v.push(("conv.wgsl", flag(f)));
     }

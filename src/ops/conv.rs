@@ -5,7 +5,9 @@
 //!
 //! The three kernels are each other's adjoints: d conv2d / dx is conv_transpose2d with the same
 //! weight and geometry, d conv_transpose2d / dx is conv2d, and both weight gradients are one
-//! CONV_DW reduction over (B, OH, OW) with the roles of image and output gradient swapped.
+//! CONV_DW reduction over (B, OH, OW) with the roles of image and output gradient swapped. A
+//! stride-1 transposed convolution (the input gradient of every stride-1 conv) runs on the CONV
+//! kernel with the kernel flipped (FLIP), the register-blocked path with shared weights.
 
 use super::{ConvGeom, Op};
 use crate::device::Recorder;
@@ -178,7 +180,7 @@ impl Tensor {
     pub(crate) fn conv_grad_weight(img: &Tensor, gy: &Tensor, geom: ConvGeom) -> Tensor {
         let (b, c, o) = (img.dim(0), img.dim(1), gy.dim(1));
         let cols = c * geom.kh * geom.kw;
-        let blocks = o.div_ceil(4) * cols.div_ceil(4);
+        let blocks = o.div_ceil(8) * cols.div_ceil(8);
         let reduction = b * geom.out_h * geom.out_w;
         let splits = GRAD_WEIGHT_THREADS
             .div_ceil(blocks)
@@ -220,12 +222,32 @@ pub(crate) fn encode(
     let c = img.dim(1);
     let caps = img.device().caps();
     // Subgroups of 8 to 64 lanes (a subgroup never spans two 64-invocation workgroups).
-    let sgw = matches!(kind, Kind::Conv)
+    // A stride-1 transposed convolution is a convolution with the flipped kernel (FLIP).
+    let flip = matches!(kind, Kind::Transposed)
+        && g.stride == (1, 1)
+        && g.pad.0 < g.kh
+        && g.pad.1 < g.kw;
+    let sgw = (!matches!(kind, Kind::Transposed) || flip)
         && caps.subgroups
         && caps.subgroup_min_size >= 8
         && caps.subgroup_max_size <= 64;
     let sg_max = caps.subgroup_max_size.max(1) as usize;
+    // FLIP: the image is the transposed convolution's input (out_h x out_w of `g`) and the result
+    // its output (in_h x in_w), with padding K-1-P.
+    let (h, w, oh, ow, ph, pw) = match flip {
+        true => (g.out_h, g.out_w, g.in_h, g.in_w, g.kh - 1 - g.pad.0, g.kw - 1 - g.pad.1),
+        false => (g.in_h, g.in_w, g.out_h, g.out_w, g.pad.0, g.pad.1),
+    };
     let (variant, o, blocks_x, n, r_len) = match &kind {
+        _ if flip => {
+            let o = second.dim(1);
+            let bx = ow.div_ceil(8);
+            let per = match sgw {
+                true => (bx * oh).div_ceil(sg_max) * sg_max,
+                false => bx * oh,
+            };
+            ("CONV", o, bx, b * o.div_ceil(8) * per, per)
+        }
         Kind::Conv => {
             // With SGW each (image, block of 8 channels) takes whole subgroups (its thread count
             // rounded up to the largest subgroup size), so that a subgroup shares its weights.
@@ -248,8 +270,14 @@ pub(crate) fn encode(
             let o = second.dim(1);
             let cols = c * g.kh * g.kw;
             let reduction = b * g.out_h * g.out_w;
-            let n = splits * o.div_ceil(4) * cols.div_ceil(4);
-            ("CONV_DW", o, 0, n, reduction.div_ceil(splits))
+            // Threads per (split, block of 8 channels): one per 8 columns, with SGW rounded up to
+            // whole subgroups.
+            let per = match sgw {
+                true => cols.div_ceil(8).div_ceil(sg_max) * sg_max,
+                false => cols.div_ceil(8),
+            };
+            let n = splits * o.div_ceil(8) * per;
+            ("CONV_DW", o, per, n, reduction.div_ceil(splits))
         }
     };
     let p = Params::default()
@@ -257,21 +285,24 @@ pub(crate) fn encode(
         .u(b)
         .u(c)
         .u(o)
-        .u(g.in_h)
-        .u(g.in_w)
-        .u(g.out_h)
-        .u(g.out_w)
+        .u(h)
+        .u(w)
+        .u(oh)
+        .u(ow)
         .u(g.kh)
         .u(g.kw)
         .u(g.stride.0)
         .u(g.stride.1)
-        .u(g.pad.0)
-        .u(g.pad.1)
+        .u(ph)
+        .u(pw)
         .u(img.layout().offset)
         .u(second.layout().offset)
         .u(blocks_x)
         .u(r_len);
     let mut defs = vec![(variant, String::new())];
+    if flip {
+        defs.push(("FLIP", String::new()));
+    }
     if sgw {
         defs.push(("SGW", String::new()));
     }
