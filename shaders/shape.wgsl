@@ -17,17 +17,21 @@ struct Params {
     shape: array<u32, 6>,
     src_strides: array<i32, 6>,
     dst_strides: array<i32, 6>,
+    step: array<u32, 6>,        // the digits of 64 in `shape` (see `advance`)
 }
 @group(0) @binding(0) var<storage, read> p: Params;
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let shape = p.shape;
+    let step = p.step;
+    var c = coords(chunk_id(wg, nwg, lid, 0u), NDIM, shape);
     for (var k = 0u; k < ELEMS_PER_THREAD; k++) {
         let i = chunk_id(wg, nwg, lid, k);
         if (i >= p.n) { return; }
-        let c = coords(i, NDIM, p.shape);
         dst[at(c, NDIM, p.dst_strides, p.dst_off)] = src[at(c, NDIM, p.src_strides, p.src_off)];
+        c = advance(c, step, NDIM, shape);
     }
 }
 #endif
@@ -42,16 +46,21 @@ struct Params {
     before: array<u32, 6>,
     src_shape: array<u32, 6>,
     src_strides: array<i32, 6>,
+    step: array<u32, 6>,        // the digits of 64 in `shape` (see `advance`)
 }
 @group(0) @binding(0) var<storage, read> p: Params;
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let shape = p.shape;
+    let step = p.step;
+    var co = coords(chunk_id(wg, nwg, lid, 0u), NDIM, shape);
     for (var k = 0u; k < ELEMS_PER_THREAD; k++) {
         let i = chunk_id(wg, nwg, lid, k);
         if (i >= p.n) { return; }
-        var c = coords(i, NDIM, p.shape);
+        var c = co;
+        co = advance(co, step, NDIM, shape);
         var inside = true;
         for (var d = 0u; d < NDIM; d++) {
             let s = i32(c[d]) - i32(p.before[d]);

@@ -1,4 +1,5 @@
-// Softmax over the last axis of contiguous rows: y = exp(x - max) / sum(exp(x - max)).
+// Softmax over the last axis of contiguous rows: y = exp(x - max) / sum(exp(x - max)), taken over the
+// first n entries of each row (n = d for a plain softmax; the rest are written as 0).
 // One 64-wide workgroup per row, or with ROW_PER_THREAD one invocation per row.
 #include "common/index.wgsl"
 
@@ -6,6 +7,7 @@ struct Params {
     rows: u32,
     d: u32,
     offset: u32,
+    n: u32,
 }
 @group(0) @binding(0) var<storage, read> p: Params;
 @group(0) @binding(1) var<storage, read> x: array<f32>;          // (rows, d)
@@ -18,12 +20,13 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     if (row >= p.rows) { return; }
     let base = p.offset + row * p.d;
     var m = -3.4028234663852886e38;
-    for (var k = 0u; k < p.d; k++) { m = max(m, x[base + k]); }
+    for (var k = 0u; k < p.n; k++) { m = max(m, x[base + k]); }
     var s = 0.0;
-    for (var k = 0u; k < p.d; k++) { s += exp(x[base + k] - m); }
+    for (var k = 0u; k < p.n; k++) { s += exp(x[base + k] - m); }
     let inv = 1.0 / s;
     let ob = row * p.d;
-    for (var k = 0u; k < p.d; k++) { y[ob + k] = exp(x[base + k] - m) * inv; }
+    for (var k = 0u; k < p.n; k++) { y[ob + k] = exp(x[base + k] - m) * inv; }
+    for (var k = p.n; k < p.d; k++) { y[ob + k] = 0.0; }
 }
 #else
 var<workgroup> part: array<f32, 64>;
@@ -58,13 +61,13 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     if (row >= p.rows) { return; }
     let base = p.offset + row * p.d;
     var m = -3.4028234663852886e38;
-    for (var k = lid; k < p.d; k += 64u) { m = max(m, x[base + k]); }
+    for (var k = lid; k < p.n; k += 64u) { m = max(m, x[base + k]); }
     m = reduce_max(m, lid);
     var s = 0.0;
-    for (var k = lid; k < p.d; k += 64u) { s += exp(x[base + k] - m); }
+    for (var k = lid; k < p.n; k += 64u) { s += exp(x[base + k] - m); }
     s = reduce_sum(s, lid);
     let inv = 1.0 / s;
     let ob = row * p.d;
-    for (var k = lid; k < p.d; k += 64u) { y[ob + k] = exp(x[base + k] - m) * inv; }
+    for (var k = lid; k < p.d; k += 64u) { y[ob + k] = select(0.0, exp(x[base + k] - m) * inv, k < p.n); }
 }
 #endif

@@ -71,9 +71,7 @@ pub(crate) fn saves(op: &Op, needs: &[bool]) -> (Vec<bool>, bool) {
         Op::IndexSelect { .. } | Op::IndexAdd { .. } => (vec![false, true], false),
         Op::UnaryGrad(_)
         | Op::LayerNormGrad { .. }
-        | Op::AttentionLse { .. }
-        | Op::AttentionGradQ { .. }
-        | Op::AttentionGradKV { .. }
+        | Op::SoftmaxPrefix { .. }
         | Op::ConvGradWeight { .. }
         | Op::PackF16
         | Op::UnpackF16
@@ -388,7 +386,7 @@ fn rule(c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
                 attention::attention_backward(c.x(0), c.x(1), c.x(2), c.y(), g, *scale);
             vec![Some(dq), Some(dk), Some(dv)]
         }
-        Op::AttentionLse { .. } | Op::AttentionGradQ { .. } | Op::AttentionGradKV { .. } => {
+        Op::SoftmaxPrefix { .. } => {
             panic!("second-order gradients of attention are not supported")
         }
         Op::Concat { axis } => {

@@ -79,9 +79,12 @@ fn four_more_blocks_cost_their_saved_bytes_not_all_their_outputs() {
         grown < 0.85 * outputs,
         "4 more blocks grew the step's peak by {grown} B, about all of their {outputs} B of outputs"
     );
+    // At most their saved tensors, parameters and gradients (and a margin): the peak can grow by
+    // less, where the smaller model's peak is set by a transient of the backward pass (the score
+    // matrices of an attention backward) rather than by the end of its forward pass.
     let expected = saved + params;
     assert!(
-        (grown - expected).abs() <= 0.2 * expected,
+        grown <= 1.2 * expected,
         "4 more blocks grew the step's peak by {grown} B; their saved tensors, parameters and gradients are {expected} B"
     );
 }

@@ -13,6 +13,20 @@ fn coords(i: u32, ndim: u32, shape: array<u32, 6>) -> array<u32, 6> {
     return c;
 }
 
+// Coordinates `c` moved forward by a linear distance whose row-major digits in `shape` are `step`:
+// a digit-wise addition with carries, no divisions (each digit is below its dimension, so one
+// subtraction per digit suffices). Invocations step through their elements 64 apart with it.
+fn advance(c: array<u32, 6>, step: array<u32, 6>, ndim: u32, shape: array<u32, 6>) -> array<u32, 6> {
+    var r = c;
+    var carry = 0u;
+    for (var d = i32(ndim) - 1; d >= 0; d--) {
+        let v = r[d] + step[d] + carry;
+        carry = select(0u, 1u, v >= shape[d]);
+        r[d] = v - carry * shape[d];
+    }
+    return r;
+}
+
 // Element offset of coordinates `c` in a view with `strides` and `offset`.
 fn at(c: array<u32, 6>, ndim: u32, strides: array<i32, 6>, offset: u32) -> u32 {
     var o = i32(offset);

@@ -12,18 +12,21 @@ pub struct BenchResult {
     pub median_ms: f64,
     /// Median GPU time from timestamp queries, where the adapter has them.
     pub gpu_ms: Option<f64>,
+    /// The rate in `unit`: GFLOP/s for arithmetic, Melem/s (elements written) for data movement.
     pub gflops: f64,
+    pub unit: &'static str,
 }
 
 impl BenchResult {
     pub fn json(&self, adapter: &str) -> String {
         format!(
-            "{{\"op\":\"{}\",\"shape\":\"{}\",\"median_ms\":{:.3},\"gpu_ms\":{},\"gflops\":{:.2},\"adapter\":{:?}}}",
+            "{{\"op\":\"{}\",\"shape\":\"{}\",\"median_ms\":{:.3},\"gpu_ms\":{},\"rate\":{:.2},\"unit\":\"{}\",\"adapter\":{:?}}}",
             self.op,
             self.shape,
             self.median_ms,
             self.gpu_ms.map_or("null".to_string(), |g| format!("{g:.3}")),
             self.gflops,
+            self.unit,
             adapter
         )
     }
@@ -63,6 +66,7 @@ pub fn kernels(dev: &Device, quick: bool) -> Result<Vec<BenchResult>> {
             median_ms: ms,
             gpu_ms,
             gflops,
+            unit: "GFLOP/s",
         })
     };
     out.push(mm(1024, 1024, 1024, false, false)?);
@@ -83,10 +87,40 @@ pub fn kernels(dev: &Device, quick: bool) -> Result<Vec<BenchResult>> {
             median_ms: ms,
             gpu_ms,
             gflops: flops / ms / 1e6,
+            unit: "GFLOP/s",
         })
     };
     out.push(attn(36, 1151, 64)?);
     out.push(attn(6, 197, 64)?);
+    // The head split of ViT-S attention (a permuted copy) and the padding that assembles the fused
+    // qkv gradient from one of its parts.
+    let qkv = Tensor::rand_normal(dev, &[6, 799, 3, 6, 64], 0.0, 1.0, 9);
+    qkv.realize()?;
+    let (ms, gpu_ms) = time_case(dev, 1, iters, || {
+        Ok(qkv.slice(2, 0, 1).permute(&[0, 2, 3, 1, 4]).contiguous())
+    })?;
+    let moved = (6 * 799 * 6 * 64) as f64;
+    out.push(BenchResult {
+        op: "copy (permute)".into(),
+        shape: "6x799x6x64".into(),
+        median_ms: ms,
+        gpu_ms,
+        gflops: moved / ms / 1e3,
+        unit: "Melem/s",
+    });
+    let part = Tensor::rand_normal(dev, &[6, 799, 1, 6, 64], 0.0, 1.0, 10);
+    part.realize()?;
+    let (ms, gpu_ms) = time_case(dev, 1, iters, || {
+        Ok(part.pad(&[0, 0, 1, 0, 0], &[0, 0, 1, 0, 0], 0.0))
+    })?;
+    out.push(BenchResult {
+        op: "pad".into(),
+        shape: "6x799x1x6x64->x3".into(),
+        median_ms: ms,
+        gpu_ms,
+        gflops: 3.0 * moved / ms / 1e3,
+        unit: "Melem/s",
+    });
     let x = Tensor::rand_normal(dev, &[4794, 384], 0.0, 1.0, 6);
     x.realize()?;
     let (ms, gpu_ms) = time_case(dev, 1, iters, || Ok(x.layer_norm(None, None, 1e-6)))?;
@@ -97,6 +131,7 @@ pub fn kernels(dev: &Device, quick: bool) -> Result<Vec<BenchResult>> {
         median_ms: ms,
         gpu_ms,
         gflops,
+        unit: "GFLOP/s",
     });
     let img = Tensor::rand_normal(dev, &[1, 64, 76, 134], 0.0, 1.0, 7);
     let w = Tensor::rand_normal(dev, &[64, 64, 3, 3], 0.0, 0.1, 8);
@@ -109,6 +144,7 @@ pub fn kernels(dev: &Device, quick: bool) -> Result<Vec<BenchResult>> {
         median_ms: ms,
         gpu_ms,
         gflops,
+        unit: "GFLOP/s",
     });
     // The same convolution's input gradient (a stride-1 transposed convolution) and weight gradient.
     let (ms, gpu_ms) = time_case(dev, 1, iters, || {
@@ -120,6 +156,7 @@ pub fn kernels(dev: &Device, quick: bool) -> Result<Vec<BenchResult>> {
         median_ms: ms,
         gpu_ms,
         gflops: 2.0 * (64 * 64 * 9 * 76 * 134) as f64 / ms / 1e6,
+        unit: "GFLOP/s",
     });
     let geom = crate::ops::ConvGeom::conv((76, 134), (3, 3), (1, 1), (1, 1));
     let (ms, gpu_ms) = time_case(dev, 1, iters, || {
@@ -131,6 +168,7 @@ pub fn kernels(dev: &Device, quick: bool) -> Result<Vec<BenchResult>> {
         median_ms: ms,
         gpu_ms,
         gflops: 2.0 * (64 * 64 * 9 * 76 * 134) as f64 / ms / 1e6,
+        unit: "GFLOP/s",
     });
     Ok(out)
 }

@@ -100,8 +100,8 @@ fn kernels(json: bool, quick: bool) -> Result<()> {
         } else {
             let gpu = r.gpu_ms.map_or("-".to_string(), |g| format!("{g:.3}"));
             println!(
-                "{:<12} {:<18} {:>10.3} ms (gpu {:>9} ms) {:>8.2} GFLOP/s",
-                r.op, r.shape, r.median_ms, gpu, r.gflops
+                "{:<15} {:<18} {:>10.3} ms (gpu {:>9} ms) {:>8.2} {}",
+                r.op, r.shape, r.median_ms, gpu, r.gflops, r.unit
             );
         }
     }

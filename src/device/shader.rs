@@ -123,17 +123,11 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
         v.push(("conv.wgsl", flag(f)));
     }
     v.push(("resample.wgsl", vec![]));
-    for (variant, extra) in [
-        ("FORWARD", None),
-        ("FORWARD", Some("SG8")),
-        ("LSE", None),
-        ("GRAD_Q", Some("GRAD")),
-        ("GRAD_KV", Some("GRAD")),
-    ] {
+    for sg8 in [false, true] {
         for d4 in [1, 8, 16, 64] {
-            let mut defs = vec![(variant, String::new()), ("D4", d4.to_string())];
-            if let Some(e) = extra {
-                defs.push((e, String::new()));
+            let mut defs = vec![("D4", d4.to_string())];
+            if sg8 {
+                defs.push(("SG8", String::new()));
             }
             v.push(("attention.wgsl", defs));
         }

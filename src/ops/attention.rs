@@ -1,6 +1,6 @@
 //! Scaled dot-product attention softmax(scale q k^T) v as one fused kernel with an online softmax:
-//! the Nq x Nk score matrix is never materialised. The backward recomputes scores row by row from
-//! the saved log-sum-exp (FlashAttention-2's split: dQ per query row, dK and dV per key row).
+//! the Nq x Nk score matrix is never materialised. The backward recomputes the scores of a bounded
+//! chunk of heads at a time and runs on the matmul kernels (see `attention_backward`).
 //! Shader: attention.wgsl. Head dims that are not a multiple of 4 (or above 256) use the composed
 //! matmul + softmax path instead.
 
@@ -59,7 +59,17 @@ impl Tensor {
     }
 }
 
-/// The fused backward: gradients of (q, k, v) [B, N, d] given the forward output `o` and `g` = dO.
+/// Score tensors (B x Nq x Nk, padded) of one backward chunk hold at most this many elements: the
+/// batch is split into chunks of heads so that the transient score matrices stay bounded.
+const BACKWARD_CHUNK_ELEMS: usize = 1 << 24;
+
+/// The backward pass: gradients of (q, k, v) [B, N, d] given the forward output `o` and `g` = dO.
+/// The scores of a chunk of heads are recomputed as matrices and the gradients are five products
+/// on the register-blocked matmul kernels (FlashAttention-2's algebra with the score tiles
+/// materialised per chunk): with s = scale q, P = softmax(s k^T), dP = dO v^T,
+/// delta = rowsum(dO * o), dS = P * (dP - delta): dq = scale dS k, dk = dS^T s, dv = P^T dO.
+/// Keys are padded to a multiple of 4 with zero rows (vec4 widths); the padded columns of P are
+/// 0, so they add nothing.
 pub(crate) fn attention_backward(
     q: &Tensor,
     k: &Tensor,
@@ -68,29 +78,54 @@ pub(crate) fn attention_backward(
     g: &Tensor,
     scale: f32,
 ) -> [Tensor; 3] {
-    let (b, nq, d) = (q.dim(0), q.dim(1), q.dim(2));
-    let nk = k.dim(1);
-    let dev = q.device();
-    let g = g.compact();
-    let delta = g.mul(o).sum(&[2], false);
-    let lse = Tensor::pending(
-        dev,
-        Op::AttentionLse { scale },
-        vec![q.clone(), k.clone()],
-        &[b, nq],
-    );
-    let ins = vec![q.clone(), k.clone(), v.clone(), g, lse, delta];
-    let dq = Tensor::pending(dev, Op::AttentionGradQ { scale }, ins.clone(), &[b, nq, d]);
-    let dkv = Tensor::pending(dev, Op::AttentionGradKV { scale }, ins, &[2, b, nk, d]);
-    let dk = dkv.slice(0, 0, 1).reshape(&[b, nk, d]);
-    let dv = dkv.slice(0, 1, 2).reshape(&[b, nk, d]);
-    [dq, dk, dv]
+    backward_chunked(q, k, v, o, g, scale, BACKWARD_CHUNK_ELEMS)
 }
 
-/// `variant`: FORWARD (q, k, v), LSE (q, k), GRAD_Q / GRAD_KV (q, k, v, dO, lse, delta).
+/// `attention_backward` with score matrices of at most `chunk_elems` elements per chunk.
+fn backward_chunked(
+    q: &Tensor,
+    k: &Tensor,
+    v: &Tensor,
+    o: &Tensor,
+    g: &Tensor,
+    scale: f32,
+    chunk_elems: usize,
+) -> [Tensor; 3] {
+    let (b, nq) = (q.dim(0), q.dim(1));
+    let nk = k.dim(1);
+    let nk4 = nk.div_ceil(4) * 4;
+    let heads = (chunk_elems / (nq * nk4).max(1)).clamp(1, b);
+    let g = g.compact();
+    let delta = g.mul(o).sum(&[2], true); // [B, Nq, 1]
+    let pad = |t: &Tensor| match nk4 - nk {
+        0 => t.clone(),
+        extra => t.pad(&[0, 0, 0], &[0, extra, 0], 0.0),
+    };
+    let (kp, vp) = (pad(k), pad(v));
+    let qs = q.scale(scale);
+    let mut parts: [Vec<Tensor>; 3] = Default::default();
+    for z0 in (0..b).step_by(heads) {
+        let z1 = (z0 + heads).min(b);
+        let cut = |t: &Tensor| match (z0, z1) {
+            (0, z) if z == b => t.clone(),
+            _ => t.slice(0, z0, z1),
+        };
+        let (qs, kp, vp, g, delta) = (cut(&qs), cut(&kp), cut(&vp), cut(&g), cut(&delta));
+        let p = qs.matmul(&kp.t()).softmax_prefix(nk); // [Bc, Nq, Nk4]
+        let ds = p.mul(&g.matmul(&vp.t()).sub(&delta));
+        parts[0].push(ds.matmul(&kp).scale(scale));
+        parts[1].push(ds.t().matmul(&qs).slice(1, 0, nk));
+        parts[2].push(p.t().matmul(&g).slice(1, 0, nk));
+    }
+    parts.map(|ts| match ts.len() {
+        1 => ts.into_iter().next().unwrap(),
+        _ => Tensor::concat(&ts, 0),
+    })
+}
+
+/// The fused forward: inputs (q, k, v), each [B, N, d] and vec4-aligned.
 pub(crate) fn encode(
     rec: &mut Recorder,
-    variant: &'static str,
     scale: f32,
     xs: &[Tensor],
     out: &wgpu::Buffer,
@@ -98,11 +133,9 @@ pub(crate) fn encode(
     let (b, nq, d) = (xs[0].dim(0), xs[0].dim(1), xs[0].dim(2));
     let nk = xs[1].dim(1);
     let off = |i: usize| -> usize {
-        xs.get(i).map_or(0, |t| {
-            let o = t.layout().offset;
-            assert_eq!(o % 4, 0, "attention operands must be vec4-aligned");
-            o / 4
-        })
+        let o = xs[i].layout().offset;
+        assert_eq!(o % 4, 0, "attention operands must be vec4-aligned");
+        o / 4
     };
     let p = Params::default()
         .u(b)
@@ -111,27 +144,58 @@ pub(crate) fn encode(
         .f(scale)
         .u(off(0))
         .u(off(1))
-        .u(off(2))
-        .u(if xs.len() > 3 { off(3) } else { 0 });
+        .u(off(2));
     let caps = xs[0].device().caps();
-    let sg8 = variant == "FORWARD"
-        && caps.subgroups
-        && caps.subgroup_min_size == 8
-        && caps.subgroup_max_size == 8;
-    let mut defs = vec![(variant, String::new()), ("D4", (d / 4).to_string())];
+    let sg8 = caps.subgroups && caps.subgroup_min_size == 8 && caps.subgroup_max_size == 8;
+    let mut defs = vec![("D4", (d / 4).to_string())];
     if sg8 {
         defs.push(("SG8", String::new()));
     }
-    if variant.starts_with("GRAD") {
-        defs.push(("GRAD", String::new()));
-    }
-    let rows = if variant == "GRAD_KV" { b * nk } else { b * nq };
     let bufs: Vec<wgpu::Buffer> = xs.iter().map(buffer).collect();
     let refs: Vec<&wgpu::Buffer> = bufs.iter().collect();
     let groups = if sg8 {
         groups64(b * nq.div_ceil(8) * 64)
     } else {
-        groups64(rows)
+        groups64(b * nq)
     };
     dispatch(rec, "attention.wgsl", defs, p, &refs, out, groups)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::device::Device;
+
+    /// Chunks of one head give the gradients of the whole batch at once.
+    #[test]
+    fn chunked_backward_matches_one_chunk() {
+        let dev = match Device::new() {
+            Ok(d) => d,
+            Err(e) if std::env::var("CI").is_ok_and(|v| v == "true") => {
+                panic!("CI=true and no GPU adapter: {e}")
+            }
+            Err(e) => return eprintln!("skipping GPU test: {e}"),
+        };
+        let (b, nq, nk, d) = (3, 5, 7, 8);
+        let r = |shape: &[usize], seed| Tensor::rand_uniform(&dev, shape, -1.0, 1.0, seed);
+        let (q, k, v, g) = (
+            r(&[b, nq, d], 1),
+            r(&[b, nk, d], 2),
+            r(&[b, nk, d], 3),
+            r(&[b, nq, d], 4),
+        );
+        let o = q.attention(&k, &v, 0.3);
+        let whole = backward_chunked(&q, &k, &v, &o, &g, 0.3, usize::MAX);
+        let heads = backward_chunked(&q, &k, &v, &o, &g, 0.3, nq * 8);
+        for (w, h) in whole.iter().zip(&heads) {
+            let (w, h) = (w.to_vec().unwrap(), h.to_vec().unwrap());
+            assert_eq!(w.len(), h.len());
+            let err = w
+                .iter()
+                .zip(&h)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f32::max);
+            assert!(err <= 1e-6, "chunked gradient differs by {err}");
+        }
+    }
 }

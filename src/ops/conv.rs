@@ -223,10 +223,8 @@ pub(crate) fn encode(
     let caps = img.device().caps();
     // Subgroups of 8 to 64 lanes (a subgroup never spans two 64-invocation workgroups).
     // A stride-1 transposed convolution is a convolution with the flipped kernel (FLIP).
-    let flip = matches!(kind, Kind::Transposed)
-        && g.stride == (1, 1)
-        && g.pad.0 < g.kh
-        && g.pad.1 < g.kw;
+    let flip =
+        matches!(kind, Kind::Transposed) && g.stride == (1, 1) && g.pad.0 < g.kh && g.pad.1 < g.kw;
     let sgw = (!matches!(kind, Kind::Transposed) || flip)
         && caps.subgroups
         && caps.subgroup_min_size >= 8
@@ -235,7 +233,14 @@ pub(crate) fn encode(
     // FLIP: the image is the transposed convolution's input (out_h x out_w of `g`) and the result
     // its output (in_h x in_w), with padding K-1-P.
     let (h, w, oh, ow, ph, pw) = match flip {
-        true => (g.out_h, g.out_w, g.in_h, g.in_w, g.kh - 1 - g.pad.0, g.kw - 1 - g.pad.1),
+        true => (
+            g.out_h,
+            g.out_w,
+            g.in_h,
+            g.in_w,
+            g.kh - 1 - g.pad.0,
+            g.kw - 1 - g.pad.1,
+        ),
         false => (g.in_h, g.in_w, g.out_h, g.out_w, g.pad.0, g.pad.1),
     };
     let (variant, o, blocks_x, n, r_len) = match &kind {

@@ -126,6 +126,11 @@ pub enum Op {
         axes: usize,
     },
     Softmax,
+    /// Softmax over the first `n` entries of each row of the last axis, zeros beyond (rows padded
+    /// to a vec4 width inside the attention backward).
+    SoftmaxPrefix {
+        n: usize,
+    },
     /// Inputs (x) or (x, weight, bias); normalises the last axis.
     LayerNorm {
         eps: f32,
@@ -161,18 +166,6 @@ pub enum Op {
     },
     /// Inputs (q [B, Nq, d], k [B, Nk, d], v [B, Nk, dv]).
     Attention {
-        scale: f32,
-    },
-    /// Inputs (q, k): log-sum-exp of each scaled score row, [B, Nq].
-    AttentionLse {
-        scale: f32,
-    },
-    /// Inputs (q, k, v, dO, lse, delta): dQ.
-    AttentionGradQ {
-        scale: f32,
-    },
-    /// Inputs (q, k, v, dO, lse, delta): dK and dV stacked as [2, B, Nk, d].
-    AttentionGradKV {
         scale: f32,
     },
     Concat {
@@ -230,6 +223,7 @@ impl Op {
                 op: ReduceOp::Max, ..
             } => "max",
             Op::Softmax => "softmax",
+            Op::SoftmaxPrefix { .. } => "softmax_prefix",
             Op::LayerNorm { .. } => "layer_norm",
             Op::LayerNormGrad { .. } => "layer_norm_grad",
             Op::Matmul { .. } => "matmul",
@@ -238,9 +232,6 @@ impl Op {
             Op::ConvGradWeight { .. } => "conv_grad_weight",
             Op::Resample { .. } => "resample",
             Op::Attention { .. } => "attention",
-            Op::AttentionLse { .. } => "attention_lse",
-            Op::AttentionGradQ { .. } => "attention_grad_q",
-            Op::AttentionGradKV { .. } => "attention_grad_kv",
             Op::Concat { .. } => "concat",
             Op::Pad { .. } => "pad",
             Op::IndexSelect { .. } => "index_select",

@@ -18,6 +18,18 @@ impl Tensor {
         )
     }
 
+    /// Softmax over the first `n` entries of each last-axis row, zeros in the rest.
+    pub(crate) fn softmax_prefix(&self, n: usize) -> Tensor {
+        let d = *self.shape().last().expect("softmax of a scalar");
+        assert!(n >= 1 && n <= d, "softmax_prefix: {n} of rows of {d}");
+        Tensor::pending(
+            self.device(),
+            Op::SoftmaxPrefix { n },
+            vec![self.contiguous()],
+            self.shape(),
+        )
+    }
+
     /// LayerNorm over the last axis with optional affine weight and bias of shape [D].
     #[track_caller]
     pub fn layer_norm(&self, weight: Option<&Tensor>, bias: Option<&Tensor>, eps: f32) -> Tensor {
@@ -79,10 +91,20 @@ fn row_per_thread(x: &Tensor, d: usize) -> bool {
     d <= 64 || x.device().is_cpu()
 }
 
-pub(crate) fn encode_softmax(rec: &mut Recorder, x: &Tensor, out: &wgpu::Buffer) -> Result<()> {
+/// Softmax over each last-axis row of `x`, or over its first `prefix` entries (zeros beyond).
+pub(crate) fn encode_softmax(
+    rec: &mut Recorder,
+    x: &Tensor,
+    prefix: Option<usize>,
+    out: &wgpu::Buffer,
+) -> Result<()> {
     let d = *x.shape().last().unwrap_or(&1);
     let rows = x.numel() / d.max(1);
-    let p = Params::default().u(rows).u(d).u(x.layout().offset);
+    let p = Params::default()
+        .u(rows)
+        .u(d)
+        .u(x.layout().offset)
+        .u(prefix.unwrap_or(d));
     if row_per_thread(x, d) {
         return dispatch(
             rec,

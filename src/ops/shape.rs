@@ -269,7 +269,8 @@ pub(crate) fn encode_copy(
         .u(dst_layout.offset)
         .dims(&shape)
         .strides(&st[1])
-        .strides(&st[0]);
+        .strides(&st[0])
+        .dims(&step_digits(&shape));
     let defs = vec![
         ("COPY", String::new()),
         ("NDIM", format!("{}u", shape.len())),
@@ -316,15 +317,17 @@ pub(crate) fn encode_pad(
 ) -> Result<()> {
     let l = x.layout();
     let n = numel(shape);
+    let (shape, before, src_shape, src_strides) = collapse_pad(shape, before, l);
     let p = Params::default()
         .u(n)
         .u(shape.len())
         .u(l.offset)
         .f(value)
-        .dims(shape)
-        .dims(before)
-        .dims(&l.shape)
-        .strides(&l.strides);
+        .dims(&shape)
+        .dims(&before)
+        .dims(&src_shape)
+        .strides(&src_strides)
+        .dims(&step_digits(&shape));
     let defs = vec![
         ("PAD", String::new()),
         ("NDIM", format!("{}u", shape.len())),
@@ -338,6 +341,48 @@ pub(crate) fn encode_pad(
         out,
         groups_elem(n),
     )
+}
+
+/// The row-major digits of the distance 64 (the elementwise kernels' invocation stride) in `shape`,
+/// for `advance` in common/index.wgsl.
+fn step_digits(shape: &[usize]) -> Vec<usize> {
+    let mut rem = 64;
+    let mut digits = vec![0; shape.len()];
+    for (d, &n) in shape.iter().enumerate().rev() {
+        digits[d] = rem % n.max(1);
+        rem /= n.max(1);
+    }
+    digits
+}
+
+/// A padding's (output shape, before, source shape, source strides) with neighbouring unpadded
+/// axes merged where the source strides allow (fewer dimensions to decode per element).
+fn collapse_pad(
+    shape: &[usize],
+    before: &[usize],
+    l: &Layout,
+) -> (Vec<usize>, Vec<usize>, Vec<usize>, Vec<isize>) {
+    let (mut sh, mut bf, mut ss, mut st): (Vec<usize>, Vec<usize>, Vec<usize>, Vec<isize>) =
+        Default::default();
+    for d in 0..shape.len() {
+        let plain = shape[d] == l.shape[d];
+        let n = sh.len();
+        let merge = n > 0
+            && plain
+            && sh[n - 1] == ss[n - 1]
+            && st[n - 1] == l.strides[d] * l.shape[d] as isize;
+        if merge {
+            sh[n - 1] *= shape[d];
+            ss[n - 1] *= l.shape[d];
+            st[n - 1] = l.strides[d];
+        } else {
+            sh.push(shape[d]);
+            bf.push(before[d]);
+            ss.push(l.shape[d]);
+            st.push(l.strides[d]);
+        }
+    }
+    (sh, bf, ss, st)
 }
 
 pub(crate) fn encode_index(

@@ -239,7 +239,8 @@ fn encode(
         Op::Binary(b) => ops::elementwise::encode_binary(rec, *b, &x[0], &x[1], out, shape),
         Op::Where => ops::elementwise::encode_where(rec, x, out, shape),
         Op::Reduce { op, axes } => ops::reduce::encode_reduce(rec, *op, *axes, &x[0], out),
-        Op::Softmax => ops::norm::encode_softmax(rec, &x[0], out),
+        Op::Softmax => ops::norm::encode_softmax(rec, &x[0], None, out),
+        Op::SoftmaxPrefix { n } => ops::norm::encode_softmax(rec, &x[0], Some(*n), out),
         Op::LayerNorm { eps } => ops::norm::encode_layer_norm(rec, *eps, x, out, true),
         Op::LayerNormGrad { eps } => ops::norm::encode_layer_norm(rec, *eps, x, out, false),
         Op::Matmul { bias, trans_b } => {
@@ -255,10 +256,7 @@ fn encode(
         Op::Resample { axis, table } => {
             ops::resample::encode_resample(rec, *axis, table, &x[0], out)
         }
-        Op::Attention { scale } => ops::attention::encode(rec, "FORWARD", *scale, x, out),
-        Op::AttentionLse { scale } => ops::attention::encode(rec, "LSE", *scale, x, out),
-        Op::AttentionGradQ { scale } => ops::attention::encode(rec, "GRAD_Q", *scale, x, out),
-        Op::AttentionGradKV { scale } => ops::attention::encode(rec, "GRAD_KV", *scale, x, out),
+        Op::Attention { scale } => ops::attention::encode(rec, *scale, x, out),
         Op::Concat { axis } => ops::shape::encode_concat(rec, *axis, x, out, shape),
         Op::Pad { before, value, .. } => {
             ops::shape::encode_pad(rec, before, *value, &x[0], out, shape)
