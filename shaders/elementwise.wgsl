@@ -7,7 +7,8 @@
 // repeats every `block` elements: contiguous when block = n, a row vector otherwise); kind 0 reads
 // the single value at (i / inner) mod block broadcast to the vec4 (a per-channel bias: inner is a
 // multiple of 4). Each invocation handles ELEMS_PER_THREAD vec4s with no coordinate decoding.
-// Otherwise the strided path decodes coordinates; the parameter block is read once per invocation
+// Otherwise the strided path decodes an invocation's first coordinates and steps to the next ones
+// with `advance` (no divisions); the parameter block is read once per invocation
 // (storage loads are the expensive part on lavapipe, see GPU-NOTES.md).
 #include "common/index.wgsl"
 #include "common/math.wgsl"
@@ -29,6 +30,7 @@ struct Params {
     o0: u32,
     o1: u32,
     o2: u32,
+    step: array<u32, 6>,    // strided path: the digits of 64 in `shape` (see `advance`)
 }
 @group(0) @binding(0) var<storage, read> p: Params;
 
@@ -147,10 +149,13 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let s2 = p.s2;
     let o2 = p.o2;
 #endif
+    let step = p.step;
+    var co = coords(chunk_id(wg, nwg, lid, 0u), NDIM, shape);
     for (var k = 0u; k < ELEMS_PER_THREAD; k++) {
         let i = chunk_id(wg, nwg, lid, k);
         if (i >= n) { return; }
-        let c = coords(i, NDIM, shape);
+        let c = co;
+        co = advance(co, step, NDIM, shape);
         let x0 = in0[at(c, NDIM, s0, o0)];
 #ifdef UNARY
         out[i] = op(x0, p0, p1);

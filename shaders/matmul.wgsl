@@ -1,7 +1,8 @@
 // Batched matmul C[z] = A[z] (M x K) @ B[z] (K x N) (+ bias[N] with BIAS), all row-major.
 // Batch strides may be 0 (a broadcast operand).
 // VEC: K % 4 == 0, N % 4 == 0, vec4-aligned offsets and subgroups of at least 8 lanes. A workgroup of
-// 64 computes a 32-row x 512-column tile, each thread 32 rows x 8 columns; A rows are loaded once per
+// 64 computes a 32-row x 512-column tile (narrow N: 64 / CL such tiles of CL x 8 columns), each
+// thread 32 rows x 8 columns; A rows are loaded once per
 // subgroup and shared by subgroupBroadcast. On lavapipe every load a lane issues costs a loop over the
 // 8 SIMD lanes while a broadcast is one shuffle, so the kernel is shaped to minimise loads per FMA
 // (workgroup-memory tiling does not pay there). Otherwise one thread computes a scalar 4 x 4 block.
@@ -142,8 +143,9 @@ fn aload(row: u32, kk: u32) -> vec4<f32> {
 #endif
 }
 
-// A workgroup computes 32 rows x (64 lanes x 8 columns). Every lane of a subgroup needs the same 32
-// A rows: lane s loads rows s, 8 + s, 16 + s, 24 + s (one vec4 along K each) and the others read them
+// A workgroup computes 64 / CL row blocks of 32 rows x (CL lanes x 8 columns): CL (a define, 64 unless
+// N is narrow, at least the largest subgroup size) column lanes share a row block, so a subgroup
+// never spans two. Every lane of a subgroup needs the same 32 A rows: lane s loads rows s, 8 + s, 16 + s, 24 + s (one vec4 along K each) and the others read them
 // with subgroupBroadcast, so per 4 k steps a lane issues 4 A loads and 8 B loads for 1024 FMAs.
 // Every lane stays alive through the loop (the broadcasts need the whole subgroup).
 @compute @workgroup_size(64)
@@ -154,8 +156,8 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let tm = (g / p.tiles_n) % p.tiles_m;
     let z = min(g / (p.tiles_n * p.tiles_m), p.batch - 1u);
     let n4 = p.n / 4u;
-    let r0 = tm * 32u;
-    let c0 = (tn * 64u + lid) * 2u;
+    let r0 = (tm * (64u / CL) + lid / CL) * 32u;
+    let c0 = (tn * CL + lid % CL) * 2u;
     let cl0 = min(c0, n4 - 1u);
     let cl1 = min(c0 + 1u, n4 - 1u);
     let bbase = (p.b_off + z * p.b_bs) / 4u;

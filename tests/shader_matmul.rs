@@ -144,6 +144,7 @@ fn matmul_with_transposed_b_read_in_place() {
         (2, 1, 6272, 8),
         (2, 37, 12, 20),
         (1, 70, 96, 520),
+        (2, 300, 64, 64),
     ] {
         let a = Host::new(&rand_vec(11, bz * m * k), &[bz, m, k]);
         let bt = Host::new(&rand_vec(12, bz * n * k), &[bz, n, k]);

@@ -104,7 +104,15 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
         &["TRANS_B", "KVEC", "BIAS"],
         &["TRANS_B", "BIAS"],
     ] {
-        v.push(("matmul.wgsl", flag(f)));
+        if f.contains(&"VEC") {
+            for cl in ["8u", "64u"] {
+                let mut defs = flag(f);
+                defs.push(("CL", cl.to_string()));
+                v.push(("matmul.wgsl", defs));
+            }
+        } else {
+            v.push(("matmul.wgsl", flag(f)));
+        }
     }
     for f in [
         &["CONV"][..],

@@ -5,7 +5,7 @@ use super::{BinaryOp, Op, UnaryOp};
 use crate::device::Recorder;
 use crate::error::Result;
 use crate::tensor::exec::{buffer, dispatch, groups_elem, Params};
-use crate::tensor::layout::{broadcast_shapes, collapse, contiguous_strides};
+use crate::tensor::layout::{broadcast_shapes, collapse, contiguous_strides, step_digits};
 use crate::tensor::Tensor;
 
 impl Tensor {
@@ -232,6 +232,7 @@ fn strided_params(
     for k in 0..3 {
         p = p.u(ins.get(k).map_or(0, |t| t.layout().offset));
     }
+    p = p.dims(&step_digits(&cshape, 64));
     let layout = if flat.is_some() {
         ("FLAT4", String::new())
     } else {

@@ -141,10 +141,11 @@ pub(crate) fn encode_matmul(
         let bs = if a.dim(0) == 1 { 0 } else { st[0] as usize };
         (bs, st[1] as usize, st[2] as usize)
     };
-    // (row tiles, column tiles, threads per tile): VEC tiles are 32 rows x (64 lanes x 8 columns)
-    // computed by one workgroup; scalar tiles are 4 x 4 computed by one thread.
+    // (row tiles, column tiles, threads per tile): a VEC workgroup computes 64 / CL row blocks of
+    // 32 rows x (CL lanes x 8 columns); scalar tiles are 4 x 4 computed by one thread.
+    let cl = column_lanes(n, a.device().caps().subgroup_max_size as usize);
     let (tiles_m, tiles_n, threads) = if vec {
-        (m.div_ceil(32), (n / 4).div_ceil(128), 64)
+        (m.div_ceil(32 * (64 / cl)), (n / 4).div_ceil(2 * cl), 64)
     } else {
         (m.div_ceil(4), n.div_ceil(4), 1)
     };
@@ -154,6 +155,7 @@ pub(crate) fn encode_matmul(
     let mut defs = vec![];
     if vec {
         defs.push(("VEC", String::new()));
+        defs.push(("CL", format!("{cl}u")));
         if !a_fast {
             defs.push(("ASTRIDE", String::new()));
         }
@@ -175,6 +177,15 @@ pub(crate) fn encode_matmul(
         out,
         groups64(batch * tiles_m * tiles_n * threads),
     )
+}
+
+/// Column lanes per row block of the VEC kernel for N columns: enough lanes of 8 columns for N
+/// (a power of two from 8 to 64), never fewer than the largest subgroup, whose lanes must share
+/// their A rows.
+fn column_lanes(n: usize, subgroup_max: usize) -> usize {
+    n.div_ceil(8)
+        .next_power_of_two()
+        .clamp(subgroup_max.clamp(8, 64), 64)
 }
 
 /// Whether the VEC kernel can take B3 [Bb, K, N] (contiguous) on its device: it shares A rows across

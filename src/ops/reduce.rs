@@ -101,7 +101,12 @@ pub(crate) fn encode_reduce(
     let rank = l.shape.len();
     let r: usize = l.shape[rank - axes..].iter().product();
     let n_out: usize = l.shape[..rank - axes].iter().product();
-    let (shape, strides) = l.collapsed();
+    let (mut shape, mut strides) = l.collapsed();
+    // A view that collapses to one axis is (n_out, r) rows of it.
+    if shape.len() == 1 && n_out > 1 {
+        let s = strides[0];
+        (shape, strides) = (vec![n_out, r], vec![s * r as isize, s]);
+    }
     let p = Params::default()
         .u(n_out)
         .u(r)

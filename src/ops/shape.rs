@@ -5,7 +5,7 @@ use super::Op;
 use crate::device::Recorder;
 use crate::error::Result;
 use crate::tensor::exec::{buffer, dispatch, groups_elem, Params};
-use crate::tensor::layout::{collapse, contiguous_strides, numel, Layout};
+use crate::tensor::layout::{collapse, contiguous_strides, numel, step_digits, Layout};
 use crate::tensor::Tensor;
 
 impl Tensor {
@@ -270,7 +270,7 @@ pub(crate) fn encode_copy(
         .dims(&shape)
         .strides(&st[1])
         .strides(&st[0])
-        .dims(&step_digits(&shape));
+        .dims(&step_digits(&shape, 64));
     let defs = vec![
         ("COPY", String::new()),
         ("NDIM", format!("{}u", shape.len())),
@@ -327,7 +327,7 @@ pub(crate) fn encode_pad(
         .dims(&before)
         .dims(&src_shape)
         .strides(&src_strides)
-        .dims(&step_digits(&shape));
+        .dims(&step_digits(&shape, 64));
     let defs = vec![
         ("PAD", String::new()),
         ("NDIM", format!("{}u", shape.len())),
@@ -341,18 +341,6 @@ pub(crate) fn encode_pad(
         out,
         groups_elem(n),
     )
-}
-
-/// The row-major digits of the distance 64 (the elementwise kernels' invocation stride) in `shape`,
-/// for `advance` in common/index.wgsl.
-fn step_digits(shape: &[usize]) -> Vec<usize> {
-    let mut rem = 64;
-    let mut digits = vec![0; shape.len()];
-    for (d, &n) in shape.iter().enumerate().rev() {
-        digits[d] = rem % n.max(1);
-        rem /= n.max(1);
-    }
-    digits
 }
 
 /// A padding's (output shape, before, source shape, source strides) with neighbouring unpadded

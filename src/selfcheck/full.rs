@@ -62,6 +62,7 @@ fn variants(dev: &Device, tag: &str) -> Result<Vec<CheckLine>> {
         (1, 33, 30, 20),
         (1, 9, 799, 8),
         (1, 70, 96, 520),
+        (2, 300, 64, 64),
     ]
     .iter()
     .enumerate()
