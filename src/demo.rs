@@ -31,7 +31,11 @@ pub struct DemoOptions {
     pub samples: usize,
     /// Synthetic image size (width, height), multiples of 14.
     pub size: (u32, u32),
-    pub steps: u64,
+    /// Training steps: a fixed, deterministic run. `None` sizes the run to `train_budget_s`.
+    pub steps: Option<u64>,
+    /// Seconds of training when `steps` is `None`: the step time is measured on a throwaway copy
+    /// of the model first, and the run takes as many steps as fit (between `BUDGET_STEPS`).
+    pub train_budget_s: f64,
     /// `tiny` or an encoder preset (vits14, vitb14, ...).
     pub preset: String,
     /// A DINOv2 or Depth Anything checkpoint to start from.
@@ -50,7 +54,8 @@ impl Default for DemoOptions {
             seed: 0,
             samples: 10,
             size: (112, 56),
-            steps: 200,
+            steps: None,
+            train_budget_s: DEFAULT_TRAIN_BUDGET_S,
             preset: "tiny".into(),
             weights: None,
             data: None,
@@ -60,8 +65,64 @@ impl Default for DemoOptions {
     }
 }
 
+/// The training budget of a default demo: with data, evaluation (about 25 s) and report it keeps
+/// the whole run within 10 minutes on a 2-core machine of the slow kind (README), where 200 steps
+/// take about 380 s.
+pub const DEFAULT_TRAIN_BUDGET_S: f64 = 400.0;
+
+/// The fewest and the most steps a budget-sized run takes (the default demo's 200 at most).
+pub const BUDGET_STEPS: (u64, u64) = (20, 200);
+
+/// How the number of training steps was chosen.
+#[derive(Clone, Copy, Debug)]
+pub enum StepsChosen {
+    /// Given with `--steps`.
+    Fixed(u64),
+    /// Sized to a budget from a measured step time.
+    Budget {
+        steps: u64,
+        budget_s: f64,
+        step_s: f64,
+    },
+}
+
+impl StepsChosen {
+    /// As many steps of `step_s` seconds as fit in `budget_s`, within `BUDGET_STEPS`.
+    pub fn from_budget(budget_s: f64, step_s: f64) -> StepsChosen {
+        let fit = (budget_s / step_s.max(1e-9)).floor() as u64;
+        StepsChosen::Budget {
+            steps: fit.clamp(BUDGET_STEPS.0, BUDGET_STEPS.1),
+            budget_s,
+            step_s,
+        }
+    }
+
+    pub fn steps(&self) -> u64 {
+        match *self {
+            StepsChosen::Fixed(n) | StepsChosen::Budget { steps: n, .. } => n,
+        }
+    }
+
+    /// One line for the output and the report.
+    pub fn describe(&self) -> String {
+        match *self {
+            StepsChosen::Fixed(n) => format!("{n} steps (--steps)"),
+            StepsChosen::Budget {
+                steps,
+                budget_s,
+                step_s,
+            } => format!(
+                "{steps} steps, sized to a {budget_s:.0} s training budget from a measured {step_s:.2} s per step \
+                 (between {} and {}; --steps N gives a fixed run)",
+                BUDGET_STEPS.0, BUDGET_STEPS.1
+            ),
+        }
+    }
+}
+
 /// What the demo measured.
 pub struct DemoSummary {
+    pub steps: StepsChosen,
     pub untrained: SuiteReport,
     pub trained: SuiteReport,
     pub trained_pipeline: SuiteReport,
@@ -82,7 +143,7 @@ fn model_config(preset: &str) -> Result<DinoSdConfig> {
     })
 }
 
-fn train_config(o: &DemoOptions, data: &Path) -> Result<TrainConfig> {
+fn train_config(o: &DemoOptions, data: &Path, steps: u64) -> Result<TrainConfig> {
     // From scratch the tiny model needs far larger steps than the paper's fine-tuning rates.
     let (lr_enc, lr_dec) = if o.weights.is_some() {
         (5e-6, None)
@@ -98,12 +159,12 @@ fn train_config(o: &DemoOptions, data: &Path) -> Result<TrainConfig> {
         model: model_config(&o.preset)?,
         init: o.weights.clone(),
         recipe: Recipe::Paper,
-        steps: o.steps,
+        steps,
         checkpoint_every: 0,
         out: o.out.clone(),
         lr_encoder: lr_enc,
         lr_decoder: lr_dec,
-        restart_steps: Some(o.steps),
+        restart_steps: Some(steps),
         seed: o.seed,
         ..TrainConfig::default()
     })
@@ -125,10 +186,16 @@ pub fn validate(o: &DemoOptions) -> Result<()> {
             o.size.0, o.size.1
         )));
     }
-    if o.samples < 2 || o.steps == 0 {
+    if o.samples < 2 || o.steps == Some(0) {
         return Err(Error::Config(
             "the demo needs at least 2 samples and 1 step".into(),
         ));
+    }
+    if o.steps.is_none() && !(o.train_budget_s > 0.0 && o.train_budget_s.is_finite()) {
+        return Err(Error::Config(format!(
+            "training budget {} s: give a positive number of seconds, or --steps N",
+            o.train_budget_s
+        )));
     }
     model_config(&o.preset)?.validate()?;
     if let Some(w) = &o.weights {
@@ -225,6 +292,17 @@ fn sample_grid(
     })
 }
 
+/// Seconds per training step of `cfg` on a throwaway model: one step to compile the pipelines,
+/// then the mean of two.
+fn measure_step(dev: &Device, cfg: &TrainConfig, src: &SurroundDataset) -> Result<f64> {
+    let mut tr = Trainer::new(dev, cfg.clone(), build_model(dev, cfg)?)?;
+    tr.step(src)?;
+    let t = Instant::now();
+    tr.step(src)?;
+    tr.step(src)?;
+    Ok(t.elapsed().as_secs_f64() / 2.0)
+}
+
 pub fn run(dev: &Device, o: &DemoOptions) -> Result<DemoSummary> {
     validate(o)?;
     let mut seconds = Vec::new();
@@ -251,7 +329,17 @@ pub fn run(dev: &Device, o: &DemoOptions) -> Result<DemoSummary> {
     let train_set = SurroundDataset::open(&data_dir, "train", None)?;
     let mut val = SurroundDataset::open(&data_dir, "val", None)?;
     val.tokens.truncate(o.eval_samples.max(1));
-    let cfg = train_config(o, &data_dir)?;
+    let steps = match o.steps {
+        Some(n) => StepsChosen::Fixed(n),
+        None => {
+            let sp = spinner(o.progress, "measuring the training step time");
+            let probe = train_config(o, &data_dir, 3)?;
+            let step_s = measure_step(dev, &probe, &train_set)?;
+            sp.finish_and_clear();
+            StepsChosen::from_budget(o.train_budget_s, step_s)
+        }
+    };
+    let cfg = train_config(o, &data_dir, steps.steps())?;
     let conds = parse_conditions("all", &[3])?;
     let input = InputSize::fixed(o.size.1 as usize, o.size.0 as usize)?;
 
@@ -342,8 +430,9 @@ pub fn run(dev: &Device, o: &DemoOptions) -> Result<DemoSummary> {
         (
             "training".to_string(),
             format!(
-                "{} steps, paper recipe (SILog 0.85 + 1e-3 smoothness + 1e-2 AugMix JSD), seed {}",
-                o.steps, o.seed
+                "{}, paper recipe (SILog 0.85 + 1e-3 smoothness + 1e-2 AugMix JSD), seed {}",
+                steps.describe(),
+                o.seed
             ),
         ),
         ("test-time pipeline".to_string(), pipe.clone()),
@@ -376,6 +465,7 @@ pub fn run(dev: &Device, o: &DemoOptions) -> Result<DemoSummary> {
     report.write(&o.out)?;
     seconds.push(("report".to_string(), t.elapsed().as_secs_f64()));
     Ok(DemoSummary {
+        steps,
         untrained: untrained_rep,
         trained: trained_rep,
         trained_pipeline: pipe_rep,

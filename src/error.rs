@@ -6,7 +6,8 @@ use thiserror::Error;
 #[derive(Debug, Error)]
 pub enum Error {
     #[error(
-        "no GPU adapter found{detail}. Install a Vulkan driver; for a CPU-only machine install Mesa lavapipe: \
+        "no GPU adapter found{detail}. Install a Vulkan driver: from the source tree `bash tools/setup.sh` \
+         installs Mesa lavapipe (the CPU driver) and the Vulkan loader where none is present; by hand, \
          `apt-get install -y mesa-vulkan-drivers libvulkan1` (Debian/Ubuntu), then check with `vulkaninfo --summary`"
     )]
     NoAdapter { detail: String },

@@ -13,7 +13,7 @@ fn demo_writes_every_report_section_and_a_usable_checkpoint() {
         out: out.clone(),
         samples: 3,
         size: (56, 42),
-        steps: 4,
+        steps: Some(4),
         eval_samples: 1,
         progress: false,
         ..DemoOptions::default()
@@ -64,6 +64,31 @@ fn demo_writes_every_report_section_and_a_usable_checkpoint() {
         .collect();
     assert_eq!(pred.predict(&views).unwrap().len(), 6);
     std::fs::remove_dir_all(&out).unwrap();
+}
+
+/// Without --steps the run is sized to the budget from the measured step time, within 20-200 steps,
+/// and says so.
+#[test]
+fn budget_sizes_the_training_run() {
+    use dino_sd::demo::{StepsChosen, BUDGET_STEPS};
+    assert_eq!(StepsChosen::from_budget(240.0, 1.5).steps(), 160);
+    assert_eq!(StepsChosen::from_budget(240.0, 0.1).steps(), BUDGET_STEPS.1);
+    assert_eq!(
+        StepsChosen::from_budget(240.0, 60.0).steps(),
+        BUDGET_STEPS.0
+    );
+    let d = StepsChosen::from_budget(240.0, 1.5).describe();
+    assert!(
+        d.starts_with("160 steps, sized to a 240 s training budget from a measured 1.50 s"),
+        "{d}"
+    );
+    assert_eq!(StepsChosen::Fixed(7).describe(), "7 steps (--steps)");
+    let bad = DemoOptions {
+        train_budget_s: 0.0,
+        ..DemoOptions::default()
+    };
+    let e = dino_sd::demo::validate(&bad).unwrap_err().to_string();
+    assert!(e.contains("training budget"), "{e}");
 }
 
 #[test]

@@ -11,9 +11,13 @@ pub struct DemoArgs {
     pub out: PathBuf,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Training steps.
-    #[arg(long, default_value_t = 200)]
-    pub steps: u64,
+    /// Training steps: a fixed, deterministic run. Without it the demo measures its step time and
+    /// takes as many steps (20 to 200) as fit in --train-budget seconds.
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Seconds of training when --steps is not given.
+    #[arg(long, default_value_t = dino_sd::demo::DEFAULT_TRAIN_BUDGET_S)]
+    pub train_budget: f64,
     /// Synthetic samples (the last fifth is validation).
     #[arg(long, default_value_t = 10)]
     pub samples: usize,
@@ -42,6 +46,7 @@ pub fn run_cli(a: DemoArgs) -> Result<()> {
         samples: a.samples,
         size,
         steps: a.steps,
+        train_budget_s: a.train_budget,
         preset: a.preset,
         weights: a.weights,
         data: a.data,
@@ -59,6 +64,7 @@ pub fn run_cli(a: DemoArgs) -> Result<()> {
         clean(&s.trained),
         clean(&s.trained_pipeline),
     );
+    println!("training: {}", s.steps.describe());
     println!(
         "training SILog {:.3} -> {:.3} over {} steps",
         s.losses.first().unwrap_or(&0.0),

@@ -169,12 +169,18 @@ mod tests {
     /// Chunks of one head give the gradients of the whole batch at once.
     #[test]
     fn chunked_backward_matches_one_chunk() {
+        // As the integration tests (tests/common): no adapter fails unless DINO_SD_SKIP_GPU_TESTS=1.
         let dev = match Device::new() {
             Ok(d) => d,
-            Err(e) if std::env::var("CI").is_ok_and(|v| v == "true") => {
-                panic!("CI=true and no GPU adapter: {e}")
+            Err(e)
+                if std::env::var("DINO_SD_SKIP_GPU_TESTS").is_ok_and(|v| v == "1")
+                    && !std::env::var("CI").is_ok_and(|v| v == "true") =>
+            {
+                return eprintln!("SKIPPED: no GPU adapter (DINO_SD_SKIP_GPU_TESTS=1): {e}");
             }
-            Err(e) => return eprintln!("skipping GPU test: {e}"),
+            Err(e) => panic!(
+                "no GPU adapter: {e}\nrun `bash tools/setup.sh`, or set DINO_SD_SKIP_GPU_TESTS=1 to skip GPU tests"
+            ),
         };
         let (b, nq, nk, d) = (3, 5, 7, 8);
         let r = |shape: &[usize], seed| Tensor::rand_uniform(&dev, shape, -1.0, 1.0, seed);

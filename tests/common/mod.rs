@@ -5,22 +5,39 @@
 use dino_sd::{Device, Tensor};
 use std::sync::OnceLock;
 
-static DEVICE: OnceLock<Option<Device>> = OnceLock::new();
+static DEVICE: OnceLock<Result<Device, String>> = OnceLock::new();
 
-/// The shared device. Without an adapter the test is skipped, except under CI=true where that fails.
+/// The environment variable that lets the GPU tests skip on a machine with no adapter.
+pub const SKIP_VAR: &str = "DINO_SD_SKIP_GPU_TESTS";
+
+/// The shared device. Without an adapter every GPU test fails with a message that names the set-up
+/// step, unless DINO_SD_SKIP_GPU_TESTS=1 (never under CI=true): then the test returns early and says
+/// so on the terminal (not captured by the harness), with the count of GPU tests skipped so far in
+/// this test binary.
 pub fn dev() -> Option<&'static Device> {
-    DEVICE
-        .get_or_init(|| match Device::new() {
-            Ok(d) => Some(d),
-            Err(e) => {
-                if std::env::var("CI").is_ok_and(|v| v == "true") {
-                    panic!("CI=true and no GPU adapter: {e}");
-                }
-                eprintln!("skipping GPU test: {e}");
-                None
-            }
-        })
-        .as_ref()
+    static SKIPPED: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let why = match DEVICE.get_or_init(|| Device::new().map_err(|e| e.to_string())) {
+        Ok(d) => return Some(d),
+        Err(e) => e,
+    };
+    let ci = std::env::var("CI").is_ok_and(|v| v == "true");
+    let opt_out = std::env::var(SKIP_VAR).is_ok_and(|v| v == "1");
+    if !opt_out || ci {
+        panic!(
+            "no GPU adapter: {why}\n\
+             The GPU tests need a Vulkan driver: run `bash tools/setup.sh` (installs Mesa lavapipe \
+             and the Vulkan loader where no driver is present), or set {SKIP_VAR}=1 to skip them{}.",
+            if ci { " (not honoured under CI=true)" } else { "" }
+        );
+    }
+    let n = SKIPPED.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
+    let name = std::thread::current().name().unwrap_or("?").to_string();
+    use std::io::Write;
+    let _ = writeln!(
+        std::io::stderr(),
+        "SKIPPED {name}: no GPU adapter ({SKIP_VAR}=1); {n} GPU test(s) skipped in this binary"
+    );
+    None
 }
 
 /// Deterministic values in [-1, 1).
