@@ -86,6 +86,11 @@ fn direct_convolutions_values_and_gradients_match_loops() {
         ([2, 3, 40, 33], (5, 3, 3), (1, 1), (1, 1)),
         // Channel and column blocks past one block of 8 (11 outputs, 90 columns), pad 2 > 1.
         ([1, 10, 12, 14], (11, 3, 3), (1, 1), (2, 2)),
+        // Wide channel blocks: 16 (20 outputs) and 32 (37 outputs, stride 2) per thread, and a
+        // 34-channel input whose stride-1 input gradient takes the wide flipped kernel.
+        ([2, 3, 6, 10], (20, 3, 3), (1, 1), (1, 1)),
+        ([1, 4, 10, 7], (37, 3, 3), (2, 2), (1, 1)),
+        ([1, 34, 7, 9], (6, 3, 3), (1, 1), (1, 1)),
     ];
     for (i, (xs, (o, kh, kw), s, p)) in cases.iter().enumerate() {
         let (b, c, h, w) = (xs[0], xs[1], xs[2], xs[3]);

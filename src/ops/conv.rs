@@ -243,34 +243,35 @@ pub(crate) fn encode(
         ),
         false => (g.in_h, g.in_w, g.out_h, g.out_w, g.pad.0, g.pad.1),
     };
-    let (variant, o, blocks_x, n, r_len) = match &kind {
-        _ if flip => {
-            let o = second.dim(1);
+    // Output channels per thread of the CONV kernel: 8, or with subgroups 16 (OBW) and, on CPU
+    // adapters where registers are memory, 32 (OB32) when there are that many channels.
+    let conv_o = match flip {
+        true => second.dim(1),
+        false => second.dim(0),
+    };
+    let ob = match (sgw, conv_o) {
+        (true, o) if o >= 32 && img.device().is_cpu() => 32,
+        (true, o) if o >= 16 => 16,
+        _ => 8,
+    };
+    let (variant, o, blocks_x, n, r_len) = match (&kind, flip) {
+        (Kind::Conv, _) | (Kind::Transposed, true) => {
+            // With SGW each (image, block of channels) takes whole subgroups (its thread count
+            // rounded up to the largest subgroup size), so that a subgroup shares its weights.
             let bx = ow.div_ceil(8);
             let per = match sgw {
                 true => (bx * oh).div_ceil(sg_max) * sg_max,
                 false => bx * oh,
             };
-            ("CONV", o, bx, b * o.div_ceil(8) * per, per)
+            ("CONV", conv_o, bx, b * conv_o.div_ceil(ob) * per, per)
         }
-        Kind::Conv => {
-            // With SGW each (image, block of 8 channels) takes whole subgroups (its thread count
-            // rounded up to the largest subgroup size), so that a subgroup shares its weights.
-            let o = second.dim(0);
-            let bx = g.out_w.div_ceil(8);
-            let per = match sgw {
-                true => (bx * g.out_h).div_ceil(sg_max) * sg_max,
-                false => bx * g.out_h,
-            };
-            ("CONV", o, bx, b * o.div_ceil(8) * per, per)
-        }
-        Kind::Transposed => {
+        (Kind::Transposed, false) => {
             let o = second.dim(1);
             let bx = g.in_w.div_ceil(g.stride.1).div_ceil(4);
             let n = b * o.div_ceil(4) * g.in_h * g.stride.1 * bx;
             ("CONVT", o, bx, n, 0)
         }
-        Kind::GradWeight(splits) => {
+        (Kind::GradWeight(splits), _) => {
             let splits = *splits;
             let o = second.dim(1);
             let cols = c * g.kh * g.kw;
@@ -307,6 +308,12 @@ pub(crate) fn encode(
     let mut defs = vec![(variant, String::new())];
     if flip {
         defs.push(("FLIP", String::new()));
+    }
+    if variant == "CONV" && ob >= 16 {
+        defs.push(("OBW", String::new()));
+    }
+    if variant == "CONV" && ob == 32 {
+        defs.push(("OB32", String::new()));
     }
     if sgw {
         defs.push(("SGW", String::new()));
