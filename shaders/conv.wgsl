@@ -3,14 +3,14 @@
 // iy = oy * SH - PH + ky, ix = ox * SW - PW + kx.
 // CONV:    x (B, C, H, W), w (O, C, KH, KW) [, bias (O)] -> y (B, O, OH, OW)   (nn.Conv2d)
 // CONVT:   x (B, C, OH, OW), w (C, O, KH, KW) [, bias (O)] -> y (B, O, H, W)   (nn.ConvTranspose2d;
-//          also the input gradient of CONV)
+//          also the input gradient of a strided CONV)
 // CONV with FLIP: x (B, C, OH', OW'), w (C, O, KH, KW) -> y (B, O, H', W'), the stride-1 transposed
 //          convolution as a convolution with the flipped kernel (padding KH-1-PH): the CONV kernel
 //          computes the input gradient of every stride-1 nn.Conv2d.
 // CONV_DW: img (B, C, H, W), gy (B, O, OH, OW) -> partial weight gradients (S, O, C*KH*KW), split
 //          over S chunks of the B*OH*OW reduction (summed by the caller); the weight gradient of
 //          CONV (img = x) and of CONVT (img = dy, gy = x).
-// Each thread computes a register block: 8 output channels x 8 pixels of one output row (CONV),
+// Each thread computes a register block: 8, 16 or 32 output channels x 8 pixels of one output row (CONV),
 // 4 x 4 (CONVT) or 8 output channels x 8 consecutive (c, ky, kx) (CONV_DW), with vec4 accumulators;
 // out-of-image taps read a clamped index and are masked to 0 (every load stays in bounds).
 #include "common/index.wgsl"
@@ -66,14 +66,20 @@ fn store(block: array<vec4<f32>, 4>, o0: u32, bz: u32, row: u32, rows: u32, cols
 }
 
 #ifdef CONV
-#ifdef OBW
-// OBW (with SGW): 16 output channels x 8 pixels of one output row per thread, 32 with OB32 (32 or
-// 64 vec4 accumulators: OB32 only where registers are memory, on CPU adapters). Per tap and input
-// channel 8 image loads and 2 (OB32: 4) weight loads, shared across the subgroup by broadcast, feed
-// 128 (256) FMAs. Lane s loads weight rows o0 + s % 8, o0 + 8 + s % 8, ...
+// 8 output channels x 8 pixels of one output row per thread (16 vec4 accumulators); with OBW 16
+// channels, with OB32 32 (64 accumulators: only where registers are memory, on CPU adapters). Per
+// tap and input channel 8 image loads feed 8 FMAs per channel. Parameters are hoisted into
+// registers and the channel loop steps its indices (storage loads are what lavapipe pays for).
+// SGW (subgroups of 8 to 64 lanes): each (image, channel block) owns whole subgroups (r_len threads,
+// a multiple of the largest subgroup size), so a subgroup shares its weights: lane s loads rows
+// o0 + s % 8, o0 + 8 + s % 8, ... and the others read them by subgroupBroadcast (one weight load
+// per 8 channels instead of eight). Without SGW every lane loads its 8 weights.
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32,
-        @builtin(subgroup_invocation_id) sid: u32) {
+#ifdef SGW
+        @builtin(subgroup_invocation_id) sid: u32
+#endif
+        ) {
     let t = linear_id(wg, nwg, lid, 64u);
     let cin = p.c;
     let nout = p.o;
@@ -83,16 +89,23 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let kw = p.kw;
     let bx = p.blocks_x;
     let ohh = p.oh;
-    let per = p.r_len;
+    let per = p.r_len;            // threads per (image, channel block): bx * OH (SGW: rounded up)
 #ifdef OB32
     let ob_size = 32u;
 #else
+#ifdef OBW
     let ob_size = 16u;
+#else
+    let ob_size = 8u;
+#endif
 #endif
     let nob = (nout + ob_size - 1u) / ob_size;
     let blk = min(t / per, p.b * nob - 1u);
     let idx = min(t % per, bx * ohh - 1u);
     let live = t < p.n && t % per < bx * ohh;
+#ifndef SGW
+    if (!live) { return; }
+#endif
     let xb = idx % bx;
     let oy = idx / bx;
     let ob = blk % nob;
@@ -102,18 +115,42 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let kk = kh * kw;
     let hw = i32(h * p.w);
 #ifdef FLIP
+    // w is (C, O, KH, KW) read as the flipped kernel w[c, o, KH-1-ky, KW-1-kx].
     let cstride = kk;
     let cstep = nout * kk;
 #else
     let cstride = cin * kk;
     let cstep = kk;
 #endif
+    // Weight rows of the block's channels (clamped; the extra rows are never stored).
     let wlast = nout - 1u;
-    let wl0 = min(o0 + sid % 8u, wlast) * cstride + p.w_off;
+#ifdef SGW
+    let wl0 = min(o0 + 0u + sid % 8u, wlast) * cstride + p.w_off;
+#else
+    let wr0a = vec4<u32>(min(o0 + 0u, wlast), min(o0 + 1u, wlast), min(o0 + 2u, wlast), min(o0 + 3u, wlast)) * cstride + p.w_off;
+    let wr0b = vec4<u32>(min(o0 + 4u, wlast), min(o0 + 5u, wlast), min(o0 + 6u, wlast), min(o0 + 7u, wlast)) * cstride + p.w_off;
+#endif
+#ifdef OBW
+#ifdef SGW
     let wl1 = min(o0 + 8u + sid % 8u, wlast) * cstride + p.w_off;
+#else
+    let wr1a = vec4<u32>(min(o0 + 8u, wlast), min(o0 + 9u, wlast), min(o0 + 10u, wlast), min(o0 + 11u, wlast)) * cstride + p.w_off;
+    let wr1b = vec4<u32>(min(o0 + 12u, wlast), min(o0 + 13u, wlast), min(o0 + 14u, wlast), min(o0 + 15u, wlast)) * cstride + p.w_off;
+#endif
+#endif
 #ifdef OB32
+#ifdef SGW
     let wl2 = min(o0 + 16u + sid % 8u, wlast) * cstride + p.w_off;
+#else
+    let wr2a = vec4<u32>(min(o0 + 16u, wlast), min(o0 + 17u, wlast), min(o0 + 18u, wlast), min(o0 + 19u, wlast)) * cstride + p.w_off;
+    let wr2b = vec4<u32>(min(o0 + 20u, wlast), min(o0 + 21u, wlast), min(o0 + 22u, wlast), min(o0 + 23u, wlast)) * cstride + p.w_off;
+#endif
+#ifdef SGW
     let wl3 = min(o0 + 24u + sid % 8u, wlast) * cstride + p.w_off;
+#else
+    let wr3a = vec4<u32>(min(o0 + 24u, wlast), min(o0 + 25u, wlast), min(o0 + 26u, wlast), min(o0 + 27u, wlast)) * cstride + p.w_off;
+    let wr3b = vec4<u32>(min(o0 + 28u, wlast), min(o0 + 29u, wlast), min(o0 + 30u, wlast), min(o0 + 31u, wlast)) * cstride + p.w_off;
+#endif
 #endif
     let sw = i32(p.sw);
     let ix0 = i32(ox0 * p.sw) - i32(p.pw);
@@ -126,6 +163,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var a5 = vec4<f32>(0.0); var c5 = vec4<f32>(0.0);
     var a6 = vec4<f32>(0.0); var c6 = vec4<f32>(0.0);
     var a7 = vec4<f32>(0.0); var c7 = vec4<f32>(0.0);
+#ifdef OBW
     var a8 = vec4<f32>(0.0); var c8 = vec4<f32>(0.0);
     var a9 = vec4<f32>(0.0); var c9 = vec4<f32>(0.0);
     var a10 = vec4<f32>(0.0); var c10 = vec4<f32>(0.0);
@@ -134,6 +172,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var a13 = vec4<f32>(0.0); var c13 = vec4<f32>(0.0);
     var a14 = vec4<f32>(0.0); var c14 = vec4<f32>(0.0);
     var a15 = vec4<f32>(0.0); var c15 = vec4<f32>(0.0);
+#endif
 #ifdef OB32
     var a16 = vec4<f32>(0.0); var c16 = vec4<f32>(0.0);
     var a17 = vec4<f32>(0.0); var c17 = vec4<f32>(0.0);
@@ -152,149 +191,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var a30 = vec4<f32>(0.0); var c30 = vec4<f32>(0.0);
     var a31 = vec4<f32>(0.0); var c31 = vec4<f32>(0.0);
 #endif
-    for (var ky = 0u; ky < kh; ky++) {
-        let iy = i32(oy * p.sh + ky) - i32(p.ph);
-        let rowok = vec4<bool>(iy >= 0 && iy < i32(h));
-        let row = xbase + clamp(iy, 0, i32(h) - 1) * w;
-        for (var kx = 0u; kx < kw; kx++) {
-            let ixa = vec4<i32>(ix0, ix0 + sw, ix0 + 2 * sw, ix0 + 3 * sw) + i32(kx);
-            let ixb = ixa + 4 * sw;
-            let oka = (ixa >= vec4<i32>(0)) & (ixa < vec4<i32>(w)) & rowok;
-            let okb = (ixb >= vec4<i32>(0)) & (ixb < vec4<i32>(w)) & rowok;
-            let pa = row + select(vec4<i32>(0), ixa, oka);
-            let pb = row + select(vec4<i32>(0), ixb, okb);
-            var xo = 0;
-#ifdef FLIP
-            var wi = kk - 1u - (ky * kw + kx);
-#else
-            var wi = ky * kw + kx;
-#endif
-            for (var c = 0u; c < cin; c++) {
-                let xa = select(vec4<f32>(0.0), vec4<f32>(x[pa.x + xo], x[pa.y + xo], x[pa.z + xo], x[pa.w + xo]), oka);
-                let xv = select(vec4<f32>(0.0), vec4<f32>(x[pb.x + xo], x[pb.y + xo], x[pb.z + xo], x[pb.w + xo]), okb);
-                let q0 = wt[wl0 + wi];
-                let w0 = subgroupBroadcast(q0, 0u); a0 = fma(vec4<f32>(w0), xa, a0); c0 = fma(vec4<f32>(w0), xv, c0);
-                let w1 = subgroupBroadcast(q0, 1u); a1 = fma(vec4<f32>(w1), xa, a1); c1 = fma(vec4<f32>(w1), xv, c1);
-                let w2 = subgroupBroadcast(q0, 2u); a2 = fma(vec4<f32>(w2), xa, a2); c2 = fma(vec4<f32>(w2), xv, c2);
-                let w3 = subgroupBroadcast(q0, 3u); a3 = fma(vec4<f32>(w3), xa, a3); c3 = fma(vec4<f32>(w3), xv, c3);
-                let w4 = subgroupBroadcast(q0, 4u); a4 = fma(vec4<f32>(w4), xa, a4); c4 = fma(vec4<f32>(w4), xv, c4);
-                let w5 = subgroupBroadcast(q0, 5u); a5 = fma(vec4<f32>(w5), xa, a5); c5 = fma(vec4<f32>(w5), xv, c5);
-                let w6 = subgroupBroadcast(q0, 6u); a6 = fma(vec4<f32>(w6), xa, a6); c6 = fma(vec4<f32>(w6), xv, c6);
-                let w7 = subgroupBroadcast(q0, 7u); a7 = fma(vec4<f32>(w7), xa, a7); c7 = fma(vec4<f32>(w7), xv, c7);
-                let q1 = wt[wl1 + wi];
-                let w8 = subgroupBroadcast(q1, 0u); a8 = fma(vec4<f32>(w8), xa, a8); c8 = fma(vec4<f32>(w8), xv, c8);
-                let w9 = subgroupBroadcast(q1, 1u); a9 = fma(vec4<f32>(w9), xa, a9); c9 = fma(vec4<f32>(w9), xv, c9);
-                let w10 = subgroupBroadcast(q1, 2u); a10 = fma(vec4<f32>(w10), xa, a10); c10 = fma(vec4<f32>(w10), xv, c10);
-                let w11 = subgroupBroadcast(q1, 3u); a11 = fma(vec4<f32>(w11), xa, a11); c11 = fma(vec4<f32>(w11), xv, c11);
-                let w12 = subgroupBroadcast(q1, 4u); a12 = fma(vec4<f32>(w12), xa, a12); c12 = fma(vec4<f32>(w12), xv, c12);
-                let w13 = subgroupBroadcast(q1, 5u); a13 = fma(vec4<f32>(w13), xa, a13); c13 = fma(vec4<f32>(w13), xv, c13);
-                let w14 = subgroupBroadcast(q1, 6u); a14 = fma(vec4<f32>(w14), xa, a14); c14 = fma(vec4<f32>(w14), xv, c14);
-                let w15 = subgroupBroadcast(q1, 7u); a15 = fma(vec4<f32>(w15), xa, a15); c15 = fma(vec4<f32>(w15), xv, c15);
-#ifdef OB32
-                let q2 = wt[wl2 + wi];
-                let w16 = subgroupBroadcast(q2, 0u); a16 = fma(vec4<f32>(w16), xa, a16); c16 = fma(vec4<f32>(w16), xv, c16);
-                let w17 = subgroupBroadcast(q2, 1u); a17 = fma(vec4<f32>(w17), xa, a17); c17 = fma(vec4<f32>(w17), xv, c17);
-                let w18 = subgroupBroadcast(q2, 2u); a18 = fma(vec4<f32>(w18), xa, a18); c18 = fma(vec4<f32>(w18), xv, c18);
-                let w19 = subgroupBroadcast(q2, 3u); a19 = fma(vec4<f32>(w19), xa, a19); c19 = fma(vec4<f32>(w19), xv, c19);
-                let w20 = subgroupBroadcast(q2, 4u); a20 = fma(vec4<f32>(w20), xa, a20); c20 = fma(vec4<f32>(w20), xv, c20);
-                let w21 = subgroupBroadcast(q2, 5u); a21 = fma(vec4<f32>(w21), xa, a21); c21 = fma(vec4<f32>(w21), xv, c21);
-                let w22 = subgroupBroadcast(q2, 6u); a22 = fma(vec4<f32>(w22), xa, a22); c22 = fma(vec4<f32>(w22), xv, c22);
-                let w23 = subgroupBroadcast(q2, 7u); a23 = fma(vec4<f32>(w23), xa, a23); c23 = fma(vec4<f32>(w23), xv, c23);
-                let q3 = wt[wl3 + wi];
-                let w24 = subgroupBroadcast(q3, 0u); a24 = fma(vec4<f32>(w24), xa, a24); c24 = fma(vec4<f32>(w24), xv, c24);
-                let w25 = subgroupBroadcast(q3, 1u); a25 = fma(vec4<f32>(w25), xa, a25); c25 = fma(vec4<f32>(w25), xv, c25);
-                let w26 = subgroupBroadcast(q3, 2u); a26 = fma(vec4<f32>(w26), xa, a26); c26 = fma(vec4<f32>(w26), xv, c26);
-                let w27 = subgroupBroadcast(q3, 3u); a27 = fma(vec4<f32>(w27), xa, a27); c27 = fma(vec4<f32>(w27), xv, c27);
-                let w28 = subgroupBroadcast(q3, 4u); a28 = fma(vec4<f32>(w28), xa, a28); c28 = fma(vec4<f32>(w28), xv, c28);
-                let w29 = subgroupBroadcast(q3, 5u); a29 = fma(vec4<f32>(w29), xa, a29); c29 = fma(vec4<f32>(w29), xv, c29);
-                let w30 = subgroupBroadcast(q3, 6u); a30 = fma(vec4<f32>(w30), xa, a30); c30 = fma(vec4<f32>(w30), xv, c30);
-                let w31 = subgroupBroadcast(q3, 7u); a31 = fma(vec4<f32>(w31), xa, a31); c31 = fma(vec4<f32>(w31), xv, c31);
-#endif
-                xo += hw;
-                wi += cstep;
-            }
-        }
-    }
-    if (!live) { return; }
-    store(array<vec4<f32>, 4>(a0, a1, a2, a3), o0 + 0u, bz, oy, ohh, p.ow, ox0, 1u);
-    store(array<vec4<f32>, 4>(c0, c1, c2, c3), o0 + 0u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
-    store(array<vec4<f32>, 4>(a4, a5, a6, a7), o0 + 4u, bz, oy, ohh, p.ow, ox0, 1u);
-    store(array<vec4<f32>, 4>(c4, c5, c6, c7), o0 + 4u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
-    store(array<vec4<f32>, 4>(a8, a9, a10, a11), o0 + 8u, bz, oy, ohh, p.ow, ox0, 1u);
-    store(array<vec4<f32>, 4>(c8, c9, c10, c11), o0 + 8u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
-    store(array<vec4<f32>, 4>(a12, a13, a14, a15), o0 + 12u, bz, oy, ohh, p.ow, ox0, 1u);
-    store(array<vec4<f32>, 4>(c12, c13, c14, c15), o0 + 12u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
-#ifdef OB32
-    store(array<vec4<f32>, 4>(a16, a17, a18, a19), o0 + 16u, bz, oy, ohh, p.ow, ox0, 1u);
-    store(array<vec4<f32>, 4>(c16, c17, c18, c19), o0 + 16u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
-    store(array<vec4<f32>, 4>(a20, a21, a22, a23), o0 + 20u, bz, oy, ohh, p.ow, ox0, 1u);
-    store(array<vec4<f32>, 4>(c20, c21, c22, c23), o0 + 20u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
-    store(array<vec4<f32>, 4>(a24, a25, a26, a27), o0 + 24u, bz, oy, ohh, p.ow, ox0, 1u);
-    store(array<vec4<f32>, 4>(c24, c25, c26, c27), o0 + 24u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
-    store(array<vec4<f32>, 4>(a28, a29, a30, a31), o0 + 28u, bz, oy, ohh, p.ow, ox0, 1u);
-    store(array<vec4<f32>, 4>(c28, c29, c30, c31), o0 + 28u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
-#endif
-}
-#else
-// 8 output channels x 8 pixels of one output row per thread (16 vec4 accumulators): per tap and
-// input channel 8 image loads and 8 weight loads feed 64 FMAs. Parameters are hoisted into
-// registers and the channel loop steps its indices (storage loads are what lavapipe pays for).
-// SGW (subgroups of 8 to 64 lanes): each (image, channel block) owns whole subgroups (r_len threads,
-// a multiple of the largest subgroup size), so a subgroup shares its 8 weight rows: lane s loads row o0 + s % 8
-// and the others read it by subgroupBroadcast (one weight load instead of eight per step).
-@compute @workgroup_size(64)
-fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32,
-#ifdef SGW
-        @builtin(subgroup_invocation_id) sid: u32
-#endif
-        ) {
-    let t = linear_id(wg, nwg, lid, 64u);
-    let cin = p.c;
-    let nout = p.o;
-    let h = p.h;
-    let w = i32(p.w);
-    let kh = p.kh;
-    let kw = p.kw;
-    let bx = p.blocks_x;
-    let ohh = p.oh;
-    let per = p.r_len;            // threads per (image, channel block): bx * OH (SGW: rounded up)
-    let nob = (nout + 7u) / 8u;
-    let blk = min(t / per, p.b * nob - 1u);
-    let idx = min(t % per, bx * ohh - 1u);
-    let live = t < p.n && t % per < bx * ohh;
-#ifndef SGW
-    if (!live) { return; }
-#endif
-    let xb = idx % bx;
-    let oy = idx / bx;
-    let ob = blk % nob;
-    let bz = blk / nob;
-    let o0 = ob * 8u;
-    let ox0 = xb * 8u;
-    let kk = kh * kw;
-    let hw = i32(h * p.w);
-#ifdef FLIP
-    // w is (C, O, KH, KW) read as the flipped kernel w[c, o, KH-1-ky, KW-1-kx].
-    let cstride = kk;
-    let cstep = nout * kk;
-#else
-    let cstride = cin * kk;
-    let cstep = kk;
-#endif
-    // Weight rows of the 8 channels (clamped; the extra rows are never stored).
-    let wlast = nout - 1u;
-    let wa = vec4<u32>(min(o0, wlast), min(o0 + 1u, wlast), min(o0 + 2u, wlast), min(o0 + 3u, wlast)) * cstride + p.w_off;
-    let wb = vec4<u32>(min(o0 + 4u, wlast), min(o0 + 5u, wlast), min(o0 + 6u, wlast), min(o0 + 7u, wlast)) * cstride + p.w_off;
-#ifdef SGW
-    let wlane = min(o0 + sid % 8u, wlast) * cstride + p.w_off;
-#endif
-    let sw = i32(p.sw);
-    let ix0 = i32(ox0 * p.sw) - i32(p.pw);
-    let xbase = i32(p.x_off + bz * cin * h * p.w);
-    var a0 = vec4<f32>(0.0); var a1 = vec4<f32>(0.0); var a2 = vec4<f32>(0.0); var a3 = vec4<f32>(0.0);
-    var a4 = vec4<f32>(0.0); var a5 = vec4<f32>(0.0); var a6 = vec4<f32>(0.0); var a7 = vec4<f32>(0.0);
-    var c0 = vec4<f32>(0.0); var c1 = vec4<f32>(0.0); var c2 = vec4<f32>(0.0); var c3 = vec4<f32>(0.0);
-    var c4 = vec4<f32>(0.0); var c5 = vec4<f32>(0.0); var c6 = vec4<f32>(0.0); var c7 = vec4<f32>(0.0);
     // Every lane runs every tap (the broadcasts need the whole subgroup): rows outside the image
     // are masked, not skipped.
     for (var ky = 0u; ky < kh; ky++) {
@@ -318,12 +214,24 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
                 let xa = select(vec4<f32>(0.0), vec4<f32>(x[pa.x + xo], x[pa.y + xo], x[pa.z + xo], x[pa.w + xo]), oka);
                 let xv = select(vec4<f32>(0.0), vec4<f32>(x[pb.x + xo], x[pb.y + xo], x[pb.z + xo], x[pb.w + xo]), okb);
 #ifdef SGW
-                let wl = wt[wlane + wi];
-                let w0 = subgroupBroadcast(wl, 0u); let w1 = subgroupBroadcast(wl, 1u); let w2 = subgroupBroadcast(wl, 2u); let w3 = subgroupBroadcast(wl, 3u);
-                let w4 = subgroupBroadcast(wl, 4u); let w5 = subgroupBroadcast(wl, 5u); let w6 = subgroupBroadcast(wl, 6u); let w7 = subgroupBroadcast(wl, 7u);
+                let q0 = wt[wl0 + wi];
+                let w0 = subgroupBroadcast(q0, 0u);
+                let w1 = subgroupBroadcast(q0, 1u);
+                let w2 = subgroupBroadcast(q0, 2u);
+                let w3 = subgroupBroadcast(q0, 3u);
+                let w4 = subgroupBroadcast(q0, 4u);
+                let w5 = subgroupBroadcast(q0, 5u);
+                let w6 = subgroupBroadcast(q0, 6u);
+                let w7 = subgroupBroadcast(q0, 7u);
 #else
-                let w0 = wt[wa.x + wi]; let w1 = wt[wa.y + wi]; let w2 = wt[wa.z + wi]; let w3 = wt[wa.w + wi];
-                let w4 = wt[wb.x + wi]; let w5 = wt[wb.y + wi]; let w6 = wt[wb.z + wi]; let w7 = wt[wb.w + wi];
+                let w0 = wt[wr0a.x + wi];
+                let w1 = wt[wr0a.y + wi];
+                let w2 = wt[wr0a.z + wi];
+                let w3 = wt[wr0a.w + wi];
+                let w4 = wt[wr0b.x + wi];
+                let w5 = wt[wr0b.y + wi];
+                let w6 = wt[wr0b.z + wi];
+                let w7 = wt[wr0b.w + wi];
 #endif
                 a0 = fma(vec4<f32>(w0), xa, a0); c0 = fma(vec4<f32>(w0), xv, c0);
                 a1 = fma(vec4<f32>(w1), xa, a1); c1 = fma(vec4<f32>(w1), xv, c1);
@@ -333,18 +241,121 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
                 a5 = fma(vec4<f32>(w5), xa, a5); c5 = fma(vec4<f32>(w5), xv, c5);
                 a6 = fma(vec4<f32>(w6), xa, a6); c6 = fma(vec4<f32>(w6), xv, c6);
                 a7 = fma(vec4<f32>(w7), xa, a7); c7 = fma(vec4<f32>(w7), xv, c7);
+#ifdef OBW
+#ifdef SGW
+                let q1 = wt[wl1 + wi];
+                let w8 = subgroupBroadcast(q1, 0u);
+                let w9 = subgroupBroadcast(q1, 1u);
+                let w10 = subgroupBroadcast(q1, 2u);
+                let w11 = subgroupBroadcast(q1, 3u);
+                let w12 = subgroupBroadcast(q1, 4u);
+                let w13 = subgroupBroadcast(q1, 5u);
+                let w14 = subgroupBroadcast(q1, 6u);
+                let w15 = subgroupBroadcast(q1, 7u);
+#else
+                let w8 = wt[wr1a.x + wi];
+                let w9 = wt[wr1a.y + wi];
+                let w10 = wt[wr1a.z + wi];
+                let w11 = wt[wr1a.w + wi];
+                let w12 = wt[wr1b.x + wi];
+                let w13 = wt[wr1b.y + wi];
+                let w14 = wt[wr1b.z + wi];
+                let w15 = wt[wr1b.w + wi];
+#endif
+                a8 = fma(vec4<f32>(w8), xa, a8); c8 = fma(vec4<f32>(w8), xv, c8);
+                a9 = fma(vec4<f32>(w9), xa, a9); c9 = fma(vec4<f32>(w9), xv, c9);
+                a10 = fma(vec4<f32>(w10), xa, a10); c10 = fma(vec4<f32>(w10), xv, c10);
+                a11 = fma(vec4<f32>(w11), xa, a11); c11 = fma(vec4<f32>(w11), xv, c11);
+                a12 = fma(vec4<f32>(w12), xa, a12); c12 = fma(vec4<f32>(w12), xv, c12);
+                a13 = fma(vec4<f32>(w13), xa, a13); c13 = fma(vec4<f32>(w13), xv, c13);
+                a14 = fma(vec4<f32>(w14), xa, a14); c14 = fma(vec4<f32>(w14), xv, c14);
+                a15 = fma(vec4<f32>(w15), xa, a15); c15 = fma(vec4<f32>(w15), xv, c15);
+#endif
+#ifdef OB32
+#ifdef SGW
+                let q2 = wt[wl2 + wi];
+                let w16 = subgroupBroadcast(q2, 0u);
+                let w17 = subgroupBroadcast(q2, 1u);
+                let w18 = subgroupBroadcast(q2, 2u);
+                let w19 = subgroupBroadcast(q2, 3u);
+                let w20 = subgroupBroadcast(q2, 4u);
+                let w21 = subgroupBroadcast(q2, 5u);
+                let w22 = subgroupBroadcast(q2, 6u);
+                let w23 = subgroupBroadcast(q2, 7u);
+#else
+                let w16 = wt[wr2a.x + wi];
+                let w17 = wt[wr2a.y + wi];
+                let w18 = wt[wr2a.z + wi];
+                let w19 = wt[wr2a.w + wi];
+                let w20 = wt[wr2b.x + wi];
+                let w21 = wt[wr2b.y + wi];
+                let w22 = wt[wr2b.z + wi];
+                let w23 = wt[wr2b.w + wi];
+#endif
+                a16 = fma(vec4<f32>(w16), xa, a16); c16 = fma(vec4<f32>(w16), xv, c16);
+                a17 = fma(vec4<f32>(w17), xa, a17); c17 = fma(vec4<f32>(w17), xv, c17);
+                a18 = fma(vec4<f32>(w18), xa, a18); c18 = fma(vec4<f32>(w18), xv, c18);
+                a19 = fma(vec4<f32>(w19), xa, a19); c19 = fma(vec4<f32>(w19), xv, c19);
+                a20 = fma(vec4<f32>(w20), xa, a20); c20 = fma(vec4<f32>(w20), xv, c20);
+                a21 = fma(vec4<f32>(w21), xa, a21); c21 = fma(vec4<f32>(w21), xv, c21);
+                a22 = fma(vec4<f32>(w22), xa, a22); c22 = fma(vec4<f32>(w22), xv, c22);
+                a23 = fma(vec4<f32>(w23), xa, a23); c23 = fma(vec4<f32>(w23), xv, c23);
+#ifdef SGW
+                let q3 = wt[wl3 + wi];
+                let w24 = subgroupBroadcast(q3, 0u);
+                let w25 = subgroupBroadcast(q3, 1u);
+                let w26 = subgroupBroadcast(q3, 2u);
+                let w27 = subgroupBroadcast(q3, 3u);
+                let w28 = subgroupBroadcast(q3, 4u);
+                let w29 = subgroupBroadcast(q3, 5u);
+                let w30 = subgroupBroadcast(q3, 6u);
+                let w31 = subgroupBroadcast(q3, 7u);
+#else
+                let w24 = wt[wr3a.x + wi];
+                let w25 = wt[wr3a.y + wi];
+                let w26 = wt[wr3a.z + wi];
+                let w27 = wt[wr3a.w + wi];
+                let w28 = wt[wr3b.x + wi];
+                let w29 = wt[wr3b.y + wi];
+                let w30 = wt[wr3b.z + wi];
+                let w31 = wt[wr3b.w + wi];
+#endif
+                a24 = fma(vec4<f32>(w24), xa, a24); c24 = fma(vec4<f32>(w24), xv, c24);
+                a25 = fma(vec4<f32>(w25), xa, a25); c25 = fma(vec4<f32>(w25), xv, c25);
+                a26 = fma(vec4<f32>(w26), xa, a26); c26 = fma(vec4<f32>(w26), xv, c26);
+                a27 = fma(vec4<f32>(w27), xa, a27); c27 = fma(vec4<f32>(w27), xv, c27);
+                a28 = fma(vec4<f32>(w28), xa, a28); c28 = fma(vec4<f32>(w28), xv, c28);
+                a29 = fma(vec4<f32>(w29), xa, a29); c29 = fma(vec4<f32>(w29), xv, c29);
+                a30 = fma(vec4<f32>(w30), xa, a30); c30 = fma(vec4<f32>(w30), xv, c30);
+                a31 = fma(vec4<f32>(w31), xa, a31); c31 = fma(vec4<f32>(w31), xv, c31);
+#endif
                 xo += hw;
                 wi += cstep;
             }
         }
     }
     if (!live) { return; }
-    store(array<vec4<f32>, 4>(a0, a1, a2, a3), o0, bz, oy, ohh, p.ow, ox0, 1u);
-    store(array<vec4<f32>, 4>(c0, c1, c2, c3), o0, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
+    store(array<vec4<f32>, 4>(a0, a1, a2, a3), o0 + 0u, bz, oy, ohh, p.ow, ox0, 1u);
+    store(array<vec4<f32>, 4>(c0, c1, c2, c3), o0 + 0u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
     store(array<vec4<f32>, 4>(a4, a5, a6, a7), o0 + 4u, bz, oy, ohh, p.ow, ox0, 1u);
     store(array<vec4<f32>, 4>(c4, c5, c6, c7), o0 + 4u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
-}
+#ifdef OBW
+    store(array<vec4<f32>, 4>(a8, a9, a10, a11), o0 + 8u, bz, oy, ohh, p.ow, ox0, 1u);
+    store(array<vec4<f32>, 4>(c8, c9, c10, c11), o0 + 8u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
+    store(array<vec4<f32>, 4>(a12, a13, a14, a15), o0 + 12u, bz, oy, ohh, p.ow, ox0, 1u);
+    store(array<vec4<f32>, 4>(c12, c13, c14, c15), o0 + 12u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
 #endif
+#ifdef OB32
+    store(array<vec4<f32>, 4>(a16, a17, a18, a19), o0 + 16u, bz, oy, ohh, p.ow, ox0, 1u);
+    store(array<vec4<f32>, 4>(c16, c17, c18, c19), o0 + 16u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
+    store(array<vec4<f32>, 4>(a20, a21, a22, a23), o0 + 20u, bz, oy, ohh, p.ow, ox0, 1u);
+    store(array<vec4<f32>, 4>(c20, c21, c22, c23), o0 + 20u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
+    store(array<vec4<f32>, 4>(a24, a25, a26, a27), o0 + 24u, bz, oy, ohh, p.ow, ox0, 1u);
+    store(array<vec4<f32>, 4>(c24, c25, c26, c27), o0 + 24u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
+    store(array<vec4<f32>, 4>(a28, a29, a30, a31), o0 + 28u, bz, oy, ohh, p.ow, ox0, 1u);
+    store(array<vec4<f32>, 4>(c28, c29, c30, c31), o0 + 28u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
+#endif
+}
 #endif
 
 #ifdef CONVT

@@ -382,8 +382,15 @@ fn rule(c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
             vec![Some(g.resample(*axis, &adj))]
         }
         Op::Attention { scale } => {
-            let [dq, dk, dv] =
-                attention::attention_backward(c.x(0), c.x(1), c.x(2), c.y(), g, *scale);
+            let [dq, dk, dv] = attention::attention_backward(
+                c.x(0),
+                c.x(1),
+                c.x(2),
+                c.y(),
+                g,
+                *scale,
+                attention::BACKWARD_CHUNK_ELEMS,
+            );
             vec![Some(dq), Some(dk), Some(dv)]
         }
         Op::SoftmaxPrefix { .. } => {

@@ -61,7 +61,7 @@ impl Tensor {
 
 /// Score tensors (B x Nq x Nk, padded) of one backward chunk hold at most this many elements: the
 /// batch is split into chunks of heads so that the transient score matrices stay bounded.
-const BACKWARD_CHUNK_ELEMS: usize = 1 << 24;
+pub(crate) const BACKWARD_CHUNK_ELEMS: usize = 1 << 24;
 
 /// The backward pass: gradients of (q, k, v) [B, N, d] given the forward output `o` and `g` = dO.
 /// The scores of a chunk of heads are recomputed as matrices and the gradients are five products
@@ -70,19 +70,9 @@ const BACKWARD_CHUNK_ELEMS: usize = 1 << 24;
 /// delta = rowsum(dO * o), dS = P * (dP - delta): dq = scale dS k, dk = dS^T s, dv = P^T dO.
 /// Keys are padded to a multiple of 4 with zero rows (vec4 widths); the padded columns of P are
 /// 0, so they add nothing.
+/// `chunk_elems` bounds the elements of one chunk's score matrices (`BACKWARD_CHUNK_ELEMS` in the
+/// backward pass).
 pub(crate) fn attention_backward(
-    q: &Tensor,
-    k: &Tensor,
-    v: &Tensor,
-    o: &Tensor,
-    g: &Tensor,
-    scale: f32,
-) -> [Tensor; 3] {
-    backward_chunked(q, k, v, o, g, scale, BACKWARD_CHUNK_ELEMS)
-}
-
-/// `attention_backward` with score matrices of at most `chunk_elems` elements per chunk.
-fn backward_chunked(
     q: &Tensor,
     k: &Tensor,
     v: &Tensor,
@@ -191,8 +181,8 @@ mod tests {
             r(&[b, nq, d], 4),
         );
         let o = q.attention(&k, &v, 0.3);
-        let whole = backward_chunked(&q, &k, &v, &o, &g, 0.3, usize::MAX);
-        let heads = backward_chunked(&q, &k, &v, &o, &g, 0.3, nq * 8);
+        let whole = attention_backward(&q, &k, &v, &o, &g, 0.3, usize::MAX);
+        let heads = attention_backward(&q, &k, &v, &o, &g, 0.3, nq * 8);
         for (w, h) in whole.iter().zip(&heads) {
             let (w, h) = (w.to_vec().unwrap(), h.to_vec().unwrap());
             assert_eq!(w.len(), h.len());
