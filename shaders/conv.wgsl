@@ -416,12 +416,23 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 #endif
 
 #ifdef CONV_DW
+// CONV_DW: row o of split `split`'s partial weight gradient, columns n0 .. n0 + 7 (clipped).
+fn put_dw(lo: vec4<f32>, hi: vec4<f32>, o: u32, split: u32, ncols: u32, n0: u32) {
+    if (o >= p.o) { return; }
+    let base = (split * p.o + o) * ncols;
+    for (var j = 0u; j < 4u; j++) {
+        if (n0 + j < ncols) { y[base + n0 + j] = lo[j]; }
+        if (n0 + 4u + j < ncols) { y[base + n0 + 4u + j] = hi[j]; }
+    }
+}
+
 // Here x is the image (B, C, H, W) and wt the output gradient gy (B, O, OH, OW) at w_off. A thread
-// sums 8 output channels x 8 consecutive columns (c, ky, kx) over one split of the (b, oy, ox)
-// reduction: per pixel 8 image loads and 8 gradient loads feed 64 FMAs, and the pixel counters step
-// without divisions. SGW (subgroups of 8 to 64 lanes): the threads of one (split, channel block)
-// are whole subgroups (blocks_x of them, a multiple of the largest subgroup size), so they share
-// the pixel loop and the 8 gradient values: lane s loads channel o0 + s % 8, the others broadcast.
+// sums 8 output channels (OBW: 16, OB32: 32, as CONV) x 8 consecutive columns (c, ky, kx) over one
+// split of the (b, oy, ox) reduction: per pixel 8 image loads and 8 gradient loads per 8 channels
+// feed 64 FMAs per 8 channels, and the pixel counters step without divisions. SGW (subgroups of 8
+// to 64 lanes): the threads of one (split, channel block) are whole subgroups (blocks_x of them, a
+// multiple of the largest subgroup size), so they share the pixel loop and the gradient values:
+// lane s loads channels o0 + s % 8, o0 + 8 + s % 8, ..., the others broadcast.
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32,
 #ifdef SGW
@@ -433,7 +444,16 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let kk = p.kh * p.kw;
     let ncols = p.c * kk;
     let ncb = (ncols + 7u) / 8u;
-    let nob = (p.o + 7u) / 8u;
+#ifdef OB32
+    let ob_size = 32u;
+#else
+#ifdef OBW
+    let ob_size = 16u;
+#else
+    let ob_size = 8u;
+#endif
+#endif
+    let nob = (p.o + ob_size - 1u) / ob_size;
     let per = p.blocks_x;
     let grp = t / per;
     let cb = t % per;
@@ -443,7 +463,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 #endif
     let ob = grp % nob;
     let split = grp / nob;
-    let o0 = ob * 8u;
+    let o0 = ob * ob_size;
     let n0 = min(cb, ncb - 1u) * 8u;
     let hh = i32(p.h);
     let ww = i32(p.w);
@@ -475,19 +495,73 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let olast = cout - 1u;
     let goff = p.w_off;
 #ifdef SGW
-    let glane = min(o0 + sid % 8u, olast) * plane + goff;
+    let gl0 = min(o0 + 0u + sid % 8u, olast) * plane + goff;
 #else
-    let ga = vec4<u32>(min(o0, olast), min(o0 + 1u, olast), min(o0 + 2u, olast), min(o0 + 3u, olast)) * plane + goff;
-    let gb = vec4<u32>(min(o0 + 4u, olast), min(o0 + 5u, olast), min(o0 + 6u, olast), min(o0 + 7u, olast)) * plane + goff;
+    let ga0 = vec4<u32>(min(o0 + 0u, olast), min(o0 + 1u, olast), min(o0 + 2u, olast), min(o0 + 3u, olast)) * plane + goff;
+    let gb0 = vec4<u32>(min(o0 + 4u, olast), min(o0 + 5u, olast), min(o0 + 6u, olast), min(o0 + 7u, olast)) * plane + goff;
+#endif
+#ifdef OBW
+#ifdef SGW
+    let gl1 = min(o0 + 8u + sid % 8u, olast) * plane + goff;
+#else
+    let ga1 = vec4<u32>(min(o0 + 8u, olast), min(o0 + 9u, olast), min(o0 + 10u, olast), min(o0 + 11u, olast)) * plane + goff;
+    let gb1 = vec4<u32>(min(o0 + 12u, olast), min(o0 + 13u, olast), min(o0 + 14u, olast), min(o0 + 15u, olast)) * plane + goff;
+#endif
+#endif
+#ifdef OB32
+#ifdef SGW
+    let gl2 = min(o0 + 16u + sid % 8u, olast) * plane + goff;
+#else
+    let ga2 = vec4<u32>(min(o0 + 16u, olast), min(o0 + 17u, olast), min(o0 + 18u, olast), min(o0 + 19u, olast)) * plane + goff;
+    let gb2 = vec4<u32>(min(o0 + 20u, olast), min(o0 + 21u, olast), min(o0 + 22u, olast), min(o0 + 23u, olast)) * plane + goff;
+#endif
+#ifdef SGW
+    let gl3 = min(o0 + 24u + sid % 8u, olast) * plane + goff;
+#else
+    let ga3 = vec4<u32>(min(o0 + 24u, olast), min(o0 + 25u, olast), min(o0 + 26u, olast), min(o0 + 27u, olast)) * plane + goff;
+    let gb3 = vec4<u32>(min(o0 + 28u, olast), min(o0 + 29u, olast), min(o0 + 30u, olast), min(o0 + 31u, olast)) * plane + goff;
+#endif
 #endif
     var bz = r_start / plane;
     var pix = r_start % plane;
     var oy = pix / ow;
     var ox = pix % ow;
-    var a0 = vec4<f32>(0.0); var a1 = vec4<f32>(0.0); var a2 = vec4<f32>(0.0); var a3 = vec4<f32>(0.0);
-    var a4 = vec4<f32>(0.0); var a5 = vec4<f32>(0.0); var a6 = vec4<f32>(0.0); var a7 = vec4<f32>(0.0);
-    var c0 = vec4<f32>(0.0); var c1 = vec4<f32>(0.0); var c2 = vec4<f32>(0.0); var c3 = vec4<f32>(0.0);
-    var c4 = vec4<f32>(0.0); var c5 = vec4<f32>(0.0); var c6 = vec4<f32>(0.0); var c7 = vec4<f32>(0.0);
+    var a0 = vec4<f32>(0.0); var c0 = vec4<f32>(0.0);
+    var a1 = vec4<f32>(0.0); var c1 = vec4<f32>(0.0);
+    var a2 = vec4<f32>(0.0); var c2 = vec4<f32>(0.0);
+    var a3 = vec4<f32>(0.0); var c3 = vec4<f32>(0.0);
+    var a4 = vec4<f32>(0.0); var c4 = vec4<f32>(0.0);
+    var a5 = vec4<f32>(0.0); var c5 = vec4<f32>(0.0);
+    var a6 = vec4<f32>(0.0); var c6 = vec4<f32>(0.0);
+    var a7 = vec4<f32>(0.0); var c7 = vec4<f32>(0.0);
+#ifdef OBW
+    var a8 = vec4<f32>(0.0); var c8 = vec4<f32>(0.0);
+    var a9 = vec4<f32>(0.0); var c9 = vec4<f32>(0.0);
+    var a10 = vec4<f32>(0.0); var c10 = vec4<f32>(0.0);
+    var a11 = vec4<f32>(0.0); var c11 = vec4<f32>(0.0);
+    var a12 = vec4<f32>(0.0); var c12 = vec4<f32>(0.0);
+    var a13 = vec4<f32>(0.0); var c13 = vec4<f32>(0.0);
+    var a14 = vec4<f32>(0.0); var c14 = vec4<f32>(0.0);
+    var a15 = vec4<f32>(0.0); var c15 = vec4<f32>(0.0);
+#endif
+#ifdef OB32
+    var a16 = vec4<f32>(0.0); var c16 = vec4<f32>(0.0);
+    var a17 = vec4<f32>(0.0); var c17 = vec4<f32>(0.0);
+    var a18 = vec4<f32>(0.0); var c18 = vec4<f32>(0.0);
+    var a19 = vec4<f32>(0.0); var c19 = vec4<f32>(0.0);
+    var a20 = vec4<f32>(0.0); var c20 = vec4<f32>(0.0);
+    var a21 = vec4<f32>(0.0); var c21 = vec4<f32>(0.0);
+    var a22 = vec4<f32>(0.0); var c22 = vec4<f32>(0.0);
+    var a23 = vec4<f32>(0.0); var c23 = vec4<f32>(0.0);
+    var a24 = vec4<f32>(0.0); var c24 = vec4<f32>(0.0);
+    var a25 = vec4<f32>(0.0); var c25 = vec4<f32>(0.0);
+    var a26 = vec4<f32>(0.0); var c26 = vec4<f32>(0.0);
+    var a27 = vec4<f32>(0.0); var c27 = vec4<f32>(0.0);
+    var a28 = vec4<f32>(0.0); var c28 = vec4<f32>(0.0);
+    var a29 = vec4<f32>(0.0); var c29 = vec4<f32>(0.0);
+    var a30 = vec4<f32>(0.0); var c30 = vec4<f32>(0.0);
+    var a31 = vec4<f32>(0.0); var c31 = vec4<f32>(0.0);
+#endif
     for (var rr = r_start; rr < r_end; rr++) {
         let iya = vec4<i32>(i32(oy) * sh) + dya;
         let iyb = vec4<i32>(i32(oy) * sh) + dyb;
@@ -502,12 +576,24 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let ivb = select(vec4<f32>(0.0), vec4<f32>(x[qb.x], x[qb.y], x[qb.z], x[qb.w]), okb);
         let gz = bz * cout * plane + pix;
 #ifdef SGW
-        let gl = wt[glane + gz];
-        let g0 = subgroupBroadcast(gl, 0u); let g1 = subgroupBroadcast(gl, 1u); let g2 = subgroupBroadcast(gl, 2u); let g3 = subgroupBroadcast(gl, 3u);
-        let g4 = subgroupBroadcast(gl, 4u); let g5 = subgroupBroadcast(gl, 5u); let g6 = subgroupBroadcast(gl, 6u); let g7 = subgroupBroadcast(gl, 7u);
+        let q0 = wt[gl0 + gz];
+        let g0 = subgroupBroadcast(q0, 0u);
+        let g1 = subgroupBroadcast(q0, 1u);
+        let g2 = subgroupBroadcast(q0, 2u);
+        let g3 = subgroupBroadcast(q0, 3u);
+        let g4 = subgroupBroadcast(q0, 4u);
+        let g5 = subgroupBroadcast(q0, 5u);
+        let g6 = subgroupBroadcast(q0, 6u);
+        let g7 = subgroupBroadcast(q0, 7u);
 #else
-        let g0 = wt[ga.x + gz]; let g1 = wt[ga.y + gz]; let g2 = wt[ga.z + gz]; let g3 = wt[ga.w + gz];
-        let g4 = wt[gb.x + gz]; let g5 = wt[gb.y + gz]; let g6 = wt[gb.z + gz]; let g7 = wt[gb.w + gz];
+        let g0 = wt[ga0.x + gz];
+        let g1 = wt[ga0.y + gz];
+        let g2 = wt[ga0.z + gz];
+        let g3 = wt[ga0.w + gz];
+        let g4 = wt[gb0.x + gz];
+        let g5 = wt[gb0.y + gz];
+        let g6 = wt[gb0.z + gz];
+        let g7 = wt[gb0.w + gz];
 #endif
         a0 = fma(vec4<f32>(g0), iva, a0); c0 = fma(vec4<f32>(g0), ivb, c0);
         a1 = fma(vec4<f32>(g1), iva, a1); c1 = fma(vec4<f32>(g1), ivb, c1);
@@ -517,6 +603,94 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         a5 = fma(vec4<f32>(g5), iva, a5); c5 = fma(vec4<f32>(g5), ivb, c5);
         a6 = fma(vec4<f32>(g6), iva, a6); c6 = fma(vec4<f32>(g6), ivb, c6);
         a7 = fma(vec4<f32>(g7), iva, a7); c7 = fma(vec4<f32>(g7), ivb, c7);
+#ifdef OBW
+#ifdef SGW
+        let q1 = wt[gl1 + gz];
+        let g8 = subgroupBroadcast(q1, 0u);
+        let g9 = subgroupBroadcast(q1, 1u);
+        let g10 = subgroupBroadcast(q1, 2u);
+        let g11 = subgroupBroadcast(q1, 3u);
+        let g12 = subgroupBroadcast(q1, 4u);
+        let g13 = subgroupBroadcast(q1, 5u);
+        let g14 = subgroupBroadcast(q1, 6u);
+        let g15 = subgroupBroadcast(q1, 7u);
+#else
+        let g8 = wt[ga1.x + gz];
+        let g9 = wt[ga1.y + gz];
+        let g10 = wt[ga1.z + gz];
+        let g11 = wt[ga1.w + gz];
+        let g12 = wt[gb1.x + gz];
+        let g13 = wt[gb1.y + gz];
+        let g14 = wt[gb1.z + gz];
+        let g15 = wt[gb1.w + gz];
+#endif
+        a8 = fma(vec4<f32>(g8), iva, a8); c8 = fma(vec4<f32>(g8), ivb, c8);
+        a9 = fma(vec4<f32>(g9), iva, a9); c9 = fma(vec4<f32>(g9), ivb, c9);
+        a10 = fma(vec4<f32>(g10), iva, a10); c10 = fma(vec4<f32>(g10), ivb, c10);
+        a11 = fma(vec4<f32>(g11), iva, a11); c11 = fma(vec4<f32>(g11), ivb, c11);
+        a12 = fma(vec4<f32>(g12), iva, a12); c12 = fma(vec4<f32>(g12), ivb, c12);
+        a13 = fma(vec4<f32>(g13), iva, a13); c13 = fma(vec4<f32>(g13), ivb, c13);
+        a14 = fma(vec4<f32>(g14), iva, a14); c14 = fma(vec4<f32>(g14), ivb, c14);
+        a15 = fma(vec4<f32>(g15), iva, a15); c15 = fma(vec4<f32>(g15), ivb, c15);
+#endif
+#ifdef OB32
+#ifdef SGW
+        let q2 = wt[gl2 + gz];
+        let g16 = subgroupBroadcast(q2, 0u);
+        let g17 = subgroupBroadcast(q2, 1u);
+        let g18 = subgroupBroadcast(q2, 2u);
+        let g19 = subgroupBroadcast(q2, 3u);
+        let g20 = subgroupBroadcast(q2, 4u);
+        let g21 = subgroupBroadcast(q2, 5u);
+        let g22 = subgroupBroadcast(q2, 6u);
+        let g23 = subgroupBroadcast(q2, 7u);
+#else
+        let g16 = wt[ga2.x + gz];
+        let g17 = wt[ga2.y + gz];
+        let g18 = wt[ga2.z + gz];
+        let g19 = wt[ga2.w + gz];
+        let g20 = wt[gb2.x + gz];
+        let g21 = wt[gb2.y + gz];
+        let g22 = wt[gb2.z + gz];
+        let g23 = wt[gb2.w + gz];
+#endif
+        a16 = fma(vec4<f32>(g16), iva, a16); c16 = fma(vec4<f32>(g16), ivb, c16);
+        a17 = fma(vec4<f32>(g17), iva, a17); c17 = fma(vec4<f32>(g17), ivb, c17);
+        a18 = fma(vec4<f32>(g18), iva, a18); c18 = fma(vec4<f32>(g18), ivb, c18);
+        a19 = fma(vec4<f32>(g19), iva, a19); c19 = fma(vec4<f32>(g19), ivb, c19);
+        a20 = fma(vec4<f32>(g20), iva, a20); c20 = fma(vec4<f32>(g20), ivb, c20);
+        a21 = fma(vec4<f32>(g21), iva, a21); c21 = fma(vec4<f32>(g21), ivb, c21);
+        a22 = fma(vec4<f32>(g22), iva, a22); c22 = fma(vec4<f32>(g22), ivb, c22);
+        a23 = fma(vec4<f32>(g23), iva, a23); c23 = fma(vec4<f32>(g23), ivb, c23);
+#ifdef SGW
+        let q3 = wt[gl3 + gz];
+        let g24 = subgroupBroadcast(q3, 0u);
+        let g25 = subgroupBroadcast(q3, 1u);
+        let g26 = subgroupBroadcast(q3, 2u);
+        let g27 = subgroupBroadcast(q3, 3u);
+        let g28 = subgroupBroadcast(q3, 4u);
+        let g29 = subgroupBroadcast(q3, 5u);
+        let g30 = subgroupBroadcast(q3, 6u);
+        let g31 = subgroupBroadcast(q3, 7u);
+#else
+        let g24 = wt[ga3.x + gz];
+        let g25 = wt[ga3.y + gz];
+        let g26 = wt[ga3.z + gz];
+        let g27 = wt[ga3.w + gz];
+        let g28 = wt[gb3.x + gz];
+        let g29 = wt[gb3.y + gz];
+        let g30 = wt[gb3.z + gz];
+        let g31 = wt[gb3.w + gz];
+#endif
+        a24 = fma(vec4<f32>(g24), iva, a24); c24 = fma(vec4<f32>(g24), ivb, c24);
+        a25 = fma(vec4<f32>(g25), iva, a25); c25 = fma(vec4<f32>(g25), ivb, c25);
+        a26 = fma(vec4<f32>(g26), iva, a26); c26 = fma(vec4<f32>(g26), ivb, c26);
+        a27 = fma(vec4<f32>(g27), iva, a27); c27 = fma(vec4<f32>(g27), ivb, c27);
+        a28 = fma(vec4<f32>(g28), iva, a28); c28 = fma(vec4<f32>(g28), ivb, c28);
+        a29 = fma(vec4<f32>(g29), iva, a29); c29 = fma(vec4<f32>(g29), ivb, c29);
+        a30 = fma(vec4<f32>(g30), iva, a30); c30 = fma(vec4<f32>(g30), ivb, c30);
+        a31 = fma(vec4<f32>(g31), iva, a31); c31 = fma(vec4<f32>(g31), ivb, c31);
+#endif
         // The next pixel: (bz, oy, ox) and pix step without divisions.
         ox += 1u;
         pix += 1u;
@@ -532,18 +706,41 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     }
     if (!live) { return; }
     // Partial block of split `split`: rows o, columns n (the (S, O, C*KH*KW) layout).
-    let accs = array<vec4<f32>, 16>(a0, c0, a1, c1, a2, c2, a3, c3, a4, c4, a5, c5, a6, c6, a7, c7);
-    for (var i = 0u; i < 8u; i++) {
-        let o = o0 + i;
-        if (o >= p.o) { break; }
-        let base = (split * p.o + o) * ncols;
-        for (var h = 0u; h < 2u; h++) {
-            let v = accs[2u * i + h];
-            for (var j = 0u; j < 4u; j++) {
-                let col = n0 + 4u * h + j;
-                if (col < ncols) { y[base + col] = v[j]; }
-            }
-        }
-    }
+    put_dw(a0, c0, o0 + 0u, split, ncols, n0);
+    put_dw(a1, c1, o0 + 1u, split, ncols, n0);
+    put_dw(a2, c2, o0 + 2u, split, ncols, n0);
+    put_dw(a3, c3, o0 + 3u, split, ncols, n0);
+    put_dw(a4, c4, o0 + 4u, split, ncols, n0);
+    put_dw(a5, c5, o0 + 5u, split, ncols, n0);
+    put_dw(a6, c6, o0 + 6u, split, ncols, n0);
+    put_dw(a7, c7, o0 + 7u, split, ncols, n0);
+#ifdef OBW
+    put_dw(a8, c8, o0 + 8u, split, ncols, n0);
+    put_dw(a9, c9, o0 + 9u, split, ncols, n0);
+    put_dw(a10, c10, o0 + 10u, split, ncols, n0);
+    put_dw(a11, c11, o0 + 11u, split, ncols, n0);
+    put_dw(a12, c12, o0 + 12u, split, ncols, n0);
+    put_dw(a13, c13, o0 + 13u, split, ncols, n0);
+    put_dw(a14, c14, o0 + 14u, split, ncols, n0);
+    put_dw(a15, c15, o0 + 15u, split, ncols, n0);
+#endif
+#ifdef OB32
+    put_dw(a16, c16, o0 + 16u, split, ncols, n0);
+    put_dw(a17, c17, o0 + 17u, split, ncols, n0);
+    put_dw(a18, c18, o0 + 18u, split, ncols, n0);
+    put_dw(a19, c19, o0 + 19u, split, ncols, n0);
+    put_dw(a20, c20, o0 + 20u, split, ncols, n0);
+    put_dw(a21, c21, o0 + 21u, split, ncols, n0);
+    put_dw(a22, c22, o0 + 22u, split, ncols, n0);
+    put_dw(a23, c23, o0 + 23u, split, ncols, n0);
+    put_dw(a24, c24, o0 + 24u, split, ncols, n0);
+    put_dw(a25, c25, o0 + 25u, split, ncols, n0);
+    put_dw(a26, c26, o0 + 26u, split, ncols, n0);
+    put_dw(a27, c27, o0 + 27u, split, ncols, n0);
+    put_dw(a28, c28, o0 + 28u, split, ncols, n0);
+    put_dw(a29, c29, o0 + 29u, split, ncols, n0);
+    put_dw(a30, c30, o0 + 30u, split, ncols, n0);
+    put_dw(a31, c31, o0 + 31u, split, ncols, n0);
+#endif
 }
 #endif

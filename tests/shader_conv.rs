@@ -91,6 +91,8 @@ fn direct_convolutions_values_and_gradients_match_loops() {
         ([2, 3, 6, 10], (20, 3, 3), (1, 1), (1, 1)),
         ([1, 4, 10, 7], (37, 3, 3), (2, 2), (1, 1)),
         ([1, 34, 7, 9], (6, 3, 3), (1, 1), (1, 1)),
+        // 33 outputs with several partial sums of the weight gradient in wide blocks.
+        ([2, 3, 40, 33], (33, 3, 3), (1, 1), (1, 1)),
     ];
     for (i, (xs, (o, kh, kw), s, p)) in cases.iter().enumerate() {
         let (b, c, h, w) = (xs[0], xs[1], xs[2], xs[3]);

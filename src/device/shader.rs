@@ -133,6 +133,8 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
         &["CONVT", "BIAS"],
         &["CONV_DW"],
         &["CONV_DW", "SGW"],
+        &["CONV_DW", "SGW", "OBW"],
+        &["CONV_DW", "SGW", "OBW", "OB32"],
     ] {
         v.push(("conv.wgsl", flag(f)));
     }

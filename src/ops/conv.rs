@@ -180,7 +180,7 @@ impl Tensor {
     pub(crate) fn conv_grad_weight(img: &Tensor, gy: &Tensor, geom: ConvGeom) -> Tensor {
         let (b, c, o) = (img.dim(0), img.dim(1), gy.dim(1));
         let cols = c * geom.kh * geom.kw;
-        let blocks = o.div_ceil(8) * cols.div_ceil(8);
+        let blocks = o.div_ceil(out_block(img, o)) * cols.div_ceil(8);
         let reduction = b * geom.out_h * geom.out_w;
         let splits = GRAD_WEIGHT_THREADS
             .div_ceil(blocks)
@@ -198,6 +198,20 @@ impl Tensor {
             parts.reshape(&[o, cols])
         };
         sum.reshape(&[o, c, geom.kh, geom.kw])
+    }
+}
+
+/// Output channels per thread of the CONV and CONV_DW kernels for `o` channels on `t`'s device: 8,
+/// or with shared subgroup loads 16 (OBW) and, on CPU adapters where registers are memory, 32
+/// (OB32). A GPU's register file (255 per thread) holds the 16-channel block without spilling.
+fn out_block(t: &Tensor, o: usize) -> usize {
+    let dev = t.device();
+    let caps = dev.caps();
+    let sgw = caps.subgroups && caps.subgroup_min_size >= 8 && caps.subgroup_max_size <= 64;
+    match (sgw, o) {
+        (true, o) if o >= 32 && dev.is_cpu() => 32,
+        (true, o) if o >= 16 => 16,
+        _ => 8,
     }
 }
 
@@ -243,16 +257,13 @@ pub(crate) fn encode(
         ),
         false => (g.in_h, g.in_w, g.out_h, g.out_w, g.pad.0, g.pad.1),
     };
-    // Output channels per thread of the CONV kernel: 8, or with subgroups 16 (OBW) and, on CPU
-    // adapters where registers are memory, 32 (OB32) when there are that many channels.
     let conv_o = match flip {
         true => second.dim(1),
         false => second.dim(0),
     };
-    let ob = match (sgw, conv_o) {
-        (true, o) if o >= 32 && img.device().is_cpu() => 32,
-        (true, o) if o >= 16 => 16,
-        _ => 8,
+    let ob = match &kind {
+        Kind::GradWeight(_) => out_block(img, second.dim(1)),
+        _ => out_block(img, conv_o),
     };
     let (variant, o, blocks_x, n, r_len) = match (&kind, flip) {
         (Kind::Conv, _) | (Kind::Transposed, true) => {
@@ -282,7 +293,7 @@ pub(crate) fn encode(
                 true => cols.div_ceil(8).div_ceil(sg_max) * sg_max,
                 false => cols.div_ceil(8),
             };
-            let n = splits * o.div_ceil(8) * per;
+            let n = splits * o.div_ceil(ob) * per;
             ("CONV_DW", o, per, n, reduction.div_ceil(splits))
         }
     };
@@ -309,10 +320,10 @@ pub(crate) fn encode(
     if flip {
         defs.push(("FLIP", String::new()));
     }
-    if variant == "CONV" && ob >= 16 {
+    if variant != "CONVT" && ob >= 16 {
         defs.push(("OBW", String::new()));
     }
-    if variant == "CONV" && ob == 32 {
+    if variant != "CONVT" && ob == 32 {
         defs.push(("OB32", String::new()));
     }
     if sgw {
