@@ -57,6 +57,26 @@
 //! # Ok::<(), dino_sd::Error>(())
 //! ```
 //!
+//! **Threads.** A [`Device`], its tensors and everything built on them ([`Predictor`], models,
+//! [`train::Trainer`]) are reference-counted without atomics and stay on the thread that made them
+//! (they are neither `Send` nor `Sync`). [`PredictorHandle`] is the thread-safe way in: it is
+//! `Send + Sync + Clone`, loads the model on a worker thread of its own and answers
+//! [`PredictorHandle::predict`] calls from any thread in arrival order; clones share the one loaded
+//! model (`examples/worker_thread.rs`).
+//!
+//! ```no_run
+//! use dino_sd::{Predictor, PredictorHandle};
+//! let handle = PredictorHandle::spawn(|dev| {
+//!     Predictor::from_checkpoint(dev, std::path::Path::new("out/demo/model.safetensors"))
+//! })?;
+//! let camera = handle.clone();
+//! std::thread::spawn(move || {
+//!     let views: Vec<image::RgbImage> = vec![image::RgbImage::new(112, 56); 6];
+//!     camera.predict(views)
+//! });
+//! # Ok::<(), dino_sd::Error>(())
+//! ```
+//!
 //! **3. Fine-tuning.** A [`train::Trainer`] takes a model and a [`train::TrainConfig`]; each
 //! [`train::Trainer::step`] draws samples from a [`train::source::SurroundSource`] (six views plus
 //! sparse ground truth; [`train::source::InMemory`] holds them in memory) and applies one AdamW step;
@@ -101,6 +121,6 @@ pub mod viz;
 pub use autodiff::{Gradients, TapeBytes};
 pub use device::Device;
 pub use error::{Error, Result};
-pub use infer::Predictor;
+pub use infer::{Predictor, PredictorHandle};
 pub use ops::resample::{Interp, Resize};
 pub use tensor::{all_finite, no_grad, realize_all, save_f16, Tensor};

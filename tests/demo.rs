@@ -93,6 +93,16 @@ fn budget_sizes_the_training_run() {
 
 #[test]
 fn api_example_runs() {
+    run_example("surround_depth");
+}
+
+/// The worker-thread example: a camera thread, a depth thread and a planner thread share one model.
+#[test]
+fn worker_thread_example_runs() {
+    run_example("worker_thread");
+}
+
+fn run_example(name: &str) {
     if dev().is_none() {
         return;
     }
@@ -101,12 +111,12 @@ fn api_example_runs() {
     let profile_dir = exe.parent().and_then(|p| p.parent()).unwrap();
     let example = profile_dir
         .join("examples")
-        .join(format!("surround_depth{}", std::env::consts::EXE_SUFFIX));
+        .join(format!("{name}{}", std::env::consts::EXE_SUFFIX));
     assert!(example.is_file(), "{} was not built", example.display());
     let out = std::process::Command::new(&example).output().unwrap();
     assert!(
         out.status.success(),
-        "the example failed:\n{}{}",
+        "the example {name} failed:\n{}{}",
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );

@@ -433,3 +433,121 @@ fn colour_map_ends_near_red_far_dark_blue_invalid_black() {
     assert_eq!(img.get_pixel(2, 0).0, [0, 0, 0], "invalid is black");
     assert_eq!(img.get_pixel(3, 0).0, turbo(0.0), "beyond max clamps");
 }
+
+/// `PredictorHandle` is what other threads hold: `Send + Sync + Clone`, checked when this compiles.
+const _: fn() = || {
+    fn thread_safe<T: Send + Sync + Clone + 'static>() {}
+    thread_safe::<dino_sd::PredictorHandle>();
+};
+
+/// Threads share one loaded model through the handle: the same frame gives the same maps from two
+/// threads and from a direct `Predictor` on this thread's device; a model that fails to load, or a
+/// builder that panics, returns an error from `spawn`.
+#[test]
+fn predictor_handle_serves_other_threads() {
+    let Some(dev) = dev() else { return };
+    let Some(ckpt) = checkpoint() else { return };
+    let path = ckpt.to_path_buf();
+    let handle =
+        dino_sd::PredictorHandle::spawn(move |d| Predictor::from_checkpoint(d, &path)).unwrap();
+    let workers: Vec<_> = (0..2)
+        .map(|_| {
+            let h = handle.clone();
+            std::thread::spawn(move || h.predict(views(5)).unwrap())
+        })
+        .collect();
+    let results: Vec<Vec<DepthMap>> = workers.into_iter().map(|w| w.join().unwrap()).collect();
+    let direct = Predictor::from_checkpoint(dev, ckpt)
+        .unwrap()
+        .predict(&views(5))
+        .unwrap();
+    for r in &results {
+        assert_eq!(r.len(), 6);
+        for (a, b) in r.iter().zip(&direct) {
+            assert_eq!((a.width, a.height), (b.width, b.height));
+            let err = a
+                .data
+                .iter()
+                .zip(&b.data)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0f32, f32::max);
+            assert!(err <= 1e-5, "worker thread depth differs by {err} m");
+        }
+    }
+    let missing = tmp("no-such-model.safetensors");
+    let e = match dino_sd::PredictorHandle::spawn(move |d| Predictor::from_checkpoint(d, &missing))
+    {
+        Err(e) => e.to_string(),
+        Ok(_) => panic!("a missing checkpoint loaded"),
+    };
+    assert!(e.contains("no-such-model"), "{e}");
+    let e = match dino_sd::PredictorHandle::spawn(|_| panic!("builder fails")) {
+        Err(e) => e.to_string(),
+        Ok(_) => panic!("a panicking builder gave a handle"),
+    };
+    assert!(e.contains("predictor thread"), "{e}");
+}
+
+/// `infer --data` runs a whole split through one model: every sample's six depth maps under
+/// OUT/<token>/, equal to a direct prediction of that sample, and a summary with samples/s.
+#[test]
+fn infer_data_runs_a_whole_split() {
+    let Some(dev) = dev() else { return };
+    let Some(ckpt) = checkpoint() else { return };
+    let root = tmp("infer-data");
+    let mut sc = synth(84, 56);
+    sc.azimuth_step_deg = 4.0;
+    dino_sd::data::synth::write_dataset(&sc, &root, 5, Default::default()).unwrap();
+    let out = tmp("infer-data-out");
+    let o = infer(&[
+        "--weights",
+        ckpt.to_str().unwrap(),
+        "--data",
+        root.to_str().unwrap(),
+        "--split",
+        "val",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let line: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).unwrap();
+    let ds = dino_sd::data::dataset::SurroundDataset::open(&root, "val", None).unwrap();
+    assert!(!ds.tokens.is_empty());
+    assert_eq!(line["samples"], ds.tokens.len());
+    assert!(line["samples_per_s"].as_f64().unwrap() > 0.0);
+    let pred = Predictor::from_checkpoint(dev, ckpt).unwrap();
+    for (i, token) in ds.tokens.iter().enumerate() {
+        let views: Vec<RgbImage> = ds
+            .sample(i)
+            .unwrap()
+            .views
+            .into_iter()
+            .map(|v| v.image)
+            .collect();
+        let want = pred.predict(&views).unwrap();
+        for (cam, d) in Camera::RING.iter().zip(&want) {
+            let (data, shape) =
+                read_npy(&out.join(token).join(format!("{}_depth.npy", cam.name()))).unwrap();
+            assert_eq!(shape, vec![d.height, d.width]);
+            let err = data
+                .iter()
+                .zip(&d.data)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0f32, f32::max);
+            assert!(err <= 1e-5, "{token} {}: {err} m", cam.name());
+        }
+    }
+    let bad = infer(&[
+        "--weights",
+        ckpt.to_str().unwrap(),
+        "--data",
+        root.join("missing").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("missing"));
+    std::fs::remove_dir_all(&root).ok();
+    std::fs::remove_dir_all(&out).ok();
+}

@@ -1,9 +1,11 @@
-//! `dino-sd infer --weights W (--images F,FL,BL,B,BR,FR | --dir D) --out DIR [--denoise M]
+//! `dino-sd infer --weights W (--images F,FL,BL,B,BR,FR | --dir D | --data ROOT [--split S]) --out DIR [--denoise M]
 //! [--equalize M] [--flip-tta] [--ply [--calib FILE]]`: depth for six camera images of any size.
 //!
 //! Per view it writes `<CAM>_depth.png` (16-bit, millimetres, 0 = invalid, saturating at 65.535 m),
 //! `<CAM>_depth.npy` (float32 metres, (H, W)) and `<CAM>_color.png` (turbo, inverse depth), all at
-//! the input resolution; with `--ply` one `points.ply` fusing the six views in the ego frame. Every
+//! the input resolution; with `--ply` one `points.ply` fusing the six views in the ego frame. With
+//! `--data` every sample of a SurroundDepth-layout split goes through one loaded model, each into
+//! `OUT/<sample token>/`, and the summary reports samples/s. Every
 //! argument is checked (images exist, decode and share a size, the calibration parses, the weights
 //! load, the output folder is writable) before the prediction starts, and every file is written to a
 //! temporary name and renamed, so an interrupted run leaves no half-written file under a final name.
@@ -21,7 +23,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 #[derive(clap::Args)]
-#[command(group(clap::ArgGroup::new("views").required(true).args(["images", "dir"])))]
+#[command(group(clap::ArgGroup::new("views").required(true).args(["images", "dir", "data"])))]
 pub struct InferArgs {
     /// A DINO-SD checkpoint (.safetensors written by `dino-sd train` / `Trainer::save`).
     #[arg(long)]
@@ -34,6 +36,13 @@ pub struct InferArgs {
     /// (nuScenes `samples/CAM_FRONT/...` style).
     #[arg(long)]
     pub dir: Option<PathBuf>,
+    /// A SurroundDepth-layout dataset (what `dino-sd synth` writes, or nuScenes): every sample of
+    /// --split, each written to OUT/<sample token>/, with a progress bar and samples/s.
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// The split of --data: train, val, or a file listing sample tokens.
+    #[arg(long, default_value = "val")]
+    pub split: String,
     /// Output folder (created if missing).
     #[arg(long)]
     pub out: PathBuf,
@@ -208,18 +217,7 @@ fn check_out_dir(out: &Path) -> Result<()> {
 
 /// Reads and checks the images and the calibration.
 fn prepare(args: &InferArgs) -> Result<Job> {
-    if args.calib.is_some() && !args.ply {
-        bail!("--calib is only used for the point cloud; add --ply (or drop --calib)");
-    }
-    if !args.weights.is_file() {
-        bail!(
-            "--weights {}: no such file; pass a checkpoint written by `dino-sd train`",
-            args.weights.display()
-        );
-    }
-    if args.ply_stride == 0 {
-        bail!("--ply-stride must be at least 1");
-    }
+    check_options(args)?;
     let paths = image_paths(args)?;
     let views = paths
         .iter()
@@ -319,7 +317,92 @@ fn summary(d: &DepthMap) -> serde_json::Value {
     serde_json::json!({ "min": at(0.0), "median": at(0.5), "max": at(1.0), "valid": v.len() })
 }
 
+/// `--data`: every sample of the split through one predictor, outputs under OUT/<token>/.
+fn run_dataset(args: &InferArgs, root: &Path) -> Result<()> {
+    let t0 = Instant::now();
+    check_options(args)?;
+    let ds = dino_sd::data::dataset::SurroundDataset::open(root, &args.split, None)?;
+    if ds.tokens.is_empty() {
+        bail!(
+            "--data {}: split {:?} lists no samples",
+            root.display(),
+            args.split
+        );
+    }
+    let range = args.color_range.as_deref().map(parse_range).transpose()?;
+    let fixed_calib = args
+        .calib
+        .as_ref()
+        .map(|f| RigCalib::from_file(f))
+        .transpose()?;
+    let predictor = load_predictor(args)?;
+    check_out_dir(&args.out)?;
+    let bar = indicatif::ProgressBar::new(ds.tokens.len() as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} infer [{bar:30}] {pos}/{len} {msg} ETA {eta}",
+        )
+        .expect("progress template")
+        .progress_chars("=> "),
+    );
+    let t_pred = Instant::now();
+    for (i, token) in ds.tokens.iter().enumerate() {
+        let sample = ds.sample(i)?;
+        let views: Vec<RgbImage> = sample.views.into_iter().map(|v| v.image).collect();
+        let calib = match (&fixed_calib, args.ply) {
+            (Some(c), _) => Some(c.clone()),
+            (None, true) => Some(RigCalib::nominal(views[0].width(), views[0].height())),
+            (None, false) => None,
+        };
+        let job = Job {
+            views,
+            calib,
+            range,
+        };
+        let depths = predictor.predict(&job.views)?;
+        let out = args.out.join(token);
+        check_out_dir(&out)?;
+        write_outputs(&out, &job, &depths, args.ply_stride)?;
+        let rate = (i + 1) as f64 / t_pred.elapsed().as_secs_f64();
+        bar.set_message(format!("{rate:.2} samples/s"));
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let secs = t_pred.elapsed().as_secs_f64();
+    let line = serde_json::json!({
+        "out": args.out.display().to_string(),
+        "data": root.display().to_string(),
+        "split": args.split,
+        "samples": ds.tokens.len(),
+        "samples_per_s": ds.tokens.len() as f64 / secs,
+        "flip_tta": args.flip_tta,
+        "seconds": t0.elapsed().as_secs_f64(),
+    });
+    println!("{line}");
+    Ok(())
+}
+
+/// The checks shared by the single-sample and the dataset modes.
+fn check_options(args: &InferArgs) -> Result<()> {
+    if args.calib.is_some() && !args.ply {
+        bail!("--calib is only used for the point cloud; add --ply (or drop --calib)");
+    }
+    if !args.weights.is_file() {
+        bail!(
+            "--weights {}: no such file; pass a checkpoint written by `dino-sd train`",
+            args.weights.display()
+        );
+    }
+    if args.ply_stride == 0 {
+        bail!("--ply-stride must be at least 1");
+    }
+    Ok(())
+}
+
 pub fn run(args: InferArgs) -> Result<()> {
+    if let Some(root) = args.data.clone() {
+        return run_dataset(&args, &root);
+    }
     let t0 = Instant::now();
     let job = prepare(&args)?;
     let predictor = load_predictor(&args)?;

@@ -10,10 +10,13 @@
 //!  -> depth = 1 / (1/max + (1/min - 1/max) disp) -> bilinear back to the region, 0 outside it
 //! ```
 //!
-//! [`Predictor`] holds no global state; several can share one [`Device`].
+//! [`Predictor`] holds no global state; several can share one [`Device`]. Both stay on the thread
+//! that made them (the engine's tensors are `Rc`-counted); [`PredictorHandle`] is the `Send + Sync`
+//! handle to a predictor on a worker thread, for applications with several threads.
 
 pub mod calib;
 pub mod fit;
+pub mod worker;
 
 use crate::data::preprocess::{Denoise, Equalize, Pipeline};
 use crate::data::sample::{Camera, DepthMap};
@@ -26,6 +29,7 @@ use crate::train::checkpoint;
 pub use fit::{Fit, InputSize, Region};
 use image::RgbImage;
 use std::path::Path;
+pub use worker::PredictorHandle;
 
 /// Number of views of a surround sample.
 pub const VIEWS: usize = 6;
