@@ -13,6 +13,9 @@
 // Each thread computes a register block: 8, 16 or 32 output channels x 8 pixels of one output row (CONV),
 // 4 x 4 (CONVT) or 8 output channels x 8 consecutive (c, ky, kx) (CONV_DW), with vec4 accumulators;
 // out-of-image taps read a clamped index and are masked to 0 (every load stays in bounds).
+// The register blocks are written out, one group of 8 channels after another, rather than looped
+// over arrays: the accumulators must stay registers, and a dynamically indexed array becomes a
+// stack array (memory loads) on lavapipe and spills on GPUs.
 #include "common/index.wgsl"
 
 struct Params {
