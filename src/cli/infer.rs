@@ -229,11 +229,12 @@ fn prepare(args: &InferArgs) -> Result<Job> {
         .map(|(c, p)| format!("{} ({})", c.name(), p.display()))
         .collect();
     check_views(&names, &views)?;
-    let calib = match (&args.calib, args.ply) {
-        (Some(f), _) => Some(RigCalib::from_file(f)?),
-        (None, true) => Some(RigCalib::nominal(views[0].width(), views[0].height())),
-        (None, false) => None,
-    };
+    let file_calib = args
+        .calib
+        .as_ref()
+        .map(|f| RigCalib::from_file(f))
+        .transpose()?;
+    let calib = rig_calib(file_calib.as_ref(), args.ply, &views);
     let range = args.color_range.as_deref().map(parse_range).transpose()?;
     Ok(Job {
         views,
@@ -330,30 +331,19 @@ fn run_dataset(args: &InferArgs, root: &Path) -> Result<()> {
         );
     }
     let range = args.color_range.as_deref().map(parse_range).transpose()?;
-    let fixed_calib = args
+    let file_calib = args
         .calib
         .as_ref()
         .map(|f| RigCalib::from_file(f))
         .transpose()?;
     let predictor = load_predictor(args)?;
     check_out_dir(&args.out)?;
-    let bar = indicatif::ProgressBar::new(ds.tokens.len() as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{spinner} infer [{bar:30}] {pos}/{len} {msg} ETA {eta}",
-        )
-        .expect("progress template")
-        .progress_chars("=> "),
-    );
+    let bar = dino_sd::viz::progress_bar(ds.tokens.len() as u64, "infer", true);
     let t_pred = Instant::now();
     for (i, token) in ds.tokens.iter().enumerate() {
         let sample = ds.sample(i)?;
         let views: Vec<RgbImage> = sample.views.into_iter().map(|v| v.image).collect();
-        let calib = match (&fixed_calib, args.ply) {
-            (Some(c), _) => Some(c.clone()),
-            (None, true) => Some(RigCalib::nominal(views[0].width(), views[0].height())),
-            (None, false) => None,
-        };
+        let calib = rig_calib(file_calib.as_ref(), args.ply, &views);
         let job = Job {
             views,
             calib,
@@ -361,7 +351,8 @@ fn run_dataset(args: &InferArgs, root: &Path) -> Result<()> {
         };
         let depths = predictor.predict(&job.views)?;
         let out = args.out.join(token);
-        check_out_dir(&out)?;
+        std::fs::create_dir_all(&out)
+            .with_context(|| format!("{}: cannot create the sample's folder", out.display()))?;
         write_outputs(&out, &job, &depths, args.ply_stride)?;
         let rate = (i + 1) as f64 / t_pred.elapsed().as_secs_f64();
         bar.set_message(format!("{rate:.2} samples/s"));
@@ -380,6 +371,16 @@ fn run_dataset(args: &InferArgs, root: &Path) -> Result<()> {
     });
     println!("{line}");
     Ok(())
+}
+
+/// The calibration of the point cloud: the --calib file's, else with --ply the nominal layout
+/// scaled to the views, else none.
+fn rig_calib(file: Option<&RigCalib>, ply: bool, views: &[RgbImage]) -> Option<RigCalib> {
+    match (file, ply) {
+        (Some(c), _) => Some(c.clone()),
+        (None, true) => Some(RigCalib::nominal(views[0].width(), views[0].height())),
+        (None, false) => None,
+    }
 }
 
 /// The checks shared by the single-sample and the dataset modes.

@@ -206,13 +206,18 @@ impl Tensor {
 /// (OB32). A GPU's register file (255 per thread) holds the 16-channel block without spilling.
 fn out_block(t: &Tensor, o: usize) -> usize {
     let dev = t.device();
-    let caps = dev.caps();
-    let sgw = caps.subgroups && caps.subgroup_min_size >= 8 && caps.subgroup_max_size <= 64;
-    match (sgw, o) {
+    match (shared_subgroups(dev), o) {
         (true, o) if o >= 32 && dev.is_cpu() => 32,
         (true, o) if o >= 16 => 16,
         _ => 8,
     }
+}
+
+/// Whether the kernels can share loads across a subgroup (SGW): subgroups of 8 to 64 lanes (a
+/// subgroup never spans two 64-invocation workgroups).
+fn shared_subgroups(dev: &crate::device::Device) -> bool {
+    let caps = dev.caps();
+    caps.subgroups && caps.subgroup_min_size >= 8 && caps.subgroup_max_size <= 64
 }
 
 /// Which kernel of conv.wgsl.
@@ -234,16 +239,13 @@ pub(crate) fn encode(
     let (img, second) = (&x[0], &x[1]);
     let b = img.dim(0);
     let c = img.dim(1);
-    let caps = img.device().caps();
-    // Subgroups of 8 to 64 lanes (a subgroup never spans two 64-invocation workgroups).
     // A stride-1 transposed convolution is a convolution with the flipped kernel (FLIP).
     let flip =
         matches!(kind, Kind::Transposed) && g.stride == (1, 1) && g.pad.0 < g.kh && g.pad.1 < g.kw;
-    let sgw = (!matches!(kind, Kind::Transposed) || flip)
-        && caps.subgroups
-        && caps.subgroup_min_size >= 8
-        && caps.subgroup_max_size <= 64;
-    let sg_max = caps.subgroup_max_size.max(1) as usize;
+    let sgw = (!matches!(kind, Kind::Transposed) || flip) && shared_subgroups(img.device());
+    // With SGW the threads of one block are whole subgroups: a count rounded up to the largest.
+    let sg_max = img.device().caps().subgroup_max_size.max(1) as usize;
+    let whole = |n: usize| if sgw { n.div_ceil(sg_max) * sg_max } else { n };
     // FLIP: the image is the transposed convolution's input (out_h x out_w of `g`) and the result
     // its output (in_h x in_w), with padding K-1-P.
     let (h, w, oh, ow, ph, pw) = match flip {
@@ -267,13 +269,10 @@ pub(crate) fn encode(
     };
     let (variant, o, blocks_x, n, r_len) = match (&kind, flip) {
         (Kind::Conv, _) | (Kind::Transposed, true) => {
-            // With SGW each (image, block of channels) takes whole subgroups (its thread count
-            // rounded up to the largest subgroup size), so that a subgroup shares its weights.
+            // Threads per (image, block of channels): one per 8 pixels of a row, whole subgroups
+            // with SGW so that a subgroup shares its weights.
             let bx = ow.div_ceil(8);
-            let per = match sgw {
-                true => (bx * oh).div_ceil(sg_max) * sg_max,
-                false => bx * oh,
-            };
+            let per = whole(bx * oh);
             ("CONV", conv_o, bx, b * conv_o.div_ceil(ob) * per, per)
         }
         (Kind::Transposed, false) => {
@@ -287,12 +286,8 @@ pub(crate) fn encode(
             let o = second.dim(1);
             let cols = c * g.kh * g.kw;
             let reduction = b * g.out_h * g.out_w;
-            // Threads per (split, block of 8 channels): one per 8 columns, with SGW rounded up to
-            // whole subgroups.
-            let per = match sgw {
-                true => cols.div_ceil(8).div_ceil(sg_max) * sg_max,
-                false => cols.div_ceil(8),
-            };
+            // Threads per (split, block of channels): one per 8 columns, whole subgroups with SGW.
+            let per = whole(cols.div_ceil(8));
             let n = splits * o.div_ceil(ob) * per;
             ("CONV_DW", o, per, n, reduction.div_ceil(splits))
         }

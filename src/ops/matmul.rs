@@ -73,11 +73,7 @@ impl Tensor {
         };
         // The VEC kernel (BT for a transposed B) reads any strided A in place (ASTRIDE); the
         // scalar kernels need it contiguous.
-        let vec = match trans_b {
-            false => vec_b_ok(&b3, n, k),
-            true => vec_bt_ok(&b3, n, k),
-        };
-        let a3 = match vec {
+        let a3 = match vec_ok(&b3, trans_b, n, k) {
             true => strided_a3(a, &bs, m, k).unwrap_or_else(|| flat(a, ba, m, k)),
             false => flat(a, ba, m, k),
         };
@@ -122,10 +118,7 @@ pub(crate) fn encode_matmul(
     if batch * m * n == 0 {
         return Ok(());
     }
-    let vec = match trans_b {
-        false => vec_b_ok(b, n, k),
-        true => vec_bt_ok(b, n, k),
-    };
+    let vec = vec_ok(b, trans_b, n, k);
     if trans_b && !vec {
         return encode_trans_b(rec, bias, xs, out, (batch, m, n, k));
     }
@@ -200,17 +193,10 @@ fn vec_b_ok(b3: &Tensor, n: usize, k: usize) -> bool {
         && k > 0
 }
 
-/// Whether the VEC kernel can take a transposed B stored [Bb, N, K] (BT): as `vec_b_ok`, with
-/// vec4 loads along K (K and the offset multiples of 4).
-fn vec_bt_ok(bt3: &Tensor, n: usize, k: usize) -> bool {
-    let caps = bt3.device().caps();
-    caps.subgroups
-        && caps.subgroup_min_size >= 8
-        && n % 4 == 0
-        && k % 4 == 0
-        && bt3.layout().offset % 4 == 0
-        && bt3.is_contiguous()
-        && k > 0
+/// Whether the VEC kernel can take B3: [Bb, K, N] as `vec_b_ok` says, or with `trans_b` stored
+/// [Bb, N, K] (BT), which also reads vec4s along K (K a multiple of 4).
+fn vec_ok(b3: &Tensor, trans_b: bool, n: usize, k: usize) -> bool {
+    vec_b_ok(b3, n, k) && (!trans_b || k % 4 == 0)
 }
 
 /// `a` [.., M, K] as a [Ba, M, K] view of its own storage (no copy) when its strides are

@@ -122,6 +122,19 @@ pub fn broadcast_shapes(a: &[usize], b: &[usize]) -> Option<Vec<usize>> {
     Some(out)
 }
 
+/// The row-major digits of the linear distance `step` in `shape`: what `advance` in
+/// common/index.wgsl adds to an invocation's coordinates to reach its next element, `step` (the
+/// 64 invocations of a workgroup) further on, without dividing.
+pub fn step_digits(shape: &[usize], step: usize) -> Vec<usize> {
+    let mut rem = step;
+    let mut digits = vec![0; shape.len()];
+    for (d, &n) in shape.iter().enumerate().rev() {
+        digits[d] = rem % n.max(1);
+        rem /= n.max(1);
+    }
+    digits
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -138,17 +151,4 @@ mod tests {
         assert_eq!(broadcast_shapes(&[3, 1], &[4]), Some(vec![3, 4]));
         assert_eq!(broadcast_shapes(&[3], &[4]), None);
     }
-}
-
-/// The row-major digits of the linear distance `step` in `shape`: what `advance` in
-/// common/index.wgsl adds to an invocation's coordinates to reach its next element, `step` (the
-/// 64 invocations of a workgroup) further on, without dividing.
-pub fn step_digits(shape: &[usize], step: usize) -> Vec<usize> {
-    let mut rem = step;
-    let mut digits = vec![0; shape.len()];
-    for (d, &n) in shape.iter().enumerate().rev() {
-        digits[d] = rem % n.max(1);
-        rem /= n.max(1);
-    }
-    digits
 }
