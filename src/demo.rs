@@ -238,17 +238,7 @@ fn suite(
     what: &str,
 ) -> Result<SuiteReport> {
     let total = ((conds.len() + 1) * data.tokens.len()) as u64;
-    let bar = if o.progress {
-        indicatif::ProgressBar::new(total)
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} ETA {eta}")
-            .unwrap()
-            .progress_chars("=> "),
-    );
-    bar.set_prefix(what.to_string());
+    let bar = crate::viz::progress_bar(total, what, o.progress);
     let opts = ProtocolOptions {
         metrics: EvalOptions::default(),
         focal_scale: None,

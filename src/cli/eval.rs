@@ -128,12 +128,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         bail!("--median-scaling and --scale-aware exclude each other");
     }
     let total = ((conditions.len() + 1) * data.tokens.len()) as u64;
-    let bar = indicatif::ProgressBar::new(total);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("eval [{bar:30}] {pos}/{len} {msg} ETA {eta}")
-            .unwrap()
-            .progress_chars("=> "),
-    );
+    let bar = dino_sd::viz::progress_bar(total, "eval", true);
     let (_, report) = run_suite(
         &pred,
         &data,

@@ -332,18 +332,7 @@ pub fn run_steps(
     progress: bool,
 ) -> Result<Vec<f32>> {
     let total = tr.cfg.steps;
-    let bar = if progress {
-        indicatif::ProgressBar::new(total)
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{spinner} train [{bar:30}] {pos}/{len} {msg} ETA {eta}",
-        )
-        .unwrap()
-        .progress_chars("=> "),
-    );
+    let bar = crate::viz::progress_bar(total, "train", progress);
     bar.set_position(tr.step);
     let mut log_file = std::fs::OpenOptions::new()
         .create(true)
