@@ -78,6 +78,7 @@ pub(crate) fn saves(op: &Op, needs: &[bool]) -> (Vec<bool>, bool) {
         | Op::Resample { .. }
         | Op::Concat { .. }
         | Op::Pad { .. }
+        | Op::Place { .. }
         | Op::Reshape
         | Op::Permute(_)
         | Op::Expand
@@ -226,7 +227,9 @@ impl Tensor {
                                 f.op.name()
                             );
                             let acc = match grads.remove(&next.id) {
-                                Some(prev) => prev.add(&gin),
+                                Some(prev) => prev
+                                    .add_disjoint_bands(&gin)
+                                    .unwrap_or_else(|| prev.add(&gin)),
                                 None => gin,
                             };
                             grads.insert(next.id, acc);
@@ -407,6 +410,12 @@ fn rule(c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
                 })
                 .collect()
         }
+        Op::Place { axis, starts } => (0..c.shapes.len())
+            .map(|i| {
+                let (s, len) = (starts[i], c.shape(i)[*axis]);
+                c.when(i, || g.slice(*axis, s, s + len))
+            })
+            .collect(),
         Op::Pad { before, .. } => {
             let mut s = g.clone();
             for (ax, &b) in before.iter().enumerate() {

@@ -143,6 +143,63 @@ pub fn kernels(dev: &Device, quick: bool) -> Result<Vec<BenchResult>> {
         gflops: 3.0 * moved / ms / 1e3,
         unit: "Melem/s",
     });
+    // The DPT head's 2x bilinear upsampling at 294x532 and its adjoint (the backward pass).
+    use crate::ops::resample::{Interp, Resize};
+    let small = Tensor::rand_normal(dev, &[6, 32, 147, 266], 0.0, 1.0, 11);
+    small.realize()?;
+    let up = |t: &Tensor, h, w| {
+        t.interpolate(
+            Interp::Bilinear {
+                align_corners: true,
+            },
+            Resize::Size(h, w),
+        )
+    };
+    let big_elems = (6 * 32 * 294 * 532) as f64;
+    let (ms, gpu_ms) = time_case(dev, 1, iters, || up(&small, 294, 532))?;
+    out.push(BenchResult {
+        op: "resize bilinear x2".into(),
+        shape: "6x32x147x266->294x532".into(),
+        median_ms: ms,
+        gpu_ms,
+        gflops: big_elems / ms / 1e3,
+        unit: "Melem/s",
+    });
+    let small_g = small.requires_grad();
+    let big_g = Tensor::rand_normal(dev, &[6, 32, 294, 532], 0.0, 1.0, 12);
+    big_g.realize()?;
+    // backward_from realizes as it goes, so the clock spans the whole call.
+    let mut times = Vec::new();
+    for i in 0..=iters {
+        let y = up(&small_g, 294, 532)?;
+        dev.sync()?;
+        let start = std::time::Instant::now();
+        y.backward_from(big_g.clone())?;
+        dev.sync()?;
+        if i > 0 {
+            times.push(start.elapsed().as_secs_f64() * 1e3);
+        }
+        small_g.set_grad(None);
+    }
+    let (ms, gpu_ms) = (super::median(times), None);
+    out.push(BenchResult {
+        op: "resize bilinear x2 backward".into(),
+        shape: "6x32x294x532->147x266".into(),
+        median_ms: ms,
+        gpu_ms,
+        gflops: big_elems / ms / 1e3,
+        unit: "Melem/s",
+    });
+    // A convolution's bias gradient: the output gradient summed over (B, H, W).
+    let (ms, gpu_ms) = time_case(dev, 1, iters, || Ok(big_g.sum(&[0, 2, 3], false)))?;
+    out.push(BenchResult {
+        op: "sum over (B, H, W)".into(),
+        shape: "6x32x294x532->32".into(),
+        median_ms: ms,
+        gpu_ms,
+        gflops: big_elems / ms / 1e3,
+        unit: "Melem/s",
+    });
     let x = Tensor::rand_normal(dev, &[4794, 384], 0.0, 1.0, 6);
     x.realize()?;
     let (ms, gpu_ms) = time_case(dev, 1, iters, || Ok(x.layer_norm(None, None, 1e-6)))?;

@@ -138,7 +138,12 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
     ] {
         v.push(("conv.wgsl", flag(f)));
     }
-    v.push(("resample.wgsl", vec![]));
+    for taps in [1, 2, 4, 7] {
+        v.push((
+            "resample.wgsl",
+            vec![("TAPS", format!("{taps}u")), ("PER", "16u".to_string())],
+        ));
+    }
     for sg8 in [false, true] {
         for d4 in [1, 8, 16, 64] {
             let mut defs = vec![("D4", d4.to_string())];

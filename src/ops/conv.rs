@@ -168,6 +168,30 @@ impl Tensor {
             weight.shape()
         );
         assert_eq!((self.dim(2), self.dim(3)), (geom.out_h, geom.out_w));
+        // Overlapping taps with a stride (the input gradient of a strided 3x3 convolution): the
+        // same transposed convolution at stride 1 over the input with s - 1 zeros after each
+        // element, which runs on the forward kernel with the kernel flipped; s_h s_w times the
+        // multiply-adds, at the forward's rate instead of the scatter kernel's.
+        let (sh, sw) = geom.stride;
+        if (sh, sw) != (1, 1)
+            && geom.kh > sh
+            && geom.kw > sw
+            && geom.pad.0 < geom.kh
+            && geom.pad.1 < geom.kw
+        {
+            let (b, h, w) = (self.dim(0), self.dim(2), self.dim(3));
+            let stuffed = self
+                .reshape(&[b, c, h, 1, w, 1])
+                .pad(&[0, 0, 0, 0, 0, 0], &[0, 0, 0, sh - 1, 0, sw - 1], 0.0)
+                .reshape(&[b, c, h * sh, w * sw]);
+            let unit = ConvGeom {
+                stride: (1, 1),
+                out_h: h * sh,
+                out_w: w * sw,
+                ..geom
+            };
+            return stuffed.conv_transpose2d_geom(weight, bias, unit);
+        }
         let op = Op::ConvTranspose2d {
             geom,
             bias: bias.is_some(),

@@ -176,6 +176,12 @@ pub enum Op {
         after: Vec<usize>,
         value: f32,
     },
+    /// Inputs placed at `starts` (ascending, disjoint) along `axis` of a zero tensor of the
+    /// node's shape: the sum of the gradients of several slices of one tensor, written once.
+    Place {
+        axis: usize,
+        starts: Vec<usize>,
+    },
     /// Inputs (x, idx as f32).
     IndexSelect {
         axis: usize,
@@ -234,6 +240,7 @@ impl Op {
             Op::Attention { .. } => "attention",
             Op::Concat { .. } => "concat",
             Op::Pad { .. } => "pad",
+            Op::Place { .. } => "place",
             Op::IndexSelect { .. } => "index_select",
             Op::IndexAdd { .. } => "index_add",
             Op::PackF16 => "pack_f16",

@@ -26,6 +26,22 @@ impl Tensor {
             "reduce over axes {axes:?} of {:?}",
             self.shape()
         );
+        // Reduced trailing axes first (contiguous rows), then the rest of the axes over the
+        // smaller result: a conv bias gradient (sum over B, H, W) walks rows of H x W instead of
+        // one thread per channel striding over the whole tensor.
+        let tail = (0..r).rev().take_while(|a| axes.contains(a)).count();
+        if tail > 0 && tail < axes.len() {
+            let first: Vec<usize> = (r - tail..r).collect();
+            let rest: Vec<usize> = axes[..axes.len() - tail].to_vec();
+            let out = self.reduce(op, &first, false).reduce(op, &rest, false);
+            if !keepdim {
+                return out;
+            }
+            let ks: Vec<usize> = (0..r)
+                .map(|a| if axes.contains(&a) { 1 } else { self.dim(a) })
+                .collect();
+            return out.reshape(&ks);
+        }
         let kept: Vec<usize> = (0..r).filter(|a| !axes.contains(a)).collect();
         let perm: Vec<usize> = kept.iter().chain(axes.iter()).copied().collect();
         let v = if perm.iter().enumerate().all(|(i, &p)| i == p) {

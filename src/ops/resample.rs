@@ -5,7 +5,7 @@
 use super::{Op, ResampleTable};
 use crate::device::Recorder;
 use crate::error::Result;
-use crate::tensor::exec::{buffer, dispatch, groups_elem, Params};
+use crate::tensor::exec::{buffer, dispatch, Params};
 use crate::tensor::Tensor;
 use std::rc::Rc;
 
@@ -267,23 +267,36 @@ pub(crate) fn encode_resample(
 ) -> Result<()> {
     let outer: usize = x.shape()[..axis].iter().product();
     let inner: usize = x.shape()[axis + 1..].iter().product();
-    let n = outer * t.out_len * inner;
+    let m = outer * inner;
+    if m * t.out_len == 0 {
+        return Ok(());
+    }
     let table = &t.table;
     table.realize()?;
+    let chunks = m.div_ceil(64 * RESAMPLE_PER_THREAD);
     let p = Params::default()
-        .u(n)
+        .u(m)
         .u(t.in_len)
         .u(t.out_len)
         .u(inner)
-        .u(t.taps)
-        .u(x.layout().offset);
+        .u(x.layout().offset)
+        .u(chunks)
+        .u(64 / inner)
+        .u(64 % inner);
+    let defs = vec![
+        ("TAPS", format!("{}u", t.taps)),
+        ("PER", format!("{RESAMPLE_PER_THREAD}u")),
+    ];
     dispatch(
         rec,
         "resample.wgsl",
-        vec![],
+        defs,
         p,
         &[&buffer(x), &buffer(table)],
         out,
-        groups_elem(n),
+        (chunks * t.out_len) as u32,
     )
 }
+
+/// Positions per invocation of the resample kernel (a workgroup serves 64 x this many).
+const RESAMPLE_PER_THREAD: usize = 16;

@@ -5,7 +5,9 @@ use super::Op;
 use crate::device::Recorder;
 use crate::error::Result;
 use crate::tensor::exec::{buffer, dispatch, groups_elem, Params};
-use crate::tensor::layout::{collapse, contiguous_strides, numel, step_digits, Layout};
+use crate::tensor::layout::{
+    collapse, contiguous_strides, numel, step_digits, view_strides, Layout,
+};
 use crate::tensor::Tensor;
 
 impl Tensor {
@@ -32,6 +34,16 @@ impl Tensor {
         );
         if shape == self.shape() {
             return self.clone();
+        }
+        // A view where the strides allow one (PyTorch's rule), a contiguous copy otherwise.
+        let l = self.layout();
+        if let Some(strides) = view_strides(&l.shape, &l.strides, &shape) {
+            let layout = Layout {
+                shape,
+                strides,
+                offset: l.offset,
+            };
+            return self.view(Op::Reshape, layout);
         }
         let src = self.contiguous();
         let layout = Layout {
@@ -216,6 +228,36 @@ impl Tensor {
         Tensor::pending(self.device(), op, vec![self.clone()], &shape)
     }
 
+    /// `self + other` where each is zero outside one band along the same axis (a pending
+    /// zero `pad` on that axis alone, or a `place`) and the bands are disjoint: one `place` node
+    /// that writes every element once, instead of two paddings and an add. None otherwise. The
+    /// gradients of slices of one tensor (q, k and v of a fused projection) meet this way.
+    pub(crate) fn add_disjoint_bands(&self, other: &Tensor) -> Option<Tensor> {
+        if self.shape() != other.shape() {
+            return None;
+        }
+        let (axis, mut parts) = bands(self)?;
+        let (axis2, more) = bands(other)?;
+        if axis != axis2 {
+            return None;
+        }
+        parts.extend(more);
+        parts.sort_by_key(|(start, _)| *start);
+        let disjoint = parts
+            .windows(2)
+            .all(|w| w[0].0 + w[0].1.dim(axis) <= w[1].0);
+        if !disjoint {
+            return None;
+        }
+        let (starts, inputs): (Vec<usize>, Vec<Tensor>) = parts.into_iter().unzip();
+        Some(Tensor::pending(
+            self.device(),
+            Op::Place { axis, starts },
+            inputs,
+            self.shape(),
+        ))
+    }
+
     /// Rows `idx` (integer values stored as f32) along `axis`.
     #[track_caller]
     pub fn index_select(&self, axis: usize, idx: &Tensor) -> Tensor {
@@ -303,6 +345,57 @@ pub(crate) fn encode_concat(
         };
         encode_copy(rec, x, out, &dst)?;
         start += x.dim(axis);
+    }
+    Ok(())
+}
+
+/// (axis, [(start, part)]) of a tensor that is zero outside bands along one axis.
+fn bands(t: &Tensor) -> Option<(usize, Vec<(usize, Tensor)>)> {
+    match t.pending_node()? {
+        (
+            Op::Pad {
+                before,
+                after,
+                value,
+            },
+            inputs,
+        ) if value == 0.0 => {
+            let mut padded = (0..before.len()).filter(|&i| before[i] + after[i] > 0);
+            let axis = padded.next()?;
+            if padded.next().is_some() {
+                return None;
+            }
+            Some((axis, vec![(before[axis], inputs[0].clone())]))
+        }
+        (Op::Place { axis, starts }, inputs) => {
+            Some((axis, starts.into_iter().zip(inputs).collect()))
+        }
+        _ => None,
+    }
+}
+
+/// `Op::Place`: zeros where no input lies (one fill, only when the inputs leave a gap), then each
+/// input copied into its region.
+pub(crate) fn encode_place(
+    rec: &mut Recorder,
+    axis: usize,
+    starts: &[usize],
+    xs: &[Tensor],
+    out: &wgpu::Buffer,
+    shape: &[usize],
+) -> Result<()> {
+    let covered: usize = xs.iter().map(|x| x.dim(axis)).sum();
+    if covered < shape[axis] {
+        crate::ops::elementwise::encode_fill(rec, 0.0, out, shape)?;
+    }
+    let strides = contiguous_strides(shape);
+    for (x, &start) in xs.iter().zip(starts) {
+        let dst = Layout {
+            shape: x.shape().to_vec(),
+            strides: strides.clone(),
+            offset: start * strides[axis] as usize,
+        };
+        encode_copy(rec, x, out, &dst)?;
     }
     Ok(())
 }

@@ -258,6 +258,7 @@ fn encode(
         }
         Op::Attention { scale } => ops::attention::encode(rec, *scale, x, out),
         Op::Concat { axis } => ops::shape::encode_concat(rec, *axis, x, out, shape),
+        Op::Place { axis, starts } => ops::shape::encode_place(rec, *axis, starts, x, out, shape),
         Op::Pad { before, value, .. } => {
             ops::shape::encode_pad(rec, before, *value, &x[0], out, shape)
         }

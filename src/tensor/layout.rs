@@ -97,6 +97,45 @@ pub fn collapse(shape: &[usize], strides: &[&[isize]]) -> Option<(Vec<usize>, Ve
     Some((out_shape, out_strides))
 }
 
+/// Strides that view the elements of (`shape`, `strides`) in row-major order as `new_shape`
+/// without moving them, or None where no strides can (PyTorch's `computeStride` rule: the new
+/// axes must split or merge runs of old axes that are contiguous with each other; size-1 axes
+/// of either side are free).
+pub fn view_strides(shape: &[usize], strides: &[isize], new_shape: &[usize]) -> Option<Vec<isize>> {
+    debug_assert_eq!(numel(shape), numel(new_shape));
+    if numel(shape) == 0 {
+        return Some(contiguous_strides(new_shape));
+    }
+    let mut out = vec![0isize; new_shape.len()];
+    // Walk both shapes from the last axis; each chunk of old axes that are contiguous with each
+    // other is matched by a run of new axes with the same element count.
+    let mut nd = new_shape.len();
+    let (mut chunk_numel, mut view_numel) = (1usize, 1usize);
+    let mut base = *strides.last().unwrap_or(&1);
+    for d in (0..shape.len()).rev() {
+        chunk_numel *= shape[d];
+        let chunk_ends =
+            d == 0 || (shape[d - 1] != 1 && strides[d - 1] != chunk_numel as isize * base);
+        if !chunk_ends {
+            continue;
+        }
+        while nd > 0 && (view_numel < chunk_numel || new_shape[nd - 1] == 1) {
+            out[nd - 1] = view_numel as isize * base;
+            view_numel *= new_shape[nd - 1];
+            nd -= 1;
+        }
+        if view_numel != chunk_numel {
+            return None;
+        }
+        if d > 0 {
+            base = strides[d - 1];
+            chunk_numel = 1;
+            view_numel = 1;
+        }
+    }
+    (nd == 0).then_some(out)
+}
+
 /// The broadcast of two shapes (NumPy rules), or None.
 pub fn broadcast_shapes(a: &[usize], b: &[usize]) -> Option<Vec<usize>> {
     let n = a.len().max(b.len());
@@ -150,5 +189,51 @@ mod tests {
         assert_eq!(t.collapsed(), (vec![3, 2], vec![1, 3]));
         assert_eq!(broadcast_shapes(&[3, 1], &[4]), Some(vec![3, 4]));
         assert_eq!(broadcast_shapes(&[3], &[4]), None);
+    }
+
+    /// Checks a view against the element order it must keep.
+    fn same_elements(shape: &[usize], strides: &[isize], new: &[usize], ns: &[isize]) {
+        let old = Layout {
+            shape: shape.to_vec(),
+            strides: strides.to_vec(),
+            offset: 100,
+        };
+        let view = Layout {
+            shape: new.to_vec(),
+            strides: ns.to_vec(),
+            offset: 100,
+        };
+        let walk = |l: &Layout| -> Vec<usize> {
+            (0..l.numel())
+                .map(|i| {
+                    let idx: Vec<usize> = step_digits(&l.shape, i);
+                    l.index(&idx)
+                })
+                .collect()
+        };
+        assert_eq!(walk(&old), walk(&view), "{shape:?} {strides:?} as {new:?}");
+    }
+
+    #[test]
+    fn view_strides_split_merge_and_refuse() {
+        // A slice of a fused qkv [B, T, 3, H, d] viewed without its size-1 axis.
+        let (sh, st) = ([2, 5, 1, 3, 4], [180isize, 36, 12, 4, 1]);
+        let v = view_strides(&sh, &st, &[2, 5, 3, 4]).unwrap();
+        assert_eq!(v, vec![180, 36, 4, 1]);
+        same_elements(&sh, &st, &[2, 5, 3, 4], &v);
+        // Merging H and d (contiguous with each other) and splitting T.
+        let v = view_strides(&sh, &st, &[2, 5, 1, 12]).unwrap();
+        same_elements(&sh, &st, &[2, 5, 1, 12], &v);
+        // A permuted view: its own axes split, swapped ones refused.
+        let (sh, st) = ([3, 4, 6], [6isize, 18, 1]);
+        let v = view_strides(&sh, &st, &[3, 2, 2, 2, 3]).unwrap();
+        same_elements(&sh, &st, &[3, 2, 2, 2, 3], &v);
+        assert_eq!(view_strides(&sh, &st, &[12, 6]), None);
+        // Flipped axis (negative stride) split in two.
+        let v = view_strides(&[6, 2], &[-2, 1], &[2, 3, 2]).unwrap();
+        same_elements(&[6, 2], &[-2, 1], &[2, 3, 2], &v);
+        // Contiguous data takes any shape.
+        let v = view_strides(&[4, 6], &[6, 1], &[2, 12]).unwrap();
+        assert_eq!(v, vec![12, 1]);
     }
 }

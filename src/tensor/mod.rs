@@ -489,6 +489,18 @@ impl Tensor {
         );
         self.0.meta.requires_grad.set(on);
     }
+    /// The op and inputs of the pending node whose whole output this tensor is (not a view of
+    /// part of it), or None (realized, or a view).
+    pub(crate) fn pending_node(&self) -> Option<(Op, Vec<Tensor>)> {
+        let st = &self.0.storage;
+        if !(self.is_contiguous() && self.0.layout.offset == 0 && st.shape == self.shape()) {
+            return None;
+        }
+        match &*st.state.borrow() {
+            State::Pending { op, inputs } => Some((op.clone(), inputs.clone())),
+            State::Ready(_) => None,
+        }
+    }
     /// No other handle, view or pending node shares this tensor's buffer, and it covers the whole
     /// buffer contiguously: it may be written in place.
     pub(crate) fn is_sole_owner(&self) -> bool {
