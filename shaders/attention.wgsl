@@ -1,5 +1,7 @@
 // Fused scaled dot-product attention, one thread per query row, online softmax: the
-// (Nq x Nk) score matrix is never stored. q (B, Nq, d), k and v (B, Nk, d), contiguous; D4 = d / 4.
+// (Nq x Nk) score matrix is never stored. q (B, Nq, d), k and v (B, Nk, d); D4 = d / 4. Each
+// operand is a strided view with contiguous rows: batch z = (zb, zh) with zb = z / heads, zh =
+// z % heads (heads of a fused qkv projection read in place); the output is contiguous.
 // o = softmax(scale q k^T) v; with SG8 (subgroups of exactly 8 lanes) one 8-lane workgroup
 // shares its K and V loads among 8 queries through subgroup broadcasts (see below).
 // The backward pass runs on the matmul kernels (ops::attention::attention_backward).
@@ -10,9 +12,11 @@ struct Params {
     nq: u32,
     nk: u32,
     scale: f32,
-    q_off: u32,     // vec4 offsets
-    k_off: u32,
-    v_off: u32,
+    heads: u32,
+    // Per operand, in vec4s: offset, batch stride, head stride, row stride.
+    q_off: u32, q_bs: u32, q_hs: u32, q_rs: u32,
+    k_off: u32, k_bs: u32, k_hs: u32, k_rs: u32,
+    v_off: u32, v_bs: u32, v_hs: u32, v_rs: u32,
 }
 @group(0) @binding(0) var<storage, read> p: Params;
 @group(0) @binding(1) var<storage, read> q: array<vec4<f32>>;
@@ -22,6 +26,10 @@ const NEG: f32 = -3.0e38;
 
 @group(0) @binding(3) var<storage, read> v: array<vec4<f32>>;
 @group(0) @binding(4) var<storage, read_write> o: array<vec4<f32>>;   // (B, Nq, d)
+
+fn q_base(z: u32) -> u32 { return p.q_off + (z / p.heads) * p.q_bs + (z % p.heads) * p.q_hs; }
+fn k_base(z: u32) -> u32 { return p.k_off + (z / p.heads) * p.k_bs + (z % p.heads) * p.k_hs; }
+fn v_base(z: u32) -> u32 { return p.v_off + (z / p.heads) * p.v_bs + (z % p.heads) * p.v_hs; }
 
 fn dot_row(x: array<vec4<f32>, D4>, base: u32) -> f32 {
     var s = vec4<f32>(0.0);
@@ -43,7 +51,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let g = linear_group(wg, nwg);
     let z = min(g / blocks, p.b - 1u);
     let i0 = (g % blocks) * 8u;
-    let qrow = p.q_off + (z * p.nq + min(i0 + sid, p.nq - 1u)) * D4;
+    let qrow = q_base(z) + min(i0 + sid, p.nq - 1u) * p.q_rs;
     var qr: array<vec4<f32>, D4>;
     for (var e = 0u; e < D4; e++) { qr[e] = q[qrow + e] * p.scale; }
     var qb0: array<vec4<f32>, D4>;
@@ -65,10 +73,10 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var acc5: array<vec4<f32>, OWN>; var m5 = NEG; var l5 = 0.0;
     var acc6: array<vec4<f32>, OWN>; var m6 = NEG; var l6 = 0.0;
     var acc7: array<vec4<f32>, OWN>; var m7 = NEG; var l7 = 0.0;
-    let kb = p.k_off + z * p.nk * D4;
-    let vb = p.v_off + z * p.nk * D4;
+    let kb = k_base(z);
+    let vb = v_base(z);
     for (var j0 = 0u; j0 < p.nk; j0 += 8u) {
-        let krow = kb + min(j0 + sid, p.nk - 1u) * D4;
+        let krow = kb + min(j0 + sid, p.nk - 1u) * p.k_rs;
         var s0 = vec4<f32>(0.0); var s1 = vec4<f32>(0.0); var s2 = vec4<f32>(0.0); var s3 = vec4<f32>(0.0); var s4 = vec4<f32>(0.0); var s5 = vec4<f32>(0.0); var s6 = vec4<f32>(0.0); var s7 = vec4<f32>(0.0);
         for (var e = 0u; e < D4; e++) {
             let kv = k[krow + e];
@@ -104,14 +112,14 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let p0_7 = subgroupBroadcast(p0, 7u); let p1_7 = subgroupBroadcast(p1, 7u); let p2_7 = subgroupBroadcast(p2, 7u); let p3_7 = subgroupBroadcast(p3, 7u); let p4_7 = subgroupBroadcast(p4, 7u); let p5_7 = subgroupBroadcast(p5, 7u); let p6_7 = subgroupBroadcast(p6, 7u); let p7_7 = subgroupBroadcast(p7, 7u);
         for (var t = 0u; t < OWN; t++) {
             let ev = min(sid + 8u * t, D4 - 1u);
-            let v0 = v[vb + min(j0 + 0u, p.nk - 1u) * D4 + ev];
-            let v1 = v[vb + min(j0 + 1u, p.nk - 1u) * D4 + ev];
-            let v2 = v[vb + min(j0 + 2u, p.nk - 1u) * D4 + ev];
-            let v3 = v[vb + min(j0 + 3u, p.nk - 1u) * D4 + ev];
-            let v4 = v[vb + min(j0 + 4u, p.nk - 1u) * D4 + ev];
-            let v5 = v[vb + min(j0 + 5u, p.nk - 1u) * D4 + ev];
-            let v6 = v[vb + min(j0 + 6u, p.nk - 1u) * D4 + ev];
-            let v7 = v[vb + min(j0 + 7u, p.nk - 1u) * D4 + ev];
+            let v0 = v[vb + min(j0 + 0u, p.nk - 1u) * p.v_rs + ev];
+            let v1 = v[vb + min(j0 + 1u, p.nk - 1u) * p.v_rs + ev];
+            let v2 = v[vb + min(j0 + 2u, p.nk - 1u) * p.v_rs + ev];
+            let v3 = v[vb + min(j0 + 3u, p.nk - 1u) * p.v_rs + ev];
+            let v4 = v[vb + min(j0 + 4u, p.nk - 1u) * p.v_rs + ev];
+            let v5 = v[vb + min(j0 + 5u, p.nk - 1u) * p.v_rs + ev];
+            let v6 = v[vb + min(j0 + 6u, p.nk - 1u) * p.v_rs + ev];
+            let v7 = v[vb + min(j0 + 7u, p.nk - 1u) * p.v_rs + ev];
             acc0[t] = fma(vec4<f32>(p0_0), v0, fma(vec4<f32>(p0_1), v1, fma(vec4<f32>(p0_2), v2, fma(vec4<f32>(p0_3), v3, fma(vec4<f32>(p0_4), v4, fma(vec4<f32>(p0_5), v5, fma(vec4<f32>(p0_6), v6, fma(vec4<f32>(p0_7), v7, acc0[t]))))))));
             acc1[t] = fma(vec4<f32>(p1_0), v0, fma(vec4<f32>(p1_1), v1, fma(vec4<f32>(p1_2), v2, fma(vec4<f32>(p1_3), v3, fma(vec4<f32>(p1_4), v4, fma(vec4<f32>(p1_5), v5, fma(vec4<f32>(p1_6), v6, fma(vec4<f32>(p1_7), v7, acc1[t]))))))));
             acc2[t] = fma(vec4<f32>(p2_0), v0, fma(vec4<f32>(p2_1), v1, fma(vec4<f32>(p2_2), v2, fma(vec4<f32>(p2_3), v3, fma(vec4<f32>(p2_4), v4, fma(vec4<f32>(p2_5), v5, fma(vec4<f32>(p2_6), v6, fma(vec4<f32>(p2_7), v7, acc2[t]))))))));
@@ -153,19 +161,20 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let z = row / p.nq;
     var qr: array<vec4<f32>, D4>;
     var acc: array<vec4<f32>, D4>;
-    for (var e = 0u; e < D4; e++) { qr[e] = q[p.q_off + row * D4 + e] * p.scale; acc[e] = vec4<f32>(0.0); }
-    let kb = p.k_off + z * p.nk * D4;
-    let vb = p.v_off + z * p.nk * D4;
+    let qrow = q_base(z) + (row % p.nq) * p.q_rs;
+    for (var e = 0u; e < D4; e++) { qr[e] = q[qrow + e] * p.scale; acc[e] = vec4<f32>(0.0); }
+    let kb = k_base(z);
+    let vb = v_base(z);
     var m = NEG;
     var l = 0.0;
     for (var j = 0u; j < p.nk; j += 4u) {
         let j1 = min(j + 1u, p.nk - 1u);
         let j2 = min(j + 2u, p.nk - 1u);
         let j3 = min(j + 3u, p.nk - 1u);
-        let s0 = dot_row(qr, kb + j * D4);
-        let s1 = select(NEG, dot_row(qr, kb + j1 * D4), j + 1u < p.nk);
-        let s2 = select(NEG, dot_row(qr, kb + j2 * D4), j + 2u < p.nk);
-        let s3 = select(NEG, dot_row(qr, kb + j3 * D4), j + 3u < p.nk);
+        let s0 = dot_row(qr, kb + j * p.k_rs);
+        let s1 = select(NEG, dot_row(qr, kb + j1 * p.k_rs), j + 1u < p.nk);
+        let s2 = select(NEG, dot_row(qr, kb + j2 * p.k_rs), j + 2u < p.nk);
+        let s3 = select(NEG, dot_row(qr, kb + j3 * p.k_rs), j + 3u < p.nk);
         let mn = max(m, max(max(s0, s1), max(s2, s3)));
         let corr = exp(m - mn);
         let p0 = exp(s0 - mn);
@@ -174,8 +183,8 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let p3 = exp(s3 - mn);
         l = l * corr + p0 + p1 + p2 + p3;
         for (var e = 0u; e < D4; e++) {
-            acc[e] = acc[e] * corr + p0 * v[vb + j * D4 + e] + p1 * v[vb + j1 * D4 + e]
-                + p2 * v[vb + j2 * D4 + e] + p3 * v[vb + j3 * D4 + e];
+            acc[e] = acc[e] * corr + p0 * v[vb + j * p.v_rs + e] + p1 * v[vb + j1 * p.v_rs + e]
+                + p2 * v[vb + j2 * p.v_rs + e] + p3 * v[vb + j3 * p.v_rs + e];
         }
         m = mn;
     }

@@ -254,7 +254,15 @@ fn flush(
     leaves: &mut Vec<(Rc<Meta>, Tensor)>,
     result: &mut HashMap<u64, Tensor>,
 ) -> Result<()> {
-    let mut targets: Vec<Tensor> = grads.values().cloned().collect();
+    // Partial sums of slice gradients stay pending for the next slices to join (their parts are
+    // realized, and are smaller than the padded sum).
+    let mut targets: Vec<Tensor> = Vec::new();
+    for g in grads.values() {
+        match g.pending_band_parts() {
+            Some(parts) => targets.extend(parts),
+            None => targets.push(g.clone()),
+        }
+    }
     let mut adds = Vec::new();
     for (m, g) in leaves.drain(..) {
         let mut slot = m.grad.borrow_mut();

@@ -37,6 +37,10 @@ fn matmul_shapes() {
         (4, 9, 12, 16, 1),
         (1, 2, 3, 8, 5),
         (2, 130, 68, 72, 2),
+        // B shared by a batch of A rows (one product over all of them) with column tiles of 16
+        // lanes (N = 384 and 1152 in three and nine tiles of 128), M past one 128-row tile.
+        (3, 70, 12, 384, 1),
+        (1, 300, 8, 1152, 1),
     ];
     for (ci, &(ba, m, k, n, bb)) in cases.iter().enumerate() {
         let a = Host::new(&rand_vec(ci as u64 * 2 + 1, ba * m * k), &[ba, m, k]);
@@ -145,6 +149,7 @@ fn matmul_with_transposed_b_read_in_place() {
         (2, 37, 12, 20),
         (1, 70, 96, 520),
         (2, 300, 64, 64),
+        (1, 140, 16, 384),
     ] {
         let a = Host::new(&rand_vec(11, bz * m * k), &[bz, m, k]);
         let bt = Host::new(&rand_vec(12, bz * n * k), &[bz, n, k]);

@@ -74,9 +74,11 @@ fn four_more_blocks_cost_their_saved_bytes_not_all_their_outputs() {
         small.peak, large.peak
     );
     // A tape that kept every node's inputs would hold every output (and the old backward, which
-    // kept every gradient until it returned, about as much again).
+    // kept every gradient until it returned, about as much again). With the heads of the fused
+    // qkv projection read in place, most of what a block still writes is read by some rule
+    // (GELU's output, recomputed, is the largest exception), so the bound sits close to 1.
     assert!(
-        grown < 0.85 * outputs,
+        grown < 0.95 * outputs,
         "4 more blocks grew the step's peak by {grown} B, about all of their {outputs} B of outputs"
     );
     // At most their saved tensors, parameters and gradients (and a margin): the peak can grow by

@@ -45,6 +45,15 @@ impl Tensor {
         if d % 4 != 0 || d > MAX_FUSED_HEAD_DIM || dv != d || nk == 0 {
             return q.matmul(&k.t()).scale(scale).softmax().matmul(v);
         }
+        // Views the kernel indexes in place (heads of a fused qkv projection, permuted): no copies.
+        if [q, k, v].iter().all(|t| kernel_view(t)) {
+            return Tensor::pending(
+                q.device(),
+                Op::Attention { scale },
+                vec![q.clone(), k.clone(), v.clone()],
+                &out_shape,
+            );
+        }
         let b: usize = lead.iter().product();
         let q3 = q.reshape(&[b, nq, d]).compact();
         let k3 = k.reshape(&[b, nk, d]).compact();
@@ -57,6 +66,17 @@ impl Tensor {
         )
         .reshape(&out_shape)
     }
+}
+
+/// Whether the fused kernel reads `t` [z, N, d] or [b, h, N, d] where it lies: rows of d
+/// contiguous elements, every stride and the offset whole vec4s, none negative.
+fn kernel_view(t: &Tensor) -> bool {
+    let l = t.layout();
+    let r = l.shape.len();
+    (r == 3 || r == 4)
+        && l.strides[r - 1] == 1
+        && l.offset % 4 == 0
+        && l.strides[..r - 1].iter().all(|&s| s >= 0 && s % 4 == 0)
 }
 
 /// Score tensors (B x Nq x Nk, padded) of one backward chunk hold at most this many elements: the
@@ -81,18 +101,28 @@ pub(crate) fn attention_backward(
     scale: f32,
     chunk_elems: usize,
 ) -> [Tensor; 3] {
-    let (b, nq) = (q.dim(0), q.dim(1));
-    let nk = k.dim(1);
+    // Leading axes (one batch axis, or batch and heads of in-place views) flattened into B.
+    let r = q.rank();
+    let (nq, nk, d) = (q.dim(r - 2), k.dim(r - 2), q.dim(r - 1));
+    let b: usize = q.shape()[..r - 2].iter().product();
     let nk4 = nk.div_ceil(4) * 4;
     let heads = (chunk_elems / (nq * nk4).max(1)).clamp(1, b);
-    let g = g.compact();
-    let delta = g.mul(o).sum(&[2], true); // [B, Nq, 1]
-    let pad = |t: &Tensor| match nk4 - nk {
-        0 => t.clone(),
-        extra => t.pad(&[0, 0, 0], &[0, extra, 0], 0.0),
+    let g = g.reshape(&[b, nq, d]).compact();
+    let o = o.reshape(&[b, nq, d]);
+    let delta = g.mul(&o).sum(&[2], true); // [B, Nq, 1]
+    let pad = |t: &Tensor| {
+        let t = match nk4 - nk {
+            0 => t.compact(),
+            extra => {
+                let mut after = vec![0; r];
+                after[r - 2] = extra;
+                t.pad(&vec![0; r], &after, 0.0)
+            }
+        };
+        t.reshape(&[b, nk4, d])
     };
     let (kp, vp) = (pad(k), pad(v));
-    let qs = q.scale(scale);
+    let qs = q.scale(scale).reshape(&[b, nq, d]);
     let mut parts: [Vec<Tensor>; 3] = Default::default();
     for z0 in (0..b).step_by(heads) {
         let z1 = (z0 + heads).min(b);
@@ -107,35 +137,50 @@ pub(crate) fn attention_backward(
         parts[1].push(ds.t().matmul(&qs).slice(1, 0, nk));
         parts[2].push(p.t().matmul(&g).slice(1, 0, nk));
     }
-    parts.map(|ts| match ts.len() {
-        1 => ts.into_iter().next().unwrap(),
-        _ => Tensor::concat(&ts, 0),
+    let shapes = [q.shape(), k.shape(), v.shape()];
+    let mut i = 0;
+    parts.map(|ts| {
+        let whole = match ts.len() {
+            1 => ts.into_iter().next().unwrap(),
+            _ => Tensor::concat(&ts, 0),
+        };
+        i += 1;
+        whole.reshape(shapes[i - 1])
     })
 }
 
-/// The fused forward: inputs (q, k, v), each [B, N, d] and vec4-aligned.
+/// The fused forward: inputs (q, k, v), views [z, N, d] or [b, h, N, d] that `kernel_view`
+/// accepts (contiguous ones included); the output contiguous of q's shape.
 pub(crate) fn encode(
     rec: &mut Recorder,
     scale: f32,
     xs: &[Tensor],
     out: &wgpu::Buffer,
 ) -> Result<()> {
-    let (b, nq, d) = (xs[0].dim(0), xs[0].dim(1), xs[0].dim(2));
-    let nk = xs[1].dim(1);
-    let off = |i: usize| -> usize {
-        let o = xs[i].layout().offset;
-        assert_eq!(o % 4, 0, "attention operands must be vec4-aligned");
-        o / 4
-    };
-    let p = Params::default()
-        .u(b)
-        .u(nq)
-        .u(nk)
-        .f(scale)
-        .u(off(0))
-        .u(off(1))
-        .u(off(2));
-    let caps = xs[0].device().caps();
+    let q = &xs[0];
+    let r = q.rank();
+    let (nq, d) = (q.dim(r - 2), q.dim(r - 1));
+    let nk = xs[1].dim(r - 2);
+    let b: usize = q.shape()[..r - 2].iter().product();
+    let heads = if r == 4 { q.dim(1) } else { 1 };
+    let mut p = Params::default().u(b).u(nq).u(nk).f(scale).u(heads);
+    // Per operand, in vec4s: offset, stride of the batch axis, of the head axis, of a row.
+    for t in xs {
+        let l = t.layout();
+        let vec4 = |v: isize| -> usize {
+            assert!(
+                v >= 0 && v % 4 == 0,
+                "attention operands must be vec4-aligned"
+            );
+            v as usize / 4
+        };
+        p = p
+            .u(vec4(l.offset as isize))
+            .u(vec4(l.strides[0]))
+            .u(if r == 4 { vec4(l.strides[1]) } else { 0 })
+            .u(vec4(l.strides[r - 2]));
+    }
+    let caps = q.device().caps();
     let sg8 = caps.subgroups && caps.subgroup_min_size == 8 && caps.subgroup_max_size == 8;
     let mut defs = vec![("D4", (d / 4).to_string())];
     if sg8 {

@@ -122,7 +122,7 @@ pub(crate) fn encode_matmul(
     if trans_b && !vec {
         return encode_trans_b(rec, bias, xs, out, (batch, m, n, k));
     }
-    let b_bs = if b.dim(0) == 1 { 0 } else { k * n };
+    let mut b_bs = if b.dim(0) == 1 { 0 } else { k * n };
     let (ao, bo) = (a.layout().offset, b.layout().offset);
     let a_fast = a.is_contiguous() && k % 4 == 0 && ao % 4 == 0;
     // Element strides of A's batch, rows and K (the builder keeps A strided only for VEC).
@@ -134,9 +134,15 @@ pub(crate) fn encode_matmul(
         let bs = if a.dim(0) == 1 { 0 } else { st[0] as usize };
         (bs, st[1] as usize, st[2] as usize)
     };
+    // A shared B and batches of A rows that follow each other (a linear layer on [B, T, D]):
+    // one product over all batch x M rows, which tiles M with less padding.
+    let (mut batch, mut m, mut a_bs) = (batch, m, a_bs);
+    if batch > 1 && b_bs == 0 && a_bs == m * a_rs {
+        (m, batch, a_bs, b_bs) = (batch * m, 1, 0, 0);
+    }
     // (row tiles, column tiles, threads per tile): a VEC workgroup computes 64 / CL row blocks of
     // 32 rows x (CL lanes x 8 columns); scalar tiles are 4 x 4 computed by one thread.
-    let cl = column_lanes(n, a.device().caps().subgroup_max_size as usize);
+    let cl = column_lanes(m, n, a.device().caps().subgroup_max_size as usize);
     let (tiles_m, tiles_n, threads) = if vec {
         (m.div_ceil(32 * (64 / cl)), (n / 4).div_ceil(2 * cl), 64)
     } else {
@@ -172,13 +178,25 @@ pub(crate) fn encode_matmul(
     )
 }
 
-/// Column lanes per row block of the VEC kernel for N columns: enough lanes of 8 columns for N
-/// (a power of two from 8 to 64), never fewer than the largest subgroup, whose lanes must share
-/// their A rows.
-fn column_lanes(n: usize, subgroup_max: usize) -> usize {
-    n.div_ceil(8)
-        .next_power_of_two()
-        .clamp(subgroup_max.clamp(8, 64), 64)
+/// Column lanes per row block of the VEC kernel for an M x N product: a workgroup computes
+/// 64 / CL blocks of 32 rows by CL x 8 columns, so CL (a power of two from the largest subgroup,
+/// whose lanes share their A rows, to 64) sets the tile's shape. The one that pads M and N least
+/// (N = 384 takes 16 lanes, three tiles of 128 columns, where 64 lanes would pad it to 512),
+/// the widest on ties.
+fn column_lanes(m: usize, n: usize, subgroup_max: usize) -> usize {
+    let padded = |cl: usize| {
+        let (rows, cols) = (32 * (64 / cl), 8 * cl);
+        m.div_ceil(rows) * rows * n.div_ceil(cols) * cols
+    };
+    let mut best = 64;
+    let mut cl = 32;
+    while cl >= subgroup_max.clamp(8, 64) {
+        if padded(cl) < padded(best) {
+            best = cl;
+        }
+        cl /= 2;
+    }
+    best
 }
 
 /// Whether the VEC kernel can take B3 [Bb, K, N] (contiguous) on its device: it shares A rows across

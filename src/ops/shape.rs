@@ -258,6 +258,12 @@ impl Tensor {
         ))
     }
 
+    /// The parts of a pending zero padding along one axis, or of a `place`: a partial sum that
+    /// `add_disjoint_bands` may still merge (the backward pass realizes its parts, not it).
+    pub(crate) fn pending_band_parts(&self) -> Option<Vec<Tensor>> {
+        bands(self).map(|(_, parts)| parts.into_iter().map(|(_, t)| t).collect())
+    }
+
     /// Rows `idx` (integer values stored as f32) along `axis`.
     #[track_caller]
     pub fn index_select(&self, axis: usize, idx: &Tensor) -> Tensor {
