@@ -1,7 +1,8 @@
 // Fused scaled dot-product attention, one thread per query row, online softmax: the
 // (Nq x Nk) score matrix is never stored. q (B, Nq, d), k and v (B, Nk, d); D4 = d / 4. Each
 // operand is a strided view with contiguous rows: batch z = (zb, zh) with zb = z / heads, zh =
-// z % heads (heads of a fused qkv projection read in place); the output is contiguous.
+// z % heads (heads of a fused qkv projection read in place); the output is written with its own
+// strides ([B, Nq, d], or [b, Nq, heads, d] for the output projection).
 // o = softmax(scale q k^T) v; with SG8 (subgroups of exactly 8 lanes) one 8-lane workgroup
 // shares its K and V loads among 8 queries through subgroup broadcasts (see below).
 // The backward pass runs on the matmul kernels (ops::attention::attention_backward).
@@ -17,6 +18,7 @@ struct Params {
     q_off: u32, q_bs: u32, q_hs: u32, q_rs: u32,
     k_off: u32, k_bs: u32, k_hs: u32, k_rs: u32,
     v_off: u32, v_bs: u32, v_hs: u32, v_rs: u32,
+    o_bs: u32, o_hs: u32, o_rs: u32,
 }
 @group(0) @binding(0) var<storage, read> p: Params;
 @group(0) @binding(1) var<storage, read> q: array<vec4<f32>>;
@@ -30,6 +32,8 @@ const NEG: f32 = -3.0e38;
 fn q_base(z: u32) -> u32 { return p.q_off + (z / p.heads) * p.q_bs + (z % p.heads) * p.q_hs; }
 fn k_base(z: u32) -> u32 { return p.k_off + (z / p.heads) * p.k_bs + (z % p.heads) * p.k_hs; }
 fn v_base(z: u32) -> u32 { return p.v_off + (z / p.heads) * p.v_bs + (z % p.heads) * p.v_hs; }
+
+fn o_base(z: u32) -> u32 { return (z / p.heads) * p.o_bs + (z % p.heads) * p.o_hs; }
 
 fn dot_row(x: array<vec4<f32>, D4>, base: u32) -> f32 {
     var s = vec4<f32>(0.0);
@@ -138,18 +142,18 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let inv5 = 1.0 / subgroupAdd(l5);
     let inv6 = 1.0 / subgroupAdd(l6);
     let inv7 = 1.0 / subgroupAdd(l7);
-    let orow = (z * p.nq + i0) * D4;
+    let orow = o_base(z) + i0 * p.o_rs;
     for (var t = 0u; t < OWN; t++) {
         let e = sid + 8u * t;
         if (e < D4 && g < p.b * blocks) {
-            if (i0 + 0u < p.nq) { o[orow + 0u * D4 + e] = acc0[t] * inv0; }
-            if (i0 + 1u < p.nq) { o[orow + 1u * D4 + e] = acc1[t] * inv1; }
-            if (i0 + 2u < p.nq) { o[orow + 2u * D4 + e] = acc2[t] * inv2; }
-            if (i0 + 3u < p.nq) { o[orow + 3u * D4 + e] = acc3[t] * inv3; }
-            if (i0 + 4u < p.nq) { o[orow + 4u * D4 + e] = acc4[t] * inv4; }
-            if (i0 + 5u < p.nq) { o[orow + 5u * D4 + e] = acc5[t] * inv5; }
-            if (i0 + 6u < p.nq) { o[orow + 6u * D4 + e] = acc6[t] * inv6; }
-            if (i0 + 7u < p.nq) { o[orow + 7u * D4 + e] = acc7[t] * inv7; }
+            if (i0 + 0u < p.nq) { o[orow + 0u * p.o_rs + e] = acc0[t] * inv0; }
+            if (i0 + 1u < p.nq) { o[orow + 1u * p.o_rs + e] = acc1[t] * inv1; }
+            if (i0 + 2u < p.nq) { o[orow + 2u * p.o_rs + e] = acc2[t] * inv2; }
+            if (i0 + 3u < p.nq) { o[orow + 3u * p.o_rs + e] = acc3[t] * inv3; }
+            if (i0 + 4u < p.nq) { o[orow + 4u * p.o_rs + e] = acc4[t] * inv4; }
+            if (i0 + 5u < p.nq) { o[orow + 5u * p.o_rs + e] = acc5[t] * inv5; }
+            if (i0 + 6u < p.nq) { o[orow + 6u * p.o_rs + e] = acc6[t] * inv6; }
+            if (i0 + 7u < p.nq) { o[orow + 7u * p.o_rs + e] = acc7[t] * inv7; }
         }
     }
 }
@@ -189,6 +193,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         m = mn;
     }
     let inv = 1.0 / l;
-    for (var e = 0u; e < D4; e++) { o[row * D4 + e] = acc[e] * inv; }
+    let orow = o_base(z) + (row % p.nq) * p.o_rs;
+    for (var e = 0u; e < D4; e++) { o[orow + e] = acc[e] * inv; }
 }
 #endif

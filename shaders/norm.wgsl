@@ -2,7 +2,8 @@
 // One 64-wide workgroup per row, or with ROW_PER_THREAD one invocation per row (no barriers: the
 // better shape for short rows and on CPU adapters, where workgroups and barriers are costly).
 // FORWARD: y = (x - mean) * rstd [* w + b with AFFINE].
-// BACKWARD: dx = rstd * (gw - mean(gw) - xhat * mean(gw * xhat)), gw = g [* w with AFFINE].
+// BACKWARD: dx = rstd * (gw - mean(gw) - xhat * mean(gw * xhat)), gw = g [* w with AFFINE];
+// with DW also g * xhat after dx in y (rows, d), the per-row terms of the weight's gradient.
 #include "common/index.wgsl"
 
 struct Params {
@@ -72,6 +73,9 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     for (var k = 0u; k < p.d; k++) {
         let xhat = (x[base + k] - mean) * rstd;
         y[base + k] = rstd * (g[base + k] * weight(k) - m1 - xhat * m2);
+#ifdef DW
+        y[p.rows * p.d + base + k] = g[base + k] * xhat;
+#endif
     }
 #endif
 }
@@ -124,6 +128,9 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     for (var k = lid; k < p.d; k += 64u) {
         let xhat = (x[base + k] - mean) * rstd;
         y[base + k] = rstd * (g[base + k] * weight(k) - m1 - xhat * m2);
+#ifdef DW
+        y[p.rows * p.d + base + k] = g[base + k] * xhat;
+#endif
     }
 #endif
 }

@@ -159,6 +159,35 @@ impl Tensor {
         }
     }
 
+    /// The tape's saved bytes grouped by the op whose rule saved them first and the saved
+    /// tensor's shape: ("op [shape]", bytes, count), largest first.
+    pub fn tape_saved_by_op(&self) -> Vec<(String, u64, usize)> {
+        let mut seen = std::collections::HashSet::new();
+        let mut groups: HashMap<String, (u64, usize)> = HashMap::new();
+        for m in &tape_order(&self.0.meta) {
+            let Some(f) = &m.grad_fn else { continue };
+            if let Some(sv) = &*f.saved.borrow() {
+                for t in sv.inputs.iter().flatten().chain(&sv.output) {
+                    let st = t.storage();
+                    if seen.insert(st.id) {
+                        let bytes = crate::device::pool::bucket_size(
+                            4 * st.shape.iter().product::<usize>() as u64,
+                        );
+                        let e = groups
+                            .entry(format!("{} {:?}", f.op.name(), st.shape))
+                            .or_default();
+                        e.0 += bytes;
+                        e.1 += 1;
+                    }
+                }
+            }
+        }
+        let mut v: Vec<(String, u64, usize)> =
+            groups.into_iter().map(|(k, (b, n))| (k, b, n)).collect();
+        v.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+        v
+    }
+
     /// Back-propagates from this scalar and adds the result into `.grad()` of every leaf that
     /// requires grad. The tape's saved tensors are released as the walk uses them, so a graph can
     /// be walked once (build it again to differentiate again).
@@ -393,12 +422,17 @@ fn rule(c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
             vec![Some(g.resample(*axis, &adj))]
         }
         Op::Attention { scale } => {
+            // With heads the node holds [b, N, h, d] (see Tensor::attention).
+            let (o, g) = match c.x(0).rank() {
+                4 => (c.y().permute(&[0, 2, 1, 3]), g.permute(&[0, 2, 1, 3])),
+                _ => (c.y().clone(), g.clone()),
+            };
             let [dq, dk, dv] = attention::attention_backward(
                 c.x(0),
                 c.x(1),
                 c.x(2),
-                c.y(),
-                g,
+                &o,
+                &g,
                 *scale,
                 attention::BACKWARD_CHUNK_ELEMS,
             );
@@ -526,26 +560,43 @@ fn layer_norm_rule(eps: f32, c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
     if c.shapes.len() == 1 {
         let dx = Tensor::pending(
             dev,
-            Op::LayerNormGrad { eps },
+            Op::LayerNormGrad { eps, dw: false },
             vec![x.clone(), g],
             x.shape(),
         );
         return vec![Some(dx)];
     }
-    let dx = c.when(0, || {
-        Tensor::pending(
-            dev,
-            Op::LayerNormGrad { eps },
-            vec![x.clone(), c.x(1).clone(), g.clone()],
-            x.shape(),
-        )
-    });
     let d = x.dim(x.rank() - 1);
     let g2 = g.reshape(&[usize::MAX, d]);
-    let dw = c.when(1, || {
-        let xhat = x.layer_norm(None, None, eps).reshape(&[usize::MAX, d]);
-        g2.mul(&xhat).sum(&[0], false)
-    });
+    let grad = |dw: bool| {
+        let mut shape = x.shape().to_vec();
+        if dw {
+            shape.insert(0, 2);
+        }
+        Tensor::pending(
+            dev,
+            Op::LayerNormGrad { eps, dw },
+            vec![x.clone(), c.x(1).clone(), g.clone()],
+            &shape,
+        )
+    };
+    // One kernel writes dx and the weight gradient's per-row terms g * xhat (summed over rows
+    // after); without dx the terms come from a recomputed xhat.
+    let (dx, dw) = match (c.needs[0], c.needs[1]) {
+        (true, true) => {
+            let both = grad(true);
+            let dx = both.slice(0, 0, 1).reshape(x.shape());
+            let terms = both.slice(0, 1, 2).reshape(&[usize::MAX, d]);
+            (Some(dx), Some(terms.sum(&[0], false)))
+        }
+        (need_dx, need_dw) => (
+            need_dx.then(|| grad(false)),
+            need_dw.then(|| {
+                let xhat = x.layer_norm(None, None, eps).reshape(&[usize::MAX, d]);
+                g2.mul(&xhat).sum(&[0], false)
+            }),
+        ),
+    };
     vec![dx, dw, c.when(2, || g2.sum(&[0], false))]
 }
 

@@ -99,3 +99,45 @@ fn multi_head_layout() {
     );
     assert_eq!(Tensor::attention(&t, &t, &t, 1.0).shape(), [b, h, n, d]);
 }
+
+/// The heads of a fused qkv projection read in place ([b, n, 3, h, d] sliced and permuted, no
+/// copies, output written as [b, n, h, d]) give the values and gradients of the same attention
+/// on contiguous copies.
+#[test]
+fn fused_qkv_heads_in_place_values_and_gradients() {
+    let Some(dev) = dev() else { return };
+    let (b, n, h, d) = (2, 9, 3, 8);
+    let host = Host::new(&rand_vec(21, b * n * 3 * h * d), &[b, n, 3, h, d]);
+    let r = Host::new(&rand_vec(22, b * n * h * d), &[b, n, h * d]);
+    let run = |in_place: bool| {
+        let qkv = upload(dev, &host).requires_grad();
+        let part = |i: usize| {
+            let p = qkv
+                .slice(2, i, i + 1)
+                .reshape(&[b, n, h, d])
+                .permute(&[0, 2, 1, 3]);
+            if in_place {
+                p
+            } else {
+                p.contiguous().reshape(&[b * h, n, d])
+            }
+        };
+        let o = part(0).attention(&part(1), &part(2), 0.3);
+        let o = o
+            .reshape(&[b, h, n, d])
+            .permute(&[0, 2, 1, 3])
+            .reshape(&[b, n, h * d]);
+        let loss = o.mul(&upload(dev, &r)).sum_all();
+        loss.backward().unwrap();
+        (o.to_vec().unwrap(), qkv.grad().unwrap().to_vec().unwrap())
+    };
+    let ((o1, g1), (o2, g2)) = (run(true), run(false));
+    let as_f64 = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<_>>();
+    assert_close("output, heads in place", &o1, &as_f64(&o2), Tol::ACCUM);
+    assert_close(
+        "qkv gradient, heads in place",
+        &g1,
+        &as_f64(&g2),
+        Tol::ACCUM,
+    );
+}

@@ -156,3 +156,36 @@ fn training_memory_is_flat_over_200_steps() {
         "peak {end:?} beyond the pool of step 2 {after2:?}"
     );
 }
+
+/// A linear layer after GELU saves its input as a view of GELU's output; the tape keeps GELU's
+/// input once and recomputes the output from it, and the weight gradient still comes out right.
+#[test]
+fn gelu_output_behind_a_view_is_recomputed_not_saved() {
+    let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dev = dev().expect("tape tests need a GPU adapter");
+    let x = Tensor::rand_uniform(dev, &[2, 5, 8], -1.0, 1.0, 1);
+    let w1 = Tensor::rand_uniform(dev, &[8, 12], -1.0, 1.0, 2).requires_grad();
+    let w2 = Tensor::rand_uniform(dev, &[12, 4], -1.0, 1.0, 3).requires_grad();
+    let h = x.matmul(&w1).gelu(); // [2, 5, 12]
+    let loss = h.reshape(&[10, 12]).matmul(&w2).sum_all();
+    let groups = loss.tape_saved_by_op();
+    eprintln!("{groups:?}");
+    assert!(
+        groups.iter().any(|(what, _, _)| what == "gelu [2, 5, 12]"),
+        "GELU saves its input: {groups:?}"
+    );
+    assert!(
+        !groups
+            .iter()
+            .any(|(what, _, _)| what.starts_with("matmul [2, 5, 12]")),
+        "the second matmul's input is GELU's output, recomputed, not saved: {groups:?}"
+    );
+    loss.backward().unwrap();
+    // d loss / d w2 = h^T 1.
+    let hv = h.to_vec().unwrap();
+    let want: Vec<f64> = (0..12 * 4)
+        .map(|i| (0..10).map(|r| hv[r * 12 + i / 4] as f64).sum())
+        .collect();
+    let got = w2.grad().unwrap().to_vec().unwrap();
+    assert_close("dw2", &got, &want, Tol::ACCUM);
+}

@@ -375,7 +375,21 @@ pub struct TapeEstimate {
     /// saved + 4 x parameters (the parameters, their gradients and AdamW's two moments): the
     /// resident part of a step's peak; the measured peak adds one chunk's working set.
     pub resident_bytes: u64,
+    /// The largest groups of saved tensors (by the op that saved them and their shape).
+    pub largest_saved: Vec<SavedGroup>,
 }
+
+/// Saved tensors of one op and shape on a step's tape.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SavedGroup {
+    /// "op [shape]".
+    pub what: String,
+    pub bytes: u64,
+    pub count: usize,
+}
+
+/// How many groups of saved tensors `--tape-only` lists.
+const TAPE_TOP: usize = 15;
 
 /// Builds the configuration's training graph for one step and measures its tape.
 pub fn tape_estimate(dev: &Device, b: &ModelBench) -> Result<TapeEstimate> {
@@ -392,7 +406,7 @@ pub fn tape_estimate(dev: &Device, b: &ModelBench) -> Result<TapeEstimate> {
     let (model, pbytes) = fresh_model(dev, b, &cfg)?;
     let samples = b.views / VIEWS;
     let mut tr = Trainer::new(dev, train_config(b, &cfg), model)?;
-    let tape = tr.step_tape(&random_samples(b.h, b.w, samples, b.seed + 2))?;
+    let (tape, by_op) = tr.step_tape(&random_samples(b.h, b.w, samples, b.seed + 2))?;
     Ok(TapeEstimate {
         engine: "dino-sd",
         preset: b.preset.clone(),
@@ -410,6 +424,11 @@ pub fn tape_estimate(dev: &Device, b: &ModelBench) -> Result<TapeEstimate> {
         tape_nodes: tape.nodes,
         param_bytes: pbytes,
         resident_bytes: tape.saved + 4 * pbytes,
+        largest_saved: by_op
+            .into_iter()
+            .take(TAPE_TOP)
+            .map(|(what, bytes, count)| SavedGroup { what, bytes, count })
+            .collect(),
     })
 }
 

@@ -190,6 +190,15 @@ fn model_cmd(a: ModelArgs) -> Result<()> {
                 if t.f16_saved { ", f16 saved" } else { "" },
                 gb(t.saved_bytes), t.tape_nodes, gb(t.param_bytes), gb(t.resident_bytes)
             );
+            println!("largest saved (the op whose rule saved them, their shape):");
+            for g in &t.largest_saved {
+                println!(
+                    "  {:>8.1} MB {:>4}x  {}",
+                    g.bytes as f64 / 1e6,
+                    g.count,
+                    g.what
+                );
+            }
         }
         return Ok(());
     }

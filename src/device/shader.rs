@@ -82,7 +82,13 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
     }
     v.push(("softmax.wgsl", vec![]));
     v.push(("softmax.wgsl", flag(&["ROW_PER_THREAD"])));
-    for f in [&["FORWARD"][..], &["FORWARD", "AFFINE"], &[], &["AFFINE"]] {
+    for f in [
+        &["FORWARD"][..],
+        &["FORWARD", "AFFINE"],
+        &[],
+        &["AFFINE"],
+        &["AFFINE", "DW"],
+    ] {
         v.push(("norm.wgsl", flag(f)));
         let mut rpt = f.to_vec();
         rpt.push("ROW_PER_THREAD");

@@ -46,13 +46,24 @@ impl Tensor {
             return q.matmul(&k.t()).scale(scale).softmax().matmul(v);
         }
         // Views the kernel indexes in place (heads of a fused qkv projection, permuted): no copies.
+        // With heads ([b, h, N, d]) the kernel writes [b, N, h, d], the layout the output
+        // projection reads, and this returns it permuted back: o.permute([0, 2, 1, 3]) is then
+        // contiguous, and the tape's saved output is the projection's saved input.
         if [q, k, v].iter().all(|t| kernel_view(t)) {
-            return Tensor::pending(
+            let mut node_shape = out_shape.clone();
+            if r == 4 {
+                node_shape.swap(1, 2);
+            }
+            let o = Tensor::pending(
                 q.device(),
                 Op::Attention { scale },
                 vec![q.clone(), k.clone(), v.clone()],
-                &out_shape,
+                &node_shape,
             );
+            return match r {
+                4 => o.permute(&[0, 2, 1, 3]),
+                _ => o,
+            };
         }
         let b: usize = lead.iter().product();
         let q3 = q.reshape(&[b, nq, d]).compact();
@@ -107,9 +118,8 @@ pub(crate) fn attention_backward(
     let b: usize = q.shape()[..r - 2].iter().product();
     let nk4 = nk.div_ceil(4) * 4;
     let heads = (chunk_elems / (nq * nk4).max(1)).clamp(1, b);
+    let delta = g.mul(o).sum(&[r - 1], true).reshape(&[b, nq, 1]);
     let g = g.reshape(&[b, nq, d]).compact();
-    let o = o.reshape(&[b, nq, d]);
-    let delta = g.mul(&o).sum(&[2], true); // [B, Nq, 1]
     let pad = |t: &Tensor| {
         let t = match nk4 - nk {
             0 => t.compact(),
@@ -150,7 +160,7 @@ pub(crate) fn attention_backward(
 }
 
 /// The fused forward: inputs (q, k, v), views [z, N, d] or [b, h, N, d] that `kernel_view`
-/// accepts (contiguous ones included); the output contiguous of q's shape.
+/// accepts (contiguous ones included); the output [z, N, d] or [b, N, h, d], contiguous.
 pub(crate) fn encode(
     rec: &mut Recorder,
     scale: f32,
@@ -180,6 +190,12 @@ pub(crate) fn encode(
             .u(if r == 4 { vec4(l.strides[1]) } else { 0 })
             .u(vec4(l.strides[r - 2]));
     }
+    // The output's batch, head and row strides in vec4s.
+    let d4 = d / 4;
+    p = match r {
+        4 => p.u(nq * heads * d4).u(d4).u(heads * d4),
+        _ => p.u(nq * d4).u(0).u(d4),
+    };
     let caps = q.device().caps();
     let sg8 = caps.subgroups && caps.subgroup_min_size == 8 && caps.subgroup_max_size == 8;
     let mut defs = vec![("D4", (d / 4).to_string())];

@@ -135,9 +135,11 @@ pub enum Op {
     LayerNorm {
         eps: f32,
     },
-    /// Inputs (x, g) or (x, weight, g): the input gradient of LayerNorm.
+    /// Inputs (x, g) or (x, weight, g): the input gradient of LayerNorm; with `dw` (affine only)
+    /// the node is [2, ..x] holding dx, then g * xhat (the weight gradient's per-row terms).
     LayerNormGrad {
         eps: f32,
+        dw: bool,
     },
     /// Inputs (a [Ba, M, K], b [Bb, K, N]) or with bias [N]; with `trans_b` b is stored [Bb, N, K].
     Matmul {

@@ -128,12 +128,14 @@ pub(crate) fn encode_softmax(
 }
 
 /// Inputs: forward (x[, w, b]); backward (x[, w], g); all compact (see `Tensor::compact`).
+/// `dw` (affine backward): g * xhat follows dx in `out`.
 pub(crate) fn encode_layer_norm(
     rec: &mut Recorder,
     eps: f32,
     xs: &[Tensor],
     out: &wgpu::Buffer,
     forward: bool,
+    dw: bool,
 ) -> Result<()> {
     let d = *xs[0].shape().last().unwrap_or(&1);
     let rows = xs[0].numel() / d.max(1);
@@ -146,6 +148,13 @@ pub(crate) fn encode_layer_norm(
     }
     if affine {
         defs.push(("AFFINE", String::new()));
+    }
+    if dw {
+        assert!(
+            affine && !forward,
+            "layer_norm: weight-gradient terms need the affine backward"
+        );
+        defs.push(("DW", String::new()));
     }
     let bufs: Vec<wgpu::Buffer> = xs.iter().map(buffer).collect();
     let refs: Vec<&wgpu::Buffer> = bufs.iter().collect();

@@ -241,8 +241,10 @@ fn encode(
         Op::Reduce { op, axes } => ops::reduce::encode_reduce(rec, *op, *axes, &x[0], out),
         Op::Softmax => ops::norm::encode_softmax(rec, &x[0], None, out),
         Op::SoftmaxPrefix { n } => ops::norm::encode_softmax(rec, &x[0], Some(*n), out),
-        Op::LayerNorm { eps } => ops::norm::encode_layer_norm(rec, *eps, x, out, true),
-        Op::LayerNormGrad { eps } => ops::norm::encode_layer_norm(rec, *eps, x, out, false),
+        Op::LayerNorm { eps } => ops::norm::encode_layer_norm(rec, *eps, x, out, true, false),
+        Op::LayerNormGrad { eps, dw } => {
+            ops::norm::encode_layer_norm(rec, *eps, x, out, false, *dw)
+        }
         Op::Matmul { bias, trans_b } => {
             ops::matmul::encode_matmul(rec, *bias, *trans_b, x, out, shape)
         }

@@ -112,10 +112,11 @@ pub(crate) enum SavedTensor {
         shape: Vec<usize>,
     },
     /// GELU's output, recomputed from the input its own tape entry saves (as llm.c does): the
-    /// 4D-wide MLP activation is kept once, not twice.
+    /// 4D-wide MLP activation is kept once, not twice. `layout`: the saved view of that output.
     Recompute {
         input: Box<SavedTensor>,
         op: UnaryOp,
+        layout: Layout,
     },
 }
 
@@ -161,27 +162,45 @@ impl SavedTensor {
         }
     }
 
-    /// `t` as a recomputation when it is the whole output of a GELU whose input is saved.
+    /// `t` as a recomputation when it is the output of a GELU whose input is saved, or a view of
+    /// that output (the next linear layer saves its input reshaped).
     fn recompute(t: &Tensor) -> Option<SavedTensor> {
-        let f = t.0.meta.grad_fn.as_ref()?;
-        let Op::Unary(op @ UnaryOp::Gelu) = f.op else {
-            return None;
+        let mut meta = t.0.meta.clone();
+        let op = loop {
+            let f = meta.grad_fn.as_ref()?;
+            match f.op {
+                Op::Unary(op @ UnaryOp::Gelu) => break op,
+                Op::Reshape | Op::Permute(_) | Op::Expand | Op::Slice { .. } | Op::Flip(_) => {
+                    let next = f.next.first()?.clone()?;
+                    meta = next;
+                }
+                _ => return None,
+            }
         };
-        if !t.is_contiguous() || t.0.layout.offset != 0 {
+        // The GELU node's output is its whole storage; `t` must view that same storage.
+        if t.0.storage.shape != meta.shape {
             return None;
         }
+        let f = meta.grad_fn.as_ref()?;
         let saved = f.saved.borrow();
         let input = saved.as_ref()?.inputs.first()?.clone()?;
         Some(SavedTensor::Recompute {
             input: Box::new(input),
             op,
+            layout: t.0.layout.clone(),
         })
     }
 
     /// The f32 tensor the rule reads (unpacked on the device where stored at half size).
     pub fn restore(&self) -> Tensor {
         match self {
-            SavedTensor::Recompute { input, op } => input.restore().unary(*op),
+            SavedTensor::Recompute { input, op, layout } => {
+                let full = input.restore().unary(*op);
+                match full.layout() == layout {
+                    true => full,
+                    false => full.view(Op::Reshape, layout.clone()),
+                }
+            }
             SavedTensor::Full(t) => t.clone(),
             SavedTensor::Half { packed, shape } => {
                 Tensor::pending(&packed.0.device, Op::UnpackF16, vec![packed.clone()], shape)

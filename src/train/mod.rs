@@ -252,11 +252,15 @@ impl Trainer {
 
     /// The tape one step's first micro-batch records (what its backward pass would keep), built
     /// without running the network: only the batch's uploads reach the device.
-    pub fn step_tape(&mut self, src: &dyn SurroundSource) -> Result<crate::autodiff::TapeBytes> {
+    /// Also the saved bytes by op and shape, largest first (`Tensor::tape_saved_by_op`).
+    pub fn step_tape(
+        &mut self,
+        src: &dyn SurroundSource,
+    ) -> Result<(crate::autodiff::TapeBytes, Vec<(String, u64, usize)>)> {
         let accum = self.cfg.grad_accum.max(1) as u64;
         let (px, gt, n) = self.batch(src, self.step * accum)?;
         let (total, _) = self.loss(&px, &gt, n)?;
-        Ok(total.tape_bytes())
+        Ok((total.tape_bytes(), total.tape_saved_by_op()))
     }
 
     /// True when every gradient is finite (one dispatch per gradient, one readback).
