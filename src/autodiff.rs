@@ -61,8 +61,9 @@ pub(crate) fn saves(op: &Op, needs: &[bool]) -> (Vec<bool>, bool) {
             ReduceOp::Max => (vec![true], true),
         },
         Op::Softmax => (vec![false], true),
-        // x for dx and dgamma; the weight for dx; never the bias.
-        Op::LayerNorm { .. } => ((0..n).map(|i| i < 2).collect(), false),
+        // x for dx and dgamma, the weight for dx, and the bias (a parameter, no memory) so that
+        // the output can be recomputed where a user saves it (SavedTensor::Recompute).
+        Op::LayerNorm { .. } => (vec![true; n], false),
         Op::Matmul { .. } | Op::Conv2d { .. } | Op::ConvTranspose2d { .. } => {
             ((0..n).map(|i| i < 2 && need(1 - i)).collect(), false)
         }

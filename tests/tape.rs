@@ -189,3 +189,42 @@ fn gelu_output_behind_a_view_is_recomputed_not_saved() {
     let got = w2.grad().unwrap().to_vec().unwrap();
     assert_close("dw2", &got, &want, Tol::ACCUM);
 }
+
+/// The same for LayerNorm: a linear layer's saved input is the normalised residual stream,
+/// recomputed from the LayerNorm's own saved input, weight and bias.
+#[test]
+fn layer_norm_output_is_recomputed_not_saved() {
+    let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dev = dev().expect("tape tests need a GPU adapter");
+    let a = Tensor::rand_uniform(dev, &[2, 5, 8], -1.0, 1.0, 4).requires_grad();
+    let lw = Tensor::rand_uniform(dev, &[8], 0.5, 1.5, 5).requires_grad();
+    let lb = Tensor::rand_uniform(dev, &[8], -0.5, 0.5, 6).requires_grad();
+    let w = Tensor::rand_uniform(dev, &[8, 4], -1.0, 1.0, 7).requires_grad();
+    let x = a.scale(2.0);
+    let y = x.layer_norm(Some(&lw), Some(&lb), 1e-6);
+    let loss = y.matmul(&w).sum_all();
+    let groups = loss.tape_saved_by_op();
+    assert!(
+        groups
+            .iter()
+            .any(|(what, _, _)| what == "layer_norm [2, 5, 8]"),
+        "LayerNorm saves its input: {groups:?}"
+    );
+    assert!(
+        !groups
+            .iter()
+            .any(|(what, _, _)| what.starts_with("matmul [2, 5, 8]")),
+        "the matmul's input is LayerNorm's output, recomputed, not saved: {groups:?}"
+    );
+    loss.backward().unwrap();
+    let yv = y.to_vec().unwrap();
+    let want: Vec<f64> = (0..8 * 4)
+        .map(|i| (0..10).map(|r| yv[r * 8 + i / 4] as f64).sum())
+        .collect();
+    assert_close(
+        "dw",
+        &w.grad().unwrap().to_vec().unwrap(),
+        &want,
+        Tol::ACCUM,
+    );
+}

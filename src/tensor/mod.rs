@@ -111,11 +111,12 @@ pub(crate) enum SavedTensor {
         packed: Tensor,
         shape: Vec<usize>,
     },
-    /// GELU's output, recomputed from the input its own tape entry saves (as llm.c does): the
-    /// 4D-wide MLP activation is kept once, not twice. `layout`: the saved view of that output.
+    /// The output of a GELU or a LayerNorm, recomputed from the inputs its own tape entry saves
+    /// (as llm.c does for GELU): the 4D-wide MLP activation and the normalised residual stream
+    /// that the next linear layer reads are not kept twice. `layout`: the saved view of it.
     Recompute {
-        input: Box<SavedTensor>,
-        op: UnaryOp,
+        inputs: Vec<SavedTensor>,
+        op: Op,
         layout: Layout,
     },
 }
@@ -162,31 +163,37 @@ impl SavedTensor {
         }
     }
 
-    /// `t` as a recomputation when it is the output of a GELU whose input is saved, or a view of
-    /// that output (the next linear layer saves its input reshaped).
+    /// `t` as a recomputation when it is the output of a GELU or a LayerNorm whose inputs are
+    /// saved, or a view of that output (the next linear layer saves its input reshaped).
     fn recompute(t: &Tensor) -> Option<SavedTensor> {
         let mut meta = t.0.meta.clone();
-        let op = loop {
+        loop {
             let f = meta.grad_fn.as_ref()?;
             match f.op {
-                Op::Unary(op @ UnaryOp::Gelu) => break op,
+                Op::Unary(UnaryOp::Gelu) | Op::LayerNorm { .. } => break,
                 Op::Reshape | Op::Permute(_) | Op::Expand | Op::Slice { .. } | Op::Flip(_) => {
                     let next = f.next.first()?.clone()?;
                     meta = next;
                 }
                 _ => return None,
             }
-        };
-        // The GELU node's output is its whole storage; `t` must view that same storage.
+        }
+        // The producing node's output is its whole storage; `t` must view that same storage.
         if t.0.storage.shape != meta.shape {
             return None;
         }
         let f = meta.grad_fn.as_ref()?;
         let saved = f.saved.borrow();
-        let input = saved.as_ref()?.inputs.first()?.clone()?;
-        Some(SavedTensor::Recompute {
-            input: Box::new(input),
-            op,
+        let inputs: Option<Vec<SavedTensor>> = saved.as_ref()?.inputs.iter().cloned().collect();
+        let inputs = inputs?;
+        // GELU needs its input; LayerNorm x alone, or x, weight and bias.
+        let complete = match f.op {
+            Op::LayerNorm { .. } => inputs.len() == 1 || inputs.len() == 3,
+            _ => inputs.len() == 1,
+        };
+        complete.then(|| SavedTensor::Recompute {
+            inputs,
+            op: f.op.clone(),
             layout: t.0.layout.clone(),
         })
     }
@@ -194,8 +201,14 @@ impl SavedTensor {
     /// The f32 tensor the rule reads (unpacked on the device where stored at half size).
     pub fn restore(&self) -> Tensor {
         match self {
-            SavedTensor::Recompute { input, op, layout } => {
-                let full = input.restore().unary(*op);
+            SavedTensor::Recompute { inputs, op, layout } => {
+                let xs: Vec<Tensor> = inputs.iter().map(SavedTensor::restore).collect();
+                let full = match (op, xs.as_slice()) {
+                    (Op::LayerNorm { eps }, [x, w, b]) => x.layer_norm(Some(w), Some(b), *eps),
+                    (Op::LayerNorm { eps }, [x]) => x.layer_norm(None, None, *eps),
+                    (Op::Unary(u), [x]) => x.unary(*u),
+                    _ => unreachable!("recompute of {}", op.name()),
+                };
                 match full.layout() == layout {
                     true => full,
                     false => full.view(Op::Reshape, layout.clone()),
@@ -211,7 +224,7 @@ impl SavedTensor {
     /// The storage that holds the saved values.
     pub fn storage(&self) -> &Rc<Storage> {
         match self {
-            SavedTensor::Recompute { input, .. } => input.storage(),
+            SavedTensor::Recompute { inputs, .. } => inputs[0].storage(),
             SavedTensor::Full(t) => &t.0.storage,
             SavedTensor::Half { packed, .. } => &packed.0.storage,
         }
