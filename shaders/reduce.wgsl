@@ -1,7 +1,7 @@
 // Sum or max over the trailing `r` elements of each of `n_out` rows of a strided view.
 // The view's logical index of (row o, element k) is o * r + k, decoded through (shape, strides).
 // Variants: ROWS2D (a 2-D view, one thread per row, no decoding), ROW_PER_THREAD (short rows) or one
-// 64-wide workgroup per row; OP_SUM or OP_MAX.
+// 64-wide workgroup per row (with STEP2D a 2-D view walked without decoding); OP_SUM or OP_MAX.
 #include "common/index.wgsl"
 
 // NDIM: the (collapsed) rank, a define so the index loops unroll; the parameter block's ndim otherwise.
@@ -71,9 +71,19 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let o = linear_group(wg, nwg);
     if (o >= p.n_out) { return; }
     var acc = INIT;
+#ifdef STEP2D
+    // A 2-D view (n_out, r): pointer steps of 64 elements along the row, no index decoding.
+    var e = i32(p.offset) + i32(o) * p.strides[0] + i32(lid) * p.strides[1];
+    let step = 64 * p.strides[1];
+    for (var k = lid; k < p.r; k += 64u) {
+        acc = combine(acc, x[u32(e)]);
+        e += step;
+    }
+#else
     for (var k = lid; k < p.r; k += 64u) {
         acc = combine(acc, load(o, k));
     }
+#endif
     part[lid] = acc;
     workgroupBarrier();
     for (var s = 32u; s > 0u; s >>= 1u) {

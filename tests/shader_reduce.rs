@@ -31,7 +31,15 @@ fn sum_mean_max_over_axes() {
     let shape = [3, 1, 5, 300];
     let h = Host::new(&rand_vec(11, 4500), &shape);
     let t = upload(dev, &h);
-    let axes_sets: [&[usize]; 6] = [&[3], &[0], &[1, 2], &[0, 3], &[0, 1, 2, 3], &[2]];
+    let axes_sets: [&[usize]; 7] = [
+        &[3],
+        &[0],
+        &[1, 2],
+        &[0, 3],
+        &[0, 1, 2, 3],
+        &[2],
+        &[0, 2, 3],
+    ];
     for axes in axes_sets {
         let want = reduce_ref(&h, axes, false);
         assert_close(

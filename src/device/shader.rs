@@ -79,6 +79,7 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
         v.push(("reduce.wgsl", flag(&[op])));
         v.push(("reduce.wgsl", flag(&[op, "ROW_PER_THREAD"])));
         v.push(("reduce.wgsl", flag(&[op, "ROWS2D"])));
+        v.push(("reduce.wgsl", flag(&[op, "STEP2D"])));
     }
     v.push(("softmax.wgsl", vec![]));
     v.push(("softmax.wgsl", flag(&["ROW_PER_THREAD"])));

@@ -153,6 +153,9 @@ pub(crate) fn encode_reduce(
         defs.push(("ROW_PER_THREAD", String::new()));
         groups64(n_out)
     } else {
+        if shape.len() == 2 && shape[0] == n_out {
+            defs.push(("STEP2D", String::new()));
+        }
         n_out as u32
     };
     dispatch(rec, "reduce.wgsl", defs, p, &[&buffer(x)], out, groups)
