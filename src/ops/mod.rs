@@ -126,8 +126,9 @@ pub enum Op {
         axes: usize,
     },
     Softmax,
-    /// Softmax over the first `n` entries of each row of the last axis, zeros beyond (rows padded
-    /// to a vec4 width inside the attention backward).
+    /// The attention backward's score step: inputs (s, dp, delta [rows]), the node [2, ..s]
+    /// holding P = the softmax of each last-axis row of s over its first `n` entries (zeros
+    /// beyond: rows padded to a vec4 width), then dS = P * (dp - delta), in one pass.
     SoftmaxPrefix {
         n: usize,
     },
