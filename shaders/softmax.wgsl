@@ -3,34 +3,15 @@
 // One 64-wide workgroup per row, or with ROW_PER_THREAD one invocation per row.
 #include "common/index.wgsl"
 
-// DS (the attention backward's score step): also dp (rows, d) and delta (rows); y holds P, then
-// P * (dp - delta) at rows * d.
 struct Params {
     rows: u32,
     d: u32,
     offset: u32,
     n: u32,
-    dp_off: u32,
-    delta_off: u32,
 }
 @group(0) @binding(0) var<storage, read> p: Params;
 @group(0) @binding(1) var<storage, read> x: array<f32>;          // (rows, d)
-#ifdef DS
-@group(0) @binding(2) var<storage, read> dp: array<f32>;         // (rows, d)
-@group(0) @binding(3) var<storage, read> delta: array<f32>;      // (rows)
-@group(0) @binding(4) var<storage, read_write> y: array<f32>;    // (2, rows, d)
-#else
 @group(0) @binding(2) var<storage, read_write> y: array<f32>;    // (rows, d)
-#endif
-
-// Writes probability `v` of row `row` at element `k` (and with DS its score gradient).
-fn put(row: u32, k: u32, v: f32) {
-    let o = row * p.d + k;
-    y[o] = v;
-#ifdef DS
-    y[p.rows * p.d + o] = v * (dp[p.dp_off + o] - delta[p.delta_off + row]);
-#endif
-}
 
 #ifdef ROW_PER_THREAD
 @compute @workgroup_size(64)
@@ -43,8 +24,9 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var s = 0.0;
     for (var k = 0u; k < p.n; k++) { s += exp(x[base + k] - m); }
     let inv = 1.0 / s;
-    for (var k = 0u; k < p.n; k++) { put(row, k, exp(x[base + k] - m) * inv); }
-    for (var k = p.n; k < p.d; k++) { put(row, k, 0.0); }
+    let ob = row * p.d;
+    for (var k = 0u; k < p.n; k++) { y[ob + k] = exp(x[base + k] - m) * inv; }
+    for (var k = p.n; k < p.d; k++) { y[ob + k] = 0.0; }
 }
 #else
 var<workgroup> part: array<f32, 64>;
@@ -85,6 +67,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     for (var k = lid; k < p.n; k += 64u) { s += exp(x[base + k] - m); }
     s = reduce_sum(s, lid);
     let inv = 1.0 / s;
-    for (var k = lid; k < p.d; k += 64u) { put(row, k, select(0.0, exp(x[base + k] - m) * inv, k < p.n)); }
+    let ob = row * p.d;
+    for (var k = lid; k < p.d; k += 64u) { y[ob + k] = select(0.0, exp(x[base + k] - m) * inv, k < p.n); }
 }
 #endif

@@ -83,8 +83,6 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
     }
     v.push(("softmax.wgsl", vec![]));
     v.push(("softmax.wgsl", flag(&["ROW_PER_THREAD"])));
-    v.push(("softmax.wgsl", flag(&["DS"])));
-    v.push(("softmax.wgsl", flag(&["DS", "ROW_PER_THREAD"])));
     for f in [
         &["FORWARD"][..],
         &["FORWARD", "AFFINE"],

@@ -141,9 +141,8 @@ pub(crate) fn attention_backward(
             _ => t.slice(0, z0, z1),
         };
         let (qs, kp, vp, g, delta) = (cut(&qs), cut(&kp), cut(&vp), cut(&g), cut(&delta));
-        let (p, ds) = qs
-            .matmul(&kp.t())
-            .softmax_prefix_ds(nk, &g.matmul(&vp.t()), &delta); // [Bc, Nq, Nk4] each
+        let p = qs.matmul(&kp.t()).softmax_prefix(nk); // [Bc, Nq, Nk4]
+        let ds = p.mul(&g.matmul(&vp.t()).sub(&delta));
         parts[0].push(ds.matmul(&kp).scale(scale));
         parts[1].push(ds.t().matmul(&qs).slice(1, 0, nk));
         parts[2].push(p.t().matmul(&g).slice(1, 0, nk));

@@ -126,9 +126,8 @@ pub enum Op {
         axes: usize,
     },
     Softmax,
-    /// The attention backward's score step: inputs (s, dp, delta [rows]), the node [2, ..s]
-    /// holding P = the softmax of each last-axis row of s over its first `n` entries (zeros
-    /// beyond: rows padded to a vec4 width), then dS = P * (dp - delta), in one pass.
+    /// Softmax over the first `n` entries of each row of the last axis, zeros beyond (rows padded
+    /// to a vec4 width inside the attention backward).
     SoftmaxPrefix {
         n: usize,
     },

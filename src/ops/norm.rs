@@ -18,34 +18,15 @@ impl Tensor {
         )
     }
 
-    /// The attention backward's score step in one pass over rows of `self` = s: (P, dS) with
-    /// P = the softmax of each row over its first `n` entries (zeros beyond) and
-    /// dS = P * (dp - delta), delta one value per row.
-    pub(crate) fn softmax_prefix_ds(
-        &self,
-        n: usize,
-        dp: &Tensor,
-        delta: &Tensor,
-    ) -> (Tensor, Tensor) {
+    /// Softmax over the first `n` entries of each last-axis row, zeros in the rest.
+    pub(crate) fn softmax_prefix(&self, n: usize) -> Tensor {
         let d = *self.shape().last().expect("softmax of a scalar");
-        assert!(n >= 1 && n <= d, "softmax_prefix_ds: {n} of rows of {d}");
-        assert_eq!(dp.shape(), self.shape(), "softmax_prefix_ds: dp shape");
-        assert_eq!(
-            delta.numel() * d,
-            self.numel(),
-            "softmax_prefix_ds: one delta per row"
-        );
-        let mut shape = vec![2];
-        shape.extend_from_slice(self.shape());
-        let both = Tensor::pending(
+        assert!(n >= 1 && n <= d, "softmax_prefix: {n} of rows of {d}");
+        Tensor::pending(
             self.device(),
             Op::SoftmaxPrefix { n },
-            vec![self.contiguous(), dp.contiguous(), delta.contiguous()],
-            &shape,
-        );
-        (
-            both.slice(0, 0, 1).reshape(self.shape()),
-            both.slice(0, 1, 2).reshape(self.shape()),
+            vec![self.contiguous()],
+            self.shape(),
         )
     }
 
@@ -110,17 +91,20 @@ fn row_per_thread(x: &Tensor, d: usize) -> bool {
     d <= 64 || x.device().is_cpu()
 }
 
-/// Softmax over each last-axis row of `x`.
-pub(crate) fn encode_softmax(rec: &mut Recorder, x: &Tensor, out: &wgpu::Buffer) -> Result<()> {
+/// Softmax over each last-axis row of `x`, or over its first `prefix` entries (zeros beyond).
+pub(crate) fn encode_softmax(
+    rec: &mut Recorder,
+    x: &Tensor,
+    prefix: Option<usize>,
+    out: &wgpu::Buffer,
+) -> Result<()> {
     let d = *x.shape().last().unwrap_or(&1);
     let rows = x.numel() / d.max(1);
     let p = Params::default()
         .u(rows)
         .u(d)
         .u(x.layout().offset)
-        .u(d)
-        .u(0)
-        .u(0);
+        .u(prefix.unwrap_or(d));
     if row_per_thread(x, d) {
         return dispatch(
             rec,
@@ -140,42 +124,6 @@ pub(crate) fn encode_softmax(rec: &mut Recorder, x: &Tensor, out: &wgpu::Buffer)
         &[&buffer(x)],
         out,
         rows as u32,
-    )
-}
-
-/// (s, dp, delta) -> [P | P * (dp - delta)], rows of `s` softmaxed over their first `n` entries.
-pub(crate) fn encode_softmax_ds(
-    rec: &mut Recorder,
-    xs: &[Tensor],
-    n: usize,
-    out: &wgpu::Buffer,
-) -> Result<()> {
-    let (s, dp, delta) = (&xs[0], &xs[1], &xs[2]);
-    let d = *s.shape().last().unwrap_or(&1);
-    let rows = s.numel() / d.max(1);
-    let p = Params::default()
-        .u(rows)
-        .u(d)
-        .u(s.layout().offset)
-        .u(n)
-        .u(dp.layout().offset)
-        .u(delta.layout().offset);
-    let mut defs = vec![("DS", String::new())];
-    let groups = if row_per_thread(s, d) {
-        defs.push(("ROW_PER_THREAD", String::new()));
-        groups64(rows)
-    } else {
-        rows as u32
-    };
-    let bufs = [buffer(s), buffer(dp), buffer(delta)];
-    dispatch(
-        rec,
-        "softmax.wgsl",
-        defs,
-        p,
-        &[&bufs[0], &bufs[1], &bufs[2]],
-        out,
-        groups,
     )
 }
 

@@ -239,8 +239,8 @@ fn encode(
         Op::Binary(b) => ops::elementwise::encode_binary(rec, *b, &x[0], &x[1], out, shape),
         Op::Where => ops::elementwise::encode_where(rec, x, out, shape),
         Op::Reduce { op, axes } => ops::reduce::encode_reduce(rec, *op, *axes, &x[0], out),
-        Op::Softmax => ops::norm::encode_softmax(rec, &x[0], out),
-        Op::SoftmaxPrefix { n } => ops::norm::encode_softmax_ds(rec, x, *n, out),
+        Op::Softmax => ops::norm::encode_softmax(rec, &x[0], None, out),
+        Op::SoftmaxPrefix { n } => ops::norm::encode_softmax(rec, &x[0], Some(*n), out),
         Op::LayerNorm { eps } => ops::norm::encode_layer_norm(rec, *eps, x, out, true, false),
         Op::LayerNormGrad { eps, dw } => {
             ops::norm::encode_layer_norm(rec, *eps, x, out, false, *dw)
