@@ -13,7 +13,7 @@ use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
 
 /// SplitMix64's increment (the golden ratio in 64-bit fixed point), from splitmix64.c.
-const SPLITMIX_GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
+pub(crate) const SPLITMIX_GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
 
 /// 2^-53: maps the top 53 bits of a word onto [0, 1) exactly (xoshiro's recommended double conversion).
 const INV_2_POW_53: f64 = 1.0 / (1u64 << 53) as f64;
@@ -23,7 +23,10 @@ pub struct Rng {
     s: [u64; 4],
 }
 
-fn splitmix64(x: &mut u64) -> u64 {
+/// One step of SplitMix64 (splitmix64.c): advances `x` by the golden-ratio increment and returns
+/// the mixed word. The crate's one SplitMix64: it seeds [`Rng`], fresh weights and the synthetic
+/// scenes' hashes.
+pub(crate) fn splitmix64(x: &mut u64) -> u64 {
     *x = x.wrapping_add(SPLITMIX_GAMMA);
     let mut z = *x;
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);

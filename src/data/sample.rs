@@ -12,6 +12,24 @@ use glam::{DMat3, DMat4};
 /// The six nuScenes cameras. The declaration order is the ring order of SurroundDepth
 /// (`datasets/nusc_dataset.py` `camera_names`, SurroundDepth): going round the car
 /// counter-clockwise seen from above, so the index grows with the camera's yaw.
+/// An RGB image as interleaved (H, W, 3) floats in [0, 1].
+pub(crate) fn rgb_f32(img: &image::RgbImage) -> Vec<f32> {
+    img.as_raw().iter().map(|&b| b as f32 / 255.0).collect()
+}
+
+/// Interleaved (H, W, 3) views -> planar (V, 3, H, W), the model's input layout, appended to `out`.
+pub(crate) fn to_planar(views: &[Vec<f32>], h: usize, w: usize, out: &mut Vec<f32>) {
+    out.reserve(views.len() * 3 * h * w);
+    for v in views {
+        for c in 0..3 {
+            out.extend((0..h * w).map(|i| v[i * 3 + c]));
+        }
+    }
+}
+
+/// Views of a surround sample: the cameras of the ring.
+pub const VIEWS: usize = Camera::RING.len();
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Camera {
     Front,

@@ -3,7 +3,7 @@
 //! whose float32 cloud, projected with SurroundDepth's exporter rule, is the sparse ground truth.
 //! The ego car moves between the LiDAR and camera timestamps, as in nuScenes.
 //!
-//! Written layout under DIR (SurroundDepth nuScenes, SurroundDepth):
+//! Written layout under DIR (SurroundDepth's nuScenes layout):
 //! * `samples/CAM_*/NAME.jpg`, `samples/LIDAR_TOP/NAME.pcd.bin`
 //! * `depth/samples/CAM_*/NAME.npy` sparse, `depth_dense/samples/CAM_*/NAME.npy` dense (H, W) f32
 //! * `v1.0-synth/*.json` the nuScenes tables, `maps/` (the devkit opens the map table)

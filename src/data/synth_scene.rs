@@ -314,12 +314,9 @@ fn lattice(x: i64, y: i64, salt: u32) -> f32 {
     (h >> 40) as f32 / (1u64 << 24) as f32
 }
 
-/// SplitMix64 finaliser: a well-mixed hash of one word.
+/// A well-mixed hash of one word: one SplitMix64 step from it.
 pub fn splitmix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+    crate::rng::splitmix64(&mut z)
 }
 
 /// A small deterministic generator (SplitMix64 stream) for scene layout.
@@ -331,7 +328,7 @@ impl Rng {
     }
 
     pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        self.0 = self.0.wrapping_add(crate::rng::SPLITMIX_GAMMA);
         splitmix(self.0)
     }
 

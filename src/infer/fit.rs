@@ -3,10 +3,11 @@
 //! resampling both ways, and PackNet's flip test-time fusion.
 //!
 //! Resampling choices. Into the model: Lanczos-3 (`image::imageops::FilterType::Lanczos3`), because
-//! the reference pipeline resizes with PIL LANCZOS (DINO-SD runner_dinosd.py and augmentation/; DINO-SD corruption_dataset.py and denoise.py: 1600x900 -> 532x294)
-//! and, when shrinking, a windowed sinc is the filter that neither aliases nor blurs much. Out of
-//! the model: bilinear with half-pixel centres (cv2 `INTER_LINEAR`, what SurroundDepth's
-//! evaluation resizes the predicted depth with, SurroundDepth), because Lanczos overshoots at depth
+//! the reference pipeline resizes with PIL LANCZOS (DINO-SD's runner_dinosd.py, augmentation/,
+//! corruption_dataset.py and denoise.py: 1600x900 -> 532x294) and, when shrinking, a windowed sinc
+//! is the filter that neither aliases nor blurs much. Out of the model: bilinear with half-pixel
+//! centres (cv2 `INTER_LINEAR`, what SurroundDepth's evaluation resizes the predicted depth
+//! with), because Lanczos overshoots at depth
 //! edges and would invent depths between a car and the wall behind it (even negative ones).
 
 use crate::error::{Error, Result};

@@ -19,7 +19,7 @@ pub mod fit;
 pub mod worker;
 
 use crate::data::preprocess::{Denoise, Equalize, Pipeline};
-use crate::data::sample::{Camera, DepthMap};
+use crate::data::sample::{rgb_f32, to_planar, Camera, DepthMap};
 use crate::device::Device;
 use crate::error::{Error, Result};
 use crate::model::dinosd::{DinoSd, DinoSdConfig};
@@ -31,8 +31,7 @@ use image::RgbImage;
 use std::path::Path;
 pub use worker::PredictorHandle;
 
-/// Number of views of a surround sample.
-pub const VIEWS: usize = 6;
+pub use crate::data::sample::VIEWS;
 
 /// A loaded model with its test-time settings.
 pub struct Predictor {
@@ -91,13 +90,11 @@ fn recorded_input(meta: &serde_json::Value) -> Option<InputSize> {
     InputSize::fixed(h, w).ok()
 }
 
-/// Rows (6, H, W) of RGB -> planar (6, 3, H, W) in [0, 1].
+/// Images (6, H, W) of RGB -> planar (6, 3, H, W) in [0, 1], appended to `out`.
 fn to_chw(views: &[RgbImage], out: &mut Vec<f32>) {
-    for v in views {
-        for c in 0..3 {
-            out.extend(v.pixels().map(|p| p.0[c] as f32 / 255.0));
-        }
-    }
+    let (h, w) = (views[0].height() as usize, views[0].width() as usize);
+    let v: Vec<Vec<f32>> = views.iter().map(rgb_f32).collect();
+    to_planar(&v, h, w, out);
 }
 
 impl Predictor {

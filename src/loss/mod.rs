@@ -1,6 +1,7 @@
-//! DINO-SD's training losses (paper section "Training Pipeline"; DINO-SD runner_dinosd.py and augmentation/), built from engine
-//! ops so their backward passes come from the op rules: SILog against sparse LiDAR ground truth,
-//! edge-aware smoothness of the disparity, and the AugMix Jensen-Shannon consistency.
+//! DINO-SD's training losses (paper section "Training Pipeline"; the authors' runner_dinosd.py),
+//! built from engine ops so their backward passes come from the op rules: SILog against sparse
+//! LiDAR ground truth, edge-aware smoothness of the disparity, and the AugMix Jensen-Shannon
+//! consistency.
 //! Total: L = SILog + 1e-3 smooth + 1e-2 JSD.
 
 mod augmix_jsd;

@@ -1,6 +1,7 @@
 //! Model configurations: read from a Hugging Face `config.json` or built from presets.
 //! Field names and defaults follow transformers' `Dinov2Config`, `Dinov2WithRegistersConfig` and
-//! `DepthAnythingConfig` (the dinov2 and transformers key names; Depth-Anything dpt.py and transformers modeling_depth_anything.py); magic numbers cite facebookresearch/dinov2.
+//! `DepthAnythingConfig` (configuration_dinov2.py, configuration_depth_anything.py); magic numbers
+//! cite facebookresearch/dinov2.
 
 use crate::error::{Error, Result};
 use serde_json::Value;

@@ -1,4 +1,4 @@
-//! DINO-SD (paper `dino-sd.tex`; the DINO-SD code): a DINOv2 encoder, the Depth Anything DPT neck with
+//! DINO-SD (paper `dino-sd.tex`; the authors' code): a DINOv2 encoder, the Depth Anything DPT neck with
 //! M-DPT cross-view attention on chosen levels (by default the resample x1 and x0.5 levels, fed by
 //! the two deepest blocks), DPT fusion and a sigmoid disparity head.
 //!

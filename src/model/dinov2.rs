@@ -1,6 +1,7 @@
 //! DINOv2 ViT (facebookresearch/dinov2, transformers `Dinov2Model`): patch embedding, CLS token,
 //! interpolated position embeddings, optional register tokens, pre-norm blocks with LayerScale, final
-//! LayerNorm. One struct per checkpoint module; names follow the hub keys (facebookresearch/dinov2 vision_transformer.py; the dinov2 and transformers key names).
+//! LayerNorm. One struct per checkpoint module; names follow the hub keys (facebookresearch/dinov2
+//! vision_transformer.py and transformers modeling_dinov2.py).
 //!
 //! Shapes: B batch, 3 x H x W pixels, P patch (14), h = H/P, w = W/P, N = h*w patches,
 //! T = 1 + R + N tokens (R registers), D embed dim, Hd heads, d = D/Hd head dim.
@@ -337,39 +338,6 @@ impl Dinov2 {
             pooler_output,
             hidden_states,
         })
-    }
-
-    /// `get_intermediate_layers`: the outputs of blocks `indices` (0-based), final-normed when `norm`,
-    /// with CLS and registers dropped: each (B, N, D), plus the CLS tokens (B, D).
-    pub fn intermediate_layers(
-        &self,
-        pixels: &Tensor,
-        indices: &[usize],
-        norm: bool,
-    ) -> Result<Vec<(Tensor, Tensor)>> {
-        let out = self.forward(pixels)?;
-        let skip = 1 + self.cfg.num_register_tokens;
-        indices
-            .iter()
-            .map(|&i| {
-                let hs = out.hidden_states.get(i + 1).ok_or_else(|| {
-                    Error::Config(format!("block index {i} >= {} blocks", self.layers.len()))
-                })?;
-                let t = if norm {
-                    self.layernorm.forward(hs)
-                } else {
-                    hs.clone()
-                };
-                let n = t.dim(1);
-                Ok((t.slice(1, skip, n), t.slice(1, 0, 1).squeeze(1)))
-            })
-            .collect()
-    }
-
-    /// The last `n` blocks' indices, as DINOv2's `get_intermediate_layers(x, n)` takes an int.
-    pub fn last_n(&self, n: usize) -> Vec<usize> {
-        let l = self.layers.len();
-        (l.saturating_sub(n)..l).collect()
     }
 
     pub fn params(&self, prefix: &str, out: &mut Named) {

@@ -1,6 +1,7 @@
-//! The DPT decoder of Depth Anything V1/V2 (transformers `DepthAnythingForDepthEstimation`,
-//! Depth-Anything dpt.py; Depth-Anything dpt.py and transformers modeling_depth_anything.py): reassemble (1x1 projection, then x4 / x2 transposed conv, identity, or a
-//! stride-2 3x3 conv), 3x3 `convs` to the fusion width, four fusion layers (residual conv units,
+//! The DPT decoder of Depth Anything V1/V2 (transformers `DepthAnythingForDepthEstimation` in
+//! modeling_depth_anything.py, Depth-Anything's dpt.py): reassemble (1x1 projection, then x4 / x2
+//! transposed conv, identity, or a stride-2 3x3 conv), 3x3 `convs` to the fusion width, four
+//! fusion layers (residual conv units,
 //! bilinear align_corners=True upsampling, 1x1 projection), and the head.
 //!
 //! Shapes: B batch, ph x pw patch grid, D backbone width, C_i neck widths, F fusion width.

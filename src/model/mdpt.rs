@@ -14,7 +14,7 @@ use crate::error::Result;
 use crate::nn::{LayerNorm, Linear, Named};
 use crate::tensor::Tensor;
 
-pub const VIEWS: usize = 6;
+pub use crate::data::sample::VIEWS;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]

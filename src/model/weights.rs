@@ -1,6 +1,6 @@
 //! Checkpoint reading: safetensors files (single or sharded with `model.safetensors.index.json`),
 //! f32 / f16 / bf16 tensors, and the key maps from the published layouts to the one this crate uses
-//! (Hugging Face hub names, the dinov2 and transformers key names; Depth-Anything dpt.py and transformers modeling_depth_anything.py):
+//! (the Hugging Face hub names of transformers, facebookresearch/dinov2 and Depth-Anything's dpt.py):
 //! - transformers `Dinov2Model` (`embeddings.*`, `encoder.layer.N.*`, `layernorm.*`) and the newer
 //!   in-memory names (`attention.q_proj`, `mlp.gate_proj`, ...);
 //! - `DepthAnythingForDepthEstimation` (`backbone.` + the above, `neck.*`, `head.*`);
@@ -42,13 +42,7 @@ pub fn fresh_value(key: &str, shape: &[usize], seed: u64) -> Vec<f32> {
     let mut state = key.bytes().fold(seed ^ 0x9E37_79B9_7F4A_7C15, |h, b| {
         (h ^ b as u64).wrapping_mul(0x0100_0000_01B3)
     });
-    let mut next = move || {
-        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut next = move || (crate::rng::splitmix64(&mut state) >> 11) as f64 / (1u64 << 53) as f64;
     if leaf.ends_with("token") || leaf == "position_embeddings" || leaf == "register_tokens" {
         return (0..n)
             .map(|_| {
@@ -249,11 +243,6 @@ impl WeightStore {
                 }),
             },
         }
-    }
-
-    /// True when `key` is present or would be freshly initialised.
-    pub fn provides(&self, key: &str) -> bool {
-        self.contains(key) || self.fresh_for(key).is_some()
     }
 
     /// Uploads `key` as a tensor of `shape`.

@@ -1,5 +1,6 @@
 //! Training configuration, read from TOML or JSON (`dino-sd train --config FILE`). The recipe
-//! chooses between the paper's text and the authors' code where they differ (DINO-SD runner_dinosd.py and augmentation/).
+//! chooses between the paper's text and the authors' code where they differ (runner_dinosd.py,
+//! augmentation/).
 
 use crate::error::{Error, Result};
 use crate::model::dinosd::DinoSdConfig;

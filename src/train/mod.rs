@@ -1,7 +1,7 @@
-//! The DINO-SD training loop (DINO-SD runner_dinosd.py and augmentation/): batches of surround samples, two AugMix copies of
-//! every view, one forward pass over clean and augmented views, the recipe's loss, AdamW with
-//! encoder and decoder learning-rate groups under CosineAnnealingWarmRestarts, non-finite steps
-//! skipped and counted, checkpoints written atomically, exact resumption.
+//! The DINO-SD training loop (the authors' runner_dinosd.py): batches of surround samples, two
+//! AugMix copies of every view, one forward pass over clean and augmented views, the recipe's
+//! loss, AdamW with encoder and decoder learning-rate groups under CosineAnnealingWarmRestarts,
+//! non-finite steps skipped and counted, checkpoints written atomically, exact resumption.
 //!
 //! Determinism: the samples and augmentations of step t come from an RNG seeded by (seed, t), so a
 //! run resumed at step t sees exactly what the uninterrupted run saw.
@@ -11,6 +11,7 @@ pub mod config;
 pub mod source;
 
 use crate::data::augmix::AugMix;
+use crate::data::sample::{rgb_f32, to_planar};
 use crate::device::Device;
 use crate::error::{Error, Result};
 use crate::loss::{augmix_jsd, silog, smooth_loss, SilogForm, JSD_WEIGHT, SMOOTH_WEIGHT};
@@ -55,21 +56,6 @@ pub struct Trainer {
     /// the size the model was trained at.
     pub input_size: Option<[usize; 2]>,
     dev: Device,
-}
-
-/// Views (6, H, W, RGB u8) -> (6, 3, H, W) in [0, 1].
-fn to_chw(views: &[Vec<f32>], h: usize, w: usize) -> Vec<f32> {
-    let mut out = Vec::with_capacity(views.len() * 3 * h * w);
-    for v in views {
-        for c in 0..3 {
-            out.extend((0..h * w).map(|i| v[i * 3 + c]));
-        }
-    }
-    out
-}
-
-fn rgb_f32(img: &image::RgbImage) -> Vec<f32> {
-    img.as_raw().iter().map(|&b| b as f32 / 255.0).collect()
 }
 
 impl Trainer {
@@ -153,9 +139,10 @@ impl Trainer {
             gts.extend(gt);
         }
         let n = clean.len();
-        let mut all = to_chw(&clean, h, w);
+        let mut all = Vec::new();
+        to_planar(&clean, h, w, &mut all);
         for a in &aug {
-            all.extend(to_chw(a, h, w));
+            to_planar(a, h, w, &mut all);
         }
         let copies = if self.augmix.is_some() { 3 } else { 1 };
         let px = Tensor::from_slice(&self.dev, &all, &[copies * n, 3, h, w])?;

@@ -1,6 +1,6 @@
 //! AugMix (Hendrycks et al. 2020) as DINO-SD trains with it: google-research/augmix `augmentations.py` and
 //! `augment_and_mix.py`, in the variant DINO-SD ships (`augmentation/augmentations.py`, `augmix.py`,
-//! `config.py`; DINO-SD runner_dinosd.py and augmentation/; AugMix and scikit-image).
+//! `config.py`).
 //!
 //! * [`ops`]: the Pillow image ops, bit-exact.
 //! * [`Op`]: one augmentation with its level sampling (`int_parameter`, `float_parameter`, `sample_level`, the

@@ -24,16 +24,7 @@ use image::{Rgb, RgbImage};
 const SMOOTH_KERNEL: [f32; 9] = [1.0, 1.0, 1.0, 1.0, 5.0, 1.0, 1.0, 1.0, 1.0];
 const SMOOTH_DIVISOR: f32 = 13.0;
 
-/// Applies one 256-entry table per channel (`Image.point` on an RGB image).
-fn apply_luts(img: &RgbImage, luts: &[[u8; 256]; 3]) -> RgbImage {
-    let mut out = img.clone();
-    for p in out.pixels_mut() {
-        for c in 0..3 {
-            p.0[c] = luts[c][p.0[c] as usize];
-        }
-    }
-    out
-}
+use crate::data::preprocess::equalize::apply_luts;
 
 /// The same table for every channel.
 fn apply_lut(img: &RgbImage, lut: &[u8; 256]) -> RgbImage {

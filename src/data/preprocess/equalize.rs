@@ -17,8 +17,9 @@ fn histogram(img: &RgbImage, c: usize) -> [u64; 256] {
     h
 }
 
-/// Applies one LUT per channel.
-fn apply_luts(img: &RgbImage, luts: &[[u8; 256]; 3]) -> RgbImage {
+/// Applies one 256-entry table per channel (`Image.point` / `cv2.LUT` on an RGB image); the
+/// AugMix LUT ops use it too.
+pub(crate) fn apply_luts(img: &RgbImage, luts: &[[u8; 256]; 3]) -> RgbImage {
     let mut out = img.clone();
     for p in out.pixels_mut() {
         for c in 0..3 {
