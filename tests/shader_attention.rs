@@ -76,6 +76,8 @@ fn cross_attention_and_other_head_dims() {
     check(3, 13, 29, 64, 5);
     check(2, 17, 10, 32, 6);
     check(2, 5, 9, 6, 7);
+    // A head dim past 64 (one group of 8 queries per subgroup instead of three), odd counts.
+    check(2, 29, 19, 96, 8);
 }
 
 #[test]
