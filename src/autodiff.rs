@@ -116,6 +116,30 @@ fn tape_order(root: &Rc<Meta>) -> Vec<Rc<Meta>> {
     order
 }
 
+/// The pool bucket an f32 tensor of `shape` takes.
+fn pool_bytes(shape: &[usize]) -> u64 {
+    crate::device::pool::bucket_size(4 * shape.iter().product::<usize>() as u64)
+}
+
+/// Each distinct buffer the tape's rules saved, once, with the name of the first op that saved
+/// it and the buffer's shape.
+fn saved_storages(order: &[Rc<Meta>]) -> Vec<(&'static str, Vec<usize>)> {
+    let mut seen = std::collections::HashSet::new();
+    let mut out = Vec::new();
+    for m in order {
+        let Some(f) = &m.grad_fn else { continue };
+        if let Some(sv) = &*f.saved.borrow() {
+            for t in sv.inputs.iter().flatten().chain(&sv.output) {
+                let st = t.storage();
+                if seen.insert(st.id) {
+                    out.push((f.op.name(), st.shape.clone()));
+                }
+            }
+        }
+    }
+    out
+}
+
 /// What the tape behind a tensor holds, in pool bytes (each buffer rounded to its pool bucket).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct TapeBytes {
@@ -131,30 +155,17 @@ pub struct TapeBytes {
 impl Tensor {
     /// Measures the tape behind this tensor (before `backward` releases it).
     pub fn tape_bytes(&self) -> TapeBytes {
-        let bucket = |shape: &[usize]| {
-            crate::device::pool::bucket_size(4 * shape.iter().product::<usize>() as u64)
-        };
-        let (mut saved, mut outputs, mut seen) = (0, 0, std::collections::HashSet::new());
         let order = tape_order(&self.0.meta);
-        for m in &order {
-            let Some(f) = &m.grad_fn else { continue };
-            if !matches!(
-                f.op,
-                Op::Reshape | Op::Permute(_) | Op::Expand | Op::Slice { .. } | Op::Flip(_)
-            ) {
-                outputs += bucket(&m.shape);
-            }
-            if let Some(sv) = &*f.saved.borrow() {
-                for t in sv.inputs.iter().flatten().chain(&sv.output) {
-                    let st = t.storage();
-                    if seen.insert(st.id) {
-                        saved += bucket(&st.shape);
-                    }
-                }
-            }
-        }
+        let outputs = order
+            .iter()
+            .filter(|m| m.grad_fn.as_ref().is_some_and(|f| !f.op.is_view()))
+            .map(|m| pool_bytes(&m.shape))
+            .sum();
         TapeBytes {
-            saved,
+            saved: saved_storages(&order)
+                .iter()
+                .map(|(_, shape)| pool_bytes(shape))
+                .sum(),
             outputs,
             nodes: order.len(),
         }
@@ -163,25 +174,11 @@ impl Tensor {
     /// The tape's saved bytes grouped by the op whose rule saved them first and the saved
     /// tensor's shape: ("op [shape]", bytes, count), largest first.
     pub fn tape_saved_by_op(&self) -> Vec<(String, u64, usize)> {
-        let mut seen = std::collections::HashSet::new();
         let mut groups: HashMap<String, (u64, usize)> = HashMap::new();
-        for m in &tape_order(&self.0.meta) {
-            let Some(f) = &m.grad_fn else { continue };
-            if let Some(sv) = &*f.saved.borrow() {
-                for t in sv.inputs.iter().flatten().chain(&sv.output) {
-                    let st = t.storage();
-                    if seen.insert(st.id) {
-                        let bytes = crate::device::pool::bucket_size(
-                            4 * st.shape.iter().product::<usize>() as u64,
-                        );
-                        let e = groups
-                            .entry(format!("{} {:?}", f.op.name(), st.shape))
-                            .or_default();
-                        e.0 += bytes;
-                        e.1 += 1;
-                    }
-                }
-            }
+        for (op, shape) in saved_storages(&tape_order(&self.0.meta)) {
+            let e = groups.entry(format!("{op} {shape:?}")).or_default();
+            e.0 += pool_bytes(&shape);
+            e.1 += 1;
         }
         let mut v: Vec<(String, u64, usize)> =
             groups.into_iter().map(|(k, (b, n))| (k, b, n)).collect();

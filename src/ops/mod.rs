@@ -213,6 +213,14 @@ pub enum Op {
 }
 
 impl Op {
+    /// A layout change with no kernel (its output shares its input's buffer).
+    pub fn is_view(&self) -> bool {
+        matches!(
+            self,
+            Op::Reshape | Op::Permute(_) | Op::Expand | Op::Slice { .. } | Op::Flip(_)
+        )
+    }
+
     /// The op's name, for pipeline labels and messages.
     pub fn name(&self) -> &'static str {
         match self {

@@ -171,10 +171,7 @@ impl SavedTensor {
             let f = meta.grad_fn.as_ref()?;
             match f.op {
                 Op::Unary(UnaryOp::Gelu) | Op::LayerNorm { .. } => break,
-                Op::Reshape | Op::Permute(_) | Op::Expand | Op::Slice { .. } | Op::Flip(_) => {
-                    let next = f.next.first()?.clone()?;
-                    meta = next;
-                }
+                ref op if op.is_view() => meta = f.next.first()?.clone()?,
                 _ => return None,
             }
         }
