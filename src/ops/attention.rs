@@ -147,16 +147,15 @@ pub(crate) fn attention_backward(
         parts[1].push(ds.t().matmul(&qs).slice(1, 0, nk));
         parts[2].push(p.t().matmul(&g).slice(1, 0, nk));
     }
-    let shapes = [q.shape(), k.shape(), v.shape()];
-    let mut i = 0;
-    parts.map(|ts| {
-        let whole = match ts.len() {
-            1 => ts.into_iter().next().unwrap(),
-            _ => Tensor::concat(&ts, 0),
-        };
-        i += 1;
-        whole.reshape(shapes[i - 1])
-    })
+    let [dq, dk, dv] = parts.map(|ts| match ts.len() {
+        1 => ts.into_iter().next().unwrap(),
+        _ => Tensor::concat(&ts, 0),
+    });
+    [
+        dq.reshape(q.shape()),
+        dk.reshape(k.shape()),
+        dv.reshape(v.shape()),
+    ]
 }
 
 /// The fused forward: inputs (q, k, v), views [z, N, d] or [b, h, N, d] that `kernel_view`
