@@ -20,7 +20,7 @@ struct Params {
     v_off: u32, v_bs: u32, v_hs: u32, v_rs: u32,
     o_bs: u32, o_hs: u32, o_rs: u32,
 }
-@group(0) @binding(0) var<storage, read> p: Params;
+@group(0) @binding(0) var<storage, read> params: Params;
 @group(0) @binding(1) var<storage, read> q: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> k: array<vec4<f32>>;
 
@@ -29,11 +29,11 @@ const NEG: f32 = -3.0e38;
 @group(0) @binding(3) var<storage, read> v: array<vec4<f32>>;
 @group(0) @binding(4) var<storage, read_write> o: array<vec4<f32>>;   // (B, Nq, d)
 
-fn q_base(z: u32) -> u32 { return p.q_off + (z / p.heads) * p.q_bs + (z % p.heads) * p.q_hs; }
-fn k_base(z: u32) -> u32 { return p.k_off + (z / p.heads) * p.k_bs + (z % p.heads) * p.k_hs; }
-fn v_base(z: u32) -> u32 { return p.v_off + (z / p.heads) * p.v_bs + (z % p.heads) * p.v_hs; }
+fn q_base(p: Params, z: u32) -> u32 { return p.q_off + (z / p.heads) * p.q_bs + (z % p.heads) * p.q_hs; }
+fn k_base(p: Params, z: u32) -> u32 { return p.k_off + (z / p.heads) * p.k_bs + (z % p.heads) * p.k_hs; }
+fn v_base(p: Params, z: u32) -> u32 { return p.v_off + (z / p.heads) * p.v_bs + (z % p.heads) * p.v_hs; }
 
-fn o_base(z: u32) -> u32 { return (z / p.heads) * p.o_bs + (z % p.heads) * p.o_hs; }
+fn o_base(p: Params, z: u32) -> u32 { return (z / p.heads) * p.o_bs + (z % p.heads) * p.o_hs; }
 
 fn dot_row(x: array<vec4<f32>, D4>, base: u32) -> f32 {
     var s = vec4<f32>(0.0);
@@ -51,11 +51,12 @@ const OWN: u32 = (D4 + 7u) / 8u;
 // block of 8 keys instead of 8 * 2 * D4; the row sums l* stay per lane until the end.
 @compute @workgroup_size(8)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(subgroup_invocation_id) sid: u32) {
+    let p = params;
     let blocks = (p.nq + 7u) / 8u;
     let g = linear_group(wg, nwg);
     let z = min(g / blocks, p.b - 1u);
     let i0 = (g % blocks) * 8u;
-    let qrow = q_base(z) + min(i0 + sid, p.nq - 1u) * p.q_rs;
+    let qrow = q_base(p, z) + min(i0 + sid, p.nq - 1u) * p.q_rs;
     var qr: array<vec4<f32>, D4>;
     for (var e = 0u; e < D4; e++) { qr[e] = q[qrow + e] * p.scale; }
     var qb0: array<vec4<f32>, D4>;
@@ -77,8 +78,8 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var acc5: array<vec4<f32>, OWN>; var m5 = NEG; var l5 = 0.0;
     var acc6: array<vec4<f32>, OWN>; var m6 = NEG; var l6 = 0.0;
     var acc7: array<vec4<f32>, OWN>; var m7 = NEG; var l7 = 0.0;
-    let kb = k_base(z);
-    let vb = v_base(z);
+    let kb = k_base(p, z);
+    let vb = v_base(p, z);
     for (var j0 = 0u; j0 < p.nk; j0 += 8u) {
         let krow = kb + min(j0 + sid, p.nk - 1u) * p.k_rs;
         var s0 = vec4<f32>(0.0); var s1 = vec4<f32>(0.0); var s2 = vec4<f32>(0.0); var s3 = vec4<f32>(0.0); var s4 = vec4<f32>(0.0); var s5 = vec4<f32>(0.0); var s6 = vec4<f32>(0.0); var s7 = vec4<f32>(0.0);
@@ -142,7 +143,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let inv5 = 1.0 / subgroupAdd(l5);
     let inv6 = 1.0 / subgroupAdd(l6);
     let inv7 = 1.0 / subgroupAdd(l7);
-    let orow = o_base(z) + i0 * p.o_rs;
+    let orow = o_base(p, z) + i0 * p.o_rs;
     for (var t = 0u; t < OWN; t++) {
         let e = sid + 8u * t;
         if (e < D4 && g < p.b * blocks) {
@@ -160,15 +161,16 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 #else
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     let row = linear_id(wg, nwg, lid, 64u);
     if (row >= p.b * p.nq) { return; }
     let z = row / p.nq;
     var qr: array<vec4<f32>, D4>;
     var acc: array<vec4<f32>, D4>;
-    let qrow = q_base(z) + (row % p.nq) * p.q_rs;
+    let qrow = q_base(p, z) + (row % p.nq) * p.q_rs;
     for (var e = 0u; e < D4; e++) { qr[e] = q[qrow + e] * p.scale; acc[e] = vec4<f32>(0.0); }
-    let kb = k_base(z);
-    let vb = v_base(z);
+    let kb = k_base(p, z);
+    let vb = v_base(p, z);
     var m = NEG;
     var l = 0.0;
     for (var j = 0u; j < p.nk; j += 4u) {
@@ -193,7 +195,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         m = mn;
     }
     let inv = 1.0 / l;
-    let orow = o_base(z) + (row % p.nq) * p.o_rs;
+    let orow = o_base(p, z) + (row % p.nq) * p.o_rs;
     for (var e = 0u; e < D4; e++) { o[orow + e] = acc[e] * inv; }
 }
 #endif

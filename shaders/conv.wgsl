@@ -38,7 +38,7 @@ struct Params {
     blocks_x: u32,  // pixel blocks per row (CONVT: per phase)
     r_len: u32,     // CONV_DW: reduction elements per split
 }
-@group(0) @binding(0) var<storage, read> p: Params;
+@group(0) @binding(0) var<storage, read> params: Params;
 @group(0) @binding(1) var<storage, read> x: array<f32>;
 @group(0) @binding(2) var<storage, read> wt: array<f32>;
 #ifdef BIAS
@@ -49,7 +49,7 @@ struct Params {
 #endif
 
 // Writes the 4 x 4 block: rows are channels o0..o0+3, columns pixels (col0 + j * step) of row base.
-fn store(block: array<vec4<f32>, 4>, o0: u32, bz: u32, row: u32, rows: u32, cols: u32, col0: u32, step: u32) {
+fn store(p: Params, block: array<vec4<f32>, 4>, o0: u32, bz: u32, row: u32, rows: u32, cols: u32, col0: u32, step: u32) {
     var acc = block;
     for (var i = 0u; i < 4u; i++) {
         let o = o0 + i;
@@ -83,6 +83,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         @builtin(subgroup_invocation_id) sid: u32
 #endif
         ) {
+    let p = params;
     let t = linear_id(wg, nwg, lid, 64u);
     let cin = p.c;
     let nout = p.o;
@@ -338,25 +339,25 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         }
     }
     if (!live) { return; }
-    store(array<vec4<f32>, 4>(a0, a1, a2, a3), o0 + 0u, bz, oy, ohh, p.ow, ox0, 1u);
-    store(array<vec4<f32>, 4>(c0, c1, c2, c3), o0 + 0u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
-    store(array<vec4<f32>, 4>(a4, a5, a6, a7), o0 + 4u, bz, oy, ohh, p.ow, ox0, 1u);
-    store(array<vec4<f32>, 4>(c4, c5, c6, c7), o0 + 4u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
+    store(p, array<vec4<f32>, 4>(a0, a1, a2, a3), o0 + 0u, bz, oy, ohh, p.ow, ox0, 1u);
+    store(p, array<vec4<f32>, 4>(c0, c1, c2, c3), o0 + 0u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
+    store(p, array<vec4<f32>, 4>(a4, a5, a6, a7), o0 + 4u, bz, oy, ohh, p.ow, ox0, 1u);
+    store(p, array<vec4<f32>, 4>(c4, c5, c6, c7), o0 + 4u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
 #ifdef OBW
-    store(array<vec4<f32>, 4>(a8, a9, a10, a11), o0 + 8u, bz, oy, ohh, p.ow, ox0, 1u);
-    store(array<vec4<f32>, 4>(c8, c9, c10, c11), o0 + 8u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
-    store(array<vec4<f32>, 4>(a12, a13, a14, a15), o0 + 12u, bz, oy, ohh, p.ow, ox0, 1u);
-    store(array<vec4<f32>, 4>(c12, c13, c14, c15), o0 + 12u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
+    store(p, array<vec4<f32>, 4>(a8, a9, a10, a11), o0 + 8u, bz, oy, ohh, p.ow, ox0, 1u);
+    store(p, array<vec4<f32>, 4>(c8, c9, c10, c11), o0 + 8u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
+    store(p, array<vec4<f32>, 4>(a12, a13, a14, a15), o0 + 12u, bz, oy, ohh, p.ow, ox0, 1u);
+    store(p, array<vec4<f32>, 4>(c12, c13, c14, c15), o0 + 12u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
 #endif
 #ifdef OB32
-    store(array<vec4<f32>, 4>(a16, a17, a18, a19), o0 + 16u, bz, oy, ohh, p.ow, ox0, 1u);
-    store(array<vec4<f32>, 4>(c16, c17, c18, c19), o0 + 16u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
-    store(array<vec4<f32>, 4>(a20, a21, a22, a23), o0 + 20u, bz, oy, ohh, p.ow, ox0, 1u);
-    store(array<vec4<f32>, 4>(c20, c21, c22, c23), o0 + 20u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
-    store(array<vec4<f32>, 4>(a24, a25, a26, a27), o0 + 24u, bz, oy, ohh, p.ow, ox0, 1u);
-    store(array<vec4<f32>, 4>(c24, c25, c26, c27), o0 + 24u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
-    store(array<vec4<f32>, 4>(a28, a29, a30, a31), o0 + 28u, bz, oy, ohh, p.ow, ox0, 1u);
-    store(array<vec4<f32>, 4>(c28, c29, c30, c31), o0 + 28u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
+    store(p, array<vec4<f32>, 4>(a16, a17, a18, a19), o0 + 16u, bz, oy, ohh, p.ow, ox0, 1u);
+    store(p, array<vec4<f32>, 4>(c16, c17, c18, c19), o0 + 16u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
+    store(p, array<vec4<f32>, 4>(a20, a21, a22, a23), o0 + 20u, bz, oy, ohh, p.ow, ox0, 1u);
+    store(p, array<vec4<f32>, 4>(c20, c21, c22, c23), o0 + 20u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
+    store(p, array<vec4<f32>, 4>(a24, a25, a26, a27), o0 + 24u, bz, oy, ohh, p.ow, ox0, 1u);
+    store(p, array<vec4<f32>, 4>(c24, c25, c26, c27), o0 + 24u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
+    store(p, array<vec4<f32>, 4>(a28, a29, a30, a31), o0 + 28u, bz, oy, ohh, p.ow, ox0, 1u);
+    store(p, array<vec4<f32>, 4>(c28, c29, c30, c31), o0 + 28u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);
 #endif
 }
 #endif
@@ -367,6 +368,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 // consecutive input columns.
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     let t = linear_id(wg, nwg, lid, 64u);
     if (t >= p.n) { return; }
     let qb = t % p.blocks_x;
@@ -414,13 +416,13 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         }
     }
     let acc = array<vec4<f32>, 4>(a0, a1, a2, a3);
-    store(acc, o0, bz, iy, p.h, p.w, r + qb * 4u * p.sw, p.sw);
+    store(p, acc, o0, bz, iy, p.h, p.w, r + qb * 4u * p.sw, p.sw);
 }
 #endif
 
 #ifdef CONV_DW
 // CONV_DW: row o of split `split`'s partial weight gradient, columns n0 .. n0 + 7 (clipped).
-fn put_dw(lo: vec4<f32>, hi: vec4<f32>, o: u32, split: u32, ncols: u32, n0: u32) {
+fn put_dw(p: Params, lo: vec4<f32>, hi: vec4<f32>, o: u32, split: u32, ncols: u32, n0: u32) {
     if (o >= p.o) { return; }
     let base = (split * p.o + o) * ncols;
     for (var j = 0u; j < 4u; j++) {
@@ -442,6 +444,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         @builtin(subgroup_invocation_id) sid: u32
 #endif
         ) {
+    let p = params;
     let t = linear_id(wg, nwg, lid, 64u);
     if (t >= p.n) { return; }
     let kk = p.kh * p.kw;
@@ -709,41 +712,41 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     }
     if (!live) { return; }
     // Partial block of split `split`: rows o, columns n (the (S, O, C*KH*KW) layout).
-    put_dw(a0, c0, o0 + 0u, split, ncols, n0);
-    put_dw(a1, c1, o0 + 1u, split, ncols, n0);
-    put_dw(a2, c2, o0 + 2u, split, ncols, n0);
-    put_dw(a3, c3, o0 + 3u, split, ncols, n0);
-    put_dw(a4, c4, o0 + 4u, split, ncols, n0);
-    put_dw(a5, c5, o0 + 5u, split, ncols, n0);
-    put_dw(a6, c6, o0 + 6u, split, ncols, n0);
-    put_dw(a7, c7, o0 + 7u, split, ncols, n0);
+    put_dw(p, a0, c0, o0 + 0u, split, ncols, n0);
+    put_dw(p, a1, c1, o0 + 1u, split, ncols, n0);
+    put_dw(p, a2, c2, o0 + 2u, split, ncols, n0);
+    put_dw(p, a3, c3, o0 + 3u, split, ncols, n0);
+    put_dw(p, a4, c4, o0 + 4u, split, ncols, n0);
+    put_dw(p, a5, c5, o0 + 5u, split, ncols, n0);
+    put_dw(p, a6, c6, o0 + 6u, split, ncols, n0);
+    put_dw(p, a7, c7, o0 + 7u, split, ncols, n0);
 #ifdef OBW
-    put_dw(a8, c8, o0 + 8u, split, ncols, n0);
-    put_dw(a9, c9, o0 + 9u, split, ncols, n0);
-    put_dw(a10, c10, o0 + 10u, split, ncols, n0);
-    put_dw(a11, c11, o0 + 11u, split, ncols, n0);
-    put_dw(a12, c12, o0 + 12u, split, ncols, n0);
-    put_dw(a13, c13, o0 + 13u, split, ncols, n0);
-    put_dw(a14, c14, o0 + 14u, split, ncols, n0);
-    put_dw(a15, c15, o0 + 15u, split, ncols, n0);
+    put_dw(p, a8, c8, o0 + 8u, split, ncols, n0);
+    put_dw(p, a9, c9, o0 + 9u, split, ncols, n0);
+    put_dw(p, a10, c10, o0 + 10u, split, ncols, n0);
+    put_dw(p, a11, c11, o0 + 11u, split, ncols, n0);
+    put_dw(p, a12, c12, o0 + 12u, split, ncols, n0);
+    put_dw(p, a13, c13, o0 + 13u, split, ncols, n0);
+    put_dw(p, a14, c14, o0 + 14u, split, ncols, n0);
+    put_dw(p, a15, c15, o0 + 15u, split, ncols, n0);
 #endif
 #ifdef OB32
-    put_dw(a16, c16, o0 + 16u, split, ncols, n0);
-    put_dw(a17, c17, o0 + 17u, split, ncols, n0);
-    put_dw(a18, c18, o0 + 18u, split, ncols, n0);
-    put_dw(a19, c19, o0 + 19u, split, ncols, n0);
-    put_dw(a20, c20, o0 + 20u, split, ncols, n0);
-    put_dw(a21, c21, o0 + 21u, split, ncols, n0);
-    put_dw(a22, c22, o0 + 22u, split, ncols, n0);
-    put_dw(a23, c23, o0 + 23u, split, ncols, n0);
-    put_dw(a24, c24, o0 + 24u, split, ncols, n0);
-    put_dw(a25, c25, o0 + 25u, split, ncols, n0);
-    put_dw(a26, c26, o0 + 26u, split, ncols, n0);
-    put_dw(a27, c27, o0 + 27u, split, ncols, n0);
-    put_dw(a28, c28, o0 + 28u, split, ncols, n0);
-    put_dw(a29, c29, o0 + 29u, split, ncols, n0);
-    put_dw(a30, c30, o0 + 30u, split, ncols, n0);
-    put_dw(a31, c31, o0 + 31u, split, ncols, n0);
+    put_dw(p, a16, c16, o0 + 16u, split, ncols, n0);
+    put_dw(p, a17, c17, o0 + 17u, split, ncols, n0);
+    put_dw(p, a18, c18, o0 + 18u, split, ncols, n0);
+    put_dw(p, a19, c19, o0 + 19u, split, ncols, n0);
+    put_dw(p, a20, c20, o0 + 20u, split, ncols, n0);
+    put_dw(p, a21, c21, o0 + 21u, split, ncols, n0);
+    put_dw(p, a22, c22, o0 + 22u, split, ncols, n0);
+    put_dw(p, a23, c23, o0 + 23u, split, ncols, n0);
+    put_dw(p, a24, c24, o0 + 24u, split, ncols, n0);
+    put_dw(p, a25, c25, o0 + 25u, split, ncols, n0);
+    put_dw(p, a26, c26, o0 + 26u, split, ncols, n0);
+    put_dw(p, a27, c27, o0 + 27u, split, ncols, n0);
+    put_dw(p, a28, c28, o0 + 28u, split, ncols, n0);
+    put_dw(p, a29, c29, o0 + 29u, split, ncols, n0);
+    put_dw(p, a30, c30, o0 + 30u, split, ncols, n0);
+    put_dw(p, a31, c31, o0 + 31u, split, ncols, n0);
 #endif
 }
 #endif

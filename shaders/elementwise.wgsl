@@ -32,7 +32,7 @@ struct Params {
     o2: u32,
     step: array<u32, 6>,    // strided path: the digits of 64 in `shape` (see `advance`)
 }
-@group(0) @binding(0) var<storage, read> p: Params;
+@group(0) @binding(0) var<storage, read> params: Params;
 
 #ifdef FLAT4
 #define ELEM vec4<f32>
@@ -71,62 +71,102 @@ fn op(m: f32, a: f32, b: f32, P0: f32, P1: f32) -> f32 { return select(b, a, m !
 #endif
 
 #ifdef FLAT4
-// Input j at vec4 index q: its own vec4, or its single value broadcast when its stride is 0.
-fn ld0(q: u32, o: u32, s: vec3<u32>) -> vec4<f32> {
-    if (s.x == 0u) {
-        let e = o + (q * 4u / s.y) % s.z;
+// An input's position as digits (c, j) of the vec4 index q in the radix (B, I): j = q mod I and
+// c = (q / I) mod B. Kind 1 reads vec4 c (I = 1, B = block / 4), kind 0 the single value c
+// (I = inner / 4, B = block) broadcast to the vec4. An invocation divides only for its first
+// element and then steps 64 vec4s at a time by digit addition: integer division has no SIMD
+// instruction, so on lavapipe it is a scalar loop over the lanes.
+struct Pat {
+    kind: u32,
+    i: u32,
+    b: u32,
+    dj: u32,   // the digits of 64
+    dc: u32,
+}
+
+fn pat(s: array<i32, 6>) -> Pat {
+    let kind = u32(s[0]);
+    let i = select(1u, u32(s[1]) / 4u, kind == 0u);
+    let b = select(u32(s[2]) / 4u, u32(s[2]), kind == 0u);
+    return Pat(kind, i, b, 64u % i, (64u / i) % b);
+}
+
+fn digits(q: u32, t: Pat) -> vec2<u32> {
+    return vec2<u32>((q / t.i) % t.b, q % t.i);
+}
+
+// The digits of q + 64 (each digit and step is below its radix, so one carry each).
+fn next(d: vec2<u32>, t: Pat) -> vec2<u32> {
+    let j = d.y + t.dj;
+    let carry = select(0u, 1u, j >= t.i);
+    let c = d.x + t.dc + carry;
+    return vec2<u32>(select(c, c - t.b, c >= t.b), j - carry * t.i);
+}
+
+fn ld0(d: vec2<u32>, o: u32, t: Pat) -> vec4<f32> {
+    if (t.kind == 0u) {
+        let e = o + d.x;
         return vec4<f32>(in0[e / 4u][e % 4u]);
     }
-    return in0[o / 4u + q % (s.z / 4u)];
+    return in0[o / 4u + d.x];
 }
 #ifndef UNARY
-fn ld1(q: u32, o: u32, s: vec3<u32>) -> vec4<f32> {
-    if (s.x == 0u) {
-        let e = o + (q * 4u / s.y) % s.z;
+fn ld1(d: vec2<u32>, o: u32, t: Pat) -> vec4<f32> {
+    if (t.kind == 0u) {
+        let e = o + d.x;
         return vec4<f32>(in1[e / 4u][e % 4u]);
     }
-    return in1[o / 4u + q % (s.z / 4u)];
+    return in1[o / 4u + d.x];
 }
 #endif
 #ifdef WHERE
-fn ld2(q: u32, o: u32, s: vec3<u32>) -> vec4<f32> {
-    if (s.x == 0u) {
-        let e = o + (q * 4u / s.y) % s.z;
+fn ld2(d: vec2<u32>, o: u32, t: Pat) -> vec4<f32> {
+    if (t.kind == 0u) {
+        let e = o + d.x;
         return vec4<f32>(in2[e / 4u][e % 4u]);
     }
-    return in2[o / 4u + q % (s.z / 4u)];
+    return in2[o / 4u + d.x];
 }
 #endif
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     let n4 = p.n / 4u;
     let p0 = p.p0;
     let p1 = p.p1;
+    let q0 = chunk_id(wg, nwg, lid, 0u);
     let o0 = p.o0;
-    let s0 = vec3<u32>(u32(p.s0[0]), u32(p.s0[1]), u32(p.s0[2]));
+    let t0 = pat(p.s0);
+    var d0 = digits(q0, t0);
 #ifndef UNARY
     let o1 = p.o1;
-    let s1 = vec3<u32>(u32(p.s1[0]), u32(p.s1[1]), u32(p.s1[2]));
+    let t1 = pat(p.s1);
+    var d1 = digits(q0, t1);
 #endif
 #ifdef WHERE
     let o2 = p.o2;
-    let s2 = vec3<u32>(u32(p.s2[0]), u32(p.s2[1]), u32(p.s2[2]));
+    let t2 = pat(p.s2);
+    var d2 = digits(q0, t2);
 #endif
     for (var k = 0u; k < ELEMS_PER_THREAD; k++) {
         let q = chunk_id(wg, nwg, lid, k);
         if (q >= n4) { return; }
-        let x0 = ld0(q, o0, s0);
+        let x0 = ld0(d0, o0, t0);
+        d0 = next(d0, t0);
 #ifdef UNARY
         out[q] = vec4<f32>(op(x0.x, p0, p1), op(x0.y, p0, p1), op(x0.z, p0, p1), op(x0.w, p0, p1));
 #endif
 #ifdef WHERE
-        let x1 = ld1(q, o1, s1);
-        let x2 = ld2(q, o2, s2);
+        let x1 = ld1(d1, o1, t1);
+        let x2 = ld2(d2, o2, t2);
+        d1 = next(d1, t1);
+        d2 = next(d2, t2);
         out[q] = vec4<f32>(op(x0.x, x1.x, x2.x, p0, p1), op(x0.y, x1.y, x2.y, p0, p1), op(x0.z, x1.z, x2.z, p0, p1), op(x0.w, x1.w, x2.w, p0, p1));
 #else
 #ifndef UNARY
-        let x1 = ld1(q, o1, s1);
+        let x1 = ld1(d1, o1, t1);
+        d1 = next(d1, t1);
         out[q] = vec4<f32>(op(x0.x, x1.x, p0, p1), op(x0.y, x1.y, p0, p1), op(x0.z, x1.z, p0, p1), op(x0.w, x1.w, p0, p1));
 #endif
 #endif
@@ -135,6 +175,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 #else
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     let n = p.n;
     let p0 = p.p0;
     let p1 = p.p1;

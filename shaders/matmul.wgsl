@@ -31,7 +31,7 @@ struct Params {
     a_rs: u32,      // ASTRIDE: element strides of A's rows and along K
     a_ks: u32,
 }
-@group(0) @binding(0) var<storage, read> p: Params;
+@group(0) @binding(0) var<storage, read> params: Params;
 
 #ifdef TRANS_B
 #ifdef KVEC
@@ -58,6 +58,7 @@ fn dot4(x: ELT, y0: ELT, y1: ELT, y2: ELT, y3: ELT) -> vec4<f32> {
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     let t = linear_id(wg, nwg, lid, 64u);
     let tn = t % p.tiles_n;
     let tm = (t / p.tiles_n) % p.tiles_m;
@@ -106,12 +107,28 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 }
 #else
 #ifdef VEC
+#ifdef TEX
+// TEX: A and B were copied into rgba32float textures (device::TexOperand; one batch, no offsets):
+// a texel fetch is a SIMD gather on lavapipe, a storage load at per-lane addresses a scalar loop.
+@group(0) @binding(1) var ta: texture_2d<f32>;                    // (M, K/4 texels)
+@group(0) @binding(2) var tb: texture_2d<f32>;                    // (K, N/4); BT: (N, K/4)
+#else
 #ifdef ASTRIDE
 @group(0) @binding(1) var<storage, read> a: array<f32>;           // strided (batch?, M, K)
 #else
 @group(0) @binding(1) var<storage, read> a: array<vec4<f32>>;     // (batch?, M, K/4)
 #endif
 @group(0) @binding(2) var<storage, read> b: array<vec4<f32>>;     // (batch?, K, N/4); BT: (batch?, N, K/4)
+#endif
+
+// B's vec4 `col` of row `row`: `row` is the row's first vec4 (storage) or its index (TEX).
+fn bload(row: u32, col: u32) -> vec4<f32> {
+#ifdef TEX
+    return textureLoad(tb, vec2<u32>(col, row), 0);
+#else
+    return b[row + col];
+#endif
+}
 #ifdef BIAS
 @group(0) @binding(3) var<storage, read> bias: array<vec4<f32>>;  // (N/4)
 @group(0) @binding(4) var<storage, read_write> c: array<vec4<f32>>; // (batch, M, N/4)
@@ -125,21 +142,25 @@ fn mac(acc: vec4<f32>, a: vec4<f32>, b0: vec4<f32>, b1: vec4<f32>, b2: vec4<f32>
 }
 
 // Writes row r, column vec4s c0 and c0 + 1 of C, clipped to M and N/4.
-fn put(cb: u32, r: u32, c0: u32, n4: u32, v0: vec4<f32>, v1: vec4<f32>) {
+fn put(p: Params, cb: u32, r: u32, c0: u32, n4: u32, v0: vec4<f32>, v1: vec4<f32>) {
     if (r >= p.m) { return; }
     c[cb + r * n4 + c0] = v0;
     if (c0 + 1u < n4) { c[cb + r * n4 + c0 + 1u] = v1; }
 }
 
 // A[row, 4 kk .. 4 kk + 3]: `row` is the row's first element (ASTRIDE) or vec4 (otherwise).
-fn aload(row: u32, kk: u32) -> vec4<f32> {
+fn aload(p: Params, row: u32, kk: u32) -> vec4<f32> {
 #ifdef ASTRIDE
     let k0 = kk * 4u;
     let kc = min(vec4<u32>(k0, k0 + 1u, k0 + 2u, k0 + 3u), vec4<u32>(p.k - 1u));
     let v = vec4<f32>(a[row + kc.x * p.a_ks], a[row + kc.y * p.a_ks], a[row + kc.z * p.a_ks], a[row + kc.w * p.a_ks]);
     return select(vec4<f32>(0.0), v, vec4<u32>(k0, k0 + 1u, k0 + 2u, k0 + 3u) < vec4<u32>(p.k));
 #else
+#ifdef TEX
+    return textureLoad(ta, vec2<u32>(kk, row), 0);
+#else
     return a[row + kk];
+#endif
 #endif
 }
 
@@ -151,6 +172,7 @@ fn aload(row: u32, kk: u32) -> vec4<f32> {
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32,
         @builtin(subgroup_invocation_id) sid: u32) {
+    let p = params;
     let g = linear_group(wg, nwg);
     let tn = g % p.tiles_n;
     let tm = (g / p.tiles_n) % p.tiles_m;
@@ -167,8 +189,13 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let rs = p.a_rs;
 #else
     let k4 = p.k / 4u;
+#ifdef TEX
+    let abase = 0u;     // rows are texture rows
+    let rs = 1u;
+#else
     let abase = (p.a_off + z * p.a_bs) / 4u;
     let rs = k4;
+#endif
 #endif
     let arow0 = abase + min(r0 + 0u + sid % 8u, p.m - 1u) * rs;
     let arow1 = abase + min(r0 + 8u + sid % 8u, p.m - 1u) * rs;
@@ -177,10 +204,17 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let klast = p.k - 1u;
 #ifdef BT
     // Rows of the stored B^T for the lane's 8 columns (clamped to the last column, never stored).
-    let bt0 = bbase + (cl0 * 4u + 0u) * k4; let bt1 = bbase + (cl0 * 4u + 1u) * k4;
-    let bt2 = bbase + (cl0 * 4u + 2u) * k4; let bt3 = bbase + (cl0 * 4u + 3u) * k4;
-    let bt4 = bbase + (cl1 * 4u + 0u) * k4; let bt5 = bbase + (cl1 * 4u + 1u) * k4;
-    let bt6 = bbase + (cl1 * 4u + 2u) * k4; let bt7 = bbase + (cl1 * 4u + 3u) * k4;
+#ifdef TEX
+    let bts = 1u;
+    let btb = 0u;
+#else
+    let bts = k4;
+    let btb = bbase;
+#endif
+    let bt0 = btb + (cl0 * 4u + 0u) * bts; let bt1 = btb + (cl0 * 4u + 1u) * bts;
+    let bt2 = btb + (cl0 * 4u + 2u) * bts; let bt3 = btb + (cl0 * 4u + 3u) * bts;
+    let bt4 = btb + (cl1 * 4u + 0u) * bts; let bt5 = btb + (cl1 * 4u + 1u) * bts;
+    let bt6 = btb + (cl1 * 4u + 2u) * bts; let bt7 = btb + (cl1 * 4u + 3u) * bts;
 #endif
     var acc0_0 = vec4<f32>(0.0); var acc0_1 = vec4<f32>(0.0); var acc1_0 = vec4<f32>(0.0); var acc1_1 = vec4<f32>(0.0); var acc2_0 = vec4<f32>(0.0); var acc2_1 = vec4<f32>(0.0); var acc3_0 = vec4<f32>(0.0); var acc3_1 = vec4<f32>(0.0);
     var acc4_0 = vec4<f32>(0.0); var acc4_1 = vec4<f32>(0.0); var acc5_0 = vec4<f32>(0.0); var acc5_1 = vec4<f32>(0.0); var acc6_0 = vec4<f32>(0.0); var acc6_1 = vec4<f32>(0.0); var acc7_0 = vec4<f32>(0.0); var acc7_1 = vec4<f32>(0.0);
@@ -192,24 +226,33 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var acc28_0 = vec4<f32>(0.0); var acc28_1 = vec4<f32>(0.0); var acc29_0 = vec4<f32>(0.0); var acc29_1 = vec4<f32>(0.0); var acc30_0 = vec4<f32>(0.0); var acc30_1 = vec4<f32>(0.0); var acc31_0 = vec4<f32>(0.0); var acc31_1 = vec4<f32>(0.0);
     for (var kk = 0u; kk < k4; kk++) {
 #ifdef BT
+#ifdef TEX
+        let t0 = bload(bt0, kk); let t1 = bload(bt1, kk); let t2 = bload(bt2, kk); let t3 = bload(bt3, kk);
+        let t4 = bload(bt4, kk); let t5 = bload(bt5, kk); let t6 = bload(bt6, kk); let t7 = bload(bt7, kk);
+#else
         let t0 = b[bt0 + kk]; let t1 = b[bt1 + kk]; let t2 = b[bt2 + kk]; let t3 = b[bt3 + kk];
         let t4 = b[bt4 + kk]; let t5 = b[bt5 + kk]; let t6 = b[bt6 + kk]; let t7 = b[bt7 + kk];
+#endif
         let b0_0 = vec4<f32>(t0.x, t1.x, t2.x, t3.x); let b0_1 = vec4<f32>(t4.x, t5.x, t6.x, t7.x);
         let b1_0 = vec4<f32>(t0.y, t1.y, t2.y, t3.y); let b1_1 = vec4<f32>(t4.y, t5.y, t6.y, t7.y);
         let b2_0 = vec4<f32>(t0.z, t1.z, t2.z, t3.z); let b2_1 = vec4<f32>(t4.z, t5.z, t6.z, t7.z);
         let b3_0 = vec4<f32>(t0.w, t1.w, t2.w, t3.w); let b3_1 = vec4<f32>(t4.w, t5.w, t6.w, t7.w);
 #else
         // B rows 4 kk .. 4 kk + 3 (clamped to the last row in a K tail, where A reads 0).
+#ifdef TEX
+        let bk = min(vec4<u32>(kk * 4u, kk * 4u + 1u, kk * 4u + 2u, kk * 4u + 3u), vec4<u32>(klast));
+#else
         let bk = min(vec4<u32>(kk * 4u, kk * 4u + 1u, kk * 4u + 2u, kk * 4u + 3u), vec4<u32>(klast)) * n4 + bbase;
-        let b0_0 = b[bk.x + cl0]; let b0_1 = b[bk.x + cl1];
-        let b1_0 = b[bk.y + cl0]; let b1_1 = b[bk.y + cl1];
-        let b2_0 = b[bk.z + cl0]; let b2_1 = b[bk.z + cl1];
-        let b3_0 = b[bk.w + cl0]; let b3_1 = b[bk.w + cl1];
 #endif
-        let av0 = aload(arow0, kk);
-        let av1 = aload(arow1, kk);
-        let av2 = aload(arow2, kk);
-        let av3 = aload(arow3, kk);
+        let b0_0 = bload(bk.x, cl0); let b0_1 = bload(bk.x, cl1);
+        let b1_0 = bload(bk.y, cl0); let b1_1 = bload(bk.y, cl1);
+        let b2_0 = bload(bk.z, cl0); let b2_1 = bload(bk.z, cl1);
+        let b3_0 = bload(bk.w, cl0); let b3_1 = bload(bk.w, cl1);
+#endif
+        let av0 = aload(p, arow0, kk);
+        let av1 = aload(p, arow1, kk);
+        let av2 = aload(p, arow2, kk);
+        let av3 = aload(p, arow3, kk);
         let a0 = subgroupBroadcast(av0, 0u); acc0_0 = mac(acc0_0, a0, b0_0, b1_0, b2_0, b3_0); acc0_1 = mac(acc0_1, a0, b0_1, b1_1, b2_1, b3_1);
         let a1 = subgroupBroadcast(av0, 1u); acc1_0 = mac(acc1_0, a1, b0_0, b1_0, b2_0, b3_0); acc1_1 = mac(acc1_1, a1, b0_1, b1_1, b2_1, b3_1);
         let a2 = subgroupBroadcast(av0, 2u); acc2_0 = mac(acc2_0, a2, b0_0, b1_0, b2_0, b3_0); acc2_1 = mac(acc2_1, a2, b0_1, b1_1, b2_1, b3_1);
@@ -257,22 +300,22 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 #endif
     if (c0 >= n4 || g >= p.batch * p.tiles_m * p.tiles_n) { return; }
     let cb = z * p.m * n4;
-    put(cb, r0 + 0u, c0, n4, acc0_0, acc0_1); put(cb, r0 + 1u, c0, n4, acc1_0, acc1_1);
-    put(cb, r0 + 2u, c0, n4, acc2_0, acc2_1); put(cb, r0 + 3u, c0, n4, acc3_0, acc3_1);
-    put(cb, r0 + 4u, c0, n4, acc4_0, acc4_1); put(cb, r0 + 5u, c0, n4, acc5_0, acc5_1);
-    put(cb, r0 + 6u, c0, n4, acc6_0, acc6_1); put(cb, r0 + 7u, c0, n4, acc7_0, acc7_1);
-    put(cb, r0 + 8u, c0, n4, acc8_0, acc8_1); put(cb, r0 + 9u, c0, n4, acc9_0, acc9_1);
-    put(cb, r0 + 10u, c0, n4, acc10_0, acc10_1); put(cb, r0 + 11u, c0, n4, acc11_0, acc11_1);
-    put(cb, r0 + 12u, c0, n4, acc12_0, acc12_1); put(cb, r0 + 13u, c0, n4, acc13_0, acc13_1);
-    put(cb, r0 + 14u, c0, n4, acc14_0, acc14_1); put(cb, r0 + 15u, c0, n4, acc15_0, acc15_1);
-    put(cb, r0 + 16u, c0, n4, acc16_0, acc16_1); put(cb, r0 + 17u, c0, n4, acc17_0, acc17_1);
-    put(cb, r0 + 18u, c0, n4, acc18_0, acc18_1); put(cb, r0 + 19u, c0, n4, acc19_0, acc19_1);
-    put(cb, r0 + 20u, c0, n4, acc20_0, acc20_1); put(cb, r0 + 21u, c0, n4, acc21_0, acc21_1);
-    put(cb, r0 + 22u, c0, n4, acc22_0, acc22_1); put(cb, r0 + 23u, c0, n4, acc23_0, acc23_1);
-    put(cb, r0 + 24u, c0, n4, acc24_0, acc24_1); put(cb, r0 + 25u, c0, n4, acc25_0, acc25_1);
-    put(cb, r0 + 26u, c0, n4, acc26_0, acc26_1); put(cb, r0 + 27u, c0, n4, acc27_0, acc27_1);
-    put(cb, r0 + 28u, c0, n4, acc28_0, acc28_1); put(cb, r0 + 29u, c0, n4, acc29_0, acc29_1);
-    put(cb, r0 + 30u, c0, n4, acc30_0, acc30_1); put(cb, r0 + 31u, c0, n4, acc31_0, acc31_1);
+    put(p, cb, r0 + 0u, c0, n4, acc0_0, acc0_1); put(p, cb, r0 + 1u, c0, n4, acc1_0, acc1_1);
+    put(p, cb, r0 + 2u, c0, n4, acc2_0, acc2_1); put(p, cb, r0 + 3u, c0, n4, acc3_0, acc3_1);
+    put(p, cb, r0 + 4u, c0, n4, acc4_0, acc4_1); put(p, cb, r0 + 5u, c0, n4, acc5_0, acc5_1);
+    put(p, cb, r0 + 6u, c0, n4, acc6_0, acc6_1); put(p, cb, r0 + 7u, c0, n4, acc7_0, acc7_1);
+    put(p, cb, r0 + 8u, c0, n4, acc8_0, acc8_1); put(p, cb, r0 + 9u, c0, n4, acc9_0, acc9_1);
+    put(p, cb, r0 + 10u, c0, n4, acc10_0, acc10_1); put(p, cb, r0 + 11u, c0, n4, acc11_0, acc11_1);
+    put(p, cb, r0 + 12u, c0, n4, acc12_0, acc12_1); put(p, cb, r0 + 13u, c0, n4, acc13_0, acc13_1);
+    put(p, cb, r0 + 14u, c0, n4, acc14_0, acc14_1); put(p, cb, r0 + 15u, c0, n4, acc15_0, acc15_1);
+    put(p, cb, r0 + 16u, c0, n4, acc16_0, acc16_1); put(p, cb, r0 + 17u, c0, n4, acc17_0, acc17_1);
+    put(p, cb, r0 + 18u, c0, n4, acc18_0, acc18_1); put(p, cb, r0 + 19u, c0, n4, acc19_0, acc19_1);
+    put(p, cb, r0 + 20u, c0, n4, acc20_0, acc20_1); put(p, cb, r0 + 21u, c0, n4, acc21_0, acc21_1);
+    put(p, cb, r0 + 22u, c0, n4, acc22_0, acc22_1); put(p, cb, r0 + 23u, c0, n4, acc23_0, acc23_1);
+    put(p, cb, r0 + 24u, c0, n4, acc24_0, acc24_1); put(p, cb, r0 + 25u, c0, n4, acc25_0, acc25_1);
+    put(p, cb, r0 + 26u, c0, n4, acc26_0, acc26_1); put(p, cb, r0 + 27u, c0, n4, acc27_0, acc27_1);
+    put(p, cb, r0 + 28u, c0, n4, acc28_0, acc28_1); put(p, cb, r0 + 29u, c0, n4, acc29_0, acc29_1);
+    put(p, cb, r0 + 30u, c0, n4, acc30_0, acc30_1); put(p, cb, r0 + 31u, c0, n4, acc31_0, acc31_1);
 }
 #else
 @group(0) @binding(1) var<storage, read> a: array<f32>;
@@ -286,6 +329,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     let t = linear_id(wg, nwg, lid, 64u);
     let tn = t % p.tiles_n;
     let tm = (t / p.tiles_n) % p.tiles_m;

@@ -11,7 +11,7 @@ struct Params {
     d: u32,
     eps: f32,
 }
-@group(0) @binding(0) var<storage, read> p: Params;
+@group(0) @binding(0) var<storage, read> params: Params;
 @group(0) @binding(1) var<storage, read> x: array<f32>;           // (rows, d)
 #ifdef AFFINE
 @group(0) @binding(2) var<storage, read> w: array<f32>;           // (d)
@@ -42,6 +42,7 @@ fn weight(k: u32) -> f32 {
 #ifdef ROW_PER_THREAD
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     let row = linear_id(wg, nwg, lid, 64u);
     if (row >= p.rows) { return; }
     let base = row * p.d;
@@ -97,6 +98,7 @@ fn reduce_sum(v: f32, lid: u32) -> f32 {
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     let row = linear_group(wg, nwg);
     if (row >= p.rows) { return; }
     let base = row * p.d;

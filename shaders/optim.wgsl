@@ -15,7 +15,7 @@ struct Params {
     bc2_sqrt: f32,
     g_off: u32,
 }
-@group(0) @binding(0) var<storage, read> p: Params;
+@group(0) @binding(0) var<storage, read> params: Params;
 @group(0) @binding(1) var<storage, read> grad: array<f32>;          // (n)
 @group(0) @binding(2) var<storage, read_write> param: array<f32>;   // (n)
 @group(0) @binding(3) var<storage, read_write> m: array<f32>;       // (n)
@@ -23,6 +23,7 @@ struct Params {
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     for (var k = 0u; k < ELEMS_PER_THREAD; k++) {
         let i = chunk_id(wg, nwg, lid, k);
         if (i >= p.n) { return; }

@@ -9,7 +9,7 @@ struct Params {
     a: f32,
     b: f32,
 }
-@group(0) @binding(0) var<storage, read> p: Params;
+@group(0) @binding(0) var<storage, read> params: Params;
 @group(0) @binding(1) var<storage, read_write> out: array<f32>;
 
 fn pcg(v: u32) -> u32 {
@@ -25,6 +25,7 @@ fn unit(h: u32) -> f32 {
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     for (var k = 0u; k < ELEMS_PER_THREAD; k++) {
         let i = chunk_id(wg, nwg, lid, k);
         if (i >= p.n) { return; }

@@ -17,11 +17,11 @@ struct Params {
     shape: array<u32, 6>,
     strides: array<i32, 6>,
 }
-@group(0) @binding(0) var<storage, read> p: Params;
+@group(0) @binding(0) var<storage, read> params: Params;
 @group(0) @binding(1) var<storage, read> x: array<f32>;        // view (n_out * r elements)
 @group(0) @binding(2) var<storage, read_write> out: array<f32>; // (n_out)
 
-fn load(o: u32, k: u32) -> f32 {
+fn load(p: Params, o: u32, k: u32) -> f32 {
     return x[at(coords(o * p.r + k, NDIM, p.shape), NDIM, p.strides, p.offset)];
 }
 
@@ -40,6 +40,7 @@ fn combine(a: f32, b: f32) -> f32 { return max(a, b); }
 // threads read neighbouring elements).
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     let o = linear_id(wg, nwg, lid, 64u);
     if (o >= p.n_out) { return; }
     var e = i32(p.offset) + i32(o) * p.strides[0];
@@ -56,11 +57,12 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 #ifdef ROW_PER_THREAD
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     let o = linear_id(wg, nwg, lid, 64u);
     if (o >= p.n_out) { return; }
     var acc = INIT;
     for (var k = 0u; k < p.r; k++) {
-        acc = combine(acc, load(o, k));
+        acc = combine(acc, load(p, o, k));
     }
     out[o] = acc;
 }
@@ -68,6 +70,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 var<workgroup> part: array<f32, 64>;
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     let o = linear_group(wg, nwg);
     if (o >= p.n_out) { return; }
     var acc = INIT;
@@ -81,7 +84,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     }
 #else
     for (var k = lid; k < p.r; k += 64u) {
-        acc = combine(acc, load(o, k));
+        acc = combine(acc, load(p, o, k));
     }
 #endif
     part[lid] = acc;

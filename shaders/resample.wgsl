@@ -16,13 +16,14 @@ struct Params {
     step_o: u32,     // 64 / inner
     step_i: u32,     // 64 % inner
 }
-@group(0) @binding(0) var<storage, read> p: Params;
+@group(0) @binding(0) var<storage, read> params: Params;
 @group(0) @binding(1) var<storage, read> x: array<f32>;          // (outer, in_len, inner)
 @group(0) @binding(2) var<storage, read> table: array<f32>;      // (out_len, TAPS, 2)
 @group(0) @binding(3) var<storage, read_write> out: array<f32>;  // (outer, out_len, inner)
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     let g = linear_group(wg, nwg);
     let j = g % p.out_len;
     let chunk = g / p.out_len;

@@ -19,11 +19,12 @@ struct Params {
     dst_strides: array<i32, 6>,
     step: array<u32, 6>,        // the digits of 64 in `shape` (see `advance`)
 }
-@group(0) @binding(0) var<storage, read> p: Params;
+@group(0) @binding(0) var<storage, read> params: Params;
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     let shape = p.shape;
     let step = p.step;
     var c = coords(chunk_id(wg, nwg, lid, 0u), NDIM, shape);
@@ -48,11 +49,12 @@ struct Params {
     src_strides: array<i32, 6>,
     step: array<u32, 6>,        // the digits of 64 in `shape` (see `advance`)
 }
-@group(0) @binding(0) var<storage, read> p: Params;
+@group(0) @binding(0) var<storage, read> params: Params;
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     let shape = p.shape;
     let step = p.step;
     var co = coords(chunk_id(wg, nwg, lid, 0u), NDIM, shape);
@@ -83,12 +85,13 @@ struct Params {
     n_idx: u32,
     src_off: u32,
 }
-@group(0) @binding(0) var<storage, read> p: Params;
+@group(0) @binding(0) var<storage, read> params: Params;
 @group(0) @binding(1) var<storage, read> src: array<f32>;      // (outer, src_len, inner)
 @group(0) @binding(2) var<storage, read> idx: array<f32>;      // (n_idx) row indices
 @group(0) @binding(3) var<storage, read_write> dst: array<f32>; // (outer, dst_len, inner)
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     for (var k = 0u; k < ELEMS_PER_THREAD; k++) {
         let i = chunk_id(wg, nwg, lid, k);
         if (i >= p.n) { return; }

@@ -9,13 +9,14 @@ struct Params {
     offset: u32,
     n: u32,
 }
-@group(0) @binding(0) var<storage, read> p: Params;
+@group(0) @binding(0) var<storage, read> params: Params;
 @group(0) @binding(1) var<storage, read> x: array<f32>;          // (rows, d)
 @group(0) @binding(2) var<storage, read_write> y: array<f32>;    // (rows, d)
 
 #ifdef ROW_PER_THREAD
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     let row = linear_id(wg, nwg, lid, 64u);
     if (row >= p.rows) { return; }
     let base = p.offset + row * p.d;
@@ -57,6 +58,7 @@ fn reduce_sum(v: f32, lid: u32) -> f32 {
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     let row = linear_group(wg, nwg);
     if (row >= p.rows) { return; }
     let base = p.offset + row * p.d;

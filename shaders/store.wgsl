@@ -10,13 +10,14 @@ struct Params {
     value: f32,
     src_off: u32,
 }
-@group(0) @binding(0) var<storage, read> p: Params;
+@group(0) @binding(0) var<storage, read> params: Params;
 
 #ifdef FILL
 @group(0) @binding(1) var<storage, read_write> dst: array<f32>;   // (n)
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     for (var k = 0u; k < ELEMS_PER_THREAD; k++) {
         let i = chunk_id(wg, nwg, lid, k);
         if (i >= p.n) { return; }
@@ -31,6 +32,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     for (var k = 0u; k < ELEMS_PER_THREAD; k++) {
         let i = chunk_id(wg, nwg, lid, k);
         if (i >= p.n) { return; }
@@ -46,6 +48,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     let pairs = (p.n + 1u) / 2u;
     for (var k = 0u; k < ELEMS_PER_THREAD; k++) {
         let i = chunk_id(wg, nwg, lid, k);
@@ -63,6 +66,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     for (var k = 0u; k < ELEMS_PER_THREAD; k++) {
         let i = chunk_id(wg, nwg, lid, k);
         if (i >= p.n) { return; }
@@ -78,6 +82,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
     var bad = false;
     for (var k = 0u; k < ELEMS_PER_THREAD; k++) {
         let i = chunk_id(wg, nwg, lid, k);

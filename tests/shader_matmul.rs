@@ -217,3 +217,85 @@ fn matmul_strided_a_and_k_tails() {
         );
     }
 }
+
+/// The texture path (operands copied into rgba32float textures, the default on CPU adapters)
+/// and the storage path give the naive product: plain, with bias, B stored transposed (a linear
+/// layer), a batch of A rows against a shared B, an A that starts inside its buffer; and a K that
+/// no texture copy can take (rows not 256 bytes apart) falls back to the storage kernel.
+#[test]
+fn texture_operands_match_the_storage_path_and_the_reference() {
+    let Some(dev) = dev() else { return };
+    let (m, k, n) = (70, 128, 192);
+    let big = Host::new(&rand_vec(41, 3 * m * k), &[3 * m, k]);
+    let b = Host::new(&rand_vec(42, k * n), &[1, k, n]);
+    let w = Host::new(&rand_vec(43, n * k), &[n, k]);
+    let bias = Host::new(&rand_vec(44, n), &[n]);
+    let odd = Host::new(&rand_vec(45, m * 72), &[1, m, 72]);
+    let odd_b = Host::new(&rand_vec(46, 72 * n), &[1, 72, n]);
+    let rows = |h: &Host, r0: usize, r1: usize, cols: usize| Host {
+        shape: vec![1, r1 - r0, cols],
+        data: h.data[r0 * cols..r1 * cols].to_vec(),
+    };
+    let run = |textures: bool| {
+        dev.set_texture_operands(textures);
+        let before = dev.texture_copies();
+        let gb = upload(dev, &big);
+        let a_mid = gb.slice(0, m, 2 * m).reshape(&[1, m, k]); // starts m * k floats in
+        let a3 = gb.reshape(&[3, m, k]);
+        let out = vec![
+            a_mid.matmul(&upload(dev, &b)).to_vec().unwrap(),
+            a_mid
+                .matmul_bias(&upload(dev, &b), &upload(dev, &bias))
+                .to_vec()
+                .unwrap(),
+            a_mid
+                .linear(&upload(dev, &w), Some(&upload(dev, &bias)))
+                .to_vec()
+                .unwrap(),
+            a3.matmul(&upload(dev, &b)).to_vec().unwrap(),
+            upload(dev, &odd)
+                .matmul(&upload(dev, &odd_b))
+                .to_vec()
+                .unwrap(),
+        ];
+        dev.set_texture_operands(dev.caps().texture_operands);
+        (out, dev.texture_copies() - before)
+    };
+    let a_mid = rows(&big, m, 2 * m, k);
+    let plain = matmul_ref(&a_mid, &b, 1);
+    let with_bias: Vec<f64> = plain
+        .iter()
+        .enumerate()
+        .map(|(i, v)| v + bias.data[i % n])
+        .collect();
+    let wt = Host {
+        shape: vec![1, k, n],
+        data: w.permute(&[1, 0]).data,
+    };
+    let linear: Vec<f64> = matmul_ref(&a_mid, &wt, 1)
+        .iter()
+        .enumerate()
+        .map(|(i, v)| v + bias.data[i % n])
+        .collect();
+    let batched = matmul_ref(
+        &Host {
+            shape: vec![3, m, k],
+            data: big.data.clone(),
+        },
+        &b,
+        3,
+    );
+    let wants = [plain, with_bias, linear, batched, matmul_ref(&odd, &odd_b, 1)];
+    let names = ["A@B", "A@B + bias", "linear (B^T)", "3 batches of A @ shared B", "K = 72"];
+    let (tex, grown) = run(true);
+    let (storage, _) = run(false);
+    for i in 0..wants.len() {
+        assert_close(&format!("texture path {}", names[i]), &tex[i], &wants[i], Tol::ACCUM);
+        assert_close(&format!("storage path {}", names[i]), &storage[i], &wants[i], Tol::ACCUM);
+    }
+    // Both operands of the four products that fit went through textures.
+    assert!(
+        grown >= 8,
+        "the texture path copied {grown} operands into textures, not 8"
+    );
+}

@@ -1,5 +1,11 @@
 // Strided indexing shared by the elementwise, reduce and shape kernels.
 // A view is (shape, strides, offset) with up to 6 dimensions; strides are signed (flip).
+//
+// Every kernel binds its parameter block as `params` and copies it once, as the first statement of
+// its entry point (`let p = params;`); helpers take `p` as an argument. Lavapipe loads a storage
+// buffer at a lane-uniform address once only outside all control flow: inside a loop or branch each
+// of the 8 SIMD lanes loads it on its own, and a parameter read in a kernel's inner loop cost more
+// than the arithmetic (tests/shaders_validate.rs checks the rule on every variant).
 
 // Row-major coordinates of linear index `i` in `shape` (the first `ndim` entries are used).
 fn coords(i: u32, ndim: u32, shape: array<u32, 6>) -> array<u32, 6> {

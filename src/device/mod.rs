@@ -34,6 +34,9 @@ pub struct Caps {
     pub subgroup_max_size: u32,
     pub timestamps: bool,
     pub pipeline_cache: bool,
+    /// Matmul operands are read through textures (CPU adapters; `DINO_SD_TEXTURE_OPERANDS=0|1`
+    /// overrides, `Device::set_texture_operands` switches at run time).
+    pub texture_operands: bool,
 }
 
 #[derive(Clone)]
@@ -49,7 +52,7 @@ pub(crate) struct Inner {
     pub caps: Caps,
     pool: Pool,
     pipelines: Mutex<HashMap<String, Arc<wgpu::ComputePipeline>>>,
-    layouts: Mutex<HashMap<(usize, usize), Arc<(wgpu::BindGroupLayout, wgpu::PipelineLayout)>>>,
+    layouts: Mutex<HashMap<(usize, usize, usize), Arc<(wgpu::BindGroupLayout, wgpu::PipelineLayout)>>>,
     errors: Arc<Mutex<Vec<String>>>,
     lost: Arc<Mutex<Option<String>>>,
     checked_shaders: bool,
@@ -57,6 +60,11 @@ pub(crate) struct Inner {
     timer: Mutex<Option<Vec<wgpu::Buffer>>>,
     dispatches: AtomicU64,
     submissions: AtomicU64,
+    texture_operands: std::sync::atomic::AtomicBool,
+    /// Operand textures by (width, height, operand slot), created once and reused in order.
+    textures: Mutex<HashMap<(u32, u32, usize), Arc<(wgpu::Texture, wgpu::TextureView)>>>,
+    texture_bytes: AtomicU64,
+    texture_copies: AtomicU64,
 }
 
 /// Kernel launches and queue submissions (readbacks included) since the device was created.
@@ -74,9 +82,32 @@ pub struct Dispatch<'a> {
     pub entry: &'static str,
     pub defines: Vec<(&'static str, String)>,
     pub params: Vec<u32>,
+    /// Operands read through rgba32float textures (bound first, after the parameter block).
+    pub textures: Vec<TexOperand<'a>>,
     pub reads: Vec<&'a wgpu::Buffer>,
     pub writes: Vec<&'a wgpu::Buffer>,
     pub workgroups: u32,
+}
+
+/// A row-major f32 matrix in a buffer, copied into a `width` x `height` rgba32float texture (4
+/// floats per texel) before the dispatch that reads it. On lavapipe a texel fetch is a SIMD gather
+/// while a storage-buffer load at per-lane addresses is a scalar loop over the 8 lanes: the
+/// matmul's operand loads are about 18x cheaper through a texture (GPU-NOTES.md).
+#[derive(Clone, Copy)]
+pub struct TexOperand<'a> {
+    pub buffer: &'a wgpu::Buffer,
+    /// Byte offset of the first row (a multiple of 16).
+    pub offset: u64,
+    /// Texels per row: the row's floats / 4, with rows `4 * width` floats apart (a multiple of 64).
+    pub width: u32,
+    pub height: u32,
+}
+
+/// Whether `rows` x `cols` f32 (row-major, `offset` floats in) can be copied into a texture:
+/// rows a multiple of 256 bytes apart (the copy's row alignment), within the texture size limit.
+pub fn texture_fits(dev: &Device, rows: usize, cols: usize, offset: usize) -> bool {
+    let max = dev.limits().max_texture_dimension_2d as usize;
+    cols % 64 == 0 && offset % 4 == 0 && cols / 4 <= max && rows <= max && rows > 0
 }
 
 /// Splits a 1-D workgroup count onto (x, y) so that x stays within the per-axis limit. Shaders
@@ -196,7 +227,13 @@ impl Device {
             subgroup_max_size: info.subgroup_max_size,
             timestamps: features.contains(wgpu::Features::TIMESTAMP_QUERY),
             pipeline_cache: features.contains(wgpu::Features::PIPELINE_CACHE),
+            texture_operands: match std::env::var("DINO_SD_TEXTURE_OPERANDS").as_deref() {
+                Ok("0") => false,
+                Ok("1") => true,
+                _ => info.device_type == wgpu::DeviceType::Cpu,
+            },
         };
+        let tex_ops = caps.texture_operands;
         let checked_shaders =
             cfg!(debug_assertions) || std::env::var_os("DINO_SD_CHECKED_SHADERS").is_some();
         Ok(Device {
@@ -213,8 +250,12 @@ impl Device {
                 lost,
                 checked_shaders,
                 timer: Mutex::new(None),
+                texture_operands: std::sync::atomic::AtomicBool::new(tex_ops),
                 dispatches: AtomicU64::new(0),
                 submissions: AtomicU64::new(0),
+                                textures: Mutex::new(HashMap::new()),
+                texture_bytes: AtomicU64::new(0),
+                texture_copies: AtomicU64::new(0),
             }),
         })
     }
@@ -230,6 +271,52 @@ impl Device {
     }
     pub fn wgpu(&self) -> (&wgpu::Device, &wgpu::Queue) {
         (&self.inner.device, &self.inner.queue)
+    }
+    /// Whether matmul operands go through textures now (see `Caps::texture_operands`).
+    pub fn texture_operands(&self) -> bool {
+        self.inner.texture_operands.load(Ordering::Relaxed)
+    }
+    /// Switches the texture path of the matmul operands on or off (both paths give the same
+    /// values; tests run each).
+    pub fn set_texture_operands(&self, on: bool) {
+        self.inner.texture_operands.store(on, Ordering::Relaxed)
+    }
+    /// Bytes held by the operand textures (outside the buffer pool; created once per shape).
+    pub fn texture_bytes(&self) -> u64 {
+        self.inner.texture_bytes.load(Ordering::Relaxed)
+    }
+
+    /// Operands copied into textures so far.
+    pub fn texture_copies(&self) -> u64 {
+        self.inner.texture_copies.load(Ordering::Relaxed)
+    }
+
+    /// The operand texture of (width, height) for slot `slot` of a dispatch.
+    fn texture(&self, width: u32, height: u32, slot: usize) -> Arc<(wgpu::Texture, wgpu::TextureView)> {
+        let mut map = self.inner.textures.lock().unwrap();
+        map.entry((width, height, slot))
+            .or_insert_with(|| {
+                let t = self.inner.device.create_texture(&wgpu::TextureDescriptor {
+                    label: Some("operand"),
+                    size: wgpu::Extent3d {
+                        width,
+                        height,
+                        depth_or_array_layers: 1,
+                    },
+                    mip_level_count: 1,
+                    sample_count: 1,
+                    dimension: wgpu::TextureDimension::D2,
+                    format: wgpu::TextureFormat::Rgba32Float,
+                    usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+                    view_formats: &[],
+                });
+                self.inner
+                    .texture_bytes
+                    .fetch_add(16 * width as u64 * height as u64, Ordering::Relaxed);
+                let v = t.create_view(&Default::default());
+                Arc::new((t, v))
+            })
+            .clone()
     }
     pub fn is_cpu(&self) -> bool {
         self.inner.info.device_type == wgpu::DeviceType::Cpu
@@ -395,11 +482,12 @@ impl Device {
 
     fn layout(
         &self,
+        textures: usize,
         reads: usize,
         writes: usize,
     ) -> Arc<(wgpu::BindGroupLayout, wgpu::PipelineLayout)> {
         let mut map = self.inner.layouts.lock().unwrap();
-        map.entry((reads, writes))
+        map.entry((textures, reads, writes))
             .or_insert_with(|| {
                 let entry = |binding: u32, read_only: bool| wgpu::BindGroupLayoutEntry {
                     binding,
@@ -412,8 +500,19 @@ impl Device {
                     count: None,
                 };
                 let mut entries = vec![entry(0, true)];
-                entries.extend((0..reads).map(|i| entry(1 + i as u32, true)));
-                entries.extend((0..writes).map(|i| entry((1 + reads + i) as u32, false)));
+                entries.extend((0..textures).map(|i| wgpu::BindGroupLayoutEntry {
+                    binding: 1 + i as u32,
+                    visibility: wgpu::ShaderStages::COMPUTE,
+                    ty: wgpu::BindingType::Texture {
+                        sample_type: wgpu::TextureSampleType::Float { filterable: false },
+                        view_dimension: wgpu::TextureViewDimension::D2,
+                        multisampled: false,
+                    },
+                    count: None,
+                }));
+                let first = 1 + textures;
+                entries.extend((0..reads).map(|i| entry((first + i) as u32, true)));
+                entries.extend((0..writes).map(|i| entry((first + reads + i) as u32, false)));
                 let bgl =
                     self.inner
                         .device
@@ -439,10 +538,11 @@ impl Device {
         let mut defs = d.defines.clone();
         defs.sort();
         let key = format!(
-            "{}:{}:{:?}:{}/{}",
+            "{}:{}:{:?}:{}/{}/{}",
             d.shader,
             d.entry,
             defs,
+            d.textures.len(),
             d.reads.len(),
             d.writes.len()
         );
@@ -465,7 +565,7 @@ impl Device {
                 dev.create_shader_module_trusted(desc, wgpu::ShaderRuntimeChecks::unchecked())
             }
         };
-        let layout = self.layout(d.reads.len(), d.writes.len());
+        let layout = self.layout(d.textures.len(), d.reads.len(), d.writes.len());
         let pipeline = dev.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
             label: Some(&key),
             layout: Some(&layout.1),
@@ -489,12 +589,25 @@ impl Device {
     }
 }
 
-/// Records dispatches into one compute pass and submits every `MAX_DISPATCHES_PER_SUBMIT`.
+/// One recorded command: a dispatch, or the copy of an operand into its texture (between passes).
+enum Recorded {
+    Dispatch(Arc<wgpu::ComputePipeline>, wgpu::BindGroup, (u32, u32)),
+    ToTexture {
+        buffer: wgpu::Buffer,
+        offset: u64,
+        texture: Arc<(wgpu::Texture, wgpu::TextureView)>,
+    },
+}
+
+/// Records dispatches into compute passes (split where an operand is copied into a texture) and
+/// submits every `MAX_DISPATCHES_PER_SUBMIT` dispatches.
 pub(crate) struct Recorder {
     dev: Device,
     params: Vec<u32>,
     params_buf: PooledBuffer,
-    recorded: Vec<(Arc<wgpu::ComputePipeline>, wgpu::BindGroup, (u32, u32))>,
+    recorded: Vec<Recorded>,
+    /// Dispatches among `recorded` (each has a parameter slot).
+    dispatched: usize,
     /// Buffers and tensors that must stay alive until the batch is submitted.
     pub hold: Vec<Box<dyn std::any::Any>>,
 }
@@ -507,6 +620,7 @@ impl Recorder {
             params: Vec::new(),
             params_buf,
             recorded: Vec::new(),
+            dispatched: 0,
             hold: Vec::new(),
         })
     }
@@ -518,12 +632,34 @@ impl Recorder {
             d.entry
         );
         let pipeline = self.dev.pipeline(&d)?;
-        let slot = self.recorded.len() as u64;
+        let slot = self.dispatched as u64;
         let words = (PARAM_SLOT / 4) as usize;
         let mut block = d.params.clone();
         block.resize(words, 0);
         self.params.extend_from_slice(&block);
-        let layout = self.dev.layout(d.reads.len(), d.writes.len());
+        let layout = self
+            .dev
+            .layout(d.textures.len(), d.reads.len(), d.writes.len());
+        let mut textures = Vec::with_capacity(d.textures.len());
+        for (slot, t) in d.textures.iter().enumerate() {
+            assert!(
+                t.offset % 16 == 0,
+                "{}: texture operand offset {} is not a whole texel",
+                d.shader,
+                t.offset
+            );
+            let tex = self.dev.texture(t.width, t.height, slot);
+            self.dev
+                .inner
+                .texture_copies
+                .fetch_add(1, Ordering::Relaxed);
+            self.recorded.push(Recorded::ToTexture {
+                buffer: t.buffer.clone(),
+                offset: t.offset,
+                texture: tex.clone(),
+            });
+            textures.push(tex);
+        }
         let mut entries = vec![wgpu::BindGroupEntry {
             binding: 0,
             resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
@@ -532,9 +668,16 @@ impl Recorder {
                 size: wgpu::BufferSize::new(PARAM_SLOT),
             }),
         }];
-        for (i, b) in d.reads.iter().chain(d.writes.iter()).enumerate() {
+        for (i, t) in textures.iter().enumerate() {
             entries.push(wgpu::BindGroupEntry {
                 binding: 1 + i as u32,
+                resource: wgpu::BindingResource::TextureView(&t.1),
+            });
+        }
+        let first = 1 + textures.len() as u32;
+        for (i, b) in d.reads.iter().chain(d.writes.iter()).enumerate() {
+            entries.push(wgpu::BindGroupEntry {
+                binding: first + i as u32,
                 resource: b.as_entire_binding(),
             });
         }
@@ -547,8 +690,10 @@ impl Recorder {
                 layout: &layout.0,
                 entries: &entries,
             });
-        self.recorded.push((pipeline, bg, grid(d.workgroups)));
-        if self.recorded.len() == MAX_DISPATCHES_PER_SUBMIT {
+        self.recorded
+            .push(Recorded::Dispatch(pipeline, bg, grid(d.workgroups)));
+        self.dispatched += 1;
+        if self.dispatched == MAX_DISPATCHES_PER_SUBMIT {
             self.flush()?;
         }
         Ok(())
@@ -579,20 +724,53 @@ impl Recorder {
                 count: 2,
             })
         });
-        {
+        // The timestamps: the start of the first pass and the end of the last one (the pass that
+        // follows the last texture copy).
+        let last_pass = self
+            .recorded
+            .iter()
+            .rposition(|r| matches!(r, Recorded::ToTexture { .. }))
+            .map_or(0, |c| c + 1);
+        let mut first = true;
+        let mut i = 0;
+        while i < self.recorded.len() {
+            if let Recorded::ToTexture {
+                buffer,
+                offset,
+                texture,
+            } = &self.recorded[i]
+            {
+                let size = texture.0.size();
+                enc.copy_buffer_to_texture(
+                    wgpu::TexelCopyBufferInfo {
+                        buffer,
+                        layout: wgpu::TexelCopyBufferLayout {
+                            offset: *offset,
+                            bytes_per_row: Some(16 * size.width),
+                            rows_per_image: None,
+                        },
+                    },
+                    texture.0.as_image_copy(),
+                    size,
+                );
+                i += 1;
+                continue;
+            }
             let timestamp_writes = queries.as_ref().map(|q| wgpu::ComputePassTimestampWrites {
                 query_set: q,
-                beginning_of_pass_write_index: Some(0),
-                end_of_pass_write_index: Some(1),
+                beginning_of_pass_write_index: first.then_some(0),
+                end_of_pass_write_index: (i >= last_pass).then_some(1),
             });
+            first = false;
             let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
                 label: Some("dino-sd"),
                 timestamp_writes,
             });
-            for (p, bg, (x, y)) in &self.recorded {
+            while let Some(Recorded::Dispatch(p, bg, (x, y))) = self.recorded.get(i) {
                 pass.set_pipeline(p);
                 pass.set_bind_group(0, bg, &[]);
                 pass.dispatch_workgroups(*x, *y, 1);
+                i += 1;
             }
         }
         if let Some(q) = &queries {
@@ -615,9 +793,10 @@ impl Recorder {
         inner.queue.submit([enc.finish()]);
         inner
             .dispatches
-            .fetch_add(self.recorded.len() as u64, Ordering::Relaxed);
+            .fetch_add(self.dispatched as u64, Ordering::Relaxed);
         inner.submissions.fetch_add(1, Ordering::Relaxed);
         self.recorded.clear();
+        self.dispatched = 0;
         self.params.clear();
         // The parameter buffer of the submitted batch goes back to the pool with the held tensors.
         let fresh = self

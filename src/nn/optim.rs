@@ -121,7 +121,8 @@ impl AdamW {
                 entry: "main",
                 defines: vec![],
                 params: p.0,
-                reads: vec![&bufs[0]],
+                textures: vec![],
+            reads: vec![&bufs[0]],
                 writes: vec![&bufs[1], &bufs[2], &bufs[3]],
                 workgroups: groups_elem(n),
             })?;

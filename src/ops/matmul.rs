@@ -2,7 +2,7 @@
 //! `linear` in PyTorch's [out, in] weight layout. Shader: matmul.wgsl.
 
 use super::Op;
-use crate::device::Recorder;
+use crate::device::{texture_fits, Dispatch, Recorder, TexOperand};
 use crate::error::Result;
 use crate::tensor::exec::{buffer, dispatch, groups64, Params};
 use crate::tensor::layout::broadcast_shapes;
@@ -166,16 +166,39 @@ pub(crate) fn encode_matmul(
     if bias {
         defs.push(("BIAS", String::new()));
     }
-    let refs: Vec<&wgpu::Buffer> = bufs.iter().collect();
-    dispatch(
-        rec,
-        "matmul.wgsl",
-        defs,
-        p,
-        &refs,
-        out,
-        groups64(batch * tiles_m * tiles_n * threads),
-    )
+    // One product of whole rows (no batch, A read as stored): both operands through textures
+    // where the device reads them faster that way and their rows fit a texture copy.
+    let (b_rows, b_cols) = if trans_b { (n, k) } else { (k, n) };
+    let dev = a.device();
+    let tex = vec
+        && a_fast
+        && batch == 1
+        && dev.texture_operands()
+        && texture_fits(dev, m, k, ao)
+        && texture_fits(dev, b_rows, b_cols, bo);
+    let textures = if tex {
+        defs.push(("TEX", String::new()));
+        let op = |buf, offset: usize, rows: usize, cols: usize| TexOperand {
+            buffer: buf,
+            offset: 4 * offset as u64,
+            width: (cols / 4) as u32,
+            height: rows as u32,
+        };
+        vec![op(&bufs[0], ao, m, k), op(&bufs[1], bo, b_rows, b_cols)]
+    } else {
+        vec![]
+    };
+    let refs: Vec<&wgpu::Buffer> = bufs.iter().skip(textures.len()).collect();
+    rec.dispatch(Dispatch {
+        shader: "matmul.wgsl",
+        entry: "main",
+        defines: defs,
+        params: p.0,
+        textures,
+        reads: refs,
+        writes: vec![out],
+        workgroups: groups64(batch * tiles_m * tiles_n * threads),
+    })
 }
 
 /// Column lanes per row block of the VEC kernel for an M x N product: a workgroup computes

@@ -304,6 +304,7 @@ pub(crate) fn dispatch(
         entry: "main",
         defines,
         params: params.0,
+        textures: vec![],
         reads: reads.to_vec(),
         writes: vec![out],
         workgroups,
