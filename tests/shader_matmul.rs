@@ -299,3 +299,29 @@ fn texture_operands_match_the_storage_path_and_the_reference() {
         "the texture path copied {grown} operands into textures, not 8"
     );
 }
+
+/// GPU timing over a batch whose compute passes are split by texture copies: the first pass
+/// writes the start, the last the end, the passes between write nothing (wgpu refuses empty
+/// timestamp writes).
+#[test]
+fn gpu_timer_spans_passes_split_by_texture_copies() {
+    let Some(dev) = dev() else { return };
+    if !dev.caps().timestamps {
+        return;
+    }
+    let a = upload(dev, &Host::new(&rand_vec(51, 64 * 64), &[64, 64]));
+    let b = upload(dev, &Host::new(&rand_vec(52, 64 * 128), &[64, 128]));
+    dino_sd::tensor::realize_all(&[a.clone(), b.clone()]).unwrap();
+    dev.set_texture_operands(true);
+    assert!(dev.start_gpu_timer());
+    // Three products in one batch: passes split by six operand copies.
+    let c = a.matmul(&b).relu();
+    let d = a.matmul(&b).add(&c);
+    let e = a.matmul(&b).add(&d);
+    let got = e.to_vec();
+    let ms = dev.stop_gpu_timer();
+    dev.set_texture_operands(dev.caps().texture_operands);
+    got.unwrap();
+    let ms = ms.unwrap().expect("timestamps were on");
+    assert!(ms >= 0.0 && ms.is_finite(), "GPU time {ms} ms");
+}

@@ -756,11 +756,15 @@ impl Recorder {
                 i += 1;
                 continue;
             }
-            let timestamp_writes = queries.as_ref().map(|q| wgpu::ComputePassTimestampWrites {
-                query_set: q,
-                beginning_of_pass_write_index: first.then_some(0),
-                end_of_pass_write_index: (i >= last_pass).then_some(1),
-            });
+            let (begin, end) = (first.then_some(0), (i >= last_pass).then_some(1));
+            let timestamp_writes = queries
+                .as_ref()
+                .filter(|_| begin.is_some() || end.is_some())
+                .map(|q| wgpu::ComputePassTimestampWrites {
+                    query_set: q,
+                    beginning_of_pass_write_index: begin,
+                    end_of_pass_write_index: end,
+                });
             first = false;
             let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
                 label: Some("dino-sd"),
