@@ -148,13 +148,25 @@ fn put(p: Params, cb: u32, r: u32, c0: u32, n4: u32, v0: vec4<f32>, v1: vec4<f32
     if (c0 + 1u < n4) { c[cb + r * n4 + c0 + 1u] = v1; }
 }
 
-// A[row, 4 kk .. 4 kk + 3]: `row` is the row's first element (ASTRIDE) or vec4 (otherwise).
+// A[row, 4 kk .. 4 kk + 3]: `row` is the row's first element (ASTRIDE) or vec4 (otherwise), or
+// with TEX the row's index.
 fn aload(p: Params, row: u32, kk: u32) -> vec4<f32> {
 #ifdef ASTRIDE
     let k0 = kk * 4u;
+#ifdef TEX
+    // TEX with ASTRIDE: A^T is stored, (K, M) row-major, in a (K, M/4 texels) texture; row m of A
+    // is component m % 4 of texel column m / 4 in the texture rows k0 .. k0 + 3.
+    let kc = min(vec4<u32>(k0, k0 + 1u, k0 + 2u, k0 + 3u), vec4<u32>(p.k - 1u));
+    let x = row / 4u;
+    let c = row % 4u;
+    let v = vec4<f32>(textureLoad(ta, vec2<u32>(x, kc.x), 0)[c], textureLoad(ta, vec2<u32>(x, kc.y), 0)[c],
+                      textureLoad(ta, vec2<u32>(x, kc.z), 0)[c], textureLoad(ta, vec2<u32>(x, kc.w), 0)[c]);
+    return select(vec4<f32>(0.0), v, vec4<u32>(k0, k0 + 1u, k0 + 2u, k0 + 3u) < vec4<u32>(p.k));
+#else
     let kc = min(vec4<u32>(k0, k0 + 1u, k0 + 2u, k0 + 3u), vec4<u32>(p.k - 1u));
     let v = vec4<f32>(a[row + kc.x * p.a_ks], a[row + kc.y * p.a_ks], a[row + kc.z * p.a_ks], a[row + kc.w * p.a_ks]);
     return select(vec4<f32>(0.0), v, vec4<u32>(k0, k0 + 1u, k0 + 2u, k0 + 3u) < vec4<u32>(p.k));
+#endif
 #else
 #ifdef TEX
     return textureLoad(ta, vec2<u32>(kk, row), 0);
@@ -185,8 +197,13 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let bbase = (p.b_off + z * p.b_bs) / 4u;
 #ifdef ASTRIDE
     let k4 = (p.k + 3u) / 4u;
+#ifdef TEX
+    let abase = 0u;     // rows are texel columns x 4 + component
+    let rs = 1u;
+#else
     let abase = p.a_off + z * p.a_bs;
     let rs = p.a_rs;
+#endif
 #else
     let k4 = p.k / 4u;
 #ifdef TEX

@@ -232,6 +232,9 @@ fn texture_operands_match_the_storage_path_and_the_reference() {
     let bias = Host::new(&rand_vec(44, n), &[n]);
     let odd = Host::new(&rand_vec(45, m * 72), &[1, m, 72]);
     let odd_b = Host::new(&rand_vec(46, 72 * n), &[1, 72, n]);
+    // A weight gradient x^T g: x [T, k] stored, T = 70 tokens (a K tail).
+    let x = Host::new(&rand_vec(47, m * k), &[m, k]);
+    let g = Host::new(&rand_vec(48, m * n), &[1, m, n]);
     let rows = |h: &Host, r0: usize, r1: usize, cols: usize| Host {
         shape: vec![1, r1 - r0, cols],
         data: h.data[r0 * cols..r1 * cols].to_vec(),
@@ -255,6 +258,11 @@ fn texture_operands_match_the_storage_path_and_the_reference() {
             a3.matmul(&upload(dev, &b)).to_vec().unwrap(),
             upload(dev, &odd)
                 .matmul(&upload(dev, &odd_b))
+                .to_vec()
+                .unwrap(),
+            upload(dev, &x)
+                .t()
+                .matmul(&upload(dev, &g).reshape(&[m, n]))
                 .to_vec()
                 .unwrap(),
         ];
@@ -285,18 +293,36 @@ fn texture_operands_match_the_storage_path_and_the_reference() {
         &b,
         3,
     );
-    let wants = [plain, with_bias, linear, batched, matmul_ref(&odd, &odd_b, 1)];
-    let names = ["A@B", "A@B + bias", "linear (B^T)", "3 batches of A @ shared B", "K = 72"];
+    let xt = Host {
+        shape: vec![1, k, m],
+        data: x.permute(&[1, 0]).data,
+    };
+    let wants = [
+        plain,
+        with_bias,
+        linear,
+        batched,
+        matmul_ref(&odd, &odd_b, 1),
+        matmul_ref(&xt, &g, 1),
+    ];
+    let names = [
+        "A@B",
+        "A@B + bias",
+        "linear (B^T)",
+        "3 batches of A @ shared B",
+        "K = 72",
+        "x^T g, A stored transposed, K = 70",
+    ];
     let (tex, grown) = run(true);
     let (storage, _) = run(false);
     for i in 0..wants.len() {
         assert_close(&format!("texture path {}", names[i]), &tex[i], &wants[i], Tol::ACCUM);
         assert_close(&format!("storage path {}", names[i]), &storage[i], &wants[i], Tol::ACCUM);
     }
-    // Both operands of the four products that fit went through textures.
+    // Both operands of the five products that fit went through textures.
     assert!(
-        grown >= 8,
-        "the texture path copied {grown} operands into textures, not 8"
+        grown >= 10,
+        "the texture path copied {grown} operands into textures, not 10"
     );
 }
 

@@ -110,6 +110,8 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
         &["VEC", "TEX", "BIAS"],
         &["VEC", "TEX", "BT"],
         &["VEC", "TEX", "BT", "BIAS"],
+        &["VEC", "TEX", "ASTRIDE"],
+        &["VEC", "TEX", "ASTRIDE", "BT"],
         &["TRANS_B"],
         &["TRANS_B", "KVEC"],
         &["TRANS_B", "KVEC", "BIAS"],

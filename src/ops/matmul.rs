@@ -170,11 +170,18 @@ pub(crate) fn encode_matmul(
     // where the device reads them faster that way and their rows fit a texture copy.
     let (b_rows, b_cols) = if trans_b { (n, k) } else { (k, n) };
     let dev = a.device();
+    // A as stored: [M, K] rows, or A^T's [K, M] rows (a weight gradient's x^T, read in place).
+    let a_stored = if a_fast {
+        Some((m, k))
+    } else if a_rs == 1 && a_ks == m {
+        Some((k, m))
+    } else {
+        None
+    };
     let tex = vec
-        && a_fast
         && batch == 1
         && dev.texture_operands()
-        && texture_fits(dev, m, k, ao)
+        && a_stored.is_some_and(|(rows, cols)| texture_fits(dev, rows, cols, ao))
         && texture_fits(dev, b_rows, b_cols, bo);
     let textures = if tex {
         defs.push(("TEX", String::new()));
@@ -184,7 +191,8 @@ pub(crate) fn encode_matmul(
             width: (cols / 4) as u32,
             height: rows as u32,
         };
-        vec![op(&bufs[0], ao, m, k), op(&bufs[1], bo, b_rows, b_cols)]
+        let (a_rows, a_cols) = a_stored.expect("checked above");
+        vec![op(&bufs[0], ao, a_rows, a_cols), op(&bufs[1], bo, b_rows, b_cols)]
     } else {
         vec![]
     };
