@@ -142,39 +142,43 @@ fn mac(acc: vec4<f32>, a: vec4<f32>, b0: vec4<f32>, b1: vec4<f32>, b2: vec4<f32>
 }
 
 // Writes row r, column vec4s c0 and c0 + 1 of C, clipped to M and N/4.
-fn put(p: Params, cb: u32, r: u32, c0: u32, n4: u32, v0: vec4<f32>, v1: vec4<f32>) {
+// Accumulator block `i` holds row r0 + i, or with TEX and ASTRIDE row r0 + 4 (i % 8) + i / 8 (lane
+// s broadcasts the 4 rows of its texel column, see the loop).
+fn put(p: Params, cb: u32, r0: u32, i: u32, c0: u32, n4: u32, v0: vec4<f32>, v1: vec4<f32>) {
+#ifdef TEX
+#ifdef ASTRIDE
+    let r = r0 + 4u * (i % 8u) + i / 8u;
+#else
+    let r = r0 + i;
+#endif
+#else
+    let r = r0 + i;
+#endif
     if (r >= p.m) { return; }
     c[cb + r * n4 + c0] = v0;
     if (c0 + 1u < n4) { c[cb + r * n4 + c0 + 1u] = v1; }
 }
 
 // A[row, 4 kk .. 4 kk + 3]: `row` is the row's first element (ASTRIDE) or vec4 (otherwise), or
-// with TEX the row's index.
-fn aload(p: Params, row: u32, kk: u32) -> vec4<f32> {
+// with TEX the row's index (TEX with ASTRIDE fetches A in the loop, see there).
 #ifdef ASTRIDE
+#ifndef TEX
+fn aload(p: Params, row: u32, kk: u32) -> vec4<f32> {
     let k0 = kk * 4u;
-#ifdef TEX
-    // TEX with ASTRIDE: A^T is stored, (K, M) row-major, in a (K, M/4 texels) texture; row m of A
-    // is component m % 4 of texel column m / 4 in the texture rows k0 .. k0 + 3.
-    let kc = min(vec4<u32>(k0, k0 + 1u, k0 + 2u, k0 + 3u), vec4<u32>(p.k - 1u));
-    let x = row / 4u;
-    let c = row % 4u;
-    let v = vec4<f32>(textureLoad(ta, vec2<u32>(x, kc.x), 0)[c], textureLoad(ta, vec2<u32>(x, kc.y), 0)[c],
-                      textureLoad(ta, vec2<u32>(x, kc.z), 0)[c], textureLoad(ta, vec2<u32>(x, kc.w), 0)[c]);
-    return select(vec4<f32>(0.0), v, vec4<u32>(k0, k0 + 1u, k0 + 2u, k0 + 3u) < vec4<u32>(p.k));
-#else
     let kc = min(vec4<u32>(k0, k0 + 1u, k0 + 2u, k0 + 3u), vec4<u32>(p.k - 1u));
     let v = vec4<f32>(a[row + kc.x * p.a_ks], a[row + kc.y * p.a_ks], a[row + kc.z * p.a_ks], a[row + kc.w * p.a_ks]);
     return select(vec4<f32>(0.0), v, vec4<u32>(k0, k0 + 1u, k0 + 2u, k0 + 3u) < vec4<u32>(p.k));
+}
 #endif
 #else
+fn aload(p: Params, row: u32, kk: u32) -> vec4<f32> {
 #ifdef TEX
     return textureLoad(ta, vec2<u32>(kk, row), 0);
 #else
     return a[row + kk];
 #endif
-#endif
 }
+#endif
 
 // A workgroup computes 64 / CL row blocks of 32 rows x (CL lanes x 8 columns): CL (a define, 64 unless
 // N is narrow, at least the largest subgroup size) column lanes share a row block, so a subgroup
@@ -219,6 +223,11 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let arow2 = abase + min(r0 + 16u + sid % 8u, p.m - 1u) * rs;
     let arow3 = abase + min(r0 + 24u + sid % 8u, p.m - 1u) * rs;
     let klast = p.k - 1u;
+#ifdef TEX
+#ifdef ASTRIDE
+    let acol = min(r0 / 4u + sid % 8u, p.m / 4u - 1u);
+#endif
+#endif
 #ifdef BT
     // Rows of the stored B^T for the lane's 8 columns (clamped to the last column, never stored).
 #ifdef TEX
@@ -266,10 +275,35 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let b2_0 = bload(bk.z, cl0); let b2_1 = bload(bk.z, cl1);
         let b3_0 = bload(bk.w, cl0); let b3_1 = bload(bk.w, cl1);
 #endif
+#ifdef TEX
+#ifdef ASTRIDE
+        // A^T is stored, (K, M) row-major, in a (K, M/4 texels) texture: lane s fetches texel column
+        // r0 / 4 + s (rows r0 + 4 s .. r0 + 4 s + 3) at k = 4 kk .. 4 kk + 3, and av_j is row
+        // r0 + 4 s + j along those k (K tail: clamped rows, masked to 0).
+        let k0 = kk * 4u;
+        let kv = vec4<u32>(k0, k0 + 1u, k0 + 2u, k0 + 3u);
+        let kc = min(kv, vec4<u32>(klast));
+        let tk0 = textureLoad(ta, vec2<u32>(acol, kc.x), 0);
+        let tk1 = textureLoad(ta, vec2<u32>(acol, kc.y), 0);
+        let tk2 = textureLoad(ta, vec2<u32>(acol, kc.z), 0);
+        let tk3 = textureLoad(ta, vec2<u32>(acol, kc.w), 0);
+        let kin = kv < vec4<u32>(p.k);
+        let av0 = select(vec4<f32>(0.0), vec4<f32>(tk0.x, tk1.x, tk2.x, tk3.x), kin);
+        let av1 = select(vec4<f32>(0.0), vec4<f32>(tk0.y, tk1.y, tk2.y, tk3.y), kin);
+        let av2 = select(vec4<f32>(0.0), vec4<f32>(tk0.z, tk1.z, tk2.z, tk3.z), kin);
+        let av3 = select(vec4<f32>(0.0), vec4<f32>(tk0.w, tk1.w, tk2.w, tk3.w), kin);
+#else
         let av0 = aload(p, arow0, kk);
         let av1 = aload(p, arow1, kk);
         let av2 = aload(p, arow2, kk);
         let av3 = aload(p, arow3, kk);
+#endif
+#else
+        let av0 = aload(p, arow0, kk);
+        let av1 = aload(p, arow1, kk);
+        let av2 = aload(p, arow2, kk);
+        let av3 = aload(p, arow3, kk);
+#endif
         let a0 = subgroupBroadcast(av0, 0u); acc0_0 = mac(acc0_0, a0, b0_0, b1_0, b2_0, b3_0); acc0_1 = mac(acc0_1, a0, b0_1, b1_1, b2_1, b3_1);
         let a1 = subgroupBroadcast(av0, 1u); acc1_0 = mac(acc1_0, a1, b0_0, b1_0, b2_0, b3_0); acc1_1 = mac(acc1_1, a1, b0_1, b1_1, b2_1, b3_1);
         let a2 = subgroupBroadcast(av0, 2u); acc2_0 = mac(acc2_0, a2, b0_0, b1_0, b2_0, b3_0); acc2_1 = mac(acc2_1, a2, b0_1, b1_1, b2_1, b3_1);
@@ -317,22 +351,22 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 #endif
     if (c0 >= n4 || g >= p.batch * p.tiles_m * p.tiles_n) { return; }
     let cb = z * p.m * n4;
-    put(p, cb, r0 + 0u, c0, n4, acc0_0, acc0_1); put(p, cb, r0 + 1u, c0, n4, acc1_0, acc1_1);
-    put(p, cb, r0 + 2u, c0, n4, acc2_0, acc2_1); put(p, cb, r0 + 3u, c0, n4, acc3_0, acc3_1);
-    put(p, cb, r0 + 4u, c0, n4, acc4_0, acc4_1); put(p, cb, r0 + 5u, c0, n4, acc5_0, acc5_1);
-    put(p, cb, r0 + 6u, c0, n4, acc6_0, acc6_1); put(p, cb, r0 + 7u, c0, n4, acc7_0, acc7_1);
-    put(p, cb, r0 + 8u, c0, n4, acc8_0, acc8_1); put(p, cb, r0 + 9u, c0, n4, acc9_0, acc9_1);
-    put(p, cb, r0 + 10u, c0, n4, acc10_0, acc10_1); put(p, cb, r0 + 11u, c0, n4, acc11_0, acc11_1);
-    put(p, cb, r0 + 12u, c0, n4, acc12_0, acc12_1); put(p, cb, r0 + 13u, c0, n4, acc13_0, acc13_1);
-    put(p, cb, r0 + 14u, c0, n4, acc14_0, acc14_1); put(p, cb, r0 + 15u, c0, n4, acc15_0, acc15_1);
-    put(p, cb, r0 + 16u, c0, n4, acc16_0, acc16_1); put(p, cb, r0 + 17u, c0, n4, acc17_0, acc17_1);
-    put(p, cb, r0 + 18u, c0, n4, acc18_0, acc18_1); put(p, cb, r0 + 19u, c0, n4, acc19_0, acc19_1);
-    put(p, cb, r0 + 20u, c0, n4, acc20_0, acc20_1); put(p, cb, r0 + 21u, c0, n4, acc21_0, acc21_1);
-    put(p, cb, r0 + 22u, c0, n4, acc22_0, acc22_1); put(p, cb, r0 + 23u, c0, n4, acc23_0, acc23_1);
-    put(p, cb, r0 + 24u, c0, n4, acc24_0, acc24_1); put(p, cb, r0 + 25u, c0, n4, acc25_0, acc25_1);
-    put(p, cb, r0 + 26u, c0, n4, acc26_0, acc26_1); put(p, cb, r0 + 27u, c0, n4, acc27_0, acc27_1);
-    put(p, cb, r0 + 28u, c0, n4, acc28_0, acc28_1); put(p, cb, r0 + 29u, c0, n4, acc29_0, acc29_1);
-    put(p, cb, r0 + 30u, c0, n4, acc30_0, acc30_1); put(p, cb, r0 + 31u, c0, n4, acc31_0, acc31_1);
+    put(p, cb, r0, 0u, c0, n4, acc0_0, acc0_1); put(p, cb, r0, 1u, c0, n4, acc1_0, acc1_1);
+    put(p, cb, r0, 2u, c0, n4, acc2_0, acc2_1); put(p, cb, r0, 3u, c0, n4, acc3_0, acc3_1);
+    put(p, cb, r0, 4u, c0, n4, acc4_0, acc4_1); put(p, cb, r0, 5u, c0, n4, acc5_0, acc5_1);
+    put(p, cb, r0, 6u, c0, n4, acc6_0, acc6_1); put(p, cb, r0, 7u, c0, n4, acc7_0, acc7_1);
+    put(p, cb, r0, 8u, c0, n4, acc8_0, acc8_1); put(p, cb, r0, 9u, c0, n4, acc9_0, acc9_1);
+    put(p, cb, r0, 10u, c0, n4, acc10_0, acc10_1); put(p, cb, r0, 11u, c0, n4, acc11_0, acc11_1);
+    put(p, cb, r0, 12u, c0, n4, acc12_0, acc12_1); put(p, cb, r0, 13u, c0, n4, acc13_0, acc13_1);
+    put(p, cb, r0, 14u, c0, n4, acc14_0, acc14_1); put(p, cb, r0, 15u, c0, n4, acc15_0, acc15_1);
+    put(p, cb, r0, 16u, c0, n4, acc16_0, acc16_1); put(p, cb, r0, 17u, c0, n4, acc17_0, acc17_1);
+    put(p, cb, r0, 18u, c0, n4, acc18_0, acc18_1); put(p, cb, r0, 19u, c0, n4, acc19_0, acc19_1);
+    put(p, cb, r0, 20u, c0, n4, acc20_0, acc20_1); put(p, cb, r0, 21u, c0, n4, acc21_0, acc21_1);
+    put(p, cb, r0, 22u, c0, n4, acc22_0, acc22_1); put(p, cb, r0, 23u, c0, n4, acc23_0, acc23_1);
+    put(p, cb, r0, 24u, c0, n4, acc24_0, acc24_1); put(p, cb, r0, 25u, c0, n4, acc25_0, acc25_1);
+    put(p, cb, r0, 26u, c0, n4, acc26_0, acc26_1); put(p, cb, r0, 27u, c0, n4, acc27_0, acc27_1);
+    put(p, cb, r0, 28u, c0, n4, acc28_0, acc28_1); put(p, cb, r0, 29u, c0, n4, acc29_0, acc29_1);
+    put(p, cb, r0, 30u, c0, n4, acc30_0, acc30_1); put(p, cb, r0, 31u, c0, n4, acc31_0, acc31_1);
 }
 #else
 @group(0) @binding(1) var<storage, read> a: array<f32>;
