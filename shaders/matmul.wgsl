@@ -108,10 +108,11 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 #else
 #ifdef VEC
 #ifdef TEX
-// TEX: A and B were copied into rgba32float textures (device::TexOperand; one batch, no offsets):
-// a texel fetch is a SIMD gather on lavapipe, a storage load at per-lane addresses a scalar loop.
-@group(0) @binding(1) var ta: texture_2d<f32>;                    // (M, K/4 texels)
-@group(0) @binding(2) var tb: texture_2d<f32>;                    // (K, N/4); BT: (N, K/4)
+// TEX: A and B were copied into rgba32float array textures, one layer per batch (one layer for a
+// broadcast operand; device::TexOperand): a texel fetch is a SIMD gather on lavapipe, a storage
+// load at per-lane addresses a scalar loop. The layers read: `la`, `lb` of main.
+@group(0) @binding(1) var ta: texture_2d_array<f32>;              // (batch?, M, K/4 texels)
+@group(0) @binding(2) var tb: texture_2d_array<f32>;              // (batch?, K, N/4); BT: (batch?, N, K/4)
 #else
 #ifdef ASTRIDE
 @group(0) @binding(1) var<storage, read> a: array<f32>;           // strided (batch?, M, K)
@@ -122,9 +123,9 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 #endif
 
 // B's vec4 `col` of row `row`: `row` is the row's first vec4 (storage) or its index (TEX).
-fn bload(row: u32, col: u32) -> vec4<f32> {
+fn bload(row: u32, col: u32, lb: u32) -> vec4<f32> {
 #ifdef TEX
-    return textureLoad(tb, vec2<u32>(col, row), 0);
+    return textureLoad(tb, vec2<u32>(col, row), lb, 0);
 #else
     return b[row + col];
 #endif
@@ -163,7 +164,7 @@ fn put(p: Params, cb: u32, r0: u32, i: u32, c0: u32, n4: u32, v0: vec4<f32>, v1:
 // with TEX the row's index (TEX with ASTRIDE fetches A in the loop, see there).
 #ifdef ASTRIDE
 #ifndef TEX
-fn aload(p: Params, row: u32, kk: u32) -> vec4<f32> {
+fn aload(p: Params, row: u32, kk: u32, la: u32) -> vec4<f32> {
     let k0 = kk * 4u;
     let kc = min(vec4<u32>(k0, k0 + 1u, k0 + 2u, k0 + 3u), vec4<u32>(p.k - 1u));
     let v = vec4<f32>(a[row + kc.x * p.a_ks], a[row + kc.y * p.a_ks], a[row + kc.z * p.a_ks], a[row + kc.w * p.a_ks]);
@@ -171,9 +172,9 @@ fn aload(p: Params, row: u32, kk: u32) -> vec4<f32> {
 }
 #endif
 #else
-fn aload(p: Params, row: u32, kk: u32) -> vec4<f32> {
+fn aload(p: Params, row: u32, kk: u32, la: u32) -> vec4<f32> {
 #ifdef TEX
-    return textureLoad(ta, vec2<u32>(kk, row), 0);
+    return textureLoad(ta, vec2<u32>(kk, row), la, 0);
 #else
     return a[row + kk];
 #endif
@@ -223,6 +224,9 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let arow2 = abase + min(r0 + 16u + sid % 8u, p.m - 1u) * rs;
     let arow3 = abase + min(r0 + 24u + sid % 8u, p.m - 1u) * rs;
     let klast = p.k - 1u;
+    // TEX: the texture layers of this batch (layer 0 of a broadcast operand).
+    let la = select(0u, z, p.a_bs != 0u);
+    let lb = select(0u, z, p.b_bs != 0u);
 #ifdef TEX
 #ifdef ASTRIDE
     let acol = min(r0 / 4u + sid % 8u, p.m / 4u - 1u);
@@ -253,8 +257,8 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     for (var kk = 0u; kk < k4; kk++) {
 #ifdef BT
 #ifdef TEX
-        let t0 = bload(bt0, kk); let t1 = bload(bt1, kk); let t2 = bload(bt2, kk); let t3 = bload(bt3, kk);
-        let t4 = bload(bt4, kk); let t5 = bload(bt5, kk); let t6 = bload(bt6, kk); let t7 = bload(bt7, kk);
+        let t0 = bload(bt0, kk, lb); let t1 = bload(bt1, kk, lb); let t2 = bload(bt2, kk, lb); let t3 = bload(bt3, kk, lb);
+        let t4 = bload(bt4, kk, lb); let t5 = bload(bt5, kk, lb); let t6 = bload(bt6, kk, lb); let t7 = bload(bt7, kk, lb);
 #else
         let t0 = b[bt0 + kk]; let t1 = b[bt1 + kk]; let t2 = b[bt2 + kk]; let t3 = b[bt3 + kk];
         let t4 = b[bt4 + kk]; let t5 = b[bt5 + kk]; let t6 = b[bt6 + kk]; let t7 = b[bt7 + kk];
@@ -270,10 +274,10 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 #else
         let bk = min(vec4<u32>(kk * 4u, kk * 4u + 1u, kk * 4u + 2u, kk * 4u + 3u), vec4<u32>(klast)) * n4 + bbase;
 #endif
-        let b0_0 = bload(bk.x, cl0); let b0_1 = bload(bk.x, cl1);
-        let b1_0 = bload(bk.y, cl0); let b1_1 = bload(bk.y, cl1);
-        let b2_0 = bload(bk.z, cl0); let b2_1 = bload(bk.z, cl1);
-        let b3_0 = bload(bk.w, cl0); let b3_1 = bload(bk.w, cl1);
+        let b0_0 = bload(bk.x, cl0, lb); let b0_1 = bload(bk.x, cl1, lb);
+        let b1_0 = bload(bk.y, cl0, lb); let b1_1 = bload(bk.y, cl1, lb);
+        let b2_0 = bload(bk.z, cl0, lb); let b2_1 = bload(bk.z, cl1, lb);
+        let b3_0 = bload(bk.w, cl0, lb); let b3_1 = bload(bk.w, cl1, lb);
 #endif
 #ifdef TEX
 #ifdef ASTRIDE
@@ -283,26 +287,26 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let k0 = kk * 4u;
         let kv = vec4<u32>(k0, k0 + 1u, k0 + 2u, k0 + 3u);
         let kc = min(kv, vec4<u32>(klast));
-        let tk0 = textureLoad(ta, vec2<u32>(acol, kc.x), 0);
-        let tk1 = textureLoad(ta, vec2<u32>(acol, kc.y), 0);
-        let tk2 = textureLoad(ta, vec2<u32>(acol, kc.z), 0);
-        let tk3 = textureLoad(ta, vec2<u32>(acol, kc.w), 0);
+        let tk0 = textureLoad(ta, vec2<u32>(acol, kc.x), la, 0);
+        let tk1 = textureLoad(ta, vec2<u32>(acol, kc.y), la, 0);
+        let tk2 = textureLoad(ta, vec2<u32>(acol, kc.z), la, 0);
+        let tk3 = textureLoad(ta, vec2<u32>(acol, kc.w), la, 0);
         let kin = kv < vec4<u32>(p.k);
         let av0 = select(vec4<f32>(0.0), vec4<f32>(tk0.x, tk1.x, tk2.x, tk3.x), kin);
         let av1 = select(vec4<f32>(0.0), vec4<f32>(tk0.y, tk1.y, tk2.y, tk3.y), kin);
         let av2 = select(vec4<f32>(0.0), vec4<f32>(tk0.z, tk1.z, tk2.z, tk3.z), kin);
         let av3 = select(vec4<f32>(0.0), vec4<f32>(tk0.w, tk1.w, tk2.w, tk3.w), kin);
 #else
-        let av0 = aload(p, arow0, kk);
-        let av1 = aload(p, arow1, kk);
-        let av2 = aload(p, arow2, kk);
-        let av3 = aload(p, arow3, kk);
+        let av0 = aload(p, arow0, kk, la);
+        let av1 = aload(p, arow1, kk, la);
+        let av2 = aload(p, arow2, kk, la);
+        let av3 = aload(p, arow3, kk, la);
 #endif
 #else
-        let av0 = aload(p, arow0, kk);
-        let av1 = aload(p, arow1, kk);
-        let av2 = aload(p, arow2, kk);
-        let av3 = aload(p, arow3, kk);
+        let av0 = aload(p, arow0, kk, la);
+        let av1 = aload(p, arow1, kk, la);
+        let av2 = aload(p, arow2, kk, la);
+        let av3 = aload(p, arow3, kk, la);
 #endif
         let a0 = subgroupBroadcast(av0, 0u); acc0_0 = mac(acc0_0, a0, b0_0, b1_0, b2_0, b3_0); acc0_1 = mac(acc0_1, a0, b0_1, b1_1, b2_1, b3_1);
         let a1 = subgroupBroadcast(av0, 1u); acc1_0 = mac(acc1_0, a1, b0_0, b1_0, b2_0, b3_0); acc1_1 = mac(acc1_1, a1, b0_1, b1_1, b2_1, b3_1);

@@ -235,6 +235,8 @@ fn texture_operands_match_the_storage_path_and_the_reference() {
     // A weight gradient x^T g: x [T, k] stored, T = 70 tokens (a K tail).
     let x = Host::new(&rand_vec(47, m * k), &[m, k]);
     let g = Host::new(&rand_vec(48, m * n), &[1, m, n]);
+    // Three batches against three Bs: one texture layer per batch.
+    let b3 = Host::new(&rand_vec(49, 3 * k * n), &[3, k, n]);
     let rows = |h: &Host, r0: usize, r1: usize, cols: usize| Host {
         shape: vec![1, r1 - r0, cols],
         data: h.data[r0 * cols..r1 * cols].to_vec(),
@@ -265,6 +267,7 @@ fn texture_operands_match_the_storage_path_and_the_reference() {
                 .matmul(&upload(dev, &g).reshape(&[m, n]))
                 .to_vec()
                 .unwrap(),
+            a3.matmul(&upload(dev, &b3)).to_vec().unwrap(),
         ];
         dev.set_texture_operands(dev.caps().texture_operands);
         (out, dev.texture_copies() - before)
@@ -304,6 +307,14 @@ fn texture_operands_match_the_storage_path_and_the_reference() {
         batched,
         matmul_ref(&odd, &odd_b, 1),
         matmul_ref(&xt, &g, 1),
+        matmul_ref(
+            &Host {
+                shape: vec![3, m, k],
+                data: big.data.clone(),
+            },
+            &b3,
+            3,
+        ),
     ];
     let names = [
         "A@B",
@@ -312,6 +323,7 @@ fn texture_operands_match_the_storage_path_and_the_reference() {
         "3 batches of A @ shared B",
         "K = 72",
         "x^T g, A stored transposed, K = 70",
+        "3 batches @ 3 Bs (texture layers)",
     ];
     let (tex, grown) = run(true);
     let (storage, _) = run(false);
@@ -319,10 +331,10 @@ fn texture_operands_match_the_storage_path_and_the_reference() {
         assert_close(&format!("texture path {}", names[i]), &tex[i], &wants[i], Tol::ACCUM);
         assert_close(&format!("storage path {}", names[i]), &storage[i], &wants[i], Tol::ACCUM);
     }
-    // Both operands of the five products that fit went through textures.
+    // Both operands of the six products that fit went through textures.
     assert!(
-        grown >= 10,
-        "the texture path copied {grown} operands into textures, not 10"
+        grown >= 12,
+        "the texture path copied {grown} operands into textures, not 12"
     );
 }
 

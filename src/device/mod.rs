@@ -62,7 +62,7 @@ pub(crate) struct Inner {
     submissions: AtomicU64,
     texture_operands: std::sync::atomic::AtomicBool,
     /// Operand textures by (width, height, operand slot), created once and reused in order.
-    textures: Mutex<HashMap<(u32, u32, usize), Arc<(wgpu::Texture, wgpu::TextureView)>>>,
+    textures: Mutex<HashMap<(u32, u32, u32, usize), Arc<(wgpu::Texture, wgpu::TextureView)>>>,
     texture_bytes: AtomicU64,
     texture_copies: AtomicU64,
 }
@@ -89,8 +89,9 @@ pub struct Dispatch<'a> {
     pub workgroups: u32,
 }
 
-/// A row-major f32 matrix in a buffer, copied into a `width` x `height` rgba32float texture (4
-/// floats per texel) before the dispatch that reads it. On lavapipe a texel fetch is a SIMD gather
+/// `layers` row-major f32 matrices, one after another in a buffer, copied into the layers of a
+/// `width` x `height` rgba32float array texture (4 floats per texel) before the dispatch that
+/// reads it. On lavapipe a texel fetch is a SIMD gather
 /// while a storage-buffer load at per-lane addresses is a scalar loop over the 8 lanes: the
 /// matmul's operand loads are about 18x cheaper through a texture (GPU-NOTES.md).
 #[derive(Clone, Copy)]
@@ -101,13 +102,21 @@ pub struct TexOperand<'a> {
     /// Texels per row: the row's floats / 4, with rows `4 * width` floats apart (a multiple of 64).
     pub width: u32,
     pub height: u32,
+    pub layers: u32,
 }
 
-/// Whether `rows` x `cols` f32 (row-major, `offset` floats in) can be copied into a texture:
-/// rows a multiple of 256 bytes apart (the copy's row alignment), within the texture size limit.
-pub fn texture_fits(dev: &Device, rows: usize, cols: usize, offset: usize) -> bool {
-    let max = dev.limits().max_texture_dimension_2d as usize;
-    cols % 64 == 0 && offset % 4 == 0 && cols / 4 <= max && rows <= max && rows > 0
+/// Whether `layers` x `rows` x `cols` f32 (row-major, `offset` floats in) can be copied into an
+/// array texture: rows a multiple of 256 bytes apart (the copy's row alignment), within the
+/// texture size limits.
+pub fn texture_fits(dev: &Device, layers: usize, rows: usize, cols: usize, offset: usize) -> bool {
+    let l = dev.limits();
+    let max = l.max_texture_dimension_2d as usize;
+    cols % 64 == 0
+        && offset % 4 == 0
+        && cols / 4 <= max
+        && rows <= max
+        && rows > 0
+        && layers <= l.max_texture_array_layers as usize
 }
 
 /// Splits a 1-D workgroup count onto (x, y) so that x stays within the per-axis limit. Shaders
@@ -291,17 +300,23 @@ impl Device {
         self.inner.texture_copies.load(Ordering::Relaxed)
     }
 
-    /// The operand texture of (width, height) for slot `slot` of a dispatch.
-    fn texture(&self, width: u32, height: u32, slot: usize) -> Arc<(wgpu::Texture, wgpu::TextureView)> {
+    /// The operand texture of (width, height, layers) for slot `slot` of a dispatch.
+    fn texture(
+        &self,
+        width: u32,
+        height: u32,
+        layers: u32,
+        slot: usize,
+    ) -> Arc<(wgpu::Texture, wgpu::TextureView)> {
         let mut map = self.inner.textures.lock().unwrap();
-        map.entry((width, height, slot))
+        map.entry((width, height, layers, slot))
             .or_insert_with(|| {
                 let t = self.inner.device.create_texture(&wgpu::TextureDescriptor {
                     label: Some("operand"),
                     size: wgpu::Extent3d {
                         width,
                         height,
-                        depth_or_array_layers: 1,
+                        depth_or_array_layers: layers,
                     },
                     mip_level_count: 1,
                     sample_count: 1,
@@ -312,8 +327,14 @@ impl Device {
                 });
                 self.inner
                     .texture_bytes
-                    .fetch_add(16 * width as u64 * height as u64, Ordering::Relaxed);
-                let v = t.create_view(&Default::default());
+                    .fetch_add(
+                        16 * width as u64 * height as u64 * layers as u64,
+                        Ordering::Relaxed,
+                    );
+                let v = t.create_view(&wgpu::TextureViewDescriptor {
+                    dimension: Some(wgpu::TextureViewDimension::D2Array),
+                    ..Default::default()
+                });
                 Arc::new((t, v))
             })
             .clone()
@@ -505,7 +526,7 @@ impl Device {
                     visibility: wgpu::ShaderStages::COMPUTE,
                     ty: wgpu::BindingType::Texture {
                         sample_type: wgpu::TextureSampleType::Float { filterable: false },
-                        view_dimension: wgpu::TextureViewDimension::D2,
+                        view_dimension: wgpu::TextureViewDimension::D2Array,
                         multisampled: false,
                     },
                     count: None,
@@ -648,7 +669,7 @@ impl Recorder {
                 d.shader,
                 t.offset
             );
-            let tex = self.dev.texture(t.width, t.height, slot);
+            let tex = self.dev.texture(t.width, t.height, t.layers, slot);
             self.dev
                 .inner
                 .texture_copies
@@ -747,7 +768,7 @@ impl Recorder {
                         layout: wgpu::TexelCopyBufferLayout {
                             offset: *offset,
                             bytes_per_row: Some(16 * size.width),
-                            rows_per_image: None,
+                            rows_per_image: Some(size.height),
                         },
                     },
                     texture.0.as_image_copy(),
@@ -777,6 +798,7 @@ impl Recorder {
                 i += 1;
             }
         }
+        let mut timestamps = None;
         if let Some(q) = &queries {
             let mk = |usage| {
                 inner.device.create_buffer(&wgpu::BufferDescriptor {
@@ -790,11 +812,16 @@ impl Recorder {
             let read = mk(wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
             enc.resolve_query_set(q, 0..2, &resolve, 0);
             enc.copy_buffer_to_buffer(&resolve, 0, &read, 0, 16);
+            timestamps = Some(read);
+        }
+        inner.queue.submit([enc.finish()]);
+        // Listed only once submitted: `stop_gpu_timer` (on any thread) maps what is listed, and a
+        // buffer mapped before its command buffer is submitted fails that submission.
+        if let Some(read) = timestamps {
             if let Some(v) = inner.timer.lock().unwrap().as_mut() {
                 v.push(read);
             }
         }
-        inner.queue.submit([enc.finish()]);
         inner
             .dispatches
             .fetch_add(self.dispatched as u64, Ordering::Relaxed);

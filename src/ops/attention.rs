@@ -99,8 +99,8 @@ pub(crate) const BACKWARD_CHUNK_ELEMS: usize = 1 << 24;
 /// on the register-blocked matmul kernels (FlashAttention-2's algebra with the score tiles
 /// materialised per chunk): with s = scale q, P = softmax(s k^T), dP = dO v^T,
 /// delta = rowsum(dO * o), dS = P * (dP - delta): dq = scale dS k, dk = dS^T s, dv = P^T dO.
-/// Keys are padded to a multiple of 4 with zero rows (vec4 widths); the padded columns of P are
-/// 0, so they add nothing.
+/// Keys are padded with zero rows to a multiple of 4 (vec4 widths; 64 with texture operands); the
+/// padded columns of P are 0, so they add nothing.
 /// `chunk_elems` bounds the elements of one chunk's score matrices (`BACKWARD_CHUNK_ELEMS` in the
 /// backward pass).
 pub(crate) fn attention_backward(
@@ -116,7 +116,10 @@ pub(crate) fn attention_backward(
     let r = q.rank();
     let (nq, nk, d) = (q.dim(r - 2), k.dim(r - 2), q.dim(r - 1));
     let b: usize = q.shape()[..r - 2].iter().product();
-    let nk4 = nk.div_ceil(4) * 4;
+    // Keys padded to vec4 widths, or to whole 256-byte rows where the matmuls read their operands
+    // through textures (device::texture_fits): every product of the pass then takes that path.
+    let align = if q.device().texture_operands() { 64 } else { 4 };
+    let nk4 = nk.div_ceil(align) * align;
     let heads = (chunk_elems / (nq * nk4).max(1)).clamp(1, b);
     let delta = g.mul(o).sum(&[r - 1], true).reshape(&[b, nq, 1]);
     let g = g.reshape(&[b, nq, d]).compact();

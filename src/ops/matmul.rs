@@ -166,10 +166,9 @@ pub(crate) fn encode_matmul(
     if bias {
         defs.push(("BIAS", String::new()));
     }
-    // One product of whole rows (no batch, A read as stored): both operands through textures
-    // where the device reads them faster that way and their rows fit a texture copy.
+    // Both operands through array textures (a layer per batch, one for a shared operand) where the
+    // device reads them faster that way and their rows fit a texture copy.
     let (b_rows, b_cols) = if trans_b { (n, k) } else { (k, n) };
-    let dev = a.device();
     // A as stored: [M, K] rows, or A^T's [K, M] rows (a weight gradient's x^T, read in place).
     let a_stored = if a_fast {
         Some((m, k))
@@ -178,21 +177,28 @@ pub(crate) fn encode_matmul(
     } else {
         None
     };
+    let layers = |bs: usize| if bs == 0 { 1 } else { batch };
+    let dev = a.device();
     let tex = vec
-        && batch == 1
         && dev.texture_operands()
-        && a_stored.is_some_and(|(rows, cols)| texture_fits(dev, rows, cols, ao))
-        && texture_fits(dev, b_rows, b_cols, bo);
+        && a_stored.is_some_and(|(rows, cols)| {
+            (a_bs == 0 || a_bs == rows * cols) && texture_fits(dev, layers(a_bs), rows, cols, ao)
+        })
+        && texture_fits(dev, layers(b_bs), b_rows, b_cols, bo);
     let textures = if tex {
         defs.push(("TEX", String::new()));
-        let op = |buf, offset: usize, rows: usize, cols: usize| TexOperand {
+        let op = |buf, offset: usize, bs: usize, rows: usize, cols: usize| TexOperand {
             buffer: buf,
             offset: 4 * offset as u64,
             width: (cols / 4) as u32,
             height: rows as u32,
+            layers: layers(bs) as u32,
         };
         let (a_rows, a_cols) = a_stored.expect("checked above");
-        vec![op(&bufs[0], ao, a_rows, a_cols), op(&bufs[1], bo, b_rows, b_cols)]
+        vec![
+            op(&bufs[0], ao, a_bs, a_rows, a_cols),
+            op(&bufs[1], bo, b_bs, b_rows, b_cols),
+        ]
     } else {
         vec![]
     };
