@@ -39,8 +39,33 @@ struct Params {
     r_len: u32,     // CONV_DW: reduction elements per split
 }
 @group(0) @binding(0) var<storage, read> params: Params;
+#ifdef TEX
+// TEX: x and wt were copied into r32float array textures in the flat layout of device::TexLayout
+// (element e at (e % 64, (e / 64) % 16384, layer e / 2^20); x_off and w_off are then 0): on lavapipe
+// a texel fetch is a SIMD gather where a storage load at per-lane addresses loops over the lanes.
+@group(0) @binding(1) var tx: texture_2d_array<f32>;
+@group(0) @binding(2) var twt: texture_2d_array<f32>;
+
+fn xl(i: i32) -> f32 {
+    let e = u32(i);
+    return textureLoad(tx, vec2<u32>(e & 63u, (e >> 6u) & 16383u), e >> 20u, 0).x;
+}
+
+fn wl(e: u32) -> f32 {
+    return textureLoad(twt, vec2<u32>(e & 63u, (e >> 6u) & 16383u), e >> 20u, 0).x;
+}
+#else
 @group(0) @binding(1) var<storage, read> x: array<f32>;
 @group(0) @binding(2) var<storage, read> wt: array<f32>;
+
+fn xl(i: i32) -> f32 {
+    return x[i];
+}
+
+fn wl(e: u32) -> f32 {
+    return wt[e];
+}
+#endif
 #ifdef BIAS
 @group(0) @binding(3) var<storage, read> bias: array<f32>;   // (O)
 @group(0) @binding(4) var<storage, read_write> y: array<f32>;
@@ -215,10 +240,10 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
             var wi = ky * kw + kx;
 #endif
             for (var c = 0u; c < cin; c++) {
-                let xa = select(vec4<f32>(0.0), vec4<f32>(x[pa.x + xo], x[pa.y + xo], x[pa.z + xo], x[pa.w + xo]), oka);
-                let xv = select(vec4<f32>(0.0), vec4<f32>(x[pb.x + xo], x[pb.y + xo], x[pb.z + xo], x[pb.w + xo]), okb);
+                let xa = select(vec4<f32>(0.0), vec4<f32>(xl(pa.x + xo), xl(pa.y + xo), xl(pa.z + xo), xl(pa.w + xo)), oka);
+                let xv = select(vec4<f32>(0.0), vec4<f32>(xl(pb.x + xo), xl(pb.y + xo), xl(pb.z + xo), xl(pb.w + xo)), okb);
 #ifdef SGW
-                let q0 = wt[wl0 + wi];
+                let q0 = wl(wl0 + wi);
                 let w0 = subgroupBroadcast(q0, 0u);
                 let w1 = subgroupBroadcast(q0, 1u);
                 let w2 = subgroupBroadcast(q0, 2u);
@@ -228,14 +253,14 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
                 let w6 = subgroupBroadcast(q0, 6u);
                 let w7 = subgroupBroadcast(q0, 7u);
 #else
-                let w0 = wt[wr0a.x + wi];
-                let w1 = wt[wr0a.y + wi];
-                let w2 = wt[wr0a.z + wi];
-                let w3 = wt[wr0a.w + wi];
-                let w4 = wt[wr0b.x + wi];
-                let w5 = wt[wr0b.y + wi];
-                let w6 = wt[wr0b.z + wi];
-                let w7 = wt[wr0b.w + wi];
+                let w0 = wl(wr0a.x + wi);
+                let w1 = wl(wr0a.y + wi);
+                let w2 = wl(wr0a.z + wi);
+                let w3 = wl(wr0a.w + wi);
+                let w4 = wl(wr0b.x + wi);
+                let w5 = wl(wr0b.y + wi);
+                let w6 = wl(wr0b.z + wi);
+                let w7 = wl(wr0b.w + wi);
 #endif
                 a0 = fma(vec4<f32>(w0), xa, a0); c0 = fma(vec4<f32>(w0), xv, c0);
                 a1 = fma(vec4<f32>(w1), xa, a1); c1 = fma(vec4<f32>(w1), xv, c1);
@@ -247,7 +272,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
                 a7 = fma(vec4<f32>(w7), xa, a7); c7 = fma(vec4<f32>(w7), xv, c7);
 #ifdef OBW
 #ifdef SGW
-                let q1 = wt[wl1 + wi];
+                let q1 = wl(wl1 + wi);
                 let w8 = subgroupBroadcast(q1, 0u);
                 let w9 = subgroupBroadcast(q1, 1u);
                 let w10 = subgroupBroadcast(q1, 2u);
@@ -257,14 +282,14 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
                 let w14 = subgroupBroadcast(q1, 6u);
                 let w15 = subgroupBroadcast(q1, 7u);
 #else
-                let w8 = wt[wr1a.x + wi];
-                let w9 = wt[wr1a.y + wi];
-                let w10 = wt[wr1a.z + wi];
-                let w11 = wt[wr1a.w + wi];
-                let w12 = wt[wr1b.x + wi];
-                let w13 = wt[wr1b.y + wi];
-                let w14 = wt[wr1b.z + wi];
-                let w15 = wt[wr1b.w + wi];
+                let w8 = wl(wr1a.x + wi);
+                let w9 = wl(wr1a.y + wi);
+                let w10 = wl(wr1a.z + wi);
+                let w11 = wl(wr1a.w + wi);
+                let w12 = wl(wr1b.x + wi);
+                let w13 = wl(wr1b.y + wi);
+                let w14 = wl(wr1b.z + wi);
+                let w15 = wl(wr1b.w + wi);
 #endif
                 a8 = fma(vec4<f32>(w8), xa, a8); c8 = fma(vec4<f32>(w8), xv, c8);
                 a9 = fma(vec4<f32>(w9), xa, a9); c9 = fma(vec4<f32>(w9), xv, c9);
@@ -277,7 +302,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 #endif
 #ifdef OB32
 #ifdef SGW
-                let q2 = wt[wl2 + wi];
+                let q2 = wl(wl2 + wi);
                 let w16 = subgroupBroadcast(q2, 0u);
                 let w17 = subgroupBroadcast(q2, 1u);
                 let w18 = subgroupBroadcast(q2, 2u);
@@ -287,14 +312,14 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
                 let w22 = subgroupBroadcast(q2, 6u);
                 let w23 = subgroupBroadcast(q2, 7u);
 #else
-                let w16 = wt[wr2a.x + wi];
-                let w17 = wt[wr2a.y + wi];
-                let w18 = wt[wr2a.z + wi];
-                let w19 = wt[wr2a.w + wi];
-                let w20 = wt[wr2b.x + wi];
-                let w21 = wt[wr2b.y + wi];
-                let w22 = wt[wr2b.z + wi];
-                let w23 = wt[wr2b.w + wi];
+                let w16 = wl(wr2a.x + wi);
+                let w17 = wl(wr2a.y + wi);
+                let w18 = wl(wr2a.z + wi);
+                let w19 = wl(wr2a.w + wi);
+                let w20 = wl(wr2b.x + wi);
+                let w21 = wl(wr2b.y + wi);
+                let w22 = wl(wr2b.z + wi);
+                let w23 = wl(wr2b.w + wi);
 #endif
                 a16 = fma(vec4<f32>(w16), xa, a16); c16 = fma(vec4<f32>(w16), xv, c16);
                 a17 = fma(vec4<f32>(w17), xa, a17); c17 = fma(vec4<f32>(w17), xv, c17);
@@ -305,7 +330,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
                 a22 = fma(vec4<f32>(w22), xa, a22); c22 = fma(vec4<f32>(w22), xv, c22);
                 a23 = fma(vec4<f32>(w23), xa, a23); c23 = fma(vec4<f32>(w23), xv, c23);
 #ifdef SGW
-                let q3 = wt[wl3 + wi];
+                let q3 = wl(wl3 + wi);
                 let w24 = subgroupBroadcast(q3, 0u);
                 let w25 = subgroupBroadcast(q3, 1u);
                 let w26 = subgroupBroadcast(q3, 2u);
@@ -315,14 +340,14 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
                 let w30 = subgroupBroadcast(q3, 6u);
                 let w31 = subgroupBroadcast(q3, 7u);
 #else
-                let w24 = wt[wr3a.x + wi];
-                let w25 = wt[wr3a.y + wi];
-                let w26 = wt[wr3a.z + wi];
-                let w27 = wt[wr3a.w + wi];
-                let w28 = wt[wr3b.x + wi];
-                let w29 = wt[wr3b.y + wi];
-                let w30 = wt[wr3b.z + wi];
-                let w31 = wt[wr3b.w + wi];
+                let w24 = wl(wr3a.x + wi);
+                let w25 = wl(wr3a.y + wi);
+                let w26 = wl(wr3a.z + wi);
+                let w27 = wl(wr3a.w + wi);
+                let w28 = wl(wr3b.x + wi);
+                let w29 = wl(wr3b.y + wi);
+                let w30 = wl(wr3b.z + wi);
+                let w31 = wl(wr3b.w + wi);
 #endif
                 a24 = fma(vec4<f32>(w24), xa, a24); c24 = fma(vec4<f32>(w24), xv, c24);
                 a25 = fma(vec4<f32>(w25), xa, a25); c25 = fma(vec4<f32>(w25), xv, c25);
@@ -405,11 +430,11 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
             var xo = 0;
             var wi = ky * kw + kx;
             for (var c = 0u; c < cin; c++) {
-                let xv = select(vec4<f32>(0.0), vec4<f32>(x[px.x + xo], x[px.y + xo], x[px.z + xo], x[px.w + xo]), ok);
-                a0 = fma(vec4<f32>(wt[wc.x + wi]), xv, a0);
-                a1 = fma(vec4<f32>(wt[wc.y + wi]), xv, a1);
-                a2 = fma(vec4<f32>(wt[wc.z + wi]), xv, a2);
-                a3 = fma(vec4<f32>(wt[wc.w + wi]), xv, a3);
+                let xv = select(vec4<f32>(0.0), vec4<f32>(xl(px.x + xo), xl(px.y + xo), xl(px.z + xo), xl(px.w + xo)), ok);
+                a0 = fma(vec4<f32>(wl(wc.x + wi)), xv, a0);
+                a1 = fma(vec4<f32>(wl(wc.y + wi)), xv, a1);
+                a2 = fma(vec4<f32>(wl(wc.z + wi)), xv, a2);
+                a3 = fma(vec4<f32>(wl(wc.w + wi)), xv, a3);
                 xo += plane;
                 wi += wstep;
             }
@@ -578,11 +603,11 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let img = i32(bz) * cimg;
         let qa = select(vec4<i32>(0), pa + iya * ww + ixa + vec4<i32>(img), oka);
         let qb = select(vec4<i32>(0), pb + iyb * ww + ixb + vec4<i32>(img), okb);
-        let iva = select(vec4<f32>(0.0), vec4<f32>(x[qa.x], x[qa.y], x[qa.z], x[qa.w]), oka);
-        let ivb = select(vec4<f32>(0.0), vec4<f32>(x[qb.x], x[qb.y], x[qb.z], x[qb.w]), okb);
+        let iva = select(vec4<f32>(0.0), vec4<f32>(xl(qa.x), xl(qa.y), xl(qa.z), xl(qa.w)), oka);
+        let ivb = select(vec4<f32>(0.0), vec4<f32>(xl(qb.x), xl(qb.y), xl(qb.z), xl(qb.w)), okb);
         let gz = bz * cout * plane + pix;
 #ifdef SGW
-        let q0 = wt[gl0 + gz];
+        let q0 = wl(gl0 + gz);
         let g0 = subgroupBroadcast(q0, 0u);
         let g1 = subgroupBroadcast(q0, 1u);
         let g2 = subgroupBroadcast(q0, 2u);
@@ -592,14 +617,14 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let g6 = subgroupBroadcast(q0, 6u);
         let g7 = subgroupBroadcast(q0, 7u);
 #else
-        let g0 = wt[ga0.x + gz];
-        let g1 = wt[ga0.y + gz];
-        let g2 = wt[ga0.z + gz];
-        let g3 = wt[ga0.w + gz];
-        let g4 = wt[gb0.x + gz];
-        let g5 = wt[gb0.y + gz];
-        let g6 = wt[gb0.z + gz];
-        let g7 = wt[gb0.w + gz];
+        let g0 = wl(ga0.x + gz);
+        let g1 = wl(ga0.y + gz);
+        let g2 = wl(ga0.z + gz);
+        let g3 = wl(ga0.w + gz);
+        let g4 = wl(gb0.x + gz);
+        let g5 = wl(gb0.y + gz);
+        let g6 = wl(gb0.z + gz);
+        let g7 = wl(gb0.w + gz);
 #endif
         a0 = fma(vec4<f32>(g0), iva, a0); c0 = fma(vec4<f32>(g0), ivb, c0);
         a1 = fma(vec4<f32>(g1), iva, a1); c1 = fma(vec4<f32>(g1), ivb, c1);
@@ -611,7 +636,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         a7 = fma(vec4<f32>(g7), iva, a7); c7 = fma(vec4<f32>(g7), ivb, c7);
 #ifdef OBW
 #ifdef SGW
-        let q1 = wt[gl1 + gz];
+        let q1 = wl(gl1 + gz);
         let g8 = subgroupBroadcast(q1, 0u);
         let g9 = subgroupBroadcast(q1, 1u);
         let g10 = subgroupBroadcast(q1, 2u);
@@ -621,14 +646,14 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let g14 = subgroupBroadcast(q1, 6u);
         let g15 = subgroupBroadcast(q1, 7u);
 #else
-        let g8 = wt[ga1.x + gz];
-        let g9 = wt[ga1.y + gz];
-        let g10 = wt[ga1.z + gz];
-        let g11 = wt[ga1.w + gz];
-        let g12 = wt[gb1.x + gz];
-        let g13 = wt[gb1.y + gz];
-        let g14 = wt[gb1.z + gz];
-        let g15 = wt[gb1.w + gz];
+        let g8 = wl(ga1.x + gz);
+        let g9 = wl(ga1.y + gz);
+        let g10 = wl(ga1.z + gz);
+        let g11 = wl(ga1.w + gz);
+        let g12 = wl(gb1.x + gz);
+        let g13 = wl(gb1.y + gz);
+        let g14 = wl(gb1.z + gz);
+        let g15 = wl(gb1.w + gz);
 #endif
         a8 = fma(vec4<f32>(g8), iva, a8); c8 = fma(vec4<f32>(g8), ivb, c8);
         a9 = fma(vec4<f32>(g9), iva, a9); c9 = fma(vec4<f32>(g9), ivb, c9);
@@ -641,7 +666,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 #endif
 #ifdef OB32
 #ifdef SGW
-        let q2 = wt[gl2 + gz];
+        let q2 = wl(gl2 + gz);
         let g16 = subgroupBroadcast(q2, 0u);
         let g17 = subgroupBroadcast(q2, 1u);
         let g18 = subgroupBroadcast(q2, 2u);
@@ -651,14 +676,14 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let g22 = subgroupBroadcast(q2, 6u);
         let g23 = subgroupBroadcast(q2, 7u);
 #else
-        let g16 = wt[ga2.x + gz];
-        let g17 = wt[ga2.y + gz];
-        let g18 = wt[ga2.z + gz];
-        let g19 = wt[ga2.w + gz];
-        let g20 = wt[gb2.x + gz];
-        let g21 = wt[gb2.y + gz];
-        let g22 = wt[gb2.z + gz];
-        let g23 = wt[gb2.w + gz];
+        let g16 = wl(ga2.x + gz);
+        let g17 = wl(ga2.y + gz);
+        let g18 = wl(ga2.z + gz);
+        let g19 = wl(ga2.w + gz);
+        let g20 = wl(gb2.x + gz);
+        let g21 = wl(gb2.y + gz);
+        let g22 = wl(gb2.z + gz);
+        let g23 = wl(gb2.w + gz);
 #endif
         a16 = fma(vec4<f32>(g16), iva, a16); c16 = fma(vec4<f32>(g16), ivb, c16);
         a17 = fma(vec4<f32>(g17), iva, a17); c17 = fma(vec4<f32>(g17), ivb, c17);
@@ -669,7 +694,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         a22 = fma(vec4<f32>(g22), iva, a22); c22 = fma(vec4<f32>(g22), ivb, c22);
         a23 = fma(vec4<f32>(g23), iva, a23); c23 = fma(vec4<f32>(g23), ivb, c23);
 #ifdef SGW
-        let q3 = wt[gl3 + gz];
+        let q3 = wl(gl3 + gz);
         let g24 = subgroupBroadcast(q3, 0u);
         let g25 = subgroupBroadcast(q3, 1u);
         let g26 = subgroupBroadcast(q3, 2u);
@@ -679,14 +704,14 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let g30 = subgroupBroadcast(q3, 6u);
         let g31 = subgroupBroadcast(q3, 7u);
 #else
-        let g24 = wt[ga3.x + gz];
-        let g25 = wt[ga3.y + gz];
-        let g26 = wt[ga3.z + gz];
-        let g27 = wt[ga3.w + gz];
-        let g28 = wt[gb3.x + gz];
-        let g29 = wt[gb3.y + gz];
-        let g30 = wt[gb3.z + gz];
-        let g31 = wt[gb3.w + gz];
+        let g24 = wl(ga3.x + gz);
+        let g25 = wl(ga3.y + gz);
+        let g26 = wl(ga3.z + gz);
+        let g27 = wl(ga3.w + gz);
+        let g28 = wl(gb3.x + gz);
+        let g29 = wl(gb3.y + gz);
+        let g30 = wl(gb3.z + gz);
+        let g31 = wl(gb3.w + gz);
 #endif
         a24 = fma(vec4<f32>(g24), iva, a24); c24 = fma(vec4<f32>(g24), ivb, c24);
         a25 = fma(vec4<f32>(g25), iva, a25); c25 = fma(vec4<f32>(g25), ivb, c25);

@@ -94,6 +94,10 @@ fn direct_convolutions_values_and_gradients_match_loops() {
         // 33 outputs with several partial sums of the weight gradient in wide blocks.
         ([2, 3, 40, 33], (33, 3, 3), (1, 1), (1, 1)),
     ];
+    // Both read paths: operands through flat textures (the default on CPU adapters) and storage.
+    for textures in [true, false] {
+    dev.set_texture_operands(textures);
+    let copies = dev.texture_copies();
     for (i, (xs, (o, kh, kw), s, p)) in cases.iter().enumerate() {
         let (b, c, h, w) = (xs[0], xs[1], xs[2], xs[3]);
         let seed = 200 + 10 * i as u64;
@@ -182,6 +186,39 @@ fn direct_convolutions_values_and_gradients_match_loops() {
             assert_close(&format!("{name} {what}"), &g, want, Tol::ACCUM);
         }
     }
+    if textures {
+        assert!(dev.texture_copies() > copies, "no convolution read a texture");
+    }
+    }
+    dev.set_texture_operands(dev.caps().texture_operands);
+}
+
+/// An image past one flat texture layer (2^20 floats) and one that starts inside its buffer (the
+/// second image of a batch): the texture path against the direct loop.
+#[test]
+fn convolution_texture_layers_and_offsets() {
+    let Some(dev) = dev() else { return };
+    dev.set_texture_operands(true);
+    let xs = [2, 2, 540, 520]; // 561 600 floats per image, 1 123 200 in all: two layers
+    let x = Host::new(&rand_vec(901, xs.iter().product()), &xs);
+    let w = Host::new(&rand_vec(902, 3 * 2 * 9), &[3, 2, 3, 3]);
+    let bias = Host::new(&rand_vec(903, 3), &[3]);
+    let got = upload(dev, &x)
+        .conv2d(&upload(dev, &w), Some(&upload(dev, &bias)), (1, 1), (1, 1))
+        .to_vec()
+        .unwrap();
+    assert_close("conv2d over two texture layers", &got, &conv_ref(&x, &w, Some(&bias), (1, 1), (1, 1)).data, Tol::ACCUM);
+    let second = Host {
+        shape: vec![1, 2, 540, 520],
+        data: x.data[2 * 540 * 520..].to_vec(),
+    };
+    let got = upload(dev, &x)
+        .slice(0, 1, 2)
+        .conv2d(&upload(dev, &w), None, (2, 2), (1, 1))
+        .to_vec()
+        .unwrap();
+    assert_close("conv2d of a batch's second image", &got, &conv_ref(&second, &w, None, (2, 2), (1, 1)).data, Tol::ACCUM);
+    dev.set_texture_operands(dev.caps().texture_operands);
 }
 
 /// PyTorch ConvTranspose2d by scattering each input pixel through the kernel.

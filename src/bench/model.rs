@@ -110,6 +110,9 @@ pub struct ModelBenchResult {
     pub train_peak_bytes: Option<u64>,
     /// Bytes of the parameters on the device.
     pub param_bytes: u64,
+    /// Bytes of the operand textures at the end of the run (outside the pool and its peaks; one
+    /// texture per operand shape, kept for reuse; see `device::TexOperand`).
+    pub texture_bytes: u64,
     /// Analytic forward GFLOP (see `flops`); a training step counts 3x.
     pub gflop: f64,
     pub infer_gflops: f64,
@@ -480,6 +483,7 @@ pub fn run(dev: &Device, b: &ModelBench) -> Result<ModelBenchResult> {
         peak_bytes: m.infer_peak,
         train_peak_bytes: m.train_peak,
         param_bytes: m.param_bytes,
+        texture_bytes: dev.texture_bytes(),
         gflop,
         infer_gflops,
         train_gflops: m.train.map(|t| 3.0 * gflop / (t.wall_ms / 1e3)),

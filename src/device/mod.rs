@@ -62,7 +62,9 @@ pub(crate) struct Inner {
     submissions: AtomicU64,
     texture_operands: std::sync::atomic::AtomicBool,
     /// Operand textures by (width, height, operand slot), created once and reused in order.
-    textures: Mutex<HashMap<(u32, u32, u32, usize), Arc<(wgpu::Texture, wgpu::TextureView)>>>,
+    textures: Mutex<
+        HashMap<(wgpu::TextureFormat, u32, u32, u32, usize), Arc<(wgpu::Texture, wgpu::TextureView)>>,
+    >,
     texture_bytes: AtomicU64,
     texture_copies: AtomicU64,
 }
@@ -89,20 +91,44 @@ pub struct Dispatch<'a> {
     pub workgroups: u32,
 }
 
-/// `layers` row-major f32 matrices, one after another in a buffer, copied into the layers of a
-/// `width` x `height` rgba32float array texture (4 floats per texel) before the dispatch that
-/// reads it. On lavapipe a texel fetch is a SIMD gather
-/// while a storage-buffer load at per-lane addresses is a scalar loop over the 8 lanes: the
-/// matmul's operand loads are about 18x cheaper through a texture (GPU-NOTES.md).
+/// A tensor in a buffer, copied into an array texture before the dispatch that reads it. On
+/// lavapipe a texel fetch is a SIMD gather while a storage-buffer load at per-lane addresses is a
+/// scalar loop over the 8 lanes: the matmul's operand loads are about 18x cheaper through a
+/// texture (GPU-NOTES.md).
 #[derive(Clone, Copy)]
 pub struct TexOperand<'a> {
     pub buffer: &'a wgpu::Buffer,
-    /// Byte offset of the first row (a multiple of 16).
+    /// Byte offset of the tensor's first element (a multiple of 16 for `Rows`).
     pub offset: u64,
-    /// Texels per row: the row's floats / 4, with rows `4 * width` floats apart (a multiple of 64).
-    pub width: u32,
-    pub height: u32,
-    pub layers: u32,
+    pub layout: TexLayout,
+}
+
+#[derive(Clone, Copy, Debug)]
+pub enum TexLayout {
+    /// `layers` row-major matrices of `height` rows by `4 * width` floats (a multiple of 64),
+    /// one after another: an rgba32float texture of `width` x `height` x `layers` texels.
+    Rows { width: u32, height: u32, layers: u32 },
+    /// `len` floats as rows of `FLAT_WIDTH` in r32float layers of `FLAT_ROWS` rows: element e at
+    /// (e % 64, (e / 64) % 16384, layer e / 2^20), which a shader finds by shifts. Any contiguous
+    /// tensor (see `flat_fits`).
+    Flat { len: u64 },
+}
+
+/// Texels per row and rows per layer of a `TexLayout::Flat` texture.
+pub const FLAT_WIDTH: u32 = 64;
+pub const FLAT_ROWS: u32 = 16384;
+
+/// Whether `len` floats at `offset` floats into a buffer of `buffer_bytes` can be read as a
+/// `TexLayout::Flat` texture: the copy reads whole rows of 64 floats (the last one past the
+/// tensor, inside the buffer), within the adapter's texture limits.
+pub fn flat_fits(dev: &Device, buffer_bytes: u64, offset: usize, len: usize) -> bool {
+    let l = dev.limits();
+    let rows = len.div_ceil(FLAT_WIDTH as usize) as u64;
+    let layers = rows.div_ceil(FLAT_ROWS as u64).next_power_of_two();
+    len > 0
+        && l.max_texture_dimension_2d >= FLAT_ROWS
+        && layers <= l.max_texture_array_layers as u64
+        && 4 * offset as u64 + 4 * FLAT_WIDTH as u64 * rows <= buffer_bytes
 }
 
 /// Whether `layers` x `rows` x `cols` f32 (row-major, `offset` floats in) can be copied into an
@@ -300,16 +326,18 @@ impl Device {
         self.inner.texture_copies.load(Ordering::Relaxed)
     }
 
-    /// The operand texture of (width, height, layers) for slot `slot` of a dispatch.
+    /// The operand texture of (format, width, height, layers) for slot `slot` of a dispatch.
     fn texture(
         &self,
+        format: wgpu::TextureFormat,
         width: u32,
         height: u32,
         layers: u32,
         slot: usize,
     ) -> Arc<(wgpu::Texture, wgpu::TextureView)> {
+        let texel = format.block_copy_size(None).unwrap_or(16) as u64;
         let mut map = self.inner.textures.lock().unwrap();
-        map.entry((width, height, layers, slot))
+        map.entry((format, width, height, layers, slot))
             .or_insert_with(|| {
                 let t = self.inner.device.create_texture(&wgpu::TextureDescriptor {
                     label: Some("operand"),
@@ -321,14 +349,14 @@ impl Device {
                     mip_level_count: 1,
                     sample_count: 1,
                     dimension: wgpu::TextureDimension::D2,
-                    format: wgpu::TextureFormat::Rgba32Float,
+                    format,
                     usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
                     view_formats: &[],
                 });
                 self.inner
                     .texture_bytes
                     .fetch_add(
-                        16 * width as u64 * height as u64 * layers as u64,
+                        texel * width as u64 * height as u64 * layers as u64,
                         Ordering::Relaxed,
                     );
                 let v = t.create_view(&wgpu::TextureViewDescriptor {
@@ -615,9 +643,67 @@ enum Recorded {
     Dispatch(Arc<wgpu::ComputePipeline>, wgpu::BindGroup, (u32, u32)),
     ToTexture {
         buffer: wgpu::Buffer,
-        offset: u64,
+        regions: Vec<CopyRegion>,
         texture: Arc<(wgpu::Texture, wgpu::TextureView)>,
     },
+}
+
+/// One `copy_buffer_to_texture` of an operand: from `offset` into layers `z ..` of the texture.
+struct CopyRegion {
+    offset: u64,
+    bytes_per_row: u32,
+    rows_per_image: Option<u32>,
+    z: u32,
+    extent: wgpu::Extent3d,
+}
+
+/// The texture format and size of an operand, and its copies.
+fn tex_plan(t: &TexOperand) -> (wgpu::TextureFormat, [u32; 3], Vec<CopyRegion>) {
+    match t.layout {
+        TexLayout::Rows {
+            width,
+            height,
+            layers,
+        } => (
+            wgpu::TextureFormat::Rgba32Float,
+            [width, height, layers],
+            vec![CopyRegion {
+                offset: t.offset,
+                bytes_per_row: 16 * width,
+                rows_per_image: Some(height),
+                z: 0,
+                extent: wgpu::Extent3d {
+                    width,
+                    height,
+                    depth_or_array_layers: layers,
+                },
+            }],
+        ),
+        TexLayout::Flat { len } => {
+            let rows = len.div_ceil(FLAT_WIDTH as u64);
+            let layers = rows.div_ceil(FLAT_ROWS as u64);
+            let regions = (0..layers)
+                .map(|l| CopyRegion {
+                    offset: t.offset + l * FLAT_ROWS as u64 * FLAT_WIDTH as u64 * 4,
+                    bytes_per_row: 4 * FLAT_WIDTH,
+                    rows_per_image: None,
+                    z: l as u32,
+                    extent: wgpu::Extent3d {
+                        width: FLAT_WIDTH,
+                        height: (rows - l * FLAT_ROWS as u64).min(FLAT_ROWS as u64) as u32,
+                        depth_or_array_layers: 1,
+                    },
+                })
+                .collect();
+            // Layer counts in powers of two: tensors of similar size share a texture.
+            let bucket = (layers as u32).next_power_of_two();
+            (
+                wgpu::TextureFormat::R32Float,
+                [FLAT_WIDTH, FLAT_ROWS, bucket],
+                regions,
+            )
+        }
+    }
 }
 
 /// Records dispatches into compute passes (split where an operand is copied into a texture) and
@@ -663,20 +749,22 @@ impl Recorder {
             .layout(d.textures.len(), d.reads.len(), d.writes.len());
         let mut textures = Vec::with_capacity(d.textures.len());
         for (slot, t) in d.textures.iter().enumerate() {
+            let (format, [w, h, layers], regions) = tex_plan(t);
+            let texel = format.block_copy_size(None).unwrap_or(16) as u64;
             assert!(
-                t.offset % 16 == 0,
+                t.offset % texel == 0,
                 "{}: texture operand offset {} is not a whole texel",
                 d.shader,
                 t.offset
             );
-            let tex = self.dev.texture(t.width, t.height, t.layers, slot);
+            let tex = self.dev.texture(format, w, h, layers, slot);
             self.dev
                 .inner
                 .texture_copies
                 .fetch_add(1, Ordering::Relaxed);
             self.recorded.push(Recorded::ToTexture {
                 buffer: t.buffer.clone(),
-                offset: t.offset,
+                regions,
                 texture: tex.clone(),
             });
             textures.push(tex);
@@ -757,23 +845,29 @@ impl Recorder {
         while i < self.recorded.len() {
             if let Recorded::ToTexture {
                 buffer,
-                offset,
+                regions,
                 texture,
             } = &self.recorded[i]
             {
-                let size = texture.0.size();
-                enc.copy_buffer_to_texture(
-                    wgpu::TexelCopyBufferInfo {
-                        buffer,
-                        layout: wgpu::TexelCopyBufferLayout {
-                            offset: *offset,
-                            bytes_per_row: Some(16 * size.width),
-                            rows_per_image: Some(size.height),
+                for r in regions {
+                    enc.copy_buffer_to_texture(
+                        wgpu::TexelCopyBufferInfo {
+                            buffer,
+                            layout: wgpu::TexelCopyBufferLayout {
+                                offset: r.offset,
+                                bytes_per_row: Some(r.bytes_per_row),
+                                rows_per_image: r.rows_per_image,
+                            },
                         },
-                    },
-                    texture.0.as_image_copy(),
-                    size,
-                );
+                        wgpu::TexelCopyTextureInfo {
+                            texture: &texture.0,
+                            mip_level: 0,
+                            origin: wgpu::Origin3d { x: 0, y: 0, z: r.z },
+                            aspect: wgpu::TextureAspect::All,
+                        },
+                        r.extent,
+                    );
+                }
                 i += 1;
                 continue;
             }

@@ -150,6 +150,9 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
         &["CONV_DW", "SGW", "OBW", "OB32"],
     ] {
         v.push(("conv.wgsl", flag(f)));
+        let mut tex = f.to_vec();
+        tex.push("TEX");
+        v.push(("conv.wgsl", flag(&tex)));
     }
     for taps in [1, 2, 4, 7] {
         v.push((

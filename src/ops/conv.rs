@@ -10,9 +10,9 @@
 //! kernel with the kernel flipped (FLIP), the register-blocked path with shared weights.
 
 use super::{ConvGeom, Op};
-use crate::device::Recorder;
+use crate::device::{flat_fits, Dispatch, Recorder, TexLayout, TexOperand};
 use crate::error::Result;
-use crate::tensor::exec::{buffer, dispatch, groups64, Params};
+use crate::tensor::exec::{buffer, groups64, Params};
 use crate::tensor::Tensor;
 
 /// Threads the weight-gradient kernel aims for (the B*OH*OW reduction is split to reach them).
@@ -316,6 +316,14 @@ pub(crate) fn encode(
             ("CONV_DW", o, per, n, reduction.div_ceil(splits))
         }
     };
+    // The image and the second operand through flat textures where the device reads them faster
+    // that way (their offsets are then the textures' origins).
+    let dev = img.device();
+    let fits = |t: &Tensor| {
+        t.is_contiguous() && flat_fits(dev, buffer(t).size(), t.layout().offset, t.numel())
+    };
+    let tex = dev.texture_operands() && fits(img) && fits(second);
+    let off = |t: &Tensor| if tex { 0 } else { t.layout().offset };
     let p = Params::default()
         .u(n)
         .u(b)
@@ -331,8 +339,8 @@ pub(crate) fn encode(
         .u(g.stride.1)
         .u(ph)
         .u(pw)
-        .u(img.layout().offset)
-        .u(second.layout().offset)
+        .u(off(img))
+        .u(off(second))
         .u(blocks_x)
         .u(r_len);
     let mut defs = vec![(variant, String::new())];
@@ -348,11 +356,38 @@ pub(crate) fn encode(
     if sgw {
         defs.push(("SGW", String::new()));
     }
-    let mut reads = vec![buffer(img), buffer(second)];
+    let bufs = [buffer(img), buffer(second)];
+    let mut reads = vec![];
     if let Some(bias) = x.get(2) {
         defs.push(("BIAS", String::new()));
         reads.push(buffer(bias));
     }
-    let reads: Vec<&wgpu::Buffer> = reads.iter().collect();
-    dispatch(rec, "conv.wgsl", defs, p, &reads, out, groups64(n))
+    let textures = if tex {
+        defs.push(("TEX", String::new()));
+        [img, second]
+            .iter()
+            .zip(&bufs)
+            .map(|(t, buf)| TexOperand {
+                buffer: buf,
+                offset: 4 * t.layout().offset as u64,
+                layout: TexLayout::Flat {
+                    len: t.numel() as u64,
+                },
+            })
+            .collect()
+    } else {
+        vec![]
+    };
+    let mut all: Vec<&wgpu::Buffer> = if tex { vec![] } else { bufs.iter().collect() };
+    all.extend(reads.iter());
+    rec.dispatch(Dispatch {
+        shader: "conv.wgsl",
+        entry: "main",
+        defines: defs,
+        params: p.0,
+        textures,
+        reads: all,
+        writes: vec![out],
+        workgroups: groups64(n),
+    })
 }

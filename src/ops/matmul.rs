@@ -2,7 +2,7 @@
 //! `linear` in PyTorch's [out, in] weight layout. Shader: matmul.wgsl.
 
 use super::Op;
-use crate::device::{texture_fits, Dispatch, Recorder, TexOperand};
+use crate::device::{texture_fits, Dispatch, Recorder, TexLayout, TexOperand};
 use crate::error::Result;
 use crate::tensor::exec::{buffer, dispatch, groups64, Params};
 use crate::tensor::layout::broadcast_shapes;
@@ -190,9 +190,11 @@ pub(crate) fn encode_matmul(
         let op = |buf, offset: usize, bs: usize, rows: usize, cols: usize| TexOperand {
             buffer: buf,
             offset: 4 * offset as u64,
-            width: (cols / 4) as u32,
-            height: rows as u32,
-            layers: layers(bs) as u32,
+            layout: TexLayout::Rows {
+                width: (cols / 4) as u32,
+                height: rows as u32,
+                layers: layers(bs) as u32,
+            },
         };
         let (a_rows, a_cols) = a_stored.expect("checked above");
         vec![
