@@ -21,12 +21,30 @@ struct Params {
     o_bs: u32, o_hs: u32, o_rs: u32,
 }
 @group(0) @binding(0) var<storage, read> params: Params;
+#ifdef TEX
+// TEX: q, k and v (from their buffers' start, so the offsets hold) were copied into rgba32float
+// array textures in the flat layout of device::TexLayout::Flat4 (vec4 i at (i % 16,
+// (i / 16) % 16384, layer i / 2^18)): on lavapipe a texel fetch is a SIMD gather where a storage
+// load at per-lane addresses loops over the lanes.
+@group(0) @binding(1) var tq: texture_2d_array<f32>;
+@group(0) @binding(2) var tk: texture_2d_array<f32>;
+@group(0) @binding(3) var tv: texture_2d_array<f32>;
+
+fn ql(i: u32) -> vec4<f32> { return textureLoad(tq, vec2<u32>(i & 15u, (i >> 4u) & 16383u), i >> 18u, 0); }
+fn kl(i: u32) -> vec4<f32> { return textureLoad(tk, vec2<u32>(i & 15u, (i >> 4u) & 16383u), i >> 18u, 0); }
+fn vl(i: u32) -> vec4<f32> { return textureLoad(tv, vec2<u32>(i & 15u, (i >> 4u) & 16383u), i >> 18u, 0); }
+#else
 @group(0) @binding(1) var<storage, read> q: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> k: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read> v: array<vec4<f32>>;
+
+fn ql(i: u32) -> vec4<f32> { return q[i]; }
+fn kl(i: u32) -> vec4<f32> { return k[i]; }
+fn vl(i: u32) -> vec4<f32> { return v[i]; }
+#endif
 
 const NEG: f32 = -3.0e38;
 
-@group(0) @binding(3) var<storage, read> v: array<vec4<f32>>;
 @group(0) @binding(4) var<storage, read_write> o: array<vec4<f32>>;   // (B, Nq, d)
 
 fn q_base(p: Params, z: u32) -> u32 { return p.q_off + (z / p.heads) * p.q_bs + (z % p.heads) * p.q_hs; }
@@ -37,7 +55,7 @@ fn o_base(p: Params, z: u32) -> u32 { return (z / p.heads) * p.o_bs + (z % p.hea
 
 fn dot_row(x: array<vec4<f32>, D4>, base: u32) -> f32 {
     var s = vec4<f32>(0.0);
-    for (var e = 0u; e < D4; e++) { s += x[e] * k[base + e]; }
+    for (var e = 0u; e < D4; e++) { s += x[e] * kl(base + e); }
     return s.x + s.y + s.z + s.w;
 }
 
@@ -58,7 +76,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let i0 = (g % blocks) * 8u;
     let qrow = q_base(p, z) + min(i0 + sid, p.nq - 1u) * p.q_rs;
     var qr: array<vec4<f32>, D4>;
-    for (var e = 0u; e < D4; e++) { qr[e] = q[qrow + e] * p.scale; }
+    for (var e = 0u; e < D4; e++) { qr[e] = ql(qrow + e) * p.scale; }
     var qb0: array<vec4<f32>, D4>;
     var qb1: array<vec4<f32>, D4>;
     var qb2: array<vec4<f32>, D4>;
@@ -84,7 +102,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let krow = kb + min(j0 + sid, p.nk - 1u) * p.k_rs;
         var s0 = vec4<f32>(0.0); var s1 = vec4<f32>(0.0); var s2 = vec4<f32>(0.0); var s3 = vec4<f32>(0.0); var s4 = vec4<f32>(0.0); var s5 = vec4<f32>(0.0); var s6 = vec4<f32>(0.0); var s7 = vec4<f32>(0.0);
         for (var e = 0u; e < D4; e++) {
-            let kv = k[krow + e];
+            let kv = kl(krow + e);
             s0 = fma(qb0[e], kv, s0); s1 = fma(qb1[e], kv, s1); s2 = fma(qb2[e], kv, s2); s3 = fma(qb3[e], kv, s3); s4 = fma(qb4[e], kv, s4); s5 = fma(qb5[e], kv, s5); s6 = fma(qb6[e], kv, s6); s7 = fma(qb7[e], kv, s7);
         }
         let valid = j0 + sid < p.nk;
@@ -117,14 +135,14 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let p0_7 = subgroupBroadcast(p0, 7u); let p1_7 = subgroupBroadcast(p1, 7u); let p2_7 = subgroupBroadcast(p2, 7u); let p3_7 = subgroupBroadcast(p3, 7u); let p4_7 = subgroupBroadcast(p4, 7u); let p5_7 = subgroupBroadcast(p5, 7u); let p6_7 = subgroupBroadcast(p6, 7u); let p7_7 = subgroupBroadcast(p7, 7u);
         for (var t = 0u; t < OWN; t++) {
             let ev = min(sid + 8u * t, D4 - 1u);
-            let v0 = v[vb + min(j0 + 0u, p.nk - 1u) * p.v_rs + ev];
-            let v1 = v[vb + min(j0 + 1u, p.nk - 1u) * p.v_rs + ev];
-            let v2 = v[vb + min(j0 + 2u, p.nk - 1u) * p.v_rs + ev];
-            let v3 = v[vb + min(j0 + 3u, p.nk - 1u) * p.v_rs + ev];
-            let v4 = v[vb + min(j0 + 4u, p.nk - 1u) * p.v_rs + ev];
-            let v5 = v[vb + min(j0 + 5u, p.nk - 1u) * p.v_rs + ev];
-            let v6 = v[vb + min(j0 + 6u, p.nk - 1u) * p.v_rs + ev];
-            let v7 = v[vb + min(j0 + 7u, p.nk - 1u) * p.v_rs + ev];
+            let v0 = vl(vb + min(j0 + 0u, p.nk - 1u) * p.v_rs + ev);
+            let v1 = vl(vb + min(j0 + 1u, p.nk - 1u) * p.v_rs + ev);
+            let v2 = vl(vb + min(j0 + 2u, p.nk - 1u) * p.v_rs + ev);
+            let v3 = vl(vb + min(j0 + 3u, p.nk - 1u) * p.v_rs + ev);
+            let v4 = vl(vb + min(j0 + 4u, p.nk - 1u) * p.v_rs + ev);
+            let v5 = vl(vb + min(j0 + 5u, p.nk - 1u) * p.v_rs + ev);
+            let v6 = vl(vb + min(j0 + 6u, p.nk - 1u) * p.v_rs + ev);
+            let v7 = vl(vb + min(j0 + 7u, p.nk - 1u) * p.v_rs + ev);
             acc0[t] = fma(vec4<f32>(p0_0), v0, fma(vec4<f32>(p0_1), v1, fma(vec4<f32>(p0_2), v2, fma(vec4<f32>(p0_3), v3, fma(vec4<f32>(p0_4), v4, fma(vec4<f32>(p0_5), v5, fma(vec4<f32>(p0_6), v6, fma(vec4<f32>(p0_7), v7, acc0[t]))))))));
             acc1[t] = fma(vec4<f32>(p1_0), v0, fma(vec4<f32>(p1_1), v1, fma(vec4<f32>(p1_2), v2, fma(vec4<f32>(p1_3), v3, fma(vec4<f32>(p1_4), v4, fma(vec4<f32>(p1_5), v5, fma(vec4<f32>(p1_6), v6, fma(vec4<f32>(p1_7), v7, acc1[t]))))))));
             acc2[t] = fma(vec4<f32>(p2_0), v0, fma(vec4<f32>(p2_1), v1, fma(vec4<f32>(p2_2), v2, fma(vec4<f32>(p2_3), v3, fma(vec4<f32>(p2_4), v4, fma(vec4<f32>(p2_5), v5, fma(vec4<f32>(p2_6), v6, fma(vec4<f32>(p2_7), v7, acc2[t]))))))));
@@ -168,7 +186,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var qr: array<vec4<f32>, D4>;
     var acc: array<vec4<f32>, D4>;
     let qrow = q_base(p, z) + (row % p.nq) * p.q_rs;
-    for (var e = 0u; e < D4; e++) { qr[e] = q[qrow + e] * p.scale; acc[e] = vec4<f32>(0.0); }
+    for (var e = 0u; e < D4; e++) { qr[e] = ql(qrow + e) * p.scale; acc[e] = vec4<f32>(0.0); }
     let kb = k_base(p, z);
     let vb = v_base(p, z);
     var m = NEG;
@@ -189,8 +207,8 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let p3 = exp(s3 - mn);
         l = l * corr + p0 + p1 + p2 + p3;
         for (var e = 0u; e < D4; e++) {
-            acc[e] = acc[e] * corr + p0 * v[vb + j * p.v_rs + e] + p1 * v[vb + j1 * p.v_rs + e]
-                + p2 * v[vb + j2 * p.v_rs + e] + p3 * v[vb + j3 * p.v_rs + e];
+            acc[e] = acc[e] * corr + p0 * vl(vb + j * p.v_rs + e) + p1 * vl(vb + j1 * p.v_rs + e)
+                + p2 * vl(vb + j2 * p.v_rs + e) + p3 * vl(vb + j3 * p.v_rs + e);
         }
         m = mn;
     }

@@ -38,16 +38,24 @@ fn check(b: usize, nq: usize, nk: usize, d: usize, seed: u64) {
     // Scores of a few units, as trained ViTs have, so the softmax is not flat.
     let q = q.map(|x| x * 2.0);
     let scale = 1.0 / (d as f64).sqrt();
-    let got = upload(dev, &q)
-        .attention(&upload(dev, &k), &upload(dev, &v), scale as f32)
-        .to_vec()
-        .unwrap();
-    assert_close(
-        &format!("attention b{b} nq{nq} nk{nk} d{d}"),
-        &got,
-        &attention_ref(&q, &k, &v, scale),
-        Tol::ACCUM,
-    );
+    let want = attention_ref(&q, &k, &v, scale);
+    // Both read paths (operands through textures, the default on CPU adapters, and storage), one
+    // check at a time so that each really runs its path.
+    static PATHS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _one = PATHS.lock().unwrap_or_else(|e| e.into_inner());
+    for textures in [true, false] {
+        dev.set_texture_operands(textures);
+        let got = upload(dev, &q)
+            .attention(&upload(dev, &k), &upload(dev, &v), scale as f32)
+            .to_vec();
+        dev.set_texture_operands(dev.caps().texture_operands);
+        assert_close(
+            &format!("attention b{b} nq{nq} nk{nk} d{d} (textures: {textures})"),
+            &got.unwrap(),
+            &want,
+            Tol::ACCUM,
+        );
+    }
 }
 
 #[test]
@@ -68,6 +76,12 @@ fn sequence_length_197() {
 #[test]
 fn sequence_length_1151() {
     check(2, 1151, 1151, 64, 4);
+}
+
+#[test]
+fn operands_past_one_texture_layer() {
+    // 18 x 1000 x 64 = 1.15 M floats per operand: two layers of the flat texture layout (2^20).
+    check(18, 1000, 1000, 64, 9);
 }
 
 #[test]

@@ -112,6 +112,9 @@ pub enum TexLayout {
     /// (e % 64, (e / 64) % 16384, layer e / 2^20), which a shader finds by shifts. Any contiguous
     /// tensor (see `flat_fits`).
     Flat { len: u64 },
+    /// The same rows of 64 floats as rgba32float texels (16 per row): vec4 q at
+    /// (q % 16, (q / 16) % 16384, layer q / 2^18), for kernels that load vec4s.
+    Flat4 { len: u64 },
 }
 
 /// Texels per row and rows per layer of a `TexLayout::Flat` texture.
@@ -679,7 +682,9 @@ fn tex_plan(t: &TexOperand) -> (wgpu::TextureFormat, [u32; 3], Vec<CopyRegion>) 
                 },
             }],
         ),
-        TexLayout::Flat { len } => {
+        TexLayout::Flat { len } | TexLayout::Flat4 { len } => {
+            let rgba = matches!(t.layout, TexLayout::Flat4 { .. });
+            let width = if rgba { FLAT_WIDTH / 4 } else { FLAT_WIDTH };
             let rows = len.div_ceil(FLAT_WIDTH as u64);
             let layers = rows.div_ceil(FLAT_ROWS as u64);
             let regions = (0..layers)
@@ -689,7 +694,7 @@ fn tex_plan(t: &TexOperand) -> (wgpu::TextureFormat, [u32; 3], Vec<CopyRegion>) 
                     rows_per_image: None,
                     z: l as u32,
                     extent: wgpu::Extent3d {
-                        width: FLAT_WIDTH,
+                        width,
                         height: (rows - l * FLAT_ROWS as u64).min(FLAT_ROWS as u64) as u32,
                         depth_or_array_layers: 1,
                     },
@@ -697,11 +702,11 @@ fn tex_plan(t: &TexOperand) -> (wgpu::TextureFormat, [u32; 3], Vec<CopyRegion>) 
                 .collect();
             // Layer counts in powers of two: tensors of similar size share a texture.
             let bucket = (layers as u32).next_power_of_two();
-            (
-                wgpu::TextureFormat::R32Float,
-                [FLAT_WIDTH, FLAT_ROWS, bucket],
-                regions,
-            )
+            let format = match rgba {
+                true => wgpu::TextureFormat::Rgba32Float,
+                false => wgpu::TextureFormat::R32Float,
+            };
+            (format, [width, FLAT_ROWS, bucket], regions)
         }
     }
 }

@@ -166,6 +166,8 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
             if sg8 {
                 defs.push(("SG8", String::new()));
             }
+            v.push(("attention.wgsl", defs.clone()));
+            defs.push(("TEX", String::new()));
             v.push(("attention.wgsl", defs));
         }
     }

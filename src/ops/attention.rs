@@ -5,9 +5,9 @@
 //! matmul + softmax path instead.
 
 use super::Op;
-use crate::device::Recorder;
+use crate::device::{flat_fits, Dispatch, Recorder, TexLayout, TexOperand};
 use crate::error::Result;
-use crate::tensor::exec::{buffer, dispatch, groups64, Params};
+use crate::tensor::exec::{buffer, groups64, Params};
 use crate::tensor::Tensor;
 
 /// Largest head dimension of the fused kernel (the per-thread accumulators live in registers).
@@ -205,13 +205,56 @@ pub(crate) fn encode(
         defs.push(("SG8", String::new()));
     }
     let bufs: Vec<wgpu::Buffer> = xs.iter().map(buffer).collect();
-    let refs: Vec<&wgpu::Buffer> = bufs.iter().collect();
     let groups = if sg8 {
         groups64(b * nq.div_ceil(8) * 64)
     } else {
         groups64(b * nq)
     };
-    dispatch(rec, "attention.wgsl", defs, p, &refs, out, groups)
+    // q, k and v through flat textures where the device reads them faster that way: each copied
+    // from its buffer's start to the view's last element, so the offsets in `p` hold.
+    let dev = q.device();
+    let extent = |t: &Tensor| {
+        let l = t.layout();
+        let last: isize = t
+            .shape()
+            .iter()
+            .zip(&l.strides)
+            .map(|(&n, &s)| (n as isize - 1) * s)
+            .sum();
+        l.offset + last as usize + 1
+    };
+    let tex = dev.texture_operands()
+        && xs
+            .iter()
+            .zip(&bufs)
+            .all(|(t, buf)| flat_fits(dev, buf.size(), 0, extent(t)));
+    let (textures, reads): (Vec<TexOperand>, Vec<&wgpu::Buffer>) = if tex {
+        defs.push(("TEX", String::new()));
+        let ops = xs
+            .iter()
+            .zip(&bufs)
+            .map(|(t, buf)| TexOperand {
+                buffer: buf,
+                offset: 0,
+                layout: TexLayout::Flat4 {
+                    len: extent(t) as u64,
+                },
+            })
+            .collect();
+        (ops, vec![])
+    } else {
+        (vec![], bufs.iter().collect())
+    };
+    rec.dispatch(Dispatch {
+        shader: "attention.wgsl",
+        entry: "main",
+        defines: defs,
+        params: p.0,
+        textures,
+        reads,
+        writes: vec![out],
+        workgroups: groups,
+    })
 }
 
 #[cfg(test)]
