@@ -119,7 +119,8 @@ fn nested_param_loads(
 }
 
 /// Lavapipe reads a storage buffer at a lane-uniform address with one load only outside all
-/// control flow; inside a loop or branch every lane loads it on its own (GPU-NOTES.md). So each
+/// control flow; inside a loop or branch every lane loads it on its own (Mesa lp_bld_nir_soa.c,
+/// `invocation_0_must_be_active`). So each
 /// kernel reads its parameter block once, at the top of its entry point (`let p = params;`), and
 /// helpers take `p` as an argument: no load of `params` in a helper or a nested block.
 #[test]

@@ -94,7 +94,7 @@ pub struct Dispatch<'a> {
 /// A tensor in a buffer, copied into an array texture before the dispatch that reads it. On
 /// lavapipe a texel fetch is a SIMD gather while a storage-buffer load at per-lane addresses is a
 /// scalar loop over the 8 lanes: the matmul's operand loads are about 18x cheaper through a
-/// texture (GPU-NOTES.md).
+/// texture (BENCHMARKS.md).
 #[derive(Clone, Copy)]
 pub struct TexOperand<'a> {
     pub buffer: &'a wgpu::Buffer,
