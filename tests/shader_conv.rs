@@ -96,99 +96,102 @@ fn direct_convolutions_values_and_gradients_match_loops() {
     ];
     // Both read paths: operands through flat textures (the default on CPU adapters) and storage.
     for textures in [true, false] {
-    dev.set_texture_operands(textures);
-    let copies = dev.texture_copies();
-    for (i, (xs, (o, kh, kw), s, p)) in cases.iter().enumerate() {
-        let (b, c, h, w) = (xs[0], xs[1], xs[2], xs[3]);
-        let seed = 200 + 10 * i as u64;
-        let x = Host::new(&rand_vec(seed, xs.iter().product()), xs);
-        let wconv = Host::new(&rand_vec(seed + 1, o * c * kh * kw), &[*o, c, *kh, *kw]);
-        let bias = Host::new(&rand_vec(seed + 2, *o), &[*o]);
-        let (oh, ow) = conv_taps(b, *o, c, (h, w), (*kh, *kw), *s, *p, |_| {});
-        let ys = [b, *o, oh, ow];
-        let r = Host::new(&rand_vec(seed + 3, ys.iter().product()), &ys);
-        let ws = [*o, c, *kh, *kw];
-        // conv2d: x (B, C, H, W) -> y (B, O, OH, OW).
-        let mut y = vec![0.0; ys.iter().product()];
-        let (mut dx, mut dw) = (vec![0.0; x.numel()], vec![0.0; wconv.numel()]);
-        conv_taps(b, *o, c, (h, w), (*kh, *kw), *s, *p, |t| {
-            let [bz, oo, oy, ox, cc, ky, kx, iy, ix] = t;
-            let (yi, xi, wi) = (
-                flat(&ys, &[bz, oo, oy, ox]),
-                flat(xs, &[bz, cc, iy, ix]),
-                flat(&ws, &[oo, cc, ky, kx]),
-            );
-            y[yi] += x.data[xi] * wconv.data[wi];
-            dx[xi] += r.data[yi] * wconv.data[wi];
-            dw[wi] += r.data[yi] * x.data[xi];
-        });
-        for (k, v) in y.iter_mut().enumerate() {
-            *v += bias.data[(k / (oh * ow)) % o];
-        }
-        let db: Vec<f64> = (0..*o)
-            .map(|oo| {
-                (0..r.numel())
-                    .filter(|k| (k / (oh * ow)) % o == oo)
-                    .map(|k| r.data[k])
-                    .sum()
-            })
-            .collect();
-        let name = format!("conv2d {xs:?} w{ws:?} s{s:?} p{p:?}");
-        let (xt, wt, bt) = (
-            upload(dev, &x).requires_grad(),
-            upload(dev, &wconv).requires_grad(),
-            upload(dev, &bias).requires_grad(),
-        );
-        let got = xt.conv2d(&wt, Some(&bt), *s, *p);
-        assert_eq!(got.shape(), ys.as_slice(), "{name}");
-        assert_close(&name, &got.to_vec().unwrap(), &y, Tol::ACCUM);
-        got.mul(&upload(dev, &r)).sum_all().backward().unwrap();
-        for (what, t, want) in [("dx", &xt, &dx), ("dw", &wt, &dw), ("db", &bt, &db)] {
-            let g = t.grad().unwrap().to_vec().unwrap();
-            assert_close(&format!("{name} {what}"), &g, want, Tol::ACCUM);
-        }
-        // conv_transpose2d of the same geometry: r-shaped input (B, O, OH, OW) with weight
-        // [O, C, KH, KW] read as [C_in, C_out] -> (B, C, H', W'), H' the transposed size.
-        let (th, tw) = ((oh - 1) * s.0 + kh - 2 * p.0, (ow - 1) * s.1 + kw - 2 * p.1);
-        let ts = [b, c, th, tw];
-        let rt = Host::new(&rand_vec(seed + 4, ts.iter().product()), &ts);
-        let bias_t = Host::new(&rand_vec(seed + 5, c), &[c]);
-        let mut yt = vec![0.0; ts.iter().product()];
-        let (mut dxt, mut dwt) = (vec![0.0; r.numel()], vec![0.0; wconv.numel()]);
-        conv_taps(b, *o, c, (th, tw), (*kh, *kw), *s, *p, |t| {
-            let [bz, oo, oy, ox, cc, ky, kx, iy, ix] = t;
-            if oy >= oh || ox >= ow {
-                return;
+        dev.set_texture_operands(textures);
+        let copies = dev.texture_copies();
+        for (i, (xs, (o, kh, kw), s, p)) in cases.iter().enumerate() {
+            let (b, c, h, w) = (xs[0], xs[1], xs[2], xs[3]);
+            let seed = 200 + 10 * i as u64;
+            let x = Host::new(&rand_vec(seed, xs.iter().product()), xs);
+            let wconv = Host::new(&rand_vec(seed + 1, o * c * kh * kw), &[*o, c, *kh, *kw]);
+            let bias = Host::new(&rand_vec(seed + 2, *o), &[*o]);
+            let (oh, ow) = conv_taps(b, *o, c, (h, w), (*kh, *kw), *s, *p, |_| {});
+            let ys = [b, *o, oh, ow];
+            let r = Host::new(&rand_vec(seed + 3, ys.iter().product()), &ys);
+            let ws = [*o, c, *kh, *kw];
+            // conv2d: x (B, C, H, W) -> y (B, O, OH, OW).
+            let mut y = vec![0.0; ys.iter().product()];
+            let (mut dx, mut dw) = (vec![0.0; x.numel()], vec![0.0; wconv.numel()]);
+            conv_taps(b, *o, c, (h, w), (*kh, *kw), *s, *p, |t| {
+                let [bz, oo, oy, ox, cc, ky, kx, iy, ix] = t;
+                let (yi, xi, wi) = (
+                    flat(&ys, &[bz, oo, oy, ox]),
+                    flat(xs, &[bz, cc, iy, ix]),
+                    flat(&ws, &[oo, cc, ky, kx]),
+                );
+                y[yi] += x.data[xi] * wconv.data[wi];
+                dx[xi] += r.data[yi] * wconv.data[wi];
+                dw[wi] += r.data[yi] * x.data[xi];
+            });
+            for (k, v) in y.iter_mut().enumerate() {
+                *v += bias.data[(k / (oh * ow)) % o];
             }
-            let (xi, yi, wi) = (
-                flat(&ys, &[bz, oo, oy, ox]),
-                flat(&ts, &[bz, cc, iy, ix]),
-                flat(&ws, &[oo, cc, ky, kx]),
+            let db: Vec<f64> = (0..*o)
+                .map(|oo| {
+                    (0..r.numel())
+                        .filter(|k| (k / (oh * ow)) % o == oo)
+                        .map(|k| r.data[k])
+                        .sum()
+                })
+                .collect();
+            let name = format!("conv2d {xs:?} w{ws:?} s{s:?} p{p:?}");
+            let (xt, wt, bt) = (
+                upload(dev, &x).requires_grad(),
+                upload(dev, &wconv).requires_grad(),
+                upload(dev, &bias).requires_grad(),
             );
-            yt[yi] += r.data[xi] * wconv.data[wi];
-            dxt[xi] += rt.data[yi] * wconv.data[wi];
-            dwt[wi] += r.data[xi] * rt.data[yi];
-        });
-        for (k, v) in yt.iter_mut().enumerate() {
-            *v += bias_t.data[(k / (th * tw)) % c];
+            let got = xt.conv2d(&wt, Some(&bt), *s, *p);
+            assert_eq!(got.shape(), ys.as_slice(), "{name}");
+            assert_close(&name, &got.to_vec().unwrap(), &y, Tol::ACCUM);
+            got.mul(&upload(dev, &r)).sum_all().backward().unwrap();
+            for (what, t, want) in [("dx", &xt, &dx), ("dw", &wt, &dw), ("db", &bt, &db)] {
+                let g = t.grad().unwrap().to_vec().unwrap();
+                assert_close(&format!("{name} {what}"), &g, want, Tol::ACCUM);
+            }
+            // conv_transpose2d of the same geometry: r-shaped input (B, O, OH, OW) with weight
+            // [O, C, KH, KW] read as [C_in, C_out] -> (B, C, H', W'), H' the transposed size.
+            let (th, tw) = ((oh - 1) * s.0 + kh - 2 * p.0, (ow - 1) * s.1 + kw - 2 * p.1);
+            let ts = [b, c, th, tw];
+            let rt = Host::new(&rand_vec(seed + 4, ts.iter().product()), &ts);
+            let bias_t = Host::new(&rand_vec(seed + 5, c), &[c]);
+            let mut yt = vec![0.0; ts.iter().product()];
+            let (mut dxt, mut dwt) = (vec![0.0; r.numel()], vec![0.0; wconv.numel()]);
+            conv_taps(b, *o, c, (th, tw), (*kh, *kw), *s, *p, |t| {
+                let [bz, oo, oy, ox, cc, ky, kx, iy, ix] = t;
+                if oy >= oh || ox >= ow {
+                    return;
+                }
+                let (xi, yi, wi) = (
+                    flat(&ys, &[bz, oo, oy, ox]),
+                    flat(&ts, &[bz, cc, iy, ix]),
+                    flat(&ws, &[oo, cc, ky, kx]),
+                );
+                yt[yi] += r.data[xi] * wconv.data[wi];
+                dxt[xi] += rt.data[yi] * wconv.data[wi];
+                dwt[wi] += r.data[xi] * rt.data[yi];
+            });
+            for (k, v) in yt.iter_mut().enumerate() {
+                *v += bias_t.data[(k / (th * tw)) % c];
+            }
+            let name = format!("conv_transpose2d {ys:?} w{ws:?} s{s:?} p{p:?}");
+            let (xt, wt) = (
+                upload(dev, &r).requires_grad(),
+                upload(dev, &wconv).requires_grad(),
+            );
+            let got = xt.conv_transpose2d(&wt, Some(&upload(dev, &bias_t)), *s, *p);
+            assert_eq!(got.shape(), ts.as_slice(), "{name}");
+            assert_close(&name, &got.to_vec().unwrap(), &yt, Tol::ACCUM);
+            got.mul(&upload(dev, &rt)).sum_all().backward().unwrap();
+            for (what, t, want) in [("dx", &xt, &dxt), ("dw", &wt, &dwt)] {
+                let g = t.grad().unwrap().to_vec().unwrap();
+                assert_close(&format!("{name} {what}"), &g, want, Tol::ACCUM);
+            }
         }
-        let name = format!("conv_transpose2d {ys:?} w{ws:?} s{s:?} p{p:?}");
-        let (xt, wt) = (
-            upload(dev, &r).requires_grad(),
-            upload(dev, &wconv).requires_grad(),
-        );
-        let got = xt.conv_transpose2d(&wt, Some(&upload(dev, &bias_t)), *s, *p);
-        assert_eq!(got.shape(), ts.as_slice(), "{name}");
-        assert_close(&name, &got.to_vec().unwrap(), &yt, Tol::ACCUM);
-        got.mul(&upload(dev, &rt)).sum_all().backward().unwrap();
-        for (what, t, want) in [("dx", &xt, &dxt), ("dw", &wt, &dwt)] {
-            let g = t.grad().unwrap().to_vec().unwrap();
-            assert_close(&format!("{name} {what}"), &g, want, Tol::ACCUM);
+        if textures {
+            assert!(
+                dev.texture_copies() > copies,
+                "no convolution read a texture"
+            );
         }
-    }
-    if textures {
-        assert!(dev.texture_copies() > copies, "no convolution read a texture");
-    }
     }
     dev.set_texture_operands(dev.caps().texture_operands);
 }
@@ -207,7 +210,12 @@ fn convolution_texture_layers_and_offsets() {
         .conv2d(&upload(dev, &w), Some(&upload(dev, &bias)), (1, 1), (1, 1))
         .to_vec()
         .unwrap();
-    assert_close("conv2d over two texture layers", &got, &conv_ref(&x, &w, Some(&bias), (1, 1), (1, 1)).data, Tol::ACCUM);
+    assert_close(
+        "conv2d over two texture layers",
+        &got,
+        &conv_ref(&x, &w, Some(&bias), (1, 1), (1, 1)).data,
+        Tol::ACCUM,
+    );
     let second = Host {
         shape: vec![1, 2, 540, 520],
         data: x.data[2 * 540 * 520..].to_vec(),
@@ -217,7 +225,12 @@ fn convolution_texture_layers_and_offsets() {
         .conv2d(&upload(dev, &w), None, (2, 2), (1, 1))
         .to_vec()
         .unwrap();
-    assert_close("conv2d of a batch's second image", &got, &conv_ref(&second, &w, None, (2, 2), (1, 1)).data, Tol::ACCUM);
+    assert_close(
+        "conv2d of a batch's second image",
+        &got,
+        &conv_ref(&second, &w, None, (2, 2), (1, 1)).data,
+        Tol::ACCUM,
+    );
     dev.set_texture_operands(dev.caps().texture_operands);
 }
 

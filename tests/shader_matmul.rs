@@ -327,9 +327,30 @@ fn texture_operands_match_the_storage_path_and_the_reference() {
     ];
     let (tex, grown) = run(true);
     let (storage, _) = run(false);
+    // A cache that keeps only its newest texture: textures dropped while a recorded batch still
+    // copies into them and reads them must give the same values.
+    dev.set_texture_budget(0);
+    let (tight, _) = run(true);
+    dev.set_texture_budget(256 << 20);
     for i in 0..wants.len() {
-        assert_close(&format!("texture path {}", names[i]), &tex[i], &wants[i], Tol::ACCUM);
-        assert_close(&format!("storage path {}", names[i]), &storage[i], &wants[i], Tol::ACCUM);
+        assert_close(
+            &format!("texture path {}", names[i]),
+            &tex[i],
+            &wants[i],
+            Tol::ACCUM,
+        );
+        assert_close(
+            &format!("storage path {}", names[i]),
+            &storage[i],
+            &wants[i],
+            Tol::ACCUM,
+        );
+        assert_close(
+            &format!("texture path, no cache {}", names[i]),
+            &tight[i],
+            &wants[i],
+            Tol::ACCUM,
+        );
     }
     // Both operands of the six products that fit went through textures.
     assert!(

@@ -139,9 +139,10 @@ fn parameter_blocks_are_read_once_at_the_top_of_each_kernel() {
             continue;
         };
         for (_, f) in module.functions.iter() {
-            let reads = f.expressions.iter().any(
-                |(_, e)| matches!(e, naga::Expression::GlobalVariable(g) if *g == params),
-            );
+            let reads = f
+                .expressions
+                .iter()
+                .any(|(_, e)| matches!(e, naga::Expression::GlobalVariable(g) if *g == params));
             if reads {
                 failures.push(format!(
                     "{label}: helper fn {} reads `params` (pass `p` instead)",

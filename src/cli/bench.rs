@@ -290,7 +290,11 @@ fn print_result(line: &str, json: bool) -> Result<serde_json::Value> {
             .map_or("-".to_string(), |b| format!("{:.1} MiB", b / 1048576.0))
     };
     let (peak, mut train_peak) = (mib("peak_bytes"), mib("train_peak_bytes"));
-    if let Some(t) = v.get("texture_bytes").and_then(|x| x.as_f64()).filter(|&t| t > 0.0) {
+    if let Some(t) = v
+        .get("texture_bytes")
+        .and_then(|x| x.as_f64())
+        .filter(|&t| t > 0.0)
+    {
         train_peak += &format!(" (+ {:.1} MiB of operand textures)", t / 1048576.0);
     }
     let launches = |d: &str, sub: &str| match (

@@ -52,7 +52,8 @@ pub(crate) struct Inner {
     pub caps: Caps,
     pool: Pool,
     pipelines: Mutex<HashMap<String, Arc<wgpu::ComputePipeline>>>,
-    layouts: Mutex<HashMap<(usize, usize, usize), Arc<(wgpu::BindGroupLayout, wgpu::PipelineLayout)>>>,
+    layouts:
+        Mutex<HashMap<(usize, usize, usize), Arc<(wgpu::BindGroupLayout, wgpu::PipelineLayout)>>>,
     errors: Arc<Mutex<Vec<String>>>,
     lost: Arc<Mutex<Option<String>>>,
     checked_shaders: bool,
@@ -62,10 +63,8 @@ pub(crate) struct Inner {
     submissions: AtomicU64,
     texture_operands: std::sync::atomic::AtomicBool,
     /// Operand textures by (width, height, operand slot), created once and reused in order.
-    textures: Mutex<
-        HashMap<(wgpu::TextureFormat, u32, u32, u32, usize), Arc<(wgpu::Texture, wgpu::TextureView)>>,
-    >,
-    texture_bytes: AtomicU64,
+    /// Operand textures, reused by shape within a byte budget.
+    textures: Mutex<TextureCache>,
     texture_copies: AtomicU64,
 }
 
@@ -107,7 +106,11 @@ pub struct TexOperand<'a> {
 pub enum TexLayout {
     /// `layers` row-major matrices of `height` rows by `4 * width` floats (a multiple of 64),
     /// one after another: an rgba32float texture of `width` x `height` x `layers` texels.
-    Rows { width: u32, height: u32, layers: u32 },
+    Rows {
+        width: u32,
+        height: u32,
+        layers: u32,
+    },
     /// `len` floats as rows of `FLAT_WIDTH` in r32float layers of `FLAT_ROWS` rows: element e at
     /// (e % 64, (e / 64) % 16384, layer e / 2^20), which a shader finds by shifts. Any contiguous
     /// tensor (see `flat_fits`).
@@ -291,8 +294,10 @@ impl Device {
                 texture_operands: std::sync::atomic::AtomicBool::new(tex_ops),
                 dispatches: AtomicU64::new(0),
                 submissions: AtomicU64::new(0),
-                                textures: Mutex::new(HashMap::new()),
-                texture_bytes: AtomicU64::new(0),
+                textures: Mutex::new(TextureCache {
+                    budget: texture_budget(),
+                    ..Default::default()
+                }),
                 texture_copies: AtomicU64::new(0),
             }),
         })
@@ -319,9 +324,16 @@ impl Device {
     pub fn set_texture_operands(&self, on: bool) {
         self.inner.texture_operands.store(on, Ordering::Relaxed)
     }
-    /// Bytes held by the operand textures (outside the buffer pool; created once per shape).
+    /// The most bytes the operand-texture cache has held (outside the buffer pool; at most its
+    /// budget plus one batch's textures, see `TextureCache`).
     pub fn texture_bytes(&self) -> u64 {
-        self.inner.texture_bytes.load(Ordering::Relaxed)
+        self.inner.textures.lock().unwrap().peak
+    }
+
+    /// Sets the operand-texture cache's budget (see `TextureCache`); 0 keeps only the texture
+    /// made last.
+    pub fn set_texture_budget(&self, bytes: u64) {
+        self.inner.textures.lock().unwrap().budget = bytes;
     }
 
     /// Operands copied into textures so far.
@@ -329,7 +341,9 @@ impl Device {
         self.inner.texture_copies.load(Ordering::Relaxed)
     }
 
-    /// The operand texture of (format, width, height, layers) for slot `slot` of a dispatch.
+    /// The operand texture of (format, width, height, layers) for slot `slot` of a dispatch:
+    /// a cached one, or a new one (then the least recently used go while the cache is over its
+    /// budget; a batch that recorded a copy into one keeps it alive until it is submitted).
     fn texture(
         &self,
         format: wgpu::TextureFormat,
@@ -338,37 +352,50 @@ impl Device {
         layers: u32,
         slot: usize,
     ) -> Arc<(wgpu::Texture, wgpu::TextureView)> {
+        let key = (format, width, height, layers, slot);
+        let mut c = self.inner.textures.lock().unwrap();
+        c.clock += 1;
+        let now = c.clock;
+        if let Some(e) = c.map.get_mut(&key) {
+            e.2 = now;
+            return e.0.clone();
+        }
         let texel = format.block_copy_size(None).unwrap_or(16) as u64;
-        let mut map = self.inner.textures.lock().unwrap();
-        map.entry((format, width, height, layers, slot))
-            .or_insert_with(|| {
-                let t = self.inner.device.create_texture(&wgpu::TextureDescriptor {
-                    label: Some("operand"),
-                    size: wgpu::Extent3d {
-                        width,
-                        height,
-                        depth_or_array_layers: layers,
-                    },
-                    mip_level_count: 1,
-                    sample_count: 1,
-                    dimension: wgpu::TextureDimension::D2,
-                    format,
-                    usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-                    view_formats: &[],
-                });
-                self.inner
-                    .texture_bytes
-                    .fetch_add(
-                        texel * width as u64 * height as u64 * layers as u64,
-                        Ordering::Relaxed,
-                    );
-                let v = t.create_view(&wgpu::TextureViewDescriptor {
-                    dimension: Some(wgpu::TextureViewDimension::D2Array),
-                    ..Default::default()
-                });
-                Arc::new((t, v))
-            })
-            .clone()
+        let bytes = texel * width as u64 * height as u64 * layers as u64;
+        let t = self.inner.device.create_texture(&wgpu::TextureDescriptor {
+            label: Some("operand"),
+            size: wgpu::Extent3d {
+                width,
+                height,
+                depth_or_array_layers: layers,
+            },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format,
+            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+            view_formats: &[],
+        });
+        let v = t.create_view(&wgpu::TextureViewDescriptor {
+            dimension: Some(wgpu::TextureViewDimension::D2Array),
+            ..Default::default()
+        });
+        let tex = Arc::new((t, v));
+        c.map.insert(key, (tex.clone(), bytes, now));
+        c.bytes += bytes;
+        c.peak = c.peak.max(c.bytes);
+        while c.bytes > c.budget && c.map.len() > 1 {
+            let oldest = c
+                .map
+                .iter()
+                .filter(|(k, _)| **k != key)
+                .min_by_key(|(_, e)| e.2)
+                .map(|(k, _)| *k);
+            let Some(k) = oldest else { break };
+            let (_, b, _) = c.map.remove(&k).expect("listed");
+            c.bytes -= b;
+        }
+        tex
     }
     pub fn is_cpu(&self) -> bool {
         self.inner.info.device_type == wgpu::DeviceType::Cpu
@@ -639,6 +666,29 @@ impl Device {
         self.inner.pipelines.lock().unwrap().insert(key, p.clone());
         Ok(p)
     }
+}
+
+/// The operand textures by (format, width, height, layers, slot), each with its bytes and last use.
+#[derive(Default)]
+struct TextureCache {
+    map: HashMap<
+        (wgpu::TextureFormat, u32, u32, u32, usize),
+        (Arc<(wgpu::Texture, wgpu::TextureView)>, u64, u64),
+    >,
+    bytes: u64,
+    peak: u64,
+    clock: u64,
+    budget: u64,
+}
+
+/// The operand-texture cache's budget: `DINO_SD_TEXTURE_BUDGET_MIB` or 256 MiB. Over it, the
+/// least recently used textures are dropped (and made again when next needed).
+fn texture_budget() -> u64 {
+    std::env::var("DINO_SD_TEXTURE_BUDGET_MIB")
+        .ok()
+        .and_then(|v| v.parse::<u64>().ok())
+        .unwrap_or(256)
+        << 20
 }
 
 /// One recorded command: a dispatch, or the copy of an operand into its texture (between passes).

@@ -122,7 +122,7 @@ impl AdamW {
                 defines: vec![],
                 params: p.0,
                 textures: vec![],
-            reads: vec![&bufs[0]],
+                reads: vec![&bufs[0]],
                 writes: vec![&bufs[1], &bufs[2], &bufs[3]],
                 workgroups: groups_elem(n),
             })?;
