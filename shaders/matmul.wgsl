@@ -108,6 +108,12 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 #else
 #ifdef VEC
 #ifdef TEX
+#ifdef TEX
+#ifdef ASTRIDE
+// TEX_AT: A^T is stored and fetched by texel columns (see the K loop).
+#define TEX_AT 1
+#endif
+#endif
 // TEX: A and B were copied into rgba32float array textures, one layer per batch (one layer for a
 // broadcast operand; device::TexOperand): a texel fetch is a SIMD gather on lavapipe, a storage
 // load at per-lane addresses a scalar loop. The layers read: `la`, `lb` of main.
@@ -146,12 +152,8 @@ fn mac(acc: vec4<f32>, a: vec4<f32>, b0: vec4<f32>, b1: vec4<f32>, b2: vec4<f32>
 // Accumulator block `i` holds row r0 + i, or with TEX and ASTRIDE row r0 + 4 (i % 8) + i / 8 (lane
 // s broadcasts the 4 rows of its texel column, see the loop).
 fn put(p: Params, cb: u32, r0: u32, i: u32, c0: u32, n4: u32, v0: vec4<f32>, v1: vec4<f32>) {
-#ifdef TEX
-#ifdef ASTRIDE
+#ifdef TEX_AT
     let r = r0 + 4u * (i % 8u) + i / 8u;
-#else
-    let r = r0 + i;
-#endif
 #else
     let r = r0 + i;
 #endif
@@ -227,10 +229,8 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     // TEX: the texture layers of this batch (layer 0 of a broadcast operand).
     let la = select(0u, z, p.a_bs != 0u);
     let lb = select(0u, z, p.b_bs != 0u);
-#ifdef TEX
-#ifdef ASTRIDE
+#ifdef TEX_AT
     let acol = min(r0 / 4u + sid % 8u, p.m / 4u - 1u);
-#endif
 #endif
 #ifdef BT
     // Rows of the stored B^T for the lane's 8 columns (clamped to the last column, never stored).
@@ -279,8 +279,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let b2_0 = bload(bk.z, cl0, lb); let b2_1 = bload(bk.z, cl1, lb);
         let b3_0 = bload(bk.w, cl0, lb); let b3_1 = bload(bk.w, cl1, lb);
 #endif
-#ifdef TEX
-#ifdef ASTRIDE
+#ifdef TEX_AT
         // A^T is stored, (K, M) row-major, in a (K, M/4 texels) texture: lane s fetches texel column
         // r0 / 4 + s (rows r0 + 4 s .. r0 + 4 s + 3) at k = 4 kk .. 4 kk + 3, and av_j is row
         // r0 + 4 s + j along those k (K tail: clamped rows, masked to 0).
@@ -296,12 +295,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let av1 = select(vec4<f32>(0.0), vec4<f32>(tk0.y, tk1.y, tk2.y, tk3.y), kin);
         let av2 = select(vec4<f32>(0.0), vec4<f32>(tk0.z, tk1.z, tk2.z, tk3.z), kin);
         let av3 = select(vec4<f32>(0.0), vec4<f32>(tk0.w, tk1.w, tk2.w, tk3.w), kin);
-#else
-        let av0 = aload(p, arow0, kk, la);
-        let av1 = aload(p, arow1, kk, la);
-        let av2 = aload(p, arow2, kk, la);
-        let av3 = aload(p, arow3, kk, la);
-#endif
 #else
         let av0 = aload(p, arow0, kk, la);
         let av1 = aload(p, arow1, kk, la);
