@@ -1,5 +1,6 @@
 //! Memory and error behaviour of the graph: a few-hundred-node graph (forward and backward)
-//! realized 100 times keeps the pool flat; oversized tensors are refused with a clear error.
+//! realized 100 times keeps the pool flat, and so do 200 training steps of the tiny DINO-SD;
+//! oversized tensors are refused with a clear error.
 //! Its own test binary, so no other test shares the pool while it measures.
 
 mod common;
@@ -24,9 +25,13 @@ fn step(params: &[Tensor], x: &Tensor) -> f32 {
     loss.item().unwrap()
 }
 
+/// The flatness tests measure the shared pool one at a time.
+static MEASURING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[test]
 fn pool_memory_is_flat_over_100_iterations() {
     let Some(dev) = dev() else { return };
+    let _one = MEASURING.lock().unwrap_or_else(|e| e.into_inner());
     let params: Vec<Tensor> = (0..12)
         .map(|i| {
             let shape: &[usize] = if i % 2 == 0 { &[32, 32] } else { &[32] };
@@ -89,4 +94,61 @@ fn oversized_tensor_is_refused_with_name_size_and_limit() {
         .to_vec()
         .unwrap();
     assert!((ok[1] - 2f32.exp()).abs() < 1e-6);
+}
+
+/// 200 training steps of the tiny DINO-SD (forward, backward, AdamW): after step 2 the pool's peak
+/// bytes, its bytes allocated, the count of buffers ever created and the operand textures stop
+/// growing.
+#[test]
+fn tiny_model_training_is_flat_over_200_steps() {
+    use dino_sd::model::dinosd::DinoSdConfig;
+    use dino_sd::train::source::{InMemory, TrainSample};
+    use dino_sd::train::{TrainConfig, Trainer};
+    let Some(dev) = dev() else { return };
+    let _one = MEASURING.lock().unwrap_or_else(|e| e.into_inner());
+    let (h, w) = (28, 42);
+    let sample = |seed: u64| TrainSample {
+        views: (0..6)
+            .map(|v| {
+                let px = rand_range(seed * 10 + v, 3 * h * w, 0.0, 255.0);
+                image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
+                    let i = 3 * (y as usize * w + x as usize);
+                    image::Rgb([px[i] as u8, px[i + 1] as u8, px[i + 2] as u8])
+                })
+            })
+            .collect(),
+        gt: rand_range(seed, 6 * h * w, 2.0, 40.0),
+        gt_h: h,
+        gt_w: w,
+    };
+    let data = InMemory(vec![sample(1), sample(2)]);
+    let cfg = TrainConfig {
+        model: DinoSdConfig::tiny(),
+        steps: 200,
+        ..TrainConfig::default()
+    };
+    let model = dino_sd::model::dinosd::DinoSd::fresh(dev, &cfg.model, 1).unwrap();
+    let mut tr = Trainer::new(dev, cfg, model).unwrap();
+    let mut after2 = None;
+    for step in 0..200 {
+        tr.step(&data).unwrap();
+        if step == 1 {
+            after2 = Some((dev.pool_stats(), dev.texture_bytes()));
+        }
+    }
+    let ((start, tex0), end) = (after2.unwrap(), dev.pool_stats());
+    assert_eq!(
+        (
+            start.peak_in_use_bytes,
+            start.allocated_bytes,
+            start.created
+        ),
+        (end.peak_in_use_bytes, end.allocated_bytes, end.created),
+        "the pool grew after step 2: {start:?} -> {end:?}"
+    );
+    assert_eq!(
+        tex0,
+        dev.texture_bytes(),
+        "operand textures grew after step 2"
+    );
 }
