@@ -52,8 +52,7 @@ pub(crate) struct Inner {
     pub caps: Caps,
     pool: Pool,
     pipelines: Mutex<HashMap<String, Arc<wgpu::ComputePipeline>>>,
-    layouts:
-        Mutex<HashMap<(usize, usize, usize), Arc<(wgpu::BindGroupLayout, wgpu::PipelineLayout)>>>,
+    layouts: Mutex<HashMap<(usize, usize, usize), Arc<LayoutPair>>>,
     errors: Arc<Mutex<Vec<String>>>,
     lost: Arc<Mutex<Option<String>>>,
     checked_shaders: bool,
@@ -143,8 +142,8 @@ pub fn flat_fits(dev: &Device, buffer_bytes: u64, offset: usize, len: usize) -> 
 pub fn texture_fits(dev: &Device, layers: usize, rows: usize, cols: usize, offset: usize) -> bool {
     let l = dev.limits();
     let max = l.max_texture_dimension_2d as usize;
-    cols % 64 == 0
-        && offset % 4 == 0
+    cols.is_multiple_of(64)
+        && offset.is_multiple_of(4)
         && cols / 4 <= max
         && rows <= max
         && rows > 0
@@ -351,7 +350,7 @@ impl Device {
         height: u32,
         layers: u32,
         slot: usize,
-    ) -> Arc<(wgpu::Texture, wgpu::TextureView)> {
+    ) -> OperandTexture {
         let key = (format, width, height, layers, slot);
         let mut c = self.inner.textures.lock().unwrap();
         c.clock += 1;
@@ -559,12 +558,7 @@ impl Device {
         Ok(out)
     }
 
-    fn layout(
-        &self,
-        textures: usize,
-        reads: usize,
-        writes: usize,
-    ) -> Arc<(wgpu::BindGroupLayout, wgpu::PipelineLayout)> {
+    fn layout(&self, textures: usize, reads: usize, writes: usize) -> Arc<LayoutPair> {
         let mut map = self.inner.layouts.lock().unwrap();
         map.entry((textures, reads, writes))
             .or_insert_with(|| {
@@ -668,13 +662,15 @@ impl Device {
     }
 }
 
+/// An operand texture and its array view.
+type OperandTexture = Arc<(wgpu::Texture, wgpu::TextureView)>;
+/// (format, width, height, layers, operand slot of the dispatch).
+type TextureKey = (wgpu::TextureFormat, u32, u32, u32, usize);
+
 /// The operand textures by (format, width, height, layers, slot), each with its bytes and last use.
 #[derive(Default)]
 struct TextureCache {
-    map: HashMap<
-        (wgpu::TextureFormat, u32, u32, u32, usize),
-        (Arc<(wgpu::Texture, wgpu::TextureView)>, u64, u64),
-    >,
+    map: HashMap<TextureKey, (OperandTexture, u64, u64)>,
     bytes: u64,
     peak: u64,
     clock: u64,
@@ -691,13 +687,16 @@ fn texture_budget() -> u64 {
         << 20
 }
 
+/// A bind group layout and the pipeline layout made of it, by (textures, reads, writes).
+type LayoutPair = (wgpu::BindGroupLayout, wgpu::PipelineLayout);
+
 /// One recorded command: a dispatch, or the copy of an operand into its texture (between passes).
 enum Recorded {
     Dispatch(Arc<wgpu::ComputePipeline>, wgpu::BindGroup, (u32, u32)),
     ToTexture {
         buffer: wgpu::Buffer,
         regions: Vec<CopyRegion>,
-        texture: Arc<(wgpu::Texture, wgpu::TextureView)>,
+        texture: OperandTexture,
     },
 }
 
