@@ -1,0 +1,246 @@
+//! Batched command recording: dispatches into compute passes, split where an operand is
+//! copied into its texture, submitted every `MAX_DISPATCHES_PER_SUBMIT` dispatches.
+
+use super::texture::{tex_plan, CopyRegion, OperandTexture};
+use super::{grid, Device, Dispatch, PooledBuffer, MAX_DISPATCHES_PER_SUBMIT, PARAM_SLOT};
+use crate::error::Result;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+
+/// One recorded command: a dispatch, or the copy of an operand into its texture (between passes).
+enum Recorded {
+    Dispatch(Arc<wgpu::ComputePipeline>, wgpu::BindGroup, (u32, u32)),
+    ToTexture {
+        buffer: wgpu::Buffer,
+        regions: Vec<CopyRegion>,
+        texture: OperandTexture,
+    },
+}
+
+/// Records dispatches into compute passes (split where an operand is copied into a texture) and
+/// submits every `MAX_DISPATCHES_PER_SUBMIT` dispatches.
+pub(crate) struct Recorder {
+    dev: Device,
+    params: Vec<u32>,
+    params_buf: PooledBuffer,
+    recorded: Vec<Recorded>,
+    /// Dispatches among `recorded` (each has a parameter slot).
+    dispatched: usize,
+    /// Buffers and tensors that must stay alive until the batch is submitted.
+    pub hold: Vec<Box<dyn std::any::Any>>,
+}
+
+impl Recorder {
+    pub fn new(dev: &Device) -> Result<Self> {
+        let params_buf = dev.alloc(PARAM_SLOT * MAX_DISPATCHES_PER_SUBMIT as u64, "params")?;
+        Ok(Recorder {
+            dev: dev.clone(),
+            params: Vec::new(),
+            params_buf,
+            recorded: Vec::new(),
+            dispatched: 0,
+            hold: Vec::new(),
+        })
+    }
+
+    pub fn dispatch(&mut self, d: Dispatch) -> Result<()> {
+        assert!(
+            d.params.len() * 4 <= PARAM_SLOT as usize,
+            "{}: parameter block too large",
+            d.entry
+        );
+        let pipeline = self.dev.pipeline(&d)?;
+        let slot = self.dispatched as u64;
+        let words = (PARAM_SLOT / 4) as usize;
+        let mut block = d.params.clone();
+        block.resize(words, 0);
+        self.params.extend_from_slice(&block);
+        let layout = self
+            .dev
+            .layout(d.textures.len(), d.reads.len(), d.writes.len());
+        let mut textures = Vec::with_capacity(d.textures.len());
+        for (slot, t) in d.textures.iter().enumerate() {
+            let (format, [w, h, layers], regions) = tex_plan(t);
+            let texel = format.block_copy_size(None).unwrap_or(16) as u64;
+            assert!(
+                t.offset % texel == 0,
+                "{}: texture operand offset {} is not a whole texel",
+                d.shader,
+                t.offset
+            );
+            let tex = self.dev.texture(format, w, h, layers, slot);
+            self.dev
+                .inner
+                .texture_copies
+                .fetch_add(1, Ordering::Relaxed);
+            self.recorded.push(Recorded::ToTexture {
+                buffer: t.buffer.clone(),
+                regions,
+                texture: tex.clone(),
+            });
+            textures.push(tex);
+        }
+        let mut entries = vec![wgpu::BindGroupEntry {
+            binding: 0,
+            resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                buffer: self.params_buf.buffer(),
+                offset: slot * PARAM_SLOT,
+                size: wgpu::BufferSize::new(PARAM_SLOT),
+            }),
+        }];
+        for (i, t) in textures.iter().enumerate() {
+            entries.push(wgpu::BindGroupEntry {
+                binding: 1 + i as u32,
+                resource: wgpu::BindingResource::TextureView(&t.1),
+            });
+        }
+        let first = 1 + textures.len() as u32;
+        for (i, b) in d.reads.iter().chain(d.writes.iter()).enumerate() {
+            entries.push(wgpu::BindGroupEntry {
+                binding: first + i as u32,
+                resource: b.as_entire_binding(),
+            });
+        }
+        let bg = self
+            .dev
+            .inner
+            .device
+            .create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some(d.entry),
+                layout: &layout.0,
+                entries: &entries,
+            });
+        self.recorded
+            .push(Recorded::Dispatch(pipeline, bg, grid(d.workgroups)));
+        self.dispatched += 1;
+        if self.dispatched == MAX_DISPATCHES_PER_SUBMIT {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    /// Submits what has been recorded; held resources are released after the submission is queued.
+    pub fn flush(&mut self) -> Result<()> {
+        if self.recorded.is_empty() {
+            self.hold.clear();
+            return Ok(());
+        }
+        let inner = &self.dev.inner;
+        inner.queue.write_buffer(
+            self.params_buf.buffer(),
+            0,
+            bytemuck::cast_slice(&self.params),
+        );
+        let mut enc = inner
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("dino-sd batch"),
+            });
+        let timing = inner.timer.lock().unwrap().is_some();
+        let queries = timing.then(|| {
+            inner.device.create_query_set(&wgpu::QuerySetDescriptor {
+                label: Some("pass time"),
+                ty: wgpu::QueryType::Timestamp,
+                count: 2,
+            })
+        });
+        // The timestamps: the start of the first pass and the end of the last one (the pass that
+        // follows the last texture copy).
+        let last_pass = self
+            .recorded
+            .iter()
+            .rposition(|r| matches!(r, Recorded::ToTexture { .. }))
+            .map_or(0, |c| c + 1);
+        let mut first = true;
+        let mut i = 0;
+        while i < self.recorded.len() {
+            if let Recorded::ToTexture {
+                buffer,
+                regions,
+                texture,
+            } = &self.recorded[i]
+            {
+                for r in regions {
+                    enc.copy_buffer_to_texture(
+                        wgpu::TexelCopyBufferInfo {
+                            buffer,
+                            layout: wgpu::TexelCopyBufferLayout {
+                                offset: r.offset,
+                                bytes_per_row: Some(r.bytes_per_row),
+                                rows_per_image: r.rows_per_image,
+                            },
+                        },
+                        wgpu::TexelCopyTextureInfo {
+                            texture: &texture.0,
+                            mip_level: 0,
+                            origin: wgpu::Origin3d { x: 0, y: 0, z: r.z },
+                            aspect: wgpu::TextureAspect::All,
+                        },
+                        r.extent,
+                    );
+                }
+                i += 1;
+                continue;
+            }
+            let (begin, end) = (first.then_some(0), (i >= last_pass).then_some(1));
+            let timestamp_writes = queries
+                .as_ref()
+                .filter(|_| begin.is_some() || end.is_some())
+                .map(|q| wgpu::ComputePassTimestampWrites {
+                    query_set: q,
+                    beginning_of_pass_write_index: begin,
+                    end_of_pass_write_index: end,
+                });
+            first = false;
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("dino-sd"),
+                timestamp_writes,
+            });
+            while let Some(Recorded::Dispatch(p, bg, (x, y))) = self.recorded.get(i) {
+                pass.set_pipeline(p);
+                pass.set_bind_group(0, bg, &[]);
+                pass.dispatch_workgroups(*x, *y, 1);
+                i += 1;
+            }
+        }
+        let mut timestamps = None;
+        if let Some(q) = &queries {
+            let mk = |usage| {
+                inner.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("timestamps"),
+                    size: 16,
+                    usage,
+                    mapped_at_creation: false,
+                })
+            };
+            let resolve = mk(wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC);
+            let read = mk(wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
+            enc.resolve_query_set(q, 0..2, &resolve, 0);
+            enc.copy_buffer_to_buffer(&resolve, 0, &read, 0, 16);
+            timestamps = Some(read);
+        }
+        inner.queue.submit([enc.finish()]);
+        // Listed only once submitted: `stop_gpu_timer` (on any thread) maps what is listed, and a
+        // buffer mapped before its command buffer is submitted fails that submission.
+        if let Some(read) = timestamps {
+            if let Some(v) = inner.timer.lock().unwrap().as_mut() {
+                v.push(read);
+            }
+        }
+        inner
+            .dispatches
+            .fetch_add(self.dispatched as u64, Ordering::Relaxed);
+        inner.submissions.fetch_add(1, Ordering::Relaxed);
+        self.recorded.clear();
+        self.dispatched = 0;
+        self.params.clear();
+        // The parameter buffer of the submitted batch goes back to the pool with the held tensors.
+        let fresh = self
+            .dev
+            .alloc(PARAM_SLOT * MAX_DISPATCHES_PER_SUBMIT as u64, "params")?;
+        let old = std::mem::replace(&mut self.params_buf, fresh);
+        drop(old);
+        self.hold.clear();
+        self.dev.check("submit")
+    }
+}
