@@ -5,9 +5,9 @@
 //! matmul + softmax path instead.
 
 use super::Op;
-use crate::device::{flat_fits, Dispatch, Recorder, TexLayout, TexOperand};
+use crate::device::{flat_fits, Recorder, TexLayout, TexOperand};
 use crate::error::Result;
-use crate::tensor::exec::{buffer, groups64, Params};
+use crate::tensor::exec::{buffer, dispatch_textures, groups64, Params};
 use crate::tensor::Tensor;
 
 /// Largest head dimension of the fused kernel (the per-thread accumulators live in registers).
@@ -214,14 +214,8 @@ pub(crate) fn encode(
     // from its buffer's start to the view's last element, so the offsets in `p` hold.
     let dev = q.device();
     let extent = |t: &Tensor| {
-        let l = t.layout();
-        let last: isize = t
-            .shape()
-            .iter()
-            .zip(&l.strides)
-            .map(|(&n, &s)| (n as isize - 1) * s)
-            .sum();
-        l.offset + last as usize + 1
+        let last: Vec<usize> = t.shape().iter().map(|&n| n - 1).collect();
+        t.layout().index(&last) + 1
     };
     let tex = dev.texture_operands()
         && xs
@@ -245,16 +239,16 @@ pub(crate) fn encode(
     } else {
         (vec![], bufs.iter().collect())
     };
-    rec.dispatch(Dispatch {
-        shader: "attention.wgsl",
-        entry: "main",
-        defines: defs,
-        params: p.0,
+    dispatch_textures(
+        rec,
+        "attention.wgsl",
+        defs,
+        p,
         textures,
-        reads,
-        writes: vec![out],
-        workgroups: groups,
-    })
+        &reads,
+        out,
+        groups,
+    )
 }
 
 #[cfg(test)]

@@ -10,9 +10,9 @@
 //! kernel with the kernel flipped (FLIP), the register-blocked path with shared weights.
 
 use super::{ConvGeom, Op};
-use crate::device::{flat_fits, Dispatch, Recorder, TexLayout, TexOperand};
+use crate::device::{flat_fits, Recorder, TexLayout, TexOperand};
 use crate::error::Result;
-use crate::tensor::exec::{buffer, groups64, Params};
+use crate::tensor::exec::{buffer, dispatch_textures, groups64, Params};
 use crate::tensor::Tensor;
 
 /// Threads the weight-gradient kernel aims for (the B*OH*OW reduction is split to reach them).
@@ -380,14 +380,5 @@ pub(crate) fn encode(
     };
     let mut all: Vec<&wgpu::Buffer> = if tex { vec![] } else { bufs.iter().collect() };
     all.extend(reads.iter());
-    rec.dispatch(Dispatch {
-        shader: "conv.wgsl",
-        entry: "main",
-        defines: defs,
-        params: p.0,
-        textures,
-        reads: all,
-        writes: vec![out],
-        workgroups: groups64(n),
-    })
+    dispatch_textures(rec, "conv.wgsl", defs, p, textures, &all, out, groups64(n))
 }

@@ -2,9 +2,9 @@
 //! `linear` in PyTorch's [out, in] weight layout. Shader: matmul.wgsl.
 
 use super::Op;
-use crate::device::{texture_fits, Dispatch, Recorder, TexLayout, TexOperand};
+use crate::device::{texture_fits, Recorder, TexLayout, TexOperand};
 use crate::error::Result;
-use crate::tensor::exec::{buffer, dispatch, groups64, Params};
+use crate::tensor::exec::{buffer, dispatch, dispatch_textures, groups64, Params};
 use crate::tensor::layout::broadcast_shapes;
 use crate::tensor::Tensor;
 
@@ -205,16 +205,16 @@ pub(crate) fn encode_matmul(
         vec![]
     };
     let refs: Vec<&wgpu::Buffer> = bufs.iter().skip(textures.len()).collect();
-    rec.dispatch(Dispatch {
-        shader: "matmul.wgsl",
-        entry: "main",
-        defines: defs,
-        params: p.0,
+    dispatch_textures(
+        rec,
+        "matmul.wgsl",
+        defs,
+        p,
         textures,
-        reads: refs,
-        writes: vec![out],
-        workgroups: groups64(batch * tiles_m * tiles_n * threads),
-    })
+        &refs,
+        out,
+        groups64(batch * tiles_m * tiles_n * threads),
+    )
 }
 
 /// Column lanes per row block of the VEC kernel for an M x N product: a workgroup computes

@@ -2,7 +2,7 @@
 //! output from the pool, and record one dispatch (or a few) per node into batched submissions.
 
 use super::{State, Storage, Tensor};
-use crate::device::{Device, Dispatch, Recorder};
+use crate::device::{Device, Dispatch, Recorder, TexOperand};
 use crate::error::Result;
 use crate::ops::{self, Op};
 use std::collections::HashSet;
@@ -299,12 +299,27 @@ pub(crate) fn dispatch(
     out: &wgpu::Buffer,
     workgroups: u32,
 ) -> Result<()> {
+    dispatch_textures(rec, shader, defines, params, vec![], reads, out, workgroups)
+}
+
+/// `dispatch` with operands read through textures (bound first, see `device::TexOperand`).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn dispatch_textures(
+    rec: &mut Recorder,
+    shader: &'static str,
+    defines: Vec<(&'static str, String)>,
+    params: Params,
+    textures: Vec<TexOperand>,
+    reads: &[&wgpu::Buffer],
+    out: &wgpu::Buffer,
+    workgroups: u32,
+) -> Result<()> {
     rec.dispatch(Dispatch {
         shader,
         entry: "main",
         defines,
         params: params.0,
-        textures: vec![],
+        textures,
         reads: reads.to_vec(),
         writes: vec![out],
         workgroups,
