@@ -1,5 +1,8 @@
 // Batched matmul C[z] = A[z] (M x K) @ B[z] (K x N) (+ bias[N] with BIAS), all row-major.
 // Batch strides may be 0 (a broadcast operand).
+// Epilogue, applied in that order before C is stored: GELU (exact, erf), then RES (C += R, a
+// residual R of C's shape, contiguous from element 0). The bindings after A and B are, in order:
+// bias (BIAS), R at RES_AT (RES), C at C_AT (the host numbers them).
 // VEC: K % 4 == 0, N % 4 == 0, vec4-aligned offsets and subgroups of at least 8 lanes. A workgroup of
 // 64 computes a 32-row x 512-column tile (narrow N: 64 / CL such tiles of CL x 8 columns), each
 // thread 32 rows x 8 columns; A rows are loaded once per
@@ -16,6 +19,9 @@
 // g @ cols^T of a convolution, attention's q k^T): one thread computes a 4 x 4 block of dot products
 // along K, with vec4 loads of both operands when K and the offsets are multiples of 4 (KVEC).
 #include "common/index.wgsl"
+#ifdef GELU
+#include "common/math.wgsl"
+#endif
 
 struct Params {
     m: u32,
@@ -43,10 +49,23 @@ struct Params {
 @group(0) @binding(2) var<storage, read> b: array<ELT>;     // (batch?, N, K)
 #ifdef BIAS
 @group(0) @binding(3) var<storage, read> bias: array<f32>;  // (N)
-@group(0) @binding(4) var<storage, read_write> c: array<f32>; // (batch, M, N)
-#else
-@group(0) @binding(3) var<storage, read_write> c: array<f32>;
 #endif
+#ifdef RES
+@group(0) @binding(RES_AT) var<storage, read> res: array<f32>; // (batch, M, N)
+#endif
+@group(0) @binding(C_AT) var<storage, read_write> c: array<f32>; // (batch, M, N)
+
+// The epilogue of C's element `i`.
+fn finish(i: u32, v: f32) -> f32 {
+    var y = v;
+#ifdef GELU
+    y = y * phi_cdf(y);
+#endif
+#ifdef RES
+    y += res[i];
+#endif
+    return y;
+}
 
 fn dot4(x: ELT, y0: ELT, y1: ELT, y2: ELT, y3: ELT) -> vec4<f32> {
 #ifdef KVEC
@@ -101,7 +120,8 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let r = r0 + i;
         if (r >= p.m) { break; }
         for (var j = 0u; j < 4u; j++) {
-            if (c0 + j < p.n) { c[cbase + r * p.n + c0 + j] = accs[i][j]; }
+            let ci = cbase + r * p.n + c0 + j;
+            if (c0 + j < p.n) { c[ci] = finish(ci, accs[i][j]); }
         }
     }
 }
@@ -138,10 +158,23 @@ fn bload(row: u32, col: u32, lb: u32) -> vec4<f32> {
 }
 #ifdef BIAS
 @group(0) @binding(3) var<storage, read> bias: array<vec4<f32>>;  // (N/4)
-@group(0) @binding(4) var<storage, read_write> c: array<vec4<f32>>; // (batch, M, N/4)
-#else
-@group(0) @binding(3) var<storage, read_write> c: array<vec4<f32>>;
 #endif
+#ifdef RES
+@group(0) @binding(RES_AT) var<storage, read> res: array<vec4<f32>>; // (batch, M, N/4)
+#endif
+@group(0) @binding(C_AT) var<storage, read_write> c: array<vec4<f32>>; // (batch, M, N/4)
+
+// The epilogue of C's vec4 at `i`.
+fn finish4(i: u32, v: vec4<f32>) -> vec4<f32> {
+    var y = v;
+#ifdef GELU
+    y = y * vec4<f32>(phi_cdf(y.x), phi_cdf(y.y), phi_cdf(y.z), phi_cdf(y.w));
+#endif
+#ifdef RES
+    y += res[i];
+#endif
+    return y;
+}
 
 // acc + a.x * b0 + a.y * b1 + a.z * b2 + a.w * b3 as four fused multiply-adds.
 fn mac(acc: vec4<f32>, a: vec4<f32>, b0: vec4<f32>, b1: vec4<f32>, b2: vec4<f32>, b3: vec4<f32>) -> vec4<f32> {
@@ -158,8 +191,9 @@ fn put(p: Params, cb: u32, r0: u32, i: u32, c0: u32, n4: u32, v0: vec4<f32>, v1:
     let r = r0 + i;
 #endif
     if (r >= p.m) { return; }
-    c[cb + r * n4 + c0] = v0;
-    if (c0 + 1u < n4) { c[cb + r * n4 + c0 + 1u] = v1; }
+    let ci = cb + r * n4 + c0;
+    c[ci] = finish4(ci, v0);
+    if (c0 + 1u < n4) { c[ci + 1u] = finish4(ci + 1u, v1); }
 }
 
 // A[row, 4 kk .. 4 kk + 3]: `row` is the row's first element (ASTRIDE) or vec4 (otherwise), or
@@ -370,10 +404,23 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 @group(0) @binding(2) var<storage, read> b: array<f32>;
 #ifdef BIAS
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
-@group(0) @binding(4) var<storage, read_write> c: array<f32>;
-#else
-@group(0) @binding(3) var<storage, read_write> c: array<f32>;
 #endif
+#ifdef RES
+@group(0) @binding(RES_AT) var<storage, read> res: array<f32>;
+#endif
+@group(0) @binding(C_AT) var<storage, read_write> c: array<f32>;
+
+// The epilogue of C's element `i`.
+fn finish(i: u32, v: f32) -> f32 {
+    var y = v;
+#ifdef GELU
+    y = y * phi_cdf(y);
+#endif
+#ifdef RES
+    y += res[i];
+#endif
+    return y;
+}
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
@@ -411,7 +458,8 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let r = r0 + i;
         if (r >= p.m) { break; }
         for (var j = 0u; j < 4u; j++) {
-            if (c0 + j < p.n) { c[cbase + r * p.n + c0 + j] = accs[i][j]; }
+            let ci = cbase + r * p.n + c0 + j;
+            if (c0 + j < p.n) { c[ci] = finish(ci, accs[i][j]); }
         }
     }
 }

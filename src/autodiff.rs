@@ -407,7 +407,13 @@ fn rule(c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
         Op::LayerNormGrad { .. } => {
             panic!("second-order gradients of layer_norm are not supported")
         }
-        Op::Matmul { bias, trans_b } => matmul_rule(*bias, *trans_b, c, g),
+        Op::Matmul { bias, trans_b, epi } => {
+            assert!(
+                !epi.gelu,
+                "a matmul with a fused GELU keeps no pre-activation; it is built only where no gradient flows"
+            );
+            matmul_rule(*bias, epi.residual, *trans_b, c, g)
+        }
         Op::Conv2d { geom, bias } => conv_rule(*geom, *bias, false, c, g),
         Op::ConvTranspose2d { geom, bias } => conv_rule(*geom, *bias, true, c, g),
         Op::ConvGradWeight { .. } => {
@@ -628,7 +634,13 @@ fn conv_rule(
 
 /// a3 [Ba, M, K], b3 [Bb, K, N] (or [Bb, N, K] when `trans_b`) with Ba, Bb in {1, batch};
 /// g [batch, M, N].
-fn matmul_rule(bias: bool, trans_b: bool, c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
+fn matmul_rule(
+    bias: bool,
+    residual: bool,
+    trans_b: bool,
+    c: &Ctx,
+    g: &Tensor,
+) -> Vec<Option<Tensor>> {
     let (sa, sb) = (c.shape(0), c.shape(1));
     let (batch, m, n) = (g.dim(0), g.dim(1), g.dim(2));
     // A B shared by every batch (a linear layer's weight): its gradient is one product over all
@@ -656,6 +668,9 @@ fn matmul_rule(bias: bool, trans_b: bool, c: &Ctx, g: &Tensor) -> Vec<Option<Ten
     let mut out = vec![da, db];
     if bias {
         out.push(c.when(2, || rows(g, n).sum(&[0], false)));
+    }
+    if residual {
+        out.push(c.when(out.len(), || g.clone()));
     }
     out
 }

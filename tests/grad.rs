@@ -192,8 +192,43 @@ fn matmul_rules() {
     grad_check(
         "linear (transposed weight)",
         dev,
-        &[a, w],
+        &[a.clone(), w.clone()],
         &|t| t[0].linear(&t[1], None),
+        EPS,
+        TOL,
+    );
+    let r = h(19, &[2, 5, 4], -1.0, 1.0);
+    let wb = h(20, &[4], -1.0, 1.0);
+    grad_check(
+        "matmul with a fused residual",
+        dev,
+        &[a.clone(), w.clone(), wb.clone(), r.clone()],
+        &|t| t[0].matmul_residual(&t[1].t(), Some(&t[2]), &t[3]),
+        EPS,
+        TOL,
+    );
+    // residual + linear(a) * scale with the scale folded into the weight and bias.
+    let scale = h(21, &[4], 0.5, 1.5);
+    grad_check(
+        "linear with a folded LayerScale and residual",
+        dev,
+        &[a.clone(), w.clone(), wb, scale, r],
+        &|t| {
+            let lin = dino_sd::nn::Linear {
+                wt: t[1].t(),
+                bias: Some(t[2].clone()),
+            };
+            lin.forward_scaled_residual(&t[0], &t[3], &t[4])
+        },
+        EPS,
+        TOL,
+    );
+    // Where a gradient flows, matmul_gelu is the product then a GELU node.
+    grad_check(
+        "matmul then GELU",
+        dev,
+        &[a.clone(), w.clone()],
+        &|t| t[0].matmul_gelu(&t[1].t(), None),
         EPS,
         TOL,
     );

@@ -1,8 +1,13 @@
 //! Matmul against a naive f64 triple loop: odd sizes, size-1 dimensions, vec4-aligned sizes,
-//! broadcast batches, transposed operands, the fused bias and `linear`.
+//! broadcast batches, transposed operands, the fused bias, the GELU and residual epilogues and
+//! `linear`.
 
 mod common;
 use common::*;
+
+/// Held by the tests that switch the device between texture and storage operands, so each runs
+/// the path it names.
+static PATHS: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 /// a [Ba, M, K] @ b [Bb, K, N] with Ba, Bb in {1, batch}.
 fn matmul_ref(a: &Host, b: &Host, batch: usize) -> Vec<f64> {
@@ -225,6 +230,7 @@ fn matmul_strided_a_and_k_tails() {
 #[test]
 fn texture_operands_match_the_storage_path_and_the_reference() {
     let Some(dev) = dev() else { return };
+    let _paths = PATHS.lock().unwrap_or_else(|e| e.into_inner());
     let (m, k, n) = (70, 128, 192);
     let big = Host::new(&rand_vec(41, 3 * m * k), &[3 * m, k]);
     let b = Host::new(&rand_vec(42, k * n), &[1, k, n]);
@@ -371,6 +377,7 @@ fn gpu_timer_spans_passes_split_by_texture_copies() {
     let a = upload(dev, &Host::new(&rand_vec(51, 64 * 64), &[64, 64]));
     let b = upload(dev, &Host::new(&rand_vec(52, 64 * 128), &[64, 128]));
     dino_sd::tensor::realize_all(&[a.clone(), b.clone()]).unwrap();
+    let _paths = PATHS.lock().unwrap_or_else(|e| e.into_inner());
     dev.set_texture_operands(true);
     assert!(dev.start_gpu_timer());
     // Three products in one batch: passes split by six operand copies.
@@ -383,4 +390,85 @@ fn gpu_timer_spans_passes_split_by_texture_copies() {
     got.unwrap();
     let ms = ms.unwrap().expect("timestamps were on");
     assert!(ms >= 0.0 && ms.is_finite(), "GPU time {ms} ms");
+}
+
+/// Exact GELU, x * Phi(x), in f64.
+fn gelu_ref(x: f64) -> f64 {
+    0.5 * x * (1.0 + erf_ref(x / std::f64::consts::SQRT_2))
+}
+
+/// erf in f64: its Taylor series below |z| = 3 (terms past 9^n / n! vanish well inside 80), the
+/// asymptotic series of erfc above (within 2e-8 there).
+fn erf_ref(z: f64) -> f64 {
+    let a = z.abs();
+    let v = if a < 3.0 {
+        let (mut term, mut sum) = (a, a);
+        for n in 1..80 {
+            term *= -a * a / n as f64;
+            sum += term / (2 * n + 1) as f64;
+        }
+        sum * 2.0 / std::f64::consts::PI.sqrt()
+    } else {
+        let t = 1.0 / (2.0 * a * a);
+        let series = 1.0 - t + 3.0 * t * t - 15.0 * t.powi(3) + 105.0 * t.powi(4);
+        1.0 - (-a * a).exp() / (a * std::f64::consts::PI.sqrt()) * series
+    };
+    v.copysign(z)
+}
+
+#[test]
+fn gelu_and_residual_epilogues_on_every_kernel() {
+    let Some(dev) = dev() else { return };
+    let _paths = PATHS.lock().unwrap_or_else(|e| e.into_inner());
+    let _no_grad = dino_sd::tensor::no_grad();
+    // (m, k, n, B stored [N, K]): the VEC kernel, VEC with B^T (BT), TRANS_B (K not a multiple
+    // of 4) and the scalar kernel (N not a multiple of 4); batches of A rows against a shared B.
+    let cases = [
+        (70, 128, 192, false),
+        (37, 64, 96, true),
+        (21, 30, 20, true),
+        (19, 24, 30, false),
+    ];
+    for (ci, &(m, k, n, stored_t)) in cases.iter().enumerate() {
+        let seed = 100 + 10 * ci as u64;
+        let a = Host::new(&rand_vec(seed, 2 * m * k), &[2, m, k]);
+        let bh = Host::new(&rand_vec(seed + 1, k * n), &[1, k, n]);
+        let bias = Host::new(&rand_vec(seed + 2, n), &[n]);
+        let res = Host::new(&rand_vec(seed + 3, 2 * m * n), &[2, m, n]);
+        let prod = matmul_ref(&a, &bh, 2);
+        for textures in [false, true] {
+            dev.set_texture_operands(textures);
+            let b = if stored_t {
+                upload(dev, &bh.permute(&[0, 2, 1])).t()
+            } else {
+                upload(dev, &bh)
+            };
+            let (ga, gbias, gres) = (upload(dev, &a), upload(dev, &bias), upload(dev, &res));
+            let what = |e: &str| format!("{e} [2,{m},{k}]@[{k},{n}] stored_t={stored_t} textures={textures}");
+            for with_bias in [false, true] {
+                let bias_of = |i: usize| if with_bias { bias.data[i % n] } else { 0.0 };
+                let gelu = ga.matmul_gelu(&b, with_bias.then_some(&gbias)).to_vec().unwrap();
+                let want: Vec<f64> = prod.iter().enumerate().map(|(i, v)| gelu_ref(v + bias_of(i))).collect();
+                assert_close(&what(&format!("gelu bias={with_bias}")), &gelu, &want, Tol::ACCUM);
+                let sum = ga.matmul_residual(&b, with_bias.then_some(&gbias), &gres).to_vec().unwrap();
+                let want: Vec<f64> = prod.iter().enumerate().map(|(i, v)| v + bias_of(i) + res.data[i]).collect();
+                assert_close(&what(&format!("residual bias={with_bias}")), &sum, &want, Tol::ACCUM);
+            }
+        }
+        dev.set_texture_operands(dev.caps().texture_operands);
+    }
+}
+
+#[test]
+fn residual_must_have_the_products_shape() {
+    let Some(dev) = dev() else { return };
+    use dino_sd::Tensor;
+    let a = Tensor::zeros(dev, &[2, 3, 4]).unwrap();
+    let b = Tensor::zeros(dev, &[4, 5]).unwrap();
+    let r = Tensor::zeros(dev, &[3, 5]).unwrap();
+    let err = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| a.matmul_residual(&b, None, &r)))
+        .err()
+        .and_then(|e| e.downcast_ref::<String>().cloned())
+        .unwrap_or_default();
+    assert!(err.contains("residual must have the product's shape [2, 3, 5]"), "{err}");
 }

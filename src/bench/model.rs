@@ -68,7 +68,7 @@ pub struct ModelBench {
     pub checkpoint: bool,
     /// Saved activations stored as f16.
     pub f16_saved: bool,
-    /// After timing, profile one more training step per op (printed to stderr).
+    /// After timing, profile one more inference (and training step) per op (printed to stderr).
     pub profile: bool,
     pub decoder: Decoder,
     pub seed: u64,
@@ -222,8 +222,8 @@ fn random_samples(h: usize, w: usize, samples: usize, seed: u64) -> InMemory {
     InMemory((0..samples).map(|_| sample(&mut rng)).collect())
 }
 
-/// The per-op profile of one step, by op name (shape classes summed), slowest first, to stderr.
-fn print_profile(rows: &[(String, f64, usize)]) {
+/// The per-op profile of one `what`, by op name (shape classes summed), slowest first, to stderr.
+fn print_profile(what: &str, rows: &[(String, f64, usize)]) {
     let mut by_op: std::collections::BTreeMap<&str, (f64, usize)> = Default::default();
     for (name, ms, n) in rows {
         let e = by_op
@@ -235,7 +235,7 @@ fn print_profile(rows: &[(String, f64, usize)]) {
     let mut v: Vec<_> = by_op.into_iter().collect();
     v.sort_by(|a, b| b.1 .0.total_cmp(&a.1 .0));
     let total: f64 = v.iter().map(|(_, (ms, _))| ms).sum();
-    eprintln!("profile of one training step (each node synchronised on its own): {total:.1} ms");
+    eprintln!("profile of one {what} (each node synchronised on its own): {total:.1} ms");
     for (op, (ms, n)) in v {
         eprintln!(
             "  {op:<20} {n:>6} nodes {ms:>10.1} ms {:>5.1}%",
@@ -335,6 +335,12 @@ fn measure_model(dev: &Device, b: &ModelBench, cfg: &DinoSdConfig) -> Result<Mea
         model.forward(&px, false)?.realize()
     })?;
     let infer_peak = dev.pool_stats().peak_in_use_bytes;
+    if b.profile {
+        let _g = no_grad();
+        crate::tensor::profile_start();
+        model.forward(&px, false)?.realize()?;
+        print_profile("inference", &crate::tensor::profile_report());
+    }
     drop(px);
     let (mut train, mut train_peak) = (None, None);
     if b.train {
@@ -348,7 +354,7 @@ fn measure_model(dev: &Device, b: &ModelBench, cfg: &DinoSdConfig) -> Result<Mea
         if b.profile {
             crate::tensor::profile_start();
             tr.step(&src)?;
-            print_profile(&crate::tensor::profile_report());
+            print_profile("training step", &crate::tensor::profile_report());
         }
     }
     Ok(Measured {

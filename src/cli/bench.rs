@@ -59,7 +59,8 @@ pub struct ModelArgs {
     /// Store the activations a training step saves for its backward pass as f16.
     #[arg(long)]
     f16_saved: bool,
-    /// Profile one more training step per op after timing (stderr; each node synchronised).
+    /// Profile one more inference and training step per op after timing (stderr; each node
+    /// synchronised).
     #[arg(long)]
     profile: bool,
     /// Build one training step's graph and report what its tape saves, without running it (an

@@ -117,14 +117,20 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
         &["TRANS_B", "KVEC", "BIAS"],
         &["TRANS_B", "BIAS"],
     ] {
-        if f.contains(&"VEC") {
-            for cl in ["8u", "64u"] {
-                let mut defs = flag(f);
-                defs.push(("CL", cl.to_string()));
-                v.push(("matmul.wgsl", defs));
+        for epi in [&[][..], &["GELU"], &["RES"], &["GELU", "RES"]] {
+            let mut base = flag(f);
+            base.extend(flag(epi));
+            let bias = f.contains(&"BIAS");
+            base.extend(crate::ops::matmul::epilogue_defines(bias, epi.contains(&"RES")));
+            if f.contains(&"VEC") {
+                for cl in ["8u", "64u"] {
+                    let mut defs = base.clone();
+                    defs.push(("CL", cl.to_string()));
+                    v.push(("matmul.wgsl", defs));
+                }
+            } else {
+                v.push(("matmul.wgsl", base));
             }
-        } else {
-            v.push(("matmul.wgsl", flag(f)));
         }
     }
     for f in [

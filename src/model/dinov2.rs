@@ -190,16 +190,17 @@ impl Layer {
         }; // (B, Hd, T, d)
         let o = part(0).attention(&part(1), &part(2), 1.0 / (hd as f32).sqrt()); // (B, Hd, T, d)
         let o = o.permute(&[0, 2, 1, 3]).reshape(&[b, t, d]);
-        let x = x.add(&self.out.forward(&o).mul(&self.layer_scale1));
-        let m = match &self.mlp {
-            Mlp::Gelu { fc1, fc2 } => fc2.forward(&fc1.forward(&self.norm2.forward(&x)).gelu()),
+        // Each branch's LayerScale and residual add are folded into its last product.
+        let x = self.out.forward_scaled_residual(&o, &self.layer_scale1, x);
+        let y = self.norm2.forward(&x);
+        let (h, last) = match &self.mlp {
+            Mlp::Gelu { fc1, fc2 } => (fc1.forward_gelu(&y), fc2),
             Mlp::SwiGlu { gate, up, out } => {
-                let y = self.norm2.forward(&x);
                 let g = gate.forward(&y);
-                out.forward(&g.mul(&g.sigmoid()).mul(&up.forward(&y)))
+                (g.mul(&g.sigmoid()).mul(&up.forward(&y)), out)
             }
         };
-        x.add(&m.mul(&self.layer_scale2))
+        last.forward_scaled_residual(&h, &self.layer_scale2, &x)
     }
 }
 

@@ -95,7 +95,7 @@ impl Mlp {
         })
     }
     fn forward(&self, x: &Tensor) -> Tensor {
-        self.fc2.forward(&self.fc1.forward(x).gelu())
+        self.fc2.forward(&self.fc1.forward_gelu(x))
     }
     fn params(&self, key: &str, out: &mut Named) {
         self.fc1.params(&format!("{key}.fc1"), out);

@@ -43,6 +43,22 @@ impl Linear {
             None => x.matmul(&self.wt),
         }
     }
+
+    /// gelu(forward(x)), in one kernel where no gradient flows (`Tensor::matmul_gelu`).
+    pub fn forward_gelu(&self, x: &Tensor) -> Tensor {
+        x.matmul_gelu(&self.wt, self.bias.as_ref())
+    }
+
+    /// residual + forward(x) * scale (a LayerScale [out]) in one product: the scale is folded into
+    /// the weight's columns and the bias ([in, out] x [out] is far smaller than the activations it
+    /// would otherwise multiply), and the residual is added by the kernel. Gradients flow to the
+    /// weight, bias and scale through the fold.
+    pub fn forward_scaled_residual(&self, x: &Tensor, scale: &Tensor, residual: &Tensor) -> Tensor {
+        let w = self.wt.mul(scale);
+        let b = self.bias.as_ref().map(|b| b.mul(scale));
+        x.matmul_residual(&w, b.as_ref(), residual)
+    }
+
     pub fn params(&self, key: &str, out: &mut Named) {
         out.push((format!("{key}.weight^T"), self.wt.clone()));
         if let Some(b) = &self.bias {

@@ -1,7 +1,7 @@
 //! Matrix products: `matmul` with batch broadcasting, an optional fused bias over the last axis, and
 //! `linear` in PyTorch's [out, in] weight layout. Shader: matmul.wgsl.
 
-use super::Op;
+use super::{Epilogue, Op};
 use crate::device::{texture_fits, Recorder, TexLayout, TexOperand};
 use crate::error::Result;
 use crate::tensor::exec::{buffer, dispatch, dispatch_textures, groups64, Params};
@@ -27,8 +27,45 @@ impl Tensor {
         self.matmul_impl(&w.t(), bias)
     }
 
+    /// gelu(a @ b + bias): one kernel where no gradient flows through it (inference), otherwise
+    /// the product and a GELU node (whose backward needs the pre-activation).
+    #[track_caller]
+    pub fn matmul_gelu(&self, b: &Tensor, bias: Option<&Tensor>) -> Tensor {
+        let grad = crate::tensor::grad_enabled()
+            && [Some(self), Some(b), bias].into_iter().flatten().any(Tensor::tracks_grad);
+        if grad {
+            return self.matmul_impl(b, bias).gelu();
+        }
+        let epi = Epilogue {
+            gelu: true,
+            residual: false,
+        };
+        self.matmul_epilogue(b, bias, epi, None)
+    }
+
+    /// residual + a @ b (+ bias) in one kernel (the residual's gradient is the output's).
+    #[track_caller]
+    pub fn matmul_residual(&self, b: &Tensor, bias: Option<&Tensor>, residual: &Tensor) -> Tensor {
+        let epi = Epilogue {
+            gelu: false,
+            residual: true,
+        };
+        self.matmul_epilogue(b, bias, epi, Some(residual))
+    }
+
     #[track_caller]
     fn matmul_impl(&self, b: &Tensor, bias: Option<&Tensor>) -> Tensor {
+        self.matmul_epilogue(b, bias, Epilogue::default(), None)
+    }
+
+    #[track_caller]
+    fn matmul_epilogue(
+        &self,
+        b: &Tensor,
+        bias: Option<&Tensor>,
+        epi: Epilogue,
+        residual: Option<&Tensor>,
+    ) -> Tensor {
         let a = self;
         assert!(
             a.rank() >= 2 && b.rank() >= 2,
@@ -87,27 +124,50 @@ impl Tensor {
             );
             ins.push(bias.compact());
         }
+        let mut shape = bs;
+        shape.extend([m, n]);
+        if let Some(r) = residual {
+            assert_eq!(
+                r.shape(),
+                &shape[..],
+                "matmul residual must have the product's shape {shape:?}, got {:?}",
+                r.shape()
+            );
+            ins.push(r.compact().reshape(&[batch, m, n]));
+        }
         let out = Tensor::pending(
             a.device(),
             Op::Matmul {
                 bias: bias.is_some(),
                 trans_b,
+                epi,
             },
             ins,
             &[batch, m, n],
         );
-        let mut shape = bs;
-        shape.extend([m, n]);
         out.reshape(&shape)
     }
 }
 
+/// The defines of matmul.wgsl's epilogue bindings: the residual's (RES, RES_AT) and C's (C_AT),
+/// numbered after A, B and the bias.
+pub(crate) fn epilogue_defines(bias: bool, residual: bool) -> Vec<(&'static str, String)> {
+    let res_at = 3 + bias as usize;
+    let mut defs = vec![("C_AT", format!("{}", res_at + residual as usize))];
+    if residual {
+        defs.push(("RES", String::new()));
+        defs.push(("RES_AT", format!("{res_at}")));
+    }
+    defs
+}
+
 /// Inputs a3 [Ba, M, K], b3 [Bb, K, N] (or [Bb, N, K] with `trans_b`; Ba, Bb in {1, batch}),
-/// optional bias [N]; out [batch, M, N].
+/// optional bias [N], optional residual [batch, M, N] (`epi`); out [batch, M, N].
 pub(crate) fn encode_matmul(
     rec: &mut Recorder,
     bias: bool,
     trans_b: bool,
+    epi: Epilogue,
     xs: &[Tensor],
     out: &wgpu::Buffer,
     shape: &[usize],
@@ -119,8 +179,12 @@ pub(crate) fn encode_matmul(
         return Ok(());
     }
     let vec = vec_ok(b, trans_b, n, k);
+    let mut defs = epilogue_defines(bias, epi.residual);
+    if epi.gelu {
+        defs.push(("GELU", String::new()));
+    }
     if trans_b && !vec {
-        return encode_trans_b(rec, bias, xs, out, (batch, m, n, k));
+        return encode_trans_b(rec, bias, defs, xs, out, (batch, m, n, k));
     }
     let mut b_bs = if b.dim(0) == 1 { 0 } else { k * n };
     let (ao, bo) = (a.layout().offset, b.layout().offset);
@@ -151,7 +215,6 @@ pub(crate) fn encode_matmul(
     let p = matmul_params((batch, m, n, k), (ao, bo), (a_bs, b_bs), (tiles_m, tiles_n))
         .u(a_rs)
         .u(a_ks);
-    let mut defs = vec![];
     if vec {
         defs.push(("VEC", String::new()));
         defs.push(("CL", format!("{cl}u")));
@@ -285,6 +348,7 @@ fn strided_a3(a: &Tensor, bs: &[usize], m: usize, k: usize) -> Option<Tensor> {
 fn encode_trans_b(
     rec: &mut Recorder,
     bias: bool,
+    mut defs: Vec<(&'static str, String)>,
     xs: &[Tensor],
     out: &wgpu::Buffer,
     (batch, m, n, k): (usize, usize, usize, usize),
@@ -297,7 +361,7 @@ fn encode_trans_b(
     let p = matmul_params((batch, m, n, k), (ao, bo), (a_bs, b_bs), (tiles_m, tiles_n))
         .u(k)
         .u(1);
-    let mut defs = vec![("TRANS_B", String::new())];
+    defs.push(("TRANS_B", String::new()));
     if k % 4 == 0 && ao % 4 == 0 && bo % 4 == 0 && k > 0 {
         defs.push(("KVEC", String::new()));
     }

@@ -76,6 +76,15 @@ pub struct ResampleTable {
 
 /// A convolution's geometry, shared by the convolution, its transpose and its weight gradient:
 /// an image (in_h, in_w) maps to (out_h, out_w) through iy = oy * stride - pad + ky.
+/// What a matmul applies to A @ B (+ bias) before it stores C, in this order: GELU (exact; only
+/// where no gradient flows through the node, as it keeps no pre-activation), then a residual added
+/// (C = R + ..., R an input of C's shape).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Epilogue {
+    pub gelu: bool,
+    pub residual: bool,
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ConvGeom {
     pub in_h: usize,
@@ -141,10 +150,12 @@ pub enum Op {
         eps: f32,
         dw: bool,
     },
-    /// Inputs (a [Ba, M, K], b [Bb, K, N]) or with bias [N]; with `trans_b` b is stored [Bb, N, K].
+    /// Inputs (a [Ba, M, K], b [Bb, K, N]), then bias [N] if `bias`, then a residual [batch, M, N]
+    /// if `epi.residual`; with `trans_b` b is stored [Bb, N, K].
     Matmul {
         bias: bool,
         trans_b: bool,
+        epi: Epilogue,
     },
     /// Inputs (x [B, C, in_h, in_w], w [O, C, KH, KW]) or with bias [O]: y [B, O, out_h, out_w].
     Conv2d {

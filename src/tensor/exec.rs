@@ -245,8 +245,8 @@ fn encode(
         Op::LayerNormGrad { eps, dw } => {
             ops::norm::encode_layer_norm(rec, *eps, x, out, false, *dw)
         }
-        Op::Matmul { bias, trans_b } => {
-            ops::matmul::encode_matmul(rec, *bias, *trans_b, x, out, shape)
+        Op::Matmul { bias, trans_b, epi } => {
+            ops::matmul::encode_matmul(rec, *bias, *trans_b, *epi, x, out, shape)
         }
         Op::Conv2d { geom, .. } => ops::conv::encode(rec, ops::conv::Kind::Conv, geom, x, out),
         Op::ConvTranspose2d { geom, .. } => {
