@@ -4,6 +4,10 @@
 // FORWARD: y = (x - mean) * rstd [* w + b with AFFINE].
 // BACKWARD: dx = rstd * (gw - mean(gw) - xhat * mean(gw * xhat)), gw = g [* w with AFFINE];
 // with DW also g * xhat after dx in y (rows, d), the per-row terms of the weight's gradient.
+// TEX (with ROW_PER_THREAD, d a multiple of 4): every input was copied into an rgba32float array
+// texture in the flat layout of device::TexLayout::Flat4 (vec4 i at (i % 16, (i / 16) % 16384,
+// layer i / 2^18)) and a row is read as d / 4 texel fetches: on lavapipe a fetch is a SIMD gather,
+// a storage load at per-lane addresses a loop over the lanes.
 #include "common/index.wgsl"
 
 struct Params {
@@ -12,6 +16,80 @@ struct Params {
     eps: f32,
 }
 @group(0) @binding(0) var<storage, read> params: Params;
+#ifdef TEX
+@group(0) @binding(1) var tx: texture_2d_array<f32>;              // (rows, d / 4)
+#ifdef AFFINE
+@group(0) @binding(2) var tw: texture_2d_array<f32>;              // (d / 4)
+@group(0) @binding(3) var tbg: texture_2d_array<f32>;             // FORWARD: b (d / 4); else g (rows, d / 4)
+@group(0) @binding(4) var<storage, read_write> y: array<vec4<f32>>;
+#else
+#ifdef FORWARD
+@group(0) @binding(2) var<storage, read_write> y: array<vec4<f32>>;
+#else
+@group(0) @binding(2) var tbg: texture_2d_array<f32>;             // g (rows, d / 4)
+@group(0) @binding(3) var<storage, read_write> y: array<vec4<f32>>;
+#endif
+#endif
+
+fn flat4(t: texture_2d_array<f32>, i: u32) -> vec4<f32> {
+    return textureLoad(t, vec2<u32>(i & 15u, (i >> 4u) & 16383u), i >> 18u, 0);
+}
+
+fn weight4(k: u32) -> vec4<f32> {
+#ifdef AFFINE
+    return flat4(tw, k);
+#else
+    return vec4<f32>(1.0);
+#endif
+}
+
+fn sum4(v: vec4<f32>) -> f32 {
+    return v.x + v.y + v.z + v.w;
+}
+
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let p = params;
+    let row = linear_id(wg, nwg, lid, 64u);
+    if (row >= p.rows) { return; }
+    let d4 = p.d / 4u;
+    let base = row * d4;
+    let inv_d = 1.0 / f32(p.d);
+    var s = vec4<f32>(0.0);
+    for (var k = 0u; k < d4; k++) { s += flat4(tx, base + k); }
+    let mean = sum4(s) * inv_d;
+    var v = vec4<f32>(0.0);
+    for (var k = 0u; k < d4; k++) { let c = flat4(tx, base + k) - mean; v += c * c; }
+    let rstd = inverseSqrt(sum4(v) * inv_d + p.eps);
+#ifdef FORWARD
+    for (var k = 0u; k < d4; k++) {
+        var o = (flat4(tx, base + k) - mean) * rstd;
+#ifdef AFFINE
+        o = o * flat4(tw, k) + flat4(tbg, k);
+#endif
+        y[base + k] = o;
+    }
+#else
+    var s1 = vec4<f32>(0.0);
+    var s2 = vec4<f32>(0.0);
+    for (var k = 0u; k < d4; k++) {
+        let gw = flat4(tbg, base + k) * weight4(k);
+        s1 += gw;
+        s2 += gw * (flat4(tx, base + k) - mean) * rstd;
+    }
+    let m1 = sum4(s1) * inv_d;
+    let m2 = sum4(s2) * inv_d;
+    for (var k = 0u; k < d4; k++) {
+        let xhat = (flat4(tx, base + k) - mean) * rstd;
+        let g = flat4(tbg, base + k);
+        y[base + k] = rstd * (g * weight4(k) - m1 - xhat * m2);
+#ifdef DW
+        y[p.rows * d4 + base + k] = g * xhat;
+#endif
+    }
+#endif
+}
+#else
 @group(0) @binding(1) var<storage, read> x: array<f32>;           // (rows, d)
 #ifdef AFFINE
 @group(0) @binding(2) var<storage, read> w: array<f32>;           // (d)
@@ -136,4 +214,5 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     }
 #endif
 }
+#endif
 #endif

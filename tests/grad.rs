@@ -154,6 +154,26 @@ fn norm_rules() {
         EPS,
         TOL,
     );
+    // Rows of a multiple of 4 (the texture path on CPU adapters).
+    let x = h(13, &[3, 64], -2.0, 2.0);
+    let w = h(14, &[64], 0.5, 1.5);
+    let b = h(15, &[64], -0.5, 0.5);
+    grad_check(
+        "layer_norm affine, d = 64",
+        dev,
+        &[x.clone(), w, b],
+        &|t| t[0].layer_norm(Some(&t[1]), Some(&t[2]), 1e-5),
+        EPS,
+        TOL,
+    );
+    grad_check(
+        "layer_norm, d = 64",
+        dev,
+        &[x],
+        &|t| t[0].layer_norm(None, None, 1e-5),
+        EPS,
+        TOL,
+    );
     let img = h(10, &[2, 3, 4, 5], -1.0, 1.0);
     let (g, bb) = (h(11, &[3], 0.5, 1.5), h(12, &[3], -0.5, 0.5));
     grad_check(

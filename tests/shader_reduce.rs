@@ -151,11 +151,18 @@ fn layer_norm_ref(h: &Host, w: Option<&[f64]>, b: Option<&[f64]>, eps: f64) -> V
 #[test]
 fn layer_norm_with_and_without_affine() {
     let Some(dev) = dev() else { return };
-    for (shape, eps) in [
-        (vec![2, 3, 77], 1e-6),
-        (vec![1, 384], 1e-5),
-        (vec![5, 1], 1e-6),
-    ] {
+    // d a multiple of 4 also takes the texture path on devices that read operands that way; both
+    // paths run here.
+    let cases = [
+        (vec![2, 3, 77], 1e-6, false),
+        (vec![1, 384], 1e-5, false),
+        (vec![5, 1], 1e-6, false),
+        (vec![1, 384], 1e-5, true),
+        (vec![3, 70, 64], 1e-6, true),
+    ];
+    for (shape, eps, textures) in cases {
+        dev.set_texture_operands(textures);
+        let copies = dev.texture_copies();
         let n: usize = shape.iter().product();
         let d = *shape.last().unwrap();
         let data: Vec<f32> = rand_vec(21, n).iter().map(|v| v * 3.0 + 1.0).collect();
@@ -169,7 +176,7 @@ fn layer_norm_with_and_without_affine() {
             .to_vec()
             .unwrap();
         assert_close(
-            &format!("layer_norm {shape:?}"),
+            &format!("layer_norm {shape:?} textures={textures}"),
             &got,
             &layer_norm_ref(&h, Some(&w.data), Some(&b.data), eps),
             Tol::ACCUM,
@@ -179,12 +186,16 @@ fn layer_norm_with_and_without_affine() {
             .to_vec()
             .unwrap();
         assert_close(
-            &format!("layer_norm plain {shape:?}"),
+            &format!("layer_norm plain {shape:?} textures={textures}"),
             &got,
             &layer_norm_ref(&h, None, None, eps),
             Tol::ACCUM,
         );
+        if textures {
+            assert!(dev.texture_copies() > copies, "{shape:?}: no operand textures used");
+        }
     }
+    dev.set_texture_operands(dev.caps().texture_operands);
 }
 
 #[test]

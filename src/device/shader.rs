@@ -94,6 +94,8 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
         let mut rpt = f.to_vec();
         rpt.push("ROW_PER_THREAD");
         v.push(("norm.wgsl", flag(&rpt)));
+        rpt.push("TEX");
+        v.push(("norm.wgsl", flag(&rpt)));
     }
     for f in [
         &[][..],

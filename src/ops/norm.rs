@@ -2,9 +2,9 @@
 //! from primitives, so its backward comes from theirs). Shaders: softmax.wgsl, norm.wgsl.
 
 use super::Op;
-use crate::device::Recorder;
+use crate::device::{flat_fits, Recorder, TexLayout, TexOperand};
 use crate::error::Result;
-use crate::tensor::exec::{buffer, dispatch, groups64, Params};
+use crate::tensor::exec::{buffer, dispatch, dispatch_textures, groups64, Params};
 use crate::tensor::Tensor;
 
 impl Tensor {
@@ -160,6 +160,30 @@ pub(crate) fn encode_layer_norm(
     let refs: Vec<&wgpu::Buffer> = bufs.iter().collect();
     if row_per_thread(&xs[0], d) {
         defs.push(("ROW_PER_THREAD", String::new()));
+        // Every input through a flat texture where the device reads them faster that way.
+        let dev = xs[0].device();
+        let tex = dev.texture_operands()
+            && d % 4 == 0
+            && xs
+                .iter()
+                .zip(&bufs)
+                .all(|(t, buf)| flat_fits(dev, buf.size(), 0, t.numel()));
+        if tex {
+            defs.push(("TEX", String::new()));
+            let textures = xs
+                .iter()
+                .zip(&bufs)
+                .map(|(t, buf)| TexOperand {
+                    buffer: buf,
+                    offset: 0,
+                    layout: TexLayout::Flat4 {
+                        len: t.numel() as u64,
+                    },
+                })
+                .collect();
+            let groups = groups64(rows);
+            return dispatch_textures(rec, "norm.wgsl", defs, p, textures, &[], out, groups);
+        }
         return dispatch(rec, "norm.wgsl", defs, p, &refs, out, groups64(rows));
     }
     dispatch(rec, "norm.wgsl", defs, p, &refs, out, rows as u32)
