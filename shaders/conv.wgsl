@@ -17,6 +17,7 @@
 // over arrays: the accumulators must stay registers, and a dynamically indexed array becomes a
 // stack array (memory loads) on lavapipe and spills on GPUs.
 #include "common/index.wgsl"
+#include "common/epilogue.wgsl"
 
 struct Params {
     n: u32,      // threads
@@ -68,10 +69,9 @@ fn wl(e: u32) -> f32 {
 #endif
 #ifdef BIAS
 @group(0) @binding(3) var<storage, read> bias: array<f32>;   // (O)
-@group(0) @binding(4) var<storage, read_write> y: array<f32>;
-#else
-@group(0) @binding(3) var<storage, read_write> y: array<f32>;
 #endif
+// CONV and CONVT apply the epilogue of common/epilogue.wgsl (after the bias) as they store.
+@group(0) @binding(C_AT) var<storage, read_write> y: array<f32>;
 
 // Writes the 4 x 4 block: rows are channels o0..o0+3, columns pixels (col0 + j * step) of row base.
 fn store(p: Params, block: array<vec4<f32>, 4>, o0: u32, bz: u32, row: u32, rows: u32, cols: u32, col0: u32, step: u32) {
@@ -88,7 +88,7 @@ fn store(p: Params, block: array<vec4<f32>, 4>, o0: u32, bz: u32, row: u32, rows
         let a = acc[i];
         for (var j = 0u; j < 4u; j++) {
             let col = col0 + j * step;
-            if (col < cols) { y[base + col] = a[j] + bo; }
+            if (col < cols) { y[base + col] = finish(base + col, a[j] + bo); }
         }
     }
 }

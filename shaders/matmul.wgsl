@@ -1,8 +1,7 @@
 // Batched matmul C[z] = A[z] (M x K) @ B[z] (K x N) (+ bias[N] with BIAS), all row-major.
 // Batch strides may be 0 (a broadcast operand).
-// Epilogue, applied in that order before C is stored: GELU (exact, erf), then RES (C += R, a
-// residual R of C's shape, contiguous from element 0). The bindings after A and B are, in order:
-// bias (BIAS), R at RES_AT (RES), C at C_AT (the host numbers them).
+// The epilogue of common/epilogue.wgsl (activation, residual) is applied before C is stored. The
+// bindings after A and B are, in order: bias (BIAS), the residual (RES_AT), C (C_AT).
 // VEC: K % 4 == 0, N % 4 == 0, vec4-aligned offsets and subgroups of at least 8 lanes. A workgroup of
 // 64 computes a 32-row x 512-column tile (narrow N: 64 / CL such tiles of CL x 8 columns), each
 // thread 32 rows x 8 columns; A rows are loaded once per
@@ -19,9 +18,7 @@
 // g @ cols^T of a convolution, attention's q k^T): one thread computes a 4 x 4 block of dot products
 // along K, with vec4 loads of both operands when K and the offsets are multiples of 4 (KVEC).
 #include "common/index.wgsl"
-#ifdef GELU
-#include "common/math.wgsl"
-#endif
+#include "common/epilogue.wgsl"
 
 struct Params {
     m: u32,
@@ -50,22 +47,7 @@ struct Params {
 #ifdef BIAS
 @group(0) @binding(3) var<storage, read> bias: array<f32>;  // (N)
 #endif
-#ifdef RES
-@group(0) @binding(RES_AT) var<storage, read> res: array<f32>; // (batch, M, N)
-#endif
 @group(0) @binding(C_AT) var<storage, read_write> c: array<f32>; // (batch, M, N)
-
-// The epilogue of C's element `i`.
-fn finish(i: u32, v: f32) -> f32 {
-    var y = v;
-#ifdef GELU
-    y = y * phi_cdf(y);
-#endif
-#ifdef RES
-    y += res[i];
-#endif
-    return y;
-}
 
 fn dot4(x: ELT, y0: ELT, y1: ELT, y2: ELT, y3: ELT) -> vec4<f32> {
 #ifdef KVEC
@@ -159,22 +141,7 @@ fn bload(row: u32, col: u32, lb: u32) -> vec4<f32> {
 #ifdef BIAS
 @group(0) @binding(3) var<storage, read> bias: array<vec4<f32>>;  // (N/4)
 #endif
-#ifdef RES
-@group(0) @binding(RES_AT) var<storage, read> res: array<vec4<f32>>; // (batch, M, N/4)
-#endif
 @group(0) @binding(C_AT) var<storage, read_write> c: array<vec4<f32>>; // (batch, M, N/4)
-
-// The epilogue of C's vec4 at `i`.
-fn finish4(i: u32, v: vec4<f32>) -> vec4<f32> {
-    var y = v;
-#ifdef GELU
-    y = y * vec4<f32>(phi_cdf(y.x), phi_cdf(y.y), phi_cdf(y.z), phi_cdf(y.w));
-#endif
-#ifdef RES
-    y += res[i];
-#endif
-    return y;
-}
 
 // acc + a.x * b0 + a.y * b1 + a.z * b2 + a.w * b3 as four fused multiply-adds.
 fn mac(acc: vec4<f32>, a: vec4<f32>, b0: vec4<f32>, b1: vec4<f32>, b2: vec4<f32>, b3: vec4<f32>) -> vec4<f32> {
@@ -405,22 +372,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 #ifdef BIAS
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
 #endif
-#ifdef RES
-@group(0) @binding(RES_AT) var<storage, read> res: array<f32>;
-#endif
 @group(0) @binding(C_AT) var<storage, read_write> c: array<f32>;
-
-// The epilogue of C's element `i`.
-fn finish(i: u32, v: f32) -> f32 {
-    var y = v;
-#ifdef GELU
-    y = y * phi_cdf(y);
-#endif
-#ifdef RES
-    y += res[i];
-#endif
-    return y;
-}
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {

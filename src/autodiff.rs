@@ -7,7 +7,7 @@
 //! until cleared, as PyTorch accumulates `.grad`.
 
 use crate::error::Result;
-use crate::ops::{attention, BinaryOp, Checkpoint, ConvGeom, Op, ReduceOp, UnaryOp};
+use crate::ops::{attention, Act, BinaryOp, Checkpoint, ConvGeom, Epilogue, Op, ReduceOp, UnaryOp};
 use crate::tensor::{enable_grad, no_grad, Meta, SavedTensor, Tensor};
 use std::collections::{BTreeMap, HashMap};
 use std::rc::Rc;
@@ -64,9 +64,11 @@ pub(crate) fn saves(op: &Op, needs: &[bool]) -> (Vec<bool>, bool) {
         // x for dx and dgamma, the weight for dx, and the bias (a parameter, no memory) so that
         // the output can be recomputed where a user saves it (SavedTensor::Recompute).
         Op::LayerNorm { .. } => (vec![true; n], false),
-        Op::Matmul { .. } | Op::Conv2d { .. } | Op::ConvTranspose2d { .. } => {
-            ((0..n).map(|i| i < 2 && need(1 - i)).collect(), false)
-        }
+        // The operands for each other's gradients; the output where a fused ReLU's mask needs it.
+        Op::Matmul { epi, .. } | Op::Conv2d { epi, .. } | Op::ConvTranspose2d { epi, .. } => (
+            (0..n).map(|i| i < 2 && need(1 - i)).collect(),
+            epi.act == Act::Relu,
+        ),
         Op::Attention { .. } => (vec![true; 3], true),
         Op::Checkpoint(_) => (vec![true], false),
         Op::IndexSelect { .. } | Op::IndexAdd { .. } => (vec![false, true], false),
@@ -408,14 +410,17 @@ fn rule(c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
             panic!("second-order gradients of layer_norm are not supported")
         }
         Op::Matmul { bias, trans_b, epi } => {
-            assert!(
-                !epi.gelu,
-                "a matmul with a fused GELU keeps no pre-activation; it is built only where no gradient flows"
-            );
-            matmul_rule(*bias, epi.residual, *trans_b, c, g)
+            let gz = epilogue_grad(*epi, c, g);
+            with_residual(*epi, c, g, matmul_rule(*bias, *trans_b, c, &gz))
         }
-        Op::Conv2d { geom, bias } => conv_rule(*geom, *bias, false, c, g),
-        Op::ConvTranspose2d { geom, bias } => conv_rule(*geom, *bias, true, c, g),
+        Op::Conv2d { geom, bias, epi } => {
+            let gz = epilogue_grad(*epi, c, g);
+            with_residual(*epi, c, g, conv_rule(*geom, *bias, false, c, &gz))
+        }
+        Op::ConvTranspose2d { geom, bias, epi } => {
+            let gz = epilogue_grad(*epi, c, g);
+            with_residual(*epi, c, g, conv_rule(*geom, *bias, true, c, &gz))
+        }
         Op::ConvGradWeight { .. } => {
             panic!("second-order gradients of convolutions are not supported")
         }
@@ -634,9 +639,39 @@ fn conv_rule(
 
 /// a3 [Ba, M, K], b3 [Bb, K, N] (or [Bb, N, K] when `trans_b`) with Ba, Bb in {1, batch};
 /// g [batch, M, N].
+/// The gradient of a product's result (bias added, before the epilogue) from its output's `g`.
+fn epilogue_grad(epi: Epilogue, c: &Ctx, g: &Tensor) -> Tensor {
+    match epi.act {
+        Act::None => g.clone(),
+        // relu'(z) = [relu(z) > 0]: the output is relu(z) only without a residual.
+        Act::Relu => {
+            assert!(
+                !epi.residual,
+                "a fused ReLU followed by a residual has no gradient rule (its output is not relu(z))"
+            );
+            Tensor::unary_grad(UnaryOp::Relu, c.y(), g)
+        }
+        Act::Gelu => panic!(
+            "a product with a fused GELU keeps no pre-activation; it is built only where no gradient flows"
+        ),
+    }
+}
+
+/// A product's input gradients `out`, then its residual's (the output's gradient itself).
+fn with_residual(
+    epi: Epilogue,
+    c: &Ctx,
+    g: &Tensor,
+    mut out: Vec<Option<Tensor>>,
+) -> Vec<Option<Tensor>> {
+    if epi.residual {
+        out.push(c.when(out.len(), || g.clone()));
+    }
+    out
+}
+
 fn matmul_rule(
     bias: bool,
-    residual: bool,
     trans_b: bool,
     c: &Ctx,
     g: &Tensor,
@@ -668,9 +703,6 @@ fn matmul_rule(
     let mut out = vec![da, db];
     if bias {
         out.push(c.when(2, || rows(g, n).sum(&[0], false)));
-    }
-    if residual {
-        out.push(c.when(out.len(), || g.clone()));
     }
     out
 }

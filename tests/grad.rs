@@ -273,8 +273,19 @@ fn conv_rules() {
     grad_check(
         "conv2d s2 p1",
         dev,
-        &[x.clone(), w, b],
+        &[x.clone(), w.clone(), b.clone()],
         &|t| t[0].conv2d(&t[1], Some(&t[2]), (2, 2), (1, 1)),
+        EPS,
+        TOL,
+    );
+    let w = h(25, &[4, 3, 3, 3], -0.5, 0.5);
+    let b = h(26, &[4], -0.5, 0.5);
+    let r = h(27, &[2, 4, 6, 7], -1.0, 1.0);
+    grad_check(
+        "conv2d with a fused residual",
+        dev,
+        &[x.clone(), w, b, r],
+        &|t| t[0].conv2d_residual(&t[1], Some(&t[2]), (1, 1), (1, 1), &t[3]),
         EPS,
         TOL,
     );
@@ -483,4 +494,47 @@ fn no_grad_records_no_tape() {
     };
     assert!(!y.tracks_grad());
     assert!(x.exp().tracks_grad());
+}
+
+/// The gradients of `fused(x, w, b)` and `composed(x, w, b)` (the same function, with and without
+/// an epilogue) for the loss sum(y * r).
+fn same_gradients(
+    what: &str,
+    dev: &dino_sd::Device,
+    inputs: &[Host],
+    fused: &dyn Fn(&[Tensor]) -> Tensor,
+    composed: &dyn Fn(&[Tensor]) -> Tensor,
+) {
+    let grads = |f: &dyn Fn(&[Tensor]) -> Tensor| {
+        let ts: Vec<Tensor> = inputs.iter().map(|h| upload(dev, h).requires_grad()).collect();
+        let y = f(&ts);
+        let r = upload(dev, &h(99, y.shape(), -1.0, 1.0));
+        y.mul(&r).sum_all().backward().unwrap();
+        let out: Vec<Vec<f32>> = ts.iter().map(|t| t.grad().unwrap().to_vec().unwrap()).collect();
+        (y.to_vec().unwrap(), out)
+    };
+    let (yf, gf) = grads(fused);
+    let (yc, gc) = grads(composed);
+    let want = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<f64>>();
+    assert_close(&format!("{what}: values"), &yf, &want(&yc), Tol::ACCUM);
+    for (i, (a, b)) in gf.iter().zip(&gc).enumerate() {
+        assert_close(&format!("{what}: d input {i}"), a, &want(b), Tol::ACCUM);
+    }
+}
+
+/// A ReLU fused into a product has the gradients of the product followed by a ReLU node (finite
+/// differences would straddle the kink wherever an output sits near 0).
+#[test]
+fn fused_relu_gradients_equal_the_composed_ones() {
+    let Some(dev) = dev() else { return };
+    let x = h(30, &[2, 3, 6, 7], -1.0, 1.0);
+    let w = h(31, &[4, 3, 3, 3], -0.5, 0.5);
+    let b = h(32, &[4], -0.5, 0.5);
+    same_gradients(
+        "conv2d_relu",
+        dev,
+        &[x, w, b],
+        &|t| t[0].conv2d_relu(&t[1], Some(&t[2]), (1, 1), (1, 1)),
+        &|t| t[0].conv2d(&t[1], Some(&t[2]), (1, 1), (1, 1)).relu(),
+    );
 }

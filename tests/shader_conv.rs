@@ -5,6 +5,10 @@ mod common;
 use common::*;
 use dino_sd::{Interp, Resize};
 
+/// Held by the tests that switch the device between texture and storage operands, so each runs
+/// the path it names.
+static PATHS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn conv_ref(x: &Host, w: &Host, bias: Option<&Host>, s: (usize, usize), p: (usize, usize)) -> Host {
     let (b, c, h, wd) = (x.shape[0], x.shape[1], x.shape[2], x.shape[3]);
     let (o, kh, kw) = (w.shape[0], w.shape[2], w.shape[3]);
@@ -74,6 +78,7 @@ fn flat(shape: &[usize], idx: &[usize]) -> usize {
 #[test]
 fn direct_convolutions_values_and_gradients_match_loops() {
     let Some(dev) = dev() else { return };
+    let _paths = PATHS.lock().unwrap_or_else(|e| e.into_inner());
     // (B, C, H, W), (O, KH, KW), stride, pad
     let cases = [
         ([2, 3, 7, 9], (4, 1, 1), (1, 1), (0, 0)),
@@ -201,6 +206,7 @@ fn direct_convolutions_values_and_gradients_match_loops() {
 #[test]
 fn convolution_texture_layers_and_offsets() {
     let Some(dev) = dev() else { return };
+    let _paths = PATHS.lock().unwrap_or_else(|e| e.into_inner());
     dev.set_texture_operands(true);
     let xs = [2, 2, 540, 520]; // 561 600 floats per image, 1 123 200 in all: two layers
     let x = Host::new(&rand_vec(901, xs.iter().product()), &xs);
@@ -505,4 +511,40 @@ fn interpolate_scale_factor_semantics_of_dinov2_position_embeddings() {
             Tol::ACCUM,
         );
     }
+}
+
+/// The ReLU and residual epilogues on the convolution kernels: 8-, 16- and 32-channel blocks,
+/// a stride-2 case, both read paths.
+#[test]
+fn relu_and_residual_epilogues_match_loops() {
+    let Some(dev) = dev() else { return };
+    let _paths = PATHS.lock().unwrap_or_else(|e| e.into_inner());
+    let cases = [
+        ([2, 5, 9, 11], 6, (1, 1)),
+        ([2, 3, 6, 10], 20, (1, 1)),
+        ([1, 4, 10, 7], 37, (2, 2)),
+    ];
+    for textures in [true, false] {
+        dev.set_texture_operands(textures);
+        for (i, (xs, o, s)) in cases.iter().enumerate() {
+            let c = xs[1];
+            let seed = 400 + 10 * i as u64;
+            let x = Host::new(&rand_vec(seed, xs.iter().product()), xs);
+            let w = Host::new(&rand_vec(seed + 1, o * c * 9), &[*o, c, 3, 3]);
+            let bias = Host::new(&rand_vec(seed + 2, *o), &[*o]);
+            let want = conv_ref(&x, &w, Some(&bias), *s, (1, 1));
+            let res = Host::new(&rand_vec(seed + 3, want.numel()), &want.shape);
+            let (gx, gw, gb) = (upload(dev, &x), upload(dev, &w), upload(dev, &bias));
+            let what = |e: &str| format!("conv2d {e} {xs:?} -> {o} stride {s:?} textures={textures}");
+            let relu = gx.conv2d_relu(&gw, Some(&gb), *s, (1, 1)).to_vec().unwrap();
+            assert_close(&what("relu"), &relu, &want.map(|v| v.max(0.0)).data, Tol::ACCUM);
+            let sum = gx
+                .conv2d_residual(&gw, Some(&gb), *s, (1, 1), &upload(dev, &res))
+                .to_vec()
+                .unwrap();
+            let with_res: Vec<f64> = want.data.iter().zip(&res.data).map(|(a, b)| a + b).collect();
+            assert_close(&what("residual"), &sum, &with_res, Tol::ACCUM);
+        }
+    }
+    dev.set_texture_operands(dev.caps().texture_operands);
 }

@@ -15,6 +15,10 @@ pub const SOURCES: &[(&str, &str)] = &[
         include_str!("../../shaders/common/math.wgsl"),
     ),
     (
+        "common/epilogue.wgsl",
+        include_str!("../../shaders/common/epilogue.wgsl"),
+    ),
+    (
         "elementwise.wgsl",
         include_str!("../../shaders/elementwise.wgsl"),
     ),
@@ -97,6 +101,21 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
         rpt.push("TEX");
         v.push(("norm.wgsl", flag(&rpt)));
     }
+    // Every product kernel with each epilogue (common/epilogue.wgsl).
+    let epilogues = {
+        use crate::ops::{Act, Epilogue};
+        let both = Epilogue {
+            act: Act::Gelu,
+            residual: true,
+        };
+        [
+            Epilogue::NONE,
+            Epilogue::RESIDUAL,
+            Epilogue::act(Act::Relu),
+            Epilogue::act(Act::Gelu),
+            both,
+        ]
+    };
     for f in [
         &[][..],
         &["BIAS"],
@@ -119,11 +138,9 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
         &["TRANS_B", "KVEC", "BIAS"],
         &["TRANS_B", "BIAS"],
     ] {
-        for epi in [&[][..], &["GELU"], &["RES"], &["GELU", "RES"]] {
+        for epi in epilogues {
             let mut base = flag(f);
-            base.extend(flag(epi));
-            let bias = f.contains(&"BIAS");
-            base.extend(crate::ops::matmul::epilogue_defines(bias, epi.contains(&"RES")));
+            base.extend(epi.defines(f.contains(&"BIAS")));
             if f.contains(&"VEC") {
                 for cl in ["8u", "64u"] {
                     let mut defs = base.clone();
@@ -157,10 +174,19 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
         &["CONV_DW", "SGW", "OBW"],
         &["CONV_DW", "SGW", "OBW", "OB32"],
     ] {
-        v.push(("conv.wgsl", flag(f)));
-        let mut tex = f.to_vec();
-        tex.push("TEX");
-        v.push(("conv.wgsl", flag(&tex)));
+        // The weight gradient stores partial sums without an epilogue.
+        let epis = if f.contains(&"CONV_DW") {
+            &epilogues[..1]
+        } else {
+            &epilogues[..]
+        };
+        for epi in epis {
+            let mut defs = flag(f);
+            defs.extend(epi.defines(f.contains(&"BIAS")));
+            v.push(("conv.wgsl", defs.clone()));
+            defs.push(("TEX", String::new()));
+            v.push(("conv.wgsl", defs));
+        }
     }
     for taps in [1, 2, 4, 7] {
         v.push((

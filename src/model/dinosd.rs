@@ -249,7 +249,7 @@ impl DinoSd {
             },
             Resize::Size(h, w),
         )?;
-        Ok(head.conv3.forward(&head.conv2.forward(&y).relu()).sigmoid())
+        Ok(head.conv3.forward(&head.conv2.forward_relu(&y)).sigmoid())
     }
 
     /// Depth in metres from a disparity.

@@ -75,15 +75,13 @@ impl ResidualUnit {
         })
     }
     pub fn forward(&self, x: &Tensor, training: bool) -> Tensor {
-        let mut h = self.conv1.forward(&x.relu());
-        if let Some((b1, _)) = &self.bn {
-            h = b1.forward(&h, training);
-        }
-        let mut h = self.conv2.forward(&h.relu());
-        if let Some((_, b2)) = &self.bn {
-            h = b2.forward(&h, training);
-        }
-        x.add(&h)
+        let Some((b1, b2)) = &self.bn else {
+            // Without BatchNorm the inner ReLU and the residual add are the convolutions' epilogues.
+            let h = self.conv1.forward_relu(&x.relu());
+            return self.conv2.forward_residual(&h, x);
+        };
+        let h = b1.forward(&self.conv1.forward(&x.relu()), training);
+        x.add(&b2.forward(&self.conv2.forward(&h.relu()), training))
     }
     pub fn params(&self, key: &str, out: &mut Named) {
         self.conv1.params(&format!("{key}.convolution1"), out);
@@ -145,11 +143,11 @@ impl Head {
             },
             Resize::Size(ph * self.patch, pw * self.patch),
         )?;
-        let y = self.conv3.forward(&self.conv2.forward(&y).relu());
+        let y = self.conv2.forward_relu(&y);
         let y = if self.metric {
-            y.sigmoid().scale(self.max_depth)
+            self.conv3.forward(&y).sigmoid().scale(self.max_depth)
         } else {
-            y.relu().scale(self.max_depth)
+            self.conv3.forward_relu(&y).scale(self.max_depth)
         };
         Ok(y.squeeze(1))
     }

@@ -139,6 +139,19 @@ impl Conv2d {
             (self.pad, self.pad),
         )
     }
+
+    /// relu(forward(x)), the ReLU fused into the convolution's epilogue.
+    pub fn forward_relu(&self, x: &Tensor) -> Tensor {
+        let (s, p) = ((self.stride, self.stride), (self.pad, self.pad));
+        x.conv2d_relu(&self.weight, self.bias.as_ref(), s, p)
+    }
+
+    /// residual + forward(x), the residual added by the convolution's epilogue.
+    pub fn forward_residual(&self, x: &Tensor, residual: &Tensor) -> Tensor {
+        let (s, p) = ((self.stride, self.stride), (self.pad, self.pad));
+        x.conv2d_residual(&self.weight, self.bias.as_ref(), s, p, residual)
+    }
+
     pub fn params(&self, key: &str, out: &mut Named) {
         out.push((format!("{key}.weight"), self.weight.clone()));
         if let Some(b) = &self.bias {

@@ -9,7 +9,7 @@
 //! stride-1 transposed convolution (the input gradient of every stride-1 conv) runs on the CONV
 //! kernel with the kernel flipped (FLIP), the register-blocked path with shared weights.
 
-use super::{ConvGeom, Op};
+use super::{Act, ConvGeom, Epilogue, Op};
 use crate::device::{flat_fits, Recorder, TexLayout, TexOperand};
 use crate::error::Result;
 use crate::tensor::exec::{buffer, dispatch_textures, groups64, Params};
@@ -68,15 +68,48 @@ impl Tensor {
         stride: (usize, usize),
         pad: (usize, usize),
     ) -> Tensor {
+        let geom = self.conv_geom(weight, stride, pad);
+        self.conv2d_geom(weight, bias, geom)
+    }
+
+    /// relu(conv2d(..)), the ReLU applied by the kernel as it stores (its backward reads the
+    /// output, as a separate ReLU's would).
+    #[track_caller]
+    pub fn conv2d_relu(
+        &self,
+        weight: &Tensor,
+        bias: Option<&Tensor>,
+        stride: (usize, usize),
+        pad: (usize, usize),
+    ) -> Tensor {
+        let geom = self.conv_geom(weight, stride, pad);
+        self.conv2d_epilogue(weight, bias, geom, Epilogue::act(Act::Relu), None)
+    }
+
+    /// residual + conv2d(..), the residual added by the kernel as it stores.
+    #[track_caller]
+    pub fn conv2d_residual(
+        &self,
+        weight: &Tensor,
+        bias: Option<&Tensor>,
+        stride: (usize, usize),
+        pad: (usize, usize),
+        residual: &Tensor,
+    ) -> Tensor {
+        let geom = self.conv_geom(weight, stride, pad);
+        self.conv2d_epilogue(weight, bias, geom, Epilogue::RESIDUAL, Some(residual))
+    }
+
+    #[track_caller]
+    fn conv_geom(&self, weight: &Tensor, stride: (usize, usize), pad: (usize, usize)) -> ConvGeom {
         check4(self, "conv2d input");
         check4(weight, "conv2d weight");
-        let geom = ConvGeom::conv(
+        ConvGeom::conv(
             (self.dim(2), self.dim(3)),
             (weight.dim(2), weight.dim(3)),
             stride,
             pad,
-        );
-        self.conv2d_geom(weight, bias, geom)
+        )
     }
 
     /// `conv2d` over an image of exactly (geom.in_h, geom.in_w).
@@ -86,6 +119,18 @@ impl Tensor {
         weight: &Tensor,
         bias: Option<&Tensor>,
         geom: ConvGeom,
+    ) -> Tensor {
+        self.conv2d_epilogue(weight, bias, geom, Epilogue::NONE, None)
+    }
+
+    #[track_caller]
+    fn conv2d_epilogue(
+        &self,
+        weight: &Tensor,
+        bias: Option<&Tensor>,
+        geom: ConvGeom,
+        epi: Epilogue,
+        residual: Option<&Tensor>,
     ) -> Tensor {
         let (o, c) = (weight.dim(0), weight.dim(1));
         assert_eq!(
@@ -100,22 +145,35 @@ impl Tensor {
         let op = Op::Conv2d {
             geom,
             bias: bias.is_some(),
+            epi,
         };
-        self.conv_node(op, weight, bias, [o, geom.out_h, geom.out_w])
+        self.conv_node(op, weight, bias, residual, [o, geom.out_h, geom.out_w])
     }
 
-    /// The node of a convolution op with `o` output channels: inputs (x, w[, bias]) as its kernel
-    /// reads them, output (B, o, h, w).
+    /// The node of a convolution op with `o` output channels: inputs (x, w[, bias][, residual])
+    /// as its kernel reads them, output (B, o, h, w).
+    #[track_caller]
     fn conv_node(
         &self,
         op: Op,
         weight: &Tensor,
         bias: Option<&Tensor>,
+        residual: Option<&Tensor>,
         [o, h, w]: [usize; 3],
     ) -> Tensor {
+        let shape = [self.dim(0), o, h, w];
         let mut inputs = vec![self.contiguous(), weight.contiguous()];
         inputs.extend(bias.map(|b| b.reshape(&[o]).compact()));
-        Tensor::pending(self.device(), op, inputs, &[self.dim(0), o, h, w])
+        if let Some(r) = residual {
+            assert_eq!(
+                r.shape(),
+                shape,
+                "conv residual must have the output's shape {shape:?}, got {:?}",
+                r.shape()
+            );
+            inputs.push(r.compact());
+        }
+        Tensor::pending(self.device(), op, inputs, &shape)
     }
 
     /// `nn.ConvTranspose2d` (groups 1, dilation 1, output_padding 0): x (B, C_in, H, W), weight
@@ -195,8 +253,9 @@ impl Tensor {
         let op = Op::ConvTranspose2d {
             geom,
             bias: bias.is_some(),
+            epi: Epilogue::NONE,
         };
-        self.conv_node(op, weight, bias, [o, geom.in_h, geom.in_w])
+        self.conv_node(op, weight, bias, None, [o, geom.in_h, geom.in_w])
     }
 
     /// The weight gradient of a convolution with `geom`: sum over (b, oy, ox) of
@@ -257,6 +316,7 @@ pub(crate) fn encode(
     rec: &mut Recorder,
     kind: Kind,
     g: &ConvGeom,
+    (bias, epi): (bool, Epilogue),
     x: &[Tensor],
     out: &wgpu::Buffer,
 ) -> Result<()> {
@@ -343,7 +403,8 @@ pub(crate) fn encode(
         .u(off(second))
         .u(blocks_x)
         .u(r_len);
-    let mut defs = vec![(variant, String::new())];
+    let mut defs = epi.defines(bias);
+    defs.push((variant, String::new()));
     if flip {
         defs.push(("FLIP", String::new()));
     }
@@ -357,10 +418,10 @@ pub(crate) fn encode(
         defs.push(("SGW", String::new()));
     }
     let bufs = [buffer(img), buffer(second)];
-    let mut reads = vec![];
-    if let Some(bias) = x.get(2) {
+    // The bias and the residual, as the node lists them after the operands.
+    let reads: Vec<wgpu::Buffer> = x[2..].iter().map(buffer).collect();
+    if bias {
         defs.push(("BIAS", String::new()));
-        reads.push(buffer(bias));
     }
     let textures = if tex {
         defs.push(("TEX", String::new()));

@@ -1,7 +1,7 @@
 //! Matrix products: `matmul` with batch broadcasting, an optional fused bias over the last axis, and
 //! `linear` in PyTorch's [out, in] weight layout. Shader: matmul.wgsl.
 
-use super::{Epilogue, Op};
+use super::{Act, Epilogue, Op};
 use crate::device::{texture_fits, Recorder, TexLayout, TexOperand};
 use crate::error::Result;
 use crate::tensor::exec::{buffer, dispatch, dispatch_textures, groups64, Params};
@@ -36,26 +36,18 @@ impl Tensor {
         if grad {
             return self.matmul_impl(b, bias).gelu();
         }
-        let epi = Epilogue {
-            gelu: true,
-            residual: false,
-        };
-        self.matmul_epilogue(b, bias, epi, None)
+        self.matmul_epilogue(b, bias, Epilogue::act(Act::Gelu), None)
     }
 
     /// residual + a @ b (+ bias) in one kernel (the residual's gradient is the output's).
     #[track_caller]
     pub fn matmul_residual(&self, b: &Tensor, bias: Option<&Tensor>, residual: &Tensor) -> Tensor {
-        let epi = Epilogue {
-            gelu: false,
-            residual: true,
-        };
-        self.matmul_epilogue(b, bias, epi, Some(residual))
+        self.matmul_epilogue(b, bias, Epilogue::RESIDUAL, Some(residual))
     }
 
     #[track_caller]
     fn matmul_impl(&self, b: &Tensor, bias: Option<&Tensor>) -> Tensor {
-        self.matmul_epilogue(b, bias, Epilogue::default(), None)
+        self.matmul_epilogue(b, bias, Epilogue::NONE, None)
     }
 
     #[track_caller]
@@ -149,18 +141,6 @@ impl Tensor {
     }
 }
 
-/// The defines of matmul.wgsl's epilogue bindings: the residual's (RES, RES_AT) and C's (C_AT),
-/// numbered after A, B and the bias.
-pub(crate) fn epilogue_defines(bias: bool, residual: bool) -> Vec<(&'static str, String)> {
-    let res_at = 3 + bias as usize;
-    let mut defs = vec![("C_AT", format!("{}", res_at + residual as usize))];
-    if residual {
-        defs.push(("RES", String::new()));
-        defs.push(("RES_AT", format!("{res_at}")));
-    }
-    defs
-}
-
 /// Inputs a3 [Ba, M, K], b3 [Bb, K, N] (or [Bb, N, K] with `trans_b`; Ba, Bb in {1, batch}),
 /// optional bias [N], optional residual [batch, M, N] (`epi`); out [batch, M, N].
 pub(crate) fn encode_matmul(
@@ -179,10 +159,7 @@ pub(crate) fn encode_matmul(
         return Ok(());
     }
     let vec = vec_ok(b, trans_b, n, k);
-    let mut defs = epilogue_defines(bias, epi.residual);
-    if epi.gelu {
-        defs.push(("GELU", String::new()));
-    }
+    let mut defs = epi.defines(bias);
     if trans_b && !vec {
         return encode_trans_b(rec, bias, defs, xs, out, (batch, m, n, k));
     }

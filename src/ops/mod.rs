@@ -76,13 +76,58 @@ pub struct ResampleTable {
 
 /// A convolution's geometry, shared by the convolution, its transpose and its weight gradient:
 /// an image (in_h, in_w) maps to (out_h, out_w) through iy = oy * stride - pad + ky.
-/// What a matmul applies to A @ B (+ bias) before it stores C, in this order: GELU (exact; only
-/// where no gradient flows through the node, as it keeps no pre-activation), then a residual added
-/// (C = R + ..., R an input of C's shape).
+/// An activation fused into a product's epilogue.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Act {
+    #[default]
+    None,
+    /// Its backward reads the node's output (saved), as a separate ReLU's does.
+    Relu,
+    /// Exact GELU; only where no gradient flows through the node (it keeps no pre-activation).
+    Gelu,
+}
+
+/// What a matmul or convolution applies to its result (bias added) before it stores it, in this
+/// order: an activation, then a residual input of the output's shape added (common/epilogue.wgsl).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Epilogue {
-    pub gelu: bool,
+    pub act: Act,
     pub residual: bool,
+}
+
+impl Epilogue {
+    pub const NONE: Epilogue = Epilogue {
+        act: Act::None,
+        residual: false,
+    };
+    pub const RESIDUAL: Epilogue = Epilogue {
+        act: Act::None,
+        residual: true,
+    };
+
+    pub const fn act(act: Act) -> Epilogue {
+        Epilogue {
+            act,
+            residual: false,
+        }
+    }
+
+    /// The defines of common/epilogue.wgsl, with the bindings after the two operands numbered:
+    /// the bias (3) if `bias`, the residual (RES_AT), the output (C_AT).
+    pub(crate) fn defines(self, bias: bool) -> Vec<(&'static str, String)> {
+        let res_at = 3 + bias as usize;
+        let mut defs = vec![("C_AT", format!("{}", res_at + self.residual as usize))];
+        if self.residual {
+            defs.push(("RES", String::new()));
+            defs.push(("RES_AT", format!("{res_at}")));
+        }
+        match self.act {
+            Act::None => {}
+            Act::Relu => defs.push(("ACT_RELU", String::new())),
+            Act::Gelu => defs.push(("ACT_GELU", String::new())),
+        }
+        defs
+    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -157,15 +202,19 @@ pub enum Op {
         trans_b: bool,
         epi: Epilogue,
     },
-    /// Inputs (x [B, C, in_h, in_w], w [O, C, KH, KW]) or with bias [O]: y [B, O, out_h, out_w].
+    /// Inputs (x [B, C, in_h, in_w], w [O, C, KH, KW]), then bias [O] if `bias`, then a residual
+    /// of the output's shape if `epi.residual`: y [B, O, out_h, out_w].
     Conv2d {
         geom: ConvGeom,
         bias: bool,
+        epi: Epilogue,
     },
-    /// Inputs (x [B, C, out_h, out_w], w [C, O, KH, KW]) or with bias [O]: y [B, O, in_h, in_w].
+    /// Inputs (x [B, C, out_h, out_w], w [C, O, KH, KW]), then bias [O] if `bias`, then a residual
+    /// if `epi.residual`: y [B, O, in_h, in_w].
     ConvTranspose2d {
         geom: ConvGeom,
         bias: bool,
+        epi: Epilogue,
     },
     /// Inputs (img [B, C, in_h, in_w], gy [B, O, out_h, out_w]): the weight gradient
     /// [O, C, KH, KW] as `splits` partial sums [splits, O, C*KH*KW].

@@ -248,12 +248,17 @@ fn encode(
         Op::Matmul { bias, trans_b, epi } => {
             ops::matmul::encode_matmul(rec, *bias, *trans_b, *epi, x, out, shape)
         }
-        Op::Conv2d { geom, .. } => ops::conv::encode(rec, ops::conv::Kind::Conv, geom, x, out),
-        Op::ConvTranspose2d { geom, .. } => {
-            ops::conv::encode(rec, ops::conv::Kind::Transposed, geom, x, out)
+        Op::Conv2d { geom, bias, epi } => {
+            let kind = ops::conv::Kind::Conv;
+            ops::conv::encode(rec, kind, geom, (*bias, *epi), x, out)
+        }
+        Op::ConvTranspose2d { geom, bias, epi } => {
+            let kind = ops::conv::Kind::Transposed;
+            ops::conv::encode(rec, kind, geom, (*bias, *epi), x, out)
         }
         Op::ConvGradWeight { geom, splits } => {
-            ops::conv::encode(rec, ops::conv::Kind::GradWeight(*splits), geom, x, out)
+            let kind = ops::conv::Kind::GradWeight(*splits);
+            ops::conv::encode(rec, kind, geom, (false, ops::Epilogue::NONE), x, out)
         }
         Op::Resample { axis, table } => {
             ops::resample::encode_resample(rec, *axis, table, &x[0], out)
