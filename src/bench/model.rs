@@ -108,6 +108,12 @@ pub struct ModelBenchResult {
     pub peak_bytes: u64,
     /// The same during the measured training steps (parameters, moments and gradients included).
     pub train_peak_bytes: Option<u64>,
+    /// Growth of the process's peak resident set during the measured inference runs (with their
+    /// warm-up), PyTorch's CPU `peak_bytes` measure: on a CPU adapter the pool, the operand
+    /// textures and the driver's own memory together.
+    pub rss_growth_bytes: Option<u64>,
+    /// The same over the measured training steps.
+    pub train_rss_growth_bytes: Option<u64>,
     /// Bytes of the parameters on the device.
     pub param_bytes: u64,
     /// Bytes of the operand textures at the end of the run (outside the pool and its peaks; one
@@ -160,6 +166,20 @@ struct Timing {
     gpu_ms: Option<f64>,
     dispatches: u64,
     submissions: u64,
+    /// Growth of the process's peak resident set over its resident set before the measured runs
+    /// (the warm-up runs included), as tools/torch_peer.py measures PyTorch on a CPU; None where
+    /// /proc is not there.
+    rss_growth: Option<u64>,
+}
+
+/// The process's resident set and its peak so far, in bytes (Linux /proc/self/status).
+fn resident() -> Option<(u64, u64)> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let kb = |key: &str| -> Option<u64> {
+        let line = status.lines().find(|l| l.starts_with(key))?;
+        line[key.len()..].trim().trim_end_matches("kB").trim().parse::<u64>().ok().map(|k| k * 1024)
+    };
+    Some((kb("VmRSS:")?, kb("VmHWM:")?))
 }
 
 /// Runs `f` `warmup` times, then `iters` times with the device synchronised before the clock is
@@ -176,6 +196,7 @@ fn time_fn(
     dev.sync()?;
     dev.trim_pool();
     dev.reset_pool_peak();
+    let rss_before = resident().map(|r| r.0);
     let (mut wall, mut gpu) = (Vec::new(), Vec::new());
     let before = dev.counters();
     for _ in 0..iters.max(1) {
@@ -190,11 +211,15 @@ fn time_fn(
     }
     let after = dev.counters();
     let n = iters.max(1) as u64;
+    let rss_growth = rss_before
+        .zip(resident())
+        .map(|(before, (_, peak))| peak.saturating_sub(before));
     Ok(Timing {
         wall_ms: median(wall),
         gpu_ms: (!gpu.is_empty()).then(|| median(gpu)),
         dispatches: (after.dispatches - before.dispatches) / n,
         submissions: (after.submissions - before.submissions) / n,
+        rss_growth,
     })
 }
 
@@ -488,6 +513,8 @@ pub fn run(dev: &Device, b: &ModelBench) -> Result<ModelBenchResult> {
         train_submissions: m.train.map(|t| t.submissions),
         peak_bytes: m.infer_peak,
         train_peak_bytes: m.train_peak,
+        rss_growth_bytes: m.infer.rss_growth,
+        train_rss_growth_bytes: m.train.and_then(|t| t.rss_growth),
         param_bytes: m.param_bytes,
         texture_bytes: dev.texture_bytes(),
         gflop,

@@ -290,13 +290,19 @@ fn print_result(line: &str, json: bool) -> Result<serde_json::Value> {
             .and_then(|x| x.as_f64())
             .map_or("-".to_string(), |b| format!("{:.1} MiB", b / 1048576.0))
     };
-    let (peak, mut train_peak) = (mib("peak_bytes"), mib("train_peak_bytes"));
+    let (mut peak, mut train_peak) = (mib("peak_bytes"), mib("train_peak_bytes"));
     if let Some(t) = v
         .get("texture_bytes")
         .and_then(|x| x.as_f64())
         .filter(|&t| t > 0.0)
     {
         train_peak += &format!(" (+ {:.1} MiB of operand textures)", t / 1048576.0);
+    }
+    if v.get("rss_growth_bytes").is_some_and(|x| !x.is_null()) {
+        peak += &format!(", resident set +{}", mib("rss_growth_bytes"));
+        if v.get("train_rss_growth_bytes").is_some_and(|x| !x.is_null()) {
+            train_peak += &format!(", resident set +{}", mib("train_rss_growth_bytes"));
+        }
     }
     let launches = |d: &str, sub: &str| match (
         v.get(d).and_then(|x| x.as_u64()),
@@ -338,17 +344,26 @@ fn print_ratio(r: &ModelBenchResult, peer: &serde_json::Value, json: bool) {
     let ratio = |ours: Option<f64>, k: &str| ours.zip(ms(peer, k)).map(|(a, b)| a / b);
     let infer = ratio(Some(r.infer_ms), "infer_ms");
     let train = ratio(r.train_step_ms, "train_step_ms");
+    // Memory beside the peer's peak (on a CPU its resident-set growth): ours as the pool's peak
+    // plus the operand textures, and as the same resident-set growth.
+    let bytes = |b: Option<u64>| b.map(|b| b as f64);
+    let pool_and_textures = r.train_peak_bytes.map(|p| p + r.texture_bytes);
+    let train_peak = ratio(bytes(pool_and_textures), "train_peak_bytes");
+    let train_rss = ratio(bytes(r.train_rss_growth_bytes), "train_peak_bytes");
     if json {
         println!(
             "{}",
-            serde_json::json!({"ratio": "dino-sd/pytorch", "infer": infer, "train_step": train})
+            serde_json::json!({"ratio": "dino-sd/pytorch", "infer": infer, "train_step": train,
+                "train_peak_pool_and_textures": train_peak, "train_rss_growth": train_rss})
         );
     } else {
         let f = |x: Option<f64>| x.map_or("-".to_string(), |x| format!("{x:.2}x"));
         println!(
-            "ratio dino-sd/pytorch: infer {}, train step {}",
+            "ratio dino-sd/pytorch: infer {}, train step {}; train memory: pool peak + textures {}, resident-set growth {}",
             f(infer),
-            f(train)
+            f(train),
+            f(train_peak),
+            f(train_rss)
         );
     }
 }

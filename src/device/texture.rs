@@ -82,13 +82,13 @@ pub(super) struct TextureCache {
     pub(super) budget: u64,
 }
 
-/// The operand-texture cache's budget: `DINO_SD_TEXTURE_BUDGET_MIB` or 256 MiB. Over it, the
+/// The operand-texture cache's budget: `DINO_SD_TEXTURE_BUDGET_MIB` or 128 MiB. Over it, the
 /// least recently used textures are dropped (and made again when next needed).
 pub(super) fn texture_budget() -> u64 {
     std::env::var("DINO_SD_TEXTURE_BUDGET_MIB")
         .ok()
         .and_then(|v| v.parse::<u64>().ok())
-        .unwrap_or(256)
+        .unwrap_or(128)
         << 20
 }
 
