@@ -236,3 +236,45 @@ fn f16_saved_activations_halve_the_tape() {
         "saved {half} B with f16 storage, {full} B without"
     );
 }
+
+/// The decoder's per-view part in passes of fewer views (what a small binding limit forces)
+/// gives the same disparity and the same gradients as one pass over all views.
+#[test]
+fn decoder_passes_over_fewer_views_change_nothing() {
+    let Some(dev) = dev() else { return };
+    let px = pixels(dev, 21);
+    let gt = Tensor::from_slice(dev, &rand_range(22, 6 * H * W, 2.0, 30.0), &[6, 1, H, W]).unwrap();
+    let run = |decoder_views: usize| {
+        let cfg = DinoSdConfig {
+            decoder_views,
+            ..DinoSdConfig::tiny()
+        };
+        let model = DinoSd::fresh(dev, &cfg, 5).unwrap();
+        let params = model.params();
+        for (_, _, p) in &params {
+            p.set_requires_grad(true);
+        }
+        let disp = model.forward(&px, true).unwrap();
+        let loss = silog(&model.depth(&disp), &gt, 0.1, 80.0, SilogForm::PAPER).unwrap();
+        loss.backward().unwrap();
+        let grads: Vec<Option<Vec<f32>>> = params
+            .iter()
+            .map(|(_, _, p)| p.grad().map(|g| g.to_vec().unwrap()))
+            .collect();
+        (disp.to_vec().unwrap(), grads)
+    };
+    let (disp_all, grads_all) = run(0);
+    for views in [1, 4] {
+        let (disp, grads) = run(views);
+        let want: Vec<f64> = disp_all.iter().map(|&v| v as f64).collect();
+        assert_close(&format!("disparity, {views} views per pass"), &disp, &want, Tol::ACCUM);
+        assert!(grads_all.iter().filter(|g| g.is_some()).count() > 20);
+        for (k, (a, b)) in grads_all.iter().zip(&grads).enumerate() {
+            assert_eq!(a.is_some(), b.is_some(), "parameter {k}: gradient in one run only");
+            if let (Some(a), Some(b)) = (a, b) {
+                let want: Vec<f64> = a.iter().map(|&v| v as f64).collect();
+                assert_close(&format!("parameter {k}, {views} views per pass"), b, &want, Tol::ACCUM);
+            }
+        }
+    }
+}

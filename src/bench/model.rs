@@ -108,6 +108,9 @@ pub struct ModelBenchResult {
     pub peak_bytes: u64,
     /// The same during the measured training steps (parameters, moments and gradients included).
     pub train_peak_bytes: Option<u64>,
+    /// `peak_bytes` and `train_peak_bytes` with the operand textures alive at the same moment.
+    pub peak_with_textures_bytes: u64,
+    pub train_peak_with_textures_bytes: Option<u64>,
     /// Growth of the process's peak resident set during the measured inference runs (with their
     /// warm-up), PyTorch's CPU `peak_bytes` measure: on a CPU adapter the pool, the operand
     /// textures and the driver's own memory together.
@@ -170,6 +173,12 @@ struct Timing {
     /// (the warm-up runs included), as tools/torch_peer.py measures PyTorch on a CPU; None where
     /// /proc is not there.
     rss_growth: Option<u64>,
+}
+
+/// The pool's peak in the current window, alone and with the operand textures.
+fn peaks(dev: &Device) -> (u64, u64) {
+    let s = dev.pool_stats();
+    (s.peak_in_use_bytes, s.peak_with_textures_bytes)
 }
 
 /// The process's resident set and its peak so far, in bytes (Linux /proc/self/status).
@@ -283,9 +292,10 @@ fn param_bytes(params: &[Tensor]) -> u64 {
 /// What one mode measured: (wall ms, GPU ms) pairs and pool peaks.
 struct Measured {
     infer: Timing,
-    infer_peak: u64,
+    /// (pool peak, pool peak with the operand textures) of each mode.
+    infer_peak: (u64, u64),
     train: Option<Timing>,
-    train_peak: Option<u64>,
+    train_peak: Option<(u64, u64)>,
     param_bytes: u64,
 }
 
@@ -301,7 +311,7 @@ fn measure_encoder(dev: &Device, b: &ModelBench, ec: &Dinov2Config) -> Result<Me
         let _g = no_grad();
         enc.forward(&px)?.last_hidden_state.realize()
     })?;
-    let infer_peak = dev.pool_stats().peak_in_use_bytes;
+    let infer_peak = peaks(dev);
     let (mut train, mut train_peak) = (None, None);
     if b.train {
         // A stand-in loss (mean square of the tokens): the encoder's backward and AdamW are the cost.
@@ -318,7 +328,7 @@ fn measure_encoder(dev: &Device, b: &ModelBench, ec: &Dinov2Config) -> Result<Me
             opt.zero_grad();
             Ok(())
         })?);
-        train_peak = Some(dev.pool_stats().peak_in_use_bytes);
+        train_peak = Some(peaks(dev));
     }
     Ok(Measured {
         infer,
@@ -359,7 +369,7 @@ fn measure_model(dev: &Device, b: &ModelBench, cfg: &DinoSdConfig) -> Result<Mea
         let _g = no_grad();
         model.forward(&px, false)?.realize()
     })?;
-    let infer_peak = dev.pool_stats().peak_in_use_bytes;
+    let infer_peak = peaks(dev);
     if b.profile {
         let _g = no_grad();
         crate::tensor::profile_start();
@@ -375,7 +385,7 @@ fn measure_model(dev: &Device, b: &ModelBench, cfg: &DinoSdConfig) -> Result<Mea
         train = Some(time_fn(dev, b.warmup, b.iters, || {
             tr.step(&src).map(|_| ())
         })?);
-        train_peak = Some(dev.pool_stats().peak_in_use_bytes);
+        train_peak = Some(peaks(dev));
         if b.profile {
             crate::tensor::profile_start();
             tr.step(&src)?;
@@ -511,8 +521,10 @@ pub fn run(dev: &Device, b: &ModelBench) -> Result<ModelBenchResult> {
         train_gpu_ms: m.train.and_then(|t| t.gpu_ms),
         train_dispatches: m.train.map(|t| t.dispatches),
         train_submissions: m.train.map(|t| t.submissions),
-        peak_bytes: m.infer_peak,
-        train_peak_bytes: m.train_peak,
+        peak_bytes: m.infer_peak.0,
+        train_peak_bytes: m.train_peak.map(|p| p.0),
+        peak_with_textures_bytes: m.infer_peak.1,
+        train_peak_with_textures_bytes: m.train_peak.map(|p| p.1),
         rss_growth_bytes: m.infer.rss_growth,
         train_rss_growth_bytes: m.train.and_then(|t| t.rss_growth),
         param_bytes: m.param_bytes,

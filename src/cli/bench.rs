@@ -291,12 +291,12 @@ fn print_result(line: &str, json: bool) -> Result<serde_json::Value> {
             .map_or("-".to_string(), |b| format!("{:.1} MiB", b / 1048576.0))
     };
     let (mut peak, mut train_peak) = (mib("peak_bytes"), mib("train_peak_bytes"));
-    if let Some(t) = v
-        .get("texture_bytes")
-        .and_then(|x| x.as_f64())
-        .filter(|&t| t > 0.0)
-    {
-        train_peak += &format!(" (+ {:.1} MiB of operand textures)", t / 1048576.0);
+    if v.get("texture_bytes").and_then(|x| x.as_f64()).is_some_and(|t| t > 0.0) {
+        peak += &format!(" ({} with operand textures)", mib("peak_with_textures_bytes"));
+        train_peak += &format!(
+            " ({} with operand textures)",
+            mib("train_peak_with_textures_bytes")
+        );
     }
     if v.get("rss_growth_bytes").is_some_and(|x| !x.is_null()) {
         peak += &format!(", resident set +{}", mib("rss_growth_bytes"));
@@ -345,10 +345,9 @@ fn print_ratio(r: &ModelBenchResult, peer: &serde_json::Value, json: bool) {
     let infer = ratio(Some(r.infer_ms), "infer_ms");
     let train = ratio(r.train_step_ms, "train_step_ms");
     // Memory beside the peer's peak (on a CPU its resident-set growth): ours as the pool's peak
-    // plus the operand textures, and as the same resident-set growth.
+    // with the operand textures alive at that moment, and as the same resident-set growth.
     let bytes = |b: Option<u64>| b.map(|b| b as f64);
-    let pool_and_textures = r.train_peak_bytes.map(|p| p + r.texture_bytes);
-    let train_peak = ratio(bytes(pool_and_textures), "train_peak_bytes");
+    let train_peak = ratio(bytes(r.train_peak_with_textures_bytes), "train_peak_bytes");
     let train_rss = ratio(bytes(r.train_rss_growth_bytes), "train_peak_bytes");
     if json {
         println!(

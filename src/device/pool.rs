@@ -13,6 +13,9 @@ pub struct PoolStats {
     pub in_use_bytes: u64,
     /// The largest `in_use_bytes` seen.
     pub peak_in_use_bytes: u64,
+    /// The largest `in_use_bytes` plus the operand textures' bytes at the same moment (the
+    /// device memory a run needs on adapters that read operands through textures).
+    pub peak_with_textures_bytes: u64,
     /// Buffers created over the pool's life.
     pub created: u64,
 }
@@ -21,6 +24,22 @@ pub struct PoolStats {
 pub(crate) struct PoolState {
     free: HashMap<u64, Vec<wgpu::Buffer>>,
     pub stats: PoolStats,
+    /// Bytes of the operand textures now (kept by the texture cache, see `set_textures`).
+    textures: u64,
+}
+
+impl PoolState {
+    fn note_peak(&mut self) {
+        let s = &mut self.stats;
+        s.peak_in_use_bytes = s.peak_in_use_bytes.max(s.in_use_bytes);
+        s.peak_with_textures_bytes = s.peak_with_textures_bytes.max(s.in_use_bytes + self.textures);
+    }
+
+    /// The operand textures now hold `bytes` (for `peak_with_textures_bytes`).
+    pub(crate) fn set_textures(&mut self, bytes: u64) {
+        self.textures = bytes;
+        self.note_peak();
+    }
 }
 
 pub(crate) type Pool = Arc<Mutex<PoolState>>;
@@ -84,7 +103,7 @@ pub(crate) fn acquire(pool: &Pool, device: &wgpu::Device, bytes: u64, label: &st
         }
     };
     p.stats.in_use_bytes += size;
-    p.stats.peak_in_use_bytes = p.stats.peak_in_use_bytes.max(p.stats.in_use_bytes);
+    p.note_peak();
     PooledBuffer {
         buffer: Some(buffer),
         size,
@@ -108,6 +127,7 @@ pub(crate) fn trim(pool: &Pool) {
 pub(crate) fn reset_peak(pool: &Pool) {
     let mut p = pool.lock().unwrap();
     p.stats.peak_in_use_bytes = p.stats.in_use_bytes;
+    p.stats.peak_with_textures_bytes = p.stats.in_use_bytes + p.textures;
 }
 
 #[cfg(test)]

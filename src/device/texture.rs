@@ -222,6 +222,9 @@ impl Device {
         c.map.insert(key, (tex.clone(), bytes, now));
         c.bytes += bytes;
         c.peak = c.peak.max(c.bytes);
+        // Counted with the pool before the eviction below: an evicted texture lives on until the
+        // batch that recorded a copy into it is submitted.
+        self.inner.pool.lock().unwrap().set_textures(c.bytes);
         while c.bytes > c.budget && c.map.len() > 1 {
             let oldest = c
                 .map
@@ -233,6 +236,7 @@ impl Device {
             let (_, b, _) = c.map.remove(&k).expect("listed");
             c.bytes -= b;
         }
+        self.inner.pool.lock().unwrap().set_textures(c.bytes);
         tex
     }
 }

@@ -51,6 +51,11 @@ pub struct DinoSdConfig {
     /// While training, store the activations the backward pass reads as IEEE f16 (half the bytes;
     /// the forward, parameters, gradients and optimizer state stay f32).
     pub f16_saved: bool,
+    /// Views per pass of the decoder's per-view part (the levels finer than the first with
+    /// cross-view attention, and the head); 0: as many as keep its largest tensor within one
+    /// storage binding of the adapter (all of them where they fit). Fewer views per pass hold less
+    /// memory at once.
+    pub decoder_views: usize,
 }
 
 impl Default for DinoSdConfig {
@@ -73,6 +78,7 @@ impl Default for DinoSdConfig {
             normalize: true,
             checkpoint_blocks: false,
             f16_saved: false,
+            decoder_views: 0,
         }
     }
 }
@@ -235,21 +241,79 @@ impl DinoSd {
         } else {
             pixels.clone()
         };
-        let mut levels = self.dpt.neck_levels(&self.dpt.features(&x)?);
-        for (l, block) in self.mdpt.iter().enumerate() {
-            if let Some(b) = block {
-                levels[l] = b.forward(&levels[l])?;
-            }
+        let feats = self.dpt.features(&x)?;
+        let grid = (feats[0].dim(2), feats[0].dim(3));
+        let sizes: Vec<(usize, usize)> = (0..feats.len())
+            .map(|l| self.dpt.level_size(l, grid))
+            .collect();
+        // The levels from the finest one with cross-view attention up take all views at once; the
+        // finer ones are independent per view and run in chunks of views small enough for the
+        // adapter's binding limit (all at once where they fit). BatchNorm in training mode needs
+        // the whole batch's statistics, so it never splits.
+        let split = (0..feats.len())
+            .find(|&l| self.mdpt[l].is_some())
+            .unwrap_or(feats.len());
+        let per = match (training && self.cfg.batch_norm, self.cfg.decoder_views) {
+            (true, _) => n,
+            (false, 0) => self.views_per_pass(pixels.device(), h, w, &sizes),
+            (false, v) => v,
+        };
+        let mut coarse = Vec::new();
+        for l in split..feats.len() {
+            let level = self.dpt.neck_level(l, &feats[l]);
+            coarse.push(match &self.mdpt[l] {
+                Some(b) => b.forward(&level)?,
+                None => level,
+            });
         }
-        let fused = self.dpt.fuse(&levels, training)?;
+        let above = self.dpt.fuse_levels(None, split, &coarse, &sizes, training)?;
+        let mut disps = Vec::new();
+        for start in (0..n).step_by(per) {
+            let end = (start + per).min(n);
+            let part = |t: &Tensor| match (start, end) == (0, n) {
+                true => t.clone(),
+                false => t.slice(0, start, end),
+            };
+            let fine: Vec<Tensor> = (0..split)
+                .map(|l| self.dpt.neck_level(l, &part(&feats[l])))
+                .collect();
+            let fused = self
+                .dpt
+                .fuse_levels(above.as_ref().map(part), 0, &fine, &sizes, training)?
+                .expect("at least one level");
+            disps.push(self.head_disparity(&fused, h, w)?);
+        }
+        Ok(match disps.len() {
+            1 => disps.pop().expect("one"),
+            _ => Tensor::concat(&disps, 0),
+        })
+    }
+
+    /// The head on the finest fused map: disparity (B, 1, h, w) in (0, 1).
+    fn head_disparity(&self, fused: &Tensor, h: usize, w: usize) -> Result<Tensor> {
         let head = &self.dpt.head;
-        let y = head.conv1.forward(&fused).interpolate(
+        let y = head.conv1.forward(fused).interpolate(
             Interp::Bilinear {
                 align_corners: true,
             },
             Resize::Size(h, w),
         )?;
         Ok(head.conv3.forward(&head.conv2.forward_relu(&y)).sigmoid())
+    }
+
+    /// Views per pass of the per-view part of the decoder: as many as keep its largest tensors
+    /// (the head's half-width map at the input size, the fused maps at twice the finest level's
+    /// size, the finest level) within one storage binding; at least one.
+    fn views_per_pass(&self, dev: &Device, h: usize, w: usize, sizes: &[(usize, usize)]) -> usize {
+        let f = self.cfg.features;
+        let (fh, fw) = sizes[0];
+        let largest = [
+            (f / 2).max(self.cfg.head_hidden) * h * w,
+            f * 4 * fh * fw,
+            self.cfg.neck[0].max(f) * fh * fw,
+        ];
+        let per_view = 4 * largest.into_iter().max().unwrap_or(1) as u64;
+        (dev.max_binding_bytes() / per_view.max(1)).max(1) as usize
     }
 
     /// Depth in metres from a disparity.

@@ -369,34 +369,63 @@ impl DepthAnything {
 
     /// Reassembled and 3x3-projected neck levels, finest first: each (B, F, h_i, w_i).
     pub fn neck_levels(&self, feats: &[Tensor]) -> Vec<Tensor> {
-        feats
-            .iter()
-            .zip(&self.reassemble)
-            .zip(&self.convs)
-            .map(|((x, r), conv)| {
-                let y = r.projection.forward(x);
-                let y = match &r.resize {
-                    Resample::Up(t) => t.forward(&y),
-                    Resample::Identity => y,
-                    Resample::Down(c) => c.forward(&y),
-                };
-                conv.forward(&y)
-            })
-            .collect()
+        (0..feats.len()).map(|l| self.neck_level(l, &feats[l])).collect()
+    }
+
+    /// Neck level `l` (0 the finest) of the encoder feature `x` (B, D, h, w).
+    pub fn neck_level(&self, l: usize, x: &Tensor) -> Tensor {
+        let r = &self.reassemble[l];
+        let y = r.projection.forward(x);
+        let y = match &r.resize {
+            Resample::Up(t) => t.forward(&y),
+            Resample::Identity => y,
+            Resample::Down(c) => c.forward(&y),
+        };
+        self.convs[l].forward(&y)
+    }
+
+    /// The (h, w) of neck level `l` for a patch grid (gh, gw): the reassemble stage's x4, x2, x1
+    /// and stride-2 3x3 (padding 1) resampling.
+    pub fn level_size(&self, l: usize, (gh, gw): (usize, usize)) -> (usize, usize) {
+        match &self.reassemble[l].resize {
+            Resample::Up(t) => (gh * t.stride, gw * t.stride),
+            Resample::Identity => (gh, gw),
+            Resample::Down(c) => (
+                (gh + 2 * c.pad - 3) / c.stride + 1,
+                (gw + 2 * c.pad - 3) / c.stride + 1,
+            ),
+        }
     }
 
     /// Fusion from the coarsest level up; returns the finest fused map.
     pub fn fuse(&self, levels: &[Tensor], training: bool) -> Result<Tensor> {
-        let rev: Vec<&Tensor> = levels.iter().rev().collect();
-        let mut fused: Option<Tensor> = None;
-        for (j, (x, layer)) in rev.iter().zip(&self.fusion).enumerate() {
-            let size = rev.get(j + 1).map(|n| (n.dim(2), n.dim(3)));
+        let sizes: Vec<(usize, usize)> = levels.iter().map(|t| (t.dim(2), t.dim(3))).collect();
+        let fused = self.fuse_levels(None, 0, levels, &sizes, training)?;
+        Ok(fused.expect("at least one level"))
+    }
+
+    /// The fusion layers of neck levels `first ..` (`levels`, finest first) from the coarsest
+    /// down, continuing from the fused map of the level above them (`above`; None where they
+    /// include the coarsest). `sizes`: every level's (h, w), for the upsampling targets.
+    pub fn fuse_levels(
+        &self,
+        above: Option<Tensor>,
+        first: usize,
+        levels: &[Tensor],
+        sizes: &[(usize, usize)],
+        training: bool,
+    ) -> Result<Option<Tensor>> {
+        let mut fused = above;
+        for (i, x) in levels.iter().enumerate().rev() {
+            let l = first + i;
+            let layer = &self.fusion[self.fusion.len() - 1 - l];
+            let size = l.checked_sub(1).map(|m| sizes[m]);
             fused = Some(match &fused {
                 None => layer.forward(x, None, size, training)?,
                 Some(f) => layer.forward(f, Some(x), size, training)?,
             });
         }
-        Ok(fused.expect("at least one level"))
+        Ok(fused)
     }
 
     /// pixels (B, 3, H, W) -> predicted depth (B, H, W).
