@@ -237,16 +237,16 @@ fn f16_saved_activations_halve_the_tape() {
     );
 }
 
-/// The decoder's per-view part in passes of fewer views (what a small binding limit forces)
-/// gives the same disparity and the same gradients as one pass over all views.
+/// The encoder and the decoder's per-view part in passes of fewer images (what a small binding
+/// limit forces) give the same disparity and the same gradients as one pass over all of them.
 #[test]
-fn decoder_passes_over_fewer_views_change_nothing() {
+fn passes_over_fewer_images_change_nothing() {
     let Some(dev) = dev() else { return };
     let px = pixels(dev, 21);
     let gt = Tensor::from_slice(dev, &rand_range(22, 6 * H * W, 2.0, 30.0), &[6, 1, H, W]).unwrap();
-    let run = |decoder_views: usize| {
+    let run = |views_per_pass: usize| {
         let cfg = DinoSdConfig {
-            decoder_views,
+            views_per_pass,
             ..DinoSdConfig::tiny()
         };
         let model = DinoSd::fresh(dev, &cfg, 5).unwrap();

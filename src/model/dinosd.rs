@@ -51,11 +51,11 @@ pub struct DinoSdConfig {
     /// While training, store the activations the backward pass reads as IEEE f16 (half the bytes;
     /// the forward, parameters, gradients and optimizer state stay f32).
     pub f16_saved: bool,
-    /// Views per pass of the decoder's per-view part (the levels finer than the first with
-    /// cross-view attention, and the head); 0: as many as keep its largest tensor within one
-    /// storage binding of the adapter (all of them where they fit). Fewer views per pass hold less
-    /// memory at once.
-    pub decoder_views: usize,
+    /// Images per pass of the parts that treat images independently: the encoder, and the
+    /// decoder's levels finer than the first with cross-view attention with the head. 0: as many
+    /// as keep each part's largest tensor within one storage binding of the adapter (all of them
+    /// where they fit). Fewer per pass hold less memory at once.
+    pub views_per_pass: usize,
 }
 
 impl Default for DinoSdConfig {
@@ -78,7 +78,7 @@ impl Default for DinoSdConfig {
             normalize: true,
             checkpoint_blocks: false,
             f16_saved: false,
-            decoder_views: 0,
+            views_per_pass: 0,
         }
     }
 }
@@ -186,6 +186,28 @@ pub fn disp_to_depth(disp: &Tensor, min: f32, max: f32) -> Tensor {
     disp.affine(b, a).powf(-1.0)
 }
 
+/// `f` over passes of at most `per` of `n` images (`f` gets the slicer of its pass), the results
+/// concatenated along the batch (one pass: `f`'s result itself).
+fn by_passes(
+    n: usize,
+    per: usize,
+    f: impl Fn(&dyn Fn(&Tensor) -> Tensor) -> Result<Tensor>,
+) -> Result<Tensor> {
+    let mut outs = Vec::new();
+    for start in (0..n).step_by(per.max(1)) {
+        let end = (start + per).min(n);
+        let part = |t: &Tensor| match (start, end) == (0, n) {
+            true => t.clone(),
+            false => t.slice(0, start, end),
+        };
+        outs.push(f(&part)?);
+    }
+    Ok(match outs.len() {
+        1 => outs.pop().expect("one pass"),
+        _ => Tensor::concat(&outs, 0),
+    })
+}
+
 impl DinoSd {
     /// Builds the model from `ws`. Keys `ws` lacks under `mdpt.` (or anywhere, for a fresh store)
     /// are initialised as the store allows.
@@ -241,7 +263,7 @@ impl DinoSd {
         } else {
             pixels.clone()
         };
-        let feats = self.dpt.features(&x)?;
+        let feats = self.features(&x)?;
         let grid = (feats[0].dim(2), feats[0].dim(3));
         let sizes: Vec<(usize, usize)> = (0..feats.len())
             .map(|l| self.dpt.level_size(l, grid))
@@ -253,9 +275,9 @@ impl DinoSd {
         let split = (0..feats.len())
             .find(|&l| self.mdpt[l].is_some())
             .unwrap_or(feats.len());
-        let per = match (training && self.cfg.batch_norm, self.cfg.decoder_views) {
+        let per = match (training && self.cfg.batch_norm, self.cfg.views_per_pass) {
             (true, _) => n,
-            (false, 0) => self.views_per_pass(pixels.device(), h, w, &sizes),
+            (false, 0) => self.decoder_views_per_pass(pixels.device(), h, w, &sizes),
             (false, v) => v,
         };
         let mut coarse = Vec::new();
@@ -267,13 +289,7 @@ impl DinoSd {
             });
         }
         let above = self.dpt.fuse_levels(None, split, &coarse, &sizes, training)?;
-        let mut disps = Vec::new();
-        for start in (0..n).step_by(per) {
-            let end = (start + per).min(n);
-            let part = |t: &Tensor| match (start, end) == (0, n) {
-                true => t.clone(),
-                false => t.slice(0, start, end),
-            };
+        by_passes(n, per, |part| {
             let fine: Vec<Tensor> = (0..split)
                 .map(|l| self.dpt.neck_level(l, &part(&feats[l])))
                 .collect();
@@ -281,12 +297,40 @@ impl DinoSd {
                 .dpt
                 .fuse_levels(above.as_ref().map(part), 0, &fine, &sizes, training)?
                 .expect("at least one level");
-            disps.push(self.head_disparity(&fused, h, w)?);
-        }
-        Ok(match disps.len() {
-            1 => disps.pop().expect("one"),
-            _ => Tensor::concat(&disps, 0),
+            self.head_disparity(&fused, h, w)
         })
+    }
+
+    /// The encoder's features of (N, 3, H, W) in passes of as many images as keep its largest
+    /// tensors (the MLP's hidden and the qkv activations) within one storage binding.
+    fn features(&self, x: &Tensor) -> Result<Vec<Tensor>> {
+        let n = x.dim(0);
+        let per = match self.cfg.views_per_pass {
+            0 => {
+                let ec = &self.dpt.backbone.cfg;
+                let p = ec.patch_size;
+                let tokens = 1 + ec.num_register_tokens + (x.dim(2) / p) * (x.dim(3) / p);
+                let widest = ec.mlp_hidden().max(3 * ec.hidden_size);
+                let per_image = 4 * (tokens * widest) as u64;
+                (x.device().max_binding_bytes() / per_image.max(1)).max(1) as usize
+            }
+            v => v,
+        };
+        // Even passes (18 images at 13 per pass run as 9 + 9).
+        let per = n.div_ceil(n.div_ceil(per.min(n)));
+        if per >= n {
+            return self.dpt.features(x);
+        }
+        let parts: Vec<Vec<Tensor>> = (0..n)
+            .step_by(per)
+            .map(|s| self.dpt.features(&x.slice(0, s, (s + per).min(n))))
+            .collect::<Result<_>>()?;
+        Ok((0..parts[0].len())
+            .map(|l| {
+                let level: Vec<Tensor> = parts.iter().map(|p| p[l].clone()).collect();
+                Tensor::concat(&level, 0)
+            })
+            .collect())
     }
 
     /// The head on the finest fused map: disparity (B, 1, h, w) in (0, 1).
@@ -304,7 +348,13 @@ impl DinoSd {
     /// Views per pass of the per-view part of the decoder: as many as keep its largest tensors
     /// (the head's half-width map at the input size, the fused maps at twice the finest level's
     /// size, the finest level) within one storage binding; at least one.
-    fn views_per_pass(&self, dev: &Device, h: usize, w: usize, sizes: &[(usize, usize)]) -> usize {
+    fn decoder_views_per_pass(
+        &self,
+        dev: &Device,
+        h: usize,
+        w: usize,
+        sizes: &[(usize, usize)],
+    ) -> usize {
         let f = self.cfg.features;
         let (fh, fw) = sizes[0];
         let largest = [
