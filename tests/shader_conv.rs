@@ -556,3 +556,54 @@ fn relu_and_residual_epilogues_match_loops() {
     }
     dev.set_texture_operands(dev.caps().texture_operands);
 }
+
+#[test]
+fn pointwise_convolutions_in_inference_match_loops_and_the_direct_kernel() {
+    let Some(dev) = dev() else { return };
+    let _paths = PATHS.lock().unwrap_or_else(|e| e.into_inner());
+    // 1x1, stride 1, no padding, channels and pixels multiples of 4: without a gradient these run
+    // as products on CPU adapters (bias, ReLU and residual as elementwise nodes after them).
+    for (i, (xs, o)) in [([2, 8, 6, 10], 5), ([1, 12, 4, 4], 33), ([3, 4, 2, 6], 1)]
+        .iter()
+        .enumerate()
+    {
+        let c = xs[1];
+        let seed = 500 + 10 * i as u64;
+        let x = Host::new(&rand_vec(seed, xs.iter().product()), xs);
+        let w = Host::new(&rand_vec(seed + 1, o * c), &[*o, c, 1, 1]);
+        let bias = Host::new(&rand_vec(seed + 2, *o), &[*o]);
+        let want = conv_ref(&x, &w, Some(&bias), (1, 1), (0, 0));
+        let res = Host::new(&rand_vec(seed + 3, want.numel()), &want.shape);
+        let (gx, gw, gb, gr) = (
+            upload(dev, &x),
+            upload(dev, &w),
+            upload(dev, &bias),
+            upload(dev, &res),
+        );
+        let what = |e: &str| format!("1x1 conv2d {e} {xs:?} -> {o}");
+        let run = |grad: bool| {
+            let _g = (!grad).then(dino_sd::no_grad);
+            let x = if grad { gx.requires_grad() } else { gx.clone() };
+            let one = (1, 1);
+            [
+                x.conv2d(&gw, Some(&gb), one, (0, 0)),
+                x.conv2d_relu(&gw, Some(&gb), one, (0, 0)),
+                x.conv2d_residual(&gw, Some(&gb), one, (0, 0), &gr),
+            ]
+            .map(|t| t.to_vec().unwrap())
+        };
+        let relu = want.map(|v| v.max(0.0)).data;
+        let with_res: Vec<f64> = want.data.iter().zip(&res.data).map(|(a, b)| a + b).collect();
+        let direct = run(true);
+        for (name, got) in ["plain", "relu", "residual"].iter().zip(run(false)) {
+            let (reference, kernel) = match *name {
+                "plain" => (&want.data, &direct[0]),
+                "relu" => (&relu, &direct[1]),
+                _ => (&with_res, &direct[2]),
+            };
+            assert_close(&what(name), &got, reference, Tol::ACCUM);
+            let kernel: Vec<f64> = kernel.iter().map(|&v| v as f64).collect();
+            assert_close(&what(&format!("{name} vs the direct kernel")), &got, &kernel, Tol::ACCUM);
+        }
+    }
+}

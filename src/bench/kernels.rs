@@ -212,42 +212,39 @@ pub fn kernels(dev: &Device, quick: bool) -> Result<Vec<BenchResult>> {
         gflops,
         unit: "GFLOP/s",
     });
-    let img = Tensor::rand_normal(dev, &[1, 64, 76, 134], 0.0, 1.0, 7);
-    let w = Tensor::rand_normal(dev, &[64, 64, 3, 3], 0.0, 0.1, 8);
-    crate::tensor::realize_all(&[img.clone(), w.clone()])?;
-    let (ms, gpu_ms) = time_case(dev, 1, iters, || Ok(img.conv2d(&w, None, (1, 1), (1, 1))))?;
-    let gflops = 2.0 * (64 * 64 * 9 * 76 * 134) as f64 / ms / 1e6;
-    out.push(BenchResult {
-        op: "conv2d_3x3".into(),
-        shape: "1x64x76x134->64".into(),
-        median_ms: ms,
-        gpu_ms,
-        gflops,
-        unit: "GFLOP/s",
-    });
-    // The same convolution's input gradient (a stride-1 transposed convolution) and weight gradient.
-    let (ms, gpu_ms) = time_case(dev, 1, iters, || {
-        Ok(img.conv_transpose2d(&w, None, (1, 1), (1, 1)))
-    })?;
-    out.push(BenchResult {
-        op: "conv2d_3x3 dx".into(),
-        shape: "1x64x76x134->64".into(),
-        median_ms: ms,
-        gpu_ms,
-        gflops: 2.0 * (64 * 64 * 9 * 76 * 134) as f64 / ms / 1e6,
-        unit: "GFLOP/s",
-    });
-    let geom = crate::ops::ConvGeom::conv((76, 134), (3, 3), (1, 1), (1, 1));
-    let (ms, gpu_ms) = time_case(dev, 1, iters, || {
-        Ok(Tensor::conv_grad_weight(&img, &img, geom))
-    })?;
-    out.push(BenchResult {
-        op: "conv2d_3x3 dw".into(),
-        shape: "1x64x76x134->64".into(),
-        median_ms: ms,
-        gpu_ms,
-        gflops: 2.0 * (64 * 64 * 9 * 76 * 134) as f64 / ms / 1e6,
-        unit: "GFLOP/s",
-    });
+    // 3x3 convolutions 64 -> 64: rows of 134 (the general kernel) and of 152 (a multiple of 4:
+    // the row-texel kernel on CPU adapters; the vits14 decoder's x4 level).
+    for (h, w) in [(76, 134), (84, 152)] {
+        let img = Tensor::rand_normal(dev, &[1, 64, h, w], 0.0, 1.0, 7);
+        let wt = Tensor::rand_normal(dev, &[64, 64, 3, 3], 0.0, 0.1, 8);
+        crate::tensor::realize_all(&[img.clone(), wt.clone()])?;
+        let shape = format!("1x64x{h}x{w}->64");
+        let gflop = 2.0 * (64 * 64 * 9 * h * w) as f64 / 1e9;
+        let geom = crate::ops::ConvGeom::conv((h, w), (3, 3), (1, 1), (1, 1));
+        // The convolution, its input gradient (a stride-1 transposed convolution) and its weight
+        // gradient.
+        let cases: [(&str, Box<dyn Fn() -> Result<Tensor>>); 3] = [
+            ("conv2d_3x3", Box::new(|| Ok(img.conv2d(&wt, None, (1, 1), (1, 1))))),
+            (
+                "conv2d_3x3 dx",
+                Box::new(|| Ok(img.conv_transpose2d(&wt, None, (1, 1), (1, 1)))),
+            ),
+            (
+                "conv2d_3x3 dw",
+                Box::new(|| Ok(Tensor::conv_grad_weight(&img, &img, geom))),
+            ),
+        ];
+        for (op, f) in cases {
+            let (ms, gpu_ms) = time_case(dev, 1, iters, f)?;
+            out.push(BenchResult {
+                op: op.into(),
+                shape: shape.clone(),
+                median_ms: ms,
+                gpu_ms,
+                gflops: gflop / ms * 1e3,
+                unit: "GFLOP/s",
+            });
+        }
+    }
     Ok(out)
 }

@@ -142,12 +142,56 @@ impl Tensor {
             weight.shape()
         );
         assert_eq!((self.dim(2), self.dim(3)), (geom.in_h, geom.in_w));
+        if let Some(y) = self.pointwise_product(weight, bias, geom, epi, residual) {
+            return y;
+        }
         let op = Op::Conv2d {
             geom,
             bias: bias.is_some(),
             epi,
         };
         self.conv_node(op, weight, bias, residual, [o, geom.out_h, geom.out_w])
+    }
+
+    /// A 1x1 convolution with stride 1 and no padding where no gradient flows (inference): per
+    /// image the product W [O, C] @ X [C, H W] on the matmul kernels, which run it several times
+    /// faster than the direct kernel's 8-pixel rows (BENCHMARKS.md); the bias, activation and
+    /// residual follow as broadcast elementwise nodes. None where it does not apply.
+    fn pointwise_product(
+        &self,
+        weight: &Tensor,
+        bias: Option<&Tensor>,
+        geom: ConvGeom,
+        epi: Epilogue,
+        residual: Option<&Tensor>,
+    ) -> Option<Tensor> {
+        let pointwise = (geom.kh, geom.kw, geom.stride, geom.pad) == (1, 1, (1, 1), (0, 0));
+        let grad = crate::tensor::grad_enabled()
+            && [Some(self), Some(weight), bias, residual]
+                .into_iter()
+                .flatten()
+                .any(Tensor::tracks_grad);
+        let (b, c, h, w) = (self.dim(0), self.dim(1), self.dim(2), self.dim(3));
+        let o = weight.dim(0);
+        if !pointwise || grad || c % 4 != 0 || (h * w) % 4 != 0 || !self.device().is_cpu() {
+            return None;
+        }
+        let mut y = weight
+            .reshape(&[1, o, c])
+            .matmul(&self.reshape(&[b, c, h * w]))
+            .reshape(&[b, o, h, w]);
+        if let Some(bias) = bias {
+            y = y.add(&bias.reshape(&[1, o, 1, 1]));
+        }
+        y = match epi.act {
+            Act::None => y,
+            Act::Relu => y.relu(),
+            Act::Gelu => y.gelu(),
+        };
+        if let Some(r) = residual {
+            y = y.add(r);
+        }
+        Some(y)
     }
 
     /// The node of a convolution op with `o` output channels: inputs (x, w[, bias][, residual])
