@@ -2,7 +2,6 @@
 // FILL: dst (n) <- value (constants are graph nodes, not uploads).
 // ACCUMULATE: dst (n) += src[src_off ..] (a leaf's gradient buffer summing one more contribution).
 // PACK_F16 / UNPACK_F16: f32 <-> IEEE half pairs in u32 words (saved activations stored at half size).
-// NONFINITE: sets a flag word when a tensor holds a NaN or an infinity (the trainer's gradient check).
 #include "common/index.wgsl"
 
 struct Params {
@@ -72,23 +71,5 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         if (i >= p.n) { return; }
         dst[i] = unpack2x16float(src[p.src_off + i / 2u])[i % 2u];
     }
-}
-#endif
-
-#ifdef NONFINITE
-// flag[0] |= 1 when any of src[src_off .. src_off + n] is NaN or infinite (exponent bits all set).
-@group(0) @binding(1) var<storage, read> src: array<u32>;              // (n), from src_off
-@group(0) @binding(2) var<storage, read_write> flag: array<atomic<u32>>; // (1)
-
-@compute @workgroup_size(64)
-fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let p = params;
-    var bad = false;
-    for (var k = 0u; k < ELEMS_PER_THREAD; k++) {
-        let i = chunk_id(wg, nwg, lid, k);
-        if (i >= p.n) { break; }
-        bad = bad || (src[p.src_off + i] & 0x7f800000u) == 0x7f800000u;
-    }
-    if (bad) { atomicOr(&flag[0], 1u); }
 }
 #endif

@@ -670,12 +670,7 @@ fn with_residual(
     out
 }
 
-fn matmul_rule(
-    bias: bool,
-    trans_b: bool,
-    c: &Ctx,
-    g: &Tensor,
-) -> Vec<Option<Tensor>> {
+fn matmul_rule(bias: bool, trans_b: bool, c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
     let (sa, sb) = (c.shape(0), c.shape(1));
     let (batch, m, n) = (g.dim(0), g.dim(1), g.dim(2));
     // A B shared by every batch (a linear layer's weight): its gradient is one product over all

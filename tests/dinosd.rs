@@ -267,13 +267,27 @@ fn passes_over_fewer_images_change_nothing() {
     for views in [1, 4] {
         let (disp, grads) = run(views);
         let want: Vec<f64> = disp_all.iter().map(|&v| v as f64).collect();
-        assert_close(&format!("disparity, {views} views per pass"), &disp, &want, Tol::ACCUM);
+        assert_close(
+            &format!("disparity, {views} views per pass"),
+            &disp,
+            &want,
+            Tol::ACCUM,
+        );
         assert!(grads_all.iter().filter(|g| g.is_some()).count() > 20);
         for (k, (a, b)) in grads_all.iter().zip(&grads).enumerate() {
-            assert_eq!(a.is_some(), b.is_some(), "parameter {k}: gradient in one run only");
+            assert_eq!(
+                a.is_some(),
+                b.is_some(),
+                "parameter {k}: gradient in one run only"
+            );
             if let (Some(a), Some(b)) = (a, b) {
                 let want: Vec<f64> = a.iter().map(|&v| v as f64).collect();
-                assert_close(&format!("parameter {k}, {views} views per pass"), b, &want, Tol::ACCUM);
+                assert_close(
+                    &format!("parameter {k}, {views} views per pass"),
+                    b,
+                    &want,
+                    Tol::ACCUM,
+                );
             }
         }
     }

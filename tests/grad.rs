@@ -506,11 +506,17 @@ fn same_gradients(
     composed: &dyn Fn(&[Tensor]) -> Tensor,
 ) {
     let grads = |f: &dyn Fn(&[Tensor]) -> Tensor| {
-        let ts: Vec<Tensor> = inputs.iter().map(|h| upload(dev, h).requires_grad()).collect();
+        let ts: Vec<Tensor> = inputs
+            .iter()
+            .map(|h| upload(dev, h).requires_grad())
+            .collect();
         let y = f(&ts);
         let r = upload(dev, &h(99, y.shape(), -1.0, 1.0));
         y.mul(&r).sum_all().backward().unwrap();
-        let out: Vec<Vec<f32>> = ts.iter().map(|t| t.grad().unwrap().to_vec().unwrap()).collect();
+        let out: Vec<Vec<f32>> = ts
+            .iter()
+            .map(|t| t.grad().unwrap().to_vec().unwrap())
+            .collect();
         (y.to_vec().unwrap(), out)
     };
     let (yf, gf) = grads(fused);

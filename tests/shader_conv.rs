@@ -543,14 +543,25 @@ fn relu_and_residual_epilogues_match_loops() {
             let want = conv_ref(&x, &w, Some(&bias), *s, (1, 1));
             let res = Host::new(&rand_vec(seed + 3, want.numel()), &want.shape);
             let (gx, gw, gb) = (upload(dev, &x), upload(dev, &w), upload(dev, &bias));
-            let what = |e: &str| format!("conv2d {e} {xs:?} -> {o} stride {s:?} textures={textures}");
+            let what =
+                |e: &str| format!("conv2d {e} {xs:?} -> {o} stride {s:?} textures={textures}");
             let relu = gx.conv2d_relu(&gw, Some(&gb), *s, (1, 1)).to_vec().unwrap();
-            assert_close(&what("relu"), &relu, &want.map(|v| v.max(0.0)).data, Tol::ACCUM);
+            assert_close(
+                &what("relu"),
+                &relu,
+                &want.map(|v| v.max(0.0)).data,
+                Tol::ACCUM,
+            );
             let sum = gx
                 .conv2d_residual(&gw, Some(&gb), *s, (1, 1), &upload(dev, &res))
                 .to_vec()
                 .unwrap();
-            let with_res: Vec<f64> = want.data.iter().zip(&res.data).map(|(a, b)| a + b).collect();
+            let with_res: Vec<f64> = want
+                .data
+                .iter()
+                .zip(&res.data)
+                .map(|(a, b)| a + b)
+                .collect();
             assert_close(&what("residual"), &sum, &with_res, Tol::ACCUM);
         }
     }
@@ -593,7 +604,12 @@ fn pointwise_convolutions_in_inference_match_loops_and_the_direct_kernel() {
             .map(|t| t.to_vec().unwrap())
         };
         let relu = want.map(|v| v.max(0.0)).data;
-        let with_res: Vec<f64> = want.data.iter().zip(&res.data).map(|(a, b)| a + b).collect();
+        let with_res: Vec<f64> = want
+            .data
+            .iter()
+            .zip(&res.data)
+            .map(|(a, b)| a + b)
+            .collect();
         let direct = run(true);
         for (name, got) in ["plain", "relu", "residual"].iter().zip(run(false)) {
             let (reference, kernel) = match *name {
@@ -603,7 +619,12 @@ fn pointwise_convolutions_in_inference_match_loops_and_the_direct_kernel() {
             };
             assert_close(&what(name), &got, reference, Tol::ACCUM);
             let kernel: Vec<f64> = kernel.iter().map(|&v| v as f64).collect();
-            assert_close(&what(&format!("{name} vs the direct kernel")), &got, &kernel, Tol::ACCUM);
+            assert_close(
+                &what(&format!("{name} vs the direct kernel")),
+                &got,
+                &kernel,
+                Tol::ACCUM,
+            );
         }
     }
 }

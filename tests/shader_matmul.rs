@@ -444,15 +444,41 @@ fn gelu_and_residual_epilogues_on_every_kernel() {
                 upload(dev, &bh)
             };
             let (ga, gbias, gres) = (upload(dev, &a), upload(dev, &bias), upload(dev, &res));
-            let what = |e: &str| format!("{e} [2,{m},{k}]@[{k},{n}] stored_t={stored_t} textures={textures}");
+            let what = |e: &str| {
+                format!("{e} [2,{m},{k}]@[{k},{n}] stored_t={stored_t} textures={textures}")
+            };
             for with_bias in [false, true] {
                 let bias_of = |i: usize| if with_bias { bias.data[i % n] } else { 0.0 };
-                let gelu = ga.matmul_gelu(&b, with_bias.then_some(&gbias)).to_vec().unwrap();
-                let want: Vec<f64> = prod.iter().enumerate().map(|(i, v)| gelu_ref(v + bias_of(i))).collect();
-                assert_close(&what(&format!("gelu bias={with_bias}")), &gelu, &want, Tol::ACCUM);
-                let sum = ga.matmul_residual(&b, with_bias.then_some(&gbias), &gres).to_vec().unwrap();
-                let want: Vec<f64> = prod.iter().enumerate().map(|(i, v)| v + bias_of(i) + res.data[i]).collect();
-                assert_close(&what(&format!("residual bias={with_bias}")), &sum, &want, Tol::ACCUM);
+                let gelu = ga
+                    .matmul_gelu(&b, with_bias.then_some(&gbias))
+                    .to_vec()
+                    .unwrap();
+                let want: Vec<f64> = prod
+                    .iter()
+                    .enumerate()
+                    .map(|(i, v)| gelu_ref(v + bias_of(i)))
+                    .collect();
+                assert_close(
+                    &what(&format!("gelu bias={with_bias}")),
+                    &gelu,
+                    &want,
+                    Tol::ACCUM,
+                );
+                let sum = ga
+                    .matmul_residual(&b, with_bias.then_some(&gbias), &gres)
+                    .to_vec()
+                    .unwrap();
+                let want: Vec<f64> = prod
+                    .iter()
+                    .enumerate()
+                    .map(|(i, v)| v + bias_of(i) + res.data[i])
+                    .collect();
+                assert_close(
+                    &what(&format!("residual bias={with_bias}")),
+                    &sum,
+                    &want,
+                    Tol::ACCUM,
+                );
             }
         }
         dev.set_texture_operands(dev.caps().texture_operands);
@@ -466,9 +492,14 @@ fn residual_must_have_the_products_shape() {
     let a = Tensor::zeros(dev, &[2, 3, 4]).unwrap();
     let b = Tensor::zeros(dev, &[4, 5]).unwrap();
     let r = Tensor::zeros(dev, &[3, 5]).unwrap();
-    let err = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| a.matmul_residual(&b, None, &r)))
-        .err()
-        .and_then(|e| e.downcast_ref::<String>().cloned())
-        .unwrap_or_default();
-    assert!(err.contains("residual must have the product's shape [2, 3, 5]"), "{err}");
+    let err = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        a.matmul_residual(&b, None, &r)
+    }))
+    .err()
+    .and_then(|e| e.downcast_ref::<String>().cloned())
+    .unwrap_or_default();
+    assert!(
+        err.contains("residual must have the product's shape [2, 3, 5]"),
+        "{err}"
+    );
 }

@@ -192,7 +192,10 @@ fn layer_norm_with_and_without_affine() {
             Tol::ACCUM,
         );
         if textures {
-            assert!(dev.texture_copies() > copies, "{shape:?}: no operand textures used");
+            assert!(
+                dev.texture_copies() > copies,
+                "{shape:?}: no operand textures used"
+            );
         }
     }
     dev.set_texture_operands(dev.caps().texture_operands);

@@ -32,6 +32,9 @@ impl BenchResult {
     }
 }
 
+/// One timed case of a family: its name and the graph it builds.
+type Case<'a> = Box<dyn Fn() -> Result<Tensor> + 'a>;
+
 /// The kernel cases: matmul 1024^3 (and a ViT-S linear shape), fused attention at (36 heads,
 /// N = 1151, d = 64) and a smaller one, layer norm and a 3x3 conv.
 pub fn kernels(dev: &Device, quick: bool) -> Result<Vec<BenchResult>> {
@@ -223,8 +226,11 @@ pub fn kernels(dev: &Device, quick: bool) -> Result<Vec<BenchResult>> {
         let geom = crate::ops::ConvGeom::conv((h, w), (3, 3), (1, 1), (1, 1));
         // The convolution, its input gradient (a stride-1 transposed convolution) and its weight
         // gradient.
-        let cases: [(&str, Box<dyn Fn() -> Result<Tensor>>); 3] = [
-            ("conv2d_3x3", Box::new(|| Ok(img.conv2d(&wt, None, (1, 1), (1, 1))))),
+        let cases: [(&str, Case); 3] = [
+            (
+                "conv2d_3x3",
+                Box::new(|| Ok(img.conv2d(&wt, None, (1, 1), (1, 1)))),
+            ),
             (
                 "conv2d_3x3 dx",
                 Box::new(|| Ok(img.conv_transpose2d(&wt, None, (1, 1), (1, 1)))),

@@ -291,8 +291,14 @@ fn print_result(line: &str, json: bool) -> Result<serde_json::Value> {
             .map_or("-".to_string(), |b| format!("{:.1} MiB", b / 1048576.0))
     };
     let (mut peak, mut train_peak) = (mib("peak_bytes"), mib("train_peak_bytes"));
-    if v.get("texture_bytes").and_then(|x| x.as_f64()).is_some_and(|t| t > 0.0) {
-        peak += &format!(" ({} with operand textures)", mib("peak_with_textures_bytes"));
+    if v.get("texture_bytes")
+        .and_then(|x| x.as_f64())
+        .is_some_and(|t| t > 0.0)
+    {
+        peak += &format!(
+            " ({} with operand textures)",
+            mib("peak_with_textures_bytes")
+        );
         train_peak += &format!(
             " ({} with operand textures)",
             mib("train_peak_with_textures_bytes")
@@ -300,7 +306,9 @@ fn print_result(line: &str, json: bool) -> Result<serde_json::Value> {
     }
     if v.get("rss_growth_bytes").is_some_and(|x| !x.is_null()) {
         peak += &format!(", resident set +{}", mib("rss_growth_bytes"));
-        if v.get("train_rss_growth_bytes").is_some_and(|x| !x.is_null()) {
+        if v.get("train_rss_growth_bytes")
+            .is_some_and(|x| !x.is_null())
+        {
             train_peak += &format!(", resident set +{}", mib("train_rss_growth_bytes"));
         }
     }

@@ -28,6 +28,8 @@ use std::sync::{Arc, Mutex};
 pub const MAX_DISPATCHES_PER_SUBMIT: usize = 32;
 /// Each dispatch's parameter block occupies one slot of this size in the batch's parameter buffer.
 pub const PARAM_SLOT: u64 = 256;
+/// Storage buffers one dispatch of the six-slot optimizer kernel binds.
+const OPTIMIZER_BINDINGS: u32 = 25;
 /// Largest workgroup count on one grid axis (the WebGPU minimum of `max_compute_workgroups_per_dimension`).
 const MAX_GROUPS_X: u32 = 65535;
 
@@ -67,6 +69,8 @@ pub(crate) struct Inner {
     dispatches: AtomicU64,
     submissions: AtomicU64,
     texture_operands: std::sync::atomic::AtomicBool,
+    /// Tensors per dispatch of optim.wgsl (`Device::optimizer_slots`).
+    optimizer_slots: std::sync::atomic::AtomicUsize,
     /// Operand textures by (width, height, operand slot), created once and reused in order.
     /// Operand textures, reused by shape within a byte budget.
     textures: Mutex<TextureCache>,
@@ -219,6 +223,7 @@ impl Device {
             },
         };
         let tex_ops = caps.texture_operands;
+        let many_bindings = limits.max_storage_buffers_per_shader_stage >= OPTIMIZER_BINDINGS;
         let checked_shaders =
             cfg!(debug_assertions) || std::env::var_os("DINO_SD_CHECKED_SHADERS").is_some();
         Ok(Device {
@@ -236,6 +241,10 @@ impl Device {
                 checked_shaders,
                 timer: Mutex::new(None),
                 texture_operands: std::sync::atomic::AtomicBool::new(tex_ops),
+                optimizer_slots: std::sync::atomic::AtomicUsize::new(match many_bindings {
+                    true => 6,
+                    false => 1,
+                }),
                 dispatches: AtomicU64::new(0),
                 submissions: AtomicU64::new(0),
                 textures: Mutex::new(TextureCache {
@@ -258,6 +267,24 @@ impl Device {
     }
     pub fn wgpu(&self) -> (&wgpu::Device, &wgpu::Queue) {
         (&self.inner.device, &self.inner.queue)
+    }
+    /// Tensors per dispatch of the optimizer's kernels (shaders/optim.wgsl): 6, or 1 where the
+    /// adapter binds fewer than the 25 storage buffers per stage that six AdamW slots take (the
+    /// parameter block, six gradients, six parameters and their two moments).
+    pub fn optimizer_slots(&self) -> usize {
+        self.inner.optimizer_slots.load(Ordering::Relaxed)
+    }
+    /// Sets the optimizer's tensors per dispatch: 1, or 6 where the adapter binds enough storage
+    /// buffers (both give the same values; tests run each).
+    #[track_caller]
+    pub fn set_optimizer_slots(&self, slots: usize) {
+        assert!(
+            slots == 1
+                || (slots == 6
+                    && self.limits().max_storage_buffers_per_shader_stage >= OPTIMIZER_BINDINGS),
+            "optimizer slots: 1, or 6 on an adapter with {OPTIMIZER_BINDINGS} storage buffers per stage"
+        );
+        self.inner.optimizer_slots.store(slots, Ordering::Relaxed)
     }
     pub fn is_cpu(&self) -> bool {
         self.inner.info.device_type == wgpu::DeviceType::Cpu

@@ -32,7 +32,9 @@ impl PoolState {
     fn note_peak(&mut self) {
         let s = &mut self.stats;
         s.peak_in_use_bytes = s.peak_in_use_bytes.max(s.in_use_bytes);
-        s.peak_with_textures_bytes = s.peak_with_textures_bytes.max(s.in_use_bytes + self.textures);
+        s.peak_with_textures_bytes = s
+            .peak_with_textures_bytes
+            .max(s.in_use_bytes + self.textures);
     }
 
     /// The operand textures now hold `bytes` (for `peak_with_textures_bytes`).

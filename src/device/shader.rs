@@ -222,11 +222,13 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
     v.push(("random.wgsl", vec![]));
     v.push(("random.wgsl", flag(&["NORMAL"])));
     v.push(("optim.wgsl", vec![]));
+    v.push(("optim.wgsl", flag(&["ONE"])));
+    v.push(("optim.wgsl", flag(&["NONFINITE"])));
+    v.push(("optim.wgsl", flag(&["NONFINITE", "ONE"])));
     v.push(("store.wgsl", flag(&["FILL"])));
     v.push(("store.wgsl", flag(&["ACCUMULATE"])));
     v.push(("store.wgsl", flag(&["PACK_F16"])));
     v.push(("store.wgsl", flag(&["UNPACK_F16"])));
-    v.push(("store.wgsl", flag(&["NONFINITE"])));
     v
 }
 

@@ -288,7 +288,9 @@ impl DinoSd {
                 None => level,
             });
         }
-        let above = self.dpt.fuse_levels(None, split, &coarse, &sizes, training)?;
+        let above = self
+            .dpt
+            .fuse_levels(None, split, &coarse, &sizes, training)?;
         by_passes(n, per, |part| {
             let fine: Vec<Tensor> = (0..split)
                 .map(|l| self.dpt.neck_level(l, &part(&feats[l])))

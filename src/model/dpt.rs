@@ -369,7 +369,9 @@ impl DepthAnything {
 
     /// Reassembled and 3x3-projected neck levels, finest first: each (B, F, h_i, w_i).
     pub fn neck_levels(&self, feats: &[Tensor]) -> Vec<Tensor> {
-        (0..feats.len()).map(|l| self.neck_level(l, &feats[l])).collect()
+        (0..feats.len())
+            .map(|l| self.neck_level(l, &feats[l]))
+            .collect()
     }
 
     /// Neck level `l` (0 the finest) of the encoder feature `x` (B, D, h, w).

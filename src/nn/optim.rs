@@ -1,9 +1,10 @@
-//! AdamW with parameter groups, stepping every parameter in place with one WGSL dispatch each
+//! AdamW with parameter groups, stepping the parameters in place six per WGSL dispatch
 //! (shaders/optim.wgsl), and PyTorch's CosineAnnealingWarmRestarts schedule.
 
 use crate::device::{Dispatch, Recorder};
 use crate::error::Result;
-use crate::tensor::exec::{buffer, groups_elem, Params};
+use crate::ops::elementwise::optim_params;
+use crate::tensor::exec::{buffer, groups_elem};
 use crate::tensor::{realize_all, Tensor};
 
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -84,31 +85,19 @@ impl AdamW {
             return Ok(());
         };
         let dev = first.param.device().clone();
-        let grads: Vec<Option<Tensor>> = self.states.iter().map(|s| s.param.grad()).collect();
-        let mut pending: Vec<Tensor> = grads.iter().flatten().cloned().collect();
+        let live: Vec<(&ParamState, Tensor)> = self
+            .states
+            .iter()
+            .filter_map(|s| s.param.grad().map(|g| (s, g.contiguous())))
+            .collect();
+        let mut pending: Vec<Tensor> = live.iter().map(|(_, g)| g.clone()).collect();
         pending.extend(
             self.states
                 .iter()
                 .flat_map(|s| [s.param.clone(), s.m.clone(), s.v.clone()]),
         );
         realize_all(&pending)?;
-        let mut rec = Recorder::new(&dev)?;
-        for (s, g) in self.states.iter().zip(&grads) {
-            let Some(g) = g else { continue };
-            let g = g.contiguous();
-            g.realize()?;
-            let n = s.param.numel();
-            let p = Params::default()
-                .u(n)
-                .f(lrs[s.group])
-                .f(b1)
-                .f(b2)
-                .f(self.cfg.eps)
-                .f(self.cfg.weight_decay)
-                .f(bc1)
-                .f(bc2_sqrt)
-                .u(g.layout().offset);
-            let bufs = [buffer(&g), buffer(&s.param), buffer(&s.m), buffer(&s.v)];
+        for (s, _) in &live {
             for t in [&s.param, &s.m, &s.v] {
                 assert!(
                     t.is_contiguous() && t.layout().offset == 0,
@@ -116,17 +105,53 @@ impl AdamW {
                     s.name
                 );
             }
+        }
+        let per = dev.optimizer_slots();
+        let scalars = [b1, b2, self.cfg.eps, self.cfg.weight_decay, bc1, bc2_sqrt];
+        let mut rec = Recorder::new(&dev)?;
+        for chunk in live.chunks(per) {
+            let ranges: Vec<(usize, usize)> = chunk
+                .iter()
+                .map(|(s, g)| (g.layout().offset, s.param.numel()))
+                .collect();
+            let mut slot_lr = [0.0; 6];
+            for (l, (s, _)) in slot_lr.iter_mut().zip(chunk) {
+                *l = lrs[s.group];
+            }
+            let Some((n, p)) = optim_params(&ranges, scalars, slot_lr) else {
+                continue;
+            };
+            // Unused slots repeat the last gradient and take buffers of their own for the
+            // parameter and moments (no element falls in them; no buffer is bound writable twice).
+            let grads: Vec<wgpu::Buffer> = chunk.iter().map(|(_, g)| buffer(g)).collect();
+            let mut states: Vec<wgpu::Buffer> = chunk
+                .iter()
+                .flat_map(|(s, _)| [buffer(&s.param), buffer(&s.m), buffer(&s.v)])
+                .collect();
+            for _ in 3 * chunk.len()..3 * per {
+                let spare = dev.alloc(16, "optimizer spare slot")?;
+                states.push(spare.buffer().clone());
+                rec.hold.push(Box::new(spare));
+            }
+            let reads: Vec<&wgpu::Buffer> =
+                (0..per).map(|i| &grads[i.min(grads.len() - 1)]).collect();
+            let mut defines = vec![];
+            if per == 1 {
+                defines.push(("ONE", String::new()));
+            }
             rec.dispatch(Dispatch {
                 shader: "optim.wgsl",
                 entry: "main",
-                defines: vec![],
+                defines,
                 params: p.0,
                 textures: vec![],
-                reads: vec![&bufs[0]],
-                writes: vec![&bufs[1], &bufs[2], &bufs[3]],
+                reads,
+                writes: states.iter().collect(),
                 workgroups: groups_elem(n),
             })?;
-            rec.hold.push(Box::new(g));
+            rec.hold.push(Box::new(
+                chunk.iter().map(|(_, g)| g.clone()).collect::<Vec<_>>(),
+            ));
         }
         rec.flush()?;
         self.step += 1;

@@ -2,7 +2,7 @@
 //! comparisons to 0/1 masks, `where`, and seeded random fills. Shader: elementwise.wgsl, random.wgsl.
 
 use super::{BinaryOp, Op, UnaryOp};
-use crate::device::Recorder;
+use crate::device::{Dispatch, Recorder};
 use crate::error::Result;
 use crate::tensor::exec::{buffer, dispatch, groups_elem, Params};
 use crate::tensor::layout::{broadcast_shapes, collapse, contiguous_strides, step_digits};
@@ -434,13 +434,66 @@ pub(crate) fn encode_half(
     )
 }
 
-/// Sets `flag` (one u32 word) when `src[off..off + n]` holds a NaN or an infinity.
+/// optim.wgsl's parameter block for slots of (offset, length): the elements in all, AdamW's
+/// (beta1, beta2, eps, weight_decay, bc1, bc2_sqrt), a learning rate per slot, then each slot's
+/// cumulative end (unused slots end where the last one does, so no element falls in them) and
+/// offset. None when the slots hold no element.
+pub(crate) fn optim_params(
+    slots: &[(usize, usize)],
+    scalars: [f32; 6],
+    lrs: [f32; 6],
+) -> Option<(usize, Params)> {
+    assert!(slots.len() <= 6, "optim.wgsl takes at most 6 slots");
+    let n: usize = slots.iter().map(|s| s.1).sum();
+    if n == 0 {
+        return None;
+    }
+    let mut p = Params::default().u(n);
+    for v in scalars.into_iter().chain(lrs) {
+        p = p.f(v);
+    }
+    let mut end = 0;
+    for i in 0..6 {
+        end += slots.get(i).map_or(0, |s| s.1);
+        p = p.u(end);
+    }
+    for i in 0..6 {
+        p = p.u(slots.get(i).map_or(0, |s| s.0));
+    }
+    Some((n, p))
+}
+
+/// Sets `flag` (one u32 word) when any of `srcs` (buffer, offset, length) holds a NaN or an
+/// infinity: one dispatch per `optimizer_slots` tensors.
 pub(crate) fn encode_nonfinite(
     rec: &mut Recorder,
-    src: &wgpu::Buffer,
-    off: usize,
+    dev: &crate::device::Device,
+    srcs: &[(wgpu::Buffer, usize, usize)],
     flag: &wgpu::Buffer,
-    n: usize,
 ) -> Result<()> {
-    encode_store(rec, "NONFINITE", n, 0.0, Some((src, off)), flag, n)
+    let per = dev.optimizer_slots();
+    for chunk in srcs.chunks(per) {
+        let ranges: Vec<(usize, usize)> = chunk.iter().map(|&(_, off, n)| (off, n)).collect();
+        let Some((n, p)) = optim_params(&ranges, [0.0; 6], [0.0; 6]) else {
+            continue;
+        };
+        // Unused slots read the last tensor (no element falls in them).
+        let reads: Vec<&wgpu::Buffer> =
+            (0..per).map(|i| &chunk[i.min(chunk.len() - 1)].0).collect();
+        let mut defines = vec![("NONFINITE", String::new())];
+        if per == 1 {
+            defines.push(("ONE", String::new()));
+        }
+        rec.dispatch(Dispatch {
+            shader: "optim.wgsl",
+            entry: "main",
+            defines,
+            params: p.0,
+            textures: vec![],
+            reads,
+            writes: vec![flag],
+            workgroups: groups_elem(n),
+        })?;
+    }
+    Ok(())
 }

@@ -32,7 +32,10 @@ impl Tensor {
     #[track_caller]
     pub fn matmul_gelu(&self, b: &Tensor, bias: Option<&Tensor>) -> Tensor {
         let grad = crate::tensor::grad_enabled()
-            && [Some(self), Some(b), bias].into_iter().flatten().any(Tensor::tracks_grad);
+            && [Some(self), Some(b), bias]
+                .into_iter()
+                .flatten()
+                .any(Tensor::tracks_grad);
         if grad {
             return self.matmul_impl(b, bias).gelu();
         }

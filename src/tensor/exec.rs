@@ -184,8 +184,8 @@ pub(crate) fn accumulate(dev: &Device, pairs: &[(Tensor, Tensor)]) -> Result<()>
     rec.flush()
 }
 
-/// True when every element of every tensor is finite: one dispatch per tensor into one flag word,
-/// one readback.
+/// True when every element of every tensor is finite: one dispatch per six tensors
+/// (optim.wgsl's NONFINITE) into one flag word, one readback.
 pub(crate) fn all_finite(dev: &Device, ts: &[Tensor]) -> Result<bool> {
     let ts: Vec<Tensor> = ts.iter().map(|t| t.contiguous()).collect();
     let flag = Tensor::fill(dev, 0.0, &[1]);
@@ -193,17 +193,12 @@ pub(crate) fn all_finite(dev: &Device, ts: &[Tensor]) -> Result<bool> {
     targets.push(flag.clone());
     realize(dev, &targets)?;
     let mut rec = Recorder::new(dev)?;
-    let fb = buffer(&flag);
-    for t in &ts {
-        ops::elementwise::encode_nonfinite(
-            &mut rec,
-            &buffer(t),
-            t.layout().offset,
-            &fb,
-            t.numel(),
-        )?;
-        rec.hold.push(Box::new(t.clone()));
-    }
+    let srcs: Vec<(wgpu::Buffer, usize, usize)> = ts
+        .iter()
+        .map(|t| (buffer(t), t.layout().offset, t.numel()))
+        .collect();
+    ops::elementwise::encode_nonfinite(&mut rec, dev, &srcs, &buffer(&flag))?;
+    rec.hold.push(Box::new(ts));
     rec.flush()?;
     // The flag holds the bits of u32 0 or 1, read as f32 (0.0 or a denormal).
     Ok(flag.to_vec()?[0].to_bits() == 0)
