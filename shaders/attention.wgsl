@@ -3,8 +3,8 @@
 // operand is a strided view with contiguous rows: batch z = (zb, zh) with zb = z / heads, zh =
 // z % heads (heads of a fused qkv projection read in place); the output is written with its own
 // strides ([B, Nq, d], or [b, Nq, heads, d] for the output projection).
-// o = softmax(scale q k^T) v; with SG8 (subgroups of exactly 8 lanes) one 8-lane workgroup
-// shares its K and V loads among 8 queries through subgroup broadcasts (see below).
+// o = softmax(scale q k^T) v; with SG (subgroups of 8 to 64 lanes) each cluster of 8 lanes shares
+// its K and V loads among 8 queries through subgroup shuffles (see below).
 // The backward pass runs on the matmul kernels (ops::attention::attention_backward).
 #include "common/index.wgsl"
 
@@ -59,19 +59,36 @@ fn dot_row(x: array<vec4<f32>, D4>, base: u32) -> f32 {
     return s.x + s.y + s.z + s.w;
 }
 
-#ifdef SG8
+#ifdef SG
 const OWN: u32 = (D4 + 7u) / 8u;
 
-// SG8: FORWARD for subgroups of exactly 8 lanes, one subgroup per workgroup and 8 queries per subgroup.
-// Scores: lane s takes key j0 + s of each block of 8 keys and dots it with all 8 query rows (held
-// pre-broadcast in qb*). Values: lane s owns the output vec4s s, s + 8, .. (OWN = ceil(D4 / 8) of them)
-// and reads the 8 probabilities of each key by subgroupBroadcast. A lane loads D4 + 8 * OWN vec4 per
-// block of 8 keys instead of 8 * 2 * D4; the row sums l* stay per lane until the end.
-@compute @workgroup_size(8)
-fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(subgroup_invocation_id) sid: u32) {
+// SG: subgroups of 8 to 64 lanes, seen as clusters of 8 lanes: a lane is lane c = `sid` of the
+// cluster that starts at subgroup lane `cb`. A 64-invocation workgroup holds 8 clusters, each for 8
+// queries; cluster k is invocations 8k .. 8k + 7 (subgroups take consecutive invocations, as the
+// convolutions' SGW also assumes). Scores: lane c takes key j0 + c of each block of 8 keys and dots it with all 8 query rows (held
+// pre-shuffled in qb*). Values: lane c owns the output vec4s c, c + 8, .. (OWN = ceil(D4 / 8) of
+// them) and reads the 8 probabilities of each key by shuffles within its cluster. A lane loads
+// D4 + 8 * OWN vec4 per block of 8 keys instead of 8 * 2 * D4; the row sums l* stay per lane
+// until the end. Reductions over a cluster are three xor-shuffles (lanes 1, 2, 4 apart), which stay
+// inside it; no lane returns early, so every shuffle sees its whole cluster.
+fn cmax(x: f32) -> f32 {
+    var y = max(x, subgroupShuffleXor(x, 1u));
+    y = max(y, subgroupShuffleXor(y, 2u));
+    return max(y, subgroupShuffleXor(y, 4u));
+}
+fn csum(x: f32) -> f32 {
+    var y = x + subgroupShuffleXor(x, 1u);
+    y = y + subgroupShuffleXor(y, 2u);
+    return y + subgroupShuffleXor(y, 4u);
+}
+
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32, @builtin(subgroup_invocation_id) lane: u32) {
     let p = params;
     let blocks = (p.nq + 7u) / 8u;
-    let g = linear_group(wg, nwg);
+    let g = linear_group(wg, nwg) * 8u + lid / 8u;
+    let sid = lane % 8u;
+    let cb = lane - sid;
     let z = min(g / blocks, p.b - 1u);
     let i0 = (g % blocks) * 8u;
     let qrow = q_base(p, z) + min(i0 + sid, p.nq - 1u) * p.q_rs;
@@ -86,7 +103,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var qb6: array<vec4<f32>, D4>;
     var qb7: array<vec4<f32>, D4>;
     for (var e = 0u; e < D4; e++) {
-        qb0[e] = subgroupBroadcast(qr[e], 0u); qb1[e] = subgroupBroadcast(qr[e], 1u); qb2[e] = subgroupBroadcast(qr[e], 2u); qb3[e] = subgroupBroadcast(qr[e], 3u); qb4[e] = subgroupBroadcast(qr[e], 4u); qb5[e] = subgroupBroadcast(qr[e], 5u); qb6[e] = subgroupBroadcast(qr[e], 6u); qb7[e] = subgroupBroadcast(qr[e], 7u);
+        qb0[e] = subgroupShuffle(qr[e], cb + 0u); qb1[e] = subgroupShuffle(qr[e], cb + 1u); qb2[e] = subgroupShuffle(qr[e], cb + 2u); qb3[e] = subgroupShuffle(qr[e], cb + 3u); qb4[e] = subgroupShuffle(qr[e], cb + 4u); qb5[e] = subgroupShuffle(qr[e], cb + 5u); qb6[e] = subgroupShuffle(qr[e], cb + 6u); qb7[e] = subgroupShuffle(qr[e], cb + 7u);
     }
     var acc0: array<vec4<f32>, OWN>; var m0 = NEG; var l0 = 0.0;
     var acc1: array<vec4<f32>, OWN>; var m1 = NEG; var l1 = 0.0;
@@ -106,33 +123,33 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
             s0 = fma(qb0[e], kv, s0); s1 = fma(qb1[e], kv, s1); s2 = fma(qb2[e], kv, s2); s3 = fma(qb3[e], kv, s3); s4 = fma(qb4[e], kv, s4); s5 = fma(qb5[e], kv, s5); s6 = fma(qb6[e], kv, s6); s7 = fma(qb7[e], kv, s7);
         }
         let valid = j0 + sid < p.nk;
-        let mn0 = max(m0, subgroupMax(select(NEG, s0.x + s0.y + s0.z + s0.w, valid)));
+        let mn0 = max(m0, cmax(select(NEG, s0.x + s0.y + s0.z + s0.w, valid)));
         let p0 = select(0.0, exp(s0.x + s0.y + s0.z + s0.w - mn0), valid); let c0 = exp(m0 - mn0); l0 = l0 * c0 + p0; m0 = mn0;
-        let mn1 = max(m1, subgroupMax(select(NEG, s1.x + s1.y + s1.z + s1.w, valid)));
+        let mn1 = max(m1, cmax(select(NEG, s1.x + s1.y + s1.z + s1.w, valid)));
         let p1 = select(0.0, exp(s1.x + s1.y + s1.z + s1.w - mn1), valid); let c1 = exp(m1 - mn1); l1 = l1 * c1 + p1; m1 = mn1;
-        let mn2 = max(m2, subgroupMax(select(NEG, s2.x + s2.y + s2.z + s2.w, valid)));
+        let mn2 = max(m2, cmax(select(NEG, s2.x + s2.y + s2.z + s2.w, valid)));
         let p2 = select(0.0, exp(s2.x + s2.y + s2.z + s2.w - mn2), valid); let c2 = exp(m2 - mn2); l2 = l2 * c2 + p2; m2 = mn2;
-        let mn3 = max(m3, subgroupMax(select(NEG, s3.x + s3.y + s3.z + s3.w, valid)));
+        let mn3 = max(m3, cmax(select(NEG, s3.x + s3.y + s3.z + s3.w, valid)));
         let p3 = select(0.0, exp(s3.x + s3.y + s3.z + s3.w - mn3), valid); let c3 = exp(m3 - mn3); l3 = l3 * c3 + p3; m3 = mn3;
-        let mn4 = max(m4, subgroupMax(select(NEG, s4.x + s4.y + s4.z + s4.w, valid)));
+        let mn4 = max(m4, cmax(select(NEG, s4.x + s4.y + s4.z + s4.w, valid)));
         let p4 = select(0.0, exp(s4.x + s4.y + s4.z + s4.w - mn4), valid); let c4 = exp(m4 - mn4); l4 = l4 * c4 + p4; m4 = mn4;
-        let mn5 = max(m5, subgroupMax(select(NEG, s5.x + s5.y + s5.z + s5.w, valid)));
+        let mn5 = max(m5, cmax(select(NEG, s5.x + s5.y + s5.z + s5.w, valid)));
         let p5 = select(0.0, exp(s5.x + s5.y + s5.z + s5.w - mn5), valid); let c5 = exp(m5 - mn5); l5 = l5 * c5 + p5; m5 = mn5;
-        let mn6 = max(m6, subgroupMax(select(NEG, s6.x + s6.y + s6.z + s6.w, valid)));
+        let mn6 = max(m6, cmax(select(NEG, s6.x + s6.y + s6.z + s6.w, valid)));
         let p6 = select(0.0, exp(s6.x + s6.y + s6.z + s6.w - mn6), valid); let c6 = exp(m6 - mn6); l6 = l6 * c6 + p6; m6 = mn6;
-        let mn7 = max(m7, subgroupMax(select(NEG, s7.x + s7.y + s7.z + s7.w, valid)));
+        let mn7 = max(m7, cmax(select(NEG, s7.x + s7.y + s7.z + s7.w, valid)));
         let p7 = select(0.0, exp(s7.x + s7.y + s7.z + s7.w - mn7), valid); let c7 = exp(m7 - mn7); l7 = l7 * c7 + p7; m7 = mn7;
         for (var t = 0u; t < OWN; t++) {
             acc0[t] *= c0; acc1[t] *= c1; acc2[t] *= c2; acc3[t] *= c3; acc4[t] *= c4; acc5[t] *= c5; acc6[t] *= c6; acc7[t] *= c7;
         }
-        let p0_0 = subgroupBroadcast(p0, 0u); let p1_0 = subgroupBroadcast(p1, 0u); let p2_0 = subgroupBroadcast(p2, 0u); let p3_0 = subgroupBroadcast(p3, 0u); let p4_0 = subgroupBroadcast(p4, 0u); let p5_0 = subgroupBroadcast(p5, 0u); let p6_0 = subgroupBroadcast(p6, 0u); let p7_0 = subgroupBroadcast(p7, 0u);
-        let p0_1 = subgroupBroadcast(p0, 1u); let p1_1 = subgroupBroadcast(p1, 1u); let p2_1 = subgroupBroadcast(p2, 1u); let p3_1 = subgroupBroadcast(p3, 1u); let p4_1 = subgroupBroadcast(p4, 1u); let p5_1 = subgroupBroadcast(p5, 1u); let p6_1 = subgroupBroadcast(p6, 1u); let p7_1 = subgroupBroadcast(p7, 1u);
-        let p0_2 = subgroupBroadcast(p0, 2u); let p1_2 = subgroupBroadcast(p1, 2u); let p2_2 = subgroupBroadcast(p2, 2u); let p3_2 = subgroupBroadcast(p3, 2u); let p4_2 = subgroupBroadcast(p4, 2u); let p5_2 = subgroupBroadcast(p5, 2u); let p6_2 = subgroupBroadcast(p6, 2u); let p7_2 = subgroupBroadcast(p7, 2u);
-        let p0_3 = subgroupBroadcast(p0, 3u); let p1_3 = subgroupBroadcast(p1, 3u); let p2_3 = subgroupBroadcast(p2, 3u); let p3_3 = subgroupBroadcast(p3, 3u); let p4_3 = subgroupBroadcast(p4, 3u); let p5_3 = subgroupBroadcast(p5, 3u); let p6_3 = subgroupBroadcast(p6, 3u); let p7_3 = subgroupBroadcast(p7, 3u);
-        let p0_4 = subgroupBroadcast(p0, 4u); let p1_4 = subgroupBroadcast(p1, 4u); let p2_4 = subgroupBroadcast(p2, 4u); let p3_4 = subgroupBroadcast(p3, 4u); let p4_4 = subgroupBroadcast(p4, 4u); let p5_4 = subgroupBroadcast(p5, 4u); let p6_4 = subgroupBroadcast(p6, 4u); let p7_4 = subgroupBroadcast(p7, 4u);
-        let p0_5 = subgroupBroadcast(p0, 5u); let p1_5 = subgroupBroadcast(p1, 5u); let p2_5 = subgroupBroadcast(p2, 5u); let p3_5 = subgroupBroadcast(p3, 5u); let p4_5 = subgroupBroadcast(p4, 5u); let p5_5 = subgroupBroadcast(p5, 5u); let p6_5 = subgroupBroadcast(p6, 5u); let p7_5 = subgroupBroadcast(p7, 5u);
-        let p0_6 = subgroupBroadcast(p0, 6u); let p1_6 = subgroupBroadcast(p1, 6u); let p2_6 = subgroupBroadcast(p2, 6u); let p3_6 = subgroupBroadcast(p3, 6u); let p4_6 = subgroupBroadcast(p4, 6u); let p5_6 = subgroupBroadcast(p5, 6u); let p6_6 = subgroupBroadcast(p6, 6u); let p7_6 = subgroupBroadcast(p7, 6u);
-        let p0_7 = subgroupBroadcast(p0, 7u); let p1_7 = subgroupBroadcast(p1, 7u); let p2_7 = subgroupBroadcast(p2, 7u); let p3_7 = subgroupBroadcast(p3, 7u); let p4_7 = subgroupBroadcast(p4, 7u); let p5_7 = subgroupBroadcast(p5, 7u); let p6_7 = subgroupBroadcast(p6, 7u); let p7_7 = subgroupBroadcast(p7, 7u);
+        let p0_0 = subgroupShuffle(p0, cb + 0u); let p1_0 = subgroupShuffle(p1, cb + 0u); let p2_0 = subgroupShuffle(p2, cb + 0u); let p3_0 = subgroupShuffle(p3, cb + 0u); let p4_0 = subgroupShuffle(p4, cb + 0u); let p5_0 = subgroupShuffle(p5, cb + 0u); let p6_0 = subgroupShuffle(p6, cb + 0u); let p7_0 = subgroupShuffle(p7, cb + 0u);
+        let p0_1 = subgroupShuffle(p0, cb + 1u); let p1_1 = subgroupShuffle(p1, cb + 1u); let p2_1 = subgroupShuffle(p2, cb + 1u); let p3_1 = subgroupShuffle(p3, cb + 1u); let p4_1 = subgroupShuffle(p4, cb + 1u); let p5_1 = subgroupShuffle(p5, cb + 1u); let p6_1 = subgroupShuffle(p6, cb + 1u); let p7_1 = subgroupShuffle(p7, cb + 1u);
+        let p0_2 = subgroupShuffle(p0, cb + 2u); let p1_2 = subgroupShuffle(p1, cb + 2u); let p2_2 = subgroupShuffle(p2, cb + 2u); let p3_2 = subgroupShuffle(p3, cb + 2u); let p4_2 = subgroupShuffle(p4, cb + 2u); let p5_2 = subgroupShuffle(p5, cb + 2u); let p6_2 = subgroupShuffle(p6, cb + 2u); let p7_2 = subgroupShuffle(p7, cb + 2u);
+        let p0_3 = subgroupShuffle(p0, cb + 3u); let p1_3 = subgroupShuffle(p1, cb + 3u); let p2_3 = subgroupShuffle(p2, cb + 3u); let p3_3 = subgroupShuffle(p3, cb + 3u); let p4_3 = subgroupShuffle(p4, cb + 3u); let p5_3 = subgroupShuffle(p5, cb + 3u); let p6_3 = subgroupShuffle(p6, cb + 3u); let p7_3 = subgroupShuffle(p7, cb + 3u);
+        let p0_4 = subgroupShuffle(p0, cb + 4u); let p1_4 = subgroupShuffle(p1, cb + 4u); let p2_4 = subgroupShuffle(p2, cb + 4u); let p3_4 = subgroupShuffle(p3, cb + 4u); let p4_4 = subgroupShuffle(p4, cb + 4u); let p5_4 = subgroupShuffle(p5, cb + 4u); let p6_4 = subgroupShuffle(p6, cb + 4u); let p7_4 = subgroupShuffle(p7, cb + 4u);
+        let p0_5 = subgroupShuffle(p0, cb + 5u); let p1_5 = subgroupShuffle(p1, cb + 5u); let p2_5 = subgroupShuffle(p2, cb + 5u); let p3_5 = subgroupShuffle(p3, cb + 5u); let p4_5 = subgroupShuffle(p4, cb + 5u); let p5_5 = subgroupShuffle(p5, cb + 5u); let p6_5 = subgroupShuffle(p6, cb + 5u); let p7_5 = subgroupShuffle(p7, cb + 5u);
+        let p0_6 = subgroupShuffle(p0, cb + 6u); let p1_6 = subgroupShuffle(p1, cb + 6u); let p2_6 = subgroupShuffle(p2, cb + 6u); let p3_6 = subgroupShuffle(p3, cb + 6u); let p4_6 = subgroupShuffle(p4, cb + 6u); let p5_6 = subgroupShuffle(p5, cb + 6u); let p6_6 = subgroupShuffle(p6, cb + 6u); let p7_6 = subgroupShuffle(p7, cb + 6u);
+        let p0_7 = subgroupShuffle(p0, cb + 7u); let p1_7 = subgroupShuffle(p1, cb + 7u); let p2_7 = subgroupShuffle(p2, cb + 7u); let p3_7 = subgroupShuffle(p3, cb + 7u); let p4_7 = subgroupShuffle(p4, cb + 7u); let p5_7 = subgroupShuffle(p5, cb + 7u); let p6_7 = subgroupShuffle(p6, cb + 7u); let p7_7 = subgroupShuffle(p7, cb + 7u);
         for (var t = 0u; t < OWN; t++) {
             let ev = min(sid + 8u * t, D4 - 1u);
             let v0 = vl(vb + min(j0 + 0u, p.nk - 1u) * p.v_rs + ev);
@@ -153,14 +170,14 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
             acc7[t] = fma(vec4<f32>(p7_0), v0, fma(vec4<f32>(p7_1), v1, fma(vec4<f32>(p7_2), v2, fma(vec4<f32>(p7_3), v3, fma(vec4<f32>(p7_4), v4, fma(vec4<f32>(p7_5), v5, fma(vec4<f32>(p7_6), v6, fma(vec4<f32>(p7_7), v7, acc7[t]))))))));
         }
     }
-    let inv0 = 1.0 / subgroupAdd(l0);
-    let inv1 = 1.0 / subgroupAdd(l1);
-    let inv2 = 1.0 / subgroupAdd(l2);
-    let inv3 = 1.0 / subgroupAdd(l3);
-    let inv4 = 1.0 / subgroupAdd(l4);
-    let inv5 = 1.0 / subgroupAdd(l5);
-    let inv6 = 1.0 / subgroupAdd(l6);
-    let inv7 = 1.0 / subgroupAdd(l7);
+    let inv0 = 1.0 / csum(l0);
+    let inv1 = 1.0 / csum(l1);
+    let inv2 = 1.0 / csum(l2);
+    let inv3 = 1.0 / csum(l3);
+    let inv4 = 1.0 / csum(l4);
+    let inv5 = 1.0 / csum(l5);
+    let inv6 = 1.0 / csum(l6);
+    let inv7 = 1.0 / csum(l7);
     let orow = o_base(p, z) + i0 * p.o_rs;
     for (var t = 0u; t < OWN; t++) {
         let e = sid + 8u * t;

@@ -28,6 +28,11 @@ comes from CUDA events and peak bytes from torch.cuda.max_memory_allocated (rese
 CPU "infer_gpu_ms" is null and "peak_bytes" is the growth of the process's peak resident set (getrusage ru_maxrss,
 which includes the warm-up runs of the same work) over its resident set just before the measured runs. Inference runs under torch.no_grad() in eval mode.
 
+Saved bytes (`--train --saved-only`, no timing; `bench model --tape-only --peer` runs it): the bytes autograd keeps
+for one step's backward, every tensor a node saves as torch.autograd.graph.saved_tensors_hooks sees it, counted once
+per storage, parameters excluded (views of one storage count once): the quantity the engine's `--tape-only` reports
+as "saved", measured without allocator or resident-set noise.
+
 Versions this was written and run with: Python 3.11, torch 2.15.0 (CPU wheel; CUDA where present),
 transformers 5.27.1 (tools/requirements.txt). Threads: torch's default (one per core) unless `--threads N`.
 
@@ -217,6 +222,37 @@ def timed(fn, warmup, iters, device):
     return statistics.median(wall), (statistics.median(gpu) if gpu else None), peak, counter.get_total_flops()
 
 
+def saved_bytes(model, batch, gt, pixels, args):
+    """The bytes autograd keeps for one training step's backward: every tensor a node saves
+    (torch.autograd.graph.saved_tensors_hooks), counted once per storage, parameters excluded; with
+    --f16-saved the halves stored in their place."""
+    param_storages = {q.untyped_storage().data_ptr() for q in model.parameters()}
+    storages = {}
+
+    def pack(t):
+        if t.untyped_storage().data_ptr() in param_storages:
+            return t
+        if args.f16_saved and t.dtype == torch.float32 and t.numel() >= 4096:
+            t = t.half()
+        st = t.untyped_storage()
+        storages[st.data_ptr()] = st.nbytes()
+        return t
+
+    with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+        if args.encoder_only:
+            loss = (model(pixel_values=batch).last_hidden_state ** 2).mean()
+        else:
+            out = model(batch)
+            n = args.views
+            loss = paper_loss(out[:n], gt, pixels)
+            if args.augmix:
+                loss = loss + 1e-2 * augmix_jsd([out[:n], out[n:2 * n], out[2 * n:]], n)
+    del loss
+    return {"engine": "pytorch", "torch": torch.__version__, "preset": args.preset, "checkpoint": args.checkpoint,
+            "f16_saved": args.f16_saved, "saved_bytes": sum(storages.values()), "saved_storages": len(storages),
+            "param_bytes": sum(4 * q.numel() for q in model.parameters())}
+
+
 def build(args, device):
     if args.encoder_only:
         return Dinov2Model(encoder_config(args.preset, args.attn)).to(device)
@@ -242,6 +278,9 @@ def main():
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
+    p.add_argument("--saved-only", action="store_true", help="with --train: no timing; the bytes autograd saves for one "
+                   "step's backward (unique storages of the tensors saved_tensors_hooks sees, parameters excluded), "
+                   "as the engine's bench model --tape-only")
     args = p.parse_args()
     h, w = (int(s) for s in args.size.lower().split("x"))
     if h % 14 or w % 14:
@@ -260,8 +299,11 @@ def main():
         with torch.no_grad():
             forward()
 
+    if args.saved_only and not args.train:
+        p.error("--saved-only measures a training step: add --train")
     model.eval()
-    infer_ms, infer_gpu, peak, flop = timed(infer, args.warmup, args.iters, device)
+    if not args.saved_only:
+        infer_ms, infer_gpu, peak, flop = timed(infer, args.warmup, args.iters, device)
     train_ms = train_gpu = train_peak = None
     if args.train:
         model.train()
@@ -290,6 +332,9 @@ def main():
             opt.step()
             opt.zero_grad(set_to_none=True)
 
+        if args.saved_only:
+            print(json.dumps(saved_bytes(model, batch, gt, pixels, args)))
+            return
         if args.f16_saved:
             params = {id(q) for q in model.parameters()}
 

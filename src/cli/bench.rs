@@ -64,7 +64,8 @@ pub struct ModelArgs {
     #[arg(long)]
     profile: bool,
     /// Build one training step's graph and report what its tape saves, without running it (an
-    /// estimate for configurations too slow for this adapter).
+    /// estimate for configurations too slow for this adapter); with --peer, beside what PyTorch's
+    /// autograd saves for the same step.
     #[arg(long)]
     tape_only: bool,
     #[arg(long, value_enum, default_value = "depth-anything")]
@@ -179,8 +180,26 @@ fn model_cmd(a: ModelArgs) -> Result<()> {
     };
     if a.tape_only {
         let t = model::tape_estimate(&dev, &b)?;
+        drop(dev);
+        // The peer's autograd saves for the same step, counted the same way (tools/torch_peer.py
+        // --saved-only).
+        let peer = match &a.peer {
+            Some(py) => {
+                if !a.train {
+                    bail!("--tape-only --peer compares one training step's saved tensors: add --train");
+                }
+                let line = run_peer(py, &a, decoder, &["--saved-only"])?;
+                let v: serde_json::Value = serde_json::from_str(&line)
+                    .with_context(|| format!("tools/torch_peer.py --saved-only printed {line}"))?;
+                Some(v)
+            }
+            None => None,
+        };
         if a.json {
             println!("{}", serde_json::to_string(&t)?);
+            if let Some(v) = &peer {
+                println!("{v}");
+            }
         } else {
             let gb = |x: u64| x as f64 / 1e9;
             println!(
@@ -200,6 +219,16 @@ fn model_cmd(a: ModelArgs) -> Result<()> {
                     g.what
                 );
             }
+            if let Some(v) = &peer {
+                let saved = v["saved_bytes"].as_f64().unwrap_or(f64::NAN);
+                println!(
+                    "pytorch {} autograd saves {:.2} GB in {} storages (saved_tensors_hooks, parameters excluded); ratio dino-sd/pytorch {:.2}x",
+                    v["torch"].as_str().unwrap_or("?"),
+                    saved / 1e9,
+                    v["saved_storages"],
+                    t.saved_bytes as f64 / saved
+                );
+            }
         }
         return Ok(());
     }
@@ -208,15 +237,15 @@ fn model_cmd(a: ModelArgs) -> Result<()> {
     drop(dev);
     print_result(&serde_json::to_string(&r)?, a.json)?;
     if let Some(py) = &a.peer {
-        let line = run_peer(py, &a, decoder)?;
+        let line = run_peer(py, &a, decoder, &[])?;
         let peer = print_result(&line, a.json)?;
         print_ratio(&r, &peer, a.json);
     }
     Ok(())
 }
 
-/// Runs the peer with `a`'s arguments; its JSON line.
-fn run_peer(py: &Path, a: &ModelArgs, decoder: Decoder) -> Result<String> {
+/// Runs the peer with `a`'s arguments (and `extra`); its JSON line.
+fn run_peer(py: &Path, a: &ModelArgs, decoder: Decoder, extra: &[&str]) -> Result<String> {
     let mut cmd = Command::new(py);
     cmd.arg(peer_script()?).args([
         "--preset",
@@ -235,6 +264,7 @@ fn run_peer(py: &Path, a: &ModelArgs, decoder: Decoder) -> Result<String> {
         &a.seed.to_string(),
     ]);
     cmd.args(["--decoder", model::decoder_name(decoder), "--json"]);
+    cmd.args(extra);
     if a.encoder_only {
         cmd.arg("--encoder-only");
     }

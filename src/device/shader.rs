@@ -204,11 +204,11 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
             vec![("TAPS", format!("{taps}u")), ("PER", "16u".to_string())],
         ));
     }
-    for sg8 in [false, true] {
+    for sg in [false, true] {
         for d4 in [1, 8, 16, 64] {
             let mut defs = vec![("D4", d4.to_string())];
-            if sg8 {
-                defs.push(("SG8", String::new()));
+            if sg {
+                defs.push(("SG", String::new()));
             }
             v.push(("attention.wgsl", defs.clone()));
             defs.push(("TEX", String::new()));

@@ -199,14 +199,17 @@ pub(crate) fn encode(
         _ => p.u(nq * d4).u(0).u(d4),
     };
     let caps = q.device().caps();
-    let sg8 = caps.subgroups && caps.subgroup_min_size == 8 && caps.subgroup_max_size == 8;
+    // Clusters of 8 lanes share their K and V loads: subgroups of 8 to 64 lanes (whole subgroups in
+    // a 64-invocation workgroup).
+    let sg = caps.subgroups && caps.subgroup_min_size >= 8 && caps.subgroup_max_size <= 64;
     let mut defs = vec![("D4", (d / 4).to_string())];
-    if sg8 {
-        defs.push(("SG8", String::new()));
+    if sg {
+        defs.push(("SG", String::new()));
     }
     let bufs: Vec<wgpu::Buffer> = xs.iter().map(buffer).collect();
-    let groups = if sg8 {
-        groups64(b * nq.div_ceil(8) * 64)
+    // SG: a workgroup takes 8 blocks of 8 queries.
+    let groups = if sg {
+        groups64(b * nq.div_ceil(8) * 8)
     } else {
         groups64(b * nq)
     };
