@@ -56,16 +56,6 @@ fn wl(e: u32) -> f32 {
     return textureLoad(twt, vec2<u32>(e & 63u, (e >> 6u) & 16383u), e >> 20u, 0).x;
 }
 
-#ifdef ROW3
-// ROW3 (CONV with TEX; stride 1, KW = 3, PW = 1, W a multiple of 4): x is an rgba32float texture
-// in the Flat4 layout (vec4 t at (t % 16, (t / 16) % 16384, layer t / 2^18)). A thread's 8 pixels
-// ox0 .. ox0 + 7 (ox0 a multiple of 8) read columns ox0 - 1 .. ox0 + 8 of an image row over the
-// three taps: four aligned texel fetches per (channel, kernel row) instead of 24 single values.
-fn x4(t: i32) -> vec4<f32> {
-    let e = u32(max(t, 0));
-    return textureLoad(tx, vec2<u32>(e & 15u, (e >> 4u) & 16383u), e >> 18u, 0);
-}
-#endif
 #else
 @group(0) @binding(1) var<storage, read> x: array<f32>;
 @group(0) @binding(2) var<storage, read> wt: array<f32>;
@@ -233,35 +223,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 #endif
     // Every lane runs every tap (the broadcasts need the whole subgroup): rows outside the image
     // are masked, not skipped.
-#ifdef ROW3
-    var xo = 0;
-    var wc = 0u;
-    for (var c = 0u; c < cin; c++) {
-        for (var ky = 0u; ky < kh; ky++) {
-            let iy = i32(oy + ky) - i32(p.ph);
-            let rowok = vec4<bool>(iy >= 0 && iy < i32(h));
-            // The texel of pixel ox0 in this row (x_off is 0 and W a multiple of 4 with ROW3).
-            let t = (xbase + xo + clamp(iy, 0, i32(h) - 1) * w + i32(ox0)) >> 2u;
-            let tm = x4(t - 1);
-            let t0 = x4(t);
-            let t1 = x4(t + 1);
-            let t2 = x4(t + 2);
-            for (var kx = 0u; kx < 3u; kx++) {
-                let ixa = vec4<i32>(ix0, ix0 + 1, ix0 + 2, ix0 + 3) + i32(kx);
-                let ixb = ixa + 4;
-                let oka = (ixa >= vec4<i32>(0)) & (ixa < vec4<i32>(w)) & rowok;
-                let okb = (ixb >= vec4<i32>(0)) & (ixb < vec4<i32>(w)) & rowok;
-                // Columns ox0 - 1 + kx .. ox0 + 6 + kx.
-                let ra = select(select(t0, vec4<f32>(t0.yzw, t1.x), kx == 2u), vec4<f32>(tm.w, t0.xyz), kx == 0u);
-                let rb = select(select(t1, vec4<f32>(t1.yzw, t2.x), kx == 2u), vec4<f32>(t0.w, t1.xyz), kx == 0u);
-                let xa = select(vec4<f32>(0.0), ra, oka);
-                let xv = select(vec4<f32>(0.0), rb, okb);
-#ifdef FLIP
-                let wi = wc + kk - 1u - (ky * 3u + kx);
-#else
-                let wi = wc + ky * 3u + kx;
-#endif
-#else
     for (var ky = 0u; ky < kh; ky++) {
         let iy = i32(oy * p.sh + ky) - i32(p.ph);
         let rowok = vec4<bool>(iy >= 0 && iy < i32(h));
@@ -282,7 +243,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
             for (var c = 0u; c < cin; c++) {
                 let xa = select(vec4<f32>(0.0), vec4<f32>(xl(pa.x + xo), xl(pa.y + xo), xl(pa.z + xo), xl(pa.w + xo)), oka);
                 let xv = select(vec4<f32>(0.0), vec4<f32>(xl(pb.x + xo), xl(pb.y + xo), xl(pb.z + xo), xl(pb.w + xo)), okb);
-#endif
 #ifdef SGW
                 let q0 = wl(wl0 + wi);
                 let w0 = subgroupBroadcast(q0, 0u);
@@ -399,19 +359,11 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
                 a30 = fma(vec4<f32>(w30), xa, a30); c30 = fma(vec4<f32>(w30), xv, c30);
                 a31 = fma(vec4<f32>(w31), xa, a31); c31 = fma(vec4<f32>(w31), xv, c31);
 #endif
-#ifdef ROW3
-            }
-        }
-        xo += hw;
-        wc += cstep;
-    }
-#else
                 xo += hw;
                 wi += cstep;
             }
         }
     }
-#endif
     if (!live) { return; }
     store(p, array<vec4<f32>, 4>(a0, a1, a2, a3), o0 + 0u, bz, oy, ohh, p.ow, ox0, 1u);
     store(p, array<vec4<f32>, 4>(c0, c1, c2, c3), o0 + 0u, bz, oy, ohh, p.ow, ox0 + 4u, 1u);

@@ -98,9 +98,9 @@ fn direct_convolutions_values_and_gradients_match_loops() {
         ([1, 34, 7, 9], (6, 3, 3), (1, 1), (1, 1)),
         // 33 outputs with several partial sums of the weight gradient in wide blocks.
         ([2, 3, 40, 33], (33, 3, 3), (1, 1), (1, 1)),
-        // Rows of a multiple of 4 with a 3-wide kernel, stride 1, padding 1 (the row-texel path
-        // with textures, for the convolution and its flipped input gradient): 8-, 16- and
-        // 32-channel blocks, a row narrower than a thread's 8 pixels, a 5 x 3 kernel.
+        // Rows of a multiple of 4 with a 3-wide kernel, stride 1, padding 1, for the convolution
+        // and its flipped input gradient: 8-, 16- and 32-channel blocks, a row narrower than a
+        // thread's 8 pixels, a 5 x 3 kernel.
         ([2, 5, 9, 12], (6, 3, 3), (1, 1), (1, 1)),
         ([1, 34, 7, 16], (20, 3, 3), (1, 1), (1, 1)),
         ([2, 3, 6, 8], (37, 3, 3), (1, 1), (1, 1)),

@@ -215,8 +215,8 @@ pub fn kernels(dev: &Device, quick: bool) -> Result<Vec<BenchResult>> {
         gflops,
         unit: "GFLOP/s",
     });
-    // 3x3 convolutions 64 -> 64: rows of 134 (the general kernel) and of 152 (a multiple of 4:
-    // the row-texel kernel on CPU adapters; the vits14 decoder's x4 level).
+    // 3x3 convolutions 64 -> 64 on one image: 76x134 (the earlier tables' case) and 84x152 (the
+    // vits14 decoder's x4 level at 294x532).
     for (h, w) in [(76, 134), (84, 152)] {
         let img = Tensor::rand_normal(dev, &[1, 64, h, w], 0.0, 1.0, 7);
         let wt = Tensor::rand_normal(dev, &[64, 64, 3, 3], 0.0, 0.1, 8);

@@ -167,13 +167,6 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
         &["CONV", "SGW", "OBW", "OB32", "BIAS"],
         &["CONV", "FLIP", "SGW", "OBW"],
         &["CONV", "FLIP", "SGW", "OBW", "OB32", "BIAS"],
-        &["CONV", "ROW3", "SGW", "OBW", "OB32", "BIAS"],
-        &["CONV", "ROW3", "SGW", "OBW", "OB32"],
-        &["CONV", "ROW3", "SGW", "OBW"],
-        &["CONV", "ROW3", "SGW"],
-        &["CONV", "ROW3"],
-        &["CONV", "ROW3", "FLIP", "SGW", "OBW", "OB32"],
-        &["CONV", "ROW3", "FLIP"],
         &["CONVT"],
         &["CONVT", "BIAS"],
         &["CONV_DW"],
@@ -190,10 +183,7 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
         for epi in epis {
             let mut defs = flag(f);
             defs.extend(epi.defines(f.contains(&"BIAS")));
-            // ROW3 reads the image as vec4 texels: texture operands only.
-            if !f.contains(&"ROW3") {
-                v.push(("conv.wgsl", defs.clone()));
-            }
+            v.push(("conv.wgsl", defs.clone()));
             defs.push(("TEX", String::new()));
             v.push(("conv.wgsl", defs));
         }

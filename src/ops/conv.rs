@@ -467,34 +467,16 @@ pub(crate) fn encode(
     if bias {
         defs.push(("BIAS", String::new()));
     }
-    // ROW3: a stride-1 3-wide kernel with padding 1 over rows of a multiple of 4 reads the image
-    // as vec4 texels, four per channel and kernel row for all three taps.
-    let row3 = tex
-        && variant == "CONV"
-        && (g.stride == (1, 1) || flip)
-        && g.kw == 3
-        && pw == 1
-        && w % 4 == 0
-        && (4 * img.layout().offset) % 16 == 0;
     let textures = if tex {
         defs.push(("TEX", String::new()));
-        if row3 {
-            defs.push(("ROW3", String::new()));
-        }
         [img, second]
             .iter()
             .zip(&bufs)
-            .enumerate()
-            .map(|(i, (t, buf))| TexOperand {
+            .map(|(t, buf)| TexOperand {
                 buffer: buf,
                 offset: 4 * t.layout().offset as u64,
-                layout: match row3 && i == 0 {
-                    true => TexLayout::Flat4 {
-                        len: t.numel() as u64,
-                    },
-                    false => TexLayout::Flat {
-                        len: t.numel() as u64,
-                    },
+                layout: TexLayout::Flat {
+                    len: t.numel() as u64,
                 },
             })
             .collect()
