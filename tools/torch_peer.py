@@ -222,6 +222,19 @@ def timed(fn, warmup, iters, device):
     return statistics.median(wall), (statistics.median(gpu) if gpu else None), peak, counter.get_total_flops()
 
 
+def step_loss(model, batch, gt, pixels, args):
+    """One training step's loss: the tokens' mean square for the encoder alone, else the paper's
+    loss on the views (plus 1e-2 x the AugMix JSD over the three copies with --augmix)."""
+    if args.encoder_only:
+        return (model(pixel_values=batch).last_hidden_state ** 2).mean()
+    out = model(batch)
+    n = args.views
+    loss = paper_loss(out[:n], gt, pixels)
+    if args.augmix:
+        loss = loss + 1e-2 * augmix_jsd([out[:n], out[n:2 * n], out[2 * n:]], n)
+    return loss
+
+
 def saved_bytes(model, batch, gt, pixels, args):
     """The bytes autograd keeps for one training step's backward: every tensor a node saves
     (torch.autograd.graph.saved_tensors_hooks), counted once per storage, parameters excluded; with
@@ -239,14 +252,7 @@ def saved_bytes(model, batch, gt, pixels, args):
         return t
 
     with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
-        if args.encoder_only:
-            loss = (model(pixel_values=batch).last_hidden_state ** 2).mean()
-        else:
-            out = model(batch)
-            n = args.views
-            loss = paper_loss(out[:n], gt, pixels)
-            if args.augmix:
-                loss = loss + 1e-2 * augmix_jsd([out[:n], out[n:2 * n], out[2 * n:]], n)
+        loss = step_loss(model, batch, gt, pixels, args)
     del loss
     return {"engine": "pytorch", "torch": torch.__version__, "preset": args.preset, "checkpoint": args.checkpoint,
             "f16_saved": args.f16_saved, "saved_bytes": sum(storages.values()), "saved_storages": len(storages),
@@ -319,16 +325,7 @@ def main():
         batch = torch.cat([pixels, (pixels * 0.9).clamp(0, 1), (pixels + 0.05).clamp(0, 1)]) if args.augmix and not args.encoder_only else pixels
 
         def step():
-            if args.encoder_only:
-                out = model(pixel_values=batch).last_hidden_state
-                loss = (out ** 2).mean()
-            else:
-                out = model(batch)
-                n = args.views
-                loss = paper_loss(out[:n], gt, pixels)
-                if args.augmix:
-                    loss = loss + 1e-2 * augmix_jsd([out[:n], out[n:2 * n], out[2 * n:]], n)
-            loss.backward()
+            step_loss(model, batch, gt, pixels, args).backward()
             opt.step()
             opt.zero_grad(set_to_none=True)
 

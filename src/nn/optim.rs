@@ -1,10 +1,10 @@
 //! AdamW with parameter groups, stepping the parameters in place six per WGSL dispatch
 //! (shaders/optim.wgsl), and PyTorch's CosineAnnealingWarmRestarts schedule.
 
-use crate::device::{Dispatch, Recorder};
+use crate::device::Recorder;
 use crate::error::Result;
-use crate::ops::elementwise::optim_params;
-use crate::tensor::exec::{buffer, groups_elem};
+use crate::ops::elementwise::{dispatch_optim, optim_params};
+use crate::tensor::exec::buffer;
 use crate::tensor::{realize_all, Tensor};
 
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -135,20 +135,7 @@ impl AdamW {
             }
             let reads: Vec<&wgpu::Buffer> =
                 (0..per).map(|i| &grads[i.min(grads.len() - 1)]).collect();
-            let mut defines = vec![];
-            if per == 1 {
-                defines.push(("ONE", String::new()));
-            }
-            rec.dispatch(Dispatch {
-                shader: "optim.wgsl",
-                entry: "main",
-                defines,
-                params: p.0,
-                textures: vec![],
-                reads,
-                writes: states.iter().collect(),
-                workgroups: groups_elem(n),
-            })?;
+            dispatch_optim(&mut rec, false, (n, p), reads, states.iter().collect())?;
             rec.hold.push(Box::new(
                 chunk.iter().map(|(_, g)| g.clone()).collect::<Vec<_>>(),
             ));

@@ -480,20 +480,35 @@ pub(crate) fn encode_nonfinite(
         // Unused slots read the last tensor (no element falls in them).
         let reads: Vec<&wgpu::Buffer> =
             (0..per).map(|i| &chunk[i.min(chunk.len() - 1)].0).collect();
-        let mut defines = vec![("NONFINITE", String::new())];
-        if per == 1 {
-            defines.push(("ONE", String::new()));
-        }
-        rec.dispatch(Dispatch {
-            shader: "optim.wgsl",
-            entry: "main",
-            defines,
-            params: p.0,
-            textures: vec![],
-            reads,
-            writes: vec![flag],
-            workgroups: groups_elem(n),
-        })?;
+        dispatch_optim(rec, true, (n, p), reads, vec![flag])?;
     }
     Ok(())
+}
+
+/// Records one dispatch of optim.wgsl over the `n` elements of parameter block `p`: NONFINITE or
+/// ADAMW, reading `reads` (one tensor per slot of the device) and updating `writes`.
+pub(crate) fn dispatch_optim(
+    rec: &mut Recorder,
+    nonfinite: bool,
+    (n, p): (usize, Params),
+    reads: Vec<&wgpu::Buffer>,
+    writes: Vec<&wgpu::Buffer>,
+) -> Result<()> {
+    let mut defines = vec![];
+    if nonfinite {
+        defines.push(("NONFINITE", String::new()));
+    }
+    if reads.len() == 1 {
+        defines.push(("ONE", String::new()));
+    }
+    rec.dispatch(Dispatch {
+        shader: "optim.wgsl",
+        entry: "main",
+        defines,
+        params: p.0,
+        textures: vec![],
+        reads,
+        writes,
+        workgroups: groups_elem(n),
+    })
 }
