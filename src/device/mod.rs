@@ -11,7 +11,9 @@ pub mod shader;
 mod texture;
 
 pub(crate) use recorder::Recorder;
-pub use texture::{flat_fits, texture_fits, TexLayout, TexOperand, FLAT_ROWS, FLAT_WIDTH};
+pub use texture::{
+    flat4_from_start, flat_fits, texture_fits, TexLayout, TexOperand, FLAT_ROWS, FLAT_WIDTH,
+};
 use texture::{texture_budget, TextureCache};
 
 use crate::error::{Error, Result};

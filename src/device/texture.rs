@@ -53,6 +53,27 @@ pub fn flat_fits(dev: &Device, buffer_bytes: u64, offset: usize, len: usize) -> 
         && 4 * offset as u64 + 4 * FLAT_WIDTH as u64 * rows <= buffer_bytes
 }
 
+/// Buffers read from their start as `TexLayout::Flat4` textures of (buffer, floats) each, where
+/// `dev` reads operands through textures and every one fits (`flat_fits`); None otherwise.
+pub fn flat4_from_start<'a>(
+    dev: &Device,
+    operands: &[(&'a wgpu::Buffer, usize)],
+) -> Option<Vec<TexOperand<'a>>> {
+    let fits = operands
+        .iter()
+        .all(|(b, len)| flat_fits(dev, b.size(), 0, *len));
+    (dev.texture_operands() && fits).then(|| {
+        operands
+            .iter()
+            .map(|&(buffer, len)| TexOperand {
+                buffer,
+                offset: 0,
+                layout: TexLayout::Flat4 { len: len as u64 },
+            })
+            .collect()
+    })
+}
+
 /// Whether `layers` x `rows` x `cols` f32 (row-major, `offset` floats in) can be copied into an
 /// array texture: rows a multiple of 256 bytes apart (the copy's row alignment), within the
 /// texture size limits.

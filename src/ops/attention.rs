@@ -5,7 +5,7 @@
 //! matmul + softmax path instead.
 
 use super::Op;
-use crate::device::{flat_fits, Recorder, TexLayout, TexOperand};
+use crate::device::{flat4_from_start, Recorder};
 use crate::error::Result;
 use crate::tensor::exec::{buffer, dispatch_textures, groups64, Params};
 use crate::tensor::Tensor;
@@ -220,27 +220,14 @@ pub(crate) fn encode(
         let last: Vec<usize> = t.shape().iter().map(|&n| n - 1).collect();
         t.layout().index(&last) + 1
     };
-    let tex = dev.texture_operands()
-        && xs
-            .iter()
-            .zip(&bufs)
-            .all(|(t, buf)| flat_fits(dev, buf.size(), 0, extent(t)));
-    let (textures, reads): (Vec<TexOperand>, Vec<&wgpu::Buffer>) = if tex {
-        defs.push(("TEX", String::new()));
-        let ops = xs
-            .iter()
-            .zip(&bufs)
-            .map(|(t, buf)| TexOperand {
-                buffer: buf,
-                offset: 0,
-                layout: TexLayout::Flat4 {
-                    len: extent(t) as u64,
-                },
-            })
-            .collect();
-        (ops, vec![])
-    } else {
-        (vec![], bufs.iter().collect())
+    let operands: Vec<(&wgpu::Buffer, usize)> =
+        xs.iter().zip(&bufs).map(|(t, b)| (b, extent(t))).collect();
+    let (textures, reads) = match flat4_from_start(dev, &operands) {
+        Some(textures) => {
+            defs.push(("TEX", String::new()));
+            (textures, vec![])
+        }
+        None => (vec![], bufs.iter().collect()),
     };
     dispatch_textures(
         rec,

@@ -2,7 +2,7 @@
 //! from primitives, so its backward comes from theirs). Shaders: softmax.wgsl, norm.wgsl.
 
 use super::Op;
-use crate::device::{flat_fits, Recorder, TexLayout, TexOperand};
+use crate::device::{flat4_from_start, Recorder};
 use crate::error::Result;
 use crate::tensor::exec::{buffer, dispatch, dispatch_textures, groups64, Params};
 use crate::tensor::Tensor;
@@ -161,26 +161,14 @@ pub(crate) fn encode_layer_norm(
     if row_per_thread(&xs[0], d) {
         defs.push(("ROW_PER_THREAD", String::new()));
         // Every input through a flat texture where the device reads them faster that way.
-        let dev = xs[0].device();
-        let tex = dev.texture_operands()
-            && d % 4 == 0
-            && xs
-                .iter()
-                .zip(&bufs)
-                .all(|(t, buf)| flat_fits(dev, buf.size(), 0, t.numel()));
-        if tex {
+        let operands: Vec<(&wgpu::Buffer, usize)> =
+            xs.iter().zip(&bufs).map(|(t, b)| (b, t.numel())).collect();
+        let textures = match d % 4 {
+            0 => flat4_from_start(xs[0].device(), &operands),
+            _ => None,
+        };
+        if let Some(textures) = textures {
             defs.push(("TEX", String::new()));
-            let textures = xs
-                .iter()
-                .zip(&bufs)
-                .map(|(t, buf)| TexOperand {
-                    buffer: buf,
-                    offset: 0,
-                    layout: TexLayout::Flat4 {
-                        len: t.numel() as u64,
-                    },
-                })
-                .collect();
             let groups = groups64(rows);
             return dispatch_textures(rec, "norm.wgsl", defs, p, textures, &[], out, groups);
         }
