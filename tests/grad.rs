@@ -135,45 +135,28 @@ fn max_splits_ties_evenly() {
 #[test]
 fn norm_rules() {
     let Some(dev) = dev() else { return };
-    let x = h(7, &[3, 19], -2.0, 2.0);
-    let w = h(8, &[19], 0.5, 1.5);
-    let b = h(9, &[19], -0.5, 0.5);
-    grad_check(
-        "layer_norm affine",
-        dev,
-        &[x.clone(), w, b],
-        &|t| t[0].layer_norm(Some(&t[1]), Some(&t[2]), 1e-5),
-        EPS,
-        TOL,
-    );
-    grad_check(
-        "layer_norm",
-        dev,
-        &[x],
-        &|t| t[0].layer_norm(None, None, 1e-5),
-        EPS,
-        TOL,
-    );
-    // Rows of a multiple of 4 (the texture path on CPU adapters).
-    let x = h(13, &[3, 64], -2.0, 2.0);
-    let w = h(14, &[64], 0.5, 1.5);
-    let b = h(15, &[64], -0.5, 0.5);
-    grad_check(
-        "layer_norm affine, d = 64",
-        dev,
-        &[x.clone(), w, b],
-        &|t| t[0].layer_norm(Some(&t[1]), Some(&t[2]), 1e-5),
-        EPS,
-        TOL,
-    );
-    grad_check(
-        "layer_norm, d = 64",
-        dev,
-        &[x],
-        &|t| t[0].layer_norm(None, None, 1e-5),
-        EPS,
-        TOL,
-    );
+    // Rows of 19, and of 64 (a multiple of 4: the texture path on CPU adapters).
+    for (d, seed) in [(19, 7), (64, 13)] {
+        let x = h(seed, &[3, d], -2.0, 2.0);
+        let w = h(seed + 1, &[d], 0.5, 1.5);
+        let b = h(seed + 2, &[d], -0.5, 0.5);
+        grad_check(
+            &format!("layer_norm affine, d = {d}"),
+            dev,
+            &[x.clone(), w, b],
+            &|t| t[0].layer_norm(Some(&t[1]), Some(&t[2]), 1e-5),
+            EPS,
+            TOL,
+        );
+        grad_check(
+            &format!("layer_norm, d = {d}"),
+            dev,
+            &[x],
+            &|t| t[0].layer_norm(None, None, 1e-5),
+            EPS,
+            TOL,
+        );
+    }
     let img = h(10, &[2, 3, 4, 5], -1.0, 1.0);
     let (g, bb) = (h(11, &[3], 0.5, 1.5), h(12, &[3], -0.5, 0.5));
     grad_check(

@@ -69,6 +69,12 @@ fn conv_taps(
     (oh, ow)
 }
 
+/// The elementwise sum of two hosts of one shape.
+fn plus(a: &Host, b: &Host) -> Vec<f64> {
+    assert_eq!(a.shape, b.shape);
+    a.data.iter().zip(&b.data).map(|(x, y)| x + y).collect()
+}
+
 fn flat(shape: &[usize], idx: &[usize]) -> usize {
     idx.iter().zip(shape).fold(0, |acc, (&i, &n)| acc * n + i)
 }
@@ -556,13 +562,7 @@ fn relu_and_residual_epilogues_match_loops() {
                 .conv2d_residual(&gw, Some(&gb), *s, (1, 1), &upload(dev, &res))
                 .to_vec()
                 .unwrap();
-            let with_res: Vec<f64> = want
-                .data
-                .iter()
-                .zip(&res.data)
-                .map(|(a, b)| a + b)
-                .collect();
-            assert_close(&what("residual"), &sum, &with_res, Tol::ACCUM);
+            assert_close(&what("residual"), &sum, &plus(&want, &res), Tol::ACCUM);
         }
     }
     dev.set_texture_operands(dev.caps().texture_operands);
@@ -604,12 +604,7 @@ fn pointwise_convolutions_in_inference_match_loops_and_the_direct_kernel() {
             .map(|t| t.to_vec().unwrap())
         };
         let relu = want.map(|v| v.max(0.0)).data;
-        let with_res: Vec<f64> = want
-            .data
-            .iter()
-            .zip(&res.data)
-            .map(|(a, b)| a + b)
-            .collect();
+        let with_res = plus(&want, &res);
         let direct = run(true);
         for (name, got) in ["plain", "relu", "residual"].iter().zip(run(false)) {
             let (reference, kernel) = match *name {
