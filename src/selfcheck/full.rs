@@ -1,12 +1,14 @@
 //! `dino-sd selfcheck --all`: what a user runs on a new GPU. Every kernel variant against plain CPU
 //! loops (matmul: scalar, VEC, VEC with a strided A and K tails, TRANS_B with and without vec4 K;
-//! conv2d, conv_transpose2d and the split-K weight gradient; the stores), and every backward rule
+//! conv2d, conv_transpose2d and the split-K weight gradient; the stores; AdamW and the non-finite
+//! check at six tensors per dispatch and at one), and every backward rule
 //! against central finite differences of the forward kernels; then all of it again on the same
 //! adapter with subgroups turned off (the subgroup-free paths).
 
 use super::{lcg, max_err, CheckLine};
 use crate::device::Device;
 use crate::error::Result;
+use crate::nn::optim::{AdamW, AdamWConfig};
 use crate::ops::resample::{Interp, Resize};
 use crate::ops::{BinaryOp, UnaryOp};
 use crate::tensor::{no_grad, Tensor};
@@ -163,6 +165,90 @@ fn variants(dev: &Device, tag: &str) -> Result<Vec<CheckLine>> {
         &want,
         5e-3,
     ));
+    out.extend(optimizer_lines(dev, tag)?);
+    Ok(out)
+}
+
+/// The optimizer's kernels at every width the adapter takes (six tensors per dispatch, and one):
+/// one AdamW step over eight parameters of uneven sizes in two groups against an f64 loop, and
+/// the non-finite check on eight tensors with and without one NaN in the seventh.
+fn optimizer_lines(dev: &Device, tag: &str) -> Result<Vec<CheckLine>> {
+    let mut out = Vec::new();
+    let sizes = [3usize, 200, 1, 64, 17, 5, 1000, 9];
+    let lrs = [1e-2f32, 3e-3];
+    let default = dev.optimizer_slots();
+    let widths = if default > 1 {
+        vec![default, 1]
+    } else {
+        vec![1]
+    };
+    for width in widths {
+        dev.set_optimizer_slots(width);
+        let per = match width {
+            1 => "one tensor".to_string(),
+            n => format!("{n} tensors"),
+        };
+        let init: Vec<Vec<f32>> = (0..sizes.len())
+            .map(|i| lcg(120 + i as u64, sizes[i]))
+            .collect();
+        let grads: Vec<Vec<f32>> = (0..sizes.len())
+            .map(|i| lcg(140 + i as u64, sizes[i]))
+            .collect();
+        let params = init
+            .iter()
+            .map(|v| up(dev, v, &[v.len()]))
+            .collect::<Result<Vec<_>>>()?;
+        let cfg = AdamWConfig::default();
+        let named = params
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (i % 2, format!("p{i}"), p.clone()))
+            .collect();
+        let mut opt = AdamW::new(named, lrs.to_vec(), cfg)?;
+        for (p, g) in params.iter().zip(&grads) {
+            p.set_grad(Some(up(dev, g, &[g.len()])?));
+        }
+        opt.step(&lrs)?;
+        // One step from zero moments: m = (1 - b1) g, v = (1 - b2) g^2, bias corrections 1 - b.
+        let (b1, b2) = (cfg.betas.0 as f64, cfg.betas.1 as f64);
+        let (mut got, mut want) = (Vec::new(), Vec::new());
+        for (i, p) in params.iter().enumerate() {
+            got.extend(p.to_vec()?);
+            let lr = lrs[i % 2] as f64;
+            want.extend(init[i].iter().zip(&grads[i]).map(|(&w, &g)| {
+                let (g, w) = (g as f64, w as f64);
+                let (m, v) = ((1.0 - b1) * g, (1.0 - b2) * g * g);
+                w * (1.0 - lr * cfg.weight_decay as f64)
+                    - lr / (1.0 - b1) * m / ((v / (1.0 - b2)).sqrt() + cfg.eps as f64)
+            }));
+        }
+        out.push(line(
+            format!("AdamW, {per} per dispatch{tag}"),
+            &got,
+            &want,
+            1e-5,
+        ));
+        let tensors = |bad: bool| -> Result<Vec<Tensor>> {
+            (0..sizes.len())
+                .map(|i| {
+                    let mut v = lcg(160 + i as u64, sizes[i]);
+                    if bad && i == 6 {
+                        v[sizes[i] / 2] = f32::NAN;
+                    }
+                    up(dev, &v, &[sizes[i]])
+                })
+                .collect()
+        };
+        let right = crate::tensor::all_finite(&tensors(false)?)?
+            && !crate::tensor::all_finite(&tensors(true)?)?;
+        out.push(line(
+            format!("non-finite check, {per} per dispatch{tag}"),
+            &[if right { 0.0 } else { 1.0 }],
+            &[0.0],
+            0.0,
+        ));
+    }
+    dev.set_optimizer_slots(default);
     Ok(out)
 }
 
