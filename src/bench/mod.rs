@@ -3,11 +3,13 @@
 //! from timestamp queries where the adapter has them.
 //! - `kernels`: single ops (matmul, attention, layer norm, conv) at model shapes;
 //! - `model`: the DINOv2 encoder or the whole DINO-SD, inference and one training step;
+//! - `soak`: long training and inference runs of the tiny model, sampling memory;
 //! - `flops`: the analytic FLOP counts behind the model figures.
 
 pub mod flops;
 pub mod kernels;
 pub mod model;
+pub mod soak;
 
 pub use kernels::{kernels, BenchResult};
 

@@ -182,7 +182,7 @@ fn peaks(dev: &Device) -> (u64, u64) {
 }
 
 /// The process's resident set and its peak so far, in bytes (Linux /proc/self/status).
-fn resident() -> Option<(u64, u64)> {
+pub(crate) fn resident() -> Option<(u64, u64)> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
     let kb = |key: &str| -> Option<u64> {
         let line = status.lines().find(|l| l.starts_with(key))?;

@@ -18,6 +18,25 @@ pub enum BenchCmd {
     },
     /// Model latency: the DINOv2 encoder or the whole DINO-SD, inference and a training step.
     Model(ModelArgs),
+    /// Long runs of the tiny model (training steps, then inference calls through a Predictor),
+    /// sampling the resident set, the pool's bytes and the buffers it has created.
+    Soak {
+        /// Training steps.
+        #[arg(long, default_value_t = 2000)]
+        steps: u64,
+        /// Inference calls after training.
+        #[arg(long, default_value_t = 5000)]
+        infer: u64,
+        /// Sample every N iterations of each phase.
+        #[arg(long, default_value_t = 100)]
+        every: u64,
+        /// View size HxW (multiples of 14; the demo's 56x112).
+        #[arg(long, default_value = "56x112")]
+        size: String,
+        /// One JSON line per sample.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(clap::ValueEnum, Clone, Copy)]
@@ -87,6 +106,13 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
     match cmd {
         BenchCmd::Kernels { json, quick } => kernels(json, quick),
         BenchCmd::Model(a) => model_cmd(a),
+        BenchCmd::Soak {
+            steps,
+            infer,
+            every,
+            size,
+            json,
+        } => soak(steps, infer, every, &size, json),
     }
 }
 
@@ -105,6 +131,57 @@ fn kernels(json: bool, quick: bool) -> Result<()> {
                 "{:<15} {:<18} {:>10.3} ms (gpu {:>9} ms) {:>8.2} {}",
                 r.op, r.shape, r.median_ms, gpu, r.gflops, r.unit
             );
+        }
+    }
+    Ok(())
+}
+
+fn soak(steps: u64, infer: u64, every: u64, size: &str, json: bool) -> Result<()> {
+    let (h, w) = parse_size(size)?;
+    if h % 14 != 0 || w % 14 != 0 || h == 0 || w == 0 {
+        bail!("--size {size}: both sides must be positive multiples of 14");
+    }
+    let dev = Device::new()?;
+    let mib = |b: u64| b as f64 / 1048576.0;
+    let samples = dino_sd::bench::soak::soak(
+        &dev,
+        (steps, infer, every),
+        (w as u32, h as u32),
+        |s| {
+            if json {
+                println!("{}", serde_json::to_string(s).unwrap_or_default());
+            } else {
+                println!(
+                    "{:<5} {:>6}  rss {:>8.1} MiB  pool in use {:>7.1} / allocated {:>7.1} / peak {:>7.1} MiB  buffers created {:>5}  textures {:>6.1} MiB",
+                    s.phase,
+                    s.iteration,
+                    s.rss_bytes.map_or(f64::NAN, mib),
+                    mib(s.pool_in_use_bytes),
+                    mib(s.pool_allocated_bytes),
+                    mib(s.pool_peak_bytes),
+                    s.buffers_created,
+                    mib(s.texture_bytes)
+                );
+            }
+        },
+    )?;
+    if !json {
+        // Start after warm-up (the first sample past iteration 0) against the end, per phase.
+        for phase in ["train", "infer"] {
+            let run: Vec<_> = samples
+                .iter()
+                .filter(|s| s.phase == phase && s.iteration > 0)
+                .collect();
+            if let (Some(a), Some(b)) = (run.first(), run.last()) {
+                println!(
+                    "{phase}: from iteration {} to {}: rss {:+.1} MiB, pool allocated {:+.1} MiB, buffers created {:+}",
+                    a.iteration,
+                    b.iteration,
+                    mib(b.rss_bytes.unwrap_or(0)) - mib(a.rss_bytes.unwrap_or(0)),
+                    mib(b.pool_allocated_bytes) - mib(a.pool_allocated_bytes),
+                    b.buffers_created as i64 - a.buffers_created as i64
+                );
+            }
         }
     }
     Ok(())
