@@ -1,5 +1,6 @@
 //! Memory and error behaviour of the graph: a few-hundred-node graph (forward and backward)
-//! realized 100 times keeps the pool flat, and so do 200 training steps of the tiny DINO-SD;
+//! realized 100 times keeps the pool flat, and so do 200 training steps of the tiny DINO-SD and
+//! 100 predictions after a short training;
 //! oversized tensors are refused with a clear error.
 //! Its own test binary, so no other test shares the pool while it measures.
 
@@ -150,5 +151,30 @@ fn tiny_model_training_is_flat_over_200_steps() {
         tex0,
         dev.texture_bytes(),
         "operand textures grew after step 2"
+    );
+}
+
+/// `bench soak` in short: after a few training steps, 100 predictions through a `Predictor`
+/// create no buffer and grow neither the pool nor the operand textures after the first sample.
+#[test]
+fn predictor_calls_are_flat_after_the_first() {
+    let Some(dev) = dev() else { return };
+    let _one = MEASURING.lock().unwrap_or_else(|e| e.into_inner());
+    let samples = dino_sd::bench::soak::soak(dev, (3, 100, 10), (42, 28), |_| {}).unwrap();
+    let infer: Vec<_> = samples.iter().filter(|s| s.phase == "infer").collect();
+    assert_eq!(infer.len(), 10, "{samples:?}");
+    let (first, last) = (infer[0], infer[infer.len() - 1]);
+    assert_eq!(
+        (
+            first.buffers_created,
+            first.pool_allocated_bytes,
+            first.texture_bytes
+        ),
+        (
+            last.buffers_created,
+            last.pool_allocated_bytes,
+            last.texture_bytes
+        ),
+        "predictions 10 -> 100 grew the pool: {first:?} -> {last:?}"
     );
 }
