@@ -637,8 +637,6 @@ fn conv_rule(
     out
 }
 
-/// a3 [Ba, M, K], b3 [Bb, K, N] (or [Bb, N, K] when `trans_b`) with Ba, Bb in {1, batch};
-/// g [batch, M, N].
 /// The gradient of a product's result (bias added, before the epilogue) from its output's `g`.
 fn epilogue_grad(epi: Epilogue, c: &Ctx, g: &Tensor) -> Tensor {
     match epi.act {
@@ -670,6 +668,8 @@ fn with_residual(
     out
 }
 
+/// a3 [Ba, M, K], b3 [Bb, K, N] (or [Bb, N, K] when `trans_b`) with Ba, Bb in {1, batch};
+/// g [batch, M, N].
 fn matmul_rule(bias: bool, trans_b: bool, c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
     let (sa, sb) = (c.shape(0), c.shape(1));
     let (batch, m, n) = (g.dim(0), g.dim(1), g.dim(2));

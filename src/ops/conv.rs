@@ -166,11 +166,11 @@ impl Tensor {
         residual: Option<&Tensor>,
     ) -> Option<Tensor> {
         let pointwise = (geom.kh, geom.kw, geom.stride, geom.pad) == (1, 1, (1, 1), (0, 0));
-        let grad = crate::tensor::grad_enabled()
-            && [Some(self), Some(weight), bias, residual]
+        let grad = crate::tensor::records_grad(
+            [Some(self), Some(weight), bias, residual]
                 .into_iter()
-                .flatten()
-                .any(Tensor::tracks_grad);
+                .flatten(),
+        );
         let (b, c, h, w) = (self.dim(0), self.dim(1), self.dim(2), self.dim(3));
         let o = weight.dim(0);
         if !pointwise || grad || c % 4 != 0 || (h * w) % 4 != 0 || !self.device().is_cpu() {

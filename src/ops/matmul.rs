@@ -31,12 +31,7 @@ impl Tensor {
     /// the product and a GELU node (whose backward needs the pre-activation).
     #[track_caller]
     pub fn matmul_gelu(&self, b: &Tensor, bias: Option<&Tensor>) -> Tensor {
-        let grad = crate::tensor::grad_enabled()
-            && [Some(self), Some(b), bias]
-                .into_iter()
-                .flatten()
-                .any(Tensor::tracks_grad);
-        if grad {
+        if crate::tensor::records_grad([Some(self), Some(b), bias].into_iter().flatten()) {
             return self.matmul_impl(b, bias).gelu();
         }
         self.matmul_epilogue(b, bias, Epilogue::act(Act::Gelu), None)

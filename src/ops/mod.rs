@@ -74,8 +74,6 @@ pub struct ResampleTable {
     pub host: Vec<(u32, f32)>,
 }
 
-/// A convolution's geometry, shared by the convolution, its transpose and its weight gradient:
-/// an image (in_h, in_w) maps to (out_h, out_w) through iy = oy * stride - pad + ky.
 /// An activation fused into a product's epilogue.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Act {
@@ -130,6 +128,8 @@ impl Epilogue {
     }
 }
 
+/// A convolution's geometry, shared by the convolution, its transpose and its weight gradient:
+/// an image (in_h, in_w) maps to (out_h, out_w) through iy = oy * stride - pad + ky.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ConvGeom {
     pub in_h: usize,

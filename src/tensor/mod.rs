@@ -52,6 +52,12 @@ pub fn grad_enabled() -> bool {
     GRAD_ENABLED.with(|g| g.get())
 }
 
+/// Whether a node built now from `inputs` records a gradient (grad enabled and an input tracks
+/// one): what `Tensor::pending` decides, for builders that fuse only where nothing is recorded.
+pub(crate) fn records_grad<'a>(inputs: impl IntoIterator<Item = &'a Tensor>) -> bool {
+    grad_enabled() && inputs.into_iter().any(Tensor::tracks_grad)
+}
+
 pub(crate) enum State {
     Pending { op: Op, inputs: Vec<Tensor> },
     Ready(PooledBuffer),
@@ -401,7 +407,7 @@ impl Tensor {
 
     /// Records a compute node whose contiguous output has `shape`.
     pub(crate) fn pending(dev: &Device, op: Op, inputs: Vec<Tensor>, shape: &[usize]) -> Tensor {
-        let requires_grad = grad_enabled() && inputs.iter().any(|t| t.tracks_grad());
+        let requires_grad = records_grad(&inputs);
         let layout = Layout::contiguous(shape);
         let storage = Rc::new(Storage {
             id: next_id(),
