@@ -186,26 +186,31 @@ pub fn disp_to_depth(disp: &Tensor, min: f32, max: f32) -> Tensor {
     disp.affine(b, a).powf(-1.0)
 }
 
-/// `f` over passes of at most `per` of `n` images (`f` gets the slicer of its pass), the results
-/// concatenated along the batch (one pass: `f`'s result itself).
+/// `f` over passes of at most `per` of `n` images (`f` gets the slicer of its pass), each of its
+/// outputs concatenated over the passes along the batch (one pass: `f`'s outputs themselves).
 fn by_passes(
     n: usize,
     per: usize,
-    f: impl Fn(&dyn Fn(&Tensor) -> Tensor) -> Result<Tensor>,
-) -> Result<Tensor> {
-    let mut outs = Vec::new();
+    f: impl Fn(&dyn Fn(&Tensor) -> Tensor) -> Result<Vec<Tensor>>,
+) -> Result<Vec<Tensor>> {
+    let mut passes = Vec::new();
     for start in (0..n).step_by(per.max(1)) {
         let end = (start + per).min(n);
         let part = |t: &Tensor| match (start, end) == (0, n) {
             true => t.clone(),
             false => t.slice(0, start, end),
         };
-        outs.push(f(&part)?);
+        passes.push(f(&part)?);
     }
-    Ok(match outs.len() {
-        1 => outs.pop().expect("one pass"),
-        _ => Tensor::concat(&outs, 0),
-    })
+    if passes.len() == 1 {
+        return Ok(passes.pop().expect("one pass"));
+    }
+    Ok((0..passes[0].len())
+        .map(|i| {
+            let outs: Vec<Tensor> = passes.iter().map(|p| p[i].clone()).collect();
+            Tensor::concat(&outs, 0)
+        })
+        .collect())
 }
 
 impl DinoSd {
@@ -299,8 +304,9 @@ impl DinoSd {
                 .dpt
                 .fuse_levels(above.as_ref().map(part), 0, &fine, &sizes, training)?
                 .expect("at least one level");
-            self.head_disparity(&fused, h, w)
+            Ok(vec![self.head_disparity(&fused, h, w)?])
         })
+        .map(|mut d| d.pop().expect("the disparity"))
     }
 
     /// The encoder's features of (N, 3, H, W) in passes of as many images as keep its largest
@@ -320,19 +326,7 @@ impl DinoSd {
         };
         // Even passes (18 images at 13 per pass run as 9 + 9).
         let per = n.div_ceil(n.div_ceil(per.min(n)));
-        if per >= n {
-            return self.dpt.features(x);
-        }
-        let parts: Vec<Vec<Tensor>> = (0..n)
-            .step_by(per)
-            .map(|s| self.dpt.features(&x.slice(0, s, (s + per).min(n))))
-            .collect::<Result<_>>()?;
-        Ok((0..parts[0].len())
-            .map(|l| {
-                let level: Vec<Tensor> = parts.iter().map(|p| p[l].clone()).collect();
-                Tensor::concat(&level, 0)
-            })
-            .collect())
+        by_passes(n, per, |part| self.dpt.features(&part(x)))
     }
 
     /// The head on the finest fused map: disparity (B, 1, h, w) in (0, 1).
