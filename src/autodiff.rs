@@ -10,7 +10,7 @@ use crate::error::Result;
 use crate::ops::{attention, Act, BinaryOp, Checkpoint, ConvGeom, Epilogue, Op, ReduceOp, UnaryOp};
 use crate::tensor::{enable_grad, no_grad, Meta, SavedTensor, Tensor};
 use std::collections::{BTreeMap, HashMap};
-use std::rc::Rc;
+use std::sync::Arc;
 
 /// Tape nodes walked between two realizations of the pending gradients.
 const CHUNK: usize = 24;
@@ -91,7 +91,7 @@ pub(crate) fn saves(op: &Op, needs: &[bool]) -> (Vec<bool>, bool) {
 }
 
 /// Tape entries reachable from `root`, inputs before users.
-fn tape_order(root: &Rc<Meta>) -> Vec<Rc<Meta>> {
+fn tape_order(root: &Arc<Meta>) -> Vec<Arc<Meta>> {
     let mut order = Vec::new();
     let mut seen = std::collections::HashSet::new();
     let mut stack = vec![(root.clone(), false)];
@@ -103,7 +103,7 @@ fn tape_order(root: &Rc<Meta>) -> Vec<Rc<Meta>> {
         if !seen.insert(m.id) {
             continue;
         }
-        let next: Vec<Rc<Meta>> = m
+        let next: Vec<Arc<Meta>> = m
             .grad_fn
             .as_ref()
             .map(|f| f.next.iter().flatten().cloned().collect())
@@ -125,7 +125,7 @@ fn pool_bytes(shape: &[usize]) -> u64 {
 
 /// Each distinct buffer the tape's rules saved, once, with the name of the first op that saved
 /// it and the buffer's shape.
-fn saved_storages(order: &[Rc<Meta>]) -> Vec<(&'static str, Vec<usize>)> {
+fn saved_storages(order: &[Arc<Meta>]) -> Vec<(&'static str, Vec<usize>)> {
     let mut seen = std::collections::HashSet::new();
     let mut out = Vec::new();
     for m in order {
@@ -215,7 +215,7 @@ impl Tensor {
         let order = tape_order(&self.0.meta);
         let mut grads: BTreeMap<u64, Tensor> = BTreeMap::new();
         grads.insert(self.id(), seed);
-        let mut leaves: Vec<(Rc<Meta>, Tensor)> = Vec::new();
+        let mut leaves: Vec<(Arc<Meta>, Tensor)> = Vec::new();
         let mut result = HashMap::new();
         for (walked, m) in order.iter().rev().enumerate() {
             if let Some(g) = grads.remove(&m.id) {
@@ -280,7 +280,7 @@ impl Tensor {
 /// in place.
 fn flush(
     grads: &BTreeMap<u64, Tensor>,
-    leaves: &mut Vec<(Rc<Meta>, Tensor)>,
+    leaves: &mut Vec<(Arc<Meta>, Tensor)>,
     result: &mut HashMap<u64, Tensor>,
 ) -> Result<()> {
     // Partial sums of slice gradients stay pending for the next slices to join (their parts are

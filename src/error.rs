@@ -91,9 +91,6 @@ pub enum Error {
     #[error("config: {0}")]
     Config(String),
 
-    #[error("predictor thread: {0}")]
-    Worker(String),
-
     #[error("training stopped: {0}")]
     Training(String),
 

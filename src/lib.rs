@@ -57,23 +57,27 @@
 //! # Ok::<(), dino_sd::Error>(())
 //! ```
 //!
-//! **Threads.** A [`Device`], its tensors and everything built on them ([`Predictor`], models,
-//! [`train::Trainer`]) are reference-counted without atomics and stay on the thread that made them
-//! (they are neither `Send` nor `Sync`). [`PredictorHandle`] is the thread-safe way in: it is
-//! `Send + Sync + Clone`, loads the model on a worker thread of its own and answers
-//! [`PredictorHandle::predict`] calls from any thread in arrival order; clones share the one loaded
-//! model (`examples/worker_thread.rs`).
+//! **Threads.** [`Device`], [`Tensor`], the models, [`Predictor`] and [`train::Trainer`] are
+//! `Send + Sync` (checked at compile time). A predictor can be moved into a worker thread, or one
+//! loaded model shared by several threads behind an `Arc`: each `predict` builds its own graph
+//! over the shared parameters, and the threads take turns recording and submitting on the device
+//! (one recorder at a time per device), so results do not depend on how calls interleave. Gradient
+//! recording (`no_grad`, `save_f16`) is set per thread, as in PyTorch. Training one model from two
+//! threads at once is not coordinated: give each thread its own model, or take turns.
+//! `examples/worker_thread.rs` feeds a depth thread through a channel while a planner thread shares
+//! the same model.
 //!
 //! ```no_run
-//! use dino_sd::{Predictor, PredictorHandle};
-//! let handle = PredictorHandle::spawn(|dev| {
-//!     Predictor::from_checkpoint(dev, std::path::Path::new("out/demo/model.safetensors"))
-//! })?;
-//! let camera = handle.clone();
-//! std::thread::spawn(move || {
+//! use dino_sd::{Device, Predictor};
+//! use std::sync::Arc;
+//! let dev = Device::new()?;
+//! let model = Arc::new(Predictor::from_checkpoint(&dev, "out/demo/model.safetensors".as_ref())?);
+//! let camera = Arc::clone(&model);
+//! let worker = std::thread::spawn(move || {
 //!     let views: Vec<image::RgbImage> = vec![image::RgbImage::new(112, 56); 6];
-//!     camera.predict(views)
+//!     camera.predict(&views)
 //! });
+//! let depth = worker.join().expect("worker panicked")?;
 //! # Ok::<(), dino_sd::Error>(())
 //! ```
 //!
@@ -121,6 +125,17 @@ pub mod viz;
 pub use autodiff::{Gradients, TapeBytes};
 pub use device::Device;
 pub use error::{Error, Result};
-pub use infer::{Predictor, PredictorHandle};
+pub use infer::Predictor;
 pub use ops::resample::{Interp, Resize};
 pub use tensor::{all_finite, no_grad, realize_all, save_f16, Tensor};
+
+/// What the crate docs promise of threads, checked by the compiler: the device, tensors, models,
+/// predictors and trainers may be moved to and shared between threads.
+const _: () = {
+    const fn send_sync<T: Send + Sync>() {}
+    send_sync::<Device>();
+    send_sync::<Tensor>();
+    send_sync::<Predictor>();
+    send_sync::<model::dinosd::DinoSd>();
+    send_sync::<train::Trainer>();
+};

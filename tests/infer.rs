@@ -434,58 +434,67 @@ fn colour_map_ends_near_red_far_dark_blue_invalid_black() {
     assert_eq!(img.get_pixel(3, 0).0, turbo(0.0), "beyond max clamps");
 }
 
-/// `PredictorHandle` is what other threads hold: `Send + Sync + Clone`, checked when this compiles.
-const _: fn() = || {
-    fn thread_safe<T: Send + Sync + Clone + 'static>() {}
-    thread_safe::<dino_sd::PredictorHandle>();
-};
-
-/// Threads share one loaded model through the handle: the same frame gives the same maps from two
-/// threads and from a direct `Predictor` on this thread's device; a model that fails to load, or a
-/// builder that panics, returns an error from `spawn`.
+/// A `Predictor` is `Send + Sync`: one moved into a worker thread fed through a channel, and one
+/// shared by two threads predicting at the same time through an `Arc`, give the maps a predictor
+/// gives on this thread.
 #[test]
-fn predictor_handle_serves_other_threads() {
+fn predictors_work_from_other_threads() {
     let Some(dev) = dev() else { return };
     let Some(ckpt) = checkpoint() else { return };
-    let path = ckpt.to_path_buf();
-    let handle =
-        dino_sd::PredictorHandle::spawn(move |d| Predictor::from_checkpoint(d, &path)).unwrap();
-    let workers: Vec<_> = (0..2)
-        .map(|_| {
-            let h = handle.clone();
-            std::thread::spawn(move || h.predict(views(5)).unwrap())
-        })
-        .collect();
-    let results: Vec<Vec<DepthMap>> = workers.into_iter().map(|w| w.join().unwrap()).collect();
     let direct = Predictor::from_checkpoint(dev, ckpt)
         .unwrap()
         .predict(&views(5))
         .unwrap();
-    for r in &results {
-        assert_eq!(r.len(), 6);
-        for (a, b) in r.iter().zip(&direct) {
-            assert_eq!((a.width, a.height), (b.width, b.height));
+    let same = |got: &[DepthMap], who: &str| {
+        assert_eq!(got.len(), 6, "{who}");
+        for (a, b) in got.iter().zip(&direct) {
+            assert_eq!((a.width, a.height), (b.width, b.height), "{who}");
             let err = a
                 .data
                 .iter()
                 .zip(&b.data)
                 .map(|(x, y)| (x - y).abs())
                 .fold(0f32, f32::max);
-            assert!(err <= 1e-5, "worker thread depth differs by {err} m");
+            assert!(err <= 1e-5, "{who}: depth differs by {err} m");
+        }
+    };
+
+    let owned = Predictor::from_checkpoint(dev, ckpt).unwrap();
+    let (frames, inbox) = std::sync::mpsc::channel::<Vec<RgbImage>>();
+    let worker = std::thread::spawn(move || {
+        inbox
+            .into_iter()
+            .map(|v| owned.predict(&v).unwrap())
+            .collect::<Vec<_>>()
+    });
+    for _ in 0..2 {
+        frames.send(views(5)).unwrap();
+    }
+    drop(frames);
+    let answered = worker.join().unwrap();
+    assert_eq!(answered.len(), 2);
+    for a in &answered {
+        same(a, "worker thread");
+    }
+
+    let shared = std::sync::Arc::new(Predictor::from_checkpoint(dev, ckpt).unwrap());
+    let start = std::sync::Arc::new(std::sync::Barrier::new(2));
+    let threads: Vec<_> = (0..2)
+        .map(|_| {
+            let (p, start) = (shared.clone(), start.clone());
+            std::thread::spawn(move || {
+                start.wait();
+                (0..2)
+                    .map(|_| p.predict(&views(5)).unwrap())
+                    .collect::<Vec<_>>()
+            })
+        })
+        .collect();
+    for t in threads {
+        for a in t.join().unwrap() {
+            same(&a, "shared predictor");
         }
     }
-    let missing = tmp("no-such-model.safetensors");
-    let e = match dino_sd::PredictorHandle::spawn(move |d| Predictor::from_checkpoint(d, &missing))
-    {
-        Err(e) => e.to_string(),
-        Ok(_) => panic!("a missing checkpoint loaded"),
-    };
-    assert!(e.contains("no-such-model"), "{e}");
-    let e = match dino_sd::PredictorHandle::spawn(|_| panic!("builder fails")) {
-        Err(e) => e.to_string(),
-        Ok(_) => panic!("a panicking builder gave a handle"),
-    };
-    assert!(e.contains("predictor thread"), "{e}");
 }
 
 /// `infer --data` runs a whole split through one model: every sample's six depth maps under

@@ -10,7 +10,7 @@ mod recorder;
 pub mod shader;
 mod texture;
 
-pub(crate) use recorder::Recorder;
+pub(crate) use recorder::{Recorder, Turn};
 pub use texture::{
     flat4_from_start, flat_fits, texture_fits, TexLayout, TexOperand, FLAT_ROWS, FLAT_WIDTH,
 };
@@ -77,6 +77,8 @@ pub(crate) struct Inner {
     /// Operand textures, reused by shape within a byte budget.
     textures: Mutex<TextureCache>,
     texture_copies: AtomicU64,
+    /// Whose turn it is to record and submit (`recorder::Turn`).
+    pub(crate) recording: recorder::RecordLock,
 }
 
 /// Kernel launches and queue submissions (readbacks included) since the device was created.
@@ -254,6 +256,7 @@ impl Device {
                     ..Default::default()
                 }),
                 texture_copies: AtomicU64::new(0),
+                recording: Default::default(),
             }),
         })
     }

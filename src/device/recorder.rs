@@ -5,7 +5,61 @@ use super::texture::{tex_plan, CopyRegion, OperandTexture};
 use super::{grid, Device, Dispatch, PooledBuffer, MAX_DISPATCHES_PER_SUBMIT, PARAM_SLOT};
 use crate::error::Result;
 use std::sync::atomic::Ordering;
-use std::sync::Arc;
+use std::sync::{Arc, Condvar, Mutex, PoisonError};
+use std::thread::ThreadId;
+
+/// One thread at a time records and submits work on a device: a node realized by two threads at
+/// once would otherwise be encoded twice, and one thread's dispatch could read a buffer whose
+/// producing dispatch sits unsubmitted in the other's recorder. The thread that holds the turn may
+/// take it again (a builder that realizes a small table while a batch is being recorded).
+#[derive(Default)]
+pub(crate) struct RecordLock {
+    /// The thread holding the turn, and how many recorders it has open.
+    owner: Mutex<(Option<ThreadId>, usize)>,
+    free: Condvar,
+}
+
+/// A held turn of `RecordLock`, given back when dropped.
+pub(crate) struct Turn(Device);
+
+impl Turn {
+    pub fn take(dev: &Device) -> Turn {
+        let me = std::thread::current().id();
+        let lock = &dev.inner.recording;
+        let mut owner = lock.owner.lock().unwrap_or_else(PoisonError::into_inner);
+        loop {
+            match owner.0 {
+                None => {
+                    *owner = (Some(me), 1);
+                    break;
+                }
+                Some(t) if t == me => {
+                    owner.1 += 1;
+                    break;
+                }
+                Some(_) => {
+                    owner = lock
+                        .free
+                        .wait(owner)
+                        .unwrap_or_else(PoisonError::into_inner)
+                }
+            }
+        }
+        Turn(dev.clone())
+    }
+}
+
+impl Drop for Turn {
+    fn drop(&mut self) {
+        let lock = &self.0.inner.recording;
+        let mut owner = lock.owner.lock().unwrap_or_else(PoisonError::into_inner);
+        owner.1 -= 1;
+        if owner.1 == 0 {
+            owner.0 = None;
+            lock.free.notify_one();
+        }
+    }
+}
 
 /// One recorded command: a dispatch, or the copy of an operand into its texture (between passes).
 enum Recorded {
@@ -28,10 +82,13 @@ pub(crate) struct Recorder {
     dispatched: usize,
     /// Buffers and tensors that must stay alive until the batch is submitted.
     pub hold: Vec<Box<dyn std::any::Any>>,
+    /// This thread's turn to record on the device (last: given back after everything above).
+    _turn: Turn,
 }
 
 impl Recorder {
     pub fn new(dev: &Device) -> Result<Self> {
+        let turn = Turn::take(dev);
         let params_buf = dev.alloc(PARAM_SLOT * MAX_DISPATCHES_PER_SUBMIT as u64, "params")?;
         Ok(Recorder {
             dev: dev.clone(),
@@ -40,6 +97,7 @@ impl Recorder {
             recorded: Vec::new(),
             dispatched: 0,
             hold: Vec::new(),
+            _turn: turn,
         })
     }
 

@@ -10,13 +10,12 @@
 //!  -> depth = 1 / (1/max + (1/min - 1/max) disp) -> bilinear back to the region, 0 outside it
 //! ```
 //!
-//! [`Predictor`] holds no global state; several can share one [`Device`]. Both stay on the thread
-//! that made them (the engine's tensors are `Rc`-counted); [`PredictorHandle`] is the `Send + Sync`
-//! handle to a predictor on a worker thread, for applications with several threads.
+//! [`Predictor`] holds no global state; several can share one [`Device`]. It is `Send + Sync`: move
+//! it into a worker thread, or share one loaded model between threads behind an `Arc` (their
+//! requests run concurrently on the CPU side and take turns recording on the device).
 
 pub mod calib;
 pub mod fit;
-pub mod worker;
 
 use crate::data::preprocess::{Denoise, Equalize, Pipeline};
 use crate::data::sample::{rgb_f32, to_planar, Camera, DepthMap};
@@ -29,7 +28,6 @@ use crate::train::checkpoint;
 pub use fit::{Fit, InputSize, Region};
 use image::RgbImage;
 use std::path::Path;
-pub use worker::PredictorHandle;
 
 pub use crate::data::sample::VIEWS;
 

@@ -326,7 +326,9 @@ impl Dinov2 {
         for layer in &self.layers {
             x = if self.checkpoint_blocks {
                 let layer = layer.clone();
-                x.checkpoint(std::rc::Rc::new(move |t: &Tensor| layer.forward(t, heads)))
+                x.checkpoint(std::sync::Arc::new(move |t: &Tensor| {
+                    layer.forward(t, heads)
+                }))
             } else {
                 layer.forward(&x, heads)
             };

@@ -200,30 +200,36 @@ impl ConvTranspose2d {
 pub struct BatchNorm2d {
     pub weight: Tensor,
     pub bias: Tensor,
-    pub running_mean: std::cell::RefCell<Tensor>,
-    pub running_var: std::cell::RefCell<Tensor>,
+    /// Running mean and variance (replaced whole by each training-mode forward).
+    running: std::sync::Mutex<(Tensor, Tensor)>,
     pub eps: f32,
     pub momentum: f32,
 }
 
 impl BatchNorm2d {
     pub fn load(ws: &WeightStore, dev: &Device, key: &str, c: usize) -> Result<BatchNorm2d> {
+        let mean = ws.tensor(dev, &format!("{key}.running_mean"), &[c])?;
+        let var = ws.tensor(dev, &format!("{key}.running_var"), &[c])?;
         Ok(BatchNorm2d {
             weight: ws.tensor(dev, &format!("{key}.weight"), &[c])?,
             bias: ws.tensor(dev, &format!("{key}.bias"), &[c])?,
-            running_mean: ws.tensor(dev, &format!("{key}.running_mean"), &[c])?.into(),
-            running_var: ws.tensor(dev, &format!("{key}.running_var"), &[c])?.into(),
+            running: std::sync::Mutex::new((mean, var)),
             eps: 1e-5,
             momentum: 0.1,
         })
     }
 
+    /// The running mean and variance.
+    pub fn running(&self) -> (Tensor, Tensor) {
+        self.running
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .clone()
+    }
+
     pub fn forward(&self, x: &Tensor, training: bool) -> Tensor {
         if !training {
-            let (rm, rv) = (
-                self.running_mean.borrow().clone(),
-                self.running_var.borrow().clone(),
-            );
+            let (rm, rv) = self.running();
             return x
                 .batch_norm(&self.weight, &self.bias, Some((&rm, &rv)), self.eps)
                 .0;
@@ -237,18 +243,16 @@ impl BatchNorm2d {
         };
         let _g = crate::tensor::no_grad();
         let m = self.momentum;
-        let rm = self
-            .running_mean
-            .borrow()
-            .scale(1.0 - m)
-            .add(&mean.detach().scale(m));
-        let rv = self
-            .running_var
-            .borrow()
+        let mut running = self
+            .running
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        let rm = running.0.scale(1.0 - m).add(&mean.detach().scale(m));
+        let rv = running
+            .1
             .scale(1.0 - m)
             .add(&var.detach().scale(m * unbias));
-        *self.running_mean.borrow_mut() = rm;
-        *self.running_var.borrow_mut() = rv;
+        *running = (rm, rv);
         y
     }
 
@@ -259,13 +263,8 @@ impl BatchNorm2d {
 
     /// Running statistics (saved with checkpoints, not trained).
     pub fn buffers(&self, key: &str, out: &mut Named) {
-        out.push((
-            format!("{key}.running_mean"),
-            self.running_mean.borrow().clone(),
-        ));
-        out.push((
-            format!("{key}.running_var"),
-            self.running_var.borrow().clone(),
-        ));
+        let (mean, var) = self.running();
+        out.push((format!("{key}.running_mean"), mean));
+        out.push((format!("{key}.running_var"), var));
     }
 }

@@ -14,7 +14,7 @@ pub mod resample;
 pub mod shape;
 
 use crate::tensor::Tensor;
-use std::rc::Rc;
+use std::sync::Arc;
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum UnaryOp {
@@ -70,7 +70,7 @@ pub struct ResampleTable {
     pub taps: usize,
     /// (out_len, taps, 2): source index (as f32) and weight.
     pub table: Tensor,
-    pub adjoint: std::cell::OnceCell<Rc<ResampleTable>>,
+    pub adjoint: std::sync::OnceLock<Arc<ResampleTable>>,
     pub host: Vec<(u32, f32)>,
 }
 
@@ -144,7 +144,7 @@ pub struct ConvGeom {
 
 /// A block recomputed in the backward pass: `f` maps the block's input to its output.
 #[derive(Clone)]
-pub struct Checkpoint(pub Rc<dyn Fn(&Tensor) -> Tensor>);
+pub struct Checkpoint(pub Arc<dyn Fn(&Tensor) -> Tensor + Send + Sync>);
 
 impl std::fmt::Debug for Checkpoint {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -224,7 +224,7 @@ pub enum Op {
     },
     Resample {
         axis: usize,
-        table: Rc<ResampleTable>,
+        table: Arc<ResampleTable>,
     },
     /// Inputs (q [B, Nq, d], k [B, Nk, d], v [B, Nk, dv]).
     Attention {

@@ -7,7 +7,7 @@ use crate::device::Recorder;
 use crate::error::Result;
 use crate::tensor::exec::{buffer, dispatch, Params};
 use crate::tensor::Tensor;
-use std::rc::Rc;
+use std::sync::Arc;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Interp {
@@ -158,10 +158,10 @@ impl ResampleTable {
         out_len: usize,
         taps: usize,
         host: Vec<(u32, f32)>,
-    ) -> Result<Rc<Self>> {
+    ) -> Result<Arc<Self>> {
         let flat: Vec<f32> = host.iter().flat_map(|&(i, w)| [i as f32, w]).collect();
         let table = Tensor::from_slice(dev, &flat, &[out_len, taps, 2])?;
-        Ok(Rc::new(ResampleTable {
+        Ok(Arc::new(ResampleTable {
             in_len,
             out_len,
             taps,
@@ -172,7 +172,7 @@ impl ResampleTable {
     }
 
     /// The transposed table (input position i gathers every output tap that read it).
-    pub fn adjoint(&self, dev: &crate::device::Device) -> Result<Rc<ResampleTable>> {
+    pub fn adjoint(&self, dev: &crate::device::Device) -> Result<Arc<ResampleTable>> {
         if let Some(a) = self.adjoint.get() {
             return Ok(a.clone());
         }
@@ -201,7 +201,7 @@ impl ResampleTable {
 
 impl Tensor {
     /// Applies a 1-D table along `axis`.
-    pub fn resample(&self, axis: usize, table: &Rc<ResampleTable>) -> Tensor {
+    pub fn resample(&self, axis: usize, table: &Arc<ResampleTable>) -> Tensor {
         assert_eq!(
             self.dim(axis),
             table.in_len,

@@ -470,7 +470,7 @@ fn cases() -> Vec<Case> {
         &[(&[3, 4], -1.0, 1.0), (&[4, 4], -1.0, 1.0)],
         Box::new(|t| {
             let w = t[1].clone();
-            t[0].checkpoint(std::rc::Rc::new(move |x: &Tensor| {
+            t[0].checkpoint(std::sync::Arc::new(move |x: &Tensor| {
                 x.matmul(&w).gelu().matmul(&w)
             }))
         }),

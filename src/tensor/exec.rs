@@ -6,7 +6,7 @@ use crate::device::{Device, Dispatch, Recorder, TexOperand};
 use crate::error::Result;
 use crate::ops::{self, Op};
 use std::collections::HashSet;
-use std::rc::Rc;
+use std::sync::Arc;
 
 /// Little-endian parameter block builder (32-bit words).
 #[derive(Default)]
@@ -52,10 +52,10 @@ pub(crate) fn buffer(t: &Tensor) -> wgpu::Buffer {
 }
 
 /// Pending storages reachable from `targets`, inputs before users (iterative DFS).
-fn schedule(targets: &[Tensor]) -> Vec<Rc<Storage>> {
+fn schedule(targets: &[Tensor]) -> Vec<Arc<Storage>> {
     let mut order = Vec::new();
     let mut seen = HashSet::new();
-    let mut stack: Vec<(Rc<Storage>, bool)> = targets
+    let mut stack: Vec<(Arc<Storage>, bool)> = targets
         .iter()
         .map(|t| (t.0.storage.clone(), false))
         .collect();
@@ -67,7 +67,7 @@ fn schedule(targets: &[Tensor]) -> Vec<Rc<Storage>> {
         if !seen.insert(st.id) {
             continue;
         }
-        let children: Vec<Rc<Storage>> = match &*st.state.borrow() {
+        let children: Vec<Arc<Storage>> = match &*st.state.borrow() {
             State::Ready(_) => continue,
             State::Pending { inputs, .. } => inputs.iter().map(|t| t.0.storage.clone()).collect(),
         };
@@ -106,6 +106,9 @@ fn profiling() -> bool {
 }
 
 pub(crate) fn realize(dev: &Device, targets: &[Tensor]) -> Result<()> {
+    // Scheduled and recorded in one turn, so no other thread realizes a node of this graph
+    // in between.
+    let _turn = crate::device::Turn::take(dev);
     // Half-size copies of saved activations run with the first realize after they are recorded,
     // so the f32 activations they copy can be freed.
     let packs = super::take_pending_packs(dev);
@@ -151,7 +154,7 @@ pub(crate) fn realize(dev: &Device, targets: &[Tensor]) -> Result<()> {
     rec.flush()
 }
 
-fn run_node(dev: &Device, rec: &mut Recorder, st: &Rc<Storage>) -> Result<()> {
+fn run_node(dev: &Device, rec: &mut Recorder, st: &Arc<Storage>) -> Result<()> {
     let (op, inputs) = match &*st.state.borrow() {
         State::Pending { op, inputs } => (op.clone(), inputs.clone()),
         State::Ready(_) => return Ok(()),

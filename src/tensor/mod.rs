@@ -7,6 +7,7 @@
 
 pub mod exec;
 pub mod layout;
+mod shared;
 
 use crate::device::pool::PooledBuffer;
 use crate::device::Device;
@@ -14,19 +15,19 @@ use crate::error::Result;
 use crate::ops::{Op, UnaryOp};
 pub use exec::{profile_report, profile_start};
 pub use layout::Layout;
+pub(crate) use shared::Shared;
 use std::cell::{Cell, RefCell};
-use std::rc::Rc;
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Weak};
 
 static NEXT_ID: AtomicU64 = AtomicU64::new(1);
 
 thread_local! {
     static GRAD_ENABLED: Cell<bool> = const { Cell::new(true) };
     static SAVE_F16: Cell<bool> = const { Cell::new(false) };
-    static PENDING_PACKS: RefCell<Vec<std::rc::Weak<Node>>> = const { RefCell::new(Vec::new()) };
+    static PENDING_PACKS: RefCell<Vec<Weak<Node>>> = const { RefCell::new(Vec::new()) };
     /// The half-size copy of each saved view, by (storage, layout), while it lives.
-    static PACKED: RefCell<std::collections::HashMap<(u64, Layout), std::rc::Weak<Node>>> =
+    static PACKED: RefCell<std::collections::HashMap<(u64, Layout), Weak<Node>>> =
         RefCell::new(std::collections::HashMap::new());
 }
 
@@ -68,27 +69,27 @@ pub(crate) struct Storage {
     pub id: u64,
     /// Shape of the contiguous result the producing op writes.
     pub shape: Vec<usize>,
-    pub state: RefCell<State>,
+    pub state: Shared<State>,
 }
 
 pub(crate) struct Node {
     pub device: Device,
     pub layout: Layout,
-    pub storage: Rc<Storage>,
+    pub storage: Arc<Storage>,
     /// The tensor's autograd identity: shared by the tape edges of its users, which must not keep
     /// its data alive.
-    pub meta: Rc<Meta>,
+    pub meta: Arc<Meta>,
 }
 
 /// What the backward walk knows of a tensor, without its data (PyTorch's autograd meta).
 pub(crate) struct Meta {
     pub id: u64,
     pub shape: Vec<usize>,
-    pub requires_grad: Cell<bool>,
+    pub requires_grad: AtomicBool,
     /// The tape entry of a non-leaf that requires grad.
     pub grad_fn: Option<GradFn>,
     /// A leaf's accumulated gradient (one buffer, summed into in place by `backward`).
-    pub grad: RefCell<Option<Tensor>>,
+    pub grad: Shared<Option<Tensor>>,
 }
 
 /// One tape entry: the op, the autograd identities of its inputs (None where an input needs no
@@ -97,9 +98,9 @@ pub(crate) struct Meta {
 /// the pool as the walk proceeds.
 pub(crate) struct GradFn {
     pub op: Op,
-    pub next: Vec<Option<Rc<Meta>>>,
+    pub next: Vec<Option<Arc<Meta>>>,
     pub shapes: Vec<Vec<usize>>,
-    pub saved: RefCell<Option<Saved>>,
+    pub saved: Shared<Option<Saved>>,
 }
 
 /// Saved inputs by position (None where the rule does not read them) and the saved output.
@@ -141,7 +142,7 @@ impl SavedTensor {
         }
         // One half-size copy per view, however many rules save it (ReLU and the next conv).
         let key = (t.0.storage.id, t.0.layout.clone());
-        let cached = PACKED.with(|c| c.borrow().get(&key).and_then(std::rc::Weak::upgrade));
+        let cached = PACKED.with(|c| c.borrow().get(&key).and_then(Weak::upgrade));
         let packed = match cached {
             Some(n) => Tensor(n),
             None => {
@@ -152,13 +153,13 @@ impl SavedTensor {
                     vec![src],
                     &[t.numel().div_ceil(2)],
                 );
-                PENDING_PACKS.with(|p| p.borrow_mut().push(Rc::downgrade(&packed.0)));
+                PENDING_PACKS.with(|p| p.borrow_mut().push(Arc::downgrade(&packed.0)));
                 PACKED.with(|c| {
                     let mut c = c.borrow_mut();
                     if c.len() > 4096 {
                         c.retain(|_, w| w.strong_count() > 0);
                     }
-                    c.insert(key, Rc::downgrade(&packed.0));
+                    c.insert(key, Arc::downgrade(&packed.0));
                 });
                 packed
             }
@@ -225,7 +226,7 @@ impl SavedTensor {
     }
 
     /// The storage that holds the saved values.
-    pub fn storage(&self) -> &Rc<Storage> {
+    pub fn storage(&self) -> &Arc<Storage> {
         match self {
             SavedTensor::Recompute { inputs, .. } => inputs[0].storage(),
             SavedTensor::Full(t) => &t.0.storage,
@@ -267,7 +268,7 @@ impl Drop for SaveF16Guard {
 }
 
 #[derive(Clone)]
-pub struct Tensor(pub(crate) Rc<Node>);
+pub struct Tensor(pub(crate) Arc<Node>);
 
 impl std::fmt::Debug for Tensor {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -342,10 +343,10 @@ impl Tensor {
     }
 
     pub(crate) fn ready(dev: &Device, buf: PooledBuffer, shape: &[usize]) -> Tensor {
-        let storage = Rc::new(Storage {
+        let storage = Arc::new(Storage {
             id: next_id(),
             shape: shape.to_vec(),
-            state: RefCell::new(State::Ready(buf)),
+            state: Shared::new(State::Ready(buf)),
         });
         Tensor::with_meta(dev, Layout::contiguous(shape), storage, false, None)
     }
@@ -353,18 +354,18 @@ impl Tensor {
     fn with_meta(
         dev: &Device,
         layout: Layout,
-        storage: Rc<Storage>,
+        storage: Arc<Storage>,
         requires_grad: bool,
         grad_fn: Option<GradFn>,
     ) -> Tensor {
-        let meta = Rc::new(Meta {
+        let meta = Arc::new(Meta {
             id: next_id(),
             shape: layout.shape.clone(),
-            requires_grad: Cell::new(requires_grad),
+            requires_grad: AtomicBool::new(requires_grad),
             grad_fn,
-            grad: RefCell::new(None),
+            grad: Shared::new(None),
         });
-        Tensor(Rc::new(Node {
+        Tensor(Arc::new(Node {
             device: dev.clone(),
             layout,
             storage,
@@ -373,7 +374,7 @@ impl Tensor {
     }
 
     /// The tape entry for `op` over `inputs` whose output will live in `storage` (with `layout`).
-    fn grad_fn(op: &Op, inputs: &[Tensor], storage: &Rc<Storage>, layout: &Layout) -> GradFn {
+    fn grad_fn(op: &Op, inputs: &[Tensor], storage: &Arc<Storage>, layout: &Layout) -> GradFn {
         let needs: Vec<bool> = inputs.iter().map(|t| t.tracks_grad()).collect();
         let (save_in, save_out) = crate::autodiff::saves(op, &needs);
         let saved_inputs = inputs
@@ -398,7 +399,7 @@ impl Tensor {
                 .map(|t| t.tracks_grad().then(|| t.0.meta.clone()))
                 .collect(),
             shapes: inputs.iter().map(|t| t.shape().to_vec()).collect(),
-            saved: RefCell::new(Some(Saved {
+            saved: Shared::new(Some(Saved {
                 inputs: saved_inputs,
                 output,
             })),
@@ -409,10 +410,10 @@ impl Tensor {
     pub(crate) fn pending(dev: &Device, op: Op, inputs: Vec<Tensor>, shape: &[usize]) -> Tensor {
         let requires_grad = records_grad(&inputs);
         let layout = Layout::contiguous(shape);
-        let storage = Rc::new(Storage {
+        let storage = Arc::new(Storage {
             id: next_id(),
             shape: shape.to_vec(),
-            state: RefCell::new(State::Pending {
+            state: Shared::new(State::Pending {
                 op: op.clone(),
                 inputs: Vec::new(),
             }),
@@ -440,7 +441,7 @@ impl Tensor {
     /// results are freed as soon as they are used), and `backward` runs it again with one to get
     /// the gradients of its input and of the parameters it uses. The tape keeps only the input.
     /// `f` must be deterministic and must not update state (no BatchNorm running statistics).
-    pub fn checkpoint(&self, f: Rc<dyn Fn(&Tensor) -> Tensor>) -> Tensor {
+    pub fn checkpoint(&self, f: Arc<dyn Fn(&Tensor) -> Tensor + Send + Sync>) -> Tensor {
         if !(grad_enabled() && self.tracks_grad()) {
             return f(self);
         }
@@ -452,7 +453,7 @@ impl Tensor {
             op: Op::Checkpoint(crate::ops::Checkpoint(f)),
             next: vec![Some(self.0.meta.clone())],
             shapes: vec![self.shape().to_vec()],
-            saved: RefCell::new(Some(Saved {
+            saved: Shared::new(Some(Saved {
                 inputs: vec![Some(SavedTensor::Full(self.detach()))],
                 output: None,
             })),
@@ -511,7 +512,7 @@ impl Tensor {
         self.0.layout.is_contiguous()
     }
     pub fn tracks_grad(&self) -> bool {
-        self.0.meta.requires_grad.get()
+        self.0.meta.requires_grad.load(Ordering::Relaxed)
     }
 
     /// Marks this leaf (a parameter) as trainable, or not; ops recorded afterwards follow it.
@@ -522,7 +523,7 @@ impl Tensor {
             "set_requires_grad on a non-leaf tensor {:?}",
             self.shape()
         );
-        self.0.meta.requires_grad.set(on);
+        self.0.meta.requires_grad.store(on, Ordering::Relaxed);
     }
     /// The op and inputs of the pending node whose whole output this tensor is (not a view of
     /// part of it), or None (realized, or a view).
@@ -539,8 +540,8 @@ impl Tensor {
     /// No other handle, view or pending node shares this tensor's buffer, and it covers the whole
     /// buffer contiguously: it may be written in place.
     pub(crate) fn is_sole_owner(&self) -> bool {
-        Rc::strong_count(&self.0) == 1
-            && Rc::strong_count(&self.0.storage) == 1
+        Arc::strong_count(&self.0) == 1
+            && Arc::strong_count(&self.0.storage) == 1
             && self.is_contiguous()
             && self.0.layout.offset == 0
             && layout::numel(&self.0.storage.shape) == self.numel()
