@@ -18,7 +18,8 @@ use crate::eval::report::{error_map, Grid, Report};
 use crate::infer::{InputSize, Predictor};
 use crate::model::dinosd::DinoSdConfig;
 use crate::train::config::DataSource;
-use crate::train::{build_model, run_steps, Recipe, TrainConfig, Trainer};
+use crate::train::{build_model, run_steps, Recipe, StepLoss, TrainConfig, Trainer};
+use crate::viz::chart::Series;
 use crate::viz::{auto_range, colorize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -126,8 +127,27 @@ pub struct DemoSummary {
     pub untrained: SuiteReport,
     pub trained: SuiteReport,
     pub trained_pipeline: SuiteReport,
-    pub losses: Vec<f32>,
+    /// The loss terms of each applied training step, with its step number.
+    pub losses: Vec<(u64, StepLoss)>,
     pub seconds: Vec<(String, f64)>,
+}
+
+/// The loss terms over the steps, for the report's chart.
+fn loss_series(losses: &[(u64, StepLoss)]) -> Vec<Series> {
+    let term = |name: &str, dashed: bool, f: fn(&StepLoss) -> f32| Series {
+        name: name.to_string(),
+        points: losses
+            .iter()
+            .map(|(s, l)| (*s as f64, f(l) as f64))
+            .collect(),
+        dashed,
+    };
+    vec![
+        term("SILog", false, |l| l.silog),
+        term("edge-aware smoothness", false, |l| l.smooth),
+        term("AugMix consistency (JSD)", false, |l| l.jsd),
+        term("total (weighted sum)", true, |l| l.total),
+    ]
 }
 
 fn model_config(preset: &str) -> Result<DinoSdConfig> {
@@ -440,7 +460,7 @@ pub fn run(dev: &Device, o: &DemoOptions) -> Result<DemoSummary> {
         title: "DINO-SD demo".into(),
         summary,
         grids,
-        losses: &losses,
+        loss_terms: &loss_series(&losses),
         tables: vec![
             ("Trained, no test-time pipeline".into(), &trained_rep),
             (format!("Trained, test-time pipeline {pipe}"), &pipe_rep),

@@ -37,10 +37,32 @@ fn demo_writes_every_report_section_and_a_usable_checkpoint() {
         assert!(md.contains(section), "report.md lacks {section:?}");
     }
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
-    assert!(html.contains("<svg") && html.contains("<table>") && html.contains("img/sample_1.png"));
+    for part in [
+        "<table>",
+        "img/sample_1.png",
+        "img/loss.svg",
+        "img/abs_rel.svg",
+    ] {
+        assert!(html.contains(part), "report.html lacks {part:?}");
+    }
+    assert!(md.contains("img/loss.svg") && md.contains("img/abs_rel.svg"));
+    let loss = std::fs::read_to_string(out.join("img/loss.svg")).unwrap();
+    for part in ["<svg", "optimizer step", "SILog", "total (weighted sum)"] {
+        assert!(loss.contains(part), "loss.svg lacks {part:?}");
+    }
+    let bars = std::fs::read_to_string(out.join("img/abs_rel.svg")).unwrap();
+    for part in [
+        "<svg",
+        "jpeg_compression (s3)",
+        "untrained",
+        "trained+pipeline",
+    ] {
+        assert!(bars.contains(part), "abs_rel.svg lacks {part:?}");
+    }
     for f in [
         "img/sample_0.png",
-        "img/loss.png",
+        "img/loss.svg",
+        "img/abs_rel.svg",
         "model.safetensors",
         "metrics.jsonl",
     ] {

@@ -67,8 +67,8 @@ pub fn run_cli(a: DemoArgs) -> Result<()> {
     println!("training: {}", s.steps.describe());
     println!(
         "training SILog {:.3} -> {:.3} over {} steps",
-        s.losses.first().unwrap_or(&0.0),
-        s.losses.last().unwrap_or(&0.0),
+        s.losses.first().map_or(0.0, |l| l.1.silog),
+        s.losses.last().map_or(0.0, |l| l.1.silog),
         s.losses.len()
     );
     println!(

@@ -1,11 +1,13 @@
 //! The demo's report: `report.md` and a self-contained `report.html` (images beside it under
 //! `img/`) with, per shown sample, the six input views, the predicted depth (turbo) and the error
-//! maps; the training loss curve; and the robustness tables in the layout of the paper's Table 2,
-//! the untrained model beside the trained one.
+//! maps; the training loss terms over the steps and AbsRel per condition as charts (SVG, drawn by
+//! `viz::chart`); and the robustness tables in the layout of the paper's Table 2, the untrained
+//! model beside the trained one.
 
 use super::protocol::{markdown_table, SuiteReport, SuiteRow};
 use crate::data::io::{save_image, write_atomic};
 use crate::error::Result;
+use crate::viz::chart::{grouped_bars, loss_chart, Series};
 use image::{Rgb, RgbImage};
 use std::path::Path;
 
@@ -52,77 +54,33 @@ pub fn error_map(pred: &[f32], gt: &[f32], w: usize, h: usize, max_rel: f32) -> 
     img
 }
 
-/// The loss curve as an SVG polyline (log-scaled values), for the HTML report.
-pub fn loss_svg(losses: &[f32]) -> String {
-    let (w, h, pad) = (640.0, 240.0, 36.0);
-    let vals: Vec<f64> = losses.iter().map(|&l| (l.max(1e-6) as f64).ln()).collect();
-    let (lo, hi) = vals
+/// AbsRel per condition of each column (a model or setting), as grouped bars.
+pub fn abs_rel_chart(columns: &[(&str, &SuiteReport)]) -> Result<String> {
+    let first = &columns
+        .first()
+        .ok_or_else(|| crate::error::Error::Eval("no evaluation to chart".into()))?
+        .1
+        .rows;
+    let categories: Vec<String> = first.iter().map(label).collect();
+    let series: Vec<Series> = columns
         .iter()
-        .fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
-    let span = (hi - lo).max(1e-9);
-    let n = vals.len().max(2) as f64 - 1.0;
-    let pts: Vec<String> = vals
-        .iter()
-        .enumerate()
-        .map(|(i, v)| {
-            format!(
-                "{:.1},{:.1}",
-                pad + (w - 2.0 * pad) * i as f64 / n,
-                h - pad - (h - 2.0 * pad) * (v - lo) / span
-            )
+        .map(|(name, rep)| Series {
+            name: name.to_string(),
+            points: (0..first.len())
+                .map(|i| {
+                    let v = rep.rows.get(i).map_or(f64::NAN, |r| r.metrics.abs_rel);
+                    (i as f64, v)
+                })
+                .collect(),
+            dashed: false,
         })
         .collect();
-    format!(
-        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\"><rect width=\"100%\" height=\"100%\" fill=\"white\"/>\
-         <line x1=\"{pad}\" y1=\"{b}\" x2=\"{r}\" y2=\"{b}\" stroke=\"black\"/><line x1=\"{pad}\" y1=\"{pad}\" x2=\"{pad}\" y2=\"{b}\" stroke=\"black\"/>\
-         <polyline fill=\"none\" stroke=\"#1f77b4\" stroke-width=\"1.5\" points=\"{}\"/>\
-         <text x=\"{pad}\" y=\"20\" font-size=\"12\">training SILog (log scale): {:.3} -> {:.3}</text>\
-         <text x=\"{r}\" y=\"{t}\" font-size=\"11\" text-anchor=\"end\">step {}</text></svg>",
-        pts.join(" "),
-        losses.first().copied().unwrap_or(0.0),
-        losses.last().copied().unwrap_or(0.0),
-        losses.len(),
-        b = h - pad,
-        r = w - pad,
-        t = h - 8.0,
+    grouped_bars(
+        "AbsRel per condition (lower is better)",
+        "AbsRel",
+        &categories,
+        &series,
     )
-}
-
-/// The same curve as a PNG, for the Markdown report.
-pub fn loss_png(losses: &[f32]) -> RgbImage {
-    let (w, h, pad) = (640u32, 240u32, 36u32);
-    let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
-    for x in pad..w - pad {
-        img.put_pixel(x, h - pad, Rgb([0, 0, 0]));
-    }
-    for y in pad..h - pad {
-        img.put_pixel(pad, y, Rgb([0, 0, 0]));
-    }
-    let vals: Vec<f64> = losses.iter().map(|&l| (l.max(1e-6) as f64).ln()).collect();
-    let (lo, hi) = vals
-        .iter()
-        .fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
-    let span = (hi - lo).max(1e-9);
-    let n = vals.len().max(2) as f64 - 1.0;
-    let to_px = |i: usize, v: f64| {
-        (
-            (pad as f64 + (w - 2 * pad) as f64 * i as f64 / n),
-            (h - pad) as f64 - (h - 2 * pad) as f64 * (v - lo) / span,
-        )
-    };
-    for i in 1..vals.len() {
-        let (x0, y0) = to_px(i - 1, vals[i - 1]);
-        let (x1, y1) = to_px(i, vals[i]);
-        let steps = ((x1 - x0).abs().max((y1 - y0).abs()).ceil() as usize).max(1);
-        for s in 0..=steps {
-            let t = s as f64 / steps as f64;
-            let (x, y) = (x0 + (x1 - x0) * t, y0 + (y1 - y0) * t);
-            if x >= 0.0 && y >= 0.0 && (x as u32) < w && (y as u32) < h {
-                img.put_pixel(x as u32, y as u32, Rgb([31, 119, 180]));
-            }
-        }
-    }
-    img
 }
 
 /// The side-by-side table: AbsRel / a1 / DEE of each model and setting per condition.
@@ -163,7 +121,8 @@ pub struct Report<'a> {
     pub title: String,
     pub summary: Vec<(String, String)>,
     pub grids: Vec<Grid>,
-    pub losses: &'a [f32],
+    /// The training loss terms over the optimizer steps.
+    pub loss_terms: &'a [Series],
     /// (heading, table report): the Table 2 layouts.
     pub tables: Vec<(String, &'a SuiteReport)>,
     pub comparison: Vec<(&'a str, &'a SuiteReport)>,
@@ -228,12 +187,12 @@ impl Report<'_> {
             md.push_str(&format!("### {}\n\nRows: {}. Columns: the six cameras in ring order.\n\n![{}](img/{name})\n\n", g.title, captions.join("; "), g.title));
             html.push_str(&format!("<h3>{}</h3><p>Rows: {}. Columns: the six cameras in ring order.</p><img src=\"img/{name}\">", html_escape(&g.title), html_escape(&captions.join("; "))));
         }
-        save_image(
-            &img_dir.join("loss.png"),
-            &image::DynamicImage::ImageRgb8(loss_png(self.losses)),
-        )?;
-        md.push_str("## Training loss\n\n![loss](img/loss.png)\n\n");
-        html.push_str(&format!("<h2>Training loss</h2>{}", loss_svg(self.losses)));
+        let loss = loss_chart("Training loss terms", self.loss_terms)?;
+        write_atomic(&img_dir.join("loss.svg"), loss.as_bytes())?;
+        md.push_str("## Training loss\n\n![training loss terms](img/loss.svg)\n\n");
+        html.push_str(
+            "<h2>Training loss</h2><img src=\"img/loss.svg\" alt=\"training loss terms\">",
+        );
         md.push_str("## Robustness (paper Table 2 layout)\n\n");
         html.push_str("<h2>Robustness (paper Table 2 layout)</h2>");
         for (heading, rep) in &self.tables {
@@ -255,9 +214,13 @@ impl Report<'_> {
             ));
         }
         let cmp = comparison_table(&self.comparison);
-        md.push_str(&format!("## Untrained beside trained\n\n{cmp}\n"));
+        let bars = abs_rel_chart(&self.comparison)?;
+        write_atomic(&img_dir.join("abs_rel.svg"), bars.as_bytes())?;
+        md.push_str(&format!(
+            "## Untrained beside trained\n\n![AbsRel per condition](img/abs_rel.svg)\n\n{cmp}\n"
+        ));
         html.push_str(&format!(
-            "<h2>Untrained beside trained</h2>{}</body></html>\n",
+            "<h2>Untrained beside trained</h2><img src=\"img/abs_rel.svg\" alt=\"AbsRel per condition\">{}</body></html>\n",
             md_to_html_table(&cmp)
         ));
         write_atomic(&dir.join("report.md"), md.as_bytes())?;

@@ -314,14 +314,14 @@ impl Trainer {
 
 /// Runs `tr` to `tr.cfg.steps` with a progress bar (loss terms, samples/s, ETA); appends one JSON
 /// line per step to `log` and checkpoints to `ckpt` every `checkpoint_every` steps. Returns the
-/// SILog of every applied step.
+/// loss terms of every applied step, with its step number.
 pub fn run_steps(
     tr: &mut Trainer,
     src: &dyn SurroundSource,
     log: &Path,
     ckpt: &Path,
     progress: bool,
-) -> Result<Vec<f32>> {
+) -> Result<Vec<(u64, StepLoss)>> {
     let total = tr.cfg.steps;
     let bar = crate::viz::progress_bar(total, "train", progress);
     bar.set_position(tr.step);
@@ -343,7 +343,7 @@ pub fn run_steps(
         let sps = per_step / t0.elapsed().as_secs_f64();
         let line = match outcome {
             StepOutcome::Applied(l) => {
-                losses.push(l.silog);
+                losses.push((step, l));
                 bar.set_message(format!(
                     "loss {:.4} silog {:.4} smooth {:.4} jsd {:.4} | {sps:.2} samples/s",
                     l.total, l.silog, l.smooth, l.jsd

@@ -1,10 +1,12 @@
 //! Pictures and files of predicted depth: the turbo colour map, a colourised depth image, a 16-bit
 //! PNG of depth in millimetres, and (in [`ply`]) a fused, coloured point cloud of the six views;
-//! and the commands' one style of terminal progress bar ([`progress_bar`]).
+//! the report's charts ([`chart`], SVG through plotters); and the commands' one style of terminal
+//! progress bar ([`progress_bar`]).
 //!
 //! Glossary: H x W pixels; depth maps are [`DepthMap`]s, row-major (H, W) float32 z-depth in metres,
 //! 0 (or any value that is not finite and positive) = invalid.
 
+pub mod chart;
 pub mod ply;
 pub mod turbo;
 
