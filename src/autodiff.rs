@@ -425,10 +425,10 @@ fn rule(c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
             panic!("second-order gradients of convolutions are not supported")
         }
         Op::Resample { axis, table } => {
-            let adj = table
-                .adjoint(dev)
-                .expect("upload of the adjoint resample table");
-            vec![Some(g.resample(*axis, &adj))]
+            let adj = table.adjoint.as_ref().expect(
+                "a table from ResampleTable::new carries its adjoint (adjoints are not differentiated)",
+            );
+            vec![Some(g.resample(*axis, adj))]
         }
         Op::Attention { scale } => {
             // With heads the node holds [b, N, h, d] (see Tensor::attention).

@@ -32,6 +32,21 @@ pub enum Error {
         limit: u64,
     },
 
+    #[error(
+        "out of device memory: {name} needs {bytes} bytes ({:.1} MiB), and the pool's budget of \
+         {budget} bytes ({:.1} MiB) has {in_use} bytes in use. Use smaller images or fewer samples \
+         per step, turn on activation checkpointing or half-size saved activations, or raise the \
+         budget (DINO_SD_POOL_BUDGET_MIB)",
+        *bytes as f64 / 1048576.0,
+        *budget as f64 / 1048576.0
+    )]
+    OutOfMemory {
+        name: String,
+        bytes: u64,
+        budget: u64,
+        in_use: u64,
+    },
+
     #[error("the GPU device was lost ({reason}); recreate the engine. A driver reset or a too-long dispatch causes this")]
     DeviceLost { reason: String },
 

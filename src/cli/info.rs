@@ -35,6 +35,13 @@ pub fn print_info(dev: &Device) {
         c.timestamps,
         c.pipeline_cache
     );
+    match dev.pool_budget() {
+        Some(b) => println!(
+            "memory:   pool budget: {} MiB (DINO_SD_POOL_BUDGET_MIB)",
+            b >> 20
+        ),
+        None => println!("memory:   no pool budget (DINO_SD_POOL_BUDGET_MIB sets one)"),
+    }
 }
 
 /// `dino-sd selfcheck`: the kernels (every variant with `--all`) and the backward rules against CPU

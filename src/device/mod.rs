@@ -49,6 +49,13 @@ pub struct Caps {
     pub texture_operands: bool,
 }
 
+/// A fault for `Device::inject_fault`.
+#[derive(Clone, Copy, Debug)]
+pub enum Fault {
+    /// The device is lost after this many more kernel dispatches are recorded.
+    LoseDevice { after_dispatches: u64 },
+}
+
 #[derive(Clone)]
 pub struct Device {
     pub(crate) inner: Arc<Inner>,
@@ -77,6 +84,8 @@ pub(crate) struct Inner {
     /// Operand textures, reused by shape within a byte budget.
     textures: Mutex<TextureCache>,
     texture_copies: AtomicU64,
+    /// The dispatch count at which an injected device loss happens (`Device::inject_fault`).
+    lose_at: Mutex<Option<u64>>,
     /// Whose turn it is to record and submit (`recorder::Turn`).
     pub(crate) recording: recorder::RecordLock,
 }
@@ -237,7 +246,7 @@ impl Device {
                 info,
                 limits,
                 caps,
-                pool: Pool::default(),
+                pool: pool::with_budget(pool::budget_from_env().map_err(Error::Config)?),
                 pipelines: Mutex::new(HashMap::new()),
                 layouts: Mutex::new(HashMap::new()),
                 errors,
@@ -257,6 +266,7 @@ impl Device {
                 }),
                 texture_copies: AtomicU64::new(0),
                 recording: Default::default(),
+                lose_at: Mutex::new(None),
             }),
         })
     }
@@ -333,12 +343,56 @@ impl Device {
                 limit,
             });
         }
-        Ok(pool::acquire(
-            &self.inner.pool,
-            &self.inner.device,
-            bytes,
-            name,
-        ))
+        if let Some(reason) = self.inner.lost.lock().unwrap().clone() {
+            return Err(Error::DeviceLost { reason });
+        }
+        pool::acquire(&self.inner.pool, &self.inner.device, bytes, name).map_err(|o| {
+            Error::OutOfMemory {
+                name: name.into(),
+                bytes: o.size,
+                budget: o.budget,
+                in_use: o.in_use,
+            }
+        })
+    }
+
+    /// Caps the bytes of buffers the pool may hold (None: no cap). A request past it fails with
+    /// `Error::OutOfMemory` naming the tensor, after the pool has released its free buffers; the
+    /// device stays usable for work that fits. `DINO_SD_POOL_BUDGET_MIB` sets it when a device is
+    /// created. Operand textures are outside it (`DINO_SD_TEXTURE_BUDGET_MIB`).
+    pub fn set_pool_budget(&self, bytes: Option<u64>) {
+        self.inner.pool.lock().unwrap().budget = bytes;
+    }
+
+    pub fn pool_budget(&self) -> Option<u64> {
+        self.inner.pool.lock().unwrap().budget
+    }
+
+    /// Makes a fault happen, to test what depends on recovering from one: `Fault::LoseDevice`
+    /// marks the device lost once `after_dispatches` more kernels have been recorded, as a driver
+    /// reset would; from then on every allocation, submission and readback fails with
+    /// `Error::DeviceLost`, and a new `Device` is needed.
+    pub fn inject_fault(&self, fault: Fault) {
+        match fault {
+            Fault::LoseDevice { after_dispatches } => {
+                let at = self.inner.dispatches.load(Ordering::Relaxed) + after_dispatches;
+                *self.inner.lose_at.lock().unwrap() = Some(at);
+            }
+        }
+    }
+
+    /// Fails, marking the device lost, if an injected loss falls within the `pending` dispatches
+    /// about to be submitted; fails too if the device is already lost.
+    pub(crate) fn check_before_submit(&self, pending: u64) -> Result<()> {
+        let mut at = self.inner.lose_at.lock().unwrap();
+        if at.is_some_and(|n| self.inner.dispatches.load(Ordering::Relaxed) + pending >= n) {
+            *at = None;
+            *self.inner.lost.lock().unwrap() = Some("simulated loss (Device::inject_fault)".into());
+        }
+        match self.inner.lost.lock().unwrap().clone() {
+            Some(reason) => Err(Error::DeviceLost { reason }),
+            None => Ok(()),
+        }
     }
 
     pub fn upload(&self, data: &[f32], name: &str) -> Result<PooledBuffer> {

@@ -26,6 +26,29 @@ pub(crate) struct PoolState {
     pub stats: PoolStats,
     /// Bytes of the operand textures now (kept by the texture cache, see `set_textures`).
     textures: u64,
+    /// The most bytes of buffers the pool may hold (`Device::set_pool_budget`).
+    pub budget: Option<u64>,
+}
+
+/// Why a buffer was refused: the pool would pass its budget.
+pub(crate) struct OverBudget {
+    pub size: u64,
+    pub budget: u64,
+    pub in_use: u64,
+}
+
+/// `DINO_SD_POOL_BUDGET_MIB`: the pool's budget in MiB, if set (a positive integer).
+pub(crate) fn budget_from_env() -> Result<Option<u64>, String> {
+    match std::env::var("DINO_SD_POOL_BUDGET_MIB") {
+        Err(_) => Ok(None),
+        Ok(v) => match v.trim().parse::<u64>() {
+            Ok(mib) if mib > 0 => Ok(Some(mib << 20)),
+            _ => Err(format!(
+                "DINO_SD_POOL_BUDGET_MIB={v:?} is not a positive whole number of MiB; \
+                 set it to, for example, 4096, or unset it for no budget"
+            )),
+        },
+    }
 }
 
 impl PoolState {
@@ -45,6 +68,14 @@ impl PoolState {
 }
 
 pub(crate) type Pool = Arc<Mutex<PoolState>>;
+
+/// An empty pool that may hold at most `budget` bytes of buffers (None: no cap).
+pub(crate) fn with_budget(budget: Option<u64>) -> Pool {
+    Arc::new(Mutex::new(PoolState {
+        budget,
+        ..Default::default()
+    }))
+}
 
 /// Rounds a request up to its bucket: powers of two up to 1 MiB, then eighths of a power of two, so
 /// that at most 12.5% is wasted on large tensors.
@@ -85,13 +116,37 @@ impl Drop for PooledBuffer {
     }
 }
 
-pub(crate) fn acquire(pool: &Pool, device: &wgpu::Device, bytes: u64, label: &str) -> PooledBuffer {
+/// A buffer of at least `bytes` from the pool: a free one of its bucket, or a new one. Under a
+/// budget, a new buffer that would pass it first releases the free buffers of other sizes (as
+/// PyTorch's caching allocator empties its cache before it reports out of memory); if it would
+/// still pass the budget, nothing is allocated and the shortfall is returned.
+pub(crate) fn acquire(
+    pool: &Pool,
+    device: &wgpu::Device,
+    bytes: u64,
+    label: &str,
+) -> Result<PooledBuffer, OverBudget> {
     let size = bucket_size(bytes);
     let mut p = pool.lock().unwrap();
     let reused = p.free.get_mut(&size).and_then(|v| v.pop());
     let buffer = match reused {
         Some(b) => b,
         None => {
+            if let Some(budget) = p.budget {
+                if p.stats.allocated_bytes + size > budget {
+                    // Dropped, not destroyed: a submission still in flight may use them.
+                    let freed: u64 = p.free.iter().map(|(s, v)| s * v.len() as u64).sum();
+                    p.free.clear();
+                    p.stats.allocated_bytes -= freed;
+                }
+                if p.stats.allocated_bytes + size > budget {
+                    return Err(OverBudget {
+                        size,
+                        budget,
+                        in_use: p.stats.in_use_bytes,
+                    });
+                }
+            }
             p.stats.allocated_bytes += size;
             p.stats.created += 1;
             device.create_buffer(&wgpu::BufferDescriptor {
@@ -106,11 +161,11 @@ pub(crate) fn acquire(pool: &Pool, device: &wgpu::Device, bytes: u64, label: &st
     };
     p.stats.in_use_bytes += size;
     p.note_peak();
-    PooledBuffer {
+    Ok(PooledBuffer {
         buffer: Some(buffer),
         size,
         pool: pool.clone(),
-    }
+    })
 }
 
 /// Destroys every free buffer (the pool keeps no memory afterwards).

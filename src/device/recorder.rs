@@ -183,6 +183,11 @@ impl Recorder {
             self.hold.clear();
             return Ok(());
         }
+        if let Err(e) = self.dev.check_before_submit(self.dispatched as u64) {
+            self.recorded.clear();
+            self.hold.clear();
+            return Err(e);
+        }
         let inner = &self.dev.inner;
         inner.queue.write_buffer(
             self.params_buf.buffer(),

@@ -70,7 +70,8 @@ pub struct ResampleTable {
     pub taps: usize,
     /// (out_len, taps, 2): source index (as f32) and weight.
     pub table: Tensor,
-    pub adjoint: std::sync::OnceLock<Arc<ResampleTable>>,
+    /// The transposed table (None on a transposed table itself: it is not differentiated).
+    pub adjoint: Option<Arc<ResampleTable>>,
     pub host: Vec<(u32, f32)>,
 }
 

@@ -152,12 +152,27 @@ pub fn table_1d(
 }
 
 impl ResampleTable {
+    /// The table with its transposed table (for the backward pass), both uploaded now, so the
+    /// backward pass needs no upload that could fail.
     pub fn new(
         dev: &crate::device::Device,
         in_len: usize,
         out_len: usize,
         taps: usize,
         host: Vec<(u32, f32)>,
+    ) -> Result<Arc<Self>> {
+        let (adj_taps, adj_host) = transpose(in_len, out_len, taps, &host);
+        let adjoint = ResampleTable::upload(dev, out_len, in_len, adj_taps, adj_host, None)?;
+        ResampleTable::upload(dev, in_len, out_len, taps, host, Some(adjoint))
+    }
+
+    fn upload(
+        dev: &crate::device::Device,
+        in_len: usize,
+        out_len: usize,
+        taps: usize,
+        host: Vec<(u32, f32)>,
+        adjoint: Option<Arc<ResampleTable>>,
     ) -> Result<Arc<Self>> {
         let flat: Vec<f32> = host.iter().flat_map(|&(i, w)| [i as f32, w]).collect();
         let table = Tensor::from_slice(dev, &flat, &[out_len, taps, 2])?;
@@ -166,37 +181,38 @@ impl ResampleTable {
             out_len,
             taps,
             table,
-            adjoint: Default::default(),
+            adjoint,
             host,
         }))
     }
+}
 
-    /// The transposed table (input position i gathers every output tap that read it).
-    pub fn adjoint(&self, dev: &crate::device::Device) -> Result<Arc<ResampleTable>> {
-        if let Some(a) = self.adjoint.get() {
-            return Ok(a.clone());
-        }
-        let mut rows: Vec<Vec<(u32, f32)>> = vec![Vec::new(); self.in_len];
-        for j in 0..self.out_len {
-            for t in 0..self.taps {
-                let (i, w) = self.host[j * self.taps + t];
-                if w != 0.0 {
-                    rows[i as usize].push((j as u32, w));
-                }
+/// The transposed taps of a table (input position i gathers every output tap that read it), padded
+/// to one width: (taps, host table).
+fn transpose(
+    in_len: usize,
+    out_len: usize,
+    taps: usize,
+    host: &[(u32, f32)],
+) -> (usize, Vec<(u32, f32)>) {
+    let mut rows: Vec<Vec<(u32, f32)>> = vec![Vec::new(); in_len];
+    for j in 0..out_len {
+        for t in 0..taps {
+            let (i, w) = host[j * taps + t];
+            if w != 0.0 {
+                rows[i as usize].push((j as u32, w));
             }
         }
-        let taps = rows.iter().map(Vec::len).max().unwrap_or(0).max(1);
-        let host: Vec<(u32, f32)> = rows
-            .into_iter()
-            .flat_map(|mut r| {
-                r.resize(taps, (0, 0.0));
-                r
-            })
-            .collect();
-        let a = ResampleTable::new(dev, self.out_len, self.in_len, taps, host)?;
-        let _ = self.adjoint.set(a.clone());
-        Ok(a)
     }
+    let width = rows.iter().map(Vec::len).max().unwrap_or(0).max(1);
+    let table = rows
+        .into_iter()
+        .flat_map(|mut r| {
+            r.resize(width, (0, 0.0));
+            r
+        })
+        .collect();
+    (width, table)
 }
 
 impl Tensor {
