@@ -315,6 +315,8 @@ fn measure_step(dev: &Device, cfg: &TrainConfig, src: &SurroundDataset) -> Resul
 
 pub fn run(dev: &Device, o: &DemoOptions) -> Result<DemoSummary> {
     validate(o)?;
+    // One demo per output directory at a time (a second one stops here with an error).
+    let _lock = crate::data::outdir::lock(&o.out, "demo")?;
     let mut seconds = Vec::new();
     let t = Instant::now();
     let data_dir = match &o.data {

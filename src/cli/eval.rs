@@ -101,10 +101,10 @@ pub fn run(a: EvalArgs) -> Result<()> {
         ),
         None => None,
     };
-    if let Some(out) = &a.out {
-        std::fs::create_dir_all(out)
-            .with_context(|| format!("{}: cannot create", out.display()))?;
-    }
+    let _lock = match &a.out {
+        Some(out) => Some(dino_sd::data::outdir::lock(out, "eval")?),
+        None => None,
+    };
     let data = SurroundDataset::open(&a.data, &a.split, None)?;
     let dev = Device::new()?;
     let mut pred = Predictor::from_checkpoint(&dev, &a.weights)?

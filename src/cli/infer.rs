@@ -204,15 +204,16 @@ fn parse_range(s: &str) -> Result<(f32, f32)> {
     Ok((a, b))
 }
 
-/// Creates `out` and proves a file can be written and renamed in it.
-fn check_out_dir(out: &Path) -> Result<()> {
-    std::fs::create_dir_all(out)
-        .with_context(|| format!("--out {}: cannot create the output folder", out.display()))?;
+/// Creates and locks `out` (one process per output folder), and proves a file can be written and
+/// renamed in it.
+fn check_out_dir(out: &Path) -> Result<dino_sd::data::outdir::OutputLock> {
+    let lock = dino_sd::data::outdir::lock(out, "infer")
+        .with_context(|| format!("--out {}", out.display()))?;
     let probe = out.join(".dino-sd-write-probe");
     write_atomic(&probe, b"ok")
         .with_context(|| format!("--out {}: the output folder is not writable", out.display()))?;
     std::fs::remove_file(&probe).ok();
-    Ok(())
+    Ok(lock)
 }
 
 /// Reads and checks the images and the calibration.
@@ -337,7 +338,7 @@ fn run_dataset(args: &InferArgs, root: &Path) -> Result<()> {
         .map(|f| RigCalib::from_file(f))
         .transpose()?;
     let predictor = load_predictor(args)?;
-    check_out_dir(&args.out)?;
+    let _lock = check_out_dir(&args.out)?;
     let bar = dino_sd::viz::progress_bar(ds.tokens.len() as u64, "infer", true);
     let t_pred = Instant::now();
     for (i, token) in ds.tokens.iter().enumerate() {
@@ -409,7 +410,7 @@ pub fn run(args: InferArgs) -> Result<()> {
     let predictor = load_predictor(&args)?;
     let (w, h) = (job.views[0].width(), job.views[0].height());
     let ((mh, mw), region) = predictor.plan(w, h)?;
-    check_out_dir(&args.out)?;
+    let _lock = check_out_dir(&args.out)?;
     eprintln!(
         "predicting six {w}x{h} views at {mw}x{mh} (region {}x{} at {},{}){}",
         region.width,

@@ -46,8 +46,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         tr.cfg.steps = epochs * src.len().div_ceil(per_step) as u64;
     }
     let out = tr.cfg.out.clone();
-    std::fs::create_dir_all(&out)
-        .with_context(|| format!("{}: cannot create the output directory", out.display()))?;
+    let _lock = dino_sd::data::outdir::lock(&out, "train")?;
     let ckpt = out.join("checkpoint.safetensors");
     println!(
         "training {} steps from step {} on {} samples; checkpoints to {}",

@@ -8,6 +8,7 @@ pub mod io;
 pub mod nuscenes;
 pub mod nuscenes_gt;
 pub mod nuscenes_write;
+pub mod outdir;
 pub mod preprocess;
 pub mod sample;
 pub mod synth;
