@@ -183,28 +183,31 @@ fn clean_mixing_is_a_convex_combination() {
 fn augmix_is_deterministic_per_seed() {
     let input = load("input.png");
     for aug in [AugMix::paper(), AugMix::reference()] {
-        let a = aug.apply(&input, &mut Rng::new(7));
+        let a = aug.apply(&input, &mut Rng::new(7)).unwrap();
         assert_eq!(
             a,
-            aug.apply(&input, &mut Rng::new(7)),
+            aug.apply(&input, &mut Rng::new(7)).unwrap(),
             "same seed, same image"
         );
         assert_ne!(
             a,
-            aug.apply(&input, &mut Rng::new(8)),
+            aug.apply(&input, &mut Rng::new(8)).unwrap(),
             "another seed, another image"
         );
         assert_eq!(a.dimensions(), input.dimensions());
-        let f = aug.apply_f32(&input, &mut Rng::new(7));
+        let f = aug.apply_f32(&input, &mut Rng::new(7)).unwrap();
         assert_eq!(f.len(), 56 * 40 * 3);
         assert!(f.iter().all(|v| (0.0..=1.0).contains(v)));
     }
     // Resuming from a stored state continues the same stream.
     let mut rng = Rng::new(11);
     let aug = AugMix::paper();
-    aug.apply(&input, &mut rng);
+    aug.apply(&input, &mut rng).unwrap();
     let mut resumed = Rng::from_state(rng.state()).unwrap();
-    assert_eq!(aug.apply(&input, &mut rng), aug.apply(&input, &mut resumed));
+    assert_eq!(
+        aug.apply(&input, &mut rng).unwrap(),
+        aug.apply(&input, &mut resumed).unwrap()
+    );
 }
 
 #[test]

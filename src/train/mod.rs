@@ -127,13 +127,12 @@ impl Trainer {
             clean.extend(views.iter().map(rgb_f32));
             if let Some(am) = &self.augmix {
                 for a in aug.iter_mut() {
-                    a.extend(views.iter().map(|v| {
-                        if am.reference_quirks {
-                            rgb_f32(&am.apply(v, &mut rng))
-                        } else {
-                            am.apply_f32(v, &mut rng)
-                        }
-                    }));
+                    for v in &views {
+                        a.push(match am.reference_quirks {
+                            true => rgb_f32(&am.apply(v, &mut rng)?),
+                            false => am.apply_f32(v, &mut rng)?,
+                        });
+                    }
                 }
             }
             gts.extend(gt);

@@ -272,33 +272,32 @@ impl AugMix {
         out
     }
 
-    /// Draws the mixing, then the chains, in augmix.py's order.
-    fn sample(&self, img: &RgbImage, rng: &mut Rng) -> (Mixing, Vec<RgbImage>) {
-        if let Err(e) = self.validate() {
-            panic!("{e}");
-        }
+    /// Draws the mixing, then the chains, in augmix.py's order (after checking the settings: the
+    /// fields are public, so a caller may have changed them since `validate`).
+    fn sample(&self, img: &RgbImage, rng: &mut Rng) -> Result<(Mixing, Vec<RgbImage>)> {
+        self.validate()?;
         let mixing = self.sample_mixing(rng);
         let chains = (0..self.width).map(|_| self.chain(img, rng)).collect();
-        (mixing, chains)
+        Ok((mixing, chains))
     }
 
-    /// One AugMix sample of `img`, as 8-bit RGB.
-    pub fn apply(&self, img: &RgbImage, rng: &mut Rng) -> RgbImage {
-        let (mixing, chains) = self.sample(img, rng);
-        self.mix(img, &chains, &mixing)
+    /// One AugMix sample of `img`, as 8-bit RGB; an error if the settings are invalid.
+    pub fn apply(&self, img: &RgbImage, rng: &mut Rng) -> Result<RgbImage> {
+        let (mixing, chains) = self.sample(img, rng)?;
+        Ok(self.mix(img, &chains, &mixing))
     }
 
     /// One AugMix sample as HWC f32 in [0, 1]: unquantised in the clean form, the uint8 result / 255 with quirks.
-    pub fn apply_f32(&self, img: &RgbImage, rng: &mut Rng) -> Vec<f32> {
-        let (mixing, chains) = self.sample(img, rng);
-        if self.reference_quirks {
+    pub fn apply_f32(&self, img: &RgbImage, rng: &mut Rng) -> Result<Vec<f32>> {
+        let (mixing, chains) = self.sample(img, rng)?;
+        Ok(if self.reference_quirks {
             mix_reference(img, &chains, &mixing)
                 .iter()
                 .map(|&v| v as f32 / 255.0)
                 .collect()
         } else {
             mix_clean_f32(img, &chains, &mixing)
-        }
+        })
     }
 
     /// Mixes given chains with given coefficients (the deterministic half of `apply`).
