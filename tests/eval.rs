@@ -59,7 +59,7 @@ fn eval_command_prints_table_and_writes_json() {
             "--severity",
             "1,3",
         ];
-        args.extend(["--denoise", "nlm", "--equalize", "cv2", "--flip-tta"]);
+        args.extend(["--denoise", "nlm", "--equalize", "cv2"]);
         args.extend(extra);
         eval(&args)
     };
@@ -90,6 +90,60 @@ fn eval_command_prints_table_and_writes_json() {
         String::from_utf8_lossy(&o.stdout).contains("mCE 100.00%"),
         "{}",
         String::from_utf8_lossy(&o.stdout)
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// The defaults follow the RoboDrive track-4 protocol and the authors' test runner: relative depth
+/// (per-image median scaling) and flip TTA, unless `--scale-aware` / `--no-flip-tta`; eval.json
+/// carries both protocols of the same predictions either way.
+#[test]
+fn eval_scores_relative_depth_with_flip_tta_by_default() {
+    let Some(dev) = dev() else { return };
+    let dir = scratch("defaults");
+    let ckpt = fixture(&dir, dev);
+    let data = dir.join("data");
+    let run = |tag: &str, extra: &[&str]| -> (serde_json::Value, String) {
+        let out = dir.join(tag);
+        let mut args = vec![
+            "--weights",
+            ckpt.to_str().unwrap(),
+            "--data",
+            data.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend(extra);
+        let o = eval(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let json = std::fs::read_to_string(out.join("eval.json")).unwrap();
+        (
+            serde_json::from_str(&json).unwrap(),
+            String::from_utf8_lossy(&o.stdout).to_string(),
+        )
+    };
+    let (default, text) = run("default", &[]);
+    let (metric, _) = run("scale-aware", &["--scale-aware"]);
+    let (no_flip, no_flip_text) = run("no-flip", &["--no-flip-tta"]);
+    let row = |v: &serde_json::Value| v["rows"][0].clone();
+    let abs = |m: &serde_json::Value| m["abs_rel"].as_f64().unwrap();
+    let (d, m) = (row(&default), row(&metric));
+    assert_eq!(d["protocol"], "relative");
+    assert_eq!(m["protocol"], "scale-aware");
+    assert_eq!(d["metrics"], d["relative"]);
+    assert_eq!(m["metrics"], m["scale_aware"]);
+    // One set of predictions, two scores: the runs agree protocol by protocol.
+    assert_eq!(d["relative"], m["relative"]);
+    assert_eq!(d["scale_aware"], m["scale_aware"]);
+    assert!(
+        (abs(&d["relative"]) - abs(&d["scale_aware"])).abs() > 1e-6,
+        "median scaling changed nothing: {d}"
+    );
+    assert!(text.contains("relative (per-image median scaling") && text.contains("flip TTA on"));
+    assert!(no_flip_text.contains("flip TTA off"));
+    assert!(
+        (abs(&row(&no_flip)["relative"]) - abs(&d["relative"])).abs() > 1e-9,
+        "--no-flip-tta changed nothing"
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }

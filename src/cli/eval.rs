@@ -36,15 +36,18 @@ pub struct EvalArgs {
     pub denoise: String,
     #[arg(long, default_value = "none")]
     pub equalize: String,
-    /// Per-image median scaling (scale-ambiguous protocol).
+    /// Relative depth: per-image median scaling, the RoboDrive track-4 protocol (the default;
+    /// eval.json carries both protocols either way).
     #[arg(long, conflicts_with = "scale_aware")]
     pub median_scaling: bool,
-    /// Metric depth as predicted (the default).
+    /// Score metric depth as predicted instead of relative depth.
     #[arg(long)]
     pub scale_aware: bool,
+    /// Turn off flip test-time augmentation (on by default, as the authors' test runner applies it).
     #[arg(long)]
-    pub flip_tta: bool,
-    /// Multiply depth by fx / F (the authors' focal scaling with F = 500).
+    pub no_flip_tta: bool,
+    /// Multiply depth by fx / F, with fx the focal length at the network input (the authors'
+    /// focal scaling with F = 500).
     #[arg(long)]
     pub focal_scale: Option<f32>,
     #[arg(long, default_value_t = 0.1)]
@@ -109,7 +112,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let dev = Device::new()?;
     let mut pred = Predictor::from_checkpoint(&dev, &a.weights)?
         .with_pipeline(pipeline)
-        .with_flip_tta(a.flip_tta);
+        .with_flip_tta(!a.no_flip_tta);
     if let Some(s) = &a.input_size {
         let (w, h) = parse_size(s)?;
         pred = pred.with_input(InputSize::fixed(h as usize, w as usize)?);
@@ -118,7 +121,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         metrics: EvalOptions {
             min_depth: a.min_depth,
             max_depth: a.max_depth,
-            median_scaling: a.median_scaling,
+            median_scaling: !a.scale_aware,
             pred_scale: 1.0,
         },
         focal_scale: a.focal_scale,
@@ -141,8 +144,16 @@ pub fn run(a: EvalArgs) -> Result<()> {
         },
     )?;
     bar.finish_and_clear();
+    let protocol = match a.scale_aware {
+        true => "scale-aware (metric depth as predicted)",
+        false => "relative (per-image median scaling, RoboDrive track 4)",
+    };
     let md = format!(
-        "{}\n{}{}\nGround truth: {}.\n",
+        "Depth scored: {protocol}; flip TTA {}.\n\n{}\n{}{}\nGround truth: {}.\n",
+        match a.no_flip_tta {
+            true => "off",
+            false => "on",
+        },
         markdown_table(&report.rows),
         report
             .mrr

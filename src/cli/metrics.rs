@@ -1,4 +1,4 @@
-//! `dino-sd metrics --pred P.npy --gt G.npy [--median-scaling] [--min 0.1] [--max 80]`: the seven
+//! `dino-sd metrics --pred P.npy --gt G.npy [--scale-aware] [--min 0.1] [--max 80]`: the seven
 //! SurroundDepth metrics of one prediction / ground-truth pair, as one JSON line.
 
 use anyhow::{bail, Result};
@@ -14,9 +14,12 @@ pub struct MetricsArgs {
     /// Ground-truth depth (.npy, H x W, 0 = no data).
     #[arg(long)]
     pub gt: PathBuf,
-    /// Scale-ambiguous protocol: multiply the prediction by median(gt) / median(pred) first.
-    #[arg(long)]
+    /// Relative depth (the default): multiply the prediction by median(gt) / median(pred) first.
+    #[arg(long, conflicts_with = "scale_aware")]
     pub median_scaling: bool,
+    /// Score the prediction as metric depth, without median scaling.
+    #[arg(long)]
+    pub scale_aware: bool,
     /// Lower depth bound (mask and clamp).
     #[arg(long = "min", default_value_t = NUSC_MIN_DEPTH)]
     pub min_depth: f32,
@@ -46,7 +49,7 @@ pub fn run(args: MetricsArgs) -> Result<()> {
     let opts = EvalOptions {
         min_depth: args.min_depth,
         max_depth: args.max_depth,
-        median_scaling: args.median_scaling,
+        median_scaling: !args.scale_aware,
         pred_scale: 1.0,
     };
     let e = evaluate(

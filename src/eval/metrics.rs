@@ -108,7 +108,8 @@ pub fn compute_errors(gt: &[f32], pred: &[f32]) -> DepthMetrics {
 pub struct EvalOptions {
     pub min_depth: f32,
     pub max_depth: f32,
-    /// Scale-ambiguous protocol (per-image median ratio); false = scale-aware.
+    /// Relative depth, the RoboDrive track-4 protocol (per-image median ratio, the default);
+    /// false = scale-aware (metric depth as predicted).
     pub median_scaling: bool,
     /// Factor applied to the resized prediction before masking (`fx / focal_scale`), 1 for none.
     pub pred_scale: f32,
@@ -119,7 +120,7 @@ impl Default for EvalOptions {
         EvalOptions {
             min_depth: NUSC_MIN_DEPTH,
             max_depth: NUSC_MAX_DEPTH,
-            median_scaling: false,
+            median_scaling: true,
             pred_scale: 1.0,
         }
     }

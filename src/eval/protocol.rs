@@ -55,9 +55,14 @@ pub struct ConditionResult {
     pub condition: String,
     pub severity: Option<u8>,
     pub pipeline: String,
-    /// Mean over the six cameras of the per-camera means.
+    /// Which protocol `metrics` follows: "relative" (per-image median scaling) or "scale-aware".
+    pub protocol: String,
+    /// Mean over the six cameras of the per-camera means, in the chosen protocol.
     pub metrics: DepthMetrics,
     pub dee: f64,
+    /// The same predictions scored with both protocols.
+    pub relative: DepthMetrics,
+    pub scale_aware: DepthMetrics,
     pub per_camera: Vec<(String, DepthMetrics)>,
     pub images: usize,
     /// How the prediction met the ground truth (resolution handling), for the report.
@@ -95,7 +100,23 @@ pub fn prepare_views(
     Ok((sample, views))
 }
 
-/// Evaluates `pred` on every sample of `data` under `cond`.
+/// The factor `fx / F` of the authors' focal scaling, with fx the focal length at the network
+/// input: the stored image's `fx` times the input width over the width of the region shown to the
+/// model (`region_width` pixels resized to `input_width`).
+pub fn focal_factor(fx: f64, region_width: u32, input_width: usize, focal_scale: f32) -> f32 {
+    (fx * input_width as f64 / region_width as f64 / focal_scale as f64) as f32
+}
+
+/// "relative" or "scale-aware".
+fn protocol_name(m: &EvalOptions) -> &'static str {
+    match m.median_scaling {
+        true => "relative",
+        false => "scale-aware",
+    }
+}
+
+/// Evaluates `pred` on every sample of `data` under `cond`, scoring each prediction with both
+/// protocols (`opts.metrics.median_scaling` picks the one reported as `metrics`).
 pub fn evaluate_condition(
     pred: &Predictor,
     data: &SurroundDataset,
@@ -103,17 +124,20 @@ pub fn evaluate_condition(
     opts: &ProtocolOptions,
     mut progress: impl FnMut(),
 ) -> Result<ConditionResult> {
-    let mut per_cam: Vec<Vec<DepthMetrics>> = vec![Vec::new(); 6];
+    // Per camera, per protocol (0: the chosen one, 1: the other).
+    let mut per_cam: Vec<[Vec<DepthMetrics>; 2]> = vec![Default::default(); 6];
     let mut note = String::new();
     for i in 0..data.tokens.len() {
         let (sample, views) = prepare_views(data, i, cond, opts)?;
         let depths = pred.predict(&views)?;
         let (w, h) = (depths[0].width, depths[0].height);
+        let ((_, input_w), region) = pred.plan(views[0].width(), views[0].height())?;
         for (v, view) in sample.views.iter().enumerate() {
             let mut m = opts.metrics;
             if let Some(fs) = opts.focal_scale {
-                // fx of the stored image, as the authors scale by the camera's focal length.
-                m.pred_scale = (view.intrinsics.x_axis.x as f32) / fs;
+                // The authors scale by fx of the network input (the camera's fx resized with it).
+                m.pred_scale =
+                    focal_factor(view.intrinsics.x_axis.x as f64, region.width, input_w, fs);
             }
             let gt = &view.depth;
             if note.is_empty() {
@@ -123,40 +147,57 @@ pub fn evaluate_condition(
                     format!("prediction {h}x{w} resized bilinearly (cv2.resize convention) to the ground truth's {}x{}", gt.height, gt.width)
                 };
             }
-            let e = evaluate(
-                DepthMap {
-                    h,
-                    w,
-                    data: &depths[v].data,
-                },
-                DepthMap {
-                    h: gt.height,
-                    w: gt.width,
-                    data: &gt.data,
-                },
-                &m,
-            )?;
-            per_cam[v].push(e.metrics);
+            let other = EvalOptions {
+                median_scaling: !m.median_scaling,
+                ..m
+            };
+            for (k, o) in [m, other].iter().enumerate() {
+                let e = evaluate(
+                    DepthMap {
+                        h,
+                        w,
+                        data: &depths[v].data,
+                    },
+                    DepthMap {
+                        h: gt.height,
+                        w: gt.width,
+                        data: &gt.data,
+                    },
+                    o,
+                )?;
+                per_cam[v][k].push(e.metrics);
+            }
         }
         progress();
     }
-    if per_cam[0].is_empty() {
+    if per_cam[0][0].is_empty() {
         return Err(Error::Eval("the split has no samples".into()));
     }
-    let cams: Vec<DepthMetrics> = per_cam.iter().map(|c| DepthMetrics::mean(c)).collect();
-    let metrics = DepthMetrics::mean(&cams);
+    let cams = |k: usize| -> Vec<DepthMetrics> {
+        per_cam.iter().map(|c| DepthMetrics::mean(&c[k])).collect()
+    };
+    let (chosen, other) = (cams(0), cams(1));
+    let metrics = DepthMetrics::mean(&chosen);
+    let alternate = DepthMetrics::mean(&other);
+    let (relative, scale_aware) = match opts.metrics.median_scaling {
+        true => (metrics, alternate),
+        false => (alternate, metrics),
+    };
     Ok(ConditionResult {
         condition: cond.name(),
         severity: cond.severity(),
         pipeline: pipeline_name(&pred.pipeline),
+        protocol: protocol_name(&opts.metrics).into(),
         dee: metrics.dee(),
         metrics,
+        relative,
+        scale_aware,
         per_camera: Camera::RING
             .iter()
-            .zip(cams)
+            .zip(chosen)
             .map(|(c, m)| (c.name().to_string(), m))
             .collect(),
-        images: per_cam.iter().map(Vec::len).sum(),
+        images: per_cam.iter().map(|c| c[0].len()).sum(),
         resolution_note: note,
     })
 }
@@ -206,8 +247,16 @@ pub struct SuiteRow {
     pub condition: String,
     pub severity: Option<u8>,
     pub pipeline: String,
+    /// The protocol of `metrics` and `dee` ("relative" or "scale-aware").
+    #[serde(default)]
+    pub protocol: String,
     pub metrics: DepthMetrics,
     pub dee: f64,
+    /// Both protocols' metrics of the same predictions.
+    #[serde(default)]
+    pub relative: DepthMetrics,
+    #[serde(default)]
+    pub scale_aware: DepthMetrics,
 }
 
 impl From<&ConditionResult> for SuiteRow {
@@ -216,8 +265,11 @@ impl From<&ConditionResult> for SuiteRow {
             condition: r.condition.clone(),
             severity: r.severity,
             pipeline: r.pipeline.clone(),
+            protocol: r.protocol.clone(),
             metrics: r.metrics,
             dee: r.dee,
+            relative: r.relative,
+            scale_aware: r.scale_aware,
         }
     }
 }
@@ -320,4 +372,24 @@ pub fn parse_conditions(corruptions: &str, severities: &[u8]) -> Result<Vec<Cond
         .iter()
         .flat_map(|&k| severities.iter().map(move |&s| Condition::Corrupt(k, s)))
         .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::focal_factor;
+
+    /// nuScenes CAM_FRONT (fx 1266.417 at 1600 wide) resized whole to the 532-wide network input:
+    /// fx there is 1266.417 * 532 / 1600 = 421.0837, over F = 500 that is 0.842167; a centre crop
+    /// 1064 wide resized to 532 halves fx instead.
+    #[test]
+    fn focal_scale_uses_fx_at_the_network_input() {
+        let f = focal_factor(1266.417, 1600, 532, 500.0);
+        assert!((f - 0.842_167_3).abs() < 1e-6, "{f}");
+        let f = focal_factor(1266.417, 1064, 532, 500.0);
+        assert!((f - 1.266_417).abs() < 1e-6, "{f}");
+        // The stored image's own fx would have given 2.53: about 3x the network's.
+        assert!(
+            (1266.417 / 500.0 / focal_factor(1266.417, 1600, 532, 500.0) - 3.0075).abs() < 1e-3
+        );
+    }
 }
