@@ -193,7 +193,7 @@ fn train_config(o: &DemoOptions, data: &Path, steps: u64) -> Result<TrainConfig>
 /// The paper's test-time pipeline: Donoho wavelet denoising (VisuShrink) then per-channel equalisation.
 pub fn paper_pipeline() -> Pipeline {
     Pipeline {
-        denoise: Denoise::WaveletVisu,
+        denoise: Denoise::WaveletVisuGated,
         equalize: Equalize::Cv2,
     }
 }

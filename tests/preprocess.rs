@@ -283,6 +283,27 @@ fn nlm_and_wavelet_speed_at_dino_sd_resolution() {
     }
 }
 
+/// The gated wavelet denoiser (the paper's denoiser behind the authors' gate): a clean image comes
+/// back byte-identical, a noisy one is what the ungated VisuShrink makes of it; the gate is the
+/// authors' (mean skimage sigma > 0.01), checked on both fixtures' measured sigma.
+#[test]
+fn gated_wavelet_leaves_clean_images_untouched() {
+    use dino_sd::data::preprocess::{sigma::mean_sigma_rgb, NOISE_GATE};
+    let clean = image("clean_48x64");
+    let noisy = image("noisy_48x64");
+    assert!(mean_sigma_rgb(&clean) <= NOISE_GATE, "the clean fixture reads as noisy");
+    assert!(mean_sigma_rgb(&noisy) > NOISE_GATE, "the noisy fixture reads as clean");
+    assert_eq!(Denoise::WaveletVisuGated.apply(&clean), clean);
+    assert_ne!(Denoise::WaveletVisu.apply(&clean), clean, "VisuShrink alone changes it");
+    let out = Denoise::WaveletVisuGated.apply(&noisy);
+    assert_ne!(out, noisy);
+    assert_eq!(out, Denoise::WaveletVisu.apply(&noisy));
+    assert_eq!(
+        Denoise::from_name("wavelet-visu-gated").unwrap(),
+        Denoise::WaveletVisuGated
+    );
+}
+
 // ---- the commands ----
 
 fn cli(args: &[&str]) -> (bool, String, String) {
@@ -402,7 +423,8 @@ fn cli_errors_are_clear() {
     let out = out.to_str().unwrap();
     let (ok, _, err) = cli(&["preprocess", "--denoise", "bilateral", inp, out]);
     assert!(
-        !ok && err.contains("bilateral") && err.contains("none, wavelet-bayes, wavelet-visu, nlm"),
+        !ok && err.contains("bilateral")
+            && err.contains("none, wavelet-bayes, wavelet-visu, wavelet-visu-gated, nlm"),
         "{err}"
     );
     let (ok, _, err) = cli(&["preprocess", "--equalize", "clahe", inp, out]);

@@ -46,7 +46,7 @@ pub struct InferArgs {
     /// Output folder (created if missing).
     #[arg(long)]
     pub out: PathBuf,
-    /// none | wavelet-bayes | wavelet-visu | nlm (DINO-SD's test-time denoiser).
+    /// none | wavelet-bayes | wavelet-visu | wavelet-visu-gated | nlm (DINO-SD's test-time denoiser).
     #[arg(long, default_value = "none")]
     pub denoise: String,
     /// none | cv2 (DINO-SD's) | pil.

@@ -8,7 +8,8 @@ use std::path::{Path, PathBuf};
 
 #[derive(clap::Args)]
 pub struct PreprocessArgs {
-    /// none | wavelet-bayes | wavelet-visu | nlm (DINO-SD's: NL-means when the mean sigma > 0.01).
+    /// none | wavelet-bayes | wavelet-visu | wavelet-visu-gated | nlm (the gated ones denoise only
+    /// when the mean sigma > 0.01, as DINO-SD's code does).
     #[arg(long, default_value = "none")]
     pub denoise: String,
     /// none | cv2 (cv2.equalizeHist per channel, DINO-SD's) | pil (PIL.ImageOps.equalize).

@@ -137,15 +137,21 @@ pub enum Denoise {
     WaveletBayes,
     /// `denoise_wavelet(img, channel_axis=-1, method='VisuShrink')` with skimage defaults.
     WaveletVisu,
+    /// [`Denoise::WaveletVisu`] behind the authors' gate (`denoise.py::needs_denoising`): only
+    /// when the mean estimated sigma exceeds [`NOISE_GATE`], else the image unchanged. The paper
+    /// names Donoho wavelet shrinkage as its denoiser; the gate is the authors' code's, with its
+    /// estimator and threshold, so that clean images pass through untouched.
+    WaveletVisuGated,
     /// DINO-SD `universal_denoise_pil` behind `needs_denoising`.
     Nlm,
 }
 
 impl Denoise {
-    pub const ALL: [Denoise; 4] = [
+    pub const ALL: [Denoise; 5] = [
         Denoise::None,
         Denoise::WaveletBayes,
         Denoise::WaveletVisu,
+        Denoise::WaveletVisuGated,
         Denoise::Nlm,
     ];
 
@@ -154,6 +160,7 @@ impl Denoise {
             Denoise::None => "none",
             Denoise::WaveletBayes => "wavelet-bayes",
             Denoise::WaveletVisu => "wavelet-visu",
+            Denoise::WaveletVisuGated => "wavelet-visu-gated",
             Denoise::Nlm => "nlm",
         }
     }
@@ -165,7 +172,8 @@ impl Denoise {
             .ok_or_else(|| unknown("denoise method", name, Denoise::ALL.map(Denoise::name)))
     }
 
-    /// Denoises `img`; the identity for `None`, and for `Nlm` when the image is not noisy enough.
+    /// Denoises `img`; the identity for `None`, and for the gated ones (`Nlm`,
+    /// `WaveletVisuGated`) when the image is not noisy enough.
     pub fn apply(self, img: &RgbImage) -> RgbImage {
         match self {
             Denoise::None => img.clone(),
@@ -177,6 +185,10 @@ impl Denoise {
                 &to_float(img),
                 wavelet::Shrink::Visu,
             )),
+            Denoise::WaveletVisuGated => match sigma::mean_sigma_rgb(img) > NOISE_GATE {
+                true => Denoise::WaveletVisu.apply(img),
+                false => img.clone(),
+            },
             Denoise::Nlm => nlm::dino_sd_denoise(img),
         }
     }
