@@ -6,6 +6,7 @@
 //! Determinism: the samples and augmentations of step t come from an RNG seeded by (seed, t), so a
 //! run resumed at step t sees exactly what the uninterrupted run saw.
 
+pub mod augment;
 pub mod checkpoint;
 pub mod config;
 pub mod source;
