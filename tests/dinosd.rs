@@ -292,3 +292,60 @@ fn passes_over_fewer_images_change_nothing() {
         }
     }
 }
+
+/// `self` mode attends over all 6 x H x W tokens with the sine position encoding of the authors'
+/// SimpleCVT (the same encoding for every view): swapping two views swaps their outputs, but
+/// shifting a view's content along x does not shift its output, as it would without positions.
+#[test]
+fn self_attention_knows_where_each_token_is() {
+    use dino_sd::model::mdpt::CrossView;
+    use dino_sd::model::weights::WeightStore;
+    let Some(dev) = dev() else { return };
+    let (c, h, w) = (16, 3, 5);
+    let block = CrossView::load(
+        &WeightStore::fresh(9),
+        dev,
+        "m",
+        AttentionMode::SelfJoint,
+        c,
+        2,
+    )
+    .unwrap()
+    .unwrap();
+    let x = rand_vec(4, 6 * c * h * w);
+    let run = |data: &[f32]| -> Vec<f32> {
+        let _g = no_grad();
+        let t = dino_sd::Tensor::from_slice(dev, data, &[6, c, h, w]).unwrap();
+        block.forward(&t).unwrap().to_vec().unwrap()
+    };
+    let plane = c * h * w;
+    let view = |v: &[f32], i: usize| v[i * plane..(i + 1) * plane].to_vec();
+    let y = run(&x);
+    // Views 1 and 4 swapped.
+    let mut xs = x.clone();
+    xs[plane..2 * plane].copy_from_slice(&view(&x, 4));
+    xs[4 * plane..5 * plane].copy_from_slice(&view(&x, 1));
+    let ys = run(&xs);
+    let diff = |a: &[f32], b: &[f32]| {
+        a.iter()
+            .zip(b)
+            .map(|(p, q)| (p - q).abs())
+            .fold(0f32, f32::max)
+    };
+    assert!(diff(&view(&ys, 1), &view(&y, 4)) < 1e-5 && diff(&view(&ys, 4), &view(&y, 1)) < 1e-5);
+    // Every view's content rolled by one column.
+    let roll = |v: &[f32]| -> Vec<f32> {
+        let mut out = v.to_vec();
+        for i in 0..6 * c * h {
+            for col in 0..w {
+                out[i * w + (col + 1) % w] = v[i * w + col];
+            }
+        }
+        out
+    };
+    let moved = run(&roll(&x));
+    assert!(
+        diff(&moved, &roll(&y)) > 1e-3,
+        "rolled input gave the rolled output: the attention ignores positions"
+    );
+}

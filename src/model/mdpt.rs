@@ -2,7 +2,9 @@
 //! DINO-SD networks/transformer.py). Features of the V = 6 views of a sample sit b-major on the batch axis
 //! (index = b * 6 + view), views in ring order, so view j's neighbours are (j - 1) mod 6 and
 //! (j + 1) mod 6. Each mode maps a level (B*6, C, H, W) to the same shape:
-//! - `SelfJoint`: one pre-norm attention + MLP block over all 6*H*W tokens of a sample (SurroundDepth).
+//! - `SelfJoint`: one pre-norm attention + MLP block over all 6*H*W tokens of a sample
+//!   (SurroundDepth's joint attention; as in the authors' SimpleCVT, q = k = LN(x) + the sine
+//!   position encoding of the view's H x W grid, the same for all six views, and v = LN(x)).
 //! - `Adjacent`: the paper's Eq. 2, Q from view i, K and V from views i-1 and i+1 (2*H*W tokens).
 //! - `Reference`: the authors' SimpleAdj exactly: sine position encoding, no qkv bias, LayerNorm eps
 //!   1e-5, sum of the self block and the two cross blocks (whose softmax is computed inside the
@@ -254,10 +256,14 @@ impl CrossView {
             AttentionMode::None => unreachable!("no block for mode none"),
             AttentionMode::SelfJoint => {
                 let joint = t.reshape(&[n / VIEWS, VIEWS * h * w, c]);
+                // SimpleCVT: view 0's sine encoding repeated for every view.
+                let pos: Vec<f32> = sine_position(h, w, c).repeat(VIEWS);
+                let pos = Tensor::from_slice(dev, &pos, &[1, VIEWS * h * w, c])?;
                 let y = self.block.norm_q.forward(&joint);
+                let qk = y.add(&pos);
                 let y = self
                     .block
-                    .finish(joint.add(&self.block.attn.forward(&y, &y, &y)));
+                    .finish(joint.add(&self.block.attn.forward(&qk, &qk, &y)));
                 y.reshape(&[n, h * w, c])
             }
             AttentionMode::Adjacent => {
@@ -325,5 +331,30 @@ impl CrossView {
             }
             _ => self.block.params(&format!("{key}.block"), out),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::sine_position;
+
+    /// DETR's PositionEmbeddingSine by hand for C = 8 (4 features per axis): feature k uses
+    /// dim_t = 10000^(2 floor(k/2) / 4), i.e. 1, 1, 100, 100; positions count from 1.
+    #[test]
+    fn sine_position_matches_detr_by_hand() {
+        let (h, w, c) = (2, 3, 8);
+        let p = sine_position(h, w, c);
+        let at = |y: usize, x: usize, k: usize| p[(y * w + x) * c + k] as f64;
+        // (y, x) = (0, 0): y = 1, x = 1.
+        let want = [1f64.sin(), 1f64.cos(), 0.01f64.sin(), 0.01f64.cos()];
+        for k in 0..4 {
+            assert!((at(0, 0, k) - want[k]).abs() < 1e-7, "y feature {k}");
+            assert!((at(0, 0, 4 + k) - want[k]).abs() < 1e-7, "x feature {k}");
+        }
+        // (y, x) = (1, 2): y = 2 for the first half, x = 3 for the second.
+        assert!((at(1, 2, 0) - 2f64.sin()).abs() < 1e-7);
+        assert!((at(1, 2, 3) - 0.02f64.cos()).abs() < 1e-7);
+        assert!((at(1, 2, 4) - 3f64.sin()).abs() < 1e-7);
+        assert!((at(1, 2, 6) - 0.03f64.sin()).abs() < 1e-7);
     }
 }
