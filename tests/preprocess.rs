@@ -291,10 +291,20 @@ fn gated_wavelet_leaves_clean_images_untouched() {
     use dino_sd::data::preprocess::{sigma::mean_sigma_rgb, NOISE_GATE};
     let clean = image("clean_48x64");
     let noisy = image("noisy_48x64");
-    assert!(mean_sigma_rgb(&clean) <= NOISE_GATE, "the clean fixture reads as noisy");
-    assert!(mean_sigma_rgb(&noisy) > NOISE_GATE, "the noisy fixture reads as clean");
+    assert!(
+        mean_sigma_rgb(&clean) <= NOISE_GATE,
+        "the clean fixture reads as noisy"
+    );
+    assert!(
+        mean_sigma_rgb(&noisy) > NOISE_GATE,
+        "the noisy fixture reads as clean"
+    );
     assert_eq!(Denoise::WaveletVisuGated.apply(&clean), clean);
-    assert_ne!(Denoise::WaveletVisu.apply(&clean), clean, "VisuShrink alone changes it");
+    assert_ne!(
+        Denoise::WaveletVisu.apply(&clean),
+        clean,
+        "VisuShrink alone changes it"
+    );
     let out = Denoise::WaveletVisuGated.apply(&noisy);
     assert_ne!(out, noisy);
     assert_eq!(out, Denoise::WaveletVisu.apply(&noisy));
