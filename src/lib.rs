@@ -103,6 +103,7 @@
 //! # Ok::<(), dino_sd::Error>(())
 //! ```
 
+pub mod ablate;
 pub mod autodiff;
 pub mod bench;
 pub mod conform;

@@ -1,0 +1,84 @@
+//! Table 1 in one run, small: three tiny models (attention none, self, adjacent) trained two steps
+//! each on a synthetic set, six rows scored under two corruptions; the test-time rows reuse the
+//! self-attention model, and the tables are written whole.
+
+mod common;
+use common::*;
+use dino_sd::ablate::{run, AblateOptions, ROWS};
+use dino_sd::data::corrupt::Kind;
+use dino_sd::data::synth::{write_dataset, SynthConfig};
+use dino_sd::eval::protocol::Condition;
+use dino_sd::model::dinosd::DinoSdConfig;
+use dino_sd::train::config::DataSource;
+use dino_sd::train::TrainConfig;
+
+#[test]
+fn ablation_trains_three_models_and_scores_six_rows() {
+    let Some(dev) = dev() else { return };
+    let root = std::env::temp_dir().join(format!("dino-sd-ablate-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let data = root.join("data");
+    let sc = SynthConfig {
+        width: 56,
+        height: 42,
+        ..SynthConfig::new(6)
+    };
+    write_dataset(&sc, &data, 5, Default::default()).unwrap();
+    let train = TrainConfig {
+        data: Some(DataSource::Dir {
+            path: data.clone(),
+            split: "train".into(),
+            size: None,
+        }),
+        model: DinoSdConfig::tiny(),
+        steps: 2,
+        augmix: false,
+        ..TrainConfig::default()
+    };
+    let out = root.join("out");
+    let opts = AblateOptions {
+        train,
+        out: out.clone(),
+        eval_split: "val".into(),
+        conditions: vec![
+            Condition::Corrupt(Kind::GaussianNoise, 3),
+            Condition::Corrupt(Kind::Fog, 3),
+        ],
+        seed: 0,
+        progress: false,
+    };
+    let rows = run(dev, &opts).unwrap();
+    assert_eq!(rows.len(), ROWS.len());
+    // Three trained models; rows 1 to 4 share the self-attention one.
+    let models: std::collections::BTreeSet<_> = rows.iter().map(|r| r.model.clone()).collect();
+    assert_eq!(models.len(), 3, "{models:?}");
+    for r in &rows[2..5] {
+        assert_eq!(r.model, rows[1].model);
+    }
+    assert_ne!(rows[0].model, rows[1].model);
+    assert_ne!(rows[5].model, rows[1].model);
+    for r in &rows {
+        assert_eq!(r.conditions.len(), 3, "clean and the two corruptions");
+        assert!(r.conditions.iter().all(|c| c.protocol == "relative"));
+        let a = r.metrics.abs_rel;
+        assert!(a.is_finite() && a > 0.0, "{}: AbsRel {a}", r.name);
+        // The row's figure is the mean over the two corrupted conditions.
+        let mean = (r.conditions[1].relative.abs_rel + r.conditions[2].relative.abs_rel) / 2.0;
+        assert!((a - mean).abs() < 1e-12);
+    }
+    // The denoiser changes what the self-attention model sees under Gaussian noise.
+    let noisy = |i: usize| rows[i].conditions[1].relative.abs_rel;
+    assert_ne!(noisy(1), noisy(2), "denoising changed nothing under noise");
+    assert_eq!(rows[2].pipeline, "wavelet-visu-gated+none");
+    assert_eq!(rows[4].pipeline, "wavelet-visu-gated+cv2");
+
+    let md = std::fs::read_to_string(out.join("ablation.md")).unwrap();
+    for r in &ROWS {
+        assert!(md.contains(&format!("| {} |", r.name)), "{md}");
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("ablation.json")).unwrap()).unwrap();
+    assert_eq!(json.as_array().unwrap().len(), 6);
+    assert_eq!(json[5]["paper_abs_rel"], 0.187);
+    let _ = std::fs::remove_dir_all(&root);
+}
