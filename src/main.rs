@@ -45,8 +45,14 @@ enum Cmd {
     Metrics(cli::metrics::MetricsArgs),
     /// Evaluate a checkpoint with the SurroundDepth protocol, optionally under corruptions.
     Eval(cli::eval::EvalArgs),
+    /// Write a RoboDrive track-4 submission (pred.npz: float16 depth per sample and camera, one
+    /// key per corruption) with the challenge entry's test-time settings.
+    Submit(cli::submit::SubmitArgs),
     /// Train DINO-SD (config file), or resume a run.
     Train(cli::train::TrainArgs),
+    /// The paper's Table 1: train without attention, with self- and with adjacent-view attention,
+    /// and score the six rows with and without the test-time pipeline.
+    Ablate(cli::ablate::AblateArgs),
     /// Headless benchmarks.
     Bench {
         #[command(subcommand)]
@@ -68,7 +74,9 @@ fn main() -> Result<()> {
         Cmd::EstimateSigma(a) => cli::preprocess::run_sigma(a)?,
         Cmd::Metrics(a) => cli::metrics::run(a)?,
         Cmd::Eval(a) => cli::eval::run(a)?,
+        Cmd::Submit(a) => cli::submit::run(a)?,
         Cmd::Train(a) => cli::train::run(a)?,
+        Cmd::Ablate(a) => cli::ablate::run_ablate(a)?,
         Cmd::Bench { what } => cli::bench::run(what)?,
     }
     Ok(())

@@ -82,3 +82,50 @@ fn ablation_trains_three_models_and_scores_six_rows() {
     assert_eq!(json[5]["paper_abs_rel"], 0.187);
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// The command: a config file in, Table 1 printed and written.
+#[test]
+fn ablate_command_prints_table_one() {
+    let Some(_) = dev() else { return };
+    let root = std::env::temp_dir().join(format!("dino-sd-ablate-cli-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let data = root.join("data");
+    let sc = SynthConfig {
+        width: 56,
+        height: 42,
+        ..SynthConfig::new(8)
+    };
+    write_dataset(&sc, &data, 5, Default::default()).unwrap();
+    let cfg = TrainConfig {
+        data: Some(DataSource::Dir {
+            path: data,
+            split: "train".into(),
+            size: None,
+        }),
+        model: DinoSdConfig::tiny(),
+        steps: 1,
+        augmix: false,
+        ..TrainConfig::default()
+    };
+    let cfg_path = root.join("train.json");
+    std::fs::write(&cfg_path, serde_json::to_string(&cfg).unwrap()).unwrap();
+    let out = root.join("out");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_dino-sd"))
+        .arg("ablate")
+        .arg("--config")
+        .arg(&cfg_path)
+        .arg("--out")
+        .arg(&out)
+        .args(["--corruptions", "snow"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        stdout.matches("| + ").count() + stdout.matches("| DINOv2 + DPT |").count(),
+        6,
+        "{stdout}"
+    );
+    assert!(out.join("ablation.json").is_file() && out.join("ablation.md").is_file());
+    let _ = std::fs::remove_dir_all(&root);
+}

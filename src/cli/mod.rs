@@ -1,5 +1,6 @@
 //! One module per command group of the `dino-sd` binary: clap argument structs and their `run`.
 
+pub mod ablate;
 pub mod bench;
 pub mod conform;
 pub mod corrupt;
@@ -10,5 +11,6 @@ pub mod info;
 pub mod metrics;
 pub mod nuscenes_gt;
 pub mod preprocess;
+pub mod submit;
 pub mod synth;
 pub mod train;

@@ -4,3 +4,4 @@
 pub mod metrics;
 pub mod protocol;
 pub mod report;
+pub mod submit;
