@@ -264,8 +264,9 @@ fn infer_command_writes_every_file_at_the_input_resolution() {
     let leftovers: Vec<String> = std::fs::read_dir(&out)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
-        .filter(|n| n.starts_with('.'))
+        .filter(|n| n.starts_with('.') && n != ".dino-sd.lock")
         .collect();
+    // The folder's lock file stays (data::outdir); nothing else hidden may.
     assert!(leftovers.is_empty(), "temporary files left: {leftovers:?}");
     std::fs::remove_dir_all(&root).unwrap();
 }

@@ -11,6 +11,24 @@ use crate::error::{Error, Result};
 use crate::train::source::{SurroundSource, TrainSample};
 use std::path::{Path, PathBuf};
 
+/// The largest model input side accepted (256 patches of 14 pixels).
+pub const MAX_INPUT_SIDE: u32 = 14 * 256;
+
+/// A model input size (width, height): both sides multiples of 14, from 14 to [`MAX_INPUT_SIDE`].
+pub fn check_input_size(w: u32, h: u32) -> std::result::Result<(), String> {
+    let ok = |s: u32| s % 14 == 0 && (14..=MAX_INPUT_SIDE).contains(&s);
+    if ok(w) && ok(h) {
+        return Ok(());
+    }
+    let near = |s: u32| s.clamp(14, MAX_INPUT_SIDE) / 14 * 14;
+    Err(format!(
+        "input size {w}x{h}: both sides must be multiples of 14 (the patch size) from 14 to \
+         {MAX_INPUT_SIDE}; the nearest valid size is {}x{}",
+        near(w),
+        near(h)
+    ))
+}
+
 pub struct SurroundDataset {
     pub nusc: NuScenes,
     pub tokens: Vec<String>,
@@ -41,12 +59,18 @@ impl SurroundDataset {
                 message: "the split list is empty".into(),
             });
         }
+        if let Some(t) = tokens.iter().find(|t| !nusc.has_sample(t)) {
+            return Err(Error::BadFile {
+                path: list.display().to_string(),
+                message: format!(
+                    "sample {t:?} has no key frames in the tables under {}; the split list and the \
+                     tables are from different data sets",
+                    root.display()
+                ),
+            });
+        }
         if let Some((w, h)) = input {
-            if w % 14 != 0 || h % 14 != 0 {
-                return Err(Error::Config(format!(
-                    "input size {w}x{h} is not a multiple of 14 on both sides"
-                )));
-            }
+            check_input_size(w, h).map_err(Error::Config)?;
         }
         Ok(SurroundDataset {
             nusc,

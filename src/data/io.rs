@@ -11,20 +11,106 @@ fn bad(path: &Path, message: impl std::fmt::Display) -> Error {
     }
 }
 
-/// Reads any image the `image` crate decodes (PNG, JPEG) as 8-bit RGB.
-pub fn read_rgb(path: &Path) -> Result<image::RgbImage> {
-    let img = image::ImageReader::open(path)
+/// The most pixels an image may declare: 8192 x 8192. Decoding allocates in proportion to the
+/// declared size, so a larger header is refused before any pixel is read.
+pub const MAX_IMAGE_PIXELS: u64 = 1 << 26;
+
+fn unreadable(path: &Path, e: impl std::fmt::Display) -> Error {
+    bad(
+        path,
+        format!("not a readable image (truncated or unsupported?): {e}"),
+    )
+}
+
+/// Checks the size an image declares: from 1 to [`MAX_IMAGE_PIXELS`] pixels.
+fn check_size(path: &Path, (w, h): (u32, u32)) -> Result<(u32, u32)> {
+    let pixels = w as u64 * h as u64;
+    if pixels == 0 || pixels > MAX_IMAGE_PIXELS {
+        return Err(bad(
+            path,
+            format!(
+                "the header declares {w}x{h} pixels; images from 1 to {MAX_IMAGE_PIXELS} pixels \
+                 (8192x8192) are read, so resize it"
+            ),
+        ));
+    }
+    Ok((w, h))
+}
+
+/// The (width, height) an image's header declares (only the header is read), refused when empty
+/// or above [`MAX_IMAGE_PIXELS`].
+pub fn image_size(path: &Path) -> Result<(u32, u32)> {
+    let size = image::ImageReader::open(path)
         .map_err(|e| bad(path, format!("cannot open: {e}")))?
         .with_guessed_format()
         .map_err(|e| bad(path, format!("cannot read: {e}")))?
-        .decode()
-        .map_err(|e| {
-            bad(
-                path,
-                format!("not a readable image (truncated or unsupported?): {e}"),
-            )
-        })?;
+        .into_dimensions()
+        .map_err(|e| unreadable(path, e))?;
+    check_size(path, size)
+}
+
+/// Whether a JPEG stream has an EOI marker (FF D9) after the start of its first scan. Decoders
+/// fill a scan cut short with grey and report success; inside scan data an FF byte is followed
+/// only by 00 or a restart marker, so a file cut before its end has no EOI there. The marker
+/// segments before the scan are walked by their lengths, so that an EXIF thumbnail's own scan and
+/// EOI are skipped. Returns true where the layout is not understood (the decoder judges those).
+fn jpeg_complete(b: &[u8]) -> bool {
+    let mut i = 2; // after SOI
+    loop {
+        let Some(&[ff, marker, hi, lo]) = b.get(i..i + 4) else {
+            return false; // cut before the first scan
+        };
+        if ff != 0xFF {
+            return true;
+        }
+        if marker == 0xFF {
+            i += 1; // fill byte
+            continue;
+        }
+        let end = i + 2 + u16::from_be_bytes([hi, lo]) as usize;
+        if marker == 0xDA {
+            return b
+                .get(end..)
+                .is_some_and(|scan| scan.windows(2).any(|w| w == [0xFF, 0xD9]));
+        }
+        i = end;
+    }
+}
+
+/// Reads any image the `image` crate decodes (PNG, JPEG) as 8-bit RGB, after checking the size its
+/// header declares (see [`image_size`]) and, for a JPEG, that it is not cut short.
+pub fn read_rgb(path: &Path) -> Result<image::RgbImage> {
+    let bytes = std::fs::read(path).map_err(|e| bad(path, format!("cannot open: {e}")))?;
+    let reader = || {
+        image::ImageReader::new(std::io::Cursor::new(&bytes[..]))
+            .with_guessed_format()
+            .map_err(|e| bad(path, format!("cannot read: {e}")))
+    };
+    check_size(
+        path,
+        reader()?
+            .into_dimensions()
+            .map_err(|e| unreadable(path, e))?,
+    )?;
+    let reader = reader()?;
+    if reader.format() == Some(image::ImageFormat::Jpeg) && !jpeg_complete(&bytes) {
+        return Err(bad(
+            path,
+            "the JPEG ends before its end-of-image marker (truncated); re-copy or re-export it",
+        ));
+    }
+    let img = reader.decode().map_err(|e| unreadable(path, e))?;
     Ok(img.to_rgb8())
+}
+
+/// Whether `name` is a relative path that stays below the directory it is joined to: no root, no
+/// drive prefix, no `..`, not empty.
+pub fn stays_inside(name: &str) -> bool {
+    use std::path::Component;
+    !name.is_empty()
+        && Path::new(name)
+            .components()
+            .all(|c| matches!(c, Component::Normal(_) | Component::CurDir))
 }
 
 /// The temporary sibling used while `path` is being written.
@@ -84,67 +170,110 @@ pub fn write_npy(path: &Path, data: &[f32], shape: &[usize]) -> Result<()> {
     write_atomic(path, &npy_bytes(data, shape))
 }
 
-/// Reads a float32 or float64 little-endian C-order `.npy` as f32 values and its shape.
-pub fn read_npy(path: &Path) -> Result<(Vec<f32>, Vec<usize>)> {
-    let b = std::fs::read(path).map_err(|e| bad(path, format!("cannot read: {e}")))?;
+/// The header of a `.npy` file: its text and where the data starts.
+fn npy_header<'a>(path: &Path, b: &'a [u8]) -> Result<(&'a str, usize)> {
     if b.len() < 10 || &b[..6] != b"\x93NUMPY" {
-        return Err(bad(path, "not a .npy file"));
+        return Err(bad(
+            path,
+            "not a .npy file (no \\x93NUMPY magic, or shorter than its 10-byte preamble)",
+        ));
     }
     let (hlen, start) = match b[6] {
         1 => (u16::from_le_bytes([b[8], b[9]]) as usize, 10),
-        2 | 3 => (u32::from_le_bytes([b[8], b[9], b[10], b[11]]) as usize, 12),
-        v => return Err(bad(path, format!("unsupported .npy version {v}"))),
+        2 | 3 if b.len() >= 12 => (u32::from_le_bytes([b[8], b[9], b[10], b[11]]) as usize, 12),
+        2 | 3 => return Err(bad(path, "truncated inside the .npy preamble")),
+        v => {
+            return Err(bad(
+                path,
+                format!("unsupported .npy version {v} (1, 2 and 3 are read)"),
+            ))
+        }
     };
-    let header = std::str::from_utf8(
-        b.get(start..start + hlen)
-            .ok_or_else(|| bad(path, "truncated header"))?,
-    )
-    .map_err(|_| bad(path, "bad header"))?;
-    if header.contains("'fortran_order': True") {
-        return Err(bad(path, "Fortran-order arrays are not supported"));
-    }
+    let text = b.get(start..start + hlen).ok_or_else(|| {
+        bad(
+            path,
+            format!(
+                "truncated header: it declares {hlen} bytes, the file has {} after the preamble",
+                b.len() - start
+            ),
+        )
+    })?;
+    let text =
+        std::str::from_utf8(text).map_err(|e| bad(path, format!("the header is not text: {e}")))?;
+    Ok((text, start + hlen))
+}
+
+/// The `'shape': (...)` tuple of a `.npy` header.
+fn npy_shape(path: &Path, header: &str) -> Result<Vec<usize>> {
     let shape_s = header
         .split("'shape':")
         .nth(1)
         .and_then(|s| s.split(')').next())
-        .ok_or_else(|| bad(path, "no shape in header"))?;
-    let shape: Vec<usize> = shape_s
+        .ok_or_else(|| bad(path, format!("no 'shape' in the header {header:?}")))?;
+    shape_s
         .trim()
         .trim_start_matches('(')
         .split(',')
         .filter(|s| !s.trim().is_empty())
         .map(|s| s.trim().parse::<usize>())
         .collect::<std::result::Result<_, _>>()
-        .map_err(|_| bad(path, "bad shape"))?;
-    let n: usize = shape.iter().product();
-    let body = &b[start + hlen..];
-    let data: Vec<f32> = if header.contains("'<f4'") {
-        if body.len() < n * 4 {
-            return Err(bad(
+        .map_err(|_| {
+            bad(
                 path,
-                format!("truncated: {} bytes for {n} float32 values", body.len()),
-            ));
-        }
-        body[..n * 4]
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect()
+                format!(
+                    "the shape {}) is not a tuple of non-negative integers",
+                    shape_s.trim()
+                ),
+            )
+        })
+}
+
+/// Reads a float32 or float64 little-endian C-order `.npy` as f32 values and its shape. The
+/// declared shape is checked against the bytes present before anything is allocated for it.
+pub fn read_npy(path: &Path) -> Result<(Vec<f32>, Vec<usize>)> {
+    let b = std::fs::read(path).map_err(|e| bad(path, format!("cannot read: {e}")))?;
+    let (header, start) = npy_header(path, &b)?;
+    if header.contains("'fortran_order': True") {
+        return Err(bad(
+            path,
+            "Fortran-order arrays are not supported; save it with np.ascontiguousarray",
+        ));
+    }
+    let shape = npy_shape(path, header)?;
+    let width = if header.contains("'<f4'") {
+        4
     } else if header.contains("'<f8'") {
-        if body.len() < n * 8 {
-            return Err(bad(
-                path,
-                format!("truncated: {} bytes for {n} float64 values", body.len()),
-            ));
-        }
-        body[..n * 8]
-            .chunks_exact(8)
-            .map(|c| f64::from_le_bytes(c.try_into().unwrap()) as f32)
-            .collect()
+        8
     } else {
         return Err(bad(
             path,
-            format!("dtype in {header:?} is not float32 or float64"),
+            format!("dtype in {header:?} is not little-endian float32 or float64"),
         ));
+    };
+    let body = &b[start..];
+    let bytes = shape
+        .iter()
+        .try_fold(width, |a: usize, &d| a.checked_mul(d))
+        .filter(|&n| n <= body.len())
+        .ok_or_else(|| {
+            bad(
+                path,
+                format!(
+                    "truncated: shape {shape:?} of {width}-byte floats needs more than the {} data bytes present",
+                    body.len()
+                ),
+            )
+        })?;
+    let data: Vec<f32> = if width == 4 {
+        body[..bytes]
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect()
+    } else {
+        body[..bytes]
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().unwrap()) as f32)
+            .collect()
     };
     Ok((data, shape))
 }

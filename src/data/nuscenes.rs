@@ -7,12 +7,12 @@
 //!
 //! Rotations are nuScenes quaternions (w, x, y, z); transforms are 4x4 rigid `DMat4`.
 
-use super::io::{read_npy, read_rgb};
+use super::io::{read_npy, read_rgb, stays_inside};
 use super::sample::{Camera, DepthMap, SurroundSample, View};
 use crate::error::{Error, Result};
 use glam::{DMat3, DMat4, DQuat, DVec3};
 use serde::{Deserialize, Serialize};
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -118,8 +118,30 @@ fn load_table<T: for<'de> Deserialize<'de>>(dir: &Path, name: &str) -> Result<Ve
     serde_json::from_str(&text).map_err(|e| bad(&path, format!("not a nuScenes {name} table: {e}")))
 }
 
-fn index<T>(rows: Vec<T>, token: impl Fn(&T) -> String) -> HashMap<String, T> {
-    rows.into_iter().map(|r| (token(&r), r)).collect()
+/// Checks that no two records of table `name` share a token.
+fn check_unique<'a>(dir: &Path, name: &str, tokens: impl Iterator<Item = &'a str>) -> Result<()> {
+    let mut seen = HashSet::new();
+    match tokens.into_iter().find(|t| !seen.insert(*t)) {
+        Some(t) => Err(bad(
+            &dir.join(format!("{name}.json")),
+            format!("two records have the token {t:?}; re-export the tables"),
+        )),
+        None => Ok(()),
+    }
+}
+
+/// Table `name` of `dir` by token.
+fn load_indexed<T: for<'de> Deserialize<'de>>(
+    dir: &Path,
+    name: &str,
+    token: impl Fn(&T) -> &str,
+) -> Result<HashMap<String, T>> {
+    let rows: Vec<T> = load_table(dir, name)?;
+    check_unique(dir, name, rows.iter().map(&token))?;
+    Ok(rows
+        .into_iter()
+        .map(|r| (token(&r).to_string(), r))
+        .collect())
 }
 
 /// The single `v1.0-*` folder under `root` (or the one named).
@@ -147,26 +169,84 @@ impl NuScenes {
         let version = version_dir(root, version)?;
         let dir = root.join(&version);
         let mut samples: Vec<SampleRec> = load_table(&dir, "sample")?;
+        check_unique(&dir, "sample", samples.iter().map(|s| s.token.as_str()))?;
         samples.sort_by_key(|s| s.timestamp);
         let mut ns = NuScenes {
             root: root.to_path_buf(),
             version,
             samples,
-            sample_data: index(load_table(&dir, "sample_data")?, |r: &SampleDataRec| {
-                r.token.clone()
-            }),
-            calibrated_sensor: index(
-                load_table(&dir, "calibrated_sensor")?,
-                |r: &CalibratedSensorRec| r.token.clone(),
-            ),
-            ego_pose: index(load_table(&dir, "ego_pose")?, |r: &EgoPoseRec| {
-                r.token.clone()
-            }),
-            sensor: index(load_table(&dir, "sensor")?, |r: &SensorRec| r.token.clone()),
+            sample_data: load_indexed(&dir, "sample_data", |r: &SampleDataRec| &r.token)?,
+            calibrated_sensor: load_indexed(
+                &dir,
+                "calibrated_sensor",
+                |r: &CalibratedSensorRec| &r.token,
+            )?,
+            ego_pose: load_indexed(&dir, "ego_pose", |r: &EgoPoseRec| &r.token)?,
+            sensor: load_indexed(&dir, "sensor", |r: &SensorRec| &r.token)?,
             keyframe_data: HashMap::new(),
         };
+        ns.check_sample_chain()?;
+        ns.check_filenames()?;
         ns.index_keyframes()?;
         Ok(ns)
+    }
+
+    /// Every `sample_data` filename is relative and stays under the data root, so that no later
+    /// join with the root (or a corruption folder) reads outside it.
+    fn check_filenames(&self) -> Result<()> {
+        match self
+            .sample_data
+            .values()
+            .find(|sd| !stays_inside(&sd.filename))
+        {
+            None => Ok(()),
+            Some(sd) => Err(Error::BadFile {
+                path: self.table_path("sample_data"),
+                message: format!(
+                    "record {:?} has filename {:?}, which leaves the data root (absolute, empty or \
+                     with `..`); filenames are relative to the root, as samples/CAM_FRONT/NAME.jpg",
+                    sd.token, sd.filename
+                ),
+            }),
+        }
+    }
+
+    /// The `sample` table's prev/next links: every link names a record, and following `next` from
+    /// each scene's first sample (empty `prev`) reaches every sample exactly once.
+    fn check_sample_chain(&self) -> Result<()> {
+        let links: HashMap<&str, (&str, &str)> = self
+            .samples
+            .iter()
+            .map(|s| (s.token.as_str(), (s.prev.as_str(), s.next.as_str())))
+            .collect();
+        let dangling = self.samples.iter().flat_map(|s| [&s.prev, &s.next]);
+        if let Some(t) = dangling
+            .filter(|t| !t.is_empty())
+            .find(|t| !links.contains_key(t.as_str()))
+        {
+            return Err(self.missing("sample", t));
+        }
+        let looped = |t: &str, why: &str| Error::BadFile {
+            path: self.table_path("sample"),
+            message: format!("the prev/next chain of sample {t:?} {why}; re-export the tables"),
+        };
+        let mut seen = HashSet::new();
+        for (&head, _) in links.iter().filter(|(_, (prev, _))| prev.is_empty()) {
+            let mut t = head;
+            while !t.is_empty() {
+                if !seen.insert(t) {
+                    return Err(looped(t, "loops or branches: `next` reaches it twice"));
+                }
+                t = links[t].1;
+            }
+        }
+        match links.keys().find(|t| !seen.contains(*t)) {
+            Some(t) => Err(looped(
+                t,
+                "is a loop: no scene start (empty `prev`) leads to it",
+            )),
+            None => Ok(()),
+        }
     }
 
     fn table_path(&self, table: &str) -> String {
@@ -214,6 +294,11 @@ impl NuScenes {
             .ok_or_else(|| self.missing("calibrated_sensor", t))
     }
 
+    /// Whether sample `token` has key frames in the tables.
+    pub fn has_sample(&self, token: &str) -> bool {
+        self.keyframe_data.contains_key(token)
+    }
+
     /// Sample tokens in timestamp order.
     pub fn sample_tokens(&self) -> Vec<String> {
         self.samples.iter().map(|s| s.token.clone()).collect()
@@ -233,20 +318,43 @@ impl NuScenes {
             .get(&sd.ego_pose_token)
             .ok_or_else(|| self.missing("ego_pose", &sd.ego_pose_token))?;
         let k = &cs.camera_intrinsic;
-        let intrinsics = if k.len() == 3 && k.iter().all(|r| r.len() == 3) {
-            DMat3::from_cols_array_2d(&[
+        let intrinsics = match k.len() {
+            0 => DMat3::IDENTITY,
+            3 if k.iter().all(|r| r.len() == 3) => DMat3::from_cols_array_2d(&[
                 [k[0][0], k[1][0], k[2][0]],
                 [k[0][1], k[1][1], k[2][1]],
                 [k[0][2], k[1][2], k[2][2]],
-            ])
-        } else {
-            DMat3::IDENTITY
+            ]),
+            _ => {
+                return Err(self.bad_record(
+                    "calibrated_sensor",
+                    &cs.token,
+                    format!("camera_intrinsic {k:?} is neither empty (non-camera) nor 3x3"),
+                ))
+            }
         };
+        for (table, token, q) in [
+            ("calibrated_sensor", &cs.token, cs.rotation),
+            ("ego_pose", &pose.token, pose.rotation),
+        ] {
+            let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if !(norm > 1e-6 && norm.is_finite()) {
+                let m = format!("rotation {q:?} is not a (w, x, y, z) unit quaternion");
+                return Err(self.bad_record(table, token, m));
+            }
+        }
         Ok(Calib {
             intrinsics,
             sensor_to_ego: rigid(cs.rotation, cs.translation),
             ego_to_global: rigid(pose.rotation, pose.translation),
         })
+    }
+
+    fn bad_record(&self, table: &str, token: &str, what: String) -> Error {
+        Error::BadFile {
+            path: self.table_path(table),
+            message: format!("record {token:?}: {what}; re-export the tables"),
+        }
     }
 
     /// Loads one sample's six views: images from `image_root` (the data root, or a RoboDrive
@@ -264,7 +372,8 @@ impl NuScenes {
             let sd = self.keyframe(token, cam.name())?;
             let calib = self.calib(sd)?;
             let image = read_rgb(&image_root.join(&sd.filename))?;
-            let (w, h) = (sd.width as usize, sd.height as usize);
+            // Sized by the decoded image, not by the table's declared width and height.
+            let (w, h) = (image.width() as usize, image.height() as usize);
             let depth = match depth_root {
                 Some(d) => read_depth(&npy_path(d, &sd.filename))?,
                 None => DepthMap::zeros(w, h),
@@ -322,25 +431,35 @@ pub fn read_split(path: &Path) -> Result<Vec<String>> {
         .collect())
 }
 
-/// A LIDAR_TOP `.pcd.bin`: float32 (x, y, z, intensity, ring) a point in the lidar frame.
+/// A LIDAR_TOP `.pcd.bin`: float32 (x, y, z, intensity, ring) a point in the lidar frame. An
+/// empty cloud, a partial point or a non-finite value is an error.
 pub fn read_pcd_bin(path: &Path) -> Result<Vec<[f32; 5]>> {
     let b = std::fs::read(path).map_err(|e| bad(path, format!("cannot read point cloud: {e}")))?;
-    if b.len() % 20 != 0 {
+    if b.is_empty() || b.len() % 20 != 0 {
         return Err(bad(
             path,
             format!(
-                "{} bytes is not a whole number of 5-float32 points (truncated?)",
+                "{} bytes is not a whole, non-zero number of 5-float32 points (truncated?); re-export the cloud",
                 b.len()
             ),
         ));
     }
-    let f: Vec<f32> = b
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+    let points: Vec<[f32; 5]> = b
+        .chunks_exact(20)
+        .map(|p| {
+            std::array::from_fn(|i| f32::from_le_bytes(p[4 * i..4 * i + 4].try_into().unwrap()))
+        })
         .collect();
-    Ok(f.chunks_exact(5)
-        .map(|p| [p[0], p[1], p[2], p[3], p[4]])
-        .collect())
+    if let Some(i) = points.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
+        return Err(bad(
+            path,
+            format!(
+                "point {i} (x, y, z, intensity, ring) = {:?} is not finite; the cloud is corrupt, re-export it",
+                points[i]
+            ),
+        ));
+    }
+    Ok(points)
 }
 
 pub fn pcd_bin_bytes(points: &[[f32; 5]]) -> Vec<u8> {

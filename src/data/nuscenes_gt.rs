@@ -12,7 +12,7 @@
 //! applied step by step as the devkit does, rounding the cloud to float32 after each rotation and
 //! translation (its `PointCloud.points` array is float32), so `Trunc` pixels match it exactly.
 
-use super::io::write_npy;
+use super::io::{image_size, write_npy};
 use super::nuscenes::{read_pcd_bin, Calib, NuScenes};
 use super::sample::{Camera, DepthMap};
 use crate::error::{Error, Result};
@@ -144,7 +144,8 @@ pub fn project_cloud(
 }
 
 /// Writes `out/<image filename>.npy` for the six cameras of each sample in `tokens` (all samples
-/// when None). Map sizes are the images' own (read from their headers). Returns the file count.
+/// when None). Map sizes are the images' own (read from their headers, within
+/// [`super::io::MAX_IMAGE_PIXELS`]). Returns the file count.
 pub fn export_gt(
     ns: &NuScenes,
     out: &Path,
@@ -161,10 +162,7 @@ pub fn export_gt(
         for cam in Camera::RING {
             let sd = ns.keyframe(token, cam.name())?;
             let image = ns.root.join(&sd.filename);
-            let (w, h) = image::image_dimensions(&image).map_err(|e| Error::BadFile {
-                path: image.display().to_string(),
-                message: format!("cannot read the image size: {e}"),
-            })?;
+            let (w, h) = image_size(&image)?;
             let map = project_cloud(
                 &points,
                 &lidar,

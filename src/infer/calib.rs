@@ -105,27 +105,62 @@ fn rigid_rows(rows: [[f64; 4]; 4]) -> std::result::Result<DMat4, String> {
     Ok(m)
 }
 
+/// Bound on the magnitude of an intrinsics entry, in pixels: far beyond any camera (a 100 MP
+/// sensor behind a 1000 mm lens has f near 3e5), and small enough that rescaling to any image
+/// size stays finite.
+const MAX_PIXELS: f64 = 1e7;
+
+/// Pinhole intrinsics, row-major, checked: last row (0, 0, 1), positive focal lengths, entries
+/// within [`MAX_PIXELS`].
+fn intrinsic_rows(k: [[f64; 3]; 3]) -> std::result::Result<DMat3, String> {
+    let bounded = k.iter().flatten().all(|v| v.abs() <= MAX_PIXELS);
+    if k[2] != [0.0, 0.0, 1.0] || !(k[0][0] > 0.0 && k[1][1] > 0.0) || !bounded {
+        return Err(format!(
+            "intrinsics {k:?} are not a pinhole matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0 \
+             and entries within {MAX_PIXELS:e} pixels"
+        ));
+    }
+    Ok(DMat3::from_cols_array_2d(&k).transpose())
+}
+
+/// `image_size` as (width, height), both sides at least one pixel.
+fn image_size(s: Option<[u32; 2]>) -> std::result::Result<Option<(u32, u32)>, String> {
+    match s {
+        Some([w, h]) if w == 0 || h == 0 => Err(format!(
+            "image_size [{w}, {h}] has an empty side; give the [width, height] the intrinsics are for"
+        )),
+        s => Ok(s.map(|[w, h]| (w, h))),
+    }
+}
+
+/// A nuScenes (w, x, y, z) rotation with translation, refused when the quaternion has no length.
+fn quaternion_rigid(q: [f64; 4], t: [f64; 3]) -> std::result::Result<DMat4, String> {
+    let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+    if !(norm > 1e-6 && norm.is_finite()) {
+        return Err(format!(
+            "rotation {q:?} is not a (w, x, y, z) unit quaternion"
+        ));
+    }
+    Ok(crate::data::nuscenes::rigid(q, t))
+}
+
 fn parse_entry(cam: Camera, v: &serde_json::Value) -> std::result::Result<CameraCalib, String> {
-    let size = |s: Option<[u32; 2]>| s.map(|[w, h]| (w, h));
-    let rows3 = |k: [[f64; 3]; 3]| DMat3::from_cols_array_2d(&k).transpose();
+    let named = |m: String| format!("{}: {m}", cam.name());
     if v.get("intrinsics").is_some() {
-        let e: SimpleEntry =
-            serde_json::from_value(v.clone()).map_err(|e| format!("{}: {e}", cam.name()))?;
-        let cam_to_ego = rigid_rows(e.cam_to_ego).map_err(|m| format!("{}: {m}", cam.name()))?;
+        let e: SimpleEntry = serde_json::from_value(v.clone()).map_err(|e| named(e.to_string()))?;
         return Ok(CameraCalib {
-            intrinsics: rows3(e.intrinsics),
-            cam_to_ego,
-            image_size: size(e.image_size),
+            intrinsics: intrinsic_rows(e.intrinsics).map_err(named)?,
+            cam_to_ego: rigid_rows(e.cam_to_ego).map_err(named)?,
+            image_size: image_size(e.image_size).map_err(named)?,
         });
     }
     if v.get("camera_intrinsic").is_some() {
         let e: NuScenesEntry =
-            serde_json::from_value(v.clone()).map_err(|e| format!("{}: {e}", cam.name()))?;
-        let cam_to_ego = crate::data::nuscenes::rigid(e.rotation, e.translation);
+            serde_json::from_value(v.clone()).map_err(|e| named(e.to_string()))?;
         return Ok(CameraCalib {
-            intrinsics: rows3(e.camera_intrinsic),
-            cam_to_ego,
-            image_size: size(e.image_size),
+            intrinsics: intrinsic_rows(e.camera_intrinsic).map_err(named)?,
+            cam_to_ego: quaternion_rigid(e.rotation, e.translation).map_err(named)?,
+            image_size: image_size(e.image_size).map_err(named)?,
         });
     }
     Err(format!(

@@ -114,6 +114,164 @@ fn decode(path: &Path, name: &str, v: &safetensors::tensor::TensorView) -> Resul
     })
 }
 
+/// The largest header the safetensors format allows (`MAX_HEADER_SIZE` in the safetensors crate).
+const MAX_HEADER_BYTES: u64 = 100_000_000;
+
+/// A header entry as declared, before the safetensors crate reads the file.
+#[derive(serde::Deserialize)]
+struct Declared {
+    dtype: safetensors::Dtype,
+    shape: Vec<u64>,
+    data_offsets: [u64; 2],
+}
+
+/// The header's top-level entries in file order. A key given twice is an error: a JSON map would
+/// keep the last one silently.
+struct Entries(Vec<(String, serde_json::Value)>);
+
+impl<'de> serde::Deserialize<'de> for Entries {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        struct Visit;
+        impl<'de> serde::de::Visitor<'de> for Visit {
+            type Value = Entries;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a JSON object with one entry per tensor")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                mut map: A,
+            ) -> std::result::Result<Entries, A::Error> {
+                let mut seen = std::collections::HashSet::new();
+                let mut out = Vec::new();
+                while let Some((k, v)) = map.next_entry::<String, serde_json::Value>()? {
+                    if !seen.insert(k.clone()) {
+                        return Err(serde::de::Error::custom(format!(
+                            "the key {k:?} appears twice"
+                        )));
+                    }
+                    out.push((k, v));
+                }
+                Ok(Entries(out))
+            }
+        }
+        d.deserialize_map(Visit)
+    }
+}
+
+/// Bytes of a declared tensor; None when the element count overflows or ends inside a byte.
+fn declared_bytes(d: &Declared) -> Option<u128> {
+    let bits = d
+        .shape
+        .iter()
+        .try_fold(d.dtype.bitsize() as u128, |a, &n| a.checked_mul(n as u128))?;
+    (bits % 8 == 0).then_some(bits / 8)
+}
+
+/// One declared tensor checked against the data section: offsets in order, inside it, and as many
+/// bytes as its dtype and shape need. Returns its byte range.
+fn check_entry(file: &Path, name: &str, v: serde_json::Value, data: u64) -> Result<(u64, u64)> {
+    let d: Declared = serde_json::from_value(v).map_err(|e| {
+        bad(
+            file,
+            format!("header entry {name:?} is not a tensor entry: {e}"),
+        )
+    })?;
+    let what = format!("tensor {name:?} ({} of shape {:?})", d.dtype, d.shape);
+    let need = declared_bytes(&d).ok_or_else(|| {
+        bad(
+            file,
+            format!("{what}: the size overflows or does not end on a byte; the header is corrupt"),
+        )
+    })?;
+    let [s, e] = d.data_offsets;
+    let fix = "the file is truncated or corrupt; re-download or re-export it";
+    if s > e || e > data {
+        return Err(bad(
+            file,
+            format!("{what} needs {need} bytes at data_offsets [{s}, {e}], outside the {data} data bytes the file holds; {fix}"),
+        ));
+    }
+    if (e - s) as u128 != need {
+        return Err(bad(
+            file,
+            format!(
+                "{what} needs {need} bytes but its data_offsets [{s}, {e}] hold {}; {fix}",
+                e - s
+            ),
+        ));
+    }
+    Ok((s, e))
+}
+
+/// Validates a safetensors header against the file's length with messages that name the tensor
+/// and the sizes involved: the length field, UTF-8 JSON without duplicate keys, each tensor's
+/// dtype, shape and offsets, and tensors that tile the data section without overlap or gap.
+fn check_header(file: &Path, bytes: &[u8]) -> Result<()> {
+    let len = bytes.len() as u64;
+    let fix = "the file is truncated or not a safetensors file";
+    let Some(n) = bytes
+        .get(..8)
+        .map(|b| u64::from_le_bytes(b.try_into().unwrap()))
+    else {
+        return Err(bad(
+            file,
+            format!("{len} bytes, shorter than the 8-byte header length; {fix}"),
+        ));
+    };
+    if n > len - 8 || n > MAX_HEADER_BYTES {
+        return Err(bad(
+            file,
+            format!("the header length field declares {n} bytes; {} follow it and safetensors allows at most {MAX_HEADER_BYTES}; {fix}", len - 8),
+        ));
+    }
+    let header = std::str::from_utf8(&bytes[8..8 + n as usize]).map_err(|e| {
+        bad(
+            file,
+            format!("the header is not UTF-8 ({e}); tensor names must be UTF-8"),
+        )
+    })?;
+    let entries: Entries = serde_json::from_str(header).map_err(|e| {
+        bad(
+            file,
+            format!("the header is not a JSON object of tensors: {e}"),
+        )
+    })?;
+    let data = len - 8 - n;
+    let mut spans = Vec::new();
+    for (name, v) in entries.0.into_iter().filter(|(k, _)| k != "__metadata__") {
+        spans.push((check_entry(file, &name, v, data)?, name));
+    }
+    spans.sort();
+    let mut end = (0, "the start of the data".to_string());
+    for ((s, e), name) in spans {
+        if s != end.0 {
+            let how = if s < end.0 {
+                "overlaps"
+            } else {
+                "leaves a gap after"
+            };
+            return Err(bad(
+                file,
+                format!(
+                    "tensor {name:?} at [{s}, {e}] {how} {:?} (ending at {}); {fix}",
+                    end.1, end.0
+                ),
+            ));
+        }
+        end = (e, name);
+    }
+    if end.0 != data {
+        return Err(bad(
+            file,
+            format!(
+                "the tensors cover {} of the {data} data bytes; {fix}",
+                end.0
+            ),
+        ));
+    }
+    Ok(())
+}
+
 impl WeightStore {
     /// Reads `path`: a `.safetensors` file, a `model.safetensors.index.json`, or a directory holding
     /// either.
@@ -153,6 +311,7 @@ impl WeightStore {
 
     fn read_file(&mut self, file: &Path) -> Result<()> {
         let bytes = std::fs::read(file).map_err(|e| bad(file, format!("cannot read: {e}")))?;
+        check_header(file, &bytes)?;
         let st = safetensors::SafeTensors::deserialize(&bytes)
             .map_err(|e| bad(file, format!("not a safetensors file: {e}")))?;
         if let Ok((_, meta)) = safetensors::SafeTensors::read_metadata(&bytes) {
@@ -296,11 +455,28 @@ fn shards(index: &Path) -> Result<Vec<PathBuf>> {
         .and_then(|m| m.as_object())
         .ok_or_else(|| bad(index, "no \"weight_map\" object"))?;
     let dir = index.parent().unwrap_or(Path::new("."));
-    let mut files: Vec<PathBuf> = map
-        .values()
-        .filter_map(|v| v.as_str())
-        .map(|f| dir.join(f))
-        .collect();
+    let mut files = Vec::with_capacity(map.len());
+    for (key, v) in map {
+        let name = v.as_str().ok_or_else(|| {
+            bad(
+                index,
+                format!("weight_map[{key:?}] is {v}, not a file name"),
+            )
+        })?;
+        if !crate::data::io::stays_inside(name) {
+            return Err(bad(
+                index,
+                format!("weight_map[{key:?}] = {name:?} is not a file beside the index (absolute paths and `..` are refused)"),
+            ));
+        }
+        files.push(dir.join(name));
+    }
+    if files.is_empty() {
+        return Err(bad(
+            index,
+            "the weight_map is empty: the index names no shard files",
+        ));
+    }
     files.sort();
     files.dedup();
     Ok(files)
@@ -375,7 +551,11 @@ fn split_qkv(
     weight: bool,
     (shape, data): Entry,
 ) -> std::result::Result<Vec<(String, Entry)>, String> {
-    let rows = shape[0];
+    let Some(&rows) = shape.first() else {
+        return Err(format!(
+            "{base}attn.qkv is a scalar; a fused qkv projection has shape [3D, D] (weight) or [3D] (bias)"
+        ));
+    };
     if rows % 3 != 0 {
         return Err(format!(
             "{base}attn.qkv has {rows} rows, not a multiple of 3"

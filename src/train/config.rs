@@ -7,6 +7,13 @@ use crate::model::dinosd::DinoSdConfig;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
+/// Bounds on declared sizes: generous for any real model (ViT-g is 1536 wide and 40 deep) and run,
+/// small enough that a typo cannot size an allocation beyond memory.
+pub const MAX_WIDTH: usize = 8192;
+pub const MAX_LAYERS: usize = 128;
+pub const MAX_COUNT: usize = 4096;
+pub const MAX_EPOCHS: u64 = 1_000_000;
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum Recipe {
@@ -119,22 +126,40 @@ impl TrainConfig {
             serde_json::from_str(&text)
                 .map_err(|e| bad(format!("not a valid training config: {e}")))?
         };
-        cfg.validate()?;
+        cfg.validate()
+            .and_then(|()| cfg.validate_rates())
+            .map_err(|e| match e {
+                Error::Config(m) => bad(m),
+                other => other,
+            })?;
         Ok(cfg)
     }
 
+    /// Checks the values serde cannot: counts of at least one, sizes the model can be built at,
+    /// and bounds that keep a declared size from sizing an allocation. A file is held to finite
+    /// rates as well ([`TrainConfig::validate_rates`]); a config built in code may use an infinite
+    /// rate, as the tests of the non-finite-step guard do.
     pub fn validate(&self) -> Result<()> {
-        self.model.validate()?;
+        self.validate_model()?;
         let bad = |m: String| Err(Error::Config(m));
         if self.samples_per_step == 0 || self.grad_accum == 0 {
             return bad("samples_per_step and grad_accum must be at least 1".into());
         }
-        if self.steps == 0 && self.epochs.is_none() {
+        if self.samples_per_step > MAX_COUNT || self.grad_accum > MAX_COUNT {
+            return bad(format!(
+                "samples_per_step {} and grad_accum {} must be at most {MAX_COUNT}",
+                self.samples_per_step, self.grad_accum
+            ));
+        }
+        if self.steps == 0 && self.epochs.is_none_or(|e| e == 0) {
             return bad("steps (or epochs) must be at least 1".into());
+        }
+        if self.epochs.is_some_and(|e| e > MAX_EPOCHS) {
+            return bad(format!("epochs must be at most {MAX_EPOCHS}"));
         }
         if !(self.lr_encoder >= 0.0 && self.lr_decoder() > 0.0) {
             return bad(format!(
-                "learning rates must be positive, got encoder {} decoder {}",
+                "lr_decoder must be positive and lr_encoder at least 0, got lr_encoder {} lr_decoder {}",
                 self.lr_encoder,
                 self.lr_decoder()
             ));
@@ -142,6 +167,76 @@ impl TrainConfig {
         if self.max_bad_steps == 0 {
             return bad("max_bad_steps must be at least 1".into());
         }
+        if let Some(DataSource::Dir {
+            size: Some((w, h)), ..
+        }) = self.data
+        {
+            crate::data::dataset::check_input_size(w, h)
+                .map_err(|m| Error::Config(format!("data.size: {m}")))?;
+        }
         Ok(())
+    }
+
+    /// Learning rates, weight decay and the schedule floor: finite and non-negative, with a
+    /// positive decoder rate.
+    pub fn validate_rates(&self) -> Result<()> {
+        let rates = [
+            ("lr_encoder", self.lr_encoder),
+            ("lr_decoder", self.lr_decoder()),
+            ("weight_decay", self.weight_decay),
+            ("eta_min", self.eta_min),
+        ];
+        if let Some((name, v)) = rates.iter().find(|(_, v)| !(v.is_finite() && *v >= 0.0)) {
+            return Err(Error::Config(format!(
+                "{name} is {v}; it must be a finite number >= 0"
+            )));
+        }
+        if self.lr_decoder() == 0.0 {
+            return Err(Error::Config("lr_decoder must be positive".into()));
+        }
+        Ok(())
+    }
+
+    /// The model section: its own checks, the encoder preset (or custom sizes), and widths small
+    /// enough that building the model cannot exhaust memory on a typo.
+    fn validate_model(&self) -> Result<()> {
+        let m = &self.model;
+        m.validate()?;
+        if !(m.min_depth.is_finite() && m.max_depth.is_finite()) {
+            return Err(Error::Config(format!(
+                "model.min_depth {} and model.max_depth {} must be finite (metres)",
+                m.min_depth, m.max_depth
+            )));
+        }
+        let custom = m.encoder == "custom";
+        if custom && !(1..=MAX_WIDTH).contains(&m.heads) {
+            return Err(Error::Config(format!(
+                "model.heads {} must be from 1 to {MAX_WIDTH} for a custom encoder",
+                m.heads
+            )));
+        }
+        let max_side = crate::data::dataset::MAX_INPUT_SIDE as usize;
+        if custom && !(14..=max_side).contains(&m.image_size) {
+            return Err(Error::Config(format!(
+                "model.image_size {} must be from 14 to {max_side} for a custom encoder",
+                m.image_size
+            )));
+        }
+        if custom && m.layers > MAX_LAYERS {
+            return Err(Error::Config(format!(
+                "model.layers {} is above {MAX_LAYERS}",
+                m.layers
+            )));
+        }
+        let encoder = custom.then_some(("hidden_size", m.hidden_size));
+        let widths = [("features", m.features), ("head_hidden", m.head_hidden)];
+        let necks = m.neck.iter().map(|&w| ("neck", w));
+        let mut all = encoder.into_iter().chain(widths).chain(necks);
+        if let Some((name, w)) = all.find(|&(_, w)| w == 0 || w > MAX_WIDTH) {
+            return Err(Error::Config(format!(
+                "model.{name} width {w} must be from 1 to {MAX_WIDTH}"
+            )));
+        }
+        m.encoder_config().map(|_| ())
     }
 }
