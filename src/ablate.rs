@@ -133,7 +133,11 @@ pub fn run(dev: &Device, opts: &AblateOptions) -> Result<Vec<AblationRow>> {
             "ablate needs a [data] section with kind = \"dir\" in the training config".into(),
         ));
     };
-    let train_set = SurroundDataset::open(path, split, *size)?;
+    // At the input size, or stored size when the crop augmentation cuts and resizes it.
+    let train_set = match opts.train.augment_crop {
+        true => SurroundDataset::open(path, split, None)?,
+        false => SurroundDataset::open(path, split, *size)?,
+    };
     let eval_set = SurroundDataset::open(path, &opts.eval_split, None)?;
     let mut models: Vec<(AttentionMode, PathBuf)> = Vec::new();
     let mut rows = Vec::new();

@@ -17,16 +17,34 @@ pub struct TrainArgs {
     /// Continue from a checkpoint written by a previous run (its config is used).
     #[arg(long)]
     pub resume: Option<PathBuf>,
+    /// Print the resolved configuration (the recipe's settings under the file's own) as TOML and
+    /// stop.
+    #[arg(long)]
+    pub print_config: bool,
 }
 
+/// The training samples: at the model input size, or at their stored size when the crop
+/// augmentation cuts them first (it resizes its crop to the input size itself).
 pub fn open_source(cfg: &TrainConfig) -> Result<SurroundDataset> {
     match &cfg.data {
-        Some(DataSource::Dir { path, split, size }) => Ok(SurroundDataset::open(path, split, *size)?),
+        Some(DataSource::Dir { path, split, size }) => {
+            let size = if cfg.augment_crop { None } else { *size };
+            Ok(SurroundDataset::open(path, split, size)?)
+        }
         None => bail!("the config has no [data] section; set data = {{ kind = \"dir\", path = \"...\" }} (dino-sd synth writes a dataset)"),
     }
 }
 
 pub fn run(args: TrainArgs) -> Result<()> {
+    if args.print_config {
+        let cfg = match (&args.config, &args.resume) {
+            (Some(cfg), _) => TrainConfig::from_file(cfg)?,
+            (None, Some(_)) => bail!("--print-config reads --config FILE"),
+            (None, None) => bail!("give --config FILE (TOML or JSON) to print"),
+        };
+        print!("{}", toml::to_string_pretty(&cfg)?);
+        return Ok(());
+    }
     let dev = Device::new()?;
     let mut tr = match (&args.resume, &args.config) {
         (Some(ck), _) => {

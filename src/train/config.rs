@@ -64,10 +64,17 @@ pub struct TrainConfig {
     /// None: the recipe's (paper 2e-5, reference 5e-5).
     pub lr_decoder: Option<f32>,
     pub weight_decay: f32,
-    /// CosineAnnealingWarmRestarts T_0 in steps; None: half the steps (the authors' len(loader)//2).
+    /// CosineAnnealingWarmRestarts T_0 in steps; None: half an epoch (the authors'
+    /// `len(loader) // 2`), resolved from the data set's size when training starts.
     pub restart_steps: Option<u64>,
     pub eta_min: f32,
     pub augmix: bool,
+    /// The authors' random crop (588 x 1064 of 900 x 1600, scaled to the source size) shown at
+    /// the model input size (`train::augment`). On in both recipes.
+    pub augment_crop: bool,
+    /// The random horizontal flip of the rig, ground truth and camera ring included. On in both
+    /// recipes.
+    pub augment_flip: bool,
     /// Consecutive non-finite steps before the run stops.
     pub max_bad_steps: u32,
     pub seed: u64,
@@ -92,9 +99,81 @@ impl Default for TrainConfig {
             restart_steps: None,
             eta_min: 0.0,
             augmix: true,
+            augment_crop: false,
+            augment_flip: false,
             max_bad_steps: 5,
             seed: 0,
         }
+    }
+}
+
+impl Recipe {
+    /// Everything the recipe sets, before a config file's own fields (`TrainConfig::from_file`).
+    ///
+    /// `reference`, the authors' code (runner_dinosd.py, train_dinosd.sh, networks/): SimpleAdj
+    /// attention with 8 heads, BatchNorm in the DPT, raw [0, 1] input, the [256, 512, 1024, 1024]
+    /// neck with 256 features, encoder 5e-6 and decoder 5e-5, their SILog, AugMix width 2.
+    ///
+    /// `paper`, what the paper states, and the authors' code for what it does not: the adjacent
+    /// attention of its Eq. 2 (8 heads, as the code), ImageNet normalisation, no BatchNorm, the
+    /// code's neck, encoder 5e-6 and decoder 2e-5, SILog with lambda 0.85, AugMix width 3.
+    ///
+    /// Both: ViT-B/14 initialised from DINOv2 (set `init`) with a fresh DPT, 4 samples per
+    /// optimizer step by gradient accumulation (the authors' 4 GPUs x 1 sample), T_0 of half an
+    /// epoch, and the crop and flip augmentation.
+    pub fn defaults(self) -> TrainConfig {
+        let model = match self {
+            Recipe::Paper => DinoSdConfig {
+                attention: crate::model::mdpt::AttentionMode::Adjacent,
+                attention_heads: 8,
+                batch_norm: false,
+                normalize: true,
+                ..DinoSdConfig::default()
+            },
+            Recipe::Reference => DinoSdConfig {
+                attention: crate::model::mdpt::AttentionMode::Reference,
+                attention_heads: 8,
+                batch_norm: true,
+                normalize: false,
+                ..DinoSdConfig::default()
+            },
+        };
+        TrainConfig {
+            model: DinoSdConfig {
+                neck: vec![256, 512, 1024, 1024],
+                features: 256,
+                ..model
+            },
+            recipe: self,
+            lr_encoder: 5e-6,
+            lr_decoder: Some(match self {
+                Recipe::Paper => 2e-5,
+                Recipe::Reference => 5e-5,
+            }),
+            grad_accum: 4,
+            restart_steps: None,
+            augmix: true,
+            augment_crop: true,
+            augment_flip: true,
+            ..TrainConfig::default()
+        }
+    }
+}
+
+/// `over` laid over `base`: objects merge key by key (recursively), anything else replaces.
+fn overlay(base: &mut serde_json::Value, over: serde_json::Value) {
+    match (base, over) {
+        (serde_json::Value::Object(b), serde_json::Value::Object(o)) => {
+            for (k, v) in o {
+                match b.get_mut(&k) {
+                    Some(slot) => overlay(slot, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (slot, v) => *slot = v,
     }
 }
 
@@ -106,8 +185,22 @@ impl TrainConfig {
         })
     }
 
+    /// T_0 in steps: `restart_steps`, else half the run (before `resolve_schedule` has set it
+    /// from the data set's size).
     pub fn t0(&self) -> u64 {
         self.restart_steps.unwrap_or(self.steps / 2).max(1)
+    }
+
+    /// Optimizer steps in one pass over `samples` training samples.
+    pub fn steps_per_epoch(&self, samples: usize) -> u64 {
+        (samples as u64).div_ceil((self.samples_per_step * self.grad_accum).max(1) as u64)
+    }
+
+    /// Sets an unset T_0 to half an epoch of `samples` (the authors' `len(loader) // 2`).
+    pub fn resolve_schedule(&mut self, samples: usize) {
+        if self.restart_steps.is_none() {
+            self.restart_steps = Some((self.steps_per_epoch(samples) / 2).max(1));
+        }
     }
 
     /// Reads TOML (`.toml`) or JSON (anything else).
@@ -120,12 +213,30 @@ impl TrainConfig {
             path: path.display().to_string(),
             message: m,
         };
-        let cfg: TrainConfig = if path.extension().is_some_and(|e| e == "toml") {
-            toml::from_str(&text).map_err(|e| bad(format!("not a valid training config: {e}")))?
+        // The file's own fields over its recipe's (`Recipe::defaults`).
+        let file: serde_json::Value = if path.extension().is_some_and(|e| e == "toml") {
+            let t: toml::Value = toml::from_str(&text)
+                .map_err(|e| bad(format!("not a valid training config: {e}")))?;
+            serde_json::to_value(t).map_err(|e| bad(format!("not a valid training config: {e}")))?
         } else {
             serde_json::from_str(&text)
                 .map_err(|e| bad(format!("not a valid training config: {e}")))?
         };
+        let recipe: Recipe = match file.get("recipe") {
+            Some(r) => serde_json::from_value(r.clone())
+                .map_err(|e| bad(format!("not a valid training config: recipe: {e}")))?,
+            None => Recipe::default(),
+        };
+        let mut resolved = serde_json::to_value(recipe.defaults())
+            .map_err(|e| bad(format!("cannot lay out the recipe's defaults: {e}")))?;
+        if !file.is_object() {
+            return Err(bad(
+                "not a valid training config: expected a table of settings".into(),
+            ));
+        }
+        overlay(&mut resolved, file);
+        let cfg: TrainConfig = serde_json::from_value(resolved)
+            .map_err(|e| bad(format!("not a valid training config: {e}")))?;
         cfg.validate()
             .and_then(|()| cfg.validate_rates())
             .map_err(|e| match e {

@@ -22,6 +22,7 @@ use crate::nn::optim::{cosine_warm_restarts, AdamW, AdamWConfig};
 use crate::rng::Rng;
 use crate::tensor::{realize_all, Tensor};
 use checkpoint::Snapshot;
+use config::DataSource;
 pub use config::{Recipe, TrainConfig};
 use source::{SurroundSource, TrainSample};
 use std::io::Write;
@@ -104,6 +105,28 @@ impl Trainer {
         Rng::new(self.cfg.seed ^ t.wrapping_mul(0x9E37_79B9_7F4A_7C15).rotate_left(17))
     }
 
+    /// The crop and flip of the config, shown at `data.size` (else at the sample's own size), or
+    /// None when both are off.
+    fn augment(&self, s: &TrainSample) -> Option<augment::Augment> {
+        if !(self.cfg.augment_crop || self.cfg.augment_flip) {
+            return None;
+        }
+        let input_hw = match &self.cfg.data {
+            Some(DataSource::Dir {
+                size: Some((w, h)), ..
+            }) => (*h as usize, *w as usize),
+            _ => (
+                s.views.first().map_or(0, |v| v.height() as usize),
+                s.views.first().map_or(0, |v| v.width() as usize),
+            ),
+        };
+        Some(augment::Augment {
+            crop: self.cfg.augment_crop,
+            flip: self.cfg.augment_flip,
+            input_hw,
+        })
+    }
+
     /// Pixels of clean (and augmented) views and the ground truth of step `t`'s samples.
     fn batch(&self, src: &dyn SurroundSource, t: u64) -> Result<(Tensor, Tensor, usize)> {
         let mut rng = self.step_rng(t);
@@ -113,12 +136,17 @@ impl Trainer {
         let (mut h, mut w, mut gh, mut gw) = (0, 0, 0, 0);
         for _ in 0..self.cfg.samples_per_step {
             let i = rng.below(src.len() as u64) as usize;
+            let sample = src.get(i)?;
+            let sample = match self.augment(&sample) {
+                Some(a) => a.apply(sample, &mut rng)?,
+                None => sample,
+            };
             let TrainSample {
                 views,
                 gt,
                 gt_h,
                 gt_w,
-            } = src.get(i)?;
+            } = sample;
             (h, w, gh, gw) = (
                 views[0].height() as usize,
                 views[0].width() as usize,
@@ -192,6 +220,7 @@ impl Trainer {
 
     /// One optimisation step over `grad_accum` micro-batches.
     pub fn step(&mut self, src: &dyn SurroundSource) -> Result<StepOutcome> {
+        self.cfg.resolve_schedule(src.len());
         let t = self.step;
         let accum = self.cfg.grad_accum.max(1);
         let mut terms = [0f32; 4];
@@ -335,6 +364,7 @@ pub fn run_steps(
         })?;
     let mut losses = Vec::new();
     let per_step = (tr.cfg.samples_per_step * tr.cfg.grad_accum) as f64;
+    tr.cfg.resolve_schedule(src.len());
     while tr.step < total {
         let t0 = std::time::Instant::now();
         let step = tr.step;
