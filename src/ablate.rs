@@ -247,16 +247,10 @@ pub fn markdown(rows: &[AblationRow]) -> String {
     for r in rows {
         let m = &r.metrics;
         s.push_str(&format!(
-            "| {} | {} | {:.4} | {:.4} | {:.3} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} |\n",
+            "| {} | {} | {} | {:.4} |\n",
             r.name,
             r.pipeline,
-            m.abs_rel,
-            m.sq_rel,
-            m.rmse,
-            m.rmse_log,
-            m.a1,
-            m.a2,
-            m.a3,
+            m.table_cells(4),
             r.paper_abs_rel
         ));
     }

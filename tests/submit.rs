@@ -8,12 +8,13 @@
 mod common;
 use common::*;
 use dino_sd::data::corrupt::{corrupt, Kind};
+use dino_sd::data::io::npy_header;
 use dino_sd::data::io::read_rgb;
 use dino_sd::data::nuscenes::NuScenes;
 use dino_sd::data::preprocess::Pipeline;
 use dino_sd::data::sample::{Camera, DepthMap};
 use dino_sd::data::synth::{frame, write_dataset, SynthConfig, WriteOptions};
-use dino_sd::eval::submit::{crc32, crc32_update, f16_bits, npy_header, SubmissionWriter};
+use dino_sd::eval::submit::{crc32, crc32_update, f16_bits, SubmissionWriter};
 use dino_sd::infer::{fit, Fit, Region};
 use dino_sd::model::dinosd::{DinoSd, DinoSdConfig};
 use dino_sd::train::source::{InMemory, TrainSample};

@@ -4,8 +4,7 @@
 
 use anyhow::{Context, Result};
 use dino_sd::ablate::{markdown, run, AblateOptions};
-use dino_sd::data::nuscenes::robodrive_corruptions;
-use dino_sd::eval::protocol::{parse_conditions, Condition};
+use dino_sd::eval::protocol::conditions;
 use dino_sd::train::TrainConfig;
 use dino_sd::Device;
 use std::path::PathBuf;
@@ -36,13 +35,7 @@ pub struct AblateArgs {
 
 pub fn run_ablate(a: AblateArgs) -> Result<()> {
     let train = TrainConfig::from_file(&a.config)?;
-    let conditions: Vec<Condition> = match &a.robodrive {
-        Some(root) => robodrive_corruptions(root)?
-            .into_iter()
-            .map(|n| Condition::Folder(n.clone(), root.join(n)))
-            .collect(),
-        None => parse_conditions(&a.corruptions, &a.severity)?,
-    };
+    let conditions = conditions(a.robodrive.as_deref(), &a.corruptions, &a.severity)?;
     let dev = Device::new()?;
     let opts = AblateOptions {
         train,

@@ -3,11 +3,10 @@
 
 use anyhow::{bail, Context, Result};
 use dino_sd::data::dataset::SurroundDataset;
-use dino_sd::data::nuscenes::robodrive_corruptions;
 use dino_sd::data::preprocess::{Denoise, Equalize, Pipeline};
 use dino_sd::eval::metrics::EvalOptions;
 use dino_sd::eval::protocol::{
-    markdown_table, parse_conditions, run_suite, Condition, ProtocolOptions, SuiteReport,
+    conditions, markdown_table, run_suite, ProtocolOptions, SuiteReport,
 };
 use dino_sd::infer::{InputSize, Predictor};
 use dino_sd::Device;
@@ -87,13 +86,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         denoise: Denoise::from_name(&a.denoise)?,
         equalize: Equalize::from_name(&a.equalize)?,
     };
-    let conditions: Vec<Condition> = match &a.robodrive {
-        Some(root) => robodrive_corruptions(root)?
-            .into_iter()
-            .map(|n| Condition::Folder(n.clone(), root.join(n)))
-            .collect(),
-        None => parse_conditions(&a.corruptions, &a.severity)?,
-    };
+    let conditions = conditions(a.robodrive.as_deref(), &a.corruptions, &a.severity)?;
     let baseline: Option<SuiteReport> = match &a.baseline {
         Some(p) => Some(
             serde_json::from_str(

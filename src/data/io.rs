@@ -145,16 +145,18 @@ pub fn save_image(path: &Path, img: &image::DynamicImage) -> Result<()> {
     write_atomic(path, buf.get_ref())
 }
 
-/// A little-endian float32 `.npy` (NumPy format 1.0) of `shape`.
-pub fn npy_bytes(data: &[f32], shape: &[usize]) -> Vec<u8> {
+/// The NumPy format 1.0 header of a C-order array of dtype `descr` (`'<f4'`, `'<f2'`, `'|O'`) and
+/// `shape`: magic, version, length, and the dict padded with spaces so that the data starts on a
+/// multiple of 64 bytes.
+pub fn npy_header(descr: &str, shape: &[usize]) -> Vec<u8> {
     let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
-    let shape_s = if dims.len() == 1 {
-        format!("({},)", dims[0])
-    } else {
-        format!("({})", dims.join(", "))
+    let shape_s = match dims.len() {
+        1 => format!("({},)", dims[0]),
+        _ => format!("({})", dims.join(", ")),
     };
-    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': {shape_s}, }}");
-    // Pad so that magic (6) + version (2) + length (2) + header ends on a multiple of 64, with '\n'.
+    let mut header =
+        format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape_s}, }}");
+    // magic (6) + version (2) + length (2) + header ends on a multiple of 64, with '\n'.
     while (10 + header.len() + 1) % 64 != 0 {
         header.push(' ');
     }
@@ -162,6 +164,12 @@ pub fn npy_bytes(data: &[f32], shape: &[usize]) -> Vec<u8> {
     let mut out = b"\x93NUMPY\x01\x00".to_vec();
     out.extend_from_slice(&(header.len() as u16).to_le_bytes());
     out.extend_from_slice(header.as_bytes());
+    out
+}
+
+/// A little-endian float32 `.npy` (NumPy format 1.0) of `shape`.
+pub fn npy_bytes(data: &[f32], shape: &[usize]) -> Vec<u8> {
+    let mut out = npy_header("<f4", shape);
     out.extend_from_slice(bytemuck::cast_slice(data));
     out
 }
@@ -171,7 +179,7 @@ pub fn write_npy(path: &Path, data: &[f32], shape: &[usize]) -> Result<()> {
 }
 
 /// The header of a `.npy` file: its text and where the data starts.
-fn npy_header<'a>(path: &Path, b: &'a [u8]) -> Result<(&'a str, usize)> {
+fn parse_npy_header<'a>(path: &Path, b: &'a [u8]) -> Result<(&'a str, usize)> {
     if b.len() < 10 || &b[..6] != b"\x93NUMPY" {
         return Err(bad(
             path,
@@ -232,7 +240,7 @@ fn npy_shape(path: &Path, header: &str) -> Result<Vec<usize>> {
 /// declared shape is checked against the bytes present before anything is allocated for it.
 pub fn read_npy(path: &Path) -> Result<(Vec<f32>, Vec<usize>)> {
     let b = std::fs::read(path).map_err(|e| bad(path, format!("cannot read: {e}")))?;
-    let (header, start) = npy_header(path, &b)?;
+    let (header, start) = parse_npy_header(path, &b)?;
     if header.contains("'fortran_order': True") {
         return Err(bad(
             path,

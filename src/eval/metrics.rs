@@ -40,6 +40,22 @@ pub struct DepthMetrics {
 }
 
 impl DepthMetrics {
+    /// The seven metrics as Markdown table cells, "AbsRel | SqRel | RMSE | RMSElog | a1 | a2 |
+    /// a3", with `digits` decimals (RMSE, in metres, with 3).
+    pub fn table_cells(&self, digits: usize) -> String {
+        format!(
+            "{:.d$} | {:.d$} | {:.3} | {:.d$} | {:.d$} | {:.d$} | {:.d$}",
+            self.abs_rel,
+            self.sq_rel,
+            self.rmse,
+            self.rmse_log,
+            self.a1,
+            self.a2,
+            self.a3,
+            d = digits
+        )
+    }
+
     /// RoboDepth's main indicator `DEE_2 = (abs_rel - a1 + 1) / 2` (RoboDepth README, "Metrics").
     pub fn dee(&self) -> f64 {
         dee(self.abs_rel, self.a1)

@@ -213,17 +213,11 @@ pub fn markdown_table(rows: &[SuiteRow]) -> String {
     for r in rows {
         let m = &r.metrics;
         s.push_str(&format!(
-            "| {} | {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |\n",
+            "| {} | {} | {} | {} | {:.3} |\n",
             r.condition,
             r.severity.map_or("-".into(), |v| v.to_string()),
             r.pipeline,
-            m.abs_rel,
-            m.sq_rel,
-            m.rmse,
-            m.rmse_log,
-            m.a1,
-            m.a2,
-            m.a3,
+            m.table_cells(3),
             r.dee
         ));
     }
@@ -353,6 +347,23 @@ pub fn run_suite(
             resolution_note,
         },
     ))
+}
+
+/// The conditions of an evaluation besides clean: the corruption folders of a RoboDrive root
+/// (`<root>/<corruption>/samples/CAM_*`) when one is given, else `corruptions` x `severities` on
+/// the fly (`parse_conditions`).
+pub fn conditions(
+    robodrive: Option<&std::path::Path>,
+    corruptions: &str,
+    severities: &[u8],
+) -> Result<Vec<Condition>> {
+    match robodrive {
+        Some(root) => Ok(crate::data::nuscenes::robodrive_corruptions(root)?
+            .into_iter()
+            .map(|n| Condition::Folder(n.clone(), root.join(n)))
+            .collect()),
+        None => parse_conditions(corruptions, severities),
+    }
 }
 
 /// `--corruptions all|none|a,b,c` x `--severity 1,3,5` -> conditions.

@@ -21,7 +21,7 @@
 //! pixels.
 
 use super::protocol::focal_factor;
-use crate::data::io::temp_path;
+use crate::data::io::{npy_header, temp_path};
 use crate::data::nuscenes::{read_split, robodrive_corruptions, NuScenes};
 use crate::data::preprocess::{Denoise, Equalize, Pipeline};
 use crate::data::sample::{Camera, DepthMap, SurroundSample};
@@ -113,26 +113,6 @@ pub fn crc32_update(crc: u32, bytes: &[u8]) -> u32 {
 
 pub fn crc32(bytes: &[u8]) -> u32 {
     crc32_update(0, bytes)
-}
-
-/// A NumPy format 1.0 header for `descr` and `shape`, padded with spaces and a newline so that the
-/// data starts on a multiple of 64 bytes (as `np.save` pads).
-pub fn npy_header(descr: &str, shape: &[usize]) -> Vec<u8> {
-    let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
-    let shape_s = match dims.len() {
-        1 => format!("({},)", dims[0]),
-        _ => format!("({})", dims.join(", ")),
-    };
-    let mut header =
-        format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape_s}, }}");
-    while (10 + header.len() + 1) % 64 != 0 {
-        header.push(' ');
-    }
-    header.push('\n');
-    let mut out = b"\x93NUMPY\x01\x00".to_vec();
-    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
-    out.extend_from_slice(header.as_bytes());
-    out
 }
 
 /// MS-DOS date of 1980-01-01 (time 00:00), what `np.savez` stamps on its members.
