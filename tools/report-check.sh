@@ -30,7 +30,7 @@ fi
 
 browse() {
   # --no-sandbox: CI runs as root. Chromium's D-Bus and GPU warnings go to the log, not the verdict.
-  timeout 120 chromium --headless --no-sandbox --disable-gpu --hide-scrollbars \
+  timeout 120 chromium --headless --no-sandbox --disable-gpu --disable-dev-shm-usage --hide-scrollbars \
     --allow-file-access-from-files --virtual-time-budget=20000 "$@" 2>>"$dir/chromium.log"
 }
 
@@ -51,7 +51,12 @@ document.getElementById('r').addEventListener('load', () => {
 });
 </script></body></html>
 HTML
-verdict=$(browse --dump-dom "file://$check" | grep -o 'images=[0-9]* failed=[^<]*' || true)
+verdict=""
+for attempt in 1 2; do
+  # A second try only if the first one produced no verdict at all (a browser that did not start).
+  verdict=$(browse --dump-dom "file://$check" | grep -o 'images=[0-9]* failed=[^<]*' || true)
+  [ -n "$verdict" ] && break
+done
 rm -f "$check"
 if [ -z "$verdict" ]; then
   echo "report-check: Chromium did not finish loading $dir/report.html (log: $dir/chromium.log)" >&2

@@ -160,6 +160,23 @@ impl Recipe {
     }
 }
 
+/// [`overlay`] for TOML tables.
+fn overlay_toml(base: &mut toml::Value, over: toml::Value) {
+    match (base, over) {
+        (toml::Value::Table(b), toml::Value::Table(o)) => {
+            for (k, v) in o {
+                match b.get_mut(&k) {
+                    Some(slot) => overlay_toml(slot, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (slot, v) => *slot = v,
+    }
+}
+
 /// `over` laid over `base`: objects merge key by key (recursively), anything else replaces.
 fn overlay(base: &mut serde_json::Value, over: serde_json::Value) {
     match (base, over) {
@@ -213,30 +230,38 @@ impl TrainConfig {
             path: path.display().to_string(),
             message: m,
         };
-        // The file's own fields over its recipe's (`Recipe::defaults`).
-        let file: serde_json::Value = if path.extension().is_some_and(|e| e == "toml") {
-            let t: toml::Value = toml::from_str(&text)
-                .map_err(|e| bad(format!("not a valid training config: {e}")))?;
-            serde_json::to_value(t).map_err(|e| bad(format!("not a valid training config: {e}")))?
+        // The file's own fields over its recipe's (`Recipe::defaults`). TOML stays TOML (it has
+        // NaN and infinities, which a JSON round trip would turn into nulls).
+        let invalid = |e: String| bad(format!("not a valid training config: {e}"));
+        let recipe_of = |r: Option<Result<Recipe, String>>| match r {
+            Some(r) => r.map_err(|e| invalid(format!("recipe: {e}"))),
+            None => Ok(Recipe::default()),
+        };
+        let cfg: TrainConfig = if path.extension().is_some_and(|e| e == "toml") {
+            let file: toml::Value = toml::from_str(&text).map_err(|e| invalid(e.to_string()))?;
+            let recipe = recipe_of(
+                file.get("recipe")
+                    .map(|r| r.clone().try_into::<Recipe>().map_err(|e| e.to_string())),
+            )?;
+            let mut resolved = toml::Value::try_from(recipe.defaults())
+                .map_err(|e| bad(format!("cannot lay out the recipe's defaults: {e}")))?;
+            overlay_toml(&mut resolved, file);
+            resolved.try_into().map_err(|e| invalid(e.to_string()))?
         } else {
-            serde_json::from_str(&text)
-                .map_err(|e| bad(format!("not a valid training config: {e}")))?
+            let file: serde_json::Value =
+                serde_json::from_str(&text).map_err(|e| invalid(e.to_string()))?;
+            if !file.is_object() {
+                return Err(invalid("expected a table of settings".into()));
+            }
+            let recipe =
+                recipe_of(file.get("recipe").map(|r| {
+                    serde_json::from_value::<Recipe>(r.clone()).map_err(|e| e.to_string())
+                }))?;
+            let mut resolved = serde_json::to_value(recipe.defaults())
+                .map_err(|e| bad(format!("cannot lay out the recipe's defaults: {e}")))?;
+            overlay(&mut resolved, file);
+            serde_json::from_value(resolved).map_err(|e| invalid(e.to_string()))?
         };
-        let recipe: Recipe = match file.get("recipe") {
-            Some(r) => serde_json::from_value(r.clone())
-                .map_err(|e| bad(format!("not a valid training config: recipe: {e}")))?,
-            None => Recipe::default(),
-        };
-        let mut resolved = serde_json::to_value(recipe.defaults())
-            .map_err(|e| bad(format!("cannot lay out the recipe's defaults: {e}")))?;
-        if !file.is_object() {
-            return Err(bad(
-                "not a valid training config: expected a table of settings".into(),
-            ));
-        }
-        overlay(&mut resolved, file);
-        let cfg: TrainConfig = serde_json::from_value(resolved)
-            .map_err(|e| bad(format!("not a valid training config: {e}")))?;
         cfg.validate()
             .and_then(|()| cfg.validate_rates())
             .map_err(|e| match e {
