@@ -15,7 +15,7 @@ use crate::eval::protocol::{run_suite, Condition, ProtocolOptions, SuiteRow};
 use crate::infer::Predictor;
 use crate::model::mdpt::AttentionMode;
 use crate::train::config::DataSource;
-use crate::train::{build_model, run_steps, Recipe, TrainConfig, Trainer};
+use crate::train::{build_model, run_steps, TrainConfig, Trainer};
 use crate::Device;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -107,14 +107,6 @@ pub struct AblationRow {
     pub paper_abs_rel: f64,
 }
 
-/// The denoiser of a recipe's test-time pipeline.
-fn denoiser(recipe: Recipe) -> Denoise {
-    match recipe {
-        Recipe::Paper => Denoise::WaveletVisuGated,
-        Recipe::Reference => Denoise::Nlm,
-    }
-}
-
 fn attention_key(a: AttentionMode) -> &'static str {
     match a {
         AttentionMode::None => "none",
@@ -152,11 +144,11 @@ pub fn run(dev: &Device, opts: &AblateOptions) -> Result<Vec<AblationRow>> {
         };
         let pipeline = Pipeline {
             denoise: match spec.denoise {
-                true => denoiser(opts.train.recipe),
+                true => opts.train.recipe.pipeline().denoise,
                 false => Denoise::None,
             },
             equalize: match spec.equalize {
-                true => Equalize::Cv2,
+                true => opts.train.recipe.pipeline().equalize,
                 false => Equalize::None,
             },
         };

@@ -6,7 +6,7 @@
 
 use crate::data::corrupt::{corrupt, Kind};
 use crate::data::dataset::SurroundDataset;
-use crate::data::preprocess::{Denoise, Equalize, Pipeline};
+use crate::data::preprocess::Pipeline;
 use crate::data::synth::{write_dataset, SynthConfig, WriteOptions};
 use crate::device::Device;
 use crate::error::{Error, Result};
@@ -192,10 +192,7 @@ fn train_config(o: &DemoOptions, data: &Path, steps: u64) -> Result<TrainConfig>
 
 /// The paper's test-time pipeline: Donoho wavelet denoising (VisuShrink) then per-channel equalisation.
 pub fn paper_pipeline() -> Pipeline {
-    Pipeline {
-        denoise: Denoise::WaveletVisuGated,
-        equalize: Equalize::Cv2,
-    }
+    Recipe::Paper.pipeline()
 }
 
 /// Checks what the demo needs before any long work starts.

@@ -130,6 +130,8 @@ fn eval_scores_relative_depth_with_flip_tta_by_default() {
     let (d, m) = (row(&default), row(&metric));
     assert_eq!(d["protocol"], "relative");
     assert_eq!(m["protocol"], "scale-aware");
+    // The checkpoint's recipe (paper) picks the test-time pipeline.
+    assert_eq!(d["pipeline"], "wavelet-visu-gated+cv2");
     assert_eq!(d["metrics"], d["relative"]);
     assert_eq!(m["metrics"], m["scale_aware"]);
     // One set of predictions, two scores: the runs agree protocol by protocol.
@@ -140,6 +142,28 @@ fn eval_scores_relative_depth_with_flip_tta_by_default() {
         "median scaling changed nothing: {d}"
     );
     assert!(text.contains("relative (per-image median scaling") && text.contains("flip TTA on"));
+    // A reference-recipe checkpoint gets the authors' gated NL-means.
+    let cfg = TrainConfig {
+        model: DinoSdConfig::tiny(),
+        recipe: dino_sd::train::Recipe::Reference,
+        ..TrainConfig::default()
+    };
+    let tr = Trainer::new(dev, cfg.clone(), DinoSd::fresh(dev, &cfg.model, 1).unwrap()).unwrap();
+    let reference = dir.join("reference.safetensors");
+    tr.save(&reference).unwrap();
+    let out = dir.join("reference-out");
+    let o = eval(&[
+        "--weights",
+        reference.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("eval.json")).unwrap()).unwrap();
+    assert_eq!(r["rows"][0]["pipeline"], "nlm+cv2");
     assert!(no_flip_text.contains("flip TTA off"));
     assert!(
         (abs(&row(&no_flip)["relative"]) - abs(&d["relative"])).abs() > 1e-9,

@@ -31,9 +31,12 @@ pub struct EvalArgs {
     /// Pre-corrupted RoboDrive root (`<root>/<corruption>/samples/CAM_*`): evaluate each folder.
     #[arg(long)]
     pub robodrive: Option<PathBuf>,
-    #[arg(long, default_value = "none")]
+    /// Test-time denoiser: none, wavelet-bayes, wavelet-visu, wavelet-visu-gated, nlm, or
+    /// `recipe`: the checkpoint's recipe's (paper: wavelet-visu-gated, reference: nlm).
+    #[arg(long, default_value = "recipe")]
     pub denoise: String,
-    #[arg(long, default_value = "none")]
+    /// Test-time equaliser: none, cv2, pil, or `recipe` (cv2 in both recipes).
+    #[arg(long, default_value = "recipe")]
     pub equalize: String,
     /// Relative depth: per-image median scaling, the RoboDrive track-4 protocol (the default;
     /// eval.json carries both protocols either way).
@@ -82,10 +85,6 @@ pub fn parse_size(s: &str) -> Result<(u32, u32)> {
 }
 
 pub fn run(a: EvalArgs) -> Result<()> {
-    let pipeline = Pipeline {
-        denoise: Denoise::from_name(&a.denoise)?,
-        equalize: Equalize::from_name(&a.equalize)?,
-    };
     let conditions = conditions(a.robodrive.as_deref(), &a.corruptions, &a.severity)?;
     let baseline: Option<SuiteReport> = match &a.baseline {
         Some(p) => Some(
@@ -103,9 +102,20 @@ pub fn run(a: EvalArgs) -> Result<()> {
     };
     let data = SurroundDataset::open(&a.data, &a.split, None)?;
     let dev = Device::new()?;
-    let mut pred = Predictor::from_checkpoint(&dev, &a.weights)?
-        .with_pipeline(pipeline)
-        .with_flip_tta(!a.no_flip_tta);
+    let pred = Predictor::from_checkpoint(&dev, &a.weights)?;
+    // The authors' test runner always runs its pipeline; `recipe` takes the checkpoint's.
+    let recipe = pred.recipe.unwrap_or_default().pipeline();
+    let pipeline = Pipeline {
+        denoise: match a.denoise.as_str() {
+            "recipe" => recipe.denoise,
+            name => Denoise::from_name(name)?,
+        },
+        equalize: match a.equalize.as_str() {
+            "recipe" => recipe.equalize,
+            name => Equalize::from_name(name)?,
+        },
+    };
+    let mut pred = pred.with_pipeline(pipeline).with_flip_tta(!a.no_flip_tta);
     if let Some(s) = &a.input_size {
         let (w, h) = parse_size(s)?;
         pred = pred.with_input(InputSize::fixed(h as usize, w as usize)?);

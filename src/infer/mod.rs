@@ -40,6 +40,9 @@ pub struct Predictor {
     pub fit: Fit,
     /// Also predict the mirrored views and fuse (PackNet `post_process_inv_depth`).
     pub flip_tta: bool,
+    /// The recipe the checkpoint was trained with, where it records one (its test-time pipeline
+    /// is `Recipe::pipeline`).
+    pub recipe: Option<crate::train::Recipe>,
 }
 
 /// "CAM_FRONT 100x61, CAM_FRONT_LEFT 100x61, ..." for the views given (width x height); views past
@@ -109,6 +112,7 @@ impl Predictor {
             input: InputSize::Auto,
             fit: Fit::Resize,
             flip_tta: false,
+            recipe: None,
         }
     }
 
@@ -130,6 +134,10 @@ impl Predictor {
         let model = DinoSd::load(&ws, dev, &cfg)?;
         let mut p = Predictor::new(dev, model);
         p.input = recorded_input(&meta).unwrap_or(InputSize::Auto);
+        p.recipe = meta
+            .get("train")
+            .and_then(|t| t.get("recipe"))
+            .and_then(|r| serde_json::from_value(r.clone()).ok());
         Ok(p)
     }
 

@@ -2,6 +2,7 @@
 //! chooses between the paper's text and the authors' code where they differ (runner_dinosd.py,
 //! augmentation/).
 
+use crate::data::preprocess::{Denoise, Equalize, Pipeline};
 use crate::error::{Error, Result};
 use crate::model::dinosd::DinoSdConfig;
 use serde::{Deserialize, Serialize};
@@ -108,6 +109,18 @@ impl Default for TrainConfig {
 }
 
 impl Recipe {
+    /// The recipe's test-time pipeline: the paper's Donoho wavelet shrinkage behind the authors'
+    /// noise gate, or the authors' gated NL-means; then per-channel histogram equalisation (both).
+    pub fn pipeline(self) -> Pipeline {
+        Pipeline {
+            denoise: match self {
+                Recipe::Paper => Denoise::WaveletVisuGated,
+                Recipe::Reference => Denoise::Nlm,
+            },
+            equalize: Equalize::Cv2,
+        }
+    }
+
     /// Everything the recipe sets, before a config file's own fields (`TrainConfig::from_file`).
     ///
     /// `reference`, the authors' code (runner_dinosd.py, train_dinosd.sh, networks/): SimpleAdj
