@@ -425,9 +425,10 @@ fn rule(c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
             panic!("second-order gradients of convolutions are not supported")
         }
         Op::Resample { axis, table } => {
-            let adj = table.adjoint.as_ref().expect(
-                "a table from ResampleTable::new carries its adjoint (adjoints are not differentiated)",
-            );
+            let adj = table
+                .adjoint
+                .as_ref()
+                .expect("a resample recorded with a gradient has a table built with its adjoint");
             vec![Some(g.resample(*axis, adj))]
         }
         Op::Attention { scale } => {

@@ -152,18 +152,27 @@ pub fn table_1d(
 }
 
 impl ResampleTable {
-    /// The table with its transposed table (for the backward pass), both uploaded now, so the
-    /// backward pass needs no upload that could fail.
+    /// The table, uploaded now, with its transposed table for the backward pass when `backward`
+    /// (a resample that records a gradient needs it): both are uploaded here, so the backward
+    /// pass needs no upload that could fail.
     pub fn new(
         dev: &crate::device::Device,
         in_len: usize,
         out_len: usize,
         taps: usize,
         host: Vec<(u32, f32)>,
+        backward: bool,
     ) -> Result<Arc<Self>> {
-        let (adj_taps, adj_host) = transpose(in_len, out_len, taps, &host);
-        let adjoint = ResampleTable::upload(dev, out_len, in_len, adj_taps, adj_host, None)?;
-        ResampleTable::upload(dev, in_len, out_len, taps, host, Some(adjoint))
+        let adjoint = match backward {
+            true => {
+                let (adj_taps, adj_host) = transpose(in_len, out_len, taps, &host);
+                Some(ResampleTable::upload(
+                    dev, out_len, in_len, adj_taps, adj_host, None,
+                )?)
+            }
+            false => None,
+        };
+        ResampleTable::upload(dev, in_len, out_len, taps, host, adjoint)
     }
 
     fn upload(
@@ -261,14 +270,16 @@ impl Tensor {
             "interpolate: output size {oh}x{ow} is empty"
         );
         let dev = self.device();
+        // Tables carry their adjoint only where the resample records a gradient.
+        let backward = crate::tensor::records_grad([self]);
         let mut y = self.clone();
         if oh != h || sh.is_some() {
             let (t, host) = table_1d(mode, h, oh, sh);
-            y = y.resample(2, &ResampleTable::new(dev, h, oh, t, host)?);
+            y = y.resample(2, &ResampleTable::new(dev, h, oh, t, host, backward)?);
         }
         if ow != w || sw.is_some() {
             let (t, host) = table_1d(mode, w, ow, sw);
-            y = y.resample(3, &ResampleTable::new(dev, w, ow, t, host)?);
+            y = y.resample(3, &ResampleTable::new(dev, w, ow, t, host, backward)?);
         }
         Ok(y)
     }
