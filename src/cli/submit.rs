@@ -96,37 +96,16 @@ fn open_parts(a: &SubmitArgs) -> Result<(NuScenes, Vec<Part>)> {
         );
     }
     let tables = a.tables.as_deref().unwrap_or(root);
-    let version = match &a.version {
-        Some(v) => v.clone(),
-        None => table_version(tables)?,
-    };
-    let nusc = NuScenes::open(tables, Some(&version))?;
+    let nusc = NuScenes::open(tables, a.version.as_deref()).with_context(|| {
+        format!(
+            "--tables {}: pass the folder holding robodrive-v1.0-test/, the RoboDrive images' \
+             tables (or --version to choose one of several)",
+            tables.display()
+        )
+    })?;
     let lists = a.split.as_deref().map(Path::new);
     let parts = robodrive_parts(root, &nusc, lists)?;
     Ok((nusc, parts))
-}
-
-/// The one version folder (with a sample_data.json) under `tables`.
-fn table_version(tables: &Path) -> Result<String> {
-    let mut found: Vec<String> = std::fs::read_dir(tables)
-        .with_context(|| format!("--tables {}: cannot list the folder", tables.display()))?
-        .filter_map(|e| e.ok())
-        .filter(|e| e.path().join("sample_data.json").is_file())
-        .map(|e| e.file_name().to_string_lossy().to_string())
-        .collect();
-    found.sort();
-    match found.len() {
-        1 => Ok(found.remove(0)),
-        0 => bail!(
-            "--tables {}: no metadata version folder (one with sample_data.json) here; pass \
-             --tables the folder holding robodrive-v1.0-test/, the RoboDrive images' tables",
-            tables.display()
-        ),
-        _ => bail!(
-            "--tables {}: several version folders {found:?}; choose one with --version",
-            tables.display()
-        ),
-    }
 }
 
 /// Checks the output path and creates its folder.
