@@ -10,9 +10,7 @@ use dino_sd::data::io::read_npy;
 use dino_sd::data::sample::{Camera, DepthMap};
 use dino_sd::data::synth::{frame, SynthConfig};
 use dino_sd::infer::{Fit, InputSize};
-use dino_sd::model::dinosd::{DinoSd, DinoSdConfig};
-use dino_sd::train::source::{InMemory, TrainSample};
-use dino_sd::train::{TrainConfig, Trainer};
+use dino_sd::train::Trainer;
 use dino_sd::viz::{colorize, depth_to_mm, turbo};
 use dino_sd::{Error, Predictor};
 use image::RgbImage;
@@ -56,36 +54,8 @@ fn checkpoint() -> Option<&'static Path> {
     static CKPT: OnceLock<Option<PathBuf>> = OnceLock::new();
     CKPT.get_or_init(|| {
         let dev = dev()?;
-        let samples = (0..2)
-            .map(|i| {
-                let s = frame(&synth(TRAIN_W, TRAIN_H), i).sample;
-                let gt = s
-                    .views
-                    .iter()
-                    .flat_map(|v| v.dense_depth.as_ref().unwrap().data.clone())
-                    .collect();
-                TrainSample {
-                    views: s.views.into_iter().map(|v| v.image).collect(),
-                    gt,
-                    gt_h: TRAIN_H as usize,
-                    gt_w: TRAIN_W as usize,
-                }
-            })
-            .collect();
-        let cfg = TrainConfig {
-            model: DinoSdConfig::tiny(),
-            steps: 2,
-            lr_decoder: Some(1e-3),
-            augmix: false,
-            ..TrainConfig::default()
-        };
-        let mut tr =
-            Trainer::new(dev, cfg.clone(), DinoSd::fresh(dev, &cfg.model, 0).unwrap()).unwrap();
-        let data = InMemory(samples);
-        tr.step(&data).unwrap();
-        tr.step(&data).unwrap();
         let path = tmp("ckpt").join("model.safetensors");
-        tr.save(&path).unwrap();
+        train_tiny_checkpoint(dev, &synth(TRAIN_W, TRAIN_H), &path);
         Some(path)
     })
     .as_deref()

@@ -13,12 +13,9 @@ use dino_sd::data::io::read_rgb;
 use dino_sd::data::nuscenes::NuScenes;
 use dino_sd::data::preprocess::Pipeline;
 use dino_sd::data::sample::{Camera, DepthMap};
-use dino_sd::data::synth::{frame, write_dataset, SynthConfig, WriteOptions};
+use dino_sd::data::synth::{write_dataset, SynthConfig, WriteOptions};
 use dino_sd::eval::submit::{crc32, crc32_update, f16_bits, SubmissionWriter};
 use dino_sd::infer::{fit, Fit, Region};
-use dino_sd::model::dinosd::{DinoSd, DinoSdConfig};
-use dino_sd::train::source::{InMemory, TrainSample};
-use dino_sd::train::{TrainConfig, Trainer};
 use dino_sd::Predictor;
 use std::io::Read;
 use std::path::{Path, PathBuf};
@@ -51,36 +48,8 @@ fn checkpoint() -> Option<&'static Path> {
     static CKPT: OnceLock<Option<PathBuf>> = OnceLock::new();
     CKPT.get_or_init(|| {
         let dev = dev()?;
-        let samples = (0..2)
-            .map(|i| {
-                let s = frame(&synth(TRAIN_W, TRAIN_H), i).sample;
-                let gt = s
-                    .views
-                    .iter()
-                    .flat_map(|v| v.dense_depth.as_ref().unwrap().data.clone())
-                    .collect();
-                TrainSample {
-                    views: s.views.into_iter().map(|v| v.image).collect(),
-                    gt,
-                    gt_h: TRAIN_H as usize,
-                    gt_w: TRAIN_W as usize,
-                }
-            })
-            .collect();
-        let cfg = TrainConfig {
-            model: DinoSdConfig::tiny(),
-            steps: 2,
-            lr_decoder: Some(1e-3),
-            augmix: false,
-            ..TrainConfig::default()
-        };
-        let mut tr =
-            Trainer::new(dev, cfg.clone(), DinoSd::fresh(dev, &cfg.model, 0).unwrap()).unwrap();
-        let data = InMemory(samples);
-        tr.step(&data).unwrap();
-        tr.step(&data).unwrap();
         let path = tmp("ckpt").join("model.safetensors");
-        tr.save(&path).unwrap();
+        train_tiny_checkpoint(dev, &synth(TRAIN_W, TRAIN_H), &path);
         Some(path)
     })
     .as_deref()

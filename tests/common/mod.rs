@@ -261,3 +261,45 @@ pub fn grad_check(
         }
     }
 }
+
+/// Trains the tiny DINO-SD two steps (decoder rate 1e-3, no AugMix) on two synthetic frames of
+/// `synth` (its width and height are the training size, with dense ground truth) and saves it to
+/// `path`: a small real checkpoint for the commands that load one.
+pub fn train_tiny_checkpoint(
+    dev: &Device,
+    synth: &dino_sd::data::synth::SynthConfig,
+    path: &std::path::Path,
+) {
+    use dino_sd::model::dinosd::{DinoSd, DinoSdConfig};
+    use dino_sd::train::source::{InMemory, TrainSample};
+    use dino_sd::train::{TrainConfig, Trainer};
+    let samples = (0..2)
+        .map(|i| {
+            let s = dino_sd::data::synth::frame(synth, i).sample;
+            let gt = s
+                .views
+                .iter()
+                .flat_map(|v| v.dense_depth.as_ref().unwrap().data.clone())
+                .collect();
+            TrainSample {
+                views: s.views.into_iter().map(|v| v.image).collect(),
+                gt,
+                gt_h: synth.height as usize,
+                gt_w: synth.width as usize,
+            }
+        })
+        .collect();
+    let cfg = TrainConfig {
+        model: DinoSdConfig::tiny(),
+        steps: 2,
+        lr_decoder: Some(1e-3),
+        augmix: false,
+        ..TrainConfig::default()
+    };
+    let mut tr =
+        Trainer::new(dev, cfg.clone(), DinoSd::fresh(dev, &cfg.model, 0).unwrap()).unwrap();
+    let data = InMemory(samples);
+    tr.step(&data).unwrap();
+    tr.step(&data).unwrap();
+    tr.save(path).unwrap();
+}
