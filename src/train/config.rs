@@ -109,6 +109,14 @@ impl Default for TrainConfig {
 }
 
 impl Recipe {
+    /// The decoder's learning rate: the paper's 2e-5, or 5e-5 in the authors' train_dinosd.sh.
+    pub fn lr_decoder(self) -> f32 {
+        match self {
+            Recipe::Paper => 2e-5,
+            Recipe::Reference => 5e-5,
+        }
+    }
+
     /// The recipe's test-time pipeline: the paper's Donoho wavelet shrinkage behind the authors'
     /// noise gate, or the authors' gated NL-means; then per-channel histogram equalisation (both).
     pub fn pipeline(self) -> Pipeline {
@@ -159,10 +167,7 @@ impl Recipe {
             },
             recipe: self,
             lr_encoder: 5e-6,
-            lr_decoder: Some(match self {
-                Recipe::Paper => 2e-5,
-                Recipe::Reference => 5e-5,
-            }),
+            lr_decoder: Some(self.lr_decoder()),
             grad_accum: 4,
             restart_steps: None,
             augmix: true,
@@ -209,10 +214,7 @@ fn overlay(base: &mut serde_json::Value, over: serde_json::Value) {
 
 impl TrainConfig {
     pub fn lr_decoder(&self) -> f32 {
-        self.lr_decoder.unwrap_or(match self.recipe {
-            Recipe::Paper => 2e-5,
-            Recipe::Reference => 5e-5,
-        })
+        self.lr_decoder.unwrap_or(self.recipe.lr_decoder())
     }
 
     /// T_0 in steps: `restart_steps`, else half the run (before `resolve_schedule` has set it
