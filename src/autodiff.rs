@@ -37,7 +37,7 @@ pub(crate) fn saves(op: &Op, needs: &[bool]) -> (Vec<bool>, bool) {
     let none = (vec![false; n], false);
     let need = |i: usize| needs.get(i).copied().unwrap_or(false);
     match op {
-        Op::Upload | Op::Fill { .. } | Op::Rand { .. } | Op::Copy => none,
+        Op::Upload | Op::Fill { .. } | Op::Rand { .. } | Op::Copy | Op::AllReduce => none,
         // ReLU's derivative reads as well from its output, which its user usually saves anyway
         // (the next convolution's input): one buffer instead of two.
         Op::Unary(UnaryOp::Relu) => (vec![false], true),
@@ -383,6 +383,7 @@ fn rule(c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
     match c.op {
         Op::Upload | Op::Fill { .. } | Op::Rand { .. } => vec![],
         Op::Copy => vec![Some(g.clone())],
+        Op::AllReduce => vec![Some(g.all_reduce())],
         // relu'(x) = [x > 0] = [relu(x) > 0]
         Op::Unary(UnaryOp::Relu) => vec![Some(Tensor::unary_grad(UnaryOp::Relu, c.y(), g))],
         Op::Unary(u) => vec![Some(Tensor::unary_grad(*u, c.x(0), g))],

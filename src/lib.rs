@@ -110,6 +110,7 @@ pub mod conform;
 pub mod data;
 pub mod demo;
 pub mod device;
+pub mod dist;
 pub mod error;
 pub mod eval;
 pub mod infer;

@@ -51,9 +51,32 @@ pub struct SelfcheckArgs {
     /// Every kernel variant and every backward rule, with and without subgroups.
     #[arg(long)]
     pub all: bool,
+    /// Under `mpirun -np N` (a build with the `mpi` feature): the exchanges between the ranks,
+    /// the all-reduce and BatchNorm over the group (SyncBN, values and gradients), against one
+    /// device's arithmetic.
+    #[arg(long)]
+    pub ranks: bool,
+    /// With --ranks: stop the job when a rank waits longer than this for the others.
+    #[arg(long, default_value_t = 120.0, value_name = "SECONDS")]
+    pub collective_timeout: f64,
 }
 
 pub fn run_selfcheck(args: SelfcheckArgs) -> Result<()> {
+    if args.ranks {
+        let dev = super::ranks::device(args.collective_timeout)?;
+        return super::ranks::or_abort(&dev, || {
+            let comm = dev.collective();
+            if comm.size() == 1 {
+                bail!("--ranks checks an mpirun job: run `mpirun -np 2 dino-sd selfcheck --ranks`");
+            }
+            let solo = Device::with_adapter(Some(&dev.info().name))?;
+            let lines = dino_sd::selfcheck::ranks::run(&dev, &solo)?;
+            if comm.rank() == 0 {
+                println!("rank 0 of {}: {}", comm.size(), dev.info().name);
+            }
+            report(&dev, lines)
+        });
+    }
     let dev = Device::new()?;
     print_info(&dev);
     if args.all {

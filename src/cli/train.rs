@@ -21,6 +21,13 @@ pub struct TrainArgs {
     /// stop.
     #[arg(long)]
     pub print_config: bool,
+    /// Under mpirun: stop the whole job when a rank waits longer than this for the others in an
+    /// exchange (a rank died or hangs).
+    #[arg(long, default_value_t = 600.0, value_name = "SECONDS")]
+    pub collective_timeout: f64,
+    /// Under mpirun: compare the ranks' weights every this many steps (0: never).
+    #[arg(long, default_value_t = 50, value_name = "STEPS")]
+    pub check_every: u64,
 }
 
 /// The training samples: at the model input size, or at their stored size when the crop
@@ -45,7 +52,14 @@ pub fn run(args: TrainArgs) -> Result<()> {
         print!("{}", toml::to_string_pretty(&cfg)?);
         return Ok(());
     }
-    let dev = Device::new()?;
+    let dev = super::ranks::device(args.collective_timeout)?;
+    super::ranks::or_abort(&dev, || train(&dev, &args))
+}
+
+fn train(dev: &Device, args: &TrainArgs) -> Result<()> {
+    let dev = dev.clone();
+    let comm = dev.collective();
+    let lead = comm.rank() == 0;
     let mut tr = match (&args.resume, &args.config) {
         (Some(ck), _) => {
             Trainer::resume(&dev, ck).with_context(|| format!("resuming from {}", ck.display()))?
@@ -63,17 +77,31 @@ pub fn run(args: TrainArgs) -> Result<()> {
         let per_step = tr.cfg.samples_per_step * tr.cfg.grad_accum;
         tr.cfg.steps = epochs * src.len().div_ceil(per_step) as u64;
     }
+    tr.check_every = args.check_every;
     let out = tr.cfg.out.clone();
-    let _lock = dino_sd::data::outdir::lock(&out, "train")?;
+    // Rank 0 alone writes into the output folder.
+    let _lock = match lead {
+        true => Some(dino_sd::data::outdir::lock(&out, "train")?),
+        false => None,
+    };
     let ckpt = out.join("checkpoint.safetensors");
-    println!(
-        "training {} steps from step {} on {} samples; checkpoints to {}",
-        tr.cfg.steps,
-        tr.step,
-        src.len(),
-        ckpt.display()
-    );
+    if lead {
+        let ranks = match comm.size() {
+            1 => String::new(),
+            n => format!(" over {n} ranks"),
+        };
+        println!(
+            "training {} steps from step {} on {} samples{ranks}; checkpoints to {}",
+            tr.cfg.steps,
+            tr.step,
+            src.len(),
+            ckpt.display()
+        );
+    }
     dino_sd::train::run_steps(&mut tr, &src, &out.join("metrics.jsonl"), &ckpt, true)?;
+    if !lead {
+        return Ok(());
+    }
     let model = out.join("model.safetensors");
     tr.save(&model)?;
     println!(

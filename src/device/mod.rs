@@ -88,6 +88,8 @@ pub(crate) struct Inner {
     lose_at: Mutex<Option<u64>>,
     /// Whose turn it is to record and submit (`recorder::Turn`).
     pub(crate) recording: recorder::RecordLock,
+    /// The data-parallel group this device's process belongs to (`Device::set_collective`).
+    collective: Mutex<Arc<dyn crate::dist::Collective>>,
 }
 
 /// Kernel launches and queue submissions (readbacks included) since the device was created.
@@ -139,6 +141,55 @@ impl Device {
             .ok()
             .filter(|s| !s.is_empty());
         Self::with_adapter(wanted.as_deref())
+    }
+
+    /// The device of rank `local_rank` of a node's data-parallel ranks: `DINO_SD_ADAPTER` where it is
+    /// set, otherwise the node's adapters of the best kind (all its discrete GPUs, say) in PCI bus
+    /// order, taken round-robin, so that ranks 0..n of a node with n GPUs use one GPU each.
+    pub fn for_local_rank(local_rank: usize) -> Result<Self> {
+        if std::env::var("DINO_SD_ADAPTER").is_ok_and(|s| !s.is_empty()) {
+            return Self::new();
+        }
+        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
+        desc.backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::PRIMARY);
+        let backends = desc.backends;
+        let instance = wgpu::Instance::new(desc);
+        let mut adapters = pollster::block_on(instance.enumerate_adapters(backends));
+        adapters.sort_by_key(|a| {
+            let i = a.get_info();
+            (
+                adapter_rank(&i),
+                i.device_pci_bus_id.clone(),
+                i.name.clone(),
+            )
+        });
+        let Some(best) = adapters.first().map(|a| adapter_rank(&a.get_info())) else {
+            return Err(Error::NoAdapter {
+                detail: String::new(),
+            });
+        };
+        adapters.retain(|a| adapter_rank(&a.get_info()) == best);
+        let n = adapters.len();
+        Self::from_adapter(adapters.swap_remove(local_rank % n), false)
+    }
+
+    /// Joins this device to a data-parallel group: BatchNorm layers then normalise with the
+    /// statistics of the whole group's batch (SyncBN), and training sums gradients over it.
+    pub fn set_collective(&self, c: Arc<dyn crate::dist::Collective>) {
+        *self
+            .inner
+            .collective
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner) = c;
+    }
+
+    /// The device's data-parallel group ([`crate::dist::Solo`] unless set).
+    pub fn collective(&self) -> Arc<dyn crate::dist::Collective> {
+        self.inner
+            .collective
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .clone()
     }
 
     /// Creates a device on the first adapter whose name contains `wanted` (case-insensitive), or on the
@@ -267,6 +318,7 @@ impl Device {
                 texture_copies: AtomicU64::new(0),
                 recording: Default::default(),
                 lose_at: Mutex::new(None),
+                collective: Mutex::new(Arc::new(crate::dist::Solo)),
             }),
         })
     }

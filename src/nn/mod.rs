@@ -235,7 +235,8 @@ impl BatchNorm2d {
                 .0;
         }
         let (y, mean, var) = x.batch_norm(&self.weight, &self.bias, None, self.eps);
-        let count = (x.numel() / x.dim(1)) as f32;
+        // The statistics cover every rank's batch (SyncBN, `Tensor::batch_norm`).
+        let count = (x.numel() / x.dim(1) * x.device().collective().size()) as f32;
         let unbias = if count > 1.0 {
             count / (count - 1.0)
         } else {

@@ -259,6 +259,10 @@ pub enum Op {
     PackF16,
     /// Input packed words -> f32 of the node's shape.
     UnpackF16,
+    /// Input (x) contiguous: its element-wise sum over the ranks of the device's data-parallel
+    /// group (`Device::collective`), exchanged on the host between two submissions. Its own
+    /// adjoint: the gradient of a sum over ranks is the sum over ranks of the gradients.
+    AllReduce,
     /// Tape-only: the output of a block run without a tape, recomputed with one by `backward`
     /// (activation checkpointing); input (x). Its storage is the block's own output.
     Checkpoint(Checkpoint),
@@ -314,6 +318,7 @@ impl Op {
             Op::Place { .. } => "place",
             Op::IndexSelect { .. } => "index_select",
             Op::IndexAdd { .. } => "index_add",
+            Op::AllReduce => "all_reduce",
             Op::PackF16 => "pack_f16",
             Op::UnpackF16 => "unpack_f16",
             Op::Checkpoint(_) => "checkpoint",

@@ -53,7 +53,7 @@ impl Tensor {
     }
 
     /// BatchNorm2d over (B, C, H, W). Training: batch statistics (biased variance, as PyTorch uses to
-    /// normalise) and returns them for the caller's running-average update; eval: the given running
+    /// normalise; over every rank's batch in a data-parallel group, as SyncBatchNorm) and returns them for the caller's running-average update; eval: the given running
     /// statistics.
     pub fn batch_norm(
         &self,
@@ -71,10 +71,14 @@ impl Tensor {
         let c = self.dim(1);
         let (mean, var) = match running {
             Some((m, v)) => (m.reshape(&[1, c, 1, 1]), v.reshape(&[1, c, 1, 1])),
+            // Over the whole data-parallel group's batch where there is one (SyncBN): sums over
+            // the ranks, divided by the group's element count.
             None => {
-                let m = self.mean(&[0, 2, 3], true);
+                let count = (self.numel() / c * self.device().collective().size()) as f32;
+                let m = self.sum(&[0, 2, 3], true).all_reduce().scale(1.0 / count);
                 let d = self.sub(&m);
-                (m, d.mul(&d).mean(&[0, 2, 3], true))
+                let var = d.mul(&d).sum(&[0, 2, 3], true).all_reduce();
+                (m, var.scale(1.0 / count))
             }
         };
         let y = self.sub(&mean).mul(&var.add_scalar(eps).rsqrt());

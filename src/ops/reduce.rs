@@ -69,6 +69,16 @@ impl Tensor {
         }
     }
 
+    /// The element-wise sum of this tensor over the ranks of the device's data-parallel group
+    /// (itself in a group of one); differentiable.
+    pub fn all_reduce(&self) -> Tensor {
+        if self.device().collective().size() == 1 {
+            return self.clone();
+        }
+        let x = self.contiguous();
+        Tensor::pending(self.device(), Op::AllReduce, vec![x], self.shape())
+    }
+
     pub fn sum(&self, axes: &[usize], keepdim: bool) -> Tensor {
         self.reduce(ReduceOp::Sum, axes, keepdim)
     }

@@ -3,6 +3,7 @@
 //! `full` (`dino-sd selfcheck --all`) covers every kernel variant and every backward rule.
 
 pub mod full;
+pub mod ranks;
 
 use crate::device::Device;
 use crate::error::Result;

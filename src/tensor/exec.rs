@@ -207,6 +207,23 @@ pub(crate) fn all_finite(dev: &Device, ts: &[Tensor]) -> Result<bool> {
     Ok(flag.to_vec()?[0].to_bits() == 0)
 }
 
+/// Sums `x` over the device's data-parallel group into `out`: submits what is recorded, reads `x`
+/// back, exchanges it and queues the sum's upload ahead of the next submission.
+fn all_reduce(rec: &mut Recorder, x: &Tensor, out: &wgpu::Buffer) -> Result<()> {
+    rec.flush()?;
+    let dev = x.device();
+    let mut v = dev.read(&buffer(x), x.layout().offset, x.numel())?;
+    let what = format!(
+        "the all-reduce of a {:?} tensor (BatchNorm statistics)",
+        x.shape()
+    );
+    dev.collective().all_reduce_sum(&what, &mut v)?;
+    dev.inner
+        .queue
+        .write_buffer(out, 0, bytemuck::cast_slice(&v));
+    Ok(())
+}
+
 /// Records the kernel(s) of one node. Exhaustive over `Op`.
 fn encode(
     rec: &mut Recorder,
@@ -269,6 +286,7 @@ fn encode(
         }
         Op::IndexSelect { axis } => ops::shape::encode_index(rec, *axis, x, out, shape, true),
         Op::IndexAdd { axis, .. } => ops::shape::encode_index(rec, *axis, x, out, shape, false),
+        Op::AllReduce => all_reduce(rec, &x[0], out),
     }
 }
 

@@ -14,6 +14,7 @@ pub mod source;
 use crate::data::augmix::AugMix;
 use crate::data::sample::{rgb_f32, to_planar};
 use crate::device::Device;
+use crate::dist;
 use crate::error::{Error, Result};
 use crate::loss::{augmix_jsd, silog, smooth_loss, SilogForm, JSD_WEIGHT, SMOOTH_WEIGHT};
 use crate::model::dinosd::DinoSd;
@@ -57,6 +58,8 @@ pub struct Trainer {
     /// (height, width) of the views of the latest batch, saved so that inference can default to
     /// the size the model was trained at.
     pub input_size: Option<[usize; 2]>,
+    /// In a data-parallel group: compare the ranks' weights every this many steps (0: never).
+    pub check_every: u64,
     dev: Device,
 }
 
@@ -90,6 +93,7 @@ impl Trainer {
             skipped_total: 0,
             skipped_in_row: 0,
             input_size: None,
+            check_every: 50,
             dev: dev.clone(),
         })
     }
@@ -100,7 +104,7 @@ impl Trainer {
         [f(self.cfg.lr_encoder), f(self.cfg.lr_decoder())]
     }
 
-    /// The RNG of step `t`.
+    /// The RNG of the sample at global position `t` (its augmentations).
     pub fn step_rng(&self, t: u64) -> Rng {
         Rng::new(self.cfg.seed ^ t.wrapping_mul(0x9E37_79B9_7F4A_7C15).rotate_left(17))
     }
@@ -127,16 +131,26 @@ impl Trainer {
         })
     }
 
-    /// Pixels of clean (and augmented) views and the ground truth of step `t`'s samples.
-    fn batch(&self, src: &dyn SurroundSource, t: u64) -> Result<(Tensor, Tensor, usize)> {
-        let mut rng = self.step_rng(t);
+    /// Pixels of clean (and augmented) views and the ground truth of micro-batch `micro` of step
+    /// `t`. Its samples are the run's global positions `(t * grad_accum + micro) * samples_per_step
+    /// + j`, each read from its epoch's order ([`dist::sample_at`]) and augmented with an RNG of its
+    /// own position: whichever rank computes a micro-batch, it sees the same samples and the same
+    /// augmentations, and the ranks' augmentations differ from each other.
+    fn batch(
+        &self,
+        src: &dyn SurroundSource,
+        t: u64,
+        micro: usize,
+    ) -> Result<(Tensor, Tensor, usize)> {
         let mut clean = Vec::new();
         let mut aug = [Vec::new(), Vec::new()];
         let mut gts = Vec::new();
         let (mut h, mut w, mut gh, mut gw) = (0, 0, 0, 0);
-        for _ in 0..self.cfg.samples_per_step {
-            let i = rng.below(src.len() as u64) as usize;
-            let sample = src.get(i)?;
+        let (per, accum) = (self.cfg.samples_per_step, self.cfg.grad_accum.max(1));
+        for j in 0..per {
+            let g = (t * accum as u64 + micro as u64) * per as u64 + j as u64;
+            let mut rng = self.step_rng(g);
+            let sample = src.get(dist::sample_at(self.cfg.seed, g, src.len()))?;
             let sample = match self.augment(&sample) {
                 Some(a) => a.apply(sample, &mut rng)?,
                 None => sample,
@@ -218,15 +232,29 @@ impl Trainer {
         Ok((total, [sup, smooth, jsd]))
     }
 
-    /// One optimisation step over `grad_accum` micro-batches.
+    /// One optimisation step over `grad_accum` micro-batches. In a data-parallel group
+    /// ([`Device::collective`]) each rank computes its share of the micro-batches
+    /// ([`dist::rank_micro_batches`]) and the ranks sum their gradients and loss terms before the
+    /// optimizer step, so every rank applies the same update: the run's weights do not depend on
+    /// the number of ranks.
     pub fn step(&mut self, src: &dyn SurroundSource) -> Result<StepOutcome> {
         self.cfg.resolve_schedule(src.len());
         let t = self.step;
         let accum = self.cfg.grad_accum.max(1);
+        let comm = self.dev.collective();
+        if accum % comm.size() != 0 {
+            return Err(Error::Config(format!(
+                "grad_accum = {accum} micro-batches per step cannot be split evenly over {} ranks; \
+                 set grad_accum to a multiple of {} (a step takes samples_per_step x grad_accum \
+                 samples whatever the rank count)",
+                comm.size(),
+                comm.size()
+            )));
+        }
         let mut terms = [0f32; 4];
         self.opt.zero_grad();
-        for micro in 0..accum {
-            let (px, gt, n) = self.batch(src, t * accum as u64 + micro as u64)?;
+        for micro in dist::rank_micro_batches(accum, comm.rank(), comm.size()) {
+            let (px, gt, n) = self.batch(src, t, micro)?;
             self.input_size = Some([px.dim(2), px.dim(3)]);
             let (total, parts) = self.loss(&px, &gt, n)?;
             // The parameters' .grad() buffers sum the micro-batches in place.
@@ -239,6 +267,9 @@ impl Trainer {
             for (t, v) in terms.iter_mut().zip(vals) {
                 *t += v / accum as f32;
             }
+        }
+        if comm.size() > 1 {
+            self.all_reduce_grads(comm.as_ref(), &mut terms)?;
         }
         self.step += 1;
         if !terms[0].is_finite() || !self.grads_finite()? {
@@ -258,6 +289,9 @@ impl Trainer {
         self.opt.zero_grad();
         let buffers: Vec<Tensor> = self.model.buffers().into_iter().map(|(_, b)| b).collect();
         realize_all(&buffers)?;
+        if comm.size() > 1 && self.check_every > 0 && self.step % self.check_every == 0 {
+            self.check_ranks_agree(comm.as_ref(), t)?;
+        }
         Ok(StepOutcome::Applied(StepLoss {
             total: terms[0],
             silog: terms[1],
@@ -273,10 +307,66 @@ impl Trainer {
         &mut self,
         src: &dyn SurroundSource,
     ) -> Result<(crate::autodiff::TapeBytes, Vec<(String, u64, usize)>)> {
-        let accum = self.cfg.grad_accum.max(1) as u64;
-        let (px, gt, n) = self.batch(src, self.step * accum)?;
+        let (px, gt, n) = self.batch(src, self.step, 0)?;
         let (total, _) = self.loss(&px, &gt, n)?;
         Ok((total.tape_bytes(), total.tape_saved_by_op()))
+    }
+
+    /// Sums the gradients and the loss terms over the ranks: one readback of every gradient, one
+    /// all-reduce, one upload; each parameter's `.grad()` becomes its slice of the sum.
+    fn all_reduce_grads(&self, comm: &dyn dist::Collective, terms: &mut [f32; 4]) -> Result<()> {
+        let grads: Vec<(Tensor, Tensor)> = self
+            .opt
+            .states
+            .iter()
+            .filter_map(|s| s.param.grad().map(|g| (s.param.clone(), g)))
+            .collect();
+        let flat: Vec<Tensor> = grads.iter().map(|(_, g)| g.reshape(&[g.numel()])).collect();
+        let mut v = match flat.is_empty() {
+            true => Vec::new(),
+            false => Tensor::concat(&flat, 0).to_vec()?,
+        };
+        let n = v.len();
+        v.extend_from_slice(terms);
+        comm.all_reduce_sum(
+            &format!("the gradient all-reduce of step {}", self.step),
+            &mut v,
+        )?;
+        terms.copy_from_slice(&v[n..]);
+        if n == 0 {
+            return Ok(());
+        }
+        let sum = Tensor::from_slice(&self.dev, &v[..n], &[n])?;
+        let mut off = 0;
+        for (p, g) in &grads {
+            let k = g.numel();
+            p.set_grad(Some(sum.slice(0, off, off + k).reshape(g.shape())));
+            off += k;
+        }
+        Ok(())
+    }
+
+    /// A hash of the weights and buffers (BatchNorm statistics), compared between the ranks; they
+    /// apply identical updates, so any difference is a fault (a rank's device or data going wrong).
+    fn check_ranks_agree(&self, comm: &dyn dist::Collective, t: u64) -> Result<()> {
+        let mut all: Vec<Tensor> = self.opt.states.iter().map(|s| s.param.clone()).collect();
+        all.extend(self.model.buffers().into_iter().map(|(_, b)| b));
+        let flat: Vec<Tensor> = all.iter().map(|x| x.reshape(&[x.numel()])).collect();
+        let h = dist::fnv1a(&Tensor::concat(&flat, 0).to_vec()?, dist::FNV_OFFSET);
+        let by_rank = comm.all_gather_u64(&format!("the weight check of step {t}"), h)?;
+        if by_rank.iter().all(|&x| x == by_rank[0]) {
+            return Ok(());
+        }
+        let listing: Vec<String> = by_rank
+            .iter()
+            .enumerate()
+            .map(|(r, x)| format!("rank {r}: {x:016x}"))
+            .collect();
+        Err(Error::Training(format!(
+            "step {t}: the weights differ between the ranks ({}); a rank's device or data went wrong \
+             (run `dino-sd selfcheck` on each node), resume from the last checkpoint",
+            listing.join(", ")
+        )))
     }
 
     /// True when every gradient is finite (one dispatch per gradient, one readback).
@@ -342,7 +432,8 @@ impl Trainer {
 }
 
 /// Runs `tr` to `tr.cfg.steps` with a progress bar (loss terms, samples/s, ETA); appends one JSON
-/// line per step to `log` and checkpoints to `ckpt` every `checkpoint_every` steps. Returns the
+/// line per step to `log` and checkpoints to `ckpt` every `checkpoint_every` steps (rank 0 of a
+/// data-parallel group alone writes them). Returns the
 /// loss terms of every applied step, with its step number.
 pub fn run_steps(
     tr: &mut Trainer,
@@ -352,16 +443,23 @@ pub fn run_steps(
     progress: bool,
 ) -> Result<Vec<(u64, StepLoss)>> {
     let total = tr.cfg.steps;
-    let bar = crate::viz::progress_bar(total, "train", progress);
+    // In a data-parallel group rank 0 alone draws progress and writes the log and checkpoints.
+    let lead = tr.dev.collective().rank() == 0;
+    let bar = crate::viz::progress_bar(total, "train", progress && lead);
     bar.set_position(tr.step);
-    let mut log_file = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(log)
-        .map_err(|e| Error::BadFile {
-            path: log.display().to_string(),
-            message: format!("cannot open the metrics log: {e}"),
-        })?;
+    let mut log_file = match lead {
+        true => Some(
+            std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(log)
+                .map_err(|e| Error::BadFile {
+                    path: log.display().to_string(),
+                    message: format!("cannot open the metrics log: {e}"),
+                })?,
+        ),
+        false => None,
+    };
     let mut losses = Vec::new();
     let per_step = (tr.cfg.samples_per_step * tr.cfg.grad_accum) as f64;
     tr.cfg.resolve_schedule(src.len());
@@ -384,12 +482,14 @@ pub fn run_steps(
                 serde_json::json!({"step": step, "skipped": true, "skipped_total": tr.skipped_total})
             }
         };
-        writeln!(log_file, "{line}").map_err(|e| Error::BadFile {
-            path: log.display().to_string(),
-            message: format!("cannot append: {e}"),
-        })?;
+        if let Some(f) = log_file.as_mut() {
+            writeln!(f, "{line}").map_err(|e| Error::BadFile {
+                path: log.display().to_string(),
+                message: format!("cannot append: {e}"),
+            })?;
+        }
         bar.inc(1);
-        if tr.cfg.checkpoint_every > 0 && tr.step % tr.cfg.checkpoint_every == 0 {
+        if lead && tr.cfg.checkpoint_every > 0 && tr.step % tr.cfg.checkpoint_every == 0 {
             tr.save(ckpt)?;
         }
     }
