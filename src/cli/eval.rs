@@ -67,6 +67,9 @@ pub struct EvalArgs {
     pub out: Option<PathBuf>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Under mpirun: stop the whole job when a rank waits longer than this for the others.
+    #[arg(long, default_value_t = 600.0, value_name = "SECONDS")]
+    pub collective_timeout: f64,
 }
 
 /// "532x294" -> (532, 294).
@@ -84,7 +87,15 @@ pub fn parse_size(s: &str) -> Result<(u32, u32)> {
     ))
 }
 
+/// Under `mpirun -np N` each rank scores every N-th sample and rank 0 writes the reduced metrics.
 pub fn run(a: EvalArgs) -> Result<()> {
+    let dev = super::ranks::device(a.collective_timeout)?;
+    super::ranks::or_abort(&dev, || eval(dev.clone(), a))
+}
+
+fn eval(dev: Device, a: EvalArgs) -> Result<()> {
+    let comm = dev.collective();
+    let lead = comm.rank() == 0;
     let conditions = conditions(a.robodrive.as_deref(), &a.corruptions, &a.severity)?;
     let baseline: Option<SuiteReport> = match &a.baseline {
         Some(p) => Some(
@@ -96,12 +107,11 @@ pub fn run(a: EvalArgs) -> Result<()> {
         ),
         None => None,
     };
-    let _lock = match &a.out {
-        Some(out) => Some(dino_sd::data::outdir::lock(out, "eval")?),
-        None => None,
+    let _lock = match (&a.out, lead) {
+        (Some(out), true) => Some(dino_sd::data::outdir::lock(out, "eval")?),
+        _ => None,
     };
     let data = SurroundDataset::open(&a.data, &a.split, None)?;
-    let dev = Device::new()?;
     let pred = Predictor::from_checkpoint(&dev, &a.weights)?;
     // The authors' test runner always runs its pipeline; `recipe` takes the checkpoint's.
     let recipe = pred.recipe.unwrap_or_default().pipeline();
@@ -133,8 +143,11 @@ pub fn run(a: EvalArgs) -> Result<()> {
     if a.median_scaling && a.scale_aware {
         bail!("--median-scaling and --scale-aware exclude each other");
     }
-    let total = ((conditions.len() + 1) * data.tokens.len()) as u64;
-    let bar = dino_sd::viz::progress_bar(total, "eval", true);
+    let mine = (comm.rank()..data.tokens.len())
+        .step_by(comm.size())
+        .count();
+    let total = ((conditions.len() + 1) * mine) as u64;
+    let bar = dino_sd::viz::progress_bar(total, "eval", lead);
     let (_, report) = run_suite(
         &pred,
         &data,
@@ -166,6 +179,9 @@ pub fn run(a: EvalArgs) -> Result<()> {
             .map_or(String::new(), |m| format!("mCE {:.2}%\n", 100.0 * m)),
         report.resolution_note
     );
+    if !lead {
+        return Ok(());
+    }
     print!("{md}");
     if let Some(out) = &a.out {
         dino_sd::data::io::write_atomic(

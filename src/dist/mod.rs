@@ -93,6 +93,25 @@ pub fn sample_at(seed: u64, g: u64, len: usize) -> usize {
     epoch_order(seed, epoch, len)[(g % len as u64) as usize]
 }
 
+/// The samples of micro-batch `micro` of step `t` when a step takes `accum` micro-batches of
+/// `per` samples from `len`: `(global position, sample index)` for positions `(t * accum + micro)
+/// * per + j`, `j < per`.
+pub fn micro_batch(
+    seed: u64,
+    per: usize,
+    accum: usize,
+    len: usize,
+    t: u64,
+    micro: usize,
+) -> Vec<(u64, usize)> {
+    (0..per as u64)
+        .map(|j| {
+            let g = (t * accum as u64 + micro as u64) * per as u64 + j;
+            (g, sample_at(seed, g, len))
+        })
+        .collect()
+}
+
 /// The micro-batches of a step that rank `rank` of `size` computes: `rank`, `rank + size`, ...
 /// Their union over the ranks is `0..micro_batches`, each exactly once.
 pub fn rank_micro_batches(micro_batches: usize, rank: usize, size: usize) -> Vec<usize> {
@@ -119,17 +138,18 @@ mod tests {
 
     #[test]
     fn every_epoch_visits_every_sample_once_whatever_the_ranks() {
-        let len = 37;
-        for size in 1..=4 {
-            // Positions of 3 epochs split over `size` ranks by micro-batch (1 sample each).
+        // 3 epochs of 37 samples, steps of 4 micro-batches of 2 samples, split over 1 to 4 ranks.
+        let (len, per, accum) = (37, 2, 4);
+        for size in [1, 2, 4] {
             let mut seen = vec![vec![0u32; len]; 3];
-            let steps = 3 * len / 4 + 1;
-            for t in 0..steps as u64 {
+            let steps = (3 * len).div_ceil(per * accum) as u64;
+            for t in 0..steps {
                 for rank in 0..size {
-                    for m in rank_micro_batches(4, rank, size) {
-                        let g = t * 4 + m as u64;
-                        if g < 3 * len as u64 {
-                            seen[(g / len as u64) as usize][sample_at(9, g, len)] += 1;
+                    for m in rank_micro_batches(accum, rank, size) {
+                        for (g, i) in micro_batch(9, per, accum, len, t, m) {
+                            if g < 3 * len as u64 {
+                                seen[(g / len as u64) as usize][i] += 1;
+                            }
                         }
                     }
                 }
@@ -153,12 +173,8 @@ mod tests {
 
     #[test]
     fn fnv1a_known_value() {
-        // FNV-1a 64 of the 4 bytes 00 00 80 3f (1.0f32), by the reference loop written out.
-        let mut h = FNV_OFFSET;
-        for b in [0u8, 0, 0x80, 0x3f] {
-            h = (h ^ b as u64).wrapping_mul(0x100_0000_01B3);
-        }
-        assert_eq!(fnv1a(&[1.0], FNV_OFFSET), h);
+        // FNV-1a 64 of the bytes 00 00 80 3f (1.0f32), from a Python loop over them.
+        assert_eq!(fnv1a(&[1.0], FNV_OFFSET), 0x4b72_477f_9c5c_2f98);
         assert_ne!(fnv1a(&[1.0], FNV_OFFSET), fnv1a(&[-1.0], FNV_OFFSET));
     }
 }

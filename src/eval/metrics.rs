@@ -61,6 +61,33 @@ impl DepthMetrics {
         dee(self.abs_rel, self.a1)
     }
 
+    /// The seven metrics in table order (AbsRel, SqRel, RMSE, RMSElog, a1, a2, a3).
+    pub fn fields(&self) -> [f64; 7] {
+        [
+            self.abs_rel,
+            self.sq_rel,
+            self.rmse,
+            self.rmse_log,
+            self.a1,
+            self.a2,
+            self.a3,
+        ]
+    }
+
+    /// The inverse of [`DepthMetrics::fields`].
+    pub fn from_fields(f: [f64; 7]) -> DepthMetrics {
+        let [abs_rel, sq_rel, rmse, rmse_log, a1, a2, a3] = f;
+        DepthMetrics {
+            abs_rel,
+            sq_rel,
+            rmse,
+            rmse_log,
+            a1,
+            a2,
+            a3,
+        }
+    }
+
     /// The field-wise mean (SurroundDepth averages per camera, then over cameras).
     pub fn mean(all: &[DepthMetrics]) -> DepthMetrics {
         assert!(!all.is_empty(), "mean of no metrics");

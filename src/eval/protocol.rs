@@ -127,7 +127,9 @@ pub fn evaluate_condition(
     // Per camera, per protocol (0: the chosen one, 1: the other).
     let mut per_cam: Vec<[Vec<DepthMetrics>; 2]> = vec![Default::default(); 6];
     let mut note = String::new();
-    for i in 0..data.tokens.len() {
+    // In a data-parallel group each rank scores every size-th sample and the sums are reduced.
+    let comm = pred.device.collective();
+    for i in (comm.rank()..data.tokens.len()).step_by(comm.size()) {
         let (sample, views) = prepare_views(data, i, cond, opts)?;
         let depths = pred.predict(&views)?;
         let (w, h) = (depths[0].width, depths[0].height);
@@ -170,12 +172,23 @@ pub fn evaluate_condition(
         }
         progress();
     }
-    if per_cam[0][0].is_empty() {
+    // Per camera and protocol: the image count and the seven metric sums, summed over the ranks.
+    let mut sums = Vec::with_capacity(6 * 2 * 8);
+    for ms in per_cam.iter().flat_map(|c| c.iter()) {
+        sums.push(ms.len() as f64);
+        sums.extend((0..7).map(|f| ms.iter().map(|m| m.fields()[f]).sum::<f64>()));
+    }
+    comm.all_reduce_sum_f64(&format!("the metrics of {}", cond.name()), &mut sums)?;
+    let count = |c: usize| sums[c * 16];
+    if count(0) == 0.0 {
         return Err(Error::Eval("the split has no samples".into()));
     }
-    let cams = |k: usize| -> Vec<DepthMetrics> {
-        per_cam.iter().map(|c| DepthMetrics::mean(&c[k])).collect()
+    let mean = |c: usize, k: usize| {
+        let at = (c * 2 + k) * 8;
+        let n = sums[at];
+        DepthMetrics::from_fields(std::array::from_fn(|f| sums[at + 1 + f] / n))
     };
+    let cams = |k: usize| -> Vec<DepthMetrics> { (0..6).map(|c| mean(c, k)).collect() };
     let (chosen, other) = (cams(0), cams(1));
     let metrics = DepthMetrics::mean(&chosen);
     let alternate = DepthMetrics::mean(&other);
@@ -197,7 +210,7 @@ pub fn evaluate_condition(
             .zip(chosen)
             .map(|(c, m)| (c.name().to_string(), m))
             .collect(),
-        images: per_cam.iter().map(|c| c[0].len()).sum(),
+        images: (0..6).map(|c| count(c) as usize).sum(),
         resolution_note: note,
     })
 }

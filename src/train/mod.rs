@@ -147,10 +147,9 @@ impl Trainer {
         let mut gts = Vec::new();
         let (mut h, mut w, mut gh, mut gw) = (0, 0, 0, 0);
         let (per, accum) = (self.cfg.samples_per_step, self.cfg.grad_accum.max(1));
-        for j in 0..per {
-            let g = (t * accum as u64 + micro as u64) * per as u64 + j as u64;
+        for (g, i) in dist::micro_batch(self.cfg.seed, per, accum, src.len(), t, micro) {
             let mut rng = self.step_rng(g);
-            let sample = src.get(dist::sample_at(self.cfg.seed, g, src.len()))?;
+            let sample = src.get(i)?;
             let sample = match self.augment(&sample) {
                 Some(a) => a.apply(sample, &mut rng)?,
                 None => sample,
