@@ -4,8 +4,10 @@
 //! - `kernels`: single ops (matmul, attention, layer norm, conv) at model shapes;
 //! - `model`: the DINOv2 encoder or the whole DINO-SD, inference and one training step;
 //! - `soak`: long training and inference runs of the tiny model, sampling memory;
+//! - `exchange`: the gradient all-reduce of data-parallel training at a model's parameter count;
 //! - `flops`: the analytic FLOP counts behind the model figures.
 
+pub mod exchange;
 pub mod flops;
 pub mod kernels;
 pub mod model;

@@ -18,6 +18,21 @@ pub enum BenchCmd {
     },
     /// Model latency: the DINOv2 encoder or the whole DINO-SD, inference and a training step.
     Model(ModelArgs),
+    /// Under `mpirun -np N`: one training step's gradient exchange (readback, MPI all-reduce,
+    /// upload) at a preset's parameter count.
+    Exchange {
+        /// tiny, vits14, vitb14, vitl14 or vitg14.
+        #[arg(long, default_value = "vits14")]
+        preset: String,
+        #[arg(long, value_enum, default_value = "dino-sd")]
+        decoder: DecoderArg,
+        #[arg(long, default_value_t = 5)]
+        iters: usize,
+        #[arg(long, default_value_t = 1)]
+        warmup: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Long runs of the tiny model (training steps, then inference calls through a Predictor),
     /// sampling the resident set, the pool's bytes and the buffers it has created.
     Soak {
@@ -106,6 +121,13 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
     match cmd {
         BenchCmd::Kernels { json, quick } => kernels(json, quick),
         BenchCmd::Model(a) => model_cmd(a),
+        BenchCmd::Exchange {
+            preset,
+            decoder,
+            iters,
+            warmup,
+            json,
+        } => exchange(&preset, decoder, warmup, iters, json),
         BenchCmd::Soak {
             steps,
             infer,
@@ -114,6 +136,47 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
             json,
         } => soak(steps, infer, every, &size, json),
     }
+}
+
+fn exchange(
+    preset: &str,
+    decoder: DecoderArg,
+    warmup: usize,
+    iters: usize,
+    json: bool,
+) -> Result<()> {
+    let dev = super::ranks::device(600.0)?;
+    super::ranks::or_abort(&dev, || {
+        let comm = dev.collective();
+        if comm.size() == 1 {
+            bail!("bench exchange times an mpirun job: run `mpirun -np 2 dino-sd bench exchange`");
+        }
+        let decoder = match decoder {
+            DecoderArg::DepthAnything => Decoder::DepthAnything,
+            DecoderArg::DinoSd => Decoder::DinoSd,
+        };
+        let cfg = model::preset_config(preset, decoder)?;
+        let r = dino_sd::bench::exchange::run(&dev, &cfg, warmup, iters)?;
+        if comm.rank() != 0 {
+            return Ok(());
+        }
+        if json {
+            println!(
+                "{}",
+                serde_json::json!({"preset": preset, "adapter": dev.info().name, "result": r})
+            );
+        } else {
+            println!(
+                "{preset}: {} ranks, {:.1} M parameters ({:.0} MB): exchange {:.1} ms, of which the all-reduce {:.1} ms",
+                r.ranks,
+                r.parameters as f64 / 1e6,
+                r.bytes as f64 / 1e6,
+                r.total_ms,
+                r.all_reduce_ms
+            );
+        }
+        Ok(())
+    })
 }
 
 fn kernels(json: bool, quick: bool) -> Result<()> {

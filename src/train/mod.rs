@@ -60,6 +60,8 @@ pub struct Trainer {
     pub input_size: Option<[usize; 2]>,
     /// In a data-parallel group: compare the ranks' weights every this many steps (0: never).
     pub check_every: u64,
+    /// In a data-parallel group: the seconds the latest step's gradient exchange took.
+    pub last_exchange_s: Option<f64>,
     dev: Device,
 }
 
@@ -94,6 +96,7 @@ impl Trainer {
             skipped_in_row: 0,
             input_size: None,
             check_every: 50,
+            last_exchange_s: None,
             dev: dev.clone(),
         })
     }
@@ -268,7 +271,7 @@ impl Trainer {
             }
         }
         if comm.size() > 1 {
-            self.all_reduce_grads(comm.as_ref(), &mut terms)?;
+            self.last_exchange_s = Some(self.all_reduce_grads(comm.as_ref(), &mut terms)?[0]);
         }
         self.step += 1;
         if !terms[0].is_finite() || !self.grads_finite()? {
@@ -312,37 +315,66 @@ impl Trainer {
     }
 
     /// Sums the gradients and the loss terms over the ranks: one readback of every gradient, one
-    /// all-reduce, one upload; each parameter's `.grad()` becomes its slice of the sum.
-    fn all_reduce_grads(&self, comm: &dyn dist::Collective, terms: &mut [f32; 4]) -> Result<()> {
+    /// all-reduce, one upload; each parameter's `.grad()` becomes its slice of the sum. Returns
+    /// the seconds it took in all and in the all-reduce itself.
+    pub(crate) fn all_reduce_grads(
+        &self,
+        comm: &dyn dist::Collective,
+        terms: &mut [f32; 4],
+    ) -> Result<[f64; 2]> {
+        let start = std::time::Instant::now();
         let grads: Vec<(Tensor, Tensor)> = self
             .opt
             .states
             .iter()
             .filter_map(|s| s.param.grad().map(|g| (s.param.clone(), g)))
             .collect();
-        let flat: Vec<Tensor> = grads.iter().map(|(_, g)| g.reshape(&[g.numel()])).collect();
-        let mut v = match flat.is_empty() {
-            true => Vec::new(),
-            false => Tensor::concat(&flat, 0).to_vec()?,
-        };
+        let gs: Vec<Tensor> = grads.iter().map(|(_, g)| g.clone()).collect();
+        let groups = self.binding_groups(&gs);
+        let mut v = Vec::new();
+        for r in &groups {
+            v.extend(read_flat(&gs[r.clone()])?);
+        }
         let n = v.len();
         v.extend_from_slice(terms);
-        comm.all_reduce_sum(
-            &format!("the gradient all-reduce of step {}", self.step),
-            &mut v,
-        )?;
+        let exchange = std::time::Instant::now();
+        let what = format!("the gradient all-reduce of step {}", self.step);
+        comm.all_reduce_sum(&what, &mut v)?;
+        let exchange = exchange.elapsed().as_secs_f64();
         terms.copy_from_slice(&v[n..]);
-        if n == 0 {
-            return Ok(());
-        }
-        let sum = Tensor::from_slice(&self.dev, &v[..n], &[n])?;
+        // One upload per group; each parameter's gradient is a view of its group's buffer.
         let mut off = 0;
-        for (p, g) in &grads {
-            let k = g.numel();
-            p.set_grad(Some(sum.slice(0, off, off + k).reshape(g.shape())));
-            off += k;
+        for r in groups {
+            let len: usize = gs[r.clone()].iter().map(Tensor::numel).sum();
+            let sum = Tensor::from_slice(&self.dev, &v[off..off + len], &[len])?;
+            let mut at = 0;
+            for (p, g) in &grads[r] {
+                let k = g.numel();
+                p.set_grad(Some(sum.slice(0, at, at + k).reshape(g.shape())));
+                at += k;
+            }
+            off += len;
         }
-        Ok(())
+        Ok([start.elapsed().as_secs_f64(), exchange])
+    }
+
+    /// Consecutive runs of `ts` whose values fit one storage binding together (half the adapter's
+    /// limit), to be read back or uploaded as one buffer each.
+    fn binding_groups(&self, ts: &[Tensor]) -> Vec<std::ops::Range<usize>> {
+        let cap = (self.dev.limits().max_storage_buffer_binding_size as usize / 8).max(1);
+        let mut groups = Vec::new();
+        let (mut start, mut len) = (0, 0);
+        for (i, t) in ts.iter().enumerate() {
+            if len > 0 && len + t.numel() > cap {
+                groups.push(start..i);
+                (start, len) = (i, 0);
+            }
+            len += t.numel();
+        }
+        if start < ts.len() {
+            groups.push(start..ts.len());
+        }
+        groups
     }
 
     /// A hash of the weights and buffers (BatchNorm statistics), compared between the ranks; they
@@ -350,8 +382,10 @@ impl Trainer {
     fn check_ranks_agree(&self, comm: &dyn dist::Collective, t: u64) -> Result<()> {
         let mut all: Vec<Tensor> = self.opt.states.iter().map(|s| s.param.clone()).collect();
         all.extend(self.model.buffers().into_iter().map(|(_, b)| b));
-        let flat: Vec<Tensor> = all.iter().map(|x| x.reshape(&[x.numel()])).collect();
-        let h = dist::fnv1a(&Tensor::concat(&flat, 0).to_vec()?, dist::FNV_OFFSET);
+        let mut h = dist::FNV_OFFSET;
+        for r in self.binding_groups(&all) {
+            h = dist::fnv1a(&read_flat(&all[r])?, h);
+        }
         let by_rank = comm.all_gather_u64(&format!("the weight check of step {t}"), h)?;
         if by_rank.iter().all(|&x| x == by_rank[0]) {
             return Ok(());
@@ -430,6 +464,16 @@ impl Trainer {
     }
 }
 
+/// The values of `ts`, one after another, in one readback.
+fn read_flat(ts: &[Tensor]) -> Result<Vec<f32>> {
+    let flat: Vec<Tensor> = ts.iter().map(|t| t.reshape(&[t.numel()])).collect();
+    match flat.len() {
+        0 => Ok(Vec::new()),
+        1 => flat[0].to_vec(),
+        _ => Tensor::concat(&flat, 0).to_vec(),
+    }
+}
+
 /// Runs `tr` to `tr.cfg.steps` with a progress bar (loss terms, samples/s, ETA); appends one JSON
 /// line per step to `log` and checkpoints to `ckpt` every `checkpoint_every` steps (rank 0 of a
 /// data-parallel group alone writes them). Returns the
@@ -475,7 +519,11 @@ pub fn run_steps(
                     "loss {:.4} silog {:.4} smooth {:.4} jsd {:.4} | {sps:.2} samples/s",
                     l.total, l.silog, l.smooth, l.jsd
                 ));
-                serde_json::json!({"step": step, "loss": l.total, "silog": l.silog, "smooth": l.smooth, "jsd": l.jsd, "lr_encoder": lrs[0], "lr_decoder": lrs[1], "samples_per_s": sps})
+                let mut line = serde_json::json!({"step": step, "loss": l.total, "silog": l.silog, "smooth": l.smooth, "jsd": l.jsd, "lr_encoder": lrs[0], "lr_decoder": lrs[1], "samples_per_s": sps});
+                if let Some(x) = tr.last_exchange_s {
+                    line["exchange_s"] = x.into();
+                }
+                line
             }
             StepOutcome::Skipped => {
                 serde_json::json!({"step": step, "skipped": true, "skipped_total": tr.skipped_total})
