@@ -8,7 +8,7 @@
 //! [`crate::nn::BatchNorm2d`]) through the device's collective ([`crate::Device::set_collective`]).
 //!
 //! [`Solo`] is the one-process group (every exchange is the identity). With the cargo feature
-//! `mpi`, [`mpi::Mpi`] is an MPI job started by `mpirun` (rsmpi over the system's MPI library).
+//! `mpi`, `mpi::Mpi` is an MPI job started by `mpirun` (rsmpi over the system's MPI library).
 
 #[cfg(feature = "mpi")]
 pub mod mpi;
