@@ -113,9 +113,9 @@ fn finite_differences_through_the_whole_model() {
     let params = model.params();
     let chosen = [
         "backbone.embeddings.patch_embeddings.projection.weight",
-        "backbone.encoder.layer.3.attention.qkv.weight^T",
+        "backbone.encoder.layer.3.attention.attention.key.weight",
         "neck.convs.3.weight",
-        "mdpt.2.block.attn.q.weight^T",
+        "mdpt.2.block.attn.q.weight",
         "neck.fusion_stage.layers.1.residual_layer2.convolution1.bias",
         "head.conv3.weight",
     ];

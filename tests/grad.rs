@@ -218,7 +218,7 @@ fn matmul_rules() {
         &[a.clone(), w.clone(), wb, scale, r],
         &|t| {
             let lin = dino_sd::nn::Linear {
-                wt: t[1].t(),
+                weight: t[1].clone(),
                 bias: Some(t[2].clone()),
             };
             lin.forward_scaled_residual(&t[0], &t[3], &t[4])

@@ -1,5 +1,6 @@
 //! Checkpoint layouts: a transformers checkpoint re-written as shards with an index, and under the
-//! original DINOv2 / timm key names (fused qkv, ls1.gamma, pos_embed, ...), must give the same outputs.
+//! original DINOv2 / timm key names (fused qkv, ls1.gamma, pos_embed, ...), must give the same outputs;
+//! a checkpoint written by training keeps the names and layouts of the one it started from.
 
 mod common;
 use common::*;
@@ -155,4 +156,98 @@ fn original_dinov2_key_names() {
     write(&dir.join("model.safetensors"), &orig);
     assert_conforms(dev, &dir);
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Names and shapes in a checkpoint's header, without reading its data as f32.
+fn header(path: &Path) -> BTreeMap<String, Vec<usize>> {
+    let bytes = std::fs::read(path).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    st.tensors()
+        .into_iter()
+        .map(|(n, v)| (n, v.shape().to_vec()))
+        .collect()
+}
+
+/// A checkpoint written by `Trainer::save` keeps the key names and layouts of the transformers
+/// checkpoint it was initialised from for every part the two share (no `^T`, no fused or split
+/// projections), and save -> resume -> save writes the same bytes.
+#[test]
+fn train_checkpoints_keep_the_published_names_and_layouts() {
+    use dino_sd::model::dinosd::DinoSdConfig;
+    use dino_sd::train::{build_model, TrainConfig, Trainer};
+    let Some(dev) = dev() else { return };
+    let tmp = std::env::temp_dir().join(format!("dino-sd-names-{}", std::process::id()));
+    std::fs::create_dir_all(&tmp).unwrap();
+    // (fixture, the prefix its keys take in DINO-SD, the model that matches it)
+    let cases = [
+        (
+            "depth_anything_relative",
+            "",
+            DinoSdConfig {
+                neck: vec![8, 16, 24, 32],
+                ..DinoSdConfig::tiny()
+            },
+        ),
+        // A Dinov2Model checkpoint: the fixture's backbone under Dinov2Model's own names (the
+        // Dinov2Model fixtures have fewer than the 4 blocks DINO-SD decodes).
+        ("dinov2", "backbone.", DinoSdConfig::tiny()),
+    ];
+    let da = read(&case("depth_anything_relative").join("model.safetensors"));
+    let dinov2: Tensors = da
+        .iter()
+        .filter_map(|(k, v)| Some((k.strip_prefix("backbone.")?.to_string(), v.clone())))
+        .collect();
+    write(&tmp.join("dinov2-init.safetensors"), &dinov2);
+    for (name, prefix, model) in cases {
+        let init = match name {
+            "dinov2" => tmp.join("dinov2-init.safetensors"),
+            _ => case(name).join("model.safetensors"),
+        };
+        let cfg = TrainConfig {
+            init: Some(init.clone()),
+            model,
+            ..TrainConfig::default()
+        };
+        let tr = Trainer::new(dev, cfg.clone(), build_model(dev, &cfg).unwrap()).unwrap();
+        let saved = tmp.join(format!("{name}.safetensors"));
+        tr.save(&saved).unwrap();
+        let (want, got) = (header(&init), header(&saved));
+        let mut shared = 0;
+        for (key, shape) in &want {
+            // The masked-image-modelling token is not part of depth estimation.
+            if key.ends_with("embeddings.mask_token") {
+                continue;
+            }
+            let ours = format!("{prefix}{key}");
+            assert_eq!(
+                got.get(&ours),
+                Some(shape),
+                "{name}: {ours} (the fixture's {key} {shape:?})"
+            );
+            shared += 1;
+        }
+        assert!(shared >= 30, "{name}: only {shared} shared tensors");
+        assert!(
+            got.keys().all(|k| !k.contains('^')),
+            "{name}: engine-only names in {:?}",
+            got.keys().filter(|k| k.contains('^')).collect::<Vec<_>>()
+        );
+
+        // The engine's own parameter names and shapes are the checkpoint's: nothing converts.
+        for (_, pname, t) in tr.model.params() {
+            assert_eq!(
+                got.get(&pname),
+                Some(&t.shape().to_vec()),
+                "{name}: parameter {pname}"
+            );
+        }
+
+        let again = tmp.join(format!("{name}-again.safetensors"));
+        Trainer::resume(dev, &saved).unwrap().save(&again).unwrap();
+        assert!(
+            std::fs::read(&saved).unwrap() == std::fs::read(&again).unwrap(),
+            "{name}: save -> resume -> save changed the file"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&tmp);
 }

@@ -29,10 +29,16 @@ pub enum Mlp {
         fc1: Linear,
         fc2: Linear,
     },
-    /// SwiGLU: silu(x W_gate) * (x W_up), then W_out (hub `weights_in` holds gate then up).
+    /// SwiGLU: silu(x W_gate) * (x W_up), then W_out, with separate `gate_proj` / `up_proj`
+    /// (transformers' newer in-memory names).
     SwiGlu {
         gate: Linear,
         up: Linear,
+        out: Linear,
+    },
+    /// SwiGLU with the hub's fused `weights_in` [2h, d] (gate rows, then up rows), as stored.
+    SwiGluFused {
+        gate_up: Linear,
         out: Linear,
     },
 }
@@ -40,7 +46,9 @@ pub enum Mlp {
 #[derive(Clone)]
 pub struct Layer {
     pub norm1: LayerNorm,
-    pub qkv: Linear, // query, key, value fused: [D, 3D]
+    pub query: Linear,
+    pub key: Linear,
+    pub value: Linear,
     pub out: Linear,
     pub layer_scale1: Tensor, // (D)
     pub norm2: LayerNorm,
@@ -86,38 +94,6 @@ pub fn check_input_size(h: usize, w: usize, patch: usize) -> Result<()> {
     })
 }
 
-fn load_linear_qkv(
-    ws: &WeightStore,
-    dev: &Device,
-    base: &str,
-    d: usize,
-    bias: bool,
-) -> Result<Linear> {
-    // Fuse q, k and v into one [D, 3D] product: columns 0..D query, D..2D key, 2D..3D value.
-    let mut wt = vec![0f32; d * 3 * d];
-    let mut b = vec![0f32; 3 * d];
-    for (j, n) in ["query", "key", "value"].iter().enumerate() {
-        let w = ws.host(&format!("{base}.attention.attention.{n}.weight"), &[d, d])?;
-        for o in 0..d {
-            for i in 0..d {
-                wt[i * 3 * d + j * d + o] = w[o * d + i];
-            }
-        }
-        if bias {
-            b[j * d..(j + 1) * d]
-                .copy_from_slice(&ws.host(&format!("{base}.attention.attention.{n}.bias"), &[d])?);
-        }
-    }
-    Ok(Linear {
-        wt: Tensor::from_slice(dev, &wt, &[d, 3 * d])?,
-        bias: if bias {
-            Some(Tensor::from_slice(dev, &b, &[3 * d])?)
-        } else {
-            None
-        },
-    })
-}
-
 fn load_mlp(ws: &WeightStore, dev: &Device, base: &str, cfg: &Dinov2Config) -> Result<Mlp> {
     let (d, h) = (cfg.hidden_size, cfg.mlp_hidden());
     if !cfg.use_swiglu_ffn {
@@ -133,25 +109,9 @@ fn load_mlp(ws: &WeightStore, dev: &Device, base: &str, cfg: &Dinov2Config) -> R
         let up = Linear::load(ws, dev, &format!("{base}.mlp.up_proj"), d, h, true)?;
         return Ok(Mlp::SwiGlu { gate, up, out });
     }
-    let w = ws.host(&format!("{base}.mlp.weights_in.weight"), &[2 * h, d])?;
-    let b = ws.host(&format!("{base}.mlp.weights_in.bias"), &[2 * h])?;
-    let half = |k: usize| -> Result<Linear> {
-        let mut wt = vec![0f32; d * h];
-        for o in 0..h {
-            for i in 0..d {
-                wt[i * h + o] = w[(k * h + o) * d + i];
-            }
-        }
-        Ok(Linear {
-            wt: Tensor::from_slice(dev, &wt, &[d, h])?,
-            bias: Some(Tensor::from_slice(dev, &b[k * h..(k + 1) * h], &[h])?),
-        })
-    };
-    Ok(Mlp::SwiGlu {
-        gate: half(0)?,
-        up: half(1)?,
-        out,
-    })
+    // transformers' fused input projection, kept as stored: [2h, d], gate rows first.
+    let gate_up = Linear::load(ws, dev, &format!("{base}.mlp.weights_in"), d, 2 * h, true)?;
+    Ok(Mlp::SwiGluFused { gate_up, out })
 }
 
 impl Layer {
@@ -159,7 +119,30 @@ impl Layer {
         let (d, eps) = (cfg.hidden_size, cfg.layer_norm_eps);
         Ok(Layer {
             norm1: LayerNorm::load(ws, dev, &format!("{base}.norm1"), d, eps)?,
-            qkv: load_linear_qkv(ws, dev, base, d, cfg.qkv_bias)?,
+            query: Linear::load(
+                ws,
+                dev,
+                &format!("{base}.attention.attention.query"),
+                d,
+                d,
+                cfg.qkv_bias,
+            )?,
+            key: Linear::load(
+                ws,
+                dev,
+                &format!("{base}.attention.attention.key"),
+                d,
+                d,
+                cfg.qkv_bias,
+            )?,
+            value: Linear::load(
+                ws,
+                dev,
+                &format!("{base}.attention.attention.value"),
+                d,
+                d,
+                cfg.qkv_bias,
+            )?,
             out: Linear::load(
                 ws,
                 dev,
@@ -179,8 +162,9 @@ impl Layer {
     pub fn forward(&self, x: &Tensor, heads: usize) -> Tensor {
         let (b, t, d) = (x.dim(0), x.dim(1), x.dim(2));
         let hd = d / heads;
-        let qkv = self
-            .qkv
+        // Query, key and value in one product (their weights stacked), whose heads the attention
+        // kernel reads in place.
+        let qkv = Linear::stacked(&[&self.query, &self.key, &self.value])
             .forward(&self.norm1.forward(x))
             .reshape(&[b, t, 3, heads, hd]); // (B, T, 3, Hd, d)
         let part = |i: usize| {
@@ -198,6 +182,15 @@ impl Layer {
             Mlp::SwiGlu { gate, up, out } => {
                 let g = gate.forward(&y);
                 (g.mul(&g.sigmoid()).mul(&up.forward(&y)), out)
+            }
+            Mlp::SwiGluFused { gate_up, out } => {
+                let gu = gate_up.forward(&y);
+                let h = gu.dim(gu.rank() - 1) / 2;
+                let (g, u) = (
+                    gu.slice(gu.rank() - 1, 0, h),
+                    gu.slice(gu.rank() - 1, h, 2 * h),
+                );
+                (g.mul(&g.sigmoid()).mul(&u), out)
             }
         };
         last.forward_scaled_residual(&h, &self.layer_scale2, &x)
@@ -364,7 +357,9 @@ impl Dinov2 {
         for (i, l) in self.layers.iter().enumerate() {
             let b = format!("{prefix}encoder.layer.{i}");
             l.norm1.params(&format!("{b}.norm1"), out);
-            l.qkv.params(&format!("{b}.attention.qkv"), out);
+            for (n, lin) in [("query", &l.query), ("key", &l.key), ("value", &l.value)] {
+                lin.params(&format!("{b}.attention.attention.{n}"), out);
+            }
             l.out.params(&format!("{b}.attention.output.dense"), out);
             out.push((format!("{b}.layer_scale1.lambda1"), l.layer_scale1.clone()));
             l.norm2.params(&format!("{b}.norm2"), out);
@@ -376,6 +371,10 @@ impl Dinov2 {
                 Mlp::SwiGlu { gate, up, out: o } => {
                     gate.params(&format!("{b}.mlp.gate_proj"), out);
                     up.params(&format!("{b}.mlp.up_proj"), out);
+                    o.params(&format!("{b}.mlp.weights_out"), out);
+                }
+                Mlp::SwiGluFused { gate_up, out: o } => {
+                    gate_up.params(&format!("{b}.mlp.weights_in"), out);
                     o.params(&format!("{b}.mlp.weights_out"), out);
                 }
             }

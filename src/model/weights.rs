@@ -409,18 +409,6 @@ impl WeightStore {
         Tensor::from_slice(dev, &self.host(key, shape)?, shape)
     }
 
-    /// Uploads `key`, a PyTorch `[out, in]` linear weight, transposed to `[in, out]`.
-    pub fn linear_t(&self, dev: &Device, key: &str, out: usize, inp: usize) -> Result<Tensor> {
-        let w = self.host(key, &[out, inp])?;
-        let mut t = vec![0f32; w.len()];
-        for o in 0..out {
-            for i in 0..inp {
-                t[i * out + o] = w[o * inp + i];
-            }
-        }
-        Tensor::from_slice(dev, &t, &[inp, out])
-    }
-
     /// The present key nearest to `key` by edit distance.
     pub fn closest(&self, key: &str) -> String {
         self.tensors

@@ -1,6 +1,6 @@
-//! Layers with parameters, mirroring PyTorch modules. Linear weights are kept transposed ([in, out])
-//! on the device so the forward product needs no copy; `Named` lists parameters under their
-//! checkpoint names for optimizers and savers.
+//! Layers with parameters, mirroring PyTorch modules and keeping their parameters in PyTorch's
+//! layouts (a linear weight [out, in], read in place by the transposed-operand matmul); `Named`
+//! lists parameters under their checkpoint names for optimizers and savers.
 
 pub mod optim;
 
@@ -14,8 +14,8 @@ pub type Named = Vec<(String, Tensor)>;
 
 #[derive(Clone)]
 pub struct Linear {
-    /// [in, out]: the transpose of PyTorch's [out, in].
-    pub wt: Tensor,
+    /// [out, in], as PyTorch's `nn.Linear` stores it.
+    pub weight: Tensor,
     pub bias: Option<Tensor>,
 }
 
@@ -28,39 +28,49 @@ impl Linear {
         out: usize,
         bias: bool,
     ) -> Result<Linear> {
-        let wt = ws.linear_t(dev, &format!("{key}.weight"), out, inp)?;
+        let weight = ws.tensor(dev, &format!("{key}.weight"), &[out, inp])?;
         let bias = if bias {
             Some(ws.tensor(dev, &format!("{key}.bias"), &[out])?)
         } else {
             None
         };
-        Ok(Linear { wt, bias })
+        Ok(Linear { weight, bias })
     }
+
+    /// Several layers of one input as one: their weights stacked along `out` (and their biases
+    /// concatenated), so one product computes all of their outputs side by side. The stack is a
+    /// graph node, so gradients reach each layer's own parameters.
+    pub fn stacked(layers: &[&Linear]) -> Linear {
+        let weights: Vec<Tensor> = layers.iter().map(|l| l.weight.clone()).collect();
+        let biases: Option<Vec<Tensor>> = layers.iter().map(|l| l.bias.clone()).collect();
+        Linear {
+            weight: Tensor::concat(&weights, 0),
+            bias: biases.map(|b| Tensor::concat(&b, 0)),
+        }
+    }
+
     /// x [.., in] -> [.., out]
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        match &self.bias {
-            Some(b) => x.matmul_bias(&self.wt, b),
-            None => x.matmul(&self.wt),
-        }
+        x.linear(&self.weight, self.bias.as_ref())
     }
 
     /// gelu(forward(x)), in one kernel where no gradient flows (`Tensor::matmul_gelu`).
     pub fn forward_gelu(&self, x: &Tensor) -> Tensor {
-        x.matmul_gelu(&self.wt, self.bias.as_ref())
+        x.matmul_gelu(&self.weight.t(), self.bias.as_ref())
     }
 
     /// residual + forward(x) * scale (a LayerScale [out]) in one product: the scale is folded into
-    /// the weight's columns and the bias ([in, out] x [out] is far smaller than the activations it
+    /// the weight's rows and the bias ([out, in] x [out] is far smaller than the activations it
     /// would otherwise multiply), and the residual is added by the kernel. Gradients flow to the
     /// weight, bias and scale through the fold.
     pub fn forward_scaled_residual(&self, x: &Tensor, scale: &Tensor, residual: &Tensor) -> Tensor {
-        let w = self.wt.mul(scale);
+        let w = self.weight.mul(&scale.reshape(&[scale.numel(), 1]));
         let b = self.bias.as_ref().map(|b| b.mul(scale));
-        x.matmul_residual(&w, b.as_ref(), residual)
+        x.matmul_residual(&w.t(), b.as_ref(), residual)
     }
 
     pub fn params(&self, key: &str, out: &mut Named) {
-        out.push((format!("{key}.weight^T"), self.wt.clone()));
+        out.push((format!("{key}.weight"), self.weight.clone()));
         if let Some(b) = &self.bias {
             out.push((format!("{key}.bias"), b.clone()));
         }

@@ -1,7 +1,6 @@
-//! Training checkpoints in safetensors: the model weights under their published key names (linear
-//! weights transposed back to PyTorch's [out, in], the fused qkv split into query / key / value),
-//! BatchNorm running statistics, the AdamW moments (`optim.m.<param>`, `optim.v.<param>`, in the
-//! engine's layout) and, in the metadata, the step, the RNG state and the configuration as JSON. The
+//! Training checkpoints in safetensors: the model weights under their published key names and in
+//! their published layouts (the engine keeps both), BatchNorm running statistics, the AdamW
+//! moments (`optim.m.<param>`, `optim.v.<param>`, in their parameter's layout) and, in the metadata, the step, the RNG state and the configuration as JSON. The
 //! file is written to a temporary name and renamed, so an interrupted write leaves the previous one.
 
 use crate::data::io::write_atomic;
@@ -19,55 +18,10 @@ pub const META_KEY: &str = "dino_sd";
 
 type HostTensor = (String, Vec<usize>, Vec<f32>);
 
-fn transpose(v: &[f32], rows: usize, cols: usize) -> Vec<f32> {
-    let mut t = vec![0f32; v.len()];
-    for r in 0..rows {
-        for c in 0..cols {
-            t[c * rows + r] = v[r * cols + c];
-        }
-    }
-    t
-}
-
-/// The published-layout tensors of one engine parameter.
+/// One parameter or buffer as the checkpoint stores it: its name, shape and values, in the layout
+/// the engine keeps (PyTorch's).
 fn export(name: &str, t: &Tensor) -> Result<Vec<HostTensor>> {
-    let v = t.to_vec()?;
-    let shape = t.shape().to_vec();
-    if let Some(base) = name.strip_suffix(".attention.qkv.weight^T") {
-        // wt [D, 3D]: columns j*D..(j+1)*D are the transposed query, key, value weights.
-        let (d, d3) = (shape[0], shape[1]);
-        let w = transpose(&v, d, d3); // [3D, D]
-        return Ok(["query", "key", "value"]
-            .iter()
-            .enumerate()
-            .map(|(j, n)| {
-                (
-                    format!("{base}.attention.attention.{n}.weight"),
-                    vec![d, d],
-                    w[j * d * d..(j + 1) * d * d].to_vec(),
-                )
-            })
-            .collect());
-    }
-    if let Some(base) = name.strip_suffix(".attention.qkv.bias") {
-        let d = shape[0] / 3;
-        return Ok(["query", "key", "value"]
-            .iter()
-            .enumerate()
-            .map(|(j, n)| {
-                (
-                    format!("{base}.attention.attention.{n}.bias"),
-                    vec![d],
-                    v[j * d..(j + 1) * d].to_vec(),
-                )
-            })
-            .collect());
-    }
-    if let Some(base) = name.strip_suffix("^T") {
-        let (i, o) = (shape[0], shape[1]);
-        return Ok(vec![(base.to_string(), vec![o, i], transpose(&v, i, o))]);
-    }
-    Ok(vec![(name.to_string(), shape, v)])
+    Ok(vec![(name.to_string(), t.shape().to_vec(), t.to_vec()?)])
 }
 
 /// Everything a checkpoint holds, ready to write.

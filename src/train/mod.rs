@@ -29,6 +29,10 @@ use source::{SurroundSource, TrainSample};
 use std::io::Write;
 use std::path::Path;
 
+/// The layout version of the training state in a checkpoint's metadata: 2 keeps every parameter
+/// and its AdamW moments in PyTorch's layout under the published key names.
+pub const CHECKPOINT_FORMAT: u64 = 2;
+
 /// The loss terms of one step.
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
 pub struct StepLoss {
@@ -416,7 +420,7 @@ impl Trainer {
     /// The checkpoint's JSON state.
     fn meta(&self) -> serde_json::Value {
         serde_json::json!({
-            "format": 1,
+            "format": CHECKPOINT_FORMAT,
             "step": self.step,
             "optimizer_steps": self.opt.step,
             "skipped_total": self.skipped_total,
@@ -450,6 +454,14 @@ impl Trainer {
             .map_err(|e| bad(&format!("train config: {e}")))?;
         let mcfg = serde_json::from_value(meta["model"].clone())
             .map_err(|e| bad(&format!("model config: {e}")))?;
+        let format = meta["format"].as_u64().unwrap_or(0);
+        if format != CHECKPOINT_FORMAT {
+            return Err(bad(&format!(
+                "training state of format {format}, this dino-sd resumes format {CHECKPOINT_FORMAT} \
+                 (format 1 kept the optimizer moments of linear weights transposed); its weights \
+                 still load: start a new run with `init` set to this file"
+            )));
+        }
         let step = meta["step"].as_u64().ok_or_else(|| bad("no step"))?;
         let model = DinoSd::load(&ws, dev, &mcfg)?;
         let mut tr = Trainer::new(dev, cfg, model)?;
