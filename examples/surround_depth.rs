@@ -6,9 +6,9 @@
 //! `DINO_SD_ADAPTER=<name substring>`.
 
 use dino_sd::data::sample::SurroundSample;
+use dino_sd::data::source::{InMemory, TrainSample};
 use dino_sd::data::synth::{frame, SynthConfig};
 use dino_sd::model::dinosd::{DinoSd, DinoSdConfig};
-use dino_sd::train::source::{InMemory, TrainSample};
 use dino_sd::train::{StepOutcome, TrainConfig, Trainer};
 use dino_sd::{Device, Predictor};
 

@@ -6,8 +6,8 @@ use crate::error::{Error, Result};
 use crate::model::config::Dinov2Config;
 use crate::model::dinov2::Dinov2;
 use crate::model::dpt::DepthAnything;
-use crate::model::weights::WeightStore;
 use crate::tensor::{no_grad, realize_all, Tensor};
+use crate::weights::WeightStore;
 use std::path::Path;
 
 /// One compared tensor.

@@ -82,14 +82,14 @@
 //! ```
 //!
 //! **3. Fine-tuning.** A [`train::Trainer`] takes a model and a [`train::TrainConfig`]; each
-//! [`train::Trainer::step`] draws samples from a [`train::source::SurroundSource`] (six views plus
-//! sparse ground truth; [`train::source::InMemory`] holds them in memory) and applies one AdamW step;
+//! [`train::Trainer::step`] draws samples from a [`data::source::SurroundSource`] (six views plus
+//! sparse ground truth; [`data::source::InMemory`] holds them in memory) and applies one AdamW step;
 //! [`train::Trainer::save`] writes a checkpoint the predictor, `dino-sd infer` and `train --resume`
 //! accept.
 //!
 //! ```no_run
 //! use dino_sd::model::dinosd::{DinoSd, DinoSdConfig};
-//! use dino_sd::train::source::{InMemory, TrainSample};
+//! use dino_sd::data::source::{InMemory, TrainSample};
 //! use dino_sd::train::{TrainConfig, Trainer};
 //! # let dev = dino_sd::Device::new()?;
 //! # let samples: Vec<TrainSample> = Vec::new();
@@ -106,6 +106,7 @@
 pub mod ablate;
 pub mod autodiff;
 pub mod bench;
+pub mod checkpoint;
 pub mod conform;
 pub mod data;
 pub mod demo;
@@ -123,6 +124,7 @@ pub mod selfcheck;
 pub mod tensor;
 pub mod train;
 pub mod viz;
+pub mod weights;
 
 pub use autodiff::{Gradients, TapeBytes};
 pub use device::Device;

@@ -6,7 +6,7 @@ mod common;
 use common::*;
 use dino_sd::model::config::Dinov2Config;
 use dino_sd::model::dinov2::Dinov2;
-use dino_sd::model::weights::WeightStore;
+use dino_sd::weights::WeightStore;
 use dino_sd::{Error, Tensor};
 use std::path::{Path, PathBuf};
 

@@ -299,7 +299,7 @@ fn passes_over_fewer_images_change_nothing() {
 #[test]
 fn self_attention_knows_where_each_token_is() {
     use dino_sd::model::mdpt::CrossView;
-    use dino_sd::model::weights::WeightStore;
+    use dino_sd::weights::WeightStore;
     let Some(dev) = dev() else { return };
     let (c, h, w) = (16, 3, 5);
     let block = CrossView::load(

@@ -6,9 +6,9 @@
 
 mod common;
 use common::*;
+use dino_sd::data::source::{InMemory, TrainSample};
 use dino_sd::device::Fault;
 use dino_sd::model::dinosd::{DinoSd, DinoSdConfig};
-use dino_sd::train::source::{InMemory, TrainSample};
 use dino_sd::train::{StepLoss, StepOutcome, TrainConfig, Trainer};
 use dino_sd::{Device, Error, Tensor};
 use std::path::PathBuf;

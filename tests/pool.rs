@@ -102,8 +102,8 @@ fn oversized_tensor_is_refused_with_name_size_and_limit() {
 /// growing.
 #[test]
 fn tiny_model_training_is_flat_over_200_steps() {
+    use dino_sd::data::source::{InMemory, TrainSample};
     use dino_sd::model::dinosd::DinoSdConfig;
-    use dino_sd::train::source::{InMemory, TrainSample};
     use dino_sd::train::{TrainConfig, Trainer};
     let Some(dev) = dev() else { return };
     let _one = MEASURING.lock().unwrap_or_else(|e| e.into_inner());

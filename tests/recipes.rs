@@ -4,9 +4,9 @@
 
 mod common;
 use common::*;
+use dino_sd::data::source::{InMemory, TrainSample};
 use dino_sd::model::mdpt::AttentionMode;
 use dino_sd::train::config::DataSource;
-use dino_sd::train::source::{InMemory, TrainSample};
 use dino_sd::train::{Recipe, StepOutcome, TrainConfig, Trainer};
 use std::path::PathBuf;
 

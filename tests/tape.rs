@@ -4,12 +4,12 @@
 
 mod common;
 use common::*;
+use dino_sd::data::source::{InMemory, TrainSample};
 use dino_sd::model::config::Dinov2Config;
 use dino_sd::model::dinosd::{DinoSd, DinoSdConfig};
 use dino_sd::model::dinov2::Dinov2;
-use dino_sd::model::weights::WeightStore;
-use dino_sd::train::source::{InMemory, TrainSample};
 use dino_sd::train::{TrainConfig, Trainer};
+use dino_sd::weights::WeightStore;
 use dino_sd::{TapeBytes, Tensor};
 
 /// The tests here measure the shared pool: one at a time.

@@ -4,9 +4,9 @@
 
 mod common;
 use common::*;
+use dino_sd::data::source::{InMemory, TrainSample};
 use dino_sd::model::dinosd::{DinoSd, DinoSdConfig};
 use dino_sd::model::mdpt::AttentionMode;
-use dino_sd::train::source::{InMemory, TrainSample};
 use dino_sd::train::{Recipe, StepOutcome, TrainConfig, Trainer};
 
 const H: usize = 28;
@@ -190,7 +190,7 @@ fn da_shaped() -> DinoSdConfig {
 #[test]
 fn initialises_from_depth_anything_and_dinov2_checkpoints() {
     let Some(dev) = dev() else { return };
-    use dino_sd::model::weights::WeightStore;
+    use dino_sd::weights::WeightStore;
     let cfg = TrainConfig {
         model: da_shaped(),
         init: Some(da_fixture()),

@@ -5,11 +5,11 @@
 //! textures' bytes. A flat run creates no buffer and grows no pool after warm-up; the resident set
 //! may still move by the allocator's slack.
 
+use crate::data::source::{InMemory, TrainSample};
 use crate::device::Device;
 use crate::error::Result;
 use crate::infer::Predictor;
 use crate::model::dinosd::{DinoSd, DinoSdConfig};
-use crate::train::source::{InMemory, TrainSample};
 use crate::train::{TrainConfig, Trainer};
 
 /// One sample of a soak run.

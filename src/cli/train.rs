@@ -3,8 +3,8 @@
 
 use anyhow::{bail, Context, Result};
 use dino_sd::data::dataset::SurroundDataset;
+use dino_sd::data::source::SurroundSource;
 use dino_sd::train::config::DataSource;
-use dino_sd::train::source::SurroundSource;
 use dino_sd::train::{build_model, TrainConfig, Trainer};
 use dino_sd::Device;
 use std::path::PathBuf;

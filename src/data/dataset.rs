@@ -7,8 +7,8 @@
 
 use super::nuscenes::{read_split, NuScenes};
 use super::sample::SurroundSample;
+use crate::data::source::{SurroundSource, TrainSample};
 use crate::error::{Error, Result};
-use crate::train::source::{SurroundSource, TrainSample};
 use std::path::{Path, PathBuf};
 
 /// The largest model input side accepted (256 patches of 14 pixels).

@@ -11,6 +11,7 @@ pub mod nuscenes_write;
 pub mod outdir;
 pub mod preprocess;
 pub mod sample;
+pub mod source;
 pub mod synth;
 pub mod synth_layout;
 pub mod synth_rig;

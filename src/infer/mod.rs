@@ -17,14 +17,13 @@
 pub mod calib;
 pub mod fit;
 
+use crate::checkpoint;
 use crate::data::preprocess::{Denoise, Equalize, Pipeline};
 use crate::data::sample::{rgb_f32, to_planar, Camera, DepthMap};
 use crate::device::Device;
 use crate::error::{Error, Result};
-use crate::model::dinosd::{DinoSd, DinoSdConfig};
-use crate::model::weights::WeightStore;
+use crate::model::dinosd::DinoSd;
 use crate::tensor::{no_grad, Tensor};
-use crate::train::checkpoint;
 pub use fit::{Fit, InputSize, Region};
 use image::RgbImage;
 use std::path::Path;
@@ -81,16 +80,6 @@ pub fn check_views<S: AsRef<str>>(names: &[S], views: &[RgbImage]) -> Result<(u3
     Ok(first)
 }
 
-/// The model input size a checkpoint records (`input_size`: [h, w] of the training batches).
-fn recorded_input(meta: &serde_json::Value) -> Option<InputSize> {
-    let hw = meta.get("input_size")?.as_array()?;
-    let (h, w) = (
-        hw.first()?.as_u64()? as usize,
-        hw.get(1)?.as_u64()? as usize,
-    );
-    InputSize::fixed(h, w).ok()
-}
-
 /// Images (6, H, W) of RGB -> planar (6, 3, H, W) in [0, 1], appended to `out`.
 fn to_chw(views: &[RgbImage], out: &mut Vec<f32>) {
     let (h, w) = (views[0].height() as usize, views[0].width() as usize);
@@ -120,24 +109,14 @@ impl Predictor {
     /// from its `dino_sd` metadata, the input size from the training size it records (else
     /// [`InputSize::Auto`]).
     pub fn from_checkpoint(dev: &Device, path: &Path) -> Result<Predictor> {
-        let ws = WeightStore::open(path)?;
-        let not_ours = |m: String| {
-            Error::BadFile {
-            path: ws.path.clone(),
-            message: format!("{m}: not a dino-sd checkpoint. Pass one written by `dino-sd train` or `Trainer::save`; a DINOv2 or Depth Anything file is a training `init`, not a model to predict with"),
-        }
-        };
-        let meta = checkpoint::read_meta(&ws).map_err(|e| not_ours(e.to_string()))?;
-        let cfg: DinoSdConfig =
-            serde_json::from_value(meta.get("model").cloned().unwrap_or_default())
-                .map_err(|e| not_ours(format!("bad model config in the metadata ({e})")))?;
-        let model = DinoSd::load(&ws, dev, &cfg)?;
+        let (ws, meta) = checkpoint::open(path)?;
+        let model = DinoSd::load(&ws, dev, &meta.model)?;
         let mut p = Predictor::new(dev, model);
-        p.input = recorded_input(&meta).unwrap_or(InputSize::Auto);
-        p.recipe = meta
-            .get("train")
-            .and_then(|t| t.get("recipe"))
-            .and_then(|r| serde_json::from_value(r.clone()).ok());
+        p.input = meta
+            .input_size
+            .and_then(|[h, w]| InputSize::fixed(h, w).ok())
+            .unwrap_or(InputSize::Auto);
+        p.recipe = Some(meta.train.recipe);
         Ok(p)
     }
 

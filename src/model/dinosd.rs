@@ -10,12 +10,12 @@ use super::config::{Dinov2Config, DptConfig};
 use super::dinov2::check_input_size;
 use super::dpt::DepthAnything;
 use super::mdpt::{AttentionMode, CrossView, VIEWS};
-use super::weights::WeightStore;
 use crate::device::Device;
 use crate::error::{Error, Result};
 use crate::nn::Named;
 use crate::ops::resample::{Interp, Resize};
 use crate::tensor::Tensor;
+use crate::weights::WeightStore;
 use serde::{Deserialize, Serialize};
 
 /// ImageNet statistics (dinov2/data/transforms.py).

@@ -7,12 +7,12 @@
 //! T = 1 + R + N tokens (R registers), D embed dim, Hd heads, d = D/Hd head dim.
 
 use super::config::{Dinov2Config, PosInterp};
-use super::weights::WeightStore;
 use crate::device::Device;
 use crate::error::{Error, Result};
 use crate::nn::{LayerNorm, Linear, Named};
 use crate::ops::resample::{Interp, Resize};
 use crate::tensor::Tensor;
+use crate::weights::WeightStore;
 
 pub struct Embeddings {
     pub cls_token: Tensor,               // (1, 1, D)

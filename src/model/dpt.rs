@@ -8,12 +8,12 @@
 
 use super::config::{Dinov2Config, DptConfig};
 use super::dinov2::Dinov2;
-use super::weights::WeightStore;
 use crate::device::Device;
 use crate::error::{Error, Result};
 use crate::nn::{BatchNorm2d, Conv2d, ConvTranspose2d, Named};
 use crate::ops::resample::{Interp, Resize};
 use crate::tensor::Tensor;
+use crate::weights::WeightStore;
 
 pub enum Resample {
     Up(ConvTranspose2d),

@@ -10,11 +10,11 @@
 //!   1e-5, sum of the self block and the two cross blocks (whose softmax is computed inside the
 //!   neighbour and applied to the current view's values), one iteration, added to the input.
 
-use super::weights::WeightStore;
 use crate::device::Device;
 use crate::error::Result;
 use crate::nn::{LayerNorm, Linear, Named};
 use crate::tensor::Tensor;
+use crate::weights::WeightStore;
 
 pub use crate::data::sample::VIEWS;
 

@@ -6,8 +6,8 @@ pub mod optim;
 
 use crate::device::Device;
 use crate::error::Result;
-use crate::model::weights::WeightStore;
 use crate::tensor::Tensor;
+use crate::weights::WeightStore;
 
 /// Parameters under their checkpoint key names.
 pub type Named = Vec<(String, Tensor)>;

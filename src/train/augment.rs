@@ -13,8 +13,8 @@
 //! neighbours and cross-view attention sees a consistent rig. In ring order (F, FL, BL, B, BR, FR)
 //! the partner of view `i` is view `(6 - i) % 6`.
 
-use super::source::TrainSample;
 use crate::data::sample::VIEWS;
+use crate::data::source::TrainSample;
 use crate::error::{Error, Result};
 use crate::infer::fit::{to_model_input, Region};
 use crate::rng::Rng;

@@ -7,31 +7,25 @@
 //! run resumed at step t sees exactly what the uninterrupted run saw.
 
 pub mod augment;
-pub mod checkpoint;
 pub mod config;
-pub mod source;
 
+use crate::checkpoint;
 use crate::data::augmix::AugMix;
 use crate::data::sample::{rgb_f32, to_planar};
+use crate::data::source::{SurroundSource, TrainSample};
 use crate::device::Device;
 use crate::dist;
 use crate::error::{Error, Result};
 use crate::loss::{augmix_jsd, silog, smooth_loss, SilogForm, JSD_WEIGHT, SMOOTH_WEIGHT};
 use crate::model::dinosd::DinoSd;
-use crate::model::weights::WeightStore;
 use crate::nn::optim::{cosine_warm_restarts, AdamW, AdamWConfig};
 use crate::rng::Rng;
 use crate::tensor::{realize_all, Tensor};
-use checkpoint::Snapshot;
+use crate::weights::WeightStore;
 use config::DataSource;
 pub use config::{Recipe, TrainConfig};
-use source::{SurroundSource, TrainSample};
 use std::io::Write;
 use std::path::Path;
-
-/// The layout version of the training state in a checkpoint's metadata: 2 keeps every parameter
-/// and its AdamW moments in PyTorch's layout under the published key names.
-pub const CHECKPOINT_FORMAT: u64 = 2;
 
 /// The loss terms of one step.
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
@@ -417,18 +411,18 @@ impl Trainer {
         crate::tensor::all_finite(&grads)
     }
 
-    /// The checkpoint's JSON state.
-    fn meta(&self) -> serde_json::Value {
-        serde_json::json!({
-            "format": CHECKPOINT_FORMAT,
-            "step": self.step,
-            "optimizer_steps": self.opt.step,
-            "skipped_total": self.skipped_total,
-            "rng": self.step_rng(self.step).state(),
-            "train": self.cfg,
-            "model": self.model.cfg,
-            "input_size": self.input_size,
-        })
+    /// What the checkpoint records besides tensors.
+    fn meta(&self) -> checkpoint::Meta {
+        checkpoint::Meta {
+            format: checkpoint::FORMAT,
+            step: self.step,
+            optimizer_steps: self.opt.step,
+            skipped_total: self.skipped_total,
+            rng: Some(self.step_rng(self.step).state()),
+            train: self.cfg.clone(),
+            model: self.model.cfg.clone(),
+            input_size: self.input_size,
+        }
     }
 
     /// Writes a checkpoint atomically.
@@ -439,39 +433,31 @@ impl Trainer {
             .iter()
             .map(|s| (s.name.clone(), s.param.clone()))
             .collect();
-        Snapshot::capture(&params, &self.model.buffers(), Some(&self.opt), self.meta())?.write(path)
+        let buffers = self.model.buffers();
+        checkpoint::save(path, &params, &buffers, Some(&self.opt), &self.meta())
     }
 
     /// Resumes from a checkpoint written by `save`: weights, moments, step and counters.
     pub fn resume(dev: &Device, path: &std::path::Path) -> Result<Trainer> {
-        let ws = WeightStore::open(path)?;
-        let meta = checkpoint::read_meta(&ws)?;
-        let bad = |m: &str| Error::BadFile {
-            path: ws.path.clone(),
-            message: m.into(),
-        };
-        let cfg: TrainConfig = serde_json::from_value(meta["train"].clone())
-            .map_err(|e| bad(&format!("train config: {e}")))?;
-        let mcfg = serde_json::from_value(meta["model"].clone())
-            .map_err(|e| bad(&format!("model config: {e}")))?;
-        let format = meta["format"].as_u64().unwrap_or(0);
-        if format != CHECKPOINT_FORMAT {
-            return Err(bad(&format!(
-                "training state of format {format}, this dino-sd resumes format {CHECKPOINT_FORMAT} \
-                 (format 1 kept the optimizer moments of linear weights transposed); its weights \
-                 still load: start a new run with `init` set to this file"
-            )));
+        let (ws, meta) = checkpoint::open(path)?;
+        if meta.format != checkpoint::FORMAT {
+            return Err(Error::BadFile {
+                path: ws.path.clone(),
+                message: format!(
+                    "training state of format {}, this dino-sd resumes format {} (format 1 kept \
+                     the optimizer moments of linear weights transposed); its weights still load: \
+                     start a new run with `init` set to this file",
+                    meta.format,
+                    checkpoint::FORMAT
+                ),
+            });
         }
-        let step = meta["step"].as_u64().ok_or_else(|| bad("no step"))?;
-        let model = DinoSd::load(&ws, dev, &mcfg)?;
-        let mut tr = Trainer::new(dev, cfg, model)?;
-        let opt_steps = meta["optimizer_steps"]
-            .as_u64()
-            .ok_or_else(|| bad("no optimizer_steps"))?;
-        checkpoint::restore_optimizer(&ws, &mut tr.opt, opt_steps)?;
-        tr.step = step;
-        tr.skipped_total = meta["skipped_total"].as_u64().unwrap_or(0);
-        tr.input_size = serde_json::from_value(meta["input_size"].clone()).unwrap_or(None);
+        let model = DinoSd::load(&ws, dev, &meta.model)?;
+        let mut tr = Trainer::new(dev, meta.train, model)?;
+        checkpoint::restore_optimizer(&ws, &mut tr.opt, meta.optimizer_steps)?;
+        tr.step = meta.step;
+        tr.skipped_total = meta.skipped_total;
+        tr.input_size = meta.input_size;
         Ok(tr)
     }
 }

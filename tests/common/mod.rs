@@ -270,8 +270,8 @@ pub fn train_tiny_checkpoint(
     synth: &dino_sd::data::synth::SynthConfig,
     path: &std::path::Path,
 ) {
+    use dino_sd::data::source::{InMemory, TrainSample};
     use dino_sd::model::dinosd::{DinoSd, DinoSdConfig};
-    use dino_sd::train::source::{InMemory, TrainSample};
     use dino_sd::train::{TrainConfig, Trainer};
     let samples = (0..2)
         .map(|i| {

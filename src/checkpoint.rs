@@ -1,13 +1,18 @@
-//! Training checkpoints in safetensors: the model weights under their published key names and in
-//! their published layouts (the engine keeps both), BatchNorm running statistics, the AdamW
-//! moments (`optim.m.<param>`, `optim.v.<param>`, in their parameter's layout) and, in the metadata, the step, the RNG state and the configuration as JSON. The
-//! file is written to a temporary name and renamed, so an interrupted write leaves the previous one.
+//! DINO-SD checkpoints, the one place that reads and writes them (training, inference,
+//! evaluation, the demo and the library all come here): safetensors holding the model's weights
+//! under their published key names and in their published layouts, BatchNorm running statistics,
+//! the AdamW moments (`optim.m.<param>`, `optim.v.<param>`, in their parameter's layout) and, in
+//! the metadata, [`Meta`] as JSON: the step, the RNG state, the training and model configurations
+//! and the training size. The file is written to a temporary name and renamed, so an interrupted
+//! write leaves the previous one.
 
 use crate::data::io::write_atomic;
 use crate::error::{Error, Result};
-use crate::model::weights::WeightStore;
+use crate::model::dinosd::DinoSdConfig;
 use crate::nn::optim::AdamW;
 use crate::tensor::Tensor;
+use crate::train::config::TrainConfig;
+use crate::weights::WeightStore;
 use safetensors::tensor::TensorView;
 use safetensors::Dtype;
 use std::collections::HashMap;
@@ -25,13 +30,13 @@ fn export(name: &str, t: &Tensor) -> Result<Vec<HostTensor>> {
 }
 
 /// Everything a checkpoint holds, ready to write.
-pub struct Snapshot {
+struct Snapshot {
     pub tensors: Vec<HostTensor>,
     pub meta: serde_json::Value,
 }
 
 impl Snapshot {
-    pub fn capture(
+    fn capture(
         params: &[(String, Tensor)],
         buffers: &[(String, Tensor)],
         opt: Option<&AdamW>,
@@ -58,7 +63,7 @@ impl Snapshot {
         Ok(Snapshot { tensors, meta })
     }
 
-    pub fn write(&self, path: &Path) -> Result<()> {
+    fn write(&self, path: &Path) -> Result<()> {
         let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = self
             .tensors
             .iter()
@@ -87,16 +92,64 @@ impl Snapshot {
     }
 }
 
-/// The JSON state of a checkpoint written by this crate.
-pub fn read_meta(ws: &WeightStore) -> Result<serde_json::Value> {
-    let text = ws.metadata.get(META_KEY).ok_or_else(|| Error::BadFile {
+/// The layout version of the training state: 2 keeps every parameter and its AdamW moments in
+/// PyTorch's layout under the published key names. Format 1 kept the moments of linear weights
+/// transposed; its weights load for inference and as `init`, but it cannot be resumed.
+pub const FORMAT: u64 = 2;
+
+/// What a checkpoint records besides tensors (its `dino_sd` metadata).
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct Meta {
+    pub format: u64,
+    /// Training steps taken, applied or skipped (the next step's index).
+    pub step: u64,
+    /// AdamW steps applied (its bias corrections use this + 1).
+    pub optimizer_steps: u64,
+    #[serde(default)]
+    pub skipped_total: u64,
+    /// The state of the next step's RNG (informational; steps reseed from `train.seed`).
+    #[serde(default)]
+    pub rng: Option<[u64; 4]>,
+    pub train: TrainConfig,
+    pub model: DinoSdConfig,
+    /// (height, width) of the training batches: inference defaults to it.
+    #[serde(default)]
+    pub input_size: Option<[usize; 2]>,
+}
+
+/// Opens a checkpoint written by this crate: its tensors and its metadata, parsed once.
+pub fn open(path: &Path) -> Result<(WeightStore, Meta)> {
+    let ws = WeightStore::open(path)?;
+    let bad = |message: String| Error::BadFile {
         path: ws.path.clone(),
-        message: format!("no {META_KEY:?} metadata: not a dino-sd checkpoint"),
+        message,
+    };
+    let text = ws.metadata.get(META_KEY).ok_or_else(|| {
+        bad(format!(
+            "no {META_KEY:?} metadata: not a dino-sd checkpoint. Pass one written by `dino-sd \
+             train` or `Trainer::save`; a DINOv2 or Depth Anything file is a training `init`, not a \
+             model to resume or predict with"
+        ))
     })?;
-    serde_json::from_str(text).map_err(|e| Error::BadFile {
-        path: ws.path.clone(),
-        message: format!("bad {META_KEY:?} metadata: {e}"),
-    })
+    let meta: Meta =
+        serde_json::from_str(text).map_err(|e| bad(format!("bad {META_KEY:?} metadata: {e}")))?;
+    Ok((ws, meta))
+}
+
+/// Writes a checkpoint atomically: `params` and `buffers` under their names, the optimizer's
+/// moments where given, and `meta`.
+pub fn save(
+    path: &Path,
+    params: &[(String, Tensor)],
+    buffers: &[(String, Tensor)],
+    opt: Option<&AdamW>,
+    meta: &Meta,
+) -> Result<()> {
+    let meta = serde_json::to_value(meta).map_err(|e| Error::BadFile {
+        path: path.display().to_string(),
+        message: format!("cannot encode the metadata: {e}"),
+    })?;
+    Snapshot::capture(params, buffers, opt, meta)?.write(path)
 }
 
 /// Restores the AdamW moments and step from a checkpoint.
