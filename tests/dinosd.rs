@@ -302,16 +302,11 @@ fn self_attention_knows_where_each_token_is() {
     use dino_sd::weights::WeightStore;
     let Some(dev) = dev() else { return };
     let (c, h, w) = (16, 3, 5);
-    let block = CrossView::load(
-        &WeightStore::fresh(9),
-        dev,
-        "m",
-        AttentionMode::SelfJoint,
-        c,
-        2,
-    )
-    .unwrap()
-    .unwrap();
+    let store = WeightStore::fresh(9);
+    let vars = dino_sd::nn::Vars::new(&store, dev).pp("m");
+    let block = CrossView::load(&vars, AttentionMode::SelfJoint, c, 2)
+        .unwrap()
+        .unwrap();
     let x = rand_vec(4, 6 * c * h * w);
     let run = |data: &[f32]| -> Vec<f32> {
         let _g = no_grad();

@@ -34,8 +34,7 @@ fn encoder_step(layers: usize) -> StepMemory {
         ..Dinov2Config::vits14()
     };
     let enc = Dinov2::load(&WeightStore::fresh(3), dev, &cfg, "").unwrap();
-    let mut named = Vec::new();
-    enc.params("", &mut named);
+    let named = enc.params();
     for (_, p) in &named {
         p.set_requires_grad(true);
     }

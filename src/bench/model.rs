@@ -310,8 +310,7 @@ fn measure_encoder(dev: &Device, b: &ModelBench, ec: &Dinov2Config) -> Result<Me
     enc.checkpoint_blocks = b.checkpoint;
     let px = Tensor::rand_uniform(dev, &[b.views, 3, b.h, b.w], 0.0, 1.0, b.seed + 1);
     px.realize()?;
-    let mut named = Vec::new();
-    enc.params("", &mut named);
+    let named = enc.params();
     let pbytes = param_bytes(&named.iter().map(|(_, t)| t.clone()).collect::<Vec<_>>());
     let infer = time_fn(dev, b.warmup, b.iters, || {
         let _g = no_grad();

@@ -12,7 +12,8 @@ use super::dpt::DepthAnything;
 use super::mdpt::{AttentionMode, CrossView, VIEWS};
 use crate::device::Device;
 use crate::error::{Error, Result};
-use crate::nn::Named;
+use crate::nn::vars::Record;
+use crate::nn::{Named, Vars};
 use crate::ops::resample::{Interp, Resize};
 use crate::tensor::Tensor;
 use crate::weights::WeightStore;
@@ -178,6 +179,8 @@ pub struct DinoSd {
     pub dpt: DepthAnything,
     /// Per level, its cross-view block.
     pub mdpt: Vec<Option<CrossView>>,
+    /// What the load took: parameters and buffers under their checkpoint keys.
+    record: Record,
 }
 
 /// disp in [0, 1] -> depth = 1 / (1/max + (1/min - 1/max) disp) (Monodepth2 disp_to_depth).
@@ -219,29 +222,24 @@ impl DinoSd {
     pub fn load(ws: &WeightStore, dev: &Device, cfg: &DinoSdConfig) -> Result<DinoSd> {
         cfg.validate()?;
         let ec = cfg.encoder_config()?;
-        let mut dpt = DepthAnything::load(ws, dev, &ec, &cfg.dpt_config(ec.hidden_size))?;
+        let vars = Vars::new(ws, dev);
+        let mut dpt = DepthAnything::from_vars(&vars, &ec, &cfg.dpt_config(ec.hidden_size))?;
         dpt.backbone.checkpoint_blocks = cfg.checkpoint_blocks;
         let mdpt = (0..4)
             .map(|l| {
-                let mode = if cfg.attention_levels.contains(&l) {
-                    cfg.attention
-                } else {
-                    AttentionMode::None
+                let mode = match cfg.attention_levels.contains(&l) {
+                    true => cfg.attention,
+                    false => AttentionMode::None,
                 };
-                CrossView::load(
-                    ws,
-                    dev,
-                    &format!("mdpt.{l}"),
-                    mode,
-                    cfg.features,
-                    cfg.attention_heads,
-                )
+                let v = vars.pp("mdpt").pp(l);
+                CrossView::load(&v, mode, cfg.features, cfg.attention_heads)
             })
             .collect::<Result<Vec<_>>>()?;
         Ok(DinoSd {
             cfg: cfg.clone(),
             dpt,
             mdpt,
+            record: vars.record(),
         })
     }
 
@@ -367,24 +365,17 @@ impl DinoSd {
         disp_to_depth(disp, self.cfg.min_depth, self.cfg.max_depth)
     }
 
-    /// Trainable parameters: (is_encoder, name, tensor).
+    /// Trainable parameters: (is_encoder, name, tensor), in load order.
     pub fn params(&self) -> Vec<(bool, String, Tensor)> {
-        let mut all: Named = Vec::new();
-        self.dpt.params(&mut all);
-        for (l, b) in self.mdpt.iter().enumerate() {
-            if let Some(b) = b {
-                b.params(&format!("mdpt.{l}"), &mut all);
-            }
-        }
-        all.into_iter()
-            .map(|(n, t)| (n.starts_with("backbone."), n, t))
+        self.record
+            .params
+            .iter()
+            .map(|(n, t)| (n.starts_with("backbone."), n.clone(), t.clone()))
             .collect()
     }
 
     /// Non-trained state saved with checkpoints (BatchNorm running statistics).
     pub fn buffers(&self) -> Named {
-        let mut out = Vec::new();
-        self.dpt.buffers(&mut out);
-        out
+        self.record.buffer_values()
     }
 }

@@ -9,14 +9,13 @@
 use super::config::{Dinov2Config, PosInterp};
 use crate::device::Device;
 use crate::error::{Error, Result};
-use crate::nn::{LayerNorm, Linear, Named};
+use crate::nn::{LayerNorm, Linear, Named, Vars};
 use crate::ops::resample::{Interp, Resize};
 use crate::tensor::Tensor;
 use crate::weights::WeightStore;
 
 pub struct Embeddings {
     pub cls_token: Tensor,               // (1, 1, D)
-    pub mask_token: Option<Tensor>,      // (1, D)
     pub register_tokens: Option<Tensor>, // (1, R, D)
     pub position_embeddings: Tensor,     // (1, 1 + M*M, D)
     pub patch_weight: Tensor,            // (D, 3, P, P)
@@ -64,6 +63,8 @@ pub struct Dinov2 {
     /// Activation checkpointing per block while training (`Tensor::checkpoint`): each block keeps
     /// only its input for the backward pass and is recomputed there.
     pub checkpoint_blocks: bool,
+    /// The parameters under their checkpoint keys, as the load took them.
+    params: Named,
 }
 
 /// What a forward pass returns (transformers' `BaseModelOutputWithPooling` with hidden states).
@@ -94,67 +95,39 @@ pub fn check_input_size(h: usize, w: usize, patch: usize) -> Result<()> {
     })
 }
 
-fn load_mlp(ws: &WeightStore, dev: &Device, base: &str, cfg: &Dinov2Config) -> Result<Mlp> {
+fn load_mlp(vars: &Vars, cfg: &Dinov2Config) -> Result<Mlp> {
     let (d, h) = (cfg.hidden_size, cfg.mlp_hidden());
     if !cfg.use_swiglu_ffn {
         return Ok(Mlp::Gelu {
-            fc1: Linear::load(ws, dev, &format!("{base}.mlp.fc1"), d, h, true)?,
-            fc2: Linear::load(ws, dev, &format!("{base}.mlp.fc2"), h, d, true)?,
+            fc1: Linear::load(&vars.pp("fc1"), d, h, true)?,
+            fc2: Linear::load(&vars.pp("fc2"), h, d, true)?,
         });
     }
-    let out = Linear::load(ws, dev, &format!("{base}.mlp.weights_out"), h, d, true)?;
-    let gate_key = format!("{base}.mlp.gate_proj");
-    if ws.contains(&format!("{gate_key}.weight")) {
-        let gate = Linear::load(ws, dev, &gate_key, d, h, true)?;
-        let up = Linear::load(ws, dev, &format!("{base}.mlp.up_proj"), d, h, true)?;
+    let out = Linear::load(&vars.pp("weights_out"), h, d, true)?;
+    if vars.contains("gate_proj.weight") {
+        let gate = Linear::load(&vars.pp("gate_proj"), d, h, true)?;
+        let up = Linear::load(&vars.pp("up_proj"), d, h, true)?;
         return Ok(Mlp::SwiGlu { gate, up, out });
     }
     // transformers' fused input projection, kept as stored: [2h, d], gate rows first.
-    let gate_up = Linear::load(ws, dev, &format!("{base}.mlp.weights_in"), d, 2 * h, true)?;
+    let gate_up = Linear::load(&vars.pp("weights_in"), d, 2 * h, true)?;
     Ok(Mlp::SwiGluFused { gate_up, out })
 }
 
 impl Layer {
-    fn load(ws: &WeightStore, dev: &Device, base: &str, cfg: &Dinov2Config) -> Result<Layer> {
-        let (d, eps) = (cfg.hidden_size, cfg.layer_norm_eps);
+    fn load(vars: &Vars, cfg: &Dinov2Config) -> Result<Layer> {
+        let (d, eps, qb) = (cfg.hidden_size, cfg.layer_norm_eps, cfg.qkv_bias);
+        let att = vars.pp("attention.attention");
         Ok(Layer {
-            norm1: LayerNorm::load(ws, dev, &format!("{base}.norm1"), d, eps)?,
-            query: Linear::load(
-                ws,
-                dev,
-                &format!("{base}.attention.attention.query"),
-                d,
-                d,
-                cfg.qkv_bias,
-            )?,
-            key: Linear::load(
-                ws,
-                dev,
-                &format!("{base}.attention.attention.key"),
-                d,
-                d,
-                cfg.qkv_bias,
-            )?,
-            value: Linear::load(
-                ws,
-                dev,
-                &format!("{base}.attention.attention.value"),
-                d,
-                d,
-                cfg.qkv_bias,
-            )?,
-            out: Linear::load(
-                ws,
-                dev,
-                &format!("{base}.attention.output.dense"),
-                d,
-                d,
-                true,
-            )?,
-            layer_scale1: ws.tensor(dev, &format!("{base}.layer_scale1.lambda1"), &[d])?,
-            norm2: LayerNorm::load(ws, dev, &format!("{base}.norm2"), d, eps)?,
-            mlp: load_mlp(ws, dev, base, cfg)?,
-            layer_scale2: ws.tensor(dev, &format!("{base}.layer_scale2.lambda1"), &[d])?,
+            norm1: LayerNorm::load(&vars.pp("norm1"), d, eps)?,
+            query: Linear::load(&att.pp("query"), d, d, qb)?,
+            key: Linear::load(&att.pp("key"), d, d, qb)?,
+            value: Linear::load(&att.pp("value"), d, d, qb)?,
+            out: Linear::load(&vars.pp("attention.output.dense"), d, d, true)?,
+            layer_scale1: vars.get("layer_scale1.lambda1", &[d])?,
+            norm2: LayerNorm::load(&vars.pp("norm2"), d, eps)?,
+            mlp: load_mlp(&vars.pp("mlp"), cfg)?,
+            layer_scale2: vars.get("layer_scale2.lambda1", &[d])?,
         })
     }
 
@@ -205,50 +178,39 @@ impl Dinov2 {
         cfg: &Dinov2Config,
         prefix: &str,
     ) -> Result<Dinov2> {
+        Dinov2::from_vars(&Vars::new(ws, dev).prefixed(prefix), cfg)
+    }
+
+    /// Loads from the path `vars` (the keys of transformers' `Dinov2Model` under it).
+    pub fn from_vars(vars: &Vars, cfg: &Dinov2Config) -> Result<Dinov2> {
+        let mark = vars.mark();
         let (d, p) = (cfg.hidden_size, cfg.patch_size);
         let m = cfg.grid();
-        let k = |s: &str| format!("{prefix}{s}");
-        let opt = |key: String, shape: &[usize]| -> Result<Option<Tensor>> {
-            if ws.contains(&key) {
-                ws.tensor(dev, &key, shape).map(Some)
-            } else {
-                Ok(None)
-            }
-        };
+        let e = vars.pp("embeddings");
         let embeddings = Embeddings {
-            cls_token: ws.tensor(dev, &k("embeddings.cls_token"), &[1, 1, d])?,
-            mask_token: opt(k("embeddings.mask_token"), &[1, d])?,
-            register_tokens: if cfg.num_register_tokens > 0 {
-                Some(ws.tensor(
-                    dev,
-                    &k("embeddings.register_tokens"),
-                    &[1, cfg.num_register_tokens, d],
-                )?)
-            } else {
-                None
+            cls_token: e.get("cls_token", &[1, 1, d])?,
+            register_tokens: match cfg.num_register_tokens {
+                0 => None,
+                n => Some(e.get("register_tokens", &[1, n, d])?),
             },
-            position_embeddings: ws.tensor(
-                dev,
-                &k("embeddings.position_embeddings"),
-                &[1, 1 + m * m, d],
-            )?,
-            patch_weight: ws.tensor(
-                dev,
-                &k("embeddings.patch_embeddings.projection.weight"),
+            position_embeddings: e.get("position_embeddings", &[1, 1 + m * m, d])?,
+            patch_weight: e.get(
+                "patch_embeddings.projection.weight",
                 &[d, cfg.num_channels, p, p],
             )?,
-            patch_bias: ws.tensor(dev, &k("embeddings.patch_embeddings.projection.bias"), &[d])?,
+            patch_bias: e.get("patch_embeddings.projection.bias", &[d])?,
         };
         let layers = (0..cfg.num_hidden_layers)
-            .map(|i| Layer::load(ws, dev, &k(&format!("encoder.layer.{i}")), cfg))
+            .map(|i| Layer::load(&vars.pp("encoder.layer").pp(i), cfg))
             .collect::<Result<Vec<_>>>()?;
-        let layernorm = LayerNorm::load(ws, dev, &k("layernorm"), d, cfg.layer_norm_eps)?;
+        let layernorm = LayerNorm::load(&vars.pp("layernorm"), d, cfg.layer_norm_eps)?;
         Ok(Dinov2 {
             cfg: cfg.clone(),
             embeddings,
             layers,
             layernorm,
             checkpoint_blocks: false,
+            params: vars.params_since(mark),
         })
     }
 
@@ -336,50 +298,8 @@ impl Dinov2 {
         })
     }
 
-    pub fn params(&self, prefix: &str, out: &mut Named) {
-        let e = &self.embeddings;
-        out.push((format!("{prefix}embeddings.cls_token"), e.cls_token.clone()));
-        out.push((
-            format!("{prefix}embeddings.position_embeddings"),
-            e.position_embeddings.clone(),
-        ));
-        out.push((
-            format!("{prefix}embeddings.patch_embeddings.projection.weight"),
-            e.patch_weight.clone(),
-        ));
-        out.push((
-            format!("{prefix}embeddings.patch_embeddings.projection.bias"),
-            e.patch_bias.clone(),
-        ));
-        if let Some(r) = &e.register_tokens {
-            out.push((format!("{prefix}embeddings.register_tokens"), r.clone()));
-        }
-        for (i, l) in self.layers.iter().enumerate() {
-            let b = format!("{prefix}encoder.layer.{i}");
-            l.norm1.params(&format!("{b}.norm1"), out);
-            for (n, lin) in [("query", &l.query), ("key", &l.key), ("value", &l.value)] {
-                lin.params(&format!("{b}.attention.attention.{n}"), out);
-            }
-            l.out.params(&format!("{b}.attention.output.dense"), out);
-            out.push((format!("{b}.layer_scale1.lambda1"), l.layer_scale1.clone()));
-            l.norm2.params(&format!("{b}.norm2"), out);
-            match &l.mlp {
-                Mlp::Gelu { fc1, fc2 } => {
-                    fc1.params(&format!("{b}.mlp.fc1"), out);
-                    fc2.params(&format!("{b}.mlp.fc2"), out);
-                }
-                Mlp::SwiGlu { gate, up, out: o } => {
-                    gate.params(&format!("{b}.mlp.gate_proj"), out);
-                    up.params(&format!("{b}.mlp.up_proj"), out);
-                    o.params(&format!("{b}.mlp.weights_out"), out);
-                }
-                Mlp::SwiGluFused { gate_up, out: o } => {
-                    gate_up.params(&format!("{b}.mlp.weights_in"), out);
-                    o.params(&format!("{b}.mlp.weights_out"), out);
-                }
-            }
-            out.push((format!("{b}.layer_scale2.lambda1"), l.layer_scale2.clone()));
-        }
-        self.layernorm.params(&format!("{prefix}layernorm"), out);
+    /// The parameters under their checkpoint keys, in load order.
+    pub fn params(&self) -> Named {
+        self.params.clone()
     }
 }

@@ -10,7 +10,8 @@ use super::config::{Dinov2Config, DptConfig};
 use super::dinov2::Dinov2;
 use crate::device::Device;
 use crate::error::{Error, Result};
-use crate::nn::{BatchNorm2d, Conv2d, ConvTranspose2d, Named};
+use crate::nn::vars::Record;
+use crate::nn::{BatchNorm2d, Conv2d, ConvShape, ConvTranspose2d, Named, Vars};
 use crate::ops::resample::{Interp, Resize};
 use crate::tensor::Tensor;
 use crate::weights::WeightStore;
@@ -56,21 +57,22 @@ pub struct DepthAnything {
     pub convs: Vec<Conv2d>,
     pub fusion: Vec<FusionLayer>,
     pub head: Head,
+    /// What the load took: parameters and BatchNorm buffers under their checkpoint keys.
+    record: Record,
 }
 
 impl ResidualUnit {
-    pub fn load(ws: &WeightStore, dev: &Device, key: &str, f: usize, bn: bool) -> Result<Self> {
-        let bn = if bn {
-            Some((
-                BatchNorm2d::load(ws, dev, &format!("{key}.batch_norm1"), f)?,
-                BatchNorm2d::load(ws, dev, &format!("{key}.batch_norm2"), f)?,
-            ))
-        } else {
-            None
+    pub fn load(vars: &Vars, f: usize, bn: bool) -> Result<Self> {
+        let bn = match bn {
+            true => Some((
+                BatchNorm2d::load(&vars.pp("batch_norm1"), f)?,
+                BatchNorm2d::load(&vars.pp("batch_norm2"), f)?,
+            )),
+            false => None,
         };
         Ok(ResidualUnit {
-            conv1: Conv2d::load(ws, dev, &format!("{key}.convolution1"), f, f, 3, 1, 1, true)?,
-            conv2: Conv2d::load(ws, dev, &format!("{key}.convolution2"), f, f, 3, 1, 1, true)?,
+            conv1: Conv2d::load(&vars.pp("convolution1"), ConvShape::same3(f, f))?,
+            conv2: Conv2d::load(&vars.pp("convolution2"), ConvShape::same3(f, f))?,
             bn,
         })
     }
@@ -83,23 +85,17 @@ impl ResidualUnit {
         let h = b1.forward(&self.conv1.forward(&x.relu()), training);
         x.add(&b2.forward(&self.conv2.forward(&h.relu()), training))
     }
-    pub fn params(&self, key: &str, out: &mut Named) {
-        self.conv1.params(&format!("{key}.convolution1"), out);
-        self.conv2.params(&format!("{key}.convolution2"), out);
-        if let Some((b1, b2)) = &self.bn {
-            b1.params(&format!("{key}.batch_norm1"), out);
-            b2.params(&format!("{key}.batch_norm2"), out);
-        }
-    }
-    pub fn buffers(&self, key: &str, out: &mut Named) {
-        if let Some((b1, b2)) = &self.bn {
-            b1.buffers(&format!("{key}.batch_norm1"), out);
-            b2.buffers(&format!("{key}.batch_norm2"), out);
-        }
-    }
 }
 
 impl FusionLayer {
+    pub fn load(vars: &Vars, f: usize, bn: bool) -> Result<Self> {
+        Ok(FusionLayer {
+            projection: Conv2d::load(&vars.pp("projection"), ConvShape::point(f, f))?,
+            residual1: ResidualUnit::load(&vars.pp("residual_layer1"), f, bn)?,
+            residual2: ResidualUnit::load(&vars.pp("residual_layer2"), f, bn)?,
+        })
+    }
+
     /// (fused, residual feature, output size) -> the next fused map; size None upsamples x2.
     pub fn forward(
         &self,
@@ -135,6 +131,19 @@ impl FusionLayer {
 }
 
 impl Head {
+    /// conv1 3x3 F -> F/2, conv2 3x3 -> the head width, conv3 1x1 -> 1.
+    pub fn load(vars: &Vars, cfg: &DptConfig) -> Result<Self> {
+        let (f, hh) = (cfg.fusion_hidden_size, cfg.head_hidden_size);
+        Ok(Head {
+            conv1: Conv2d::load(&vars.pp("conv1"), ConvShape::same3(f, f / 2))?,
+            conv2: Conv2d::load(&vars.pp("conv2"), ConvShape::same3(f / 2, hh))?,
+            conv3: Conv2d::load(&vars.pp("conv3"), ConvShape::point(hh, 1))?,
+            metric: cfg.metric,
+            max_depth: cfg.max_depth,
+            patch: cfg.patch_size,
+        })
+    }
+
     /// fused (B, F, h, w) -> depth (B, ph*P, pw*P).
     pub fn forward(&self, x: &Tensor, ph: usize, pw: usize) -> Result<Tensor> {
         let y = self.conv1.forward(x).interpolate(
@@ -204,118 +213,25 @@ impl DepthAnything {
         dc: &Dinov2Config,
         cfg: &DptConfig,
     ) -> Result<Self> {
-        let backbone = Dinov2::load(ws, dev, dc, "backbone.")?;
+        Self::from_vars(&Vars::new(ws, dev), dc, cfg)
+    }
+
+    /// Loads from the path `vars` (transformers' `DepthAnythingForDepthEstimation` keys under it).
+    pub fn from_vars(vars: &Vars, dc: &Dinov2Config, cfg: &DptConfig) -> Result<Self> {
+        let backbone = Dinov2::from_vars(&vars.pp("backbone"), dc)?;
+        let neck = vars.pp("neck");
+        let reassemble = Self::load_reassemble(&neck.pp("reassemble_stage.layers"), cfg)?;
         let f = cfg.fusion_hidden_size;
-        let mut reassemble = Vec::new();
-        for (i, (&c, &factor)) in cfg
-            .neck_hidden_sizes
-            .iter()
-            .zip(&cfg.reassemble_factors)
-            .enumerate()
-        {
-            let key = format!("neck.reassemble_stage.layers.{i}");
-            let projection = Conv2d::load(
-                ws,
-                dev,
-                &format!("{key}.projection"),
-                cfg.reassemble_hidden_size,
-                c,
-                1,
-                1,
-                0,
-                true,
-            )?;
-            let resize = if factor > 1.0 {
-                Resample::Up(ConvTranspose2d::load(
-                    ws,
-                    dev,
-                    &format!("{key}.resize"),
-                    c,
-                    factor as usize,
-                )?)
-            } else if factor == 1.0 {
-                Resample::Identity
-            } else {
-                Resample::Down(Conv2d::load(
-                    ws,
-                    dev,
-                    &format!("{key}.resize"),
-                    c,
-                    c,
-                    3,
-                    (1.0 / factor) as usize,
-                    1,
-                    true,
-                )?)
-            };
-            reassemble.push(ReassembleLayer { projection, resize });
-        }
         let convs = cfg
             .neck_hidden_sizes
             .iter()
             .enumerate()
-            .map(|(i, &c)| Conv2d::load(ws, dev, &format!("neck.convs.{i}"), c, f, 3, 1, 1, false))
+            .map(|(i, &c)| Conv2d::load(&neck.pp("convs").pp(i), ConvShape::same3(c, f).no_bias()))
             .collect::<Result<Vec<_>>>()?;
         let fusion = (0..cfg.neck_hidden_sizes.len())
-            .map(|j| {
-                let key = format!("neck.fusion_stage.layers.{j}");
-                Ok(FusionLayer {
-                    projection: Conv2d::load(
-                        ws,
-                        dev,
-                        &format!("{key}.projection"),
-                        f,
-                        f,
-                        1,
-                        1,
-                        0,
-                        true,
-                    )?,
-                    residual1: ResidualUnit::load(
-                        ws,
-                        dev,
-                        &format!("{key}.residual_layer1"),
-                        f,
-                        cfg.use_bn,
-                    )?,
-                    residual2: ResidualUnit::load(
-                        ws,
-                        dev,
-                        &format!("{key}.residual_layer2"),
-                        f,
-                        cfg.use_bn,
-                    )?,
-                })
-            })
+            .map(|j| FusionLayer::load(&neck.pp("fusion_stage.layers").pp(j), f, cfg.use_bn))
             .collect::<Result<Vec<_>>>()?;
-        let head = Head {
-            conv1: Conv2d::load(ws, dev, "head.conv1", f, f / 2, 3, 1, 1, true)?,
-            conv2: Conv2d::load(
-                ws,
-                dev,
-                "head.conv2",
-                f / 2,
-                cfg.head_hidden_size,
-                3,
-                1,
-                1,
-                true,
-            )?,
-            conv3: Conv2d::load(
-                ws,
-                dev,
-                "head.conv3",
-                cfg.head_hidden_size,
-                1,
-                1,
-                1,
-                0,
-                true,
-            )?,
-            metric: cfg.metric,
-            max_depth: cfg.max_depth,
-            patch: cfg.patch_size,
-        };
+        let head = Head::load(&vars.pp("head"), cfg)?;
         Ok(DepthAnything {
             backbone,
             cfg: cfg.clone(),
@@ -323,7 +239,32 @@ impl DepthAnything {
             convs,
             fusion,
             head,
+            record: vars.record(),
         })
+    }
+
+    /// The reassemble stage: per level a 1x1 projection to its width, then x4 / x2 transposed
+    /// convolution, identity, or a stride-2 3x3 convolution.
+    fn load_reassemble(vars: &Vars, cfg: &DptConfig) -> Result<Vec<ReassembleLayer>> {
+        let levels = cfg.neck_hidden_sizes.iter().zip(&cfg.reassemble_factors);
+        let mut out = Vec::new();
+        for (i, (&c, &factor)) in levels.enumerate() {
+            let v = vars.pp(i);
+            let projection = Conv2d::load(
+                &v.pp("projection"),
+                ConvShape::point(cfg.reassemble_hidden_size, c),
+            )?;
+            let resize = if factor > 1.0 {
+                Resample::Up(ConvTranspose2d::load(&v.pp("resize"), c, factor as usize)?)
+            } else if factor == 1.0 {
+                Resample::Identity
+            } else {
+                let down = ConvShape::same3(c, c).stride((1.0 / factor) as usize);
+                Resample::Down(Conv2d::load(&v.pp("resize"), down)?)
+            };
+            out.push(ReassembleLayer { projection, resize });
+        }
+        Ok(out)
     }
 
     /// The backbone's feature maps as DPT takes them: stage outputs, final-normed, CLS dropped,
@@ -353,18 +294,9 @@ impl DepthAnything {
             .collect()
     }
 
-    /// BatchNorm running statistics of the fusion stage.
-    pub fn buffers(&self, out: &mut Named) {
-        for (j, l) in self.fusion.iter().enumerate() {
-            l.residual1.buffers(
-                &format!("neck.fusion_stage.layers.{j}.residual_layer1"),
-                out,
-            );
-            l.residual2.buffers(
-                &format!("neck.fusion_stage.layers.{j}.residual_layer2"),
-                out,
-            );
-        }
+    /// BatchNorm running statistics of the fusion stage, under their checkpoint keys.
+    pub fn buffers(&self) -> Named {
+        self.record.buffer_values()
     }
 
     /// Reassembled and 3x3-projected neck levels, finest first: each (B, F, h_i, w_i).
@@ -444,28 +376,8 @@ impl DepthAnything {
         self.head.forward(&self.fuse(&levels, false)?, ph, pw)
     }
 
-    pub fn params(&self, out: &mut Named) {
-        self.backbone.params("backbone.", out);
-        for (i, r) in self.reassemble.iter().enumerate() {
-            let key = format!("neck.reassemble_stage.layers.{i}");
-            r.projection.params(&format!("{key}.projection"), out);
-            match &r.resize {
-                Resample::Up(t) => t.params(&format!("{key}.resize"), out),
-                Resample::Identity => {}
-                Resample::Down(c) => c.params(&format!("{key}.resize"), out),
-            }
-        }
-        for (i, c) in self.convs.iter().enumerate() {
-            c.params(&format!("neck.convs.{i}"), out);
-        }
-        for (j, l) in self.fusion.iter().enumerate() {
-            let key = format!("neck.fusion_stage.layers.{j}");
-            l.projection.params(&format!("{key}.projection"), out);
-            l.residual1.params(&format!("{key}.residual_layer1"), out);
-            l.residual2.params(&format!("{key}.residual_layer2"), out);
-        }
-        self.head.conv1.params("head.conv1", out);
-        self.head.conv2.params("head.conv2", out);
-        self.head.conv3.params("head.conv3", out);
+    /// The parameters under their checkpoint keys, in load order.
+    pub fn params(&self) -> Named {
+        self.record.params.clone()
     }
 }

@@ -12,9 +12,8 @@
 
 use crate::device::Device;
 use crate::error::Result;
-use crate::nn::{LayerNorm, Linear, Named};
+use crate::nn::{LayerNorm, Linear, Vars};
 use crate::tensor::Tensor;
-use crate::weights::WeightStore;
 
 pub use crate::data::sample::VIEWS;
 
@@ -38,19 +37,12 @@ pub struct Attn {
 }
 
 impl Attn {
-    fn load(
-        ws: &WeightStore,
-        dev: &Device,
-        key: &str,
-        c: usize,
-        heads: usize,
-        qkv_bias: bool,
-    ) -> Result<Attn> {
+    fn load(vars: &Vars, c: usize, heads: usize, qkv_bias: bool) -> Result<Attn> {
         Ok(Attn {
-            q: Linear::load(ws, dev, &format!("{key}.q"), c, c, qkv_bias)?,
-            k: Linear::load(ws, dev, &format!("{key}.k"), c, c, qkv_bias)?,
-            v: Linear::load(ws, dev, &format!("{key}.v"), c, c, qkv_bias)?,
-            proj: Linear::load(ws, dev, &format!("{key}.proj"), c, c, true)?,
+            q: Linear::load(&vars.pp("q"), c, c, qkv_bias)?,
+            k: Linear::load(&vars.pp("k"), c, c, qkv_bias)?,
+            v: Linear::load(&vars.pp("v"), c, c, qkv_bias)?,
+            proj: Linear::load(&vars.pp("proj"), c, c, true)?,
             heads,
         })
     }
@@ -71,17 +63,6 @@ impl Attn {
             .reshape(&[n, tq, c]);
         self.proj.forward(&o)
     }
-
-    fn params(&self, key: &str, out: &mut Named) {
-        for (n, l) in [
-            ("q", &self.q),
-            ("k", &self.k),
-            ("v", &self.v),
-            ("proj", &self.proj),
-        ] {
-            l.params(&format!("{key}.{n}"), out);
-        }
-    }
 }
 
 pub struct Mlp {
@@ -90,18 +71,14 @@ pub struct Mlp {
 }
 
 impl Mlp {
-    fn load(ws: &WeightStore, dev: &Device, key: &str, c: usize) -> Result<Mlp> {
+    fn load(vars: &Vars, c: usize) -> Result<Mlp> {
         Ok(Mlp {
-            fc1: Linear::load(ws, dev, &format!("{key}.fc1"), c, 4 * c, true)?,
-            fc2: Linear::load(ws, dev, &format!("{key}.fc2"), 4 * c, c, true)?,
+            fc1: Linear::load(&vars.pp("fc1"), c, 4 * c, true)?,
+            fc2: Linear::load(&vars.pp("fc2"), 4 * c, c, true)?,
         })
     }
     fn forward(&self, x: &Tensor) -> Tensor {
         self.fc2.forward(&self.fc1.forward_gelu(x))
-    }
-    fn params(&self, key: &str, out: &mut Named) {
-        self.fc1.params(&format!("{key}.fc1"), out);
-        self.fc2.params(&format!("{key}.fc2"), out);
     }
 }
 
@@ -115,35 +92,18 @@ pub struct Block {
 }
 
 impl Block {
-    fn load(
-        ws: &WeightStore,
-        dev: &Device,
-        key: &str,
-        c: usize,
-        heads: usize,
-        cross: bool,
-        qkv_bias: bool,
-    ) -> Result<Block> {
-        let ln = |n: &str| LayerNorm::load(ws, dev, &format!("{key}.{n}"), c, 1e-5);
+    fn load(vars: &Vars, c: usize, heads: usize, cross: bool, qkv_bias: bool) -> Result<Block> {
+        let ln = |n: &str| LayerNorm::load(&vars.pp(n), c, 1e-5);
         Ok(Block {
             norm_q: ln("norm1")?,
             norm_kv: if cross { Some(ln("norm_adj")?) } else { None },
-            attn: Attn::load(ws, dev, &format!("{key}.attn"), c, heads, qkv_bias)?,
+            attn: Attn::load(&vars.pp("attn"), c, heads, qkv_bias)?,
             norm2: ln("norm2")?,
-            mlp: Mlp::load(ws, dev, &format!("{key}.mlp"), c)?,
+            mlp: Mlp::load(&vars.pp("mlp"), c)?,
         })
     }
     fn finish(&self, x: Tensor) -> Tensor {
         x.add(&self.mlp.forward(&self.norm2.forward(&x)))
-    }
-    fn params(&self, key: &str, out: &mut Named) {
-        self.norm_q.params(&format!("{key}.norm1"), out);
-        if let Some(n) = &self.norm_kv {
-            n.params(&format!("{key}.norm_adj"), out);
-        }
-        self.attn.params(&format!("{key}.attn"), out);
-        self.norm2.params(&format!("{key}.norm2"), out);
-        self.mlp.params(&format!("{key}.mlp"), out);
     }
 }
 
@@ -196,9 +156,7 @@ pub fn sine_position(h: usize, w: usize, c: usize) -> Vec<f32> {
 
 impl CrossView {
     pub fn load(
-        ws: &WeightStore,
-        dev: &Device,
-        key: &str,
+        vars: &Vars,
         mode: AttentionMode,
         c: usize,
         heads: usize,
@@ -208,9 +166,7 @@ impl CrossView {
             AttentionMode::SelfJoint | AttentionMode::Adjacent => Some(CrossView {
                 mode,
                 block: Block::load(
-                    ws,
-                    dev,
-                    &format!("{key}.block"),
+                    &vars.pp("block"),
                     c,
                     heads,
                     mode == AttentionMode::Adjacent,
@@ -220,24 +176,8 @@ impl CrossView {
             }),
             AttentionMode::Reference => Some(CrossView {
                 mode,
-                block: Block::load(
-                    ws,
-                    dev,
-                    &format!("{key}.self_block"),
-                    c,
-                    heads,
-                    false,
-                    false,
-                )?,
-                cross: Some(Block::load(
-                    ws,
-                    dev,
-                    &format!("{key}.cross_block"),
-                    c,
-                    heads,
-                    true,
-                    false,
-                )?),
+                block: Block::load(&vars.pp("self_block"), c, heads, false, false)?,
+                cross: Some(Block::load(&vars.pp("cross_block"), c, heads, true, false)?),
             }),
         })
     }
@@ -319,18 +259,6 @@ impl CrossView {
             total = total.add(&cb.finish(t.add(&cb.attn.forward(&qk, &qk, &cur))));
         }
         Ok(total)
-    }
-
-    pub fn params(&self, key: &str, out: &mut Named) {
-        match self.mode {
-            AttentionMode::Reference => {
-                self.block.params(&format!("{key}.self_block"), out);
-                if let Some(c) = &self.cross {
-                    c.params(&format!("{key}.cross_block"), out);
-                }
-            }
-            _ => self.block.params(&format!("{key}.block"), out),
-        }
     }
 }
 

@@ -1,13 +1,15 @@
 //! Layers with parameters, mirroring PyTorch modules and keeping their parameters in PyTorch's
-//! layouts (a linear weight [out, in], read in place by the transposed-operand matmul); `Named`
-//! lists parameters under their checkpoint names for optimizers and savers.
+//! layouts (a linear weight [out, in], read in place by the transposed-operand matmul). Each loads
+//! from a [`Vars`] path; the load's record lists the parameters under their checkpoint names for
+//! optimizers and savers (`Named`).
 
 pub mod optim;
+pub mod vars;
 
-use crate::device::Device;
 use crate::error::Result;
 use crate::tensor::Tensor;
-use crate::weights::WeightStore;
+pub use vars::Vars;
+use vars::{lock, BufferCell};
 
 /// Parameters under their checkpoint key names.
 pub type Named = Vec<(String, Tensor)>;
@@ -20,21 +22,15 @@ pub struct Linear {
 }
 
 impl Linear {
-    pub fn load(
-        ws: &WeightStore,
-        dev: &Device,
-        key: &str,
-        inp: usize,
-        out: usize,
-        bias: bool,
-    ) -> Result<Linear> {
-        let weight = ws.tensor(dev, &format!("{key}.weight"), &[out, inp])?;
-        let bias = if bias {
-            Some(ws.tensor(dev, &format!("{key}.bias"), &[out])?)
-        } else {
-            None
-        };
-        Ok(Linear { weight, bias })
+    /// `weight` [out, in] and, with `bias`, `bias` [out] under `vars`.
+    pub fn load(vars: &Vars, inp: usize, out: usize, bias: bool) -> Result<Linear> {
+        Ok(Linear {
+            weight: vars.get("weight", &[out, inp])?,
+            bias: match bias {
+                true => Some(vars.get("bias", &[out])?),
+                false => None,
+            },
+        })
     }
 
     /// Several layers of one input as one: their weights stacked along `out` (and their biases
@@ -68,13 +64,6 @@ impl Linear {
         let b = self.bias.as_ref().map(|b| b.mul(scale));
         x.matmul_residual(&w.t(), b.as_ref(), residual)
     }
-
-    pub fn params(&self, key: &str, out: &mut Named) {
-        out.push((format!("{key}.weight"), self.weight.clone()));
-        if let Some(b) = &self.bias {
-            out.push((format!("{key}.bias"), b.clone()));
-        }
-    }
 }
 
 #[derive(Clone)]
@@ -85,25 +74,15 @@ pub struct LayerNorm {
 }
 
 impl LayerNorm {
-    pub fn load(
-        ws: &WeightStore,
-        dev: &Device,
-        key: &str,
-        d: usize,
-        eps: f32,
-    ) -> Result<LayerNorm> {
+    pub fn load(vars: &Vars, d: usize, eps: f32) -> Result<LayerNorm> {
         Ok(LayerNorm {
-            weight: ws.tensor(dev, &format!("{key}.weight"), &[d])?,
-            bias: ws.tensor(dev, &format!("{key}.bias"), &[d])?,
+            weight: vars.get("weight", &[d])?,
+            bias: vars.get("bias", &[d])?,
             eps,
         })
     }
     pub fn forward(&self, x: &Tensor) -> Tensor {
         x.layer_norm(Some(&self.weight), Some(&self.bias), self.eps)
-    }
-    pub fn params(&self, key: &str, out: &mut Named) {
-        out.push((format!("{key}.weight"), self.weight.clone()));
-        out.push((format!("{key}.bias"), self.bias.clone()));
     }
 }
 
@@ -115,30 +94,59 @@ pub struct Conv2d {
     pub pad: usize,
 }
 
+/// The geometry of a square-kernel convolution: channels in and out, kernel size, stride,
+/// padding, and whether it has a bias.
+#[derive(Clone, Copy, Debug)]
+pub struct ConvShape {
+    pub cin: usize,
+    pub cout: usize,
+    pub k: usize,
+    pub stride: usize,
+    pub pad: usize,
+    pub bias: bool,
+}
+
+impl ConvShape {
+    /// A 3x3 convolution, stride 1, padding 1 (size-preserving), with a bias.
+    pub fn same3(cin: usize, cout: usize) -> ConvShape {
+        ConvShape {
+            cin,
+            cout,
+            k: 3,
+            stride: 1,
+            pad: 1,
+            bias: true,
+        }
+    }
+    /// A 1x1 convolution with a bias.
+    pub fn point(cin: usize, cout: usize) -> ConvShape {
+        ConvShape {
+            k: 1,
+            pad: 0,
+            ..ConvShape::same3(cin, cout)
+        }
+    }
+    pub fn stride(self, stride: usize) -> ConvShape {
+        ConvShape { stride, ..self }
+    }
+    pub fn no_bias(self) -> ConvShape {
+        ConvShape {
+            bias: false,
+            ..self
+        }
+    }
+}
+
 impl Conv2d {
-    #[allow(clippy::too_many_arguments)]
-    pub fn load(
-        ws: &WeightStore,
-        dev: &Device,
-        key: &str,
-        cin: usize,
-        cout: usize,
-        k: usize,
-        stride: usize,
-        pad: usize,
-        bias: bool,
-    ) -> Result<Conv2d> {
-        let weight = ws.tensor(dev, &format!("{key}.weight"), &[cout, cin, k, k])?;
-        let bias = if bias {
-            Some(ws.tensor(dev, &format!("{key}.bias"), &[cout])?)
-        } else {
-            None
-        };
+    pub fn load(vars: &Vars, s: ConvShape) -> Result<Conv2d> {
         Ok(Conv2d {
-            weight,
-            bias,
-            stride,
-            pad,
+            weight: vars.get("weight", &[s.cout, s.cin, s.k, s.k])?,
+            bias: match s.bias {
+                true => Some(vars.get("bias", &[s.cout])?),
+                false => None,
+            },
+            stride: s.stride,
+            pad: s.pad,
         })
     }
     pub fn forward(&self, x: &Tensor) -> Tensor {
@@ -161,13 +169,6 @@ impl Conv2d {
         let (s, p) = ((self.stride, self.stride), (self.pad, self.pad));
         x.conv2d_residual(&self.weight, self.bias.as_ref(), s, p, residual)
     }
-
-    pub fn params(&self, key: &str, out: &mut Named) {
-        out.push((format!("{key}.weight"), self.weight.clone()));
-        if let Some(b) = &self.bias {
-            out.push((format!("{key}.bias"), b.clone()));
-        }
-    }
 }
 
 /// `nn.ConvTranspose2d` (groups 1, padding 0): weight [C_in, C_out, K, K], stride K.
@@ -178,16 +179,11 @@ pub struct ConvTranspose2d {
 }
 
 impl ConvTranspose2d {
-    pub fn load(
-        ws: &WeightStore,
-        dev: &Device,
-        key: &str,
-        c: usize,
-        k: usize,
-    ) -> Result<ConvTranspose2d> {
+    /// `c` channels in and out, kernel and stride `k`.
+    pub fn load(vars: &Vars, c: usize, k: usize) -> Result<ConvTranspose2d> {
         Ok(ConvTranspose2d {
-            weight: ws.tensor(dev, &format!("{key}.weight"), &[c, c, k, k])?,
-            bias: ws.tensor(dev, &format!("{key}.bias"), &[c])?,
+            weight: vars.get("weight", &[c, c, k, k])?,
+            bias: vars.get("bias", &[c])?,
             stride: k,
         })
     }
@@ -199,10 +195,6 @@ impl ConvTranspose2d {
             (0, 0),
         )
     }
-    pub fn params(&self, key: &str, out: &mut Named) {
-        out.push((format!("{key}.weight"), self.weight.clone()));
-        out.push((format!("{key}.bias"), self.bias.clone()));
-    }
 }
 
 /// `nn.BatchNorm2d` (eps 1e-5, momentum 0.1). Training mode normalises with the batch statistics and
@@ -210,20 +202,21 @@ impl ConvTranspose2d {
 pub struct BatchNorm2d {
     pub weight: Tensor,
     pub bias: Tensor,
-    /// Running mean and variance (replaced whole by each training-mode forward).
-    running: std::sync::Mutex<(Tensor, Tensor)>,
+    /// Running mean and variance, replaced whole by each training-mode forward (shared with the
+    /// load's record, which saves them).
+    running_mean: BufferCell,
+    running_var: BufferCell,
     pub eps: f32,
     pub momentum: f32,
 }
 
 impl BatchNorm2d {
-    pub fn load(ws: &WeightStore, dev: &Device, key: &str, c: usize) -> Result<BatchNorm2d> {
-        let mean = ws.tensor(dev, &format!("{key}.running_mean"), &[c])?;
-        let var = ws.tensor(dev, &format!("{key}.running_var"), &[c])?;
+    pub fn load(vars: &Vars, c: usize) -> Result<BatchNorm2d> {
         Ok(BatchNorm2d {
-            weight: ws.tensor(dev, &format!("{key}.weight"), &[c])?,
-            bias: ws.tensor(dev, &format!("{key}.bias"), &[c])?,
-            running: std::sync::Mutex::new((mean, var)),
+            weight: vars.get("weight", &[c])?,
+            bias: vars.get("bias", &[c])?,
+            running_mean: vars.buffer("running_mean", &[c])?,
+            running_var: vars.buffer("running_var", &[c])?,
             eps: 1e-5,
             momentum: 0.1,
         })
@@ -231,10 +224,10 @@ impl BatchNorm2d {
 
     /// The running mean and variance.
     pub fn running(&self) -> (Tensor, Tensor) {
-        self.running
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-            .clone()
+        (
+            lock(&self.running_mean).clone(),
+            lock(&self.running_var).clone(),
+        )
     }
 
     pub fn forward(&self, x: &Tensor, training: bool) -> Tensor {
@@ -254,28 +247,10 @@ impl BatchNorm2d {
         };
         let _g = crate::tensor::no_grad();
         let m = self.momentum;
-        let mut running = self
-            .running
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
-        let rm = running.0.scale(1.0 - m).add(&mean.detach().scale(m));
-        let rv = running
-            .1
-            .scale(1.0 - m)
-            .add(&var.detach().scale(m * unbias));
-        *running = (rm, rv);
+        let mut rm = lock(&self.running_mean);
+        *rm = rm.scale(1.0 - m).add(&mean.detach().scale(m));
+        let mut rv = lock(&self.running_var);
+        *rv = rv.scale(1.0 - m).add(&var.detach().scale(m * unbias));
         y
-    }
-
-    pub fn params(&self, key: &str, out: &mut Named) {
-        out.push((format!("{key}.weight"), self.weight.clone()));
-        out.push((format!("{key}.bias"), self.bias.clone()));
-    }
-
-    /// Running statistics (saved with checkpoints, not trained).
-    pub fn buffers(&self, key: &str, out: &mut Named) {
-        let (mean, var) = self.running();
-        out.push((format!("{key}.running_mean"), mean));
-        out.push((format!("{key}.running_var"), var));
     }
 }
