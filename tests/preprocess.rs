@@ -10,7 +10,8 @@ use dino_sd::data::preprocess::nlm::{denoise_nl_means, NlmParams};
 use dino_sd::data::preprocess::sigma::estimate_sigma_rgb;
 use dino_sd::data::preprocess::wavelet::{denoise_wavelet, Shrink};
 use dino_sd::data::preprocess::{equalize, to_float, Denoise, Equalize, Pipeline, Plane};
-use dino_sd::eval::metrics::{evaluate, resize_bilinear, DepthMap, EvalOptions};
+use dino_sd::data::sample::DepthMap;
+use dino_sd::eval::metrics::{evaluate, resize_bilinear, EvalOptions};
 use image::RgbImage;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -237,15 +238,15 @@ fn metrics_match_surround_depth() {
             pred_scale: 1.0,
         };
         let e = evaluate(
-            DepthMap {
-                h: ps[0],
-                w: ps[1],
-                data: &pred,
+            &DepthMap {
+                width: ps[1],
+                height: ps[0],
+                data: pred.to_vec(),
             },
-            DepthMap {
-                h: gs[0],
-                w: gs[1],
-                data: &gt,
+            &DepthMap {
+                width: gs[1],
+                height: gs[0],
+                data: gt.to_vec(),
             },
             &opts,
         )

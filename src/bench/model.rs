@@ -7,13 +7,13 @@
 //! [0, 1], H and W multiples of 14.
 
 use super::{flops, median};
+use crate::data::sample::VIEWS;
 use crate::data::source::{InMemory, TrainSample};
 use crate::device::Device;
 use crate::error::{Error, Result};
 use crate::model::config::Dinov2Config;
 use crate::model::dinosd::{DinoSd, DinoSdConfig};
 use crate::model::dinov2::{check_input_size, Dinov2};
-use crate::model::mdpt::VIEWS;
 use crate::nn::optim::{AdamW, AdamWConfig};
 use crate::rng::Rng;
 use crate::tensor::{no_grad, Tensor};

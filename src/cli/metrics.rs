@@ -3,7 +3,8 @@
 
 use anyhow::{bail, Result};
 use dino_sd::data::io::read_npy;
-use dino_sd::eval::metrics::{evaluate, DepthMap, EvalOptions, NUSC_MAX_DEPTH, NUSC_MIN_DEPTH};
+use dino_sd::data::sample::DepthMap;
+use dino_sd::eval::metrics::{evaluate, EvalOptions, NUSC_MAX_DEPTH, NUSC_MIN_DEPTH};
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Args)]
@@ -53,15 +54,15 @@ pub fn run(args: MetricsArgs) -> Result<()> {
         pred_scale: 1.0,
     };
     let e = evaluate(
-        DepthMap {
-            h: ph,
-            w: pw,
-            data: &pred,
+        &DepthMap {
+            width: pw,
+            height: ph,
+            data: pred.to_vec(),
         },
-        DepthMap {
-            h: gh,
-            w: gw,
-            data: &gt,
+        &DepthMap {
+            width: gw,
+            height: gh,
+            data: gt.to_vec(),
         },
         &opts,
     )?;

@@ -185,40 +185,23 @@ pub struct SurroundSample {
 impl SurroundSample {
     /// Checks six views in ring order sharing one image size. The errors list every view and size.
     pub fn validate(&self) -> Result<()> {
-        let listing = self.listing();
+        let named: Vec<(String, &image::RgbImage)> = self
+            .views
+            .iter()
+            .map(|v| (v.camera.name().to_string(), &v.image))
+            .collect();
         let in_ring_order = self.views.iter().map(|v| v.camera).eq(Camera::RING);
-        if self.views.len() != 6 || !in_ring_order {
-            return Err(Error::ViewCount {
-                token: self.token.clone(),
-                count: self.views.len(),
-                listing,
-            });
-        }
-        let first = self.views[0].image.dimensions();
-        if self.views.iter().any(|v| v.image.dimensions() != first) {
-            return Err(Error::MixedSizes {
-                token: self.token.clone(),
-                listing,
-            });
-        }
-        Ok(())
+        check_views(&self.token, &named, in_ring_order).map(|_| ())
     }
 
     /// "CAM_FRONT 532x294, CAM_FRONT_LEFT 532x294, ..." (width x height).
     pub fn listing(&self) -> String {
-        let items: Vec<String> = self
+        let named: Vec<(String, &image::RgbImage)> = self
             .views
             .iter()
-            .map(|v| {
-                format!(
-                    "{} {}x{}",
-                    v.camera.name(),
-                    v.image.width(),
-                    v.image.height()
-                )
-            })
+            .map(|v| (v.camera.name().to_string(), &v.image))
             .collect();
-        items.join(", ")
+        listing(&named)
     }
 
     pub fn view(&self, camera: Camera) -> &View {
@@ -227,4 +210,37 @@ impl SurroundSample {
             .find(|v| v.camera == camera)
             .expect("validated sample has every camera")
     }
+}
+
+/// "CAM_FRONT 100x61, CAM_FRONT_LEFT 100x61, ..." (width x height) for named images.
+pub fn listing(views: &[(String, &image::RgbImage)]) -> String {
+    views
+        .iter()
+        .map(|(n, v)| format!("{n} {}x{}", v.width(), v.height()))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// The one check of a surround input: [`VIEWS`] images (in ring order, as the caller knows)
+/// sharing one size, which it returns (width, height); the errors list every view and its size.
+pub fn check_views(
+    token: &str,
+    views: &[(String, &image::RgbImage)],
+    in_ring_order: bool,
+) -> Result<(u32, u32)> {
+    if views.len() != VIEWS || !in_ring_order {
+        return Err(Error::ViewCount {
+            token: token.to_string(),
+            count: views.len(),
+            listing: listing(views),
+        });
+    }
+    let first = views[0].1.dimensions();
+    if views.iter().any(|(_, v)| v.dimensions() != first) {
+        return Err(Error::MixedSizes {
+            token: token.to_string(),
+            listing: listing(views),
+        });
+    }
+    Ok(first)
 }

@@ -18,6 +18,7 @@
 //! float32 arrays; sums are in f64 (NumPy sums pairwise in float32; they agree to ~1e-6 relative).
 
 use crate::data::preprocess::sigma::median;
+use crate::data::sample::DepthMap;
 use crate::error::{Error, Result};
 use serde::Serialize;
 
@@ -169,14 +170,6 @@ impl Default for EvalOptions {
     }
 }
 
-/// A depth map: H x W values, row-major.
-#[derive(Clone, Copy, Debug)]
-pub struct DepthMap<'a> {
-    pub h: usize,
-    pub w: usize,
-    pub data: &'a [f32],
-}
-
 /// The metrics of one image and what went into them.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Evaluation {
@@ -188,9 +181,9 @@ pub struct Evaluation {
 }
 
 /// Evaluates one prediction against one ground-truth map with the SurroundDepth protocol.
-pub fn evaluate(pred: DepthMap, gt: DepthMap, opts: &EvalOptions) -> Result<Evaluation> {
-    check_map("prediction", &pred)?;
-    check_map("ground truth", &gt)?;
+pub fn evaluate(pred: &DepthMap, gt: &DepthMap, opts: &EvalOptions) -> Result<Evaluation> {
+    check_map("prediction", pred)?;
+    check_map("ground truth", gt)?;
     if !(opts.min_depth > 0.0 && opts.min_depth < opts.max_depth) {
         return Err(Error::Eval(format!(
             "depth range ({}, {}) must satisfy 0 < min < max",
@@ -198,10 +191,10 @@ pub fn evaluate(pred: DepthMap, gt: DepthMap, opts: &EvalOptions) -> Result<Eval
         )));
     }
     let resized;
-    let pred_full = if (pred.h, pred.w) == (gt.h, gt.w) {
-        pred.data
+    let pred_full = if (pred.height, pred.width) == (gt.height, gt.width) {
+        &pred.data
     } else {
-        resized = resize_bilinear(pred.data, (pred.h, pred.w), (gt.h, gt.w));
+        resized = resize_bilinear(&pred.data, (pred.height, pred.width), (gt.height, gt.width));
         &resized
     };
     let (lo, hi) = (opts.min_depth, opts.max_depth);
@@ -236,12 +229,12 @@ pub fn evaluate(pred: DepthMap, gt: DepthMap, opts: &EvalOptions) -> Result<Eval
 }
 
 fn check_map(what: &str, m: &DepthMap) -> Result<()> {
-    if m.h == 0 || m.w == 0 || m.data.len() != m.h * m.w {
+    if m.height == 0 || m.width == 0 || m.data.len() != m.height * m.width {
         return Err(Error::Eval(format!(
             "{what}: {} values do not make a non-empty {}x{} map",
             m.data.len(),
-            m.h,
-            m.w
+            m.height,
+            m.width
         )));
     }
     Ok(())
@@ -371,15 +364,15 @@ mod tests {
     fn perfect_prediction() {
         let gt = [0.0, 5.0, 10.0, 90.0];
         let e = evaluate(
-            DepthMap {
-                h: 2,
-                w: 2,
-                data: &gt,
+            &DepthMap {
+                width: 2,
+                height: 2,
+                data: gt.to_vec(),
             },
-            DepthMap {
-                h: 2,
-                w: 2,
-                data: &gt,
+            &DepthMap {
+                width: 2,
+                height: 2,
+                data: gt.to_vec(),
             },
             &EvalOptions {
                 median_scaling: true,

@@ -5,7 +5,7 @@
 //! (PackNet `post_process_inv_depth` on the disparity) through the [`Predictor`], and score each
 //! view against its sparse ground truth; metrics are averaged per camera, then over the six cameras.
 
-use super::metrics::{evaluate, DepthMap, DepthMetrics, EvalOptions};
+use super::metrics::{evaluate, DepthMetrics, EvalOptions};
 use crate::data::corrupt::{corrupt, Kind};
 use crate::data::dataset::SurroundDataset;
 use crate::data::preprocess::Pipeline;
@@ -154,19 +154,7 @@ pub fn evaluate_condition(
                 ..m
             };
             for (k, o) in [m, other].iter().enumerate() {
-                let e = evaluate(
-                    DepthMap {
-                        h,
-                        w,
-                        data: &depths[v].data,
-                    },
-                    DepthMap {
-                        h: gt.height,
-                        w: gt.width,
-                        data: &gt.data,
-                    },
-                    o,
-                )?;
+                let e = evaluate(&depths[v], gt, o)?;
                 per_cam[v][k].push(e.metrics);
             }
         }

@@ -21,14 +21,14 @@ use crate::checkpoint;
 use crate::data::preprocess::{Denoise, Equalize, Pipeline};
 use crate::data::sample::{rgb_f32, to_planar, Camera, DepthMap};
 use crate::device::Device;
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::model::dinosd::DinoSd;
 use crate::tensor::{no_grad, Tensor};
 pub use fit::{Fit, InputSize, Region};
 use image::RgbImage;
 use std::path::Path;
 
-pub use crate::data::sample::VIEWS;
+use crate::data::sample::VIEWS;
 
 /// A loaded model with its test-time settings.
 pub struct Predictor {
@@ -44,40 +44,20 @@ pub struct Predictor {
     pub recipe: Option<crate::train::Recipe>,
 }
 
-/// "CAM_FRONT 100x61, CAM_FRONT_LEFT 100x61, ..." for the views given (width x height); views past
-/// the sixth are numbered.
-pub fn listing<S: AsRef<str>>(names: &[S], views: &[RgbImage]) -> String {
-    let name = |i: usize| {
-        names
-            .get(i)
-            .map_or_else(|| format!("#{}", i + 1), |n| n.as_ref().to_string())
-    };
-    views
+/// Six views sharing one size, else the sample-validation errors listing every view
+/// (`data::sample::check_views`), view i named `names[i]` (views past the names are numbered).
+pub fn check_views<S: AsRef<str>>(names: &[S], views: &[RgbImage]) -> Result<(u32, u32)> {
+    let named: Vec<(String, &RgbImage)> = views
         .iter()
         .enumerate()
-        .map(|(i, v)| format!("{} {}x{}", name(i), v.width(), v.height()))
-        .collect::<Vec<_>>()
-        .join(", ")
-}
-
-/// Six views sharing one size, else the sample-validation errors listing every view.
-pub fn check_views<S: AsRef<str>>(names: &[S], views: &[RgbImage]) -> Result<(u32, u32)> {
-    let token = "input".to_string();
-    if views.len() != VIEWS {
-        return Err(Error::ViewCount {
-            token,
-            count: views.len(),
-            listing: listing(names, views),
-        });
-    }
-    let first = views[0].dimensions();
-    if views.iter().any(|v| v.dimensions() != first) {
-        return Err(Error::MixedSizes {
-            token,
-            listing: listing(names, views),
-        });
-    }
-    Ok(first)
+        .map(|(i, v)| {
+            let name = names
+                .get(i)
+                .map_or_else(|| format!("#{}", i + 1), |n| n.as_ref().to_string());
+            (name, v)
+        })
+        .collect();
+    crate::data::sample::check_views("input", &named, true)
 }
 
 /// Images (6, H, W) of RGB -> planar (6, 3, H, W) in [0, 1], appended to `out`.

@@ -8,13 +8,13 @@
 
 use super::config::{Dinov2Config, DptConfig};
 use super::dinov2::check_input_size;
-use super::dpt::DepthAnything;
-use super::mdpt::{AttentionMode, CrossView, VIEWS};
+use super::dpt::{DepthAnything, HeadOutput};
+use super::mdpt::{AttentionMode, CrossView};
+use crate::data::sample::VIEWS;
 use crate::device::Device;
 use crate::error::{Error, Result};
 use crate::nn::vars::Record;
 use crate::nn::{Named, Vars};
-use crate::ops::resample::{Interp, Resize};
 use crate::tensor::Tensor;
 use crate::weights::WeightStore;
 use serde::{Deserialize, Serialize};
@@ -329,14 +329,7 @@ impl DinoSd {
 
     /// The head on the finest fused map: disparity (B, 1, h, w) in (0, 1).
     fn head_disparity(&self, fused: &Tensor, h: usize, w: usize) -> Result<Tensor> {
-        let head = &self.dpt.head;
-        let y = head.conv1.forward(fused).interpolate(
-            Interp::Bilinear {
-                align_corners: true,
-            },
-            Resize::Size(h, w),
-        )?;
-        Ok(head.conv3.forward(&head.conv2.forward_relu(&y)).sigmoid())
+        self.dpt.head.run(fused, (h, w), HeadOutput::Sigmoid)
     }
 
     /// Views per pass of the per-view part of the decoder: as many as keep its largest tensors

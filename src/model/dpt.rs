@@ -41,6 +41,15 @@ pub struct FusionLayer {
     pub residual2: ResidualUnit,
 }
 
+/// The head's last activation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum HeadOutput {
+    /// Depth Anything's relative head.
+    Relu,
+    /// Depth Anything's metric head, and DINO-SD's disparity in (0, 1).
+    Sigmoid,
+}
+
 pub struct Head {
     pub conv1: Conv2d,
     pub conv2: Conv2d,
@@ -144,21 +153,31 @@ impl Head {
         })
     }
 
-    /// fused (B, F, h, w) -> depth (B, ph*P, pw*P).
-    pub fn forward(&self, x: &Tensor, ph: usize, pw: usize) -> Result<Tensor> {
+    /// fused (B, F, h, w) -> (B, 1, H, W) at `size` = (H, W): conv1, a bilinear resize
+    /// (align_corners), conv2 with ReLU, conv3, then `out` (the ReLU fused into conv3).
+    pub fn run(&self, x: &Tensor, size: (usize, usize), out: HeadOutput) -> Result<Tensor> {
         let y = self.conv1.forward(x).interpolate(
             Interp::Bilinear {
                 align_corners: true,
             },
-            Resize::Size(ph * self.patch, pw * self.patch),
+            Resize::Size(size.0, size.1),
         )?;
         let y = self.conv2.forward_relu(&y);
-        let y = if self.metric {
-            self.conv3.forward(&y).sigmoid().scale(self.max_depth)
-        } else {
-            self.conv3.forward_relu(&y).scale(self.max_depth)
+        Ok(match out {
+            HeadOutput::Relu => self.conv3.forward_relu(&y),
+            HeadOutput::Sigmoid => self.conv3.forward(&y).sigmoid(),
+        })
+    }
+
+    /// fused (B, F, h, w) -> depth (B, ph*P, pw*P): Depth Anything's relative (ReLU) or metric
+    /// (sigmoid) output times `max_depth`.
+    pub fn forward(&self, x: &Tensor, ph: usize, pw: usize) -> Result<Tensor> {
+        let out = match self.metric {
+            true => HeadOutput::Sigmoid,
+            false => HeadOutput::Relu,
         };
-        Ok(y.squeeze(1))
+        let size = (ph * self.patch, pw * self.patch);
+        Ok(self.run(x, size, out)?.scale(self.max_depth).squeeze(1))
     }
 }
 

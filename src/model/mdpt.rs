@@ -15,7 +15,7 @@ use crate::error::Result;
 use crate::nn::{LayerNorm, Linear, Vars};
 use crate::tensor::Tensor;
 
-pub use crate::data::sample::VIEWS;
+use crate::data::sample::VIEWS;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
