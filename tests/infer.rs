@@ -531,3 +531,46 @@ fn infer_data_runs_a_whole_split() {
     std::fs::remove_dir_all(&root).ok();
     std::fs::remove_dir_all(&out).ok();
 }
+
+/// Constants (ImageNet statistics, the cross-view neighbour indices and sine positions, the
+/// interpolation tables) are uploaded once per device: a second prediction at the same size
+/// uploads its pixels and nothing else, in every attention mode.
+#[test]
+fn a_second_prediction_uploads_only_its_pixels() {
+    use dino_sd::model::dinosd::{DinoSd, DinoSdConfig};
+    use dino_sd::model::mdpt::AttentionMode;
+    let Some(_) = dev() else { return };
+    // A device of its own: the shared one counts the other tests' uploads too.
+    let dev = dino_sd::Device::new().unwrap();
+    let views: Vec<RgbImage> = (0..6)
+        .map(|i| {
+            RgbImage::from_fn(70, 42, |x, y| {
+                image::Rgb([(x * 3 + i) as u8, (y * 5) as u8, 90])
+            })
+        })
+        .collect();
+    for attention in [
+        AttentionMode::Adjacent,
+        AttentionMode::SelfJoint,
+        AttentionMode::Reference,
+    ] {
+        let cfg = DinoSdConfig {
+            attention,
+            normalize: true,
+            ..DinoSdConfig::tiny()
+        };
+        let p = Predictor::new(&dev, DinoSd::fresh(&dev, &cfg, 3).unwrap()).with_flip_tta(true);
+        let first = p.predict(&views).unwrap();
+        let before = dev.counters().uploads;
+        let second = p.predict(&views).unwrap();
+        let uploads = dev.counters().uploads - before;
+        assert_eq!(
+            uploads, 1,
+            "{attention:?}: the second prediction made {uploads} uploads"
+        );
+        assert_eq!(
+            first, second,
+            "{attention:?}: cached constants changed the prediction"
+        );
+    }
+}

@@ -90,13 +90,23 @@ pub(crate) struct Inner {
     pub(crate) recording: recorder::RecordLock,
     /// The data-parallel group this device's process belongs to (`Device::set_collective`).
     collective: Mutex<Arc<dyn crate::dist::Collective>>,
+    /// Values built once and reused by key (`Device::cached`): constant tensors, interpolation
+    /// tables.
+    constants: Mutex<HashMap<String, Arc<dyn std::any::Any + Send + Sync>>>,
+    uploads: AtomicU64,
 }
+
+/// The most entries `Device::cached` keeps; past it the cache starts over (a long run over ever
+/// new image sizes cannot grow it without bound).
+const MAX_CACHED: usize = 512;
 
 /// Kernel launches and queue submissions (readbacks included) since the device was created.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Counters {
     pub dispatches: u64,
     pub submissions: u64,
+    /// Host-to-device uploads (`Device::upload`: inputs, parameters, constants).
+    pub uploads: u64,
 }
 
 /// One kernel launch: shader file, entry point, specialisation defines, a parameter block (32-bit
@@ -319,6 +329,8 @@ impl Device {
                 recording: Default::default(),
                 lose_at: Mutex::new(None),
                 collective: Mutex::new(Arc::new(crate::dist::Solo)),
+                constants: Mutex::new(HashMap::new()),
+                uploads: AtomicU64::new(0),
             }),
         })
     }
@@ -372,7 +384,36 @@ impl Device {
         Counters {
             dispatches: self.inner.dispatches.load(Ordering::Relaxed),
             submissions: self.inner.submissions.load(Ordering::Relaxed),
+            uploads: self.inner.uploads.load(Ordering::Relaxed),
         }
+    }
+
+    /// The value cached under `key`, made by `make` the first time (a constant tensor, an
+    /// interpolation table): what a model would otherwise upload on every forward pass. Keys name
+    /// the value and everything it depends on (shape, mode, sizes).
+    pub fn cached<T: std::any::Any + Send + Sync>(
+        &self,
+        key: &str,
+        make: impl FnOnce() -> Result<T>,
+    ) -> Result<Arc<T>> {
+        let lock = || {
+            self.inner
+                .constants
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+        };
+        if let Some(v) = lock().get(key).cloned() {
+            if let Ok(v) = v.downcast::<T>() {
+                return Ok(v);
+            }
+        }
+        let v = Arc::new(make()?);
+        let mut map = lock();
+        if map.len() >= MAX_CACHED {
+            map.clear();
+        }
+        map.insert(key.to_string(), v.clone());
+        Ok(v)
     }
     /// Number of distinct compiled pipelines.
     pub fn pipeline_count(&self) -> usize {
@@ -449,6 +490,7 @@ impl Device {
 
     pub fn upload(&self, data: &[f32], name: &str) -> Result<PooledBuffer> {
         let buf = self.alloc((data.len() * 4) as u64, name)?;
+        self.inner.uploads.fetch_add(1, Ordering::Relaxed);
         if !data.is_empty() {
             self.inner
                 .queue

@@ -260,8 +260,12 @@ impl DinoSd {
         let _half = (training && self.cfg.f16_saved).then(crate::tensor::save_f16);
         let x = if self.cfg.normalize {
             let dev = pixels.device();
-            let mean = Tensor::from_slice(dev, &IMAGENET_MEAN, &[1, 3, 1, 1])?;
-            let std = Tensor::from_slice(dev, &IMAGENET_STD, &[1, 3, 1, 1])?;
+            // Uploaded once per device.
+            let stat = |name: &str, v: [f32; 3]| {
+                dev.cached(name, || Tensor::from_slice(dev, &v, &[1, 3, 1, 1]))
+            };
+            let mean = stat("imagenet mean", IMAGENET_MEAN)?;
+            let std = stat("imagenet std", IMAGENET_STD)?;
             pixels.sub(&mean).div(&std)
         } else {
             pixels.clone()

@@ -129,10 +129,23 @@ fn untokens(t: &Tensor, h: usize, w: usize) -> Tensor {
 
 /// Indices of each view's previous and next neighbour on the b-major view axis.
 fn neighbours(dev: &Device, n: usize, step: usize) -> Result<Tensor> {
-    let idx: Vec<f32> = (0..n)
-        .map(|i| ((i / VIEWS) * VIEWS + (i % VIEWS + step) % VIEWS) as f32)
-        .collect();
-    Tensor::from_slice(dev, &idx, &[n])
+    let t = dev.cached(&format!("mdpt neighbours {n} +{step}"), || {
+        let idx: Vec<f32> = (0..n)
+            .map(|i| ((i / VIEWS) * VIEWS + (i % VIEWS + step) % VIEWS) as f32)
+            .collect();
+        Tensor::from_slice(dev, &idx, &[n])
+    })?;
+    Ok((*t).clone())
+}
+
+/// `sine_position(h, w, c)` repeated `views` times, as a [1, views * h * w, c] tensor uploaded
+/// once per device.
+fn sine_tensor(dev: &Device, h: usize, w: usize, c: usize, views: usize) -> Result<Tensor> {
+    let t = dev.cached(&format!("mdpt sine {h}x{w}x{c} x{views}"), || {
+        let pos = sine_position(h, w, c).repeat(views);
+        Tensor::from_slice(dev, &pos, &[1, views * h * w, c])
+    })?;
+    Ok((*t).clone())
 }
 
 /// DETR's PositionEmbeddingSine (normalize False, temperature 1e4) for an H x W map: (H*W, C), the
@@ -197,8 +210,7 @@ impl CrossView {
             AttentionMode::SelfJoint => {
                 let joint = t.reshape(&[n / VIEWS, VIEWS * h * w, c]);
                 // SimpleCVT: view 0's sine encoding repeated for every view.
-                let pos: Vec<f32> = sine_position(h, w, c).repeat(VIEWS);
-                let pos = Tensor::from_slice(dev, &pos, &[1, VIEWS * h * w, c])?;
+                let pos = sine_tensor(dev, h, w, c, VIEWS)?;
                 let y = self.block.norm_q.forward(&joint);
                 let qk = y.add(&pos);
                 let y = self
@@ -238,7 +250,7 @@ impl CrossView {
     fn reference(&self, t: &Tensor, h: usize, w: usize) -> Result<Tensor> {
         let (n, c) = (t.dim(0), t.dim(2));
         let dev = t.device();
-        let pos = Tensor::from_slice(dev, &sine_position(h, w, c), &[1, h * w, c])?;
+        let pos = sine_tensor(dev, h, w, c, 1)?;
         let sb = &self.block;
         let y = sb.norm_q.forward(t);
         let qk = y.add(&pos);

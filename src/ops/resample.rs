@@ -273,13 +273,19 @@ impl Tensor {
         // Tables carry their adjoint only where the resample records a gradient.
         let backward = crate::tensor::records_grad([self]);
         let mut y = self.clone();
+        // One table per (mode, sizes, scale, adjoint), built and uploaded once per device.
+        let table = |n: usize, on: usize, scale: Option<f64>| {
+            let key = format!("resample {mode:?} {n}->{on} {scale:?} adjoint {backward}");
+            dev.cached(&key, || {
+                let (t, host) = table_1d(mode, n, on, scale);
+                ResampleTable::new(dev, n, on, t, host, backward)
+            })
+        };
         if oh != h || sh.is_some() {
-            let (t, host) = table_1d(mode, h, oh, sh);
-            y = y.resample(2, &ResampleTable::new(dev, h, oh, t, host, backward)?);
+            y = y.resample(2, &*table(h, oh, sh)?);
         }
         if ow != w || sw.is_some() {
-            let (t, host) = table_1d(mode, w, ow, sw);
-            y = y.resample(3, &ResampleTable::new(dev, w, ow, t, host, backward)?);
+            y = y.resample(3, &*table(w, ow, sw)?);
         }
         Ok(y)
     }
