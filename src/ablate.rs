@@ -14,6 +14,7 @@ use crate::eval::metrics::{DepthMetrics, EvalOptions};
 use crate::eval::protocol::{run_suite, Condition, ProtocolOptions, SuiteRow};
 use crate::infer::Predictor;
 use crate::model::mdpt::AttentionMode;
+use crate::progress::Progress;
 use crate::train::config::DataSource;
 use crate::train::{build_model, run_steps, TrainConfig, Trainer};
 use crate::Device;
@@ -84,7 +85,6 @@ pub struct AblateOptions {
     /// The conditions besides clean (corruptions on the fly, or RoboDrive folders).
     pub conditions: Vec<Condition>,
     pub seed: u64,
-    pub progress: bool,
 }
 
 /// One scored row.
@@ -118,7 +118,11 @@ fn attention_key(a: AttentionMode) -> &'static str {
 
 /// Trains the three models and scores the six rows; writes `ablation.json` and `ablation.md`
 /// under `opts.out` and returns the rows.
-pub fn run(dev: &Device, opts: &AblateOptions) -> Result<Vec<AblationRow>> {
+pub fn run(
+    dev: &Device,
+    opts: &AblateOptions,
+    progress: &dyn Progress,
+) -> Result<Vec<AblationRow>> {
     let _lock = crate::data::outdir::lock(&opts.out, "ablate")?;
     let Some(DataSource::Dir { path, split, size }) = &opts.train.data else {
         return Err(Error::Config(
@@ -137,7 +141,7 @@ pub fn run(dev: &Device, opts: &AblateOptions) -> Result<Vec<AblationRow>> {
         let model = match models.iter().find(|(a, _)| *a == spec.attention) {
             Some((_, p)) => p.clone(),
             None => {
-                let p = train_one(dev, opts, spec.attention, &train_set)?;
+                let p = train_one(dev, opts, spec.attention, &train_set, progress)?;
                 models.push((spec.attention, p.clone()));
                 p
             }
@@ -155,7 +159,9 @@ pub fn run(dev: &Device, opts: &AblateOptions) -> Result<Vec<AblationRow>> {
         let pred = Predictor::from_checkpoint(dev, &model)?
             .with_pipeline(pipeline)
             .with_flip_tta(true);
-        rows.push(score(&pred, &eval_set, spec, paper, &model, opts)?);
+        rows.push(score(
+            &pred, &eval_set, spec, paper, &model, opts, progress,
+        )?);
     }
     write_tables(&opts.out, &rows)?;
     Ok(rows)
@@ -167,6 +173,7 @@ fn train_one(
     opts: &AblateOptions,
     attention: AttentionMode,
     data: &SurroundDataset,
+    progress: &dyn Progress,
 ) -> Result<PathBuf> {
     let dir = opts.out.join(attention_key(attention));
     std::fs::create_dir_all(&dir).map_err(|e| Error::BadFile {
@@ -184,7 +191,7 @@ fn train_one(
         data,
         &log,
         &dir.join("checkpoint.safetensors"),
-        opts.progress,
+        progress,
     )?;
     let model = dir.join("model.safetensors");
     tr.save(&model)?;
@@ -198,19 +205,19 @@ fn score(
     paper: f64,
     model: &Path,
     opts: &AblateOptions,
+    progress: &dyn Progress,
 ) -> Result<AblationRow> {
     let total = ((opts.conditions.len() + 1) * data.tokens.len()) as u64;
-    let bar = crate::viz::progress_bar(total, spec.name, opts.progress);
+    progress.start(spec.name, total, 0);
     let popts = ProtocolOptions {
         metrics: EvalOptions::default(),
         focal_scale: None,
         seed: opts.seed,
     };
     let (_, report) = run_suite(pred, data, &opts.conditions, &popts, None, |l| {
-        bar.set_message(l.to_string());
-        bar.inc(1);
+        progress.step(l)
     })?;
-    bar.finish_and_clear();
+    progress.finish();
     let clean = report.rows[0].relative;
     let corrupted: Vec<DepthMetrics> = report.rows[1..].iter().map(|r| r.relative).collect();
     let metrics = match corrupted.is_empty() {

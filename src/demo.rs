@@ -17,6 +17,7 @@ use crate::eval::protocol::{
 use crate::eval::report::{error_map, Grid, Report};
 use crate::infer::{InputSize, Predictor};
 use crate::model::dinosd::DinoSdConfig;
+use crate::progress::Progress;
 use crate::train::config::DataSource;
 use crate::train::{build_model, run_steps, Recipe, StepLoss, TrainConfig, Trainer};
 use crate::viz::chart::Series;
@@ -45,7 +46,6 @@ pub struct DemoOptions {
     pub data: Option<PathBuf>,
     /// Validation samples evaluated (at most the split's size).
     pub eval_samples: usize,
-    pub progress: bool,
 }
 
 impl Default for DemoOptions {
@@ -61,7 +61,6 @@ impl Default for DemoOptions {
             weights: None,
             data: None,
             eval_samples: 2,
-            progress: true,
         }
     }
 }
@@ -236,36 +235,23 @@ pub fn validate(o: &DemoOptions) -> Result<()> {
     Ok(())
 }
 
-fn spinner(on: bool, msg: &str) -> indicatif::ProgressBar {
-    let b = if on {
-        indicatif::ProgressBar::new_spinner()
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
-    b.set_message(msg.to_string());
-    b.enable_steady_tick(std::time::Duration::from_millis(200));
-    b
-}
-
 fn suite(
     pred: &Predictor,
     data: &SurroundDataset,
     conds: &[Condition],
     o: &DemoOptions,
     what: &str,
+    progress: &dyn Progress,
 ) -> Result<SuiteReport> {
     let total = ((conds.len() + 1) * data.tokens.len()) as u64;
-    let bar = crate::viz::progress_bar(total, what, o.progress);
+    progress.start(what, total, 0);
     let opts = ProtocolOptions {
         metrics: EvalOptions::default(),
         focal_scale: None,
         seed: o.seed,
     };
-    let (_, rep) = run_suite(pred, data, conds, &opts, None, |l| {
-        bar.set_message(l.to_string());
-        bar.inc(1);
-    })?;
-    bar.finish_and_clear();
+    let (_, rep) = run_suite(pred, data, conds, &opts, None, |l| progress.step(l))?;
+    progress.finish();
     Ok(rep)
 }
 
@@ -310,7 +296,7 @@ fn measure_step(dev: &Device, cfg: &TrainConfig, src: &SurroundDataset) -> Resul
     Ok(t.elapsed().as_secs_f64() / 2.0)
 }
 
-pub fn run(dev: &Device, o: &DemoOptions) -> Result<DemoSummary> {
+pub fn run(dev: &Device, o: &DemoOptions, progress: &dyn Progress) -> Result<DemoSummary> {
     validate(o)?;
     // One demo per output directory at a time (a second one stops here with an error).
     let _lock = crate::data::outdir::lock(&o.out, "demo")?;
@@ -320,17 +306,15 @@ pub fn run(dev: &Device, o: &DemoOptions) -> Result<DemoSummary> {
         Some(d) => d.clone(),
         None => {
             let dir = o.out.join("data");
-            let sp = spinner(
-                o.progress,
-                &format!(
-                    "synthesising {} surround samples at {}x{}",
-                    o.samples, o.size.0, o.size.1
-                ),
+            let label = format!(
+                "synthesising {} surround samples at {}x{}",
+                o.samples, o.size.0, o.size.1
             );
+            progress.start(&label, 0, 0);
             let mut sc = SynthConfig::new(o.seed);
             (sc.width, sc.height) = o.size;
             write_dataset(&sc, &dir, o.samples, WriteOptions::default())?;
-            sp.finish_and_clear();
+            progress.finish();
             dir
         }
     };
@@ -341,10 +325,10 @@ pub fn run(dev: &Device, o: &DemoOptions) -> Result<DemoSummary> {
     let steps = match o.steps {
         Some(n) => StepsChosen::Fixed(n),
         None => {
-            let sp = spinner(o.progress, "measuring the training step time");
+            progress.start("measuring the training step time", 0, 0);
             let probe = train_config(o, &data_dir, 3)?;
             let step_s = measure_step(dev, &probe, &train_set)?;
-            sp.finish_and_clear();
+            progress.finish();
             StepsChosen::from_budget(o.train_budget_s, step_s)
         }
     };
@@ -354,7 +338,7 @@ pub fn run(dev: &Device, o: &DemoOptions) -> Result<DemoSummary> {
 
     let t = Instant::now();
     let untrained = Predictor::new(dev, build_model(dev, &cfg)?).with_input(input);
-    let untrained_rep = suite(&untrained, &val, &conds, o, "eval untrained")?;
+    let untrained_rep = suite(&untrained, &val, &conds, o, "eval untrained", progress)?;
     seconds.push(("eval untrained".to_string(), t.elapsed().as_secs_f64()));
 
     let t = Instant::now();
@@ -366,7 +350,7 @@ pub fn run(dev: &Device, o: &DemoOptions) -> Result<DemoSummary> {
         &train_set,
         &log,
         &o.out.join("checkpoint.safetensors"),
-        o.progress,
+        progress,
     )?;
     let model_path = o.out.join("model.safetensors");
     tr.save(&model_path)?;
@@ -375,11 +359,18 @@ pub fn run(dev: &Device, o: &DemoOptions) -> Result<DemoSummary> {
 
     let t = Instant::now();
     let trained = Predictor::from_checkpoint(dev, &model_path)?.with_input(input);
-    let trained_rep = suite(&trained, &val, &conds, o, "eval trained")?;
+    let trained_rep = suite(&trained, &val, &conds, o, "eval trained", progress)?;
     let with_pipe = Predictor::from_checkpoint(dev, &model_path)?
         .with_input(input)
         .with_pipeline(paper_pipeline());
-    let pipe_rep = suite(&with_pipe, &val, &conds, o, "eval trained + pipeline")?;
+    let pipe_rep = suite(
+        &with_pipe,
+        &val,
+        &conds,
+        o,
+        "eval trained + pipeline",
+        progress,
+    )?;
     seconds.push(("eval trained".to_string(), t.elapsed().as_secs_f64()));
 
     let t = Instant::now();

@@ -119,6 +119,7 @@ pub mod loss;
 pub mod model;
 pub mod nn;
 pub mod ops;
+pub mod progress;
 pub mod rng;
 pub mod selfcheck;
 pub mod tensor;

@@ -45,9 +45,8 @@ fn ablation_trains_three_models_and_scores_six_rows() {
             Condition::Corrupt(Kind::Fog, 3),
         ],
         seed: 0,
-        progress: false,
     };
-    let rows = run(dev, &opts).unwrap();
+    let rows = run(dev, &opts, &dino_sd::progress::Silent).unwrap();
     assert_eq!(rows.len(), ROWS.len());
     // Three trained models; rows 1 to 4 share the self-attention one.
     let models: std::collections::BTreeSet<_> = rows.iter().map(|r| r.model.clone()).collect();

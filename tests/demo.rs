@@ -15,10 +15,9 @@ fn demo_writes_every_report_section_and_a_usable_checkpoint() {
         size: (56, 42),
         steps: Some(4),
         eval_samples: 1,
-        progress: false,
         ..DemoOptions::default()
     };
-    let s = run(dev, &opts).unwrap();
+    let s = run(dev, &opts, &dino_sd::progress::Silent).unwrap();
     assert_eq!(s.losses.len(), 4);
     // Clean plus the 18 corruptions, for each of the three evaluations.
     for rep in [&s.untrained, &s.trained, &s.trained_pipeline] {

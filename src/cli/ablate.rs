@@ -43,9 +43,9 @@ pub fn run_ablate(a: AblateArgs) -> Result<()> {
         eval_split: a.split.clone(),
         conditions,
         seed: a.seed,
-        progress: true,
     };
-    let rows = run(&dev, &opts).with_context(|| format!("ablation into {}", a.out.display()))?;
+    let rows = run(&dev, &opts, &super::progress::Bars::default())
+        .with_context(|| format!("ablation into {}", a.out.display()))?;
     print!("{}", markdown(&rows));
     println!(
         "wrote {} and {}",

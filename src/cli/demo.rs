@@ -51,13 +51,12 @@ pub fn run_cli(a: DemoArgs) -> Result<()> {
         weights: a.weights,
         data: a.data,
         eval_samples: a.eval_samples,
-        progress: true,
     };
     dino_sd::demo::validate(&opts)?;
     let dev = Device::new()?;
     super::info::print_info(&dev);
     super::info::self_check(&dev)?;
-    let s = run(&dev, &opts)?;
+    let s = run(&dev, &opts, &super::progress::Bars::default())?;
     let clean = |r: &dino_sd::eval::protocol::SuiteReport| r.rows[0].metrics;
     let (u, t, p) = (
         clean(&s.untrained),

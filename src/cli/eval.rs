@@ -147,7 +147,7 @@ fn eval(dev: Device, a: EvalArgs) -> Result<()> {
         .step_by(comm.size())
         .count();
     let total = ((conditions.len() + 1) * mine) as u64;
-    let bar = dino_sd::viz::progress_bar(total, "eval", lead);
+    let bar = super::progress::bar(total, "eval", lead);
     let (_, report) = run_suite(
         &pred,
         &data,

@@ -339,7 +339,7 @@ fn run_dataset(args: &InferArgs, root: &Path) -> Result<()> {
         .transpose()?;
     let predictor = load_predictor(args)?;
     let _lock = check_out_dir(&args.out)?;
-    let bar = dino_sd::viz::progress_bar(ds.tokens.len() as u64, "infer", true);
+    let bar = super::progress::bar(ds.tokens.len() as u64, "infer", true);
     let t_pred = Instant::now();
     for (i, token) in ds.tokens.iter().enumerate() {
         let sample = ds.sample(i)?;

@@ -11,6 +11,7 @@ pub mod info;
 pub mod metrics;
 pub mod nuscenes_gt;
 pub mod preprocess;
+pub mod progress;
 pub mod ranks;
 pub mod submit;
 pub mod synth;

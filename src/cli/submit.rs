@@ -166,7 +166,7 @@ pub fn run(a: SubmitArgs) -> Result<()> {
     check_out(&a.out)?;
     let pred = load_predictor(&a)?;
     let total: usize = parts.iter().map(|p| p.tokens.len()).sum();
-    let bar = dino_sd::viz::progress_bar(total as u64, "submit", true);
+    let bar = super::progress::bar(total as u64, "submit", true);
     let mut out = SubmissionWriter::create(&a.out)?;
     let t0 = Instant::now();
     let mut shape = (0, 0);

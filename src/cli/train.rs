@@ -98,7 +98,13 @@ fn train(dev: &Device, args: &TrainArgs) -> Result<()> {
             ckpt.display()
         );
     }
-    dino_sd::train::run_steps(&mut tr, &src, &out.join("metrics.jsonl"), &ckpt, true)?;
+    dino_sd::train::run_steps(
+        &mut tr,
+        &src,
+        &out.join("metrics.jsonl"),
+        &ckpt,
+        &super::progress::Bars::default(),
+    )?;
     if !lead {
         return Ok(());
     }

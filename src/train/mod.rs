@@ -472,7 +472,7 @@ fn read_flat(ts: &[Tensor]) -> Result<Vec<f32>> {
     }
 }
 
-/// Runs `tr` to `tr.cfg.steps` with a progress bar (loss terms, samples/s, ETA); appends one JSON
+/// Runs `tr` to `tr.cfg.steps`, reporting each step to `progress` (loss terms, samples/s); appends one JSON
 /// line per step to `log` and checkpoints to `ckpt` every `checkpoint_every` steps (rank 0 of a
 /// data-parallel group alone writes them). Returns the
 /// loss terms of every applied step, with its step number.
@@ -481,13 +481,16 @@ pub fn run_steps(
     src: &dyn SurroundSource,
     log: &Path,
     ckpt: &Path,
-    progress: bool,
+    progress: &dyn crate::progress::Progress,
 ) -> Result<Vec<(u64, StepLoss)>> {
     let total = tr.cfg.steps;
     // In a data-parallel group rank 0 alone draws progress and writes the log and checkpoints.
     let lead = tr.dev.collective().rank() == 0;
-    let bar = crate::viz::progress_bar(total, "train", progress && lead);
-    bar.set_position(tr.step);
+    let progress = match lead {
+        true => progress,
+        false => &crate::progress::Silent,
+    };
+    progress.start("train", total, tr.step);
     let mut log_file = match lead {
         true => Some(
             std::fs::OpenOptions::new()
@@ -510,13 +513,14 @@ pub fn run_steps(
         let lrs = tr.lrs(step);
         let outcome = tr.step(src)?;
         let sps = per_step / t0.elapsed().as_secs_f64();
+        let mut status = format!("step {step} skipped (not finite)");
         let line = match outcome {
             StepOutcome::Applied(l) => {
                 losses.push((step, l));
-                bar.set_message(format!(
+                status = format!(
                     "loss {:.4} silog {:.4} smooth {:.4} jsd {:.4} | {sps:.2} samples/s",
                     l.total, l.silog, l.smooth, l.jsd
-                ));
+                );
                 let mut line = serde_json::json!({"step": step, "loss": l.total, "silog": l.silog, "smooth": l.smooth, "jsd": l.jsd, "lr_encoder": lrs[0], "lr_decoder": lrs[1], "samples_per_s": sps});
                 if let Some(x) = tr.last_exchange_s {
                     line["exchange_s"] = x.into();
@@ -533,12 +537,12 @@ pub fn run_steps(
                 message: format!("cannot append: {e}"),
             })?;
         }
-        bar.inc(1);
+        progress.step(&status);
         if lead && tr.cfg.checkpoint_every > 0 && tr.step % tr.cfg.checkpoint_every == 0 {
             tr.save(ckpt)?;
         }
     }
-    bar.finish_and_clear();
+    progress.finish();
     Ok(losses)
 }
 

@@ -1,7 +1,7 @@
 //! Pictures and files of predicted depth: the turbo colour map, a colourised depth image, a 16-bit
 //! PNG of depth in millimetres, and (in [`ply`]) a fused, coloured point cloud of the six views;
 //! the report's charts ([`chart`], SVG through plotters); and the commands' one style of terminal
-//! progress bar ([`progress_bar`]).
+//!
 //!
 //! Glossary: H x W pixels; depth maps are [`DepthMap`]s, row-major (H, W) float32 z-depth in metres,
 //! 0 (or any value that is not finite and positive) = invalid.
@@ -16,22 +16,6 @@ use crate::error::Result;
 use image::{ImageBuffer, Luma, RgbImage};
 use std::path::Path;
 pub use turbo::TURBO;
-
-/// A progress bar over `len` items labelled `label` ("label [=====>    ] 3/10 message ETA 5s"),
-/// hidden unless `visible`: the one style of the train, eval, infer and demo commands.
-pub fn progress_bar(len: u64, label: &str, visible: bool) -> indicatif::ProgressBar {
-    let bar = match visible {
-        true => indicatif::ProgressBar::new(len),
-        false => indicatif::ProgressBar::hidden(),
-    };
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} ETA {eta}")
-            .expect("a valid progress template")
-            .progress_chars("=> "),
-    );
-    bar.set_prefix(label.to_string());
-    bar
-}
 
 /// Largest depth a millimetre PNG holds: 65535 mm = 65.535 m; deeper pixels saturate to it.
 pub const PNG16_MAX_MM: u16 = u16::MAX;
