@@ -39,116 +39,140 @@ fn cubic_weights(t: f64) -> [f64; 4] {
     [c2(t + 1.0), c1(t), c1(1.0 - t), c2(2.0 - t)]
 }
 
-/// The (index, weight) taps of each output position, PyTorch's CPU kernels in f64. `scale` is the
-/// user's scale factor if one was given.
+/// The (index, weight) taps of each output position, PyTorch's CPU kernels in f64, and the taps
+/// per position. `scale` is the user's scale factor if one was given.
 pub fn table_1d(
     mode: Interp,
     in_len: usize,
     out_len: usize,
     scale: Option<f64>,
 ) -> (usize, Vec<(u32, f32)>) {
-    // area_pixel_compute_scale
-    let ratio = |align: bool| -> f64 {
-        if align {
-            if out_len > 1 {
-                (in_len as f64 - 1.0) / (out_len as f64 - 1.0)
-            } else {
-                0.0
-            }
+    let g = Axis {
+        in_len,
+        out_len,
+        scale,
+    };
+    match mode {
+        Interp::Nearest => (1, nearest_taps(&g)),
+        Interp::Bilinear { align_corners } => (2, bilinear_taps(&g, align_corners)),
+        Interp::Bicubic { align_corners } => (4, bicubic_taps(&g, align_corners)),
+        Interp::BicubicAntialias => antialias_taps(&g),
+    }
+}
+
+/// One axis of a resize: its lengths and the user's scale factor.
+struct Axis {
+    in_len: usize,
+    out_len: usize,
+    scale: Option<f64>,
+}
+
+impl Axis {
+    /// Input positions per output position (ATen's `area_pixel_compute_scale`).
+    fn ratio(&self, align_corners: bool) -> f64 {
+        let (i, o) = (self.in_len as f64, self.out_len as f64);
+        match (align_corners, self.scale) {
+            (true, _) if self.out_len > 1 => (i - 1.0) / (o - 1.0),
+            (true, _) => 0.0,
+            (false, Some(s)) if s > 0.0 => 1.0 / s,
+            (false, _) => i / o,
+        }
+    }
+    /// An input index clamped into the axis.
+    fn clamp(&self, i: i64) -> u32 {
+        i.clamp(0, self.in_len as i64 - 1) as u32
+    }
+    /// The source coordinate of output `j` (ATen's `area_pixel_compute_source_index`, unclamped).
+    fn source(&self, j: usize, align_corners: bool) -> f64 {
+        let r = self.ratio(align_corners);
+        match align_corners {
+            true => r * j as f64,
+            false => r * (j as f64 + 0.5) - 0.5,
+        }
+    }
+}
+
+/// `nearest`: floor(j * scale) in f32, clamped (ATen's `nearest_idx`).
+fn nearest_taps(g: &Axis) -> Vec<(u32, f32)> {
+    let r = g.ratio(false) as f32;
+    (0..g.out_len)
+        .map(|j| match g.out_len == g.in_len {
+            true => (g.clamp(j as i64), 1.0),
+            false => (g.clamp(((j as f32) * r).floor() as i64), 1.0),
+        })
+        .collect()
+}
+
+/// `bilinear`: the two neighbours of the source coordinate (clamped at 0 without align_corners).
+fn bilinear_taps(g: &Axis, align_corners: bool) -> Vec<(u32, f32)> {
+    let last = g.in_len as i64 - 1;
+    let mut taps = Vec::with_capacity(2 * g.out_len);
+    for j in 0..g.out_len {
+        let src = match align_corners {
+            true => g.source(j, true),
+            false => g.source(j, false).max(0.0),
+        };
+        let i0 = (src.floor() as i64).min(last);
+        let i1 = (i0 + 1).min(last);
+        let l = src - i0 as f64;
+        taps.push((g.clamp(i0), (1.0 - l) as f32));
+        taps.push((g.clamp(i1), l as f32));
+    }
+    taps
+}
+
+/// `bicubic`: Keys A = -0.75 over four clamped taps.
+fn bicubic_taps(g: &Axis, align_corners: bool) -> Vec<(u32, f32)> {
+    let mut taps = Vec::with_capacity(4 * g.out_len);
+    for j in 0..g.out_len {
+        let src = g.source(j, align_corners);
+        let i = src.floor() as i64;
+        let w = cubic_weights(src - i as f64);
+        for (k, wk) in w.iter().enumerate() {
+            taps.push((g.clamp(i - 1 + k as i64), *wk as f32));
+        }
+    }
+    taps
+}
+
+/// `bicubic, antialias=True` (ATen's upsample_bicubic2d_aa, `_compute_weights_aa` in
+/// UpSampleKernel.cpp): Keys A = -0.5 stretched by the downscale factor, weights normalised,
+/// padded to one width.
+fn antialias_taps(g: &Axis) -> (usize, Vec<(u32, f32)>) {
+    let scale = g.ratio(false);
+    let support = if scale >= 1.0 { 2.0 * scale } else { 2.0 };
+    let invscale = if scale >= 1.0 { 1.0 / scale } else { 1.0 };
+    let filter = |x: f64| {
+        let a = -0.5;
+        let x = x.abs();
+        if x < 1.0 {
+            ((a + 2.0) * x - (a + 3.0)) * x * x + 1.0
+        } else if x < 2.0 {
+            ((a * x - 5.0 * a) * x + 8.0 * a) * x - 4.0 * a
         } else {
-            match scale {
-                Some(s) if s > 0.0 => 1.0 / s,
-                _ => in_len as f64 / out_len as f64,
-            }
+            0.0
         }
     };
-    let last = in_len as i64 - 1;
-    let clampi = |i: i64| i.clamp(0, last) as u32;
-    let mut taps = Vec::new();
-    let t = match mode {
-        Interp::Nearest => {
-            let r = ratio(false) as f32;
-            for j in 0..out_len {
-                // nearest_idx: floor(j * scale) in float, clamped.
-                let src = if out_len == in_len {
-                    j as i64
-                } else {
-                    ((j as f32) * r).floor() as i64
-                };
-                taps.push((clampi(src), 1.0));
+    let max_taps = (support.ceil() as usize) * 2 + 1;
+    let mut taps = Vec::with_capacity(max_taps * g.out_len);
+    for j in 0..g.out_len {
+        let center = scale * (j as f64 + 0.5);
+        let xmin = ((center - support + 0.5) as i64).max(0);
+        let xsize = (((center + support + 0.5) as i64).min(g.in_len as i64) - xmin)
+            .clamp(0, max_taps as i64);
+        let w: Vec<f64> = (0..xsize)
+            .map(|k| filter(((k + xmin) as f64 - center + 0.5) * invscale))
+            .collect();
+        let total: f64 = w.iter().sum();
+        let norm = if total != 0.0 { total } else { 1.0 };
+        for k in 0..max_taps {
+            match w.get(k) {
+                Some(wk) => taps.push(((xmin + k as i64) as u32, (wk / norm) as f32)),
+                None => taps.push((0, 0.0)),
             }
-            1
         }
-        Interp::Bilinear { align_corners } => {
-            let r = ratio(align_corners);
-            for j in 0..out_len {
-                let src = if align_corners {
-                    r * j as f64
-                } else {
-                    (r * (j as f64 + 0.5) - 0.5).max(0.0)
-                };
-                let i0 = (src.floor() as i64).min(last);
-                let i1 = (i0 + 1).min(last);
-                let l = src - i0 as f64;
-                taps.push((clampi(i0), (1.0 - l) as f32));
-                taps.push((clampi(i1), l as f32));
-            }
-            2
-        }
-        Interp::Bicubic { align_corners } => {
-            let r = ratio(align_corners);
-            for j in 0..out_len {
-                let src = if align_corners {
-                    r * j as f64
-                } else {
-                    r * (j as f64 + 0.5) - 0.5
-                };
-                let i = src.floor() as i64;
-                let w = cubic_weights(src - i as f64);
-                for (k, wk) in w.iter().enumerate() {
-                    taps.push((clampi(i - 1 + k as i64), *wk as f32));
-                }
-            }
-            4
-        }
-        Interp::BicubicAntialias => {
-            // upsample_bicubic2d_aa (aten/src/ATen/native/cpu/UpSampleKernel.cpp, _compute_weights_aa).
-            let scale = ratio(false);
-            let support = if scale >= 1.0 { 2.0 * scale } else { 2.0 };
-            let invscale = if scale >= 1.0 { 1.0 / scale } else { 1.0 };
-            let filter = |x: f64| {
-                let a = -0.5;
-                let x = x.abs();
-                if x < 1.0 {
-                    ((a + 2.0) * x - (a + 3.0)) * x * x + 1.0
-                } else if x < 2.0 {
-                    ((a * x - 5.0 * a) * x + 8.0 * a) * x - 4.0 * a
-                } else {
-                    0.0
-                }
-            };
-            let max_taps = (support.ceil() as usize) * 2 + 1;
-            for j in 0..out_len {
-                let center = scale * (j as f64 + 0.5);
-                let xmin = ((center - support + 0.5) as i64).max(0);
-                let xsize = (((center + support + 0.5) as i64).min(in_len as i64) - xmin)
-                    .clamp(0, max_taps as i64);
-                let w: Vec<f64> = (0..xsize)
-                    .map(|k| filter(((k + xmin) as f64 - center + 0.5) * invscale))
-                    .collect();
-                let total: f64 = w.iter().sum();
-                let norm = if total != 0.0 { total } else { 1.0 };
-                for k in 0..max_taps {
-                    match w.get(k) {
-                        Some(wk) => taps.push(((xmin + k as i64) as u32, (wk / norm) as f32)),
-                        None => taps.push((0, 0.0)),
-                    }
-                }
-            }
-            max_taps
-        }
-    };
-    (t, taps)
+    }
+    (max_taps, taps)
 }
 
 impl ResampleTable {
