@@ -199,16 +199,25 @@ impl Recorder {
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("dino-sd batch"),
             });
-        let timing = inner.timer.lock().unwrap().is_some();
-        let queries = timing.then(|| {
-            inner.device.create_query_set(&wgpu::QuerySetDescriptor {
-                label: Some("pass time"),
-                ty: wgpu::QueryType::Timestamp,
-                count: 2,
-            })
-        });
-        // The timestamps: the start of the first pass and the end of the last one (the pass that
-        // follows the last texture copy).
+        let timer = Timestamps::new(&self.dev);
+        self.encode(&mut enc, timer.as_ref());
+        let timestamps = timer.map(|t| t.resolve(&self.dev, &mut enc));
+        inner.queue.submit([enc.finish()]);
+        // Listed only once submitted: `stop_gpu_timer` (on any thread) maps what is listed, and a
+        // buffer mapped before its command buffer is submitted fails that submission.
+        if let Some(read) = timestamps {
+            if let Some(v) = inner.timer.lock().unwrap().as_mut() {
+                v.push(read);
+            }
+        }
+        self.reset()?;
+        self.dev.check("submit")
+    }
+
+    /// Records the batch into `enc`: texture copies, and the dispatches between them as compute
+    /// passes; with `timer`, the first pass writes the start time and the last one the end.
+    fn encode(&self, enc: &mut wgpu::CommandEncoder, timer: Option<&Timestamps>) {
+        // The pass that follows the last texture copy is the last pass.
         let last_pass = self
             .recorded
             .iter()
@@ -223,37 +232,18 @@ impl Recorder {
                 texture,
             } = &self.recorded[i]
             {
-                for r in regions {
-                    enc.copy_buffer_to_texture(
-                        wgpu::TexelCopyBufferInfo {
-                            buffer,
-                            layout: wgpu::TexelCopyBufferLayout {
-                                offset: r.offset,
-                                bytes_per_row: Some(r.bytes_per_row),
-                                rows_per_image: r.rows_per_image,
-                            },
-                        },
-                        wgpu::TexelCopyTextureInfo {
-                            texture: &texture.0,
-                            mip_level: 0,
-                            origin: wgpu::Origin3d { x: 0, y: 0, z: r.z },
-                            aspect: wgpu::TextureAspect::All,
-                        },
-                        r.extent,
-                    );
-                }
+                copy_to_texture(enc, buffer, regions, texture);
                 i += 1;
                 continue;
             }
             let (begin, end) = (first.then_some(0), (i >= last_pass).then_some(1));
-            let timestamp_writes = queries
-                .as_ref()
-                .filter(|_| begin.is_some() || end.is_some())
-                .map(|q| wgpu::ComputePassTimestampWrites {
-                    query_set: q,
+            let timestamp_writes = timer.filter(|_| begin.is_some() || end.is_some()).map(|t| {
+                wgpu::ComputePassTimestampWrites {
+                    query_set: &t.queries,
                     beginning_of_pass_write_index: begin,
                     end_of_pass_write_index: end,
-                });
+                }
+            });
             first = false;
             let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
                 label: Some("dino-sd"),
@@ -266,30 +256,12 @@ impl Recorder {
                 i += 1;
             }
         }
-        let mut timestamps = None;
-        if let Some(q) = &queries {
-            let mk = |usage| {
-                inner.device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some("timestamps"),
-                    size: 16,
-                    usage,
-                    mapped_at_creation: false,
-                })
-            };
-            let resolve = mk(wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC);
-            let read = mk(wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
-            enc.resolve_query_set(q, 0..2, &resolve, 0);
-            enc.copy_buffer_to_buffer(&resolve, 0, &read, 0, 16);
-            timestamps = Some(read);
-        }
-        inner.queue.submit([enc.finish()]);
-        // Listed only once submitted: `stop_gpu_timer` (on any thread) maps what is listed, and a
-        // buffer mapped before its command buffer is submitted fails that submission.
-        if let Some(read) = timestamps {
-            if let Some(v) = inner.timer.lock().unwrap().as_mut() {
-                v.push(read);
-            }
-        }
+    }
+
+    /// After a submission: counts it, empties the batch and takes a fresh parameter buffer (the
+    /// submitted one goes back to the pool with the held tensors).
+    fn reset(&mut self) -> Result<()> {
+        let inner = &self.dev.inner;
         inner
             .dispatches
             .fetch_add(self.dispatched as u64, Ordering::Relaxed);
@@ -297,13 +269,76 @@ impl Recorder {
         self.recorded.clear();
         self.dispatched = 0;
         self.params.clear();
-        // The parameter buffer of the submitted batch goes back to the pool with the held tensors.
         let fresh = self
             .dev
             .alloc(PARAM_SLOT * MAX_DISPATCHES_PER_SUBMIT as u64, "params")?;
         let old = std::mem::replace(&mut self.params_buf, fresh);
         drop(old);
         self.hold.clear();
-        self.dev.check("submit")
+        Ok(())
+    }
+}
+
+/// Copies the regions of `buffer` into the layers of `texture`.
+fn copy_to_texture(
+    enc: &mut wgpu::CommandEncoder,
+    buffer: &wgpu::Buffer,
+    regions: &[CopyRegion],
+    texture: &OperandTexture,
+) {
+    for r in regions {
+        enc.copy_buffer_to_texture(
+            wgpu::TexelCopyBufferInfo {
+                buffer,
+                layout: wgpu::TexelCopyBufferLayout {
+                    offset: r.offset,
+                    bytes_per_row: Some(r.bytes_per_row),
+                    rows_per_image: r.rows_per_image,
+                },
+            },
+            wgpu::TexelCopyTextureInfo {
+                texture: &texture.0,
+                mip_level: 0,
+                origin: wgpu::Origin3d { x: 0, y: 0, z: r.z },
+                aspect: wgpu::TextureAspect::All,
+            },
+            r.extent,
+        );
+    }
+}
+
+/// The two timestamp queries of a batch while GPU timing is on (`Device::start_gpu_timer`).
+struct Timestamps {
+    queries: wgpu::QuerySet,
+}
+
+impl Timestamps {
+    fn new(dev: &Device) -> Option<Timestamps> {
+        let inner = &dev.inner;
+        inner.timer.lock().unwrap().as_ref()?;
+        Some(Timestamps {
+            queries: inner.device.create_query_set(&wgpu::QuerySetDescriptor {
+                label: Some("pass time"),
+                ty: wgpu::QueryType::Timestamp,
+                count: 2,
+            }),
+        })
+    }
+
+    /// Resolves the two timestamps into a mappable buffer, read by `stop_gpu_timer`.
+    fn resolve(&self, dev: &Device, enc: &mut wgpu::CommandEncoder) -> wgpu::Buffer {
+        let mk = |usage| {
+            dev.inner.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("timestamps"),
+                size: 16,
+                usage,
+                mapped_at_creation: false,
+            })
+        };
+        let resolve = mk(wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC);
+        let read = mk(wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
+        enc.resolve_query_set(&self.queries, 0..2, &resolve, 0);
+        enc.copy_buffer_to_buffer(&resolve, 0, &read, 0, 16);
+        read
     }
 }
