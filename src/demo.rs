@@ -302,36 +302,12 @@ pub fn run(dev: &Device, o: &DemoOptions, progress: &dyn Progress) -> Result<Dem
     let _lock = crate::data::outdir::lock(&o.out, "demo")?;
     let mut seconds = Vec::new();
     let t = Instant::now();
-    let data_dir = match &o.data {
-        Some(d) => d.clone(),
-        None => {
-            let dir = o.out.join("data");
-            let label = format!(
-                "synthesising {} surround samples at {}x{}",
-                o.samples, o.size.0, o.size.1
-            );
-            progress.start(&label, 0, 0);
-            let mut sc = SynthConfig::new(o.seed);
-            (sc.width, sc.height) = o.size;
-            write_dataset(&sc, &dir, o.samples, WriteOptions::default())?;
-            progress.finish();
-            dir
-        }
-    };
+    let data_dir = prepare_data(o, progress)?;
     seconds.push(("data".to_string(), t.elapsed().as_secs_f64()));
     let train_set = SurroundDataset::open(&data_dir, "train", None)?;
     let mut val = SurroundDataset::open(&data_dir, "val", None)?;
     val.tokens.truncate(o.eval_samples.max(1));
-    let steps = match o.steps {
-        Some(n) => StepsChosen::Fixed(n),
-        None => {
-            progress.start("measuring the training step time", 0, 0);
-            let probe = train_config(o, &data_dir, 3)?;
-            let step_s = measure_step(dev, &probe, &train_set)?;
-            progress.finish();
-            StepsChosen::from_budget(o.train_budget_s, step_s)
-        }
-    };
+    let steps = choose_steps(dev, o, &data_dir, &train_set, progress)?;
     let cfg = train_config(o, &data_dir, steps.steps())?;
     let conds = parse_conditions("all", &[3])?;
     let input = InputSize::fixed(o.size.1 as usize, o.size.0 as usize)?;
@@ -342,19 +318,7 @@ pub fn run(dev: &Device, o: &DemoOptions, progress: &dyn Progress) -> Result<Dem
     seconds.push(("eval untrained".to_string(), t.elapsed().as_secs_f64()));
 
     let t = Instant::now();
-    let mut tr = Trainer::new(dev, cfg.clone(), build_model(dev, &cfg)?)?;
-    let log = o.out.join("metrics.jsonl");
-    let _ = std::fs::remove_file(&log);
-    let losses = run_steps(
-        &mut tr,
-        &train_set,
-        &log,
-        &o.out.join("checkpoint.safetensors"),
-        progress,
-    )?;
-    let model_path = o.out.join("model.safetensors");
-    tr.save(&model_path)?;
-    drop(tr);
+    let (model_path, losses) = train(dev, o, &cfg, &train_set, progress)?;
     seconds.push(("train".to_string(), t.elapsed().as_secs_f64()));
 
     let t = Instant::now();
@@ -363,92 +327,24 @@ pub fn run(dev: &Device, o: &DemoOptions, progress: &dyn Progress) -> Result<Dem
     let with_pipe = Predictor::from_checkpoint(dev, &model_path)?
         .with_input(input)
         .with_pipeline(paper_pipeline());
-    let pipe_rep = suite(
-        &with_pipe,
-        &val,
-        &conds,
-        o,
-        "eval trained + pipeline",
-        progress,
-    )?;
+    let what = "eval trained + pipeline";
+    let pipe_rep = suite(&with_pipe, &val, &conds, o, what, progress)?;
     seconds.push(("eval trained".to_string(), t.elapsed().as_secs_f64()));
 
     let t = Instant::now();
-    let mut grids = Vec::new();
-    for i in 0..val.tokens.len().min(2) {
-        let s = val.sample(i)?;
-        let views: Vec<image::RgbImage> = s.views.iter().map(|v| v.image.clone()).collect();
-        let gt: Vec<crate::data::sample::DepthMap> = s
-            .views
-            .iter()
-            .map(|v| v.dense_depth.clone().unwrap_or_else(|| v.depth.clone()))
-            .collect();
-        grids.push(sample_grid(
-            &format!("validation sample {} (clean)", s.token),
-            &views,
-            &gt,
-            &[("trained", &trained), ("untrained", &untrained)],
-        )?);
-        if i == 0 {
-            let fog: Vec<image::RgbImage> = views
-                .iter()
-                .enumerate()
-                .map(|(v, img)| corrupt(img, Kind::Fog, 3, o.seed + v as u64))
-                .collect::<Result<_>>()?;
-            grids.push(sample_grid(
-                &format!("validation sample {} under fog (severity 3)", s.token),
-                &fog,
-                &gt,
-                &[("trained", &trained), ("trained + pipeline", &with_pipe)],
-            )?);
-        }
-    }
+    let grids = sample_grids(o, &val, [&untrained, &trained, &with_pipe])?;
     let pipe = pipeline_name(&paper_pipeline());
-    let summary = vec![
-        (
-            "adapter".to_string(),
-            format!("{} ({:?})", dev.info().name, dev.info().backend),
-        ),
-        (
-            "data".to_string(),
-            format!(
-                "{} ({} train, {} val samples evaluated, 6 views of {}x{})",
-                data_dir.display(),
-                train_set.tokens.len(),
-                val.tokens.len(),
-                o.size.0,
-                o.size.1
-            ),
-        ),
-        (
-            "model".to_string(),
-            format!(
-                "DINO-SD, encoder {}, attention {:?} on levels {:?}",
-                cfg.model.encoder, cfg.model.attention, cfg.model.attention_levels
-            ),
-        ),
-        (
-            "training".to_string(),
-            format!(
-                "{}, paper recipe (SILog 0.85 + 1e-3 smoothness + 1e-2 AugMix JSD), seed {}",
-                steps.describe(),
-                o.seed
-            ),
-        ),
-        ("test-time pipeline".to_string(), pipe.clone()),
-        ("checkpoint".to_string(), model_path.display().to_string()),
-        (
-            "time".to_string(),
-            seconds
-                .iter()
-                .map(|(k, v)| format!("{k} {v:.0} s"))
-                .collect::<Vec<_>>()
-                .join(", "),
-        ),
-    ];
+    let facts = RunFacts {
+        data_dir: &data_dir,
+        train_samples: train_set.tokens.len(),
+        val_samples: val.tokens.len(),
+        cfg: &cfg,
+        steps: &steps,
+        model_path: &model_path,
+    };
     let report = Report {
         title: "DINO-SD demo".into(),
-        summary,
+        summary: summary_lines(dev, o, &facts, &pipe, &seconds),
         grids,
         loss_terms: &loss_series(&losses),
         tables: vec![
@@ -472,4 +368,162 @@ pub fn run(dev: &Device, o: &DemoOptions, progress: &dyn Progress) -> Result<Dem
         losses,
         seconds,
     })
+}
+
+/// The dataset to train and evaluate on: the one given, or a synthetic one written under `out`.
+fn prepare_data(o: &DemoOptions, progress: &dyn Progress) -> Result<PathBuf> {
+    if let Some(d) = &o.data {
+        return Ok(d.clone());
+    }
+    let dir = o.out.join("data");
+    let label = format!(
+        "synthesising {} surround samples at {}x{}",
+        o.samples, o.size.0, o.size.1
+    );
+    progress.start(&label, 0, 0);
+    let mut sc = SynthConfig::new(o.seed);
+    (sc.width, sc.height) = o.size;
+    write_dataset(&sc, &dir, o.samples, WriteOptions::default())?;
+    progress.finish();
+    Ok(dir)
+}
+
+/// The training run's length: `--steps`, or as many steps as fit the budget at a measured step
+/// time.
+fn choose_steps(
+    dev: &Device,
+    o: &DemoOptions,
+    data_dir: &Path,
+    train_set: &SurroundDataset,
+    progress: &dyn Progress,
+) -> Result<StepsChosen> {
+    if let Some(n) = o.steps {
+        return Ok(StepsChosen::Fixed(n));
+    }
+    progress.start("measuring the training step time", 0, 0);
+    let probe = train_config(o, data_dir, 3)?;
+    let step_s = measure_step(dev, &probe, train_set)?;
+    progress.finish();
+    Ok(StepsChosen::from_budget(o.train_budget_s, step_s))
+}
+
+/// Trains the demo model and saves it: its path and the loss terms of every step.
+fn train(
+    dev: &Device,
+    o: &DemoOptions,
+    cfg: &TrainConfig,
+    train_set: &SurroundDataset,
+    progress: &dyn Progress,
+) -> Result<(PathBuf, Vec<(u64, StepLoss)>)> {
+    let mut tr = Trainer::new(dev, cfg.clone(), build_model(dev, cfg)?)?;
+    let log = o.out.join("metrics.jsonl");
+    let _ = std::fs::remove_file(&log);
+    let ckpt = o.out.join("checkpoint.safetensors");
+    let losses = run_steps(&mut tr, train_set, &log, &ckpt, progress)?;
+    let model_path = o.out.join("model.safetensors");
+    tr.save(&model_path)?;
+    Ok((model_path, losses))
+}
+
+/// The report's sample grids: the first two validation samples clean (trained beside untrained)
+/// and the first under fog (trained with and without the pipeline).
+fn sample_grids(
+    o: &DemoOptions,
+    val: &SurroundDataset,
+    [untrained, trained, with_pipe]: [&Predictor; 3],
+) -> Result<Vec<Grid>> {
+    let mut grids = Vec::new();
+    for i in 0..val.tokens.len().min(2) {
+        let s = val.sample(i)?;
+        let views: Vec<image::RgbImage> = s.views.iter().map(|v| v.image.clone()).collect();
+        let gt: Vec<crate::data::sample::DepthMap> = s
+            .views
+            .iter()
+            .map(|v| v.dense_depth.clone().unwrap_or_else(|| v.depth.clone()))
+            .collect();
+        grids.push(sample_grid(
+            &format!("validation sample {} (clean)", s.token),
+            &views,
+            &gt,
+            &[("trained", trained), ("untrained", untrained)],
+        )?);
+        if i == 0 {
+            let fog: Vec<image::RgbImage> = views
+                .iter()
+                .enumerate()
+                .map(|(v, img)| corrupt(img, Kind::Fog, 3, o.seed + v as u64))
+                .collect::<Result<_>>()?;
+            grids.push(sample_grid(
+                &format!("validation sample {} under fog (severity 3)", s.token),
+                &fog,
+                &gt,
+                &[("trained", trained), ("trained + pipeline", with_pipe)],
+            )?);
+        }
+    }
+    Ok(grids)
+}
+
+/// What the report's summary says about a run.
+struct RunFacts<'a> {
+    data_dir: &'a Path,
+    train_samples: usize,
+    val_samples: usize,
+    cfg: &'a TrainConfig,
+    steps: &'a StepsChosen,
+    model_path: &'a Path,
+}
+
+/// The report's summary table: adapter, data, model, training, pipeline, checkpoint, time.
+fn summary_lines(
+    dev: &Device,
+    o: &DemoOptions,
+    f: &RunFacts,
+    pipe: &str,
+    seconds: &[(String, f64)],
+) -> Vec<(String, String)> {
+    let m = &f.cfg.model;
+    let time = seconds
+        .iter()
+        .map(|(k, v)| format!("{k} {v:.0} s"))
+        .collect::<Vec<_>>()
+        .join(", ");
+    [
+        (
+            "adapter",
+            format!("{} ({:?})", dev.info().name, dev.info().backend),
+        ),
+        (
+            "data",
+            format!(
+                "{} ({} train, {} val samples evaluated, 6 views of {}x{})",
+                f.data_dir.display(),
+                f.train_samples,
+                f.val_samples,
+                o.size.0,
+                o.size.1
+            ),
+        ),
+        (
+            "model",
+            format!(
+                "DINO-SD, encoder {}, attention {:?} on levels {:?}",
+                m.encoder, m.attention, m.attention_levels
+            ),
+        ),
+        (
+            "training",
+            format!(
+                "{}, paper recipe (SILog 0.85 + 1e-3 smoothness + 1e-2 AugMix JSD), seed {}",
+                f.steps.describe(),
+                o.seed
+            ),
+        ),
+        ("test-time pipeline", pipe.to_string()),
+        ("checkpoint", f.model_path.display().to_string()),
+        ("time", time),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect()
 }
