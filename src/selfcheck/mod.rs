@@ -43,8 +43,17 @@ pub(crate) fn max_err(a: &[f32], b: &[f64]) -> f32 {
         .fold(0.0, f32::max)
 }
 
+/// The four quick checks: matmul, softmax, layer norm and fused attention on awkward shapes.
 pub fn run(dev: &Device) -> Result<Vec<CheckLine>> {
-    let mut out = Vec::new();
+    Ok(vec![
+        check_matmul(dev)?,
+        check_softmax(dev)?,
+        check_layer_norm(dev)?,
+        check_attention(dev)?,
+    ])
+}
+
+fn check_matmul(dev: &Device) -> Result<CheckLine> {
     let (m, k, n) = (37, 29, 45);
     let (a, b) = (lcg(1, m * k), lcg(2, k * n));
     let got = Tensor::from_slice(dev, &a, &[m, k])?
@@ -58,13 +67,18 @@ pub fn run(dev: &Device) -> Result<Vec<CheckLine>> {
                 .sum();
         }
     }
-    out.push(CheckLine {
+    Ok(CheckLine {
         name: "matmul 37x29x45".into(),
         max_err: max_err(&got, &want),
         tol: 1e-4,
-    });
+    })
+}
 
-    let (rows, d) = (5, 67);
+/// The rows of the softmax and layer-norm checks: 5 x 67.
+const ROWS: (usize, usize) = (5, 67);
+
+fn check_softmax(dev: &Device) -> Result<CheckLine> {
+    let (rows, d) = ROWS;
     let x = lcg(3, rows * d);
     let got = Tensor::from_slice(dev, &x, &[rows, d])?
         .softmax()
@@ -78,15 +92,20 @@ pub fn run(dev: &Device) -> Result<Vec<CheckLine>> {
             want[r * d + c] = (row[c] as f64 - mx).exp() / s;
         }
     }
-    out.push(CheckLine {
+    Ok(CheckLine {
         name: "softmax 5x67".into(),
         max_err: max_err(&got, &want),
         tol: 1e-6,
-    });
+    })
+}
 
+fn check_layer_norm(dev: &Device) -> Result<CheckLine> {
+    let (rows, d) = ROWS;
+    let x = lcg(3, rows * d);
     let got = Tensor::from_slice(dev, &x, &[rows, d])?
         .layer_norm(None, None, 1e-6)
         .to_vec()?;
+    let mut want = vec![0f64; rows * d];
     for r in 0..rows {
         let row: Vec<f64> = x[r * d..(r + 1) * d].iter().map(|&v| v as f64).collect();
         let mean = row.iter().sum::<f64>() / d as f64;
@@ -95,12 +114,14 @@ pub fn run(dev: &Device) -> Result<Vec<CheckLine>> {
             want[r * d + c] = (row[c] - mean) / (var + 1e-6).sqrt();
         }
     }
-    out.push(CheckLine {
+    Ok(CheckLine {
         name: "layer_norm 5x67".into(),
         max_err: max_err(&got, &want),
         tol: 1e-5,
-    });
+    })
+}
 
+fn check_attention(dev: &Device) -> Result<CheckLine> {
     let (nq, nk, hd) = (7, 13, 64);
     let (q, kk, v) = (lcg(4, nq * hd), lcg(5, nk * hd), lcg(6, nk * hd));
     let t = |d: &[f32], r: usize| Tensor::from_slice(dev, d, &[1, r, hd]);
@@ -126,10 +147,9 @@ pub fn run(dev: &Device) -> Result<Vec<CheckLine>> {
                 .sum();
         }
     }
-    out.push(CheckLine {
+    Ok(CheckLine {
         name: "attention 7x13x64".into(),
         max_err: max_err(&got, &want),
         tol: 1e-5,
-    });
-    Ok(out)
+    })
 }
