@@ -96,24 +96,65 @@ pub fn run(a: EvalArgs) -> Result<()> {
 fn eval(dev: Device, a: EvalArgs) -> Result<()> {
     let comm = dev.collective();
     let lead = comm.rank() == 0;
+    if a.median_scaling && a.scale_aware {
+        bail!("--median-scaling and --scale-aware exclude each other");
+    }
     let conditions = conditions(a.robodrive.as_deref(), &a.corruptions, &a.severity)?;
-    let baseline: Option<SuiteReport> = match &a.baseline {
-        Some(p) => Some(
-            serde_json::from_str(
-                &std::fs::read_to_string(p)
-                    .with_context(|| format!("{}: cannot read", p.display()))?,
-            )
-            .with_context(|| format!("{}: not an eval.json", p.display()))?,
-        ),
-        None => None,
-    };
+    let baseline = a.baseline.as_deref().map(read_baseline).transpose()?;
     let _lock = match (&a.out, lead) {
         (Some(out), true) => Some(dino_sd::data::outdir::lock(out, "eval")?),
         _ => None,
     };
     let data = SurroundDataset::open(&a.data, &a.split, None)?;
-    let pred = Predictor::from_checkpoint(&dev, &a.weights)?;
-    // The authors' test runner always runs its pipeline; `recipe` takes the checkpoint's.
+    let pred = predictor(&dev, &a)?;
+    let opts = ProtocolOptions {
+        metrics: EvalOptions {
+            min_depth: a.min_depth,
+            max_depth: a.max_depth,
+            median_scaling: !a.scale_aware,
+            pred_scale: 1.0,
+        },
+        focal_scale: a.focal_scale,
+        seed: a.seed,
+    };
+    // In an mpirun job each rank scores every size-th sample.
+    let mine = (comm.rank()..data.tokens.len())
+        .step_by(comm.size())
+        .count();
+    let total = ((conditions.len() + 1) * mine) as u64;
+    let bar = super::progress::bar(total, "eval", lead);
+    let (_, report) = run_suite(&pred, &data, &conditions, &opts, baseline.as_ref(), |l| {
+        bar.set_message(l.to_string());
+        bar.inc(1);
+    })?;
+    bar.finish_and_clear();
+    if !lead {
+        return Ok(());
+    }
+    let md = markdown(&a, &report);
+    print!("{md}");
+    if let Some(out) = &a.out {
+        dino_sd::data::io::write_atomic(
+            &out.join("eval.json"),
+            serde_json::to_string_pretty(&report)?.as_bytes(),
+        )?;
+        dino_sd::data::io::write_atomic(&out.join("eval.md"), md.as_bytes())?;
+    }
+    Ok(())
+}
+
+/// A previous run's eval.json (the mCE baseline).
+fn read_baseline(p: &std::path::Path) -> Result<SuiteReport> {
+    let text =
+        std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not an eval.json", p.display()))
+}
+
+/// The checkpoint's predictor with the test-time settings asked for: the pipeline (`recipe`
+/// takes the checkpoint's, as the authors' test runner always runs its own), flip TTA and the
+/// input size.
+fn predictor(dev: &Device, a: &EvalArgs) -> Result<Predictor> {
+    let pred = Predictor::from_checkpoint(dev, &a.weights)?;
     let recipe = pred.recipe.unwrap_or_default().pipeline();
     let pipeline = Pipeline {
         denoise: match a.denoise.as_str() {
@@ -130,65 +171,27 @@ fn eval(dev: Device, a: EvalArgs) -> Result<()> {
         let (w, h) = parse_size(s)?;
         pred = pred.with_input(InputSize::fixed(h as usize, w as usize)?);
     }
-    let opts = ProtocolOptions {
-        metrics: EvalOptions {
-            min_depth: a.min_depth,
-            max_depth: a.max_depth,
-            median_scaling: !a.scale_aware,
-            pred_scale: 1.0,
-        },
-        focal_scale: a.focal_scale,
-        seed: a.seed,
-    };
-    if a.median_scaling && a.scale_aware {
-        bail!("--median-scaling and --scale-aware exclude each other");
-    }
-    let mine = (comm.rank()..data.tokens.len())
-        .step_by(comm.size())
-        .count();
-    let total = ((conditions.len() + 1) * mine) as u64;
-    let bar = super::progress::bar(total, "eval", lead);
-    let (_, report) = run_suite(
-        &pred,
-        &data,
-        &conditions,
-        &opts,
-        baseline.as_ref(),
-        |label| {
-            bar.set_message(label.to_string());
-            bar.inc(1);
-        },
-    )?;
-    bar.finish_and_clear();
+    Ok(pred)
+}
+
+/// eval.md: the protocol, the Table 2 layout, mRR / mCE and the ground truth's resolution.
+fn markdown(a: &EvalArgs, report: &SuiteReport) -> String {
     let protocol = match a.scale_aware {
         true => "scale-aware (metric depth as predicted)",
         false => "relative (per-image median scaling, RoboDrive track 4)",
     };
-    let md = format!(
-        "Depth scored: {protocol}; flip TTA {}.\n\n{}\n{}{}\nGround truth: {}.\n",
-        match a.no_flip_tta {
-            true => "off",
-            false => "on",
-        },
+    let tta = match a.no_flip_tta {
+        true => "off",
+        false => "on",
+    };
+    let pct = |name: &str, v: Option<f64>| {
+        v.map_or(String::new(), |m| format!("{name} {:.2}%\n", 100.0 * m))
+    };
+    format!(
+        "Depth scored: {protocol}; flip TTA {tta}.\n\n{}\n{}{}\nGround truth: {}.\n",
         markdown_table(&report.rows),
-        report
-            .mrr
-            .map_or(String::new(), |m| format!("mRR {:.2}%\n", 100.0 * m)),
-        report
-            .mce
-            .map_or(String::new(), |m| format!("mCE {:.2}%\n", 100.0 * m)),
+        pct("mRR", report.mrr),
+        pct("mCE", report.mce),
         report.resolution_note
-    );
-    if !lead {
-        return Ok(());
-    }
-    print!("{md}");
-    if let Some(out) = &a.out {
-        dino_sd::data::io::write_atomic(
-            &out.join("eval.json"),
-            serde_json::to_string_pretty(&report)?.as_bytes(),
-        )?;
-        dino_sd::data::io::write_atomic(&out.join("eval.md"), md.as_bytes())?;
-    }
-    Ok(())
+    )
 }
