@@ -174,7 +174,7 @@ impl Tensor {
     }
 
     /// The tape's saved bytes grouped by the op whose rule saved them first and the saved
-    /// tensor's shape: ("op [shape]", bytes, count), largest first.
+    /// tensor's shape: (`"op [shape]"`, bytes, count), largest first.
     pub fn tape_saved_by_op(&self) -> Vec<(String, u64, usize)> {
         let mut groups: HashMap<String, (u64, usize)> = HashMap::new();
         for (op, shape) in saved_storages(&tape_order(&self.0.meta)) {

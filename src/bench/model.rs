@@ -431,7 +431,7 @@ pub struct TapeEstimate {
 /// Saved tensors of one op and shape on a step's tape.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct SavedGroup {
-    /// "op [shape]".
+    /// `"op [shape]"`.
     pub what: String,
     pub bytes: u64,
     pub count: usize,

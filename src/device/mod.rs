@@ -5,7 +5,7 @@
 //! (case-insensitive); otherwise a discrete GPU, then an integrated or virtual GPU, then a CPU
 //! adapter (Mesa lavapipe).
 
-pub mod pool;
+pub(crate) mod pool;
 mod recorder;
 pub mod shader;
 mod texture;
@@ -17,7 +17,8 @@ pub use texture::{
 use texture::{texture_budget, TextureCache};
 
 use crate::error::{Error, Result};
-use pool::{Pool, PoolStats, PooledBuffer};
+pub use pool::PoolStats;
+use pool::{Pool, PooledBuffer};
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -344,6 +345,8 @@ impl Device {
     pub fn caps(&self) -> &Caps {
         &self.inner.caps
     }
+    /// The escape hatch: the wgpu device and queue underneath, for an application that records
+    /// its own work beside the engine's (its buffers are its own; the engine's stay private).
     pub fn wgpu(&self) -> (&wgpu::Device, &wgpu::Queue) {
         (&self.inner.device, &self.inner.queue)
     }
@@ -427,7 +430,7 @@ impl Device {
     }
 
     /// Takes a storage buffer of at least `bytes` from the pool; `name` labels errors.
-    pub fn alloc(&self, bytes: u64, name: &str) -> Result<PooledBuffer> {
+    pub(crate) fn alloc(&self, bytes: u64, name: &str) -> Result<PooledBuffer> {
         let limit = self.max_binding_bytes();
         if bytes > limit {
             return Err(Error::TooLarge {
@@ -488,7 +491,7 @@ impl Device {
         }
     }
 
-    pub fn upload(&self, data: &[f32], name: &str) -> Result<PooledBuffer> {
+    pub(crate) fn upload(&self, data: &[f32], name: &str) -> Result<PooledBuffer> {
         let buf = self.alloc((data.len() * 4) as u64, name)?;
         self.inner.uploads.fetch_add(1, Ordering::Relaxed);
         if !data.is_empty() {
@@ -533,7 +536,7 @@ impl Device {
     }
 
     /// Fails with the first validation error or device loss reported since the last check.
-    pub fn check(&self, context: &str) -> Result<()> {
+    pub(crate) fn check(&self, context: &str) -> Result<()> {
         if let Some(reason) = self.inner.lost.lock().unwrap().clone() {
             return Err(Error::DeviceLost { reason });
         }
@@ -561,7 +564,7 @@ impl Device {
     }
 
     /// Copies `len` f32 values starting at element `offset` of `buf` back to the host.
-    pub fn read(&self, buf: &wgpu::Buffer, offset: usize, len: usize) -> Result<Vec<f32>> {
+    pub(crate) fn read(&self, buf: &wgpu::Buffer, offset: usize, len: usize) -> Result<Vec<f32>> {
         if len == 0 {
             return Ok(Vec::new());
         }

@@ -101,9 +101,6 @@ impl PooledBuffer {
             .as_ref()
             .expect("pooled buffer present until drop")
     }
-    pub fn size(&self) -> u64 {
-        self.size
-    }
 }
 
 impl Drop for PooledBuffer {

@@ -22,7 +22,7 @@ pub struct Linear {
 }
 
 impl Linear {
-    /// `weight` [out, in] and, with `bias`, `bias` [out] under `vars`.
+    /// `weight` `[out, in]` and, with `bias`, `bias` `[out]` under `vars`.
     pub fn load(vars: &Vars, inp: usize, out: usize, bias: bool) -> Result<Linear> {
         Ok(Linear {
             weight: vars.get("weight", &[out, inp])?,
@@ -55,8 +55,8 @@ impl Linear {
         x.matmul_gelu(&self.weight.t(), self.bias.as_ref())
     }
 
-    /// residual + forward(x) * scale (a LayerScale [out]) in one product: the scale is folded into
-    /// the weight's rows and the bias ([out, in] x [out] is far smaller than the activations it
+    /// residual + forward(x) * scale (a LayerScale `[out]`) in one product: the scale is folded into
+    /// the weight's rows and the bias (`[out, in] x [out]` is far smaller than the activations it
     /// would otherwise multiply), and the residual is added by the kernel. Gradients flow to the
     /// weight, bias and scale through the fold.
     pub fn forward_scaled_residual(&self, x: &Tensor, scale: &Tensor, residual: &Tensor) -> Tensor {

@@ -59,7 +59,7 @@ fn check4(t: &Tensor, what: &str) {
 }
 
 impl Tensor {
-    /// `nn.Conv2d` (groups 1, dilation 1): x (B, C, H, W), weight [O, C, KH, KW], bias [O].
+    /// `nn.Conv2d` (groups 1, dilation 1): x (B, C, H, W), weight `[O, C, KH, KW]`, bias `[O]`.
     #[track_caller]
     pub fn conv2d(
         &self,
@@ -221,7 +221,7 @@ impl Tensor {
     }
 
     /// `nn.ConvTranspose2d` (groups 1, dilation 1, output_padding 0): x (B, C_in, H, W), weight
-    /// [C_in, C_out, KH, KW], bias [C_out]; the output is ((H - 1) * stride - 2 * pad + KH, ...).
+    /// [C_in, C_out, KH, KW], bias `[C_out]`; the output is ((H - 1) * stride - 2 * pad + KH, ...).
     #[track_caller]
     pub fn conv_transpose2d(
         &self,

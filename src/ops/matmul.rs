@@ -15,7 +15,7 @@ impl Tensor {
         self.matmul_impl(b, None)
     }
 
-    /// a @ b + bias, bias of shape [N], fused into the kernel.
+    /// a @ b + bias, bias of shape `[N]`, fused into the kernel.
     #[track_caller]
     pub fn matmul_bias(&self, b: &Tensor, bias: &Tensor) -> Tensor {
         self.matmul_impl(b, Some(bias))

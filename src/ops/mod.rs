@@ -196,21 +196,21 @@ pub enum Op {
         eps: f32,
         dw: bool,
     },
-    /// Inputs (a [Ba, M, K], b [Bb, K, N]), then bias [N] if `bias`, then a residual [batch, M, N]
+    /// Inputs (a [Ba, M, K], b [Bb, K, N]), then bias `[N]` if `bias`, then a residual [batch, M, N]
     /// if `epi.residual`; with `trans_b` b is stored [Bb, N, K].
     Matmul {
         bias: bool,
         trans_b: bool,
         epi: Epilogue,
     },
-    /// Inputs (x [B, C, in_h, in_w], w [O, C, KH, KW]), then bias [O] if `bias`, then a residual
+    /// Inputs (x [B, C, in_h, in_w], w [O, C, KH, KW]), then bias `[O]` if `bias`, then a residual
     /// of the output's shape if `epi.residual`: y [B, O, out_h, out_w].
     Conv2d {
         geom: ConvGeom,
         bias: bool,
         epi: Epilogue,
     },
-    /// Inputs (x [B, C, out_h, out_w], w [C, O, KH, KW]), then bias [O] if `bias`, then a residual
+    /// Inputs (x [B, C, out_h, out_w], w [C, O, KH, KW]), then bias `[O]` if `bias`, then a residual
     /// if `epi.residual`: y [B, O, in_h, in_w].
     ConvTranspose2d {
         geom: ConvGeom,

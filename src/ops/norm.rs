@@ -30,7 +30,7 @@ impl Tensor {
         )
     }
 
-    /// LayerNorm over the last axis with optional affine weight and bias of shape [D].
+    /// LayerNorm over the last axis with optional affine weight and bias of shape `[D]`.
     #[track_caller]
     pub fn layer_norm(&self, weight: Option<&Tensor>, bias: Option<&Tensor>, eps: f32) -> Tensor {
         let d = *self.shape().last().expect("layer_norm of a scalar");

@@ -283,7 +283,7 @@ impl Tensor {
         )
     }
 
-    /// The adjoint of `index_select`: row i of `self` is added to row idx[i] of a zero tensor with
+    /// The adjoint of `index_select`: row i of `self` is added to row `idx[i]` of a zero tensor with
     /// `size` rows on `axis`.
     pub fn index_add(&self, axis: usize, idx: &Tensor, size: usize) -> Tensor {
         let mut shape = self.shape().to_vec();

@@ -5,7 +5,7 @@
 //! recorded (some input requires grad and no `no_grad` guard is active); otherwise they are released
 //! as soon as the node has run, so intermediate buffers go back to the pool.
 
-pub mod exec;
+pub(crate) mod exec;
 pub mod layout;
 mod shared;
 
