@@ -65,14 +65,13 @@ pub enum ReduceOp {
 /// transposed table, used by the backward pass.
 #[derive(Debug)]
 pub struct ResampleTable {
-    pub in_len: usize,
-    pub out_len: usize,
-    pub taps: usize,
+    pub(crate) in_len: usize,
+    pub(crate) out_len: usize,
+    pub(crate) taps: usize,
     /// (out_len, taps, 2): source index (as f32) and weight.
-    pub table: Tensor,
+    pub(crate) table: Tensor,
     /// The transposed table (None on a transposed table itself: it is not differentiated).
-    pub adjoint: Option<Arc<ResampleTable>>,
-    pub host: Vec<(u32, f32)>,
+    pub(crate) adjoint: Option<Arc<ResampleTable>>,
 }
 
 /// An activation fused into a product's epilogue.

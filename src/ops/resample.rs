@@ -215,7 +215,6 @@ impl ResampleTable {
             taps,
             table,
             adjoint,
-            host,
         }))
     }
 }
