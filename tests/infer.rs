@@ -74,7 +74,7 @@ fn predictor_from_checkpoint_predicts_at_the_input_size() {
     };
     let p = Predictor::from_checkpoint(dev, ckpt).unwrap();
     assert_eq!(
-        p.input,
+        p.input(),
         InputSize::Fixed {
             height: TRAIN_H as usize,
             width: TRAIN_W as usize
@@ -86,7 +86,7 @@ fn predictor_from_checkpoint_predicts_at_the_input_size() {
         Some([TRAIN_H as usize, TRAIN_W as usize]),
         "resume keeps the recorded size"
     );
-    let (lo, hi) = (p.model.cfg.min_depth, p.model.cfg.max_depth);
+    let (lo, hi) = (p.model().cfg.min_depth, p.model().cfg.max_depth);
     let v = views(7);
     let plain = p.predict(&v).unwrap();
     assert_eq!(plain.len(), 6);

@@ -326,7 +326,7 @@ fn short_synthetic_run_lowers_validation_absrel() {
     let after = absrel(
         dino_sd::infer::Predictor::from_checkpoint(dev, &ckpt)
             .unwrap()
-            .model,
+            .into_model(),
     );
     println!("validation AbsRel {before:.3} -> {after:.3}");
     assert!(

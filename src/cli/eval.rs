@@ -155,7 +155,7 @@ fn read_baseline(p: &std::path::Path) -> Result<SuiteReport> {
 /// input size.
 fn predictor(dev: &Device, a: &EvalArgs) -> Result<Predictor> {
     let pred = Predictor::from_checkpoint(dev, &a.weights)?;
-    let recipe = pred.recipe.unwrap_or_default().pipeline();
+    let recipe = pred.recipe().unwrap_or_default().pipeline();
     let pipeline = Pipeline {
         denoise: match a.denoise.as_str() {
             "recipe" => recipe.denoise,

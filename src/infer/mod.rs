@@ -31,17 +31,19 @@ use std::path::Path;
 use crate::data::sample::VIEWS;
 
 /// A loaded model with its test-time settings.
+/// Built by [`Predictor::new`] or [`Predictor::from_checkpoint`], set with the `with_*` methods,
+/// read with the getters.
 pub struct Predictor {
-    pub device: Device,
-    pub model: DinoSd,
-    pub pipeline: Pipeline,
-    pub input: InputSize,
-    pub fit: Fit,
+    pub(crate) device: Device,
+    pub(crate) model: DinoSd,
+    pub(crate) pipeline: Pipeline,
+    pub(crate) input: InputSize,
+    pub(crate) fit: Fit,
     /// Also predict the mirrored views and fuse (PackNet `post_process_inv_depth`).
-    pub flip_tta: bool,
+    pub(crate) flip_tta: bool,
     /// The recipe the checkpoint was trained with, where it records one (its test-time pipeline
     /// is `Recipe::pipeline`).
-    pub recipe: Option<crate::train::Recipe>,
+    pub(crate) recipe: Option<crate::train::Recipe>,
 }
 
 /// Six views sharing one size, else the sample-validation errors listing every view
@@ -98,6 +100,33 @@ impl Predictor {
             .unwrap_or(InputSize::Auto);
         p.recipe = Some(meta.train.recipe);
         Ok(p)
+    }
+
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+    pub fn model(&self) -> &DinoSd {
+        &self.model
+    }
+    /// The model, without its test-time settings.
+    pub fn into_model(self) -> DinoSd {
+        self.model
+    }
+    pub fn pipeline(&self) -> Pipeline {
+        self.pipeline
+    }
+    pub fn input(&self) -> InputSize {
+        self.input
+    }
+    pub fn fit(&self) -> Fit {
+        self.fit
+    }
+    pub fn flip_tta(&self) -> bool {
+        self.flip_tta
+    }
+    /// The recipe the checkpoint was trained with (None for a model built in code).
+    pub fn recipe(&self) -> Option<crate::train::Recipe> {
+        self.recipe
     }
 
     pub fn with_pipeline(mut self, pipeline: Pipeline) -> Self {
