@@ -574,3 +574,37 @@ fn a_second_prediction_uploads_only_its_pixels() {
         );
     }
 }
+
+/// The flip-TTA fusion on the device against PackNet's `post_process_inv_depth` written out on
+/// the host: the mean inside, the mirrored prediction at the left border, the plain one at the
+/// right.
+#[test]
+fn flip_fusion_matches_packnet_post_process_inv_depth() {
+    use dino_sd::infer::fit::{flip_mask, fuse_flipped};
+    let Some(dev) = dev() else { return };
+    let (n, h, w) = (2, 3, 41);
+    let d = rand_range(31, n * h * w, 0.1, 1.0);
+    let d_flip = rand_range(32, n * h * w, 0.1, 1.0);
+    let up = |v: &[f32]| dino_sd::Tensor::from_slice(dev, v, &[n, 1, h, w]).unwrap();
+    let got = fuse_flipped(&up(&d), &up(&d_flip))
+        .unwrap()
+        .to_vec()
+        .unwrap();
+    // PackNet: inv_depth_hat = flip_lr(inv_depth_flipped); mask from linspace(0, 1, W);
+    // mask_hat * d + mask * d_hat + (1 - mask - mask_hat) * (d + d_hat) / 2.
+    let mask: Vec<f64> = (0..w)
+        .map(|i| 1.0 - (20.0 * (i as f64 / (w - 1) as f64 - 0.05)).clamp(0.0, 1.0))
+        .collect();
+    let mut want = Vec::new();
+    for r in 0..n * h {
+        for c in 0..w {
+            let a = d[r * w + c] as f64;
+            let b = d_flip[r * w + (w - 1 - c)] as f64;
+            let (m, m_hat) = (mask[c], mask[w - 1 - c]);
+            want.push(m_hat * a + m * b + (1.0 - m - m_hat) * 0.5 * (a + b));
+        }
+    }
+    assert_close("flip fusion", &got, &want, Tol::ELEMENTWISE);
+    let m = flip_mask(w);
+    assert_eq!((m[0], m[w / 2], m[w - 1]), (1.0, 0.0, 0.0));
+}

@@ -12,6 +12,7 @@
 
 use crate::error::{Error, Result};
 use crate::model::dinov2::check_input_size;
+use crate::tensor::Tensor;
 use image::RgbImage;
 
 /// DINOv2's patch size: model inputs are multiples of it.
@@ -162,36 +163,41 @@ pub fn resize_bilinear(src: &[f32], w: usize, h: usize, nw: usize, nh: usize) ->
     out
 }
 
-/// PackNet `post_process_inv_depth` (DINO-SD corruption_dataset.py and denoise.py) on one (h, w) inverse-depth map `d` and the
-/// map `d_flip` predicted for the mirrored image (still mirrored): the mean of the two, except near
-/// the left and right borders, where each side takes the prediction that saw context beyond it.
-/// `mask = 1 - clamp(20 (x - 0.05), 0, 1)` over x = linspace(0, 1, w).
-pub fn post_process_inv_depth(d: &[f32], d_flip: &[f32], w: usize, h: usize) -> Vec<f32> {
-    assert!(
-        d.len() == w * h && d_flip.len() == w * h,
-        "post_process_inv_depth: maps of {} and {} values for {h}x{w}",
-        d.len(),
-        d_flip.len()
-    );
-    let x = |i: usize| {
-        if w > 1 {
-            i as f32 / (w - 1) as f32
-        } else {
-            0.0
-        }
+/// PackNet's border mask for width `w`: `1 - clamp(20 (x - 0.05), 0, 1)` at `x = i / (w - 1)`, so
+/// the left 5 % of a map comes from the mirrored prediction.
+pub fn flip_mask(w: usize) -> Vec<f32> {
+    let x = |i: usize| match w > 1 {
+        true => i as f32 / (w - 1) as f32,
+        false => 0.0,
     };
-    let mask: Vec<f32> = (0..w)
+    (0..w)
         .map(|i| 1.0 - (20.0 * (x(i) - 0.05)).clamp(0.0, 1.0))
-        .collect();
-    let mut out = Vec::with_capacity(w * h);
-    for r in 0..h {
-        for c in 0..w {
-            let (a, b) = (d[r * w + c], d_flip[r * w + (w - 1 - c)]);
-            let (m, m_hat) = (mask[c], mask[w - 1 - c]);
-            out.push(m_hat * a + m * b + (1.0 - m - m_hat) * 0.5 * (a + b));
-        }
-    }
-    out
+        .collect()
+}
+
+/// PackNet `post_process_inv_depth` (DINO-SD corruption_dataset.py and denoise.py) on the device:
+/// inverse depth `d` and the prediction `d_flip` of the mirrored input, both (N, 1, h, w) ->
+/// `m_hat d + m d_hat + (1 - m - m_hat) (d + d_hat) / 2`, with `d_hat` = `d_flip` mirrored back,
+/// `m` = [`flip_mask`] and `m_hat` the mirrored mask. The masks are uploaded once per device.
+pub fn fuse_flipped(d: &Tensor, d_flip: &Tensor) -> Result<Tensor> {
+    let w = d.dim(3);
+    let dev = d.device();
+    let mask = |mirrored: bool| {
+        dev.cached(&format!("flip mask {w} mirrored {mirrored}"), || {
+            let mut m = flip_mask(w);
+            if mirrored {
+                m.reverse();
+            }
+            Tensor::from_slice(dev, &m, &[1, 1, 1, w])
+        })
+    };
+    let (m, m_hat) = (mask(false)?, mask(true)?);
+    let d_hat = d_flip.flip(3);
+    let rest = m.add(&m_hat).affine(-0.5, 0.5); // (1 - m - m_hat) / 2
+    Ok(m_hat
+        .mul(d)
+        .add(&m.mul(&d_hat))
+        .add(&rest.mul(&d.add(&d_hat))))
 }
 
 #[cfg(test)]
@@ -270,16 +276,5 @@ mod tests {
         );
         let same = resize_bilinear(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0], 3, 2, 3, 2);
         assert_eq!(same, [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
-    }
-
-    #[test]
-    fn flip_fusion_is_the_mean_inside_and_one_sided_at_the_borders() {
-        let w = 41;
-        let d = vec![1.0; w];
-        let d_flip = vec![3.0; w];
-        let out = post_process_inv_depth(&d, &d_flip, w, 1);
-        assert_eq!(out[0], 3.0, "left border takes the flipped prediction");
-        assert_eq!(out[w - 1], 1.0, "right border takes the plain prediction");
-        assert_eq!(out[w / 2], 2.0);
     }
 }

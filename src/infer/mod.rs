@@ -6,8 +6,9 @@
 //!  -> test-time preprocessing (Pipeline: denoise, then equalise), per view
 //!  -> fit: region (whole image or centred crop), Lanczos-3 to the model input h x w (multiples of 14)
 //!  -> DINO-SD forward, (6, 3, h, w) in [0, 1] -> disparity (6, 1, h, w)      [+ the 6 mirrored views]
-//!  -> [flip TTA] PackNet post_process_inv_depth of plain and mirrored disparity
-//!  -> depth = 1 / (1/max + (1/min - 1/max) disp) -> bilinear back to the region, 0 outside it
+//!  -> [flip TTA] PackNet post_process_inv_depth of plain and mirrored disparity   (on the device)
+//!  -> depth = 1 / (1/max + (1/min - 1/max) disp)                                  (on the device)
+//!  -> one readback, bilinear back to the region, 0 outside it
 //! ```
 //!
 //! [`Predictor`] holds no global state; several can share one [`Device`]. It is `Send + Sync`: move
@@ -167,28 +168,21 @@ impl Predictor {
             .iter()
             .map(|v| fit::to_model_input(&self.pipeline.apply(v), region, (mh, mw)))
             .collect();
-        let disp = self.disparity(&inputs)?;
-        let (lo, hi) = (self.model.cfg.min_depth, self.model.cfg.max_depth);
-        let (a, b) = (1.0 / hi, 1.0 / lo - 1.0 / hi);
-        Ok(disp
+        let depth = self.depth(&inputs)?;
+        Ok(depth
             .chunks_exact(mh * mw)
             .map(|d| {
-                // disp_to_depth (model::dinosd) on the host, after the fusion.
-                let depth: Vec<f32> = d.iter().map(|&x| 1.0 / (a + b * x)).collect();
-                let inside = fit::resize_bilinear(
-                    &depth,
-                    mw,
-                    mh,
-                    region.width as usize,
-                    region.height as usize,
-                );
+                let inside =
+                    fit::resize_bilinear(d, mw, mh, region.width as usize, region.height as usize);
                 paste(inside, region, width, height)
             })
             .collect())
     }
 
-    /// Model-size views (6, h, w) -> fused disparity, six row-major (h, w) maps back to back.
-    fn disparity(&self, inputs: &[RgbImage]) -> Result<Vec<f32>> {
+    /// Model-size views (6, h, w) -> depth in metres, six row-major (h, w) maps back to back:
+    /// the disparity (fused with the mirrored views' under flip TTA) turned into depth on the
+    /// device (`DinoSd::depth`), one readback.
+    fn depth(&self, inputs: &[RgbImage]) -> Result<Vec<f32>> {
         let (h, w) = (inputs[0].height() as usize, inputs[0].width() as usize);
         let mut px = Vec::with_capacity(2 * VIEWS * 3 * h * w);
         to_chw(inputs, &mut px);
@@ -202,16 +196,12 @@ impl Predictor {
         let n = px.len() / (3 * h * w);
         let _guard = no_grad();
         let x = Tensor::from_slice(&self.device, &px, &[n, 3, h, w])?;
-        let disp = self.model.forward(&x, false)?.to_vec()?;
-        if !self.flip_tta {
-            return Ok(disp);
-        }
-        let (plain, mirrored) = disp.split_at(VIEWS * h * w);
-        Ok(plain
-            .chunks_exact(h * w)
-            .zip(mirrored.chunks_exact(h * w))
-            .flat_map(|(d, f)| fit::post_process_inv_depth(d, f, w, h))
-            .collect())
+        let disp = self.model.forward(&x, false)?;
+        let disp = match self.flip_tta {
+            true => fit::fuse_flipped(&disp.slice(0, 0, VIEWS), &disp.slice(0, VIEWS, 2 * VIEWS))?,
+            false => disp,
+        };
+        self.model.depth(&disp).to_vec()
     }
 }
 
