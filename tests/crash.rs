@@ -7,7 +7,6 @@
 
 mod common;
 use common::*;
-use dino_sd::data::synth::{write_dataset, SynthConfig};
 use dino_sd::model::dinosd::DinoSdConfig;
 use dino_sd::train::config::DataSource;
 use dino_sd::train::TrainConfig;
@@ -24,22 +23,11 @@ fn bin() -> Command {
 }
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("dino-sd-crash-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    scratch_dir("crash", name)
 }
 
-/// A small synthetic dataset (56x42 views) under `root`.
 fn dataset(root: &Path) -> PathBuf {
-    let data = root.join("data");
-    let sc = SynthConfig {
-        width: 56,
-        height: 42,
-        ..SynthConfig::new(4)
-    };
-    write_dataset(&sc, &data, 5, Default::default()).unwrap();
-    data
+    small_dataset(root)
 }
 
 /// A training config of the tiny model writing to `out`, checkpointing after every step.

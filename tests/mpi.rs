@@ -26,7 +26,6 @@ fn a_build_without_mpi_refuses_to_run_as_one_of_several_ranks() {
 #[cfg(feature = "mpi")]
 mod with_mpi {
     use super::common::*;
-    use dino_sd::data::synth::{write_dataset, SynthConfig};
     use dino_sd::model::dinosd::DinoSdConfig;
     use dino_sd::train::config::DataSource;
     use dino_sd::train::TrainConfig;
@@ -67,22 +66,11 @@ mod with_mpi {
     }
 
     fn tmp(name: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("dino-sd-mpi-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d).unwrap();
-        d
+        scratch_dir("mpi", name)
     }
 
-    /// 5 synthetic samples (56x42 views), 4 of them in the train split.
     fn dataset(root: &Path) -> PathBuf {
-        let data = root.join("data");
-        let sc = SynthConfig {
-            width: 56,
-            height: 42,
-            ..SynthConfig::new(4)
-        };
-        write_dataset(&sc, &data, 5, Default::default()).unwrap();
-        data
+        small_dataset(root)
     }
 
     /// The tiny model, 1 sample per micro-batch, 2 micro-batches per step, AugMix on.

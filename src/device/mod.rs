@@ -393,7 +393,9 @@ impl Device {
 
     /// The value cached under `key`, made by `make` the first time (a constant tensor, an
     /// interpolation table): what a model would otherwise upload on every forward pass. Keys name
-    /// the value and everything it depends on (shape, mode, sizes).
+    /// the value and everything it depends on (shape, mode, sizes). A value must not hold this
+    /// device (a `Tensor` does; `Tensor::constant` caches its data without it), or the device
+    /// would keep itself alive.
     pub fn cached<T: std::any::Any + Send + Sync>(
         &self,
         key: &str,

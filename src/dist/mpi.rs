@@ -103,6 +103,20 @@ impl Mpi {
     }
 }
 
+impl Mpi {
+    /// `data` replaced by its element-wise sum over the ranks (`MPI_Iallreduce`, timed).
+    fn sum<T: mpi::datatype::Equivalence + Copy>(&self, what: &str, data: &mut [T]) -> Result<()> {
+        let send = data.to_vec();
+        let world = self.world();
+        mpi::request::scope(|scope| {
+            let req =
+                world.immediate_all_reduce_into(scope, &send[..], data, SystemOperation::sum());
+            self.wait(what, &world, req);
+        });
+        Ok(())
+    }
+}
+
 impl Collective for Mpi {
     fn rank(&self) -> usize {
         self.rank
@@ -112,25 +126,11 @@ impl Collective for Mpi {
     }
 
     fn all_reduce_sum(&self, what: &str, data: &mut [f32]) -> Result<()> {
-        let send = data.to_vec();
-        let world = self.world();
-        mpi::request::scope(|scope| {
-            let req =
-                world.immediate_all_reduce_into(scope, &send[..], data, SystemOperation::sum());
-            self.wait(what, &world, req);
-        });
-        Ok(())
+        self.sum(what, data)
     }
 
     fn all_reduce_sum_f64(&self, what: &str, data: &mut [f64]) -> Result<()> {
-        let send = data.to_vec();
-        let world = self.world();
-        mpi::request::scope(|scope| {
-            let req =
-                world.immediate_all_reduce_into(scope, &send[..], data, SystemOperation::sum());
-            self.wait(what, &world, req);
-        });
-        Ok(())
+        self.sum(what, data)
     }
 
     fn all_gather_u64(&self, what: &str, value: u64) -> Result<Vec<u64>> {

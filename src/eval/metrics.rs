@@ -44,17 +44,16 @@ impl DepthMetrics {
     /// The seven metrics as Markdown table cells, "AbsRel | SqRel | RMSE | RMSElog | a1 | a2 |
     /// a3", with `digits` decimals (RMSE, in metres, with 3).
     pub fn table_cells(&self, digits: usize) -> String {
-        format!(
-            "{:.d$} | {:.d$} | {:.3} | {:.d$} | {:.d$} | {:.d$} | {:.d$}",
-            self.abs_rel,
-            self.sq_rel,
-            self.rmse,
-            self.rmse_log,
-            self.a1,
-            self.a2,
-            self.a3,
-            d = digits
-        )
+        let cells: Vec<String> = self
+            .fields()
+            .iter()
+            .enumerate()
+            .map(|(i, v)| match i {
+                2 => format!("{v:.3}"),
+                _ => format!("{v:.digits$}"),
+            })
+            .collect();
+        cells.join(" | ")
     }
 
     /// RoboDepth's main indicator `DEE_2 = (abs_rel - a1 + 1) / 2` (RoboDepth README, "Metrics").

@@ -183,7 +183,7 @@ pub fn fuse_flipped(d: &Tensor, d_flip: &Tensor) -> Result<Tensor> {
     let w = d.dim(3);
     let dev = d.device();
     let mask = |mirrored: bool| {
-        dev.cached(&format!("flip mask {w} mirrored {mirrored}"), || {
+        Tensor::constant(dev, &format!("flip mask {w} mirrored {mirrored}"), || {
             let mut m = flip_mask(w);
             if mirrored {
                 m.reverse();

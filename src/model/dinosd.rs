@@ -262,7 +262,7 @@ impl DinoSd {
             let dev = pixels.device();
             // Uploaded once per device.
             let stat = |name: &str, v: [f32; 3]| {
-                dev.cached(name, || Tensor::from_slice(dev, &v, &[1, 3, 1, 1]))
+                Tensor::constant(dev, name, || Tensor::from_slice(dev, &v, &[1, 3, 1, 1]))
             };
             let mean = stat("imagenet mean", IMAGENET_MEAN)?;
             let std = stat("imagenet std", IMAGENET_STD)?;

@@ -129,23 +129,21 @@ fn untokens(t: &Tensor, h: usize, w: usize) -> Tensor {
 
 /// Indices of each view's previous and next neighbour on the b-major view axis.
 fn neighbours(dev: &Device, n: usize, step: usize) -> Result<Tensor> {
-    let t = dev.cached(&format!("mdpt neighbours {n} +{step}"), || {
+    Tensor::constant(dev, &format!("mdpt neighbours {n} +{step}"), || {
         let idx: Vec<f32> = (0..n)
             .map(|i| ((i / VIEWS) * VIEWS + (i % VIEWS + step) % VIEWS) as f32)
             .collect();
         Tensor::from_slice(dev, &idx, &[n])
-    })?;
-    Ok((*t).clone())
+    })
 }
 
 /// `sine_position(h, w, c)` repeated `views` times, as a [1, views * h * w, c] tensor uploaded
 /// once per device.
 fn sine_tensor(dev: &Device, h: usize, w: usize, c: usize, views: usize) -> Result<Tensor> {
-    let t = dev.cached(&format!("mdpt sine {h}x{w}x{c} x{views}"), || {
+    Tensor::constant(dev, &format!("mdpt sine {h}x{w}x{c} x{views}"), || {
         let pos = sine_position(h, w, c).repeat(views);
         Tensor::from_slice(dev, &pos, &[1, views * h * w, c])
-    })?;
-    Ok((*t).clone())
+    })
 }
 
 /// DETR's PositionEmbeddingSine (normalize False, temperature 1e4) for an H x W map: (H*W, C), the

@@ -68,8 +68,9 @@ pub struct ResampleTable {
     pub(crate) in_len: usize,
     pub(crate) out_len: usize,
     pub(crate) taps: usize,
-    /// (out_len, taps, 2): source index (as f32) and weight.
-    pub(crate) table: Tensor,
+    /// (out_len, taps, 2): source index (as f32) and weight (kept without its device handle, so
+    /// that tables may sit in the device's cache).
+    pub(crate) table: crate::tensor::Stored,
     /// The transposed table (None on a transposed table itself: it is not differentiated).
     pub(crate) adjoint: Option<Arc<ResampleTable>>,
 }

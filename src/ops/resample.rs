@@ -208,7 +208,7 @@ impl ResampleTable {
         adjoint: Option<Arc<ResampleTable>>,
     ) -> Result<Arc<Self>> {
         let flat: Vec<f32> = host.iter().flat_map(|&(i, w)| [i as f32, w]).collect();
-        let table = Tensor::from_slice(dev, &flat, &[out_len, taps, 2])?;
+        let table = Tensor::from_slice(dev, &flat, &[out_len, taps, 2])?.stored()?;
         Ok(Arc::new(ResampleTable {
             in_len,
             out_len,
@@ -327,8 +327,7 @@ pub(crate) fn encode_resample(
     if m * t.out_len == 0 {
         return Ok(());
     }
-    let table = &t.table;
-    table.realize()?;
+    let table = &t.table.tensor(x.device());
     let chunks = m.div_ceil(64 * RESAMPLE_PER_THREAD);
     let p = Params::default()
         .u(m)

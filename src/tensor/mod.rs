@@ -270,6 +270,27 @@ impl Drop for SaveF16Guard {
 #[derive(Clone)]
 pub struct Tensor(pub(crate) Arc<Node>);
 
+/// A realized tensor's storage and layout without the device handle a `Tensor` carries: what a
+/// device's own cache may hold (a `Tensor` there would keep its device alive through itself).
+/// `tensor` gives it back a handle, as a fresh leaf that requires no gradient.
+#[derive(Clone)]
+pub(crate) struct Stored {
+    storage: Arc<Storage>,
+    layout: Layout,
+}
+
+impl std::fmt::Debug for Stored {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Stored{:?}", self.layout.shape)
+    }
+}
+
+impl Stored {
+    pub(crate) fn tensor(&self, dev: &Device) -> Tensor {
+        Tensor::with_meta(dev, self.layout.clone(), self.storage.clone(), false, None)
+    }
+}
+
 impl std::fmt::Debug for Tensor {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "Tensor#{}{:?}", self.0.meta.id, self.shape())
@@ -340,6 +361,27 @@ impl Tensor {
             vec![],
             shape,
         )
+    }
+
+    /// The tensor cached under `key` on its device (`Device::cached`), made by `make` the first
+    /// time: a constant a model would otherwise upload on every forward pass. The cache keeps the
+    /// data without the device handle (`Stored`), so it does not keep the device alive.
+    pub fn constant(
+        dev: &Device,
+        key: &str,
+        make: impl FnOnce() -> Result<Tensor>,
+    ) -> Result<Tensor> {
+        let stored = dev.cached(key, || make()?.stored())?;
+        Ok(stored.tensor(dev))
+    }
+
+    /// This realized tensor's data and layout without its device handle (see `Stored`).
+    pub(crate) fn stored(&self) -> Result<Stored> {
+        self.realize()?;
+        Ok(Stored {
+            storage: self.0.storage.clone(),
+            layout: self.0.layout.clone(),
+        })
     }
 
     pub(crate) fn ready(dev: &Device, buf: PooledBuffer, shape: &[usize]) -> Tensor {

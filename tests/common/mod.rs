@@ -303,3 +303,24 @@ pub fn train_tiny_checkpoint(
     tr.step(&data).unwrap();
     tr.save(path).unwrap();
 }
+
+/// A fresh scratch folder for one test: `<tmp>/dino-sd-<group>-<pid>-<name>`.
+pub fn scratch_dir(group: &str, name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("dino-sd-{group}-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A small synthetic dataset under `root/data`: 5 samples of 56x42 views (4 train, 1 val).
+pub fn small_dataset(root: &std::path::Path) -> std::path::PathBuf {
+    use dino_sd::data::synth::{write_dataset, SynthConfig};
+    let data = root.join("data");
+    let sc = SynthConfig {
+        width: 56,
+        height: 42,
+        ..SynthConfig::new(4)
+    };
+    write_dataset(&sc, &data, 5, Default::default()).unwrap();
+    data
+}
