@@ -118,9 +118,7 @@ fn eval(dev: Device, a: EvalArgs) -> Result<()> {
         seed: a.seed,
     };
     // In an mpirun job each rank scores every size-th sample.
-    let mine = (comm.rank()..data.tokens.len())
-        .step_by(comm.size())
-        .count();
+    let mine = dino_sd::dist::rank_share(data.tokens.len(), comm.rank(), comm.size()).len();
     let total = ((conditions.len() + 1) * mine) as u64;
     let bar = super::progress::bar(total, "eval", lead);
     let (_, report) = run_suite(&pred, &data, &conditions, &opts, baseline.as_ref(), |l| {

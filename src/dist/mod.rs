@@ -112,10 +112,11 @@ pub fn micro_batch(
         .collect()
 }
 
-/// The micro-batches of a step that rank `rank` of `size` computes: `rank`, `rank + size`, ...
-/// Their union over the ranks is `0..micro_batches`, each exactly once.
-pub fn rank_micro_batches(micro_batches: usize, rank: usize, size: usize) -> Vec<usize> {
-    (rank..micro_batches).step_by(size.max(1)).collect()
+/// The share of `count` items (a step's micro-batches, an evaluation's samples) that rank `rank`
+/// of `size` takes: `rank`, `rank + size`, ... Their union over the ranks is `0..count`, each
+/// exactly once.
+pub fn rank_share(count: usize, rank: usize, size: usize) -> Vec<usize> {
+    (rank..count).step_by(size.max(1)).collect()
 }
 
 /// FNV-1a over the bytes of `values` (the weight check between ranks compares these).
@@ -145,7 +146,7 @@ mod tests {
             let steps = (3 * len).div_ceil(per * accum) as u64;
             for t in 0..steps {
                 for rank in 0..size {
-                    for m in rank_micro_batches(accum, rank, size) {
+                    for m in rank_share(accum, rank, size) {
                         for (g, i) in micro_batch(9, per, accum, len, t, m) {
                             if g < 3 * len as u64 {
                                 seen[(g / len as u64) as usize][i] += 1;
@@ -165,10 +166,10 @@ mod tests {
     fn epochs_differ_and_micro_batches_partition() {
         assert_ne!(epoch_order(1, 0, 50), epoch_order(1, 1, 50));
         assert_eq!(epoch_order(1, 2, 50), epoch_order(1, 2, 50));
-        let mut all: Vec<usize> = (0..3).flat_map(|r| rank_micro_batches(7, r, 3)).collect();
+        let mut all: Vec<usize> = (0..3).flat_map(|r| rank_share(7, r, 3)).collect();
         all.sort();
         assert_eq!(all, (0..7).collect::<Vec<_>>());
-        assert_eq!(rank_micro_batches(4, 1, 2), vec![1, 3]);
+        assert_eq!(rank_share(4, 1, 2), vec![1, 3]);
     }
 
     #[test]

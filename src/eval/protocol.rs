@@ -129,7 +129,7 @@ pub fn evaluate_condition(
     let mut note = String::new();
     // In a data-parallel group each rank scores every size-th sample and the sums are reduced.
     let comm = pred.device.collective();
-    for i in (comm.rank()..data.tokens.len()).step_by(comm.size()) {
+    for i in crate::dist::rank_share(data.tokens.len(), comm.rank(), comm.size()) {
         let (sample, views) = prepare_views(data, i, cond, opts)?;
         let depths = pred.predict(&views)?;
         let (w, h) = (depths[0].width, depths[0].height);

@@ -234,7 +234,7 @@ impl Trainer {
 
     /// One optimisation step over `grad_accum` micro-batches. In a data-parallel group
     /// ([`Device::collective`]) each rank computes its share of the micro-batches
-    /// ([`dist::rank_micro_batches`]) and the ranks sum their gradients and loss terms before the
+    /// ([`dist::rank_share`]) and the ranks sum their gradients and loss terms before the
     /// optimizer step, so every rank applies the same update: the run's weights do not depend on
     /// the number of ranks.
     pub fn step(&mut self, src: &dyn SurroundSource) -> Result<StepOutcome> {
@@ -253,7 +253,7 @@ impl Trainer {
         }
         let mut terms = [0f32; 4];
         self.opt.zero_grad();
-        for micro in dist::rank_micro_batches(accum, comm.rank(), comm.size()) {
+        for micro in dist::rank_share(accum, comm.rank(), comm.size()) {
             let (px, gt, n) = self.batch(src, t, micro)?;
             self.input_size = Some([px.dim(2), px.dim(3)]);
             let (total, parts) = self.loss(&px, &gt, n)?;
