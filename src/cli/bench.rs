@@ -145,7 +145,7 @@ fn exchange(
     iters: usize,
     json: bool,
 ) -> Result<()> {
-    let dev = super::ranks::device(600.0)?;
+    let dev = super::ranks::device(dino_sd::dist::DEFAULT_TIMEOUT_S)?;
     super::ranks::or_abort(&dev, || {
         let comm = dev.collective();
         if comm.size() == 1 {

@@ -23,10 +23,10 @@ pub struct TrainArgs {
     pub print_config: bool,
     /// Under mpirun: stop the whole job when a rank waits longer than this for the others in an
     /// exchange (a rank died or hangs).
-    #[arg(long, default_value_t = 600.0, value_name = "SECONDS")]
+    #[arg(long, default_value_t = dino_sd::dist::DEFAULT_TIMEOUT_S, value_name = "SECONDS")]
     pub collective_timeout: f64,
     /// Under mpirun: compare the ranks' weights every this many steps (0: never).
-    #[arg(long, default_value_t = 50, value_name = "STEPS")]
+    #[arg(long, default_value_t = dino_sd::train::DEFAULT_CHECK_EVERY, value_name = "STEPS")]
     pub check_every: u64,
 }
 

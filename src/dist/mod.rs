@@ -35,6 +35,10 @@ pub trait Collective: Send + Sync {
     fn abort(&self, code: i32) -> !;
 }
 
+/// How long a rank waits in an exchange before it stops the job (`--collective-timeout`): long
+/// enough for the unevenness of real steps.
+pub const DEFAULT_TIMEOUT_S: f64 = 600.0;
+
 /// The group of one process: every exchange returns its input.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Solo;

@@ -27,6 +27,9 @@ pub use config::{Recipe, TrainConfig};
 use std::io::Write;
 use std::path::Path;
 
+/// How often ranks compare their weights by default (`Trainer::check_every`).
+pub const DEFAULT_CHECK_EVERY: u64 = 50;
+
 /// The loss terms of one step.
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
 pub struct StepLoss {
@@ -93,7 +96,7 @@ impl Trainer {
             skipped_total: 0,
             skipped_in_row: 0,
             input_size: None,
-            check_every: 50,
+            check_every: DEFAULT_CHECK_EVERY,
             last_exchange_s: None,
             dev: dev.clone(),
         })
