@@ -15,7 +15,7 @@ use crate::eval::protocol::{run_suite, Condition, ProtocolOptions, SuiteRow};
 use crate::infer::Predictor;
 use crate::model::mdpt::AttentionMode;
 use crate::progress::Progress;
-use crate::train::config::DataSource;
+use crate::config::DataSource;
 use crate::train::{build_model, run_steps, TrainConfig, Trainer};
 use crate::Device;
 use serde::Serialize;

@@ -11,7 +11,7 @@ use crate::error::{Error, Result};
 use crate::model::dinosd::DinoSdConfig;
 use crate::nn::optim::AdamW;
 use crate::tensor::Tensor;
-use crate::train::config::TrainConfig;
+use crate::config::TrainConfig;
 use crate::weights::WeightStore;
 use safetensors::tensor::TensorView;
 use safetensors::Dtype;
@@ -47,16 +47,16 @@ impl Snapshot {
             tensors.extend(export(n, t)?);
         }
         if let Some(opt) = opt {
-            for s in &opt.states {
+            for s in opt.states() {
                 tensors.push((
-                    format!("optim.m.{}", s.name),
-                    s.m.shape().to_vec(),
-                    s.m.to_vec()?,
+                    format!("optim.m.{}", s.name()),
+                    s.m().shape().to_vec(),
+                    s.m().to_vec()?,
                 ));
                 tensors.push((
-                    format!("optim.v.{}", s.name),
-                    s.v.shape().to_vec(),
-                    s.v.to_vec()?,
+                    format!("optim.v.{}", s.name()),
+                    s.v().shape().to_vec(),
+                    s.v().to_vec()?,
                 ));
             }
         }
@@ -154,10 +154,10 @@ pub fn save(
 
 /// Restores the AdamW moments and step from a checkpoint.
 pub fn restore_optimizer(ws: &WeightStore, opt: &mut AdamW, step: u64) -> Result<()> {
-    for s in &opt.states {
-        s.m.write(&ws.host(&format!("optim.m.{}", s.name), s.m.shape())?)?;
-        s.v.write(&ws.host(&format!("optim.v.{}", s.name), s.v.shape())?)?;
+    for s in opt.states() {
+        s.m().write(&ws.host(&format!("optim.m.{}", s.name()), s.m().shape())?)?;
+        s.v().write(&ws.host(&format!("optim.v.{}", s.name()), s.v().shape())?)?;
     }
-    opt.step = step;
+    opt.set_steps_taken(step);
     Ok(())
 }

@@ -18,7 +18,7 @@ use crate::eval::report::{error_map, Grid, Report};
 use crate::infer::{InputSize, Predictor};
 use crate::model::dinosd::DinoSdConfig;
 use crate::progress::Progress;
-use crate::train::config::DataSource;
+use crate::config::DataSource;
 use crate::train::{build_model, run_steps, Recipe, StepLoss, TrainConfig, Trainer};
 use crate::viz::chart::Series;
 use crate::viz::{auto_range, colorize};

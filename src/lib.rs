@@ -108,6 +108,7 @@ pub mod autodiff;
 pub mod bench;
 pub mod checkpoint;
 pub mod conform;
+pub mod config;
 pub mod data;
 pub mod demo;
 pub mod device;

@@ -9,7 +9,7 @@ use dino_sd::data::corrupt::Kind;
 use dino_sd::data::synth::{write_dataset, SynthConfig};
 use dino_sd::eval::protocol::Condition;
 use dino_sd::model::dinosd::DinoSdConfig;
-use dino_sd::train::config::DataSource;
+use dino_sd::config::DataSource;
 use dino_sd::train::TrainConfig;
 
 #[test]

@@ -69,8 +69,8 @@ fn demo_writes_every_report_section_and_a_usable_checkpoint() {
     }
     // The checkpoint resumes training and loads for prediction.
     let mut tr = dino_sd::train::Trainer::resume(dev, &out.join("model.safetensors")).unwrap();
-    assert_eq!(tr.step, 4);
-    tr.cfg.steps = 5;
+    assert_eq!(tr.steps_taken(), 4);
+    tr.set_total_steps(5);
     let data =
         dino_sd::data::dataset::SurroundDataset::open(&out.join("data"), "train", None).unwrap();
     tr.step(&data).unwrap();

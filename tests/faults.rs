@@ -99,7 +99,7 @@ fn a_pool_budget_turns_an_oversized_step_into_an_error_and_loses_nothing() {
     println!("{msg}");
     assert!(msg.contains("DINO_SD_POOL_BUDGET_MIB"), "{msg}");
     assert!(dev.pool_stats().allocated_bytes <= budget);
-    assert_eq!(tr.step, 1, "a failed step must not count");
+    assert_eq!(tr.steps_taken(), 1, "a failed step must not count");
     assert_eq!(
         std::fs::read(&ckpt).unwrap(),
         saved,
@@ -113,7 +113,7 @@ fn a_pool_budget_turns_an_oversized_step_into_an_error_and_loses_nothing() {
     // Lifted, the same trainer takes the step it failed, as the checkpoint does.
     dev.set_pool_budget(None);
     let got = applied(tr.step(&data).unwrap());
-    assert_eq!(tr.step, 2);
+    assert_eq!(tr.steps_taken(), 2);
     assert!(
         (got.total - want.total).abs() <= 1e-6 * want.total.abs(),
         "after the failed step the loss is {}, from the checkpoint {}",

@@ -82,7 +82,7 @@ fn predictor_from_checkpoint_predicts_at_the_input_size() {
         "the training size is the default"
     );
     assert_eq!(
-        Trainer::resume(dev, ckpt).unwrap().input_size,
+        Trainer::resume(dev, ckpt).unwrap().input_size(),
         Some([TRAIN_H as usize, TRAIN_W as usize]),
         "resume keeps the recorded size"
     );

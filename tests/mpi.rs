@@ -27,7 +27,7 @@ fn a_build_without_mpi_refuses_to_run_as_one_of_several_ranks() {
 mod with_mpi {
     use super::common::*;
     use dino_sd::model::dinosd::DinoSdConfig;
-    use dino_sd::train::config::DataSource;
+    use dino_sd::config::DataSource;
     use dino_sd::train::TrainConfig;
     use std::path::{Path, PathBuf};
     use std::process::{Child, Command, Output, Stdio};

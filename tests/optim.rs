@@ -94,8 +94,8 @@ fn adamw_over_many_parameters_matches_a_loop_at_both_widths() {
                 );
             }
         }
-        for (i, s) in opt.states.iter().enumerate() {
-            let got_m = s.m.to_vec().unwrap();
+        for (i, s) in opt.states().iter().enumerate() {
+            let got_m = s.m().to_vec().unwrap();
             assert_close(
                 &format!("first moment {i}"),
                 &got_m,

@@ -20,7 +20,7 @@ use dino_sd::data::nuscenes_gt::{export_gt, ProjectRule};
 use dino_sd::data::sample::Camera;
 use dino_sd::data::synth::{write_dataset, SynthConfig, WriteOptions, VERSION};
 use dino_sd::infer::calib::RigCalib;
-use dino_sd::train::config::TrainConfig;
+use dino_sd::config::TrainConfig;
 use dino_sd::weights::WeightStore;
 use dino_sd::Error;
 use proptest::prelude::*;
@@ -2038,7 +2038,7 @@ fn config_usable(cfg: &TrainConfig) {
     ] {
         assert!(v.is_finite() && v >= 0.0, "{cfg:?}");
     }
-    if let Some(dino_sd::train::config::DataSource::Dir {
+    if let Some(dino_sd::config::DataSource::Dir {
         size: Some((w, h)), ..
     }) = &cfg.data
     {

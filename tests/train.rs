@@ -84,11 +84,11 @@ fn tiny_model_cuts_silog_five_times_within_200_steps() {
             break;
         }
     }
-    println!("SILog {first:.4} -> {best:.4} after {} steps", tr.step);
+    println!("SILog {first:.4} -> {best:.4} after {} steps", tr.steps_taken());
     assert!(
         best * 5.0 <= first,
         "SILog only went from {first} to {best} in {} steps",
-        tr.step
+        tr.steps_taken()
     );
 }
 
@@ -110,7 +110,7 @@ fn resume_reproduces_the_uninterrupted_run() {
     first.save(&ckpt).unwrap();
     drop(first);
     let mut resumed = Trainer::resume(dev, &ckpt).unwrap();
-    assert_eq!(resumed.step, n as u64);
+    assert_eq!(resumed.steps_taken(), n as u64);
     for (k, want) in losses.iter().enumerate().skip(n as usize) {
         let got = applied(resumed.step(&data).unwrap()).total;
         assert!(
@@ -137,7 +137,7 @@ fn non_finite_steps_are_skipped_then_stop_the_run() {
     let _ = tr.step(&good).unwrap();
     let second = tr.step(&good).unwrap();
     assert!(matches!(second, StepOutcome::Skipped), "{second:?}");
-    assert_eq!(tr.skipped_total, 1);
+    assert_eq!(tr.skipped().0, 1);
     let err = tr.step(&good).unwrap_err().to_string();
     assert!(
         err.contains("step 2") && err.contains("2 consecutive"),
@@ -145,7 +145,7 @@ fn non_finite_steps_are_skipped_then_stop_the_run() {
     );
     // The last good checkpoint still loads and trains.
     let mut again = Trainer::resume(dev, &ckpt).unwrap();
-    assert_eq!(again.step, 0);
+    assert_eq!(again.steps_taken(), 0);
     assert!(again.step(&good).is_ok());
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -170,7 +170,7 @@ fn failed_checkpoint_write_keeps_the_previous_checkpoint() {
         "the previous checkpoint changed"
     );
     let resumed = Trainer::resume(dev, &ckpt).unwrap();
-    assert_eq!(resumed.step, 1);
+    assert_eq!(resumed.steps_taken(), 1);
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -234,7 +234,7 @@ fn train_checkpoints_keep_the_published_names_and_layouts() {
         );
 
         // The engine's own parameter names and shapes are the checkpoint's: nothing converts.
-        for (_, pname, t) in tr.model.params() {
+        for (_, pname, t) in tr.model().params() {
             assert_eq!(
                 got.get(&pname),
                 Some(&t.shape().to_vec()),

@@ -98,7 +98,7 @@ pub fn soak(
             keep(sample_now(dev, "train", t), &mut out);
         }
     }
-    let predictor = Predictor::new(dev, tr.model);
+    let predictor = Predictor::new(dev, tr.into_model());
     let views = data.0[0].views.clone();
     for i in 1..=infer {
         predictor.predict(&views)?;

@@ -4,7 +4,7 @@
 use anyhow::{bail, Context, Result};
 use dino_sd::data::dataset::SurroundDataset;
 use dino_sd::data::source::SurroundSource;
-use dino_sd::train::config::DataSource;
+use dino_sd::config::DataSource;
 use dino_sd::train::{build_model, TrainConfig, Trainer};
 use dino_sd::Device;
 use std::path::PathBuf;
@@ -71,14 +71,14 @@ fn train(dev: &Device, args: &TrainArgs) -> Result<()> {
         }
         (None, None) => bail!("give --config FILE (TOML or JSON) or --resume CHECKPOINT"),
     };
-    let src = open_source(&tr.cfg)?;
-    if let Some(epochs) = tr.cfg.epochs {
+    let src = open_source(tr.config())?;
+    if let Some(epochs) = tr.config().epochs {
         // An epoch is one pass over the samples, samples_per_step x grad_accum of them a step.
-        let per_step = tr.cfg.samples_per_step * tr.cfg.grad_accum;
-        tr.cfg.steps = epochs * src.len().div_ceil(per_step) as u64;
+        let per_step = tr.config().samples_per_step * tr.config().grad_accum;
+        tr.set_total_steps(epochs * src.len().div_ceil(per_step) as u64);
     }
-    tr.check_every = args.check_every;
-    let out = tr.cfg.out.clone();
+    tr.set_check_every(args.check_every);
+    let out = tr.config().out.clone();
     // Rank 0 alone writes into the output folder.
     let _lock = match lead {
         true => Some(dino_sd::data::outdir::lock(&out, "train")?),
@@ -92,8 +92,8 @@ fn train(dev: &Device, args: &TrainArgs) -> Result<()> {
         };
         println!(
             "training {} steps from step {} on {} samples{ranks}; checkpoints to {}",
-            tr.cfg.steps,
-            tr.step,
+            tr.config().steps,
+            tr.steps_taken(),
             src.len(),
             ckpt.display()
         );
@@ -113,8 +113,8 @@ fn train(dev: &Device, args: &TrainArgs) -> Result<()> {
     println!(
         "saved {} (step {}, {} skipped steps)",
         model.display(),
-        tr.step,
-        tr.skipped_total
+        tr.steps_taken(),
+        tr.skipped().0
     );
     Ok(())
 }

@@ -44,7 +44,7 @@ pub struct Predictor {
     pub(crate) flip_tta: bool,
     /// The recipe the checkpoint was trained with, where it records one (its test-time pipeline
     /// is `Recipe::pipeline`).
-    pub(crate) recipe: Option<crate::train::Recipe>,
+    pub(crate) recipe: Option<crate::config::Recipe>,
 }
 
 /// Six views sharing one size, else the sample-validation errors listing every view
@@ -126,7 +126,7 @@ impl Predictor {
         self.flip_tta
     }
     /// The recipe the checkpoint was trained with (None for a model built in code).
-    pub fn recipe(&self) -> Option<crate::train::Recipe> {
+    pub fn recipe(&self) -> Option<crate::config::Recipe> {
         self.recipe
     }
 

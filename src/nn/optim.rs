@@ -25,21 +25,48 @@ impl Default for AdamWConfig {
     }
 }
 
+/// One parameter and its two moments.
 pub struct ParamState {
-    pub name: String,
-    pub group: usize,
-    pub param: Tensor,
-    pub m: Tensor,
-    pub v: Tensor,
+    name: String,
+    group: usize,
+    param: Tensor,
+    m: Tensor,
+    v: Tensor,
+}
+
+impl ParamState {
+    /// The parameter's checkpoint key.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Its learning-rate group (an index into the `lrs` of [`AdamW::step`]).
+    pub fn group(&self) -> usize {
+        self.group
+    }
+
+    pub fn param(&self) -> &Tensor {
+        &self.param
+    }
+
+    /// The first moment (PyTorch's `exp_avg`).
+    pub fn m(&self) -> &Tensor {
+        &self.m
+    }
+
+    /// The second moment (PyTorch's `exp_avg_sq`).
+    pub fn v(&self) -> &Tensor {
+        &self.v
+    }
 }
 
 pub struct AdamW {
-    pub cfg: AdamWConfig,
+    cfg: AdamWConfig,
     /// Base learning rate per group.
-    pub base_lr: Vec<f32>,
-    pub states: Vec<ParamState>,
+    base_lr: Vec<f32>,
+    states: Vec<ParamState>,
     /// Completed steps (bias corrections use step + 1).
-    pub step: u64,
+    step: u64,
 }
 
 impl AdamW {
@@ -72,6 +99,31 @@ impl AdamW {
             states,
             step: 0,
         })
+    }
+
+    pub fn config(&self) -> &AdamWConfig {
+        &self.cfg
+    }
+
+    /// The base learning rate of each group.
+    pub fn base_lr(&self) -> &[f32] {
+        &self.base_lr
+    }
+
+    /// Every parameter with its moments, in the order they were given.
+    pub fn states(&self) -> &[ParamState] {
+        &self.states
+    }
+
+    /// Steps applied so far (the next step's bias corrections use this + 1).
+    pub fn steps_taken(&self) -> u64 {
+        self.step
+    }
+
+    /// Sets the count of steps applied, for a run resumed from a checkpoint whose moments were
+    /// written into [`ParamState::m`] and [`ParamState::v`].
+    pub(crate) fn set_steps_taken(&mut self, step: u64) {
+        self.step = step;
     }
 
     /// One step with learning rate `lrs[group]`, from the gradients stored by `backward()`.

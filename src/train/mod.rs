@@ -7,7 +7,6 @@
 //! run resumed at step t sees exactly what the uninterrupted run saw.
 
 pub mod augment;
-pub mod config;
 
 use crate::checkpoint;
 use crate::data::augmix::AugMix;
@@ -22,12 +21,11 @@ use crate::nn::optim::{cosine_warm_restarts, AdamW, AdamWConfig};
 use crate::rng::Rng;
 use crate::tensor::{realize_all, Tensor};
 use crate::weights::WeightStore;
-use config::DataSource;
-pub use config::{Recipe, TrainConfig};
+pub use crate::config::{DataSource, Recipe, TrainConfig};
 use std::io::Write;
 use std::path::Path;
 
-/// How often ranks compare their weights by default (`Trainer::check_every`).
+/// How often ranks compare their weights by default (`Trainer::set_check_every`).
 pub const DEFAULT_CHECK_EVERY: u64 = 50;
 
 /// The loss terms of one step.
@@ -48,22 +46,79 @@ pub enum StepOutcome {
 }
 
 pub struct Trainer {
-    pub cfg: TrainConfig,
-    pub model: DinoSd,
-    pub opt: AdamW,
-    pub augmix: Option<AugMix>,
+    cfg: TrainConfig,
+    model: DinoSd,
+    opt: AdamW,
+    augmix: Option<AugMix>,
     /// Steps applied or skipped so far (the next step's index).
-    pub step: u64,
-    pub skipped_total: u64,
-    pub skipped_in_row: u32,
+    step: u64,
+    skipped_total: u64,
+    skipped_in_row: u32,
     /// (height, width) of the views of the latest batch, saved so that inference can default to
     /// the size the model was trained at.
-    pub input_size: Option<[usize; 2]>,
+    input_size: Option<[usize; 2]>,
     /// In a data-parallel group: compare the ranks' weights every this many steps (0: never).
-    pub check_every: u64,
+    check_every: u64,
     /// In a data-parallel group: the seconds the latest step's gradient exchange took.
-    pub last_exchange_s: Option<f64>,
+    last_exchange_s: Option<f64>,
     dev: Device,
+}
+
+/// What a trainer holds, read-only, and the few settings that may change between steps.
+impl Trainer {
+    pub fn config(&self) -> &TrainConfig {
+        &self.cfg
+    }
+
+    /// Sets the run's length in optimizer steps (the learning-rate schedule does not depend on
+    /// it): to extend a resumed run, or to size a run from a count of epochs.
+    pub fn set_total_steps(&mut self, steps: u64) {
+        self.cfg.steps = steps;
+    }
+
+    pub fn model(&self) -> &DinoSd {
+        &self.model
+    }
+
+    /// The trained model, for a [`crate::Predictor`].
+    pub fn into_model(self) -> DinoSd {
+        self.model
+    }
+
+    pub fn optimizer(&self) -> &AdamW {
+        &self.opt
+    }
+
+    /// The AugMix augmentation the steps draw from (`None` when the config turns it off).
+    pub fn augmix(&self) -> Option<&AugMix> {
+        self.augmix.as_ref()
+    }
+
+    /// Steps applied or skipped so far: the index of the next step.
+    pub fn steps_taken(&self) -> u64 {
+        self.step
+    }
+
+    /// Steps skipped for a non-finite loss or gradient, in all and in a row up to now.
+    pub fn skipped(&self) -> (u64, u32) {
+        (self.skipped_total, self.skipped_in_row)
+    }
+
+    /// (height, width) of the latest batch's views: the size inference defaults to.
+    pub fn input_size(&self) -> Option<[usize; 2]> {
+        self.input_size
+    }
+
+    /// In a data-parallel group: compare the ranks' weights every `steps` steps (0: never;
+    /// default [`DEFAULT_CHECK_EVERY`]).
+    pub fn set_check_every(&mut self, steps: u64) {
+        self.check_every = steps;
+    }
+
+    /// In a data-parallel group: the seconds the latest step's gradient exchange took.
+    pub fn last_exchange_s(&self) -> Option<f64> {
+        self.last_exchange_s
+    }
 }
 
 impl Trainer {
@@ -326,9 +381,9 @@ impl Trainer {
         let start = std::time::Instant::now();
         let grads: Vec<(Tensor, Tensor)> = self
             .opt
-            .states
+            .states()
             .iter()
-            .filter_map(|s| s.param.grad().map(|g| (s.param.clone(), g)))
+            .filter_map(|s| s.param().grad().map(|g| (s.param().clone(), g)))
             .collect();
         let gs: Vec<Tensor> = grads.iter().map(|(_, g)| g.clone()).collect();
         let groups = self.binding_groups(&gs);
@@ -381,7 +436,7 @@ impl Trainer {
     /// A hash of the weights and buffers (BatchNorm statistics), compared between the ranks; they
     /// apply identical updates, so any difference is a fault (a rank's device or data going wrong).
     fn check_ranks_agree(&self, comm: &dyn dist::Collective, t: u64) -> Result<()> {
-        let mut all: Vec<Tensor> = self.opt.states.iter().map(|s| s.param.clone()).collect();
+        let mut all: Vec<Tensor> = self.opt.states().iter().map(|s| s.param().clone()).collect();
         all.extend(self.model.buffers().into_iter().map(|(_, b)| b));
         let mut h = dist::FNV_OFFSET;
         for r in self.binding_groups(&all) {
@@ -407,9 +462,9 @@ impl Trainer {
     fn grads_finite(&self) -> Result<bool> {
         let grads: Vec<Tensor> = self
             .opt
-            .states
+            .states()
             .iter()
-            .filter_map(|s| s.param.grad())
+            .filter_map(|s| s.param().grad())
             .collect();
         crate::tensor::all_finite(&grads)
     }
@@ -419,7 +474,7 @@ impl Trainer {
         checkpoint::Meta {
             format: checkpoint::FORMAT,
             step: self.step,
-            optimizer_steps: self.opt.step,
+            optimizer_steps: self.opt.steps_taken(),
             skipped_total: self.skipped_total,
             rng: Some(self.step_rng(self.step).state()),
             train: self.cfg.clone(),
@@ -432,9 +487,9 @@ impl Trainer {
     pub fn save(&self, path: &std::path::Path) -> Result<()> {
         let params: Vec<(String, Tensor)> = self
             .opt
-            .states
+            .states()
             .iter()
-            .map(|s| (s.name.clone(), s.param.clone()))
+            .map(|s| (s.name().to_string(), s.param().clone()))
             .collect();
         let buffers = self.model.buffers();
         checkpoint::save(path, &params, &buffers, Some(&self.opt), &self.meta())

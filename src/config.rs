@@ -1,6 +1,7 @@
-//! Training configuration, read from TOML or JSON (`dino-sd train --config FILE`). The recipe
-//! chooses between the paper's text and the authors' code where they differ (runner_dinosd.py,
-//! augmentation/).
+//! A run's configuration, read from TOML or JSON (`dino-sd train --config FILE`) and stored in
+//! every checkpoint's metadata, so that training, inference and the checkpoint module share one
+//! definition of it. The recipe chooses between the paper's text and the authors' code where they
+//! differ (runner_dinosd.py, augmentation/).
 
 use crate::data::preprocess::{Denoise, Equalize, Pipeline};
 use crate::error::{Error, Result};
