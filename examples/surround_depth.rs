@@ -75,9 +75,13 @@ fn main() -> dino_sd::Result<()> {
         match trainer.step(&data)? {
             StepOutcome::Applied(l) => println!(
                 "step {}: loss {:.4} (SILog {:.4})",
-                trainer.steps_taken(), l.total, l.silog
+                trainer.steps_taken(),
+                l.total,
+                l.silog
             ),
-            StepOutcome::Skipped => println!("step {}: skipped (non-finite)", trainer.steps_taken()),
+            StepOutcome::Skipped => {
+                println!("step {}: skipped (non-finite)", trainer.steps_taken())
+            }
         }
     }
     let ckpt = std::env::temp_dir()

@@ -7,6 +7,7 @@
 //! and the table gives the mean over the corrupted conditions (over the clean one when no
 //! corruption is chosen), as the paper's Table 1 reports RoboDrive phase-2 AbsRel.
 
+use crate::config::DataSource;
 use crate::data::dataset::SurroundDataset;
 use crate::data::preprocess::{Denoise, Equalize, Pipeline};
 use crate::error::{Error, Result};
@@ -15,7 +16,6 @@ use crate::eval::protocol::{run_suite, Condition, ProtocolOptions, SuiteRow};
 use crate::infer::Predictor;
 use crate::model::mdpt::AttentionMode;
 use crate::progress::Progress;
-use crate::config::DataSource;
 use crate::train::{build_model, run_steps, TrainConfig, Trainer};
 use crate::Device;
 use serde::Serialize;

@@ -6,12 +6,12 @@
 //! and the training size. The file is written to a temporary name and renamed, so an interrupted
 //! write leaves the previous one.
 
+use crate::config::TrainConfig;
 use crate::data::io::write_atomic;
 use crate::error::{Error, Result};
 use crate::model::dinosd::DinoSdConfig;
 use crate::nn::optim::AdamW;
 use crate::tensor::Tensor;
-use crate::config::TrainConfig;
 use crate::weights::WeightStore;
 use safetensors::tensor::TensorView;
 use safetensors::Dtype;
@@ -155,8 +155,10 @@ pub fn save(
 /// Restores the AdamW moments and step from a checkpoint.
 pub fn restore_optimizer(ws: &WeightStore, opt: &mut AdamW, step: u64) -> Result<()> {
     for s in opt.states() {
-        s.m().write(&ws.host(&format!("optim.m.{}", s.name()), s.m().shape())?)?;
-        s.v().write(&ws.host(&format!("optim.v.{}", s.name()), s.v().shape())?)?;
+        s.m()
+            .write(&ws.host(&format!("optim.m.{}", s.name()), s.m().shape())?)?;
+        s.v()
+            .write(&ws.host(&format!("optim.v.{}", s.name()), s.v().shape())?)?;
     }
     opt.set_steps_taken(step);
     Ok(())

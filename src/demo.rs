@@ -4,6 +4,7 @@
 //! checkpoint `model.safetensors` (which `infer`, `eval` and `train --resume` accept).
 //! Deterministic under a seed; every file is written atomically.
 
+use crate::config::DataSource;
 use crate::data::corrupt::{corrupt, Kind};
 use crate::data::dataset::SurroundDataset;
 use crate::data::preprocess::Pipeline;
@@ -18,7 +19,6 @@ use crate::eval::report::{error_map, Grid, Report};
 use crate::infer::{InputSize, Predictor};
 use crate::model::dinosd::DinoSdConfig;
 use crate::progress::Progress;
-use crate::config::DataSource;
 use crate::train::{build_model, run_steps, Recipe, StepLoss, TrainConfig, Trainer};
 use crate::viz::chart::Series;
 use crate::viz::{auto_range, colorize};

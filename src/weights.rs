@@ -6,6 +6,10 @@
 //! - `DepthAnythingForDepthEstimation` (`backbone.` + the above, `neck.*`, `head.*`);
 //! - original / torch.hub / timm DINOv2 (`blocks.N.attn.qkv`, `ls1.gamma`, `pos_embed`, ...), with an
 //!   optional `pretrained.` prefix as in the original Depth Anything checkpoints.
+//!
+//! The maps only rename: every tensor keeps its stored layout (a fused `attn.qkv` stays fused, as
+//! `attention.attention.qkv`), and the store remembers each tensor's name in the file
+//! ([`WeightStore::file_name`]), so a model saves its parameters under the names it was loaded from.
 
 use crate::device::Device;
 use crate::error::{Error, Result};
@@ -19,6 +23,8 @@ pub struct WeightStore {
     pub path: String,
     tensors: HashMap<String, (Vec<usize>, Vec<f32>)>,
     pub metadata: HashMap<String, String>,
+    /// The file's name of every tensor whose key differs from it (canonical key -> file name).
+    file_names: HashMap<String, String>,
     /// Keys under these prefixes that the file lacks are freshly initialised (see `fresh_value`).
     fresh: Option<(Vec<String>, u64)>,
 }
@@ -296,6 +302,7 @@ impl WeightStore {
             path: file.display().to_string(),
             tensors: HashMap::new(),
             metadata: HashMap::new(),
+            file_names: HashMap::new(),
             fresh: None,
         };
         if file.extension().is_some_and(|e| e == "json") {
@@ -333,6 +340,7 @@ impl WeightStore {
             path: path.into(),
             tensors,
             metadata: HashMap::new(),
+            file_names: HashMap::new(),
             fresh: None,
         }
     }
@@ -343,6 +351,7 @@ impl WeightStore {
             path: "(fresh initialisation)".into(),
             tensors: HashMap::new(),
             metadata: HashMap::new(),
+            file_names: HashMap::new(),
             fresh: Some((vec![String::new()], seed)),
         }
     }
@@ -354,7 +363,18 @@ impl WeightStore {
             .into_iter()
             .map(|(k, v)| (format!("{prefix}{k}"), v))
             .collect();
+        self.file_names = self
+            .file_names
+            .into_iter()
+            .map(|(k, f)| (format!("{prefix}{k}"), format!("{prefix}{f}")))
+            .collect();
         self
+    }
+
+    /// The name the file gives the tensor of canonical key `key` (the key itself where the two
+    /// agree, and for keys the file lacks).
+    pub fn file_name<'a>(&'a self, key: &'a str) -> &'a str {
+        self.file_names.get(key).map_or(key, String::as_str)
     }
 
     /// Initialises keys under `prefixes` that the file lacks (new modules on top of a checkpoint).
@@ -422,12 +442,26 @@ impl WeightStore {
     fn canonicalize(&mut self) -> Result<()> {
         let old = std::mem::take(&mut self.tensors);
         for (k, v) in old {
-            for (nk, nv) in canonical(&k, v).map_err(|m| Error::BadFile {
+            let key = canonical(&k).map_err(|m| Error::BadFile {
                 path: self.path.clone(),
                 message: m,
-            })? {
-                self.tensors.insert(nk, nv);
+            })?;
+            if let Some(other) = self
+                .file_names
+                .get(&key)
+                .or(self.tensors.contains_key(&key).then_some(&key))
+            {
+                return Err(Error::BadFile {
+                    path: self.path.clone(),
+                    message: format!(
+                        "{k:?} and {other:?} are the same tensor ({key}) in two layouts; keep one"
+                    ),
+                });
             }
+            if key != k {
+                self.file_names.insert(key.clone(), k);
+            }
+            self.tensors.insert(key, v);
         }
         Ok(())
     }
@@ -470,10 +504,14 @@ fn shards(index: &Path) -> Result<Vec<PathBuf>> {
     Ok(files)
 }
 
-type Entry = (Vec<usize>, Vec<f32>);
+/// Whether `name`, a key of a DINO-SD checkpoint as stored, belongs to the DINOv2 encoder
+/// (`backbone.` in transformers' names, `pretrained.` in the original Depth Anything's).
+pub fn is_backbone_key(name: &str) -> bool {
+    name.starts_with("backbone.") || name.starts_with("pretrained.")
+}
 
-/// One stored tensor to one or more canonical ones.
-fn canonical(key: &str, v: Entry) -> std::result::Result<Vec<(String, Entry)>, String> {
+/// The canonical key of a stored tensor's name (a rename; the layout stays as stored).
+fn canonical(key: &str) -> std::result::Result<String, String> {
     // Original Depth Anything: `pretrained.` is the backbone.
     let (prefix, k) = if let Some(rest) = key.strip_prefix("pretrained.") {
         ("backbone.", rest)
@@ -482,7 +520,7 @@ fn canonical(key: &str, v: Entry) -> std::result::Result<Vec<(String, Entry)>, S
     } else {
         ("", key)
     };
-    let p = |s: String| format!("{prefix}{s}");
+    let p = |s: &str| format!("{prefix}{s}");
     // Newer transformers in-memory names.
     for (from, to) in [
         (".attention.q_proj.", ".attention.attention.query."),
@@ -492,34 +530,33 @@ fn canonical(key: &str, v: Entry) -> std::result::Result<Vec<(String, Entry)>, S
         (".mlp.down_proj.", ".mlp.weights_out."),
     ] {
         if k.contains(from) {
-            return Ok(vec![(p(k.replace(from, to)), v)]);
+            return Ok(p(&k.replace(from, to)));
         }
     }
-    let simple = |s: &str| Ok(vec![(p(s.to_string()), v.clone())]);
-    match k {
-        "cls_token" => return simple("embeddings.cls_token"),
-        "pos_embed" => return simple("embeddings.position_embeddings"),
-        "mask_token" => return simple("embeddings.mask_token"),
-        "register_tokens" => return simple("embeddings.register_tokens"),
-        "patch_embed.proj.weight" => {
-            return simple("embeddings.patch_embeddings.projection.weight")
-        }
-        "patch_embed.proj.bias" => return simple("embeddings.patch_embeddings.projection.bias"),
-        "norm.weight" => return simple("layernorm.weight"),
-        "norm.bias" => return simple("layernorm.bias"),
-        _ => {}
+    let top = match k {
+        "cls_token" => Some("embeddings.cls_token"),
+        "pos_embed" => Some("embeddings.position_embeddings"),
+        "mask_token" => Some("embeddings.mask_token"),
+        "register_tokens" => Some("embeddings.register_tokens"),
+        "patch_embed.proj.weight" => Some("embeddings.patch_embeddings.projection.weight"),
+        "patch_embed.proj.bias" => Some("embeddings.patch_embeddings.projection.bias"),
+        "norm.weight" => Some("layernorm.weight"),
+        "norm.bias" => Some("layernorm.bias"),
+        _ => None,
+    };
+    if let Some(t) = top {
+        return Ok(p(t));
     }
     let Some(rest) = k.strip_prefix("blocks.") else {
-        return Ok(vec![(p(k.to_string()), v)]);
+        return Ok(p(k));
     };
     let (n, tail) = rest
         .split_once('.')
         .ok_or_else(|| format!("unrecognised key {key:?}"))?;
-    let base = format!("encoder.layer.{n}.");
     let renamed = match tail {
-        "attn.qkv.weight" | "attn.qkv.bias" => {
-            return split_qkv(&p(base), tail.ends_with("weight"), v)
-        }
+        // The fused [3D, D] projection keeps its layout under the attention's path.
+        "attn.qkv.weight" => "attention.attention.qkv.weight",
+        "attn.qkv.bias" => "attention.attention.qkv.bias",
         "mlp.w12.weight" => "mlp.weights_in.weight",
         "mlp.w12.bias" => "mlp.weights_in.bias",
         "mlp.w3.weight" => "mlp.weights_out.weight",
@@ -530,40 +567,7 @@ fn canonical(key: &str, v: Entry) -> std::result::Result<Vec<(String, Entry)>, S
         "ls2.gamma" => "layer_scale2.lambda1",
         other => other, // norm1.*, norm2.*, mlp.fc1.*, mlp.fc2.* keep their names
     };
-    Ok(vec![(p(format!("{base}{renamed}")), v)])
-}
-
-/// The fused [3D, D] qkv projection as separate query, key and value (rows 0..D, D..2D, 2D..3D).
-fn split_qkv(
-    base: &str,
-    weight: bool,
-    (shape, data): Entry,
-) -> std::result::Result<Vec<(String, Entry)>, String> {
-    let Some(&rows) = shape.first() else {
-        return Err(format!(
-            "{base}attn.qkv is a scalar; a fused qkv projection has shape [3D, D] (weight) or [3D] (bias)"
-        ));
-    };
-    if rows % 3 != 0 {
-        return Err(format!(
-            "{base}attn.qkv has {rows} rows, not a multiple of 3"
-        ));
-    }
-    let d = rows / 3;
-    let per = data.len() / 3;
-    let suffix = if weight { "weight" } else { "bias" };
-    let mut s = shape.clone();
-    s[0] = d;
-    Ok(["query", "key", "value"]
-        .iter()
-        .enumerate()
-        .map(|(i, n)| {
-            (
-                format!("{base}attention.attention.{n}.{suffix}"),
-                (s.clone(), data[i * per..(i + 1) * per].to_vec()),
-            )
-        })
-        .collect())
+    Ok(p(&format!("encoder.layer.{n}.{renamed}")))
 }
 
 /// Levenshtein distance over bytes.
@@ -588,34 +592,55 @@ mod tests {
 
     #[test]
     fn original_names_map_to_hub_names() {
-        let v = |n: usize| (vec![n], vec![0.0; n]);
+        let c = |k: &str| canonical(k).unwrap();
+        assert_eq!(c("pos_embed"), "embeddings.position_embeddings");
         assert_eq!(
-            canonical("pos_embed", v(1)).unwrap()[0].0,
-            "embeddings.position_embeddings"
-        );
-        assert_eq!(
-            canonical("blocks.3.ls1.gamma", v(1)).unwrap()[0].0,
+            c("blocks.3.ls1.gamma"),
             "encoder.layer.3.layer_scale1.lambda1"
         );
         assert_eq!(
-            canonical("pretrained.blocks.0.mlp.fc1.bias", v(1)).unwrap()[0].0,
+            c("pretrained.blocks.0.mlp.fc1.bias"),
             "backbone.encoder.layer.0.mlp.fc1.bias"
         );
         assert_eq!(
-            canonical("backbone.encoder.layer.1.attention.q_proj.weight", v(1)).unwrap()[0].0,
+            c("backbone.encoder.layer.1.attention.q_proj.weight"),
             "backbone.encoder.layer.1.attention.attention.query.weight"
         );
-        let qkv = canonical(
-            "blocks.2.attn.qkv.bias",
-            (vec![6], vec![1., 2., 3., 4., 5., 6.]),
-        )
-        .unwrap();
-        assert_eq!(qkv[1].0, "encoder.layer.2.attention.attention.key.bias");
-        assert_eq!(qkv[2].1 .1, vec![5.0, 6.0]);
         assert_eq!(
-            canonical("neck.convs.0.weight", v(1)).unwrap()[0].0,
-            "neck.convs.0.weight"
+            c("blocks.2.attn.qkv.bias"),
+            "encoder.layer.2.attention.attention.qkv.bias"
         );
+        assert_eq!(c("neck.convs.0.weight"), "neck.convs.0.weight");
+        assert!(is_backbone_key("pretrained.blocks.0.norm1.weight"));
+        assert!(!is_backbone_key("neck.convs.0.weight"));
+    }
+
+    /// The store answers in canonical keys and remembers the file's names, prefixes included.
+    #[test]
+    fn file_names_survive_canonical_keys_and_prefixes() {
+        let one = || (vec![1], vec![0.0]);
+        let tensors = [("blocks.0.attn.qkv.weight", one()), ("neck.x", one())]
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v))
+            .collect();
+        let mut ws = WeightStore::from_map("t", tensors);
+        ws.canonicalize().unwrap();
+        let ws = ws.with_prefix("backbone.");
+        let key = "backbone.encoder.layer.0.attention.attention.qkv.weight";
+        assert!(ws.contains(key));
+        assert_eq!(ws.file_name(key), "backbone.blocks.0.attn.qkv.weight");
+        assert_eq!(ws.file_name("backbone.neck.x"), "backbone.neck.x");
+        let twice = [
+            ("pos_embed", one()),
+            ("embeddings.position_embeddings", one()),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect();
+        let e = WeightStore::from_map("t", twice)
+            .canonicalize()
+            .unwrap_err();
+        assert!(e.to_string().contains("two layouts"), "{e}");
     }
 
     #[test]

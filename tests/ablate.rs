@@ -5,11 +5,11 @@
 mod common;
 use common::*;
 use dino_sd::ablate::{run, AblateOptions, ROWS};
+use dino_sd::config::DataSource;
 use dino_sd::data::corrupt::Kind;
 use dino_sd::data::synth::{write_dataset, SynthConfig};
 use dino_sd::eval::protocol::Condition;
 use dino_sd::model::dinosd::DinoSdConfig;
-use dino_sd::config::DataSource;
 use dino_sd::train::TrainConfig;
 
 #[test]

@@ -7,8 +7,8 @@
 
 mod common;
 use common::*;
-use dino_sd::model::dinosd::DinoSdConfig;
 use dino_sd::config::DataSource;
+use dino_sd::model::dinosd::DinoSdConfig;
 use dino_sd::train::TrainConfig;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};

@@ -26,8 +26,8 @@ fn a_build_without_mpi_refuses_to_run_as_one_of_several_ranks() {
 #[cfg(feature = "mpi")]
 mod with_mpi {
     use super::common::*;
-    use dino_sd::model::dinosd::DinoSdConfig;
     use dino_sd::config::DataSource;
+    use dino_sd::model::dinosd::DinoSdConfig;
     use dino_sd::train::TrainConfig;
     use std::path::{Path, PathBuf};
     use std::process::{Child, Command, Output, Stdio};

@@ -13,6 +13,7 @@
 //! The proptest seed is fixed so that runs repeat; `PROPTEST_RNG_SEED=N` explores other inputs and
 //! `PROPTEST_CASES=N` runs N cases per property instead of 256.
 
+use dino_sd::config::TrainConfig;
 use dino_sd::data::dataset::SurroundDataset;
 use dino_sd::data::io::{image_size, npy_bytes, read_npy, read_rgb, MAX_IMAGE_PIXELS};
 use dino_sd::data::nuscenes::{pcd_bin_bytes, read_depth, read_pcd_bin, NuScenes};
@@ -20,7 +21,6 @@ use dino_sd::data::nuscenes_gt::{export_gt, ProjectRule};
 use dino_sd::data::sample::Camera;
 use dino_sd::data::synth::{write_dataset, SynthConfig, WriteOptions, VERSION};
 use dino_sd::infer::calib::RigCalib;
-use dino_sd::config::TrainConfig;
 use dino_sd::weights::WeightStore;
 use dino_sd::Error;
 use proptest::prelude::*;

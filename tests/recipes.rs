@@ -4,9 +4,9 @@
 
 mod common;
 use common::*;
+use dino_sd::config::DataSource;
 use dino_sd::data::source::{InMemory, TrainSample};
 use dino_sd::model::mdpt::AttentionMode;
-use dino_sd::config::DataSource;
 use dino_sd::train::{Recipe, StepOutcome, TrainConfig, Trainer};
 use std::path::PathBuf;
 
@@ -190,7 +190,11 @@ fn crop_and_flip_run_inside_training_steps() {
     let (a, tr) = loss(&cfg);
     let (b, _) = loss(&cfg);
     assert_eq!(a, b, "the same seed must give the same augmented steps");
-    assert_eq!(tr.config().restart_steps, Some(1), "half an epoch of 3 samples");
+    assert_eq!(
+        tr.config().restart_steps,
+        Some(1),
+        "half an epoch of 3 samples"
+    );
     let (plain, _) = loss(&TrainConfig {
         augment_crop: false,
         augment_flip: false,

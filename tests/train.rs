@@ -84,7 +84,10 @@ fn tiny_model_cuts_silog_five_times_within_200_steps() {
             break;
         }
     }
-    println!("SILog {first:.4} -> {best:.4} after {} steps", tr.steps_taken());
+    println!(
+        "SILog {first:.4} -> {best:.4} after {} steps",
+        tr.steps_taken()
+    );
     assert!(
         best * 5.0 <= first,
         "SILog only went from {first} to {best} in {} steps",

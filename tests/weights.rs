@@ -168,9 +168,9 @@ fn header(path: &Path) -> BTreeMap<String, Vec<usize>> {
         .collect()
 }
 
-/// A checkpoint written by `Trainer::save` keeps the key names and layouts of the transformers
-/// checkpoint it was initialised from for every part the two share (no `^T`, no fused or split
-/// projections), and save -> resume -> save writes the same bytes.
+/// A checkpoint written by `Trainer::save` keeps the key names and layouts of the transformers or
+/// original DINOv2 checkpoint it was initialised from for every part the two share (no `^T`, no
+/// fused or split projections), and save -> resume -> save writes the same bytes.
 #[test]
 fn train_checkpoints_keep_the_published_names_and_layouts() {
     use dino_sd::model::dinosd::DinoSdConfig;
@@ -191,6 +191,8 @@ fn train_checkpoints_keep_the_published_names_and_layouts() {
         // A Dinov2Model checkpoint: the fixture's backbone under Dinov2Model's own names (the
         // Dinov2Model fixtures have fewer than the 4 blocks DINO-SD decodes).
         ("dinov2", "backbone.", DinoSdConfig::tiny()),
+        // The same backbone in facebookresearch/dinov2's names, with the fused qkv.
+        ("original", "backbone.", DinoSdConfig::tiny()),
     ];
     let da = read(&case("depth_anything_relative").join("model.safetensors"));
     let dinov2: Tensors = da
@@ -198,9 +200,13 @@ fn train_checkpoints_keep_the_published_names_and_layouts() {
         .filter_map(|(k, v)| Some((k.strip_prefix("backbone.")?.to_string(), v.clone())))
         .collect();
     write(&tmp.join("dinov2-init.safetensors"), &dinov2);
+    write(
+        &tmp.join("original-init.safetensors"),
+        &to_original(&dinov2),
+    );
     for (name, prefix, model) in cases {
         let init = match name {
-            "dinov2" => tmp.join("dinov2-init.safetensors"),
+            "dinov2" | "original" => tmp.join(format!("{name}-init.safetensors")),
             _ => case(name).join("model.safetensors"),
         };
         let cfg = TrainConfig {
@@ -215,7 +221,7 @@ fn train_checkpoints_keep_the_published_names_and_layouts() {
         let mut shared = 0;
         for (key, shape) in &want {
             // The masked-image-modelling token is not part of depth estimation.
-            if key.ends_with("embeddings.mask_token") {
+            if key.ends_with("mask_token") {
                 continue;
             }
             let ours = format!("{prefix}{key}");
@@ -227,6 +233,12 @@ fn train_checkpoints_keep_the_published_names_and_layouts() {
             shared += 1;
         }
         assert!(shared >= 30, "{name}: only {shared} shared tensors");
+        if name == "original" {
+            assert!(
+                got.contains_key("backbone.blocks.0.attn.qkv.weight"),
+                "{name}: qkv"
+            );
+        }
         assert!(
             got.keys().all(|k| !k.contains('^')),
             "{name}: engine-only names in {:?}",

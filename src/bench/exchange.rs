@@ -47,7 +47,11 @@ pub fn run(
                 .set_grad(Some(Tensor::full(dev, value, s.param().shape())?));
         }
         let [t, r] = tr.all_reduce_grads(comm.as_ref(), &mut [0.0; 4])?;
-        let last = tr.optimizer().states().last().and_then(|s| s.param().grad());
+        let last = tr
+            .optimizer()
+            .states()
+            .last()
+            .and_then(|s| s.param().grad());
         let got = last.map_or(Ok(want), |g| g.reshape(&[g.numel()]).slice(0, 0, 1).item())?;
         if got != want {
             return Err(Error::Training(format!(

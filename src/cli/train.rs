@@ -2,9 +2,9 @@
 //! samples/s, ETA), a JSONL metrics log and periodic atomic checkpoints.
 
 use anyhow::{bail, Context, Result};
+use dino_sd::config::DataSource;
 use dino_sd::data::dataset::SurroundDataset;
 use dino_sd::data::source::SurroundSource;
-use dino_sd::config::DataSource;
 use dino_sd::train::{build_model, TrainConfig, Trainer};
 use dino_sd::Device;
 use std::path::PathBuf;

@@ -367,7 +367,7 @@ impl DinoSd {
         self.record
             .params
             .iter()
-            .map(|(n, t)| (n.starts_with("backbone."), n.clone(), t.clone()))
+            .map(|(n, t)| (crate::weights::is_backbone_key(n), n.clone(), t.clone()))
             .collect()
     }
 

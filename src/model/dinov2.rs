@@ -42,12 +42,23 @@ pub enum Mlp {
     },
 }
 
+/// The attention's input projections, as the checkpoint stores them.
+#[derive(Clone)]
+pub enum Qkv {
+    /// transformers: `attention.attention.{query,key,value}`, each [D, D].
+    Separate {
+        query: Linear,
+        key: Linear,
+        value: Linear,
+    },
+    /// facebookresearch/dinov2: one `attn.qkv` [3D, D], rows query, key, value.
+    Fused(Linear),
+}
+
 #[derive(Clone)]
 pub struct Layer {
     pub norm1: LayerNorm,
-    pub query: Linear,
-    pub key: Linear,
-    pub value: Linear,
+    pub qkv: Qkv,
     pub out: Linear,
     pub layer_scale1: Tensor, // (D)
     pub norm2: LayerNorm,
@@ -118,11 +129,17 @@ impl Layer {
     fn load(vars: &Vars, cfg: &Dinov2Config) -> Result<Layer> {
         let (d, eps, qb) = (cfg.hidden_size, cfg.layer_norm_eps, cfg.qkv_bias);
         let att = vars.pp("attention.attention");
+        let qkv = match att.contains("qkv.weight") {
+            true => Qkv::Fused(Linear::load(&att.pp("qkv"), d, 3 * d, qb)?),
+            false => Qkv::Separate {
+                query: Linear::load(&att.pp("query"), d, d, qb)?,
+                key: Linear::load(&att.pp("key"), d, d, qb)?,
+                value: Linear::load(&att.pp("value"), d, d, qb)?,
+            },
+        };
         Ok(Layer {
             norm1: LayerNorm::load(&vars.pp("norm1"), d, eps)?,
-            query: Linear::load(&att.pp("query"), d, d, qb)?,
-            key: Linear::load(&att.pp("key"), d, d, qb)?,
-            value: Linear::load(&att.pp("value"), d, d, qb)?,
+            qkv,
             out: Linear::load(&vars.pp("attention.output.dense"), d, d, true)?,
             layer_scale1: vars.get("layer_scale1.lambda1", &[d])?,
             norm2: LayerNorm::load(&vars.pp("norm2"), d, eps)?,
@@ -135,9 +152,17 @@ impl Layer {
     pub fn forward(&self, x: &Tensor, heads: usize) -> Tensor {
         let (b, t, d) = (x.dim(0), x.dim(1), x.dim(2));
         let hd = d / heads;
-        // Query, key and value in one product (their weights stacked), whose heads the attention
-        // kernel reads in place.
-        let qkv = Linear::stacked(&[&self.query, &self.key, &self.value])
+        // Query, key and value in one product (separate weights stacked by a graph node), whose
+        // heads the attention kernel reads in place.
+        let stacked;
+        let proj = match &self.qkv {
+            Qkv::Fused(l) => l,
+            Qkv::Separate { query, key, value } => {
+                stacked = Linear::stacked(&[query, key, value]);
+                &stacked
+            }
+        };
+        let qkv = proj
             .forward(&self.norm1.forward(x))
             .reshape(&[b, t, 3, heads, hd]); // (B, T, 3, Hd, d)
         let part = |i: usize| {

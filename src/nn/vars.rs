@@ -2,7 +2,8 @@
 //! relative to its own path once (`vars.pp("encoder").pp("layer").pp(i)`), and every tensor it
 //! hands out is recorded under its full key. The record of a load is the model's parameter list
 //! (for the optimizer and for saving) and its buffer list (BatchNorm running statistics), so a key
-//! path is written in one place only: where the module loads it.
+//! path is written in one place only: where the module loads it. The record names each tensor as
+//! the file does ([`WeightStore::file_name`]): a model saves under the names it was loaded from.
 
 use super::Named;
 use crate::device::Device;
@@ -100,7 +101,8 @@ impl<'a> Vars<'a> {
     pub fn get(&self, name: &str, shape: &[usize]) -> Result<Tensor> {
         let key = self.key(name);
         let t = self.ws.tensor(self.dev, &key, shape)?;
-        self.lock().params.push((key, t.clone()));
+        let stored = self.ws.file_name(&key).to_string();
+        self.lock().params.push((stored, t.clone()));
         Ok(t)
     }
 
@@ -116,7 +118,8 @@ impl<'a> Vars<'a> {
     pub fn buffer(&self, name: &str, shape: &[usize]) -> Result<BufferCell> {
         let key = self.key(name);
         let cell = Arc::new(Mutex::new(self.ws.tensor(self.dev, &key, shape)?));
-        self.lock().buffers.push((key, cell.clone()));
+        let stored = self.ws.file_name(&key).to_string();
+        self.lock().buffers.push((stored, cell.clone()));
         Ok(cell)
     }
 

@@ -9,6 +9,7 @@
 pub mod augment;
 
 use crate::checkpoint;
+pub use crate::config::{DataSource, Recipe, TrainConfig};
 use crate::data::augmix::AugMix;
 use crate::data::sample::{rgb_f32, to_planar};
 use crate::data::source::{SurroundSource, TrainSample};
@@ -21,7 +22,6 @@ use crate::nn::optim::{cosine_warm_restarts, AdamW, AdamWConfig};
 use crate::rng::Rng;
 use crate::tensor::{realize_all, Tensor};
 use crate::weights::WeightStore;
-pub use crate::config::{DataSource, Recipe, TrainConfig};
 use std::io::Write;
 use std::path::Path;
 
@@ -436,7 +436,12 @@ impl Trainer {
     /// A hash of the weights and buffers (BatchNorm statistics), compared between the ranks; they
     /// apply identical updates, so any difference is a fault (a rank's device or data going wrong).
     fn check_ranks_agree(&self, comm: &dyn dist::Collective, t: u64) -> Result<()> {
-        let mut all: Vec<Tensor> = self.opt.states().iter().map(|s| s.param().clone()).collect();
+        let mut all: Vec<Tensor> = self
+            .opt
+            .states()
+            .iter()
+            .map(|s| s.param().clone())
+            .collect();
         all.extend(self.model.buffers().into_iter().map(|(_, b)| b));
         let mut h = dist::FNV_OFFSET;
         for r in self.binding_groups(&all) {
