@@ -24,10 +24,11 @@ impl std::fmt::Display for Line {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "{} {:.3e} {:.3e} {}",
+            "{} {:.3e} {:.3e} (max |expected| {:.3e}) {}",
             self.name,
             self.max_abs_err,
             self.max_rel_err,
+            self.scale,
             if self.ok { "ok" } else { "FAIL" }
         )
     }

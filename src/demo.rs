@@ -527,3 +527,32 @@ fn summary_lines(
     .map(|(k, v)| (k.to_string(), v))
     .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Without --steps the run is sized to the budget from the measured step time, within 20-200
+    /// steps, and says so.
+    #[test]
+    fn budget_sizes_the_training_run() {
+        assert_eq!(StepsChosen::from_budget(240.0, 1.5).steps(), 160);
+        assert_eq!(StepsChosen::from_budget(240.0, 0.1).steps(), BUDGET_STEPS.1);
+        assert_eq!(
+            StepsChosen::from_budget(240.0, 60.0).steps(),
+            BUDGET_STEPS.0
+        );
+        let d = StepsChosen::from_budget(240.0, 1.5).describe();
+        assert!(
+            d.starts_with("160 steps, sized to a 240 s training budget from a measured 1.50 s"),
+            "{d}"
+        );
+        assert_eq!(StepsChosen::Fixed(7).describe(), "7 steps (--steps)");
+        let bad = DemoOptions {
+            train_budget_s: 0.0,
+            ..DemoOptions::default()
+        };
+        let e = validate(&bad).unwrap_err().to_string();
+        assert!(e.contains("training budget"), "{e}");
+    }
+}

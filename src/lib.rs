@@ -15,6 +15,11 @@
 //! # Ok::<(), dino_sd::Error>(())
 //! ```
 //!
+//! **Features.** `cli` (on by default) builds the `dino-sd` command line (`dino_sd::cli`) and what only it
+//! runs (the demo, benchmarks, self-checks, the conformance check, the ablation), with clap and
+//! indicatif; an app that embeds the engine can depend on `dino-sd` with `default-features = false`.
+//! `mpi` adds data-parallel training over MPI ([`dist`]).
+//!
 //! # Embedding DINO-SD
 //!
 //! Everything hangs off values you create and pass around: a [`Device`] (no global state; several
@@ -103,14 +108,10 @@
 //! # Ok::<(), dino_sd::Error>(())
 //! ```
 
-pub mod ablate;
 pub mod autodiff;
-pub mod bench;
 pub mod checkpoint;
 pub mod config;
-pub mod conform;
 pub mod data;
-pub mod demo;
 pub mod device;
 pub mod dist;
 pub mod error;
@@ -122,11 +123,25 @@ pub mod nn;
 pub mod ops;
 pub mod progress;
 pub mod rng;
-pub mod selfcheck;
 pub mod tensor;
 pub mod train;
 pub mod viz;
 pub mod weights;
+
+// What only the command line runs: its commands and their engines (the demo, the Table 1
+// ablation, the conformance check, the benchmarks, the kernel self-checks).
+#[cfg(feature = "cli")]
+mod ablate;
+#[cfg(feature = "cli")]
+mod bench;
+#[cfg(feature = "cli")]
+pub mod cli;
+#[cfg(feature = "cli")]
+mod conform;
+#[cfg(feature = "cli")]
+mod demo;
+#[cfg(feature = "cli")]
+mod selfcheck;
 
 pub use autodiff::{Gradients, TapeBytes};
 pub use device::Device;

@@ -4,17 +4,16 @@
 
 mod common;
 use common::*;
-use dino_sd::ablate::{run, AblateOptions, ROWS};
 use dino_sd::config::DataSource;
-use dino_sd::data::corrupt::Kind;
 use dino_sd::data::synth::{write_dataset, SynthConfig};
-use dino_sd::eval::protocol::Condition;
 use dino_sd::model::dinosd::DinoSdConfig;
 use dino_sd::train::TrainConfig;
 
 #[test]
 fn ablation_trains_three_models_and_scores_six_rows() {
-    let Some(dev) = dev() else { return };
+    if dev().is_none() {
+        return;
+    }
     let root = std::env::temp_dir().join(format!("dino-sd-ablate-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&root);
     let data = root.join("data");
@@ -35,50 +34,61 @@ fn ablation_trains_three_models_and_scores_six_rows() {
         augmix: false,
         ..TrainConfig::default()
     };
+    let cfg_path = root.join("train.json");
+    std::fs::write(&cfg_path, serde_json::to_string(&train).unwrap()).unwrap();
     let out = root.join("out");
-    let opts = AblateOptions {
-        train,
-        out: out.clone(),
-        eval_split: "val".into(),
-        conditions: vec![
-            Condition::Corrupt(Kind::GaussianNoise, 3),
-            Condition::Corrupt(Kind::Fog, 3),
-        ],
-        seed: 0,
-    };
-    let rows = run(dev, &opts, &dino_sd::progress::Silent).unwrap();
-    assert_eq!(rows.len(), ROWS.len());
+    let mut args: Vec<std::ffi::OsString> = vec!["ablate".into(), "--config".into()];
+    args.push(cfg_path.into_os_string());
+    args.extend(["--out".into(), out.clone().into_os_string()]);
+    args.extend(
+        [
+            "--split",
+            "val",
+            "--corruptions",
+            "gaussian_noise,fog",
+            "--severity",
+            "3",
+        ]
+        .map(Into::into),
+    );
+    dino_sd(&args);
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("ablation.json")).unwrap()).unwrap();
+    let rows = json.as_array().unwrap();
+    assert_eq!(rows.len(), 6);
     // Three trained models; rows 1 to 4 share the self-attention one.
-    let models: std::collections::BTreeSet<_> = rows.iter().map(|r| r.model.clone()).collect();
+    let models: std::collections::BTreeSet<_> =
+        rows.iter().map(|r| r["model"].to_string()).collect();
     assert_eq!(models.len(), 3, "{models:?}");
     for r in &rows[2..5] {
-        assert_eq!(r.model, rows[1].model);
+        assert_eq!(r["model"], rows[1]["model"]);
     }
-    assert_ne!(rows[0].model, rows[1].model);
-    assert_ne!(rows[5].model, rows[1].model);
-    for r in &rows {
-        assert_eq!(r.conditions.len(), 3, "clean and the two corruptions");
-        assert!(r.conditions.iter().all(|c| c.protocol == "relative"));
-        let a = r.metrics.abs_rel;
-        assert!(a.is_finite() && a > 0.0, "{}: AbsRel {a}", r.name);
+    assert_ne!(rows[0]["model"], rows[1]["model"]);
+    assert_ne!(rows[5]["model"], rows[1]["model"]);
+    let abs_rel = |c: &serde_json::Value| c["relative"]["abs_rel"].as_f64().unwrap();
+    for r in rows {
+        let conditions = r["conditions"].as_array().unwrap();
+        assert_eq!(conditions.len(), 3, "clean and the two corruptions");
+        assert!(conditions.iter().all(|c| c["protocol"] == "relative"));
+        let a = r["metrics"]["abs_rel"].as_f64().unwrap();
+        assert!(a.is_finite() && a > 0.0, "{}: AbsRel {a}", r["name"]);
         // The row's figure is the mean over the two corrupted conditions.
-        let mean = (r.conditions[1].relative.abs_rel + r.conditions[2].relative.abs_rel) / 2.0;
+        let mean = (abs_rel(&conditions[1]) + abs_rel(&conditions[2])) / 2.0;
         assert!((a - mean).abs() < 1e-12);
     }
     // The denoiser changes what the self-attention model sees under Gaussian noise.
-    let noisy = |i: usize| rows[i].conditions[1].relative.abs_rel;
+    let noisy = |i: usize| abs_rel(&rows[i]["conditions"][1]);
+    assert_eq!(rows[1]["conditions"][1]["condition"], "gaussian_noise");
     assert_ne!(noisy(1), noisy(2), "denoising changed nothing under noise");
-    assert_eq!(rows[2].pipeline, "wavelet-visu-gated+none");
-    assert_eq!(rows[4].pipeline, "wavelet-visu-gated+cv2");
+    assert_eq!(rows[2]["pipeline"], "wavelet-visu-gated+none");
+    assert_eq!(rows[4]["pipeline"], "wavelet-visu-gated+cv2");
 
     let md = std::fs::read_to_string(out.join("ablation.md")).unwrap();
-    for r in &ROWS {
-        assert!(md.contains(&format!("| {} |", r.name)), "{md}");
+    for r in rows {
+        let name = r["name"].as_str().unwrap();
+        assert!(md.contains(&format!("| {name} |")), "{md}");
     }
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("ablation.json")).unwrap()).unwrap();
-    assert_eq!(json.as_array().unwrap().len(), 6);
-    assert_eq!(json[5]["paper_abs_rel"], 0.187);
+    assert_eq!(rows[5]["paper_abs_rel"], 0.187);
     let _ = std::fs::remove_dir_all(&root);
 }
 

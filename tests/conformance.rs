@@ -28,13 +28,11 @@ fn cases() -> Vec<PathBuf> {
 
 #[test]
 fn every_case_matches_transformers() {
-    let Some(dev) = dev() else { return };
+    if dev().is_none() {
+        return;
+    }
     for dir in cases() {
-        let lines = dino_sd::conform::run(dev, &dir, 1e-4)
-            .unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
-        for l in &lines {
-            assert!(l.ok, "{}: {l}", dir.display());
-        }
+        assert_conforms(&dir);
     }
 }
 

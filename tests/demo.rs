@@ -1,29 +1,24 @@
-//! The main job end to end on a tiny budget: every report section is written, the checkpoint is
-//! one that infer / eval / resume accept, and the runnable API example works.
+//! The main job end to end on a tiny budget (`dino-sd demo`): every report section is written, the
+//! checkpoint is one that infer / eval / resume accept, and the runnable API examples work.
 
 mod common;
 use common::*;
-use dino_sd::demo::{run, DemoOptions};
 
 #[test]
 fn demo_writes_every_report_section_and_a_usable_checkpoint() {
     let Some(dev) = dev() else { return };
     let out = std::env::temp_dir().join(format!("dino-sd-demo-{}", std::process::id()));
-    let opts = DemoOptions {
-        out: out.clone(),
-        samples: 3,
-        size: (56, 42),
-        steps: Some(4),
-        eval_samples: 1,
-        ..DemoOptions::default()
-    };
-    let s = run(dev, &opts, &dino_sd::progress::Silent).unwrap();
-    assert_eq!(s.losses.len(), 4);
-    // Clean plus the 18 corruptions, for each of the three evaluations.
-    for rep in [&s.untrained, &s.trained, &s.trained_pipeline] {
-        assert_eq!(rep.rows.len(), 19);
-        assert!(rep.mrr.is_some());
-    }
+    let _ = std::fs::remove_dir_all(&out);
+    let mut args: Vec<std::ffi::OsString> = ["demo", "--samples", "3", "--size", "56x42"]
+        .into_iter()
+        .chain(["--steps", "4", "--eval-samples", "1", "--out"])
+        .map(Into::into)
+        .collect();
+    args.push(out.clone().into_os_string());
+    let stdout = dino_sd(&args);
+    assert!(stdout.contains("training: 4 steps (--steps)"), "{stdout}");
+    assert!(stdout.contains(" over 4 steps"), "{stdout}");
+    assert!(stdout.contains("mRR: trained "), "{stdout}");
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     for section in [
         "## Samples",
@@ -35,6 +30,15 @@ fn demo_writes_every_report_section_and_a_usable_checkpoint() {
     ] {
         assert!(md.contains(section), "report.md lacks {section:?}");
     }
+    // Clean plus the 18 corruptions, for each of the three evaluations, each with its mRR.
+    let robustness =
+        &md[md.find("## Robustness").unwrap()..md.find("## Untrained beside").unwrap()];
+    let rows = robustness
+        .lines()
+        .filter(|l| l.starts_with("| clean | - |") || l.contains(" | 3 | "))
+        .count();
+    assert_eq!(rows, 3 * 19, "{robustness}");
+    assert_eq!(robustness.matches("\nmRR ").count(), 3, "{robustness}");
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     for part in [
         "<table>",
@@ -67,6 +71,8 @@ fn demo_writes_every_report_section_and_a_usable_checkpoint() {
     ] {
         assert!(out.join(f).is_file(), "missing {f}");
     }
+    let logged = std::fs::read_to_string(out.join("metrics.jsonl")).unwrap();
+    assert_eq!(logged.lines().count(), 4, "one metrics line per step");
     // The checkpoint resumes training and loads for prediction.
     let mut tr = dino_sd::train::Trainer::resume(dev, &out.join("model.safetensors")).unwrap();
     assert_eq!(tr.steps_taken(), 4);
@@ -87,28 +93,12 @@ fn demo_writes_every_report_section_and_a_usable_checkpoint() {
     std::fs::remove_dir_all(&out).unwrap();
 }
 
-/// Without --steps the run is sized to the budget from the measured step time, within 20-200 steps,
-/// and says so.
+/// A budget that cannot train is refused before anything runs, with the option named.
 #[test]
-fn budget_sizes_the_training_run() {
-    use dino_sd::demo::{StepsChosen, BUDGET_STEPS};
-    assert_eq!(StepsChosen::from_budget(240.0, 1.5).steps(), 160);
-    assert_eq!(StepsChosen::from_budget(240.0, 0.1).steps(), BUDGET_STEPS.1);
-    assert_eq!(
-        StepsChosen::from_budget(240.0, 60.0).steps(),
-        BUDGET_STEPS.0
-    );
-    let d = StepsChosen::from_budget(240.0, 1.5).describe();
-    assert!(
-        d.starts_with("160 steps, sized to a 240 s training budget from a measured 1.50 s"),
-        "{d}"
-    );
-    assert_eq!(StepsChosen::Fixed(7).describe(), "7 steps (--steps)");
-    let bad = DemoOptions {
-        train_budget_s: 0.0,
-        ..DemoOptions::default()
-    };
-    let e = dino_sd::demo::validate(&bad).unwrap_err().to_string();
+fn a_zero_training_budget_is_refused() {
+    let out = dino_sd_output(&["demo", "--train-budget", "0", "--out", "/nonexistent/demo"]);
+    assert!(!out.status.success());
+    let e = String::from_utf8_lossy(&out.stderr);
     assert!(e.contains("training budget"), "{e}");
 }
 

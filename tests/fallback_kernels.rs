@@ -81,13 +81,22 @@ fn attention_without_subgroups() {
 /// `dino-sd selfcheck --all`: every kernel variant and backward rule, with and without subgroups.
 #[test]
 fn selfcheck_all_passes() {
-    let Some(dev) = dev() else { return };
-    let lines = dino_sd::selfcheck::full::run_all(dev).unwrap();
-    let failed: Vec<String> = lines
-        .iter()
-        .filter(|l| !l.ok())
-        .map(|l| format!("{} ({:.2e} > {:.0e})", l.name, l.max_err, l.tol))
-        .collect();
-    assert!(lines.len() > 100, "only {} checks", lines.len());
-    assert!(failed.is_empty(), "failed: {failed:?}");
+    if dev().is_none() {
+        return;
+    }
+    let out = dino_sd_output(&["selfcheck", "--all"]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let checks: Vec<&str> = stdout.lines().filter(|l| l.starts_with("check ")).collect();
+    let failed: Vec<&&str> = checks.iter().filter(|l| !l.ends_with(" ok")).collect();
+    assert!(
+        checks.len() > 100,
+        "only {} checks:\n{stdout}",
+        checks.len()
+    );
+    assert!(failed.is_empty(), "failed: {failed:#?}");
+    assert!(
+        out.status.success(),
+        "selfcheck --all failed:\n{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }

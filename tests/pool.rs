@@ -154,27 +154,32 @@ fn tiny_model_training_is_flat_over_200_steps() {
     );
 }
 
-/// `bench soak` in short: after a few training steps, 100 predictions through a `Predictor`
-/// create no buffer and grow neither the pool nor the operand textures after the first sample.
+/// `dino-sd bench soak` in short: after a few training steps, 100 predictions through a
+/// `Predictor` create no buffer and grow neither the pool nor the operand textures after the
+/// first sample.
 #[test]
 fn predictor_calls_are_flat_after_the_first() {
-    let Some(dev) = dev() else { return };
-    let _one = MEASURING.lock().unwrap_or_else(|e| e.into_inner());
-    let samples = dino_sd::bench::soak::soak(dev, (3, 100, 10), (42, 28), |_| {}).unwrap();
-    let infer: Vec<_> = samples.iter().filter(|s| s.phase == "infer").collect();
-    assert_eq!(infer.len(), 10, "{samples:?}");
+    if dev().is_none() {
+        return;
+    }
+    let out = dino_sd(&[
+        "bench", "soak", "--steps", "3", "--infer", "100", "--every", "10", "--size", "28x42",
+        "--json",
+    ]);
+    let samples: Vec<serde_json::Value> = out
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    let infer: Vec<_> = samples.iter().filter(|s| s["phase"] == "infer").collect();
+    assert_eq!(infer.len(), 10, "{out}");
+    let memory = |s: &serde_json::Value| {
+        ["buffers_created", "pool_allocated_bytes", "texture_bytes"].map(|k| s[k].as_u64())
+    };
     let (first, last) = (infer[0], infer[infer.len() - 1]);
+    assert!(memory(first).iter().all(Option::is_some), "{first}");
     assert_eq!(
-        (
-            first.buffers_created,
-            first.pool_allocated_bytes,
-            first.texture_bytes
-        ),
-        (
-            last.buffers_created,
-            last.pool_allocated_bytes,
-            last.texture_bytes
-        ),
-        "predictions 10 -> 100 grew the pool: {first:?} -> {last:?}"
+        memory(first),
+        memory(last),
+        "predictions 10 -> 100 grew the pool: {first} -> {last}"
     );
 }

@@ -59,15 +59,11 @@ fn scratch(from: &Path, tag: &str) -> PathBuf {
     dir
 }
 
-fn assert_conforms(dev: &dino_sd::Device, dir: &Path) {
-    for l in dino_sd::conform::run(dev, dir, 1e-4).unwrap() {
-        assert!(l.ok, "{}: {l}", dir.display());
-    }
-}
-
 #[test]
 fn sharded_checkpoint_with_index() {
-    let Some(dev) = dev() else { return };
+    if dev().is_none() {
+        return;
+    }
     let src = case("depth_anything_relative");
     let dir = scratch(&src, "sharded");
     let all = read(&src.join("model.safetensors"));
@@ -90,7 +86,7 @@ fn sharded_checkpoint_with_index() {
     write(&dir.join("model-00002-of-00002.safetensors"), &b);
     let index = serde_json::json!({ "metadata": {}, "weight_map": map });
     std::fs::write(dir.join("model.safetensors.index.json"), index.to_string()).unwrap();
-    assert_conforms(dev, &dir);
+    assert_conforms(&dir);
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -146,7 +142,9 @@ fn to_original(hub: &Tensors) -> Tensors {
 
 #[test]
 fn original_dinov2_key_names() {
-    let Some(dev) = dev() else { return };
+    if dev().is_none() {
+        return;
+    }
     let src = case("dinov2_nonsquare");
     let dir = scratch(&src, "original");
     let orig = to_original(&read(&src.join("model.safetensors")));
@@ -154,7 +152,7 @@ fn original_dinov2_key_names() {
         orig.contains_key("blocks.0.attn.qkv.weight") && orig.contains_key("blocks.2.ls2.gamma")
     );
     write(&dir.join("model.safetensors"), &orig);
-    assert_conforms(dev, &dir);
+    assert_conforms(&dir);
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

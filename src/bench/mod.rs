@@ -13,7 +13,7 @@ pub mod kernels;
 pub mod model;
 pub mod soak;
 
-pub use kernels::{kernels, BenchResult};
+pub use kernels::kernels;
 
 use crate::device::Device;
 use crate::error::Result;

@@ -1,12 +1,12 @@
 //! `dino-sd ablate --config FILE [--out DIR] [--corruptions all|LIST] [--severity 3]
 //! [--robodrive ROOT] [--split val]`: the paper's Table 1 on the config's data and budget
-//! (`dino_sd::ablate`), with a progress bar per trained model and per scored row.
+//! (`crate::ablate`), with a progress bar per trained model and per scored row.
 
+use crate::ablate::{markdown, run, AblateOptions};
+use crate::eval::protocol::conditions;
+use crate::train::TrainConfig;
+use crate::Device;
 use anyhow::{Context, Result};
-use dino_sd::ablate::{markdown, run, AblateOptions};
-use dino_sd::eval::protocol::conditions;
-use dino_sd::train::TrainConfig;
-use dino_sd::Device;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]

@@ -1,8 +1,8 @@
 //! `dino-sd bench kernels` and `dino-sd bench model` (with the PyTorch peer `tools/torch_peer.py`).
 
+use crate::bench::model::{self, Decoder, Mode, ModelBench, ModelBenchResult};
+use crate::Device;
 use anyhow::{bail, Context, Result};
-use dino_sd::bench::model::{self, Decoder, Mode, ModelBench, ModelBenchResult};
-use dino_sd::Device;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -145,7 +145,7 @@ fn exchange(
     iters: usize,
     json: bool,
 ) -> Result<()> {
-    let dev = super::ranks::device(dino_sd::dist::DEFAULT_TIMEOUT_S)?;
+    let dev = super::ranks::device(crate::dist::DEFAULT_TIMEOUT_S)?;
     super::ranks::or_abort(&dev, || {
         let comm = dev.collective();
         if comm.size() == 1 {
@@ -156,7 +156,7 @@ fn exchange(
             DecoderArg::DinoSd => Decoder::DinoSd,
         };
         let cfg = model::preset_config(preset, decoder)?;
-        let r = dino_sd::bench::exchange::run(&dev, &cfg, warmup, iters)?;
+        let r = crate::bench::exchange::run(&dev, &cfg, warmup, iters)?;
         if comm.rank() != 0 {
             return Ok(());
         }
@@ -185,7 +185,7 @@ fn kernels(json: bool, quick: bool) -> Result<()> {
     if !json {
         println!("adapter: {name}");
     }
-    for r in dino_sd::bench::kernels(&dev, quick)? {
+    for r in crate::bench::kernels(&dev, quick)? {
         if json {
             println!("{}", r.json(&name));
         } else {
@@ -206,7 +206,7 @@ fn soak(steps: u64, infer: u64, every: u64, size: &str, json: bool) -> Result<()
     }
     let dev = Device::new()?;
     let mib = |b: u64| b as f64 / 1048576.0;
-    let samples = dino_sd::bench::soak::soak(
+    let samples = crate::bench::soak::soak(
         &dev,
         (steps, infer, every),
         (w as u32, h as u32),

@@ -1,7 +1,7 @@
 //! `dino-sd conform DIR [--tol T]`.
 
+use crate::Device;
 use anyhow::{bail, Result};
-use dino_sd::Device;
 
 #[derive(clap::Args)]
 pub struct ConformArgs {
@@ -21,7 +21,7 @@ pub fn run(args: ConformArgs) -> Result<()> {
         );
     }
     let dev = Device::new()?;
-    let lines = dino_sd::conform::run(&dev, dir, args.tol)?;
+    let lines = crate::conform::run(&dev, dir, args.tol)?;
     for l in &lines {
         println!("{l}");
     }

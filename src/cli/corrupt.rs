@@ -1,7 +1,7 @@
 //! `dino-sd corrupt --kind K --severity S [--seed N] IN OUT`: one RoboDepth corruption of one image.
 
+use crate::data::{corrupt, io};
 use anyhow::{bail, Context, Result};
-use dino_sd::data::{corrupt, io};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]

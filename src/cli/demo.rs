@@ -1,8 +1,8 @@
-//! `dino-sd demo`: the main job (see `dino_sd::demo`).
+//! `dino-sd demo`: the main job (see `crate::demo`).
 
+use crate::demo::{run, DemoOptions};
+use crate::Device;
 use anyhow::Result;
-use dino_sd::demo::{run, DemoOptions};
-use dino_sd::Device;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -16,7 +16,7 @@ pub struct DemoArgs {
     #[arg(long)]
     pub steps: Option<u64>,
     /// Seconds of training when --steps is not given.
-    #[arg(long, default_value_t = dino_sd::demo::DEFAULT_TRAIN_BUDGET_S)]
+    #[arg(long, default_value_t = crate::demo::DEFAULT_TRAIN_BUDGET_S)]
     pub train_budget: f64,
     /// Synthetic samples (the last fifth is validation).
     #[arg(long, default_value_t = 10)]
@@ -52,12 +52,12 @@ pub fn run_cli(a: DemoArgs) -> Result<()> {
         data: a.data,
         eval_samples: a.eval_samples,
     };
-    dino_sd::demo::validate(&opts)?;
+    crate::demo::validate(&opts)?;
     let dev = Device::new()?;
     super::info::print_info(&dev);
     super::info::self_check(&dev)?;
     let s = run(&dev, &opts, &super::progress::Bars::default())?;
-    let clean = |r: &dino_sd::eval::protocol::SuiteReport| r.rows[0].metrics;
+    let clean = |r: &crate::eval::protocol::SuiteReport| r.rows[0].metrics;
     let (u, t, p) = (
         clean(&s.untrained),
         clean(&s.trained),
@@ -100,7 +100,7 @@ pub fn run_cli(a: DemoArgs) -> Result<()> {
     Ok(())
 }
 
-fn mean_corrupt(r: &dino_sd::eval::protocol::SuiteReport) -> f64 {
+fn mean_corrupt(r: &crate::eval::protocol::SuiteReport) -> f64 {
     let rows: Vec<f64> = r.rows.iter().skip(1).map(|x| x.metrics.abs_rel).collect();
     rows.iter().sum::<f64>() / rows.len().max(1) as f64
 }

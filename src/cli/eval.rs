@@ -1,15 +1,13 @@
 //! `dino-sd eval`: the SurroundDepth protocol under the RoboDepth corruptions, with DINO-SD's
 //! test-time pipeline; prints the Table 2 layout and writes eval.json / eval.md.
 
+use crate::data::dataset::SurroundDataset;
+use crate::data::preprocess::{Denoise, Equalize, Pipeline};
+use crate::eval::metrics::EvalOptions;
+use crate::eval::protocol::{conditions, markdown_table, run_suite, ProtocolOptions, SuiteReport};
+use crate::infer::{InputSize, Predictor};
+use crate::Device;
 use anyhow::{bail, Context, Result};
-use dino_sd::data::dataset::SurroundDataset;
-use dino_sd::data::preprocess::{Denoise, Equalize, Pipeline};
-use dino_sd::eval::metrics::EvalOptions;
-use dino_sd::eval::protocol::{
-    conditions, markdown_table, run_suite, ProtocolOptions, SuiteReport,
-};
-use dino_sd::infer::{InputSize, Predictor};
-use dino_sd::Device;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -68,7 +66,7 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Under mpirun: stop the whole job when a rank waits longer than this for the others.
-    #[arg(long, default_value_t = dino_sd::dist::DEFAULT_TIMEOUT_S, value_name = "SECONDS")]
+    #[arg(long, default_value_t = crate::dist::DEFAULT_TIMEOUT_S, value_name = "SECONDS")]
     pub collective_timeout: f64,
 }
 
@@ -102,7 +100,7 @@ fn eval(dev: Device, a: EvalArgs) -> Result<()> {
     let conditions = conditions(a.robodrive.as_deref(), &a.corruptions, &a.severity)?;
     let baseline = a.baseline.as_deref().map(read_baseline).transpose()?;
     let _lock = match (&a.out, lead) {
-        (Some(out), true) => Some(dino_sd::data::outdir::lock(out, "eval")?),
+        (Some(out), true) => Some(crate::data::outdir::lock(out, "eval")?),
         _ => None,
     };
     let data = SurroundDataset::open(&a.data, &a.split, None)?;
@@ -118,7 +116,7 @@ fn eval(dev: Device, a: EvalArgs) -> Result<()> {
         seed: a.seed,
     };
     // In an mpirun job each rank scores every size-th sample.
-    let mine = dino_sd::dist::rank_share(data.tokens.len(), comm.rank(), comm.size()).len();
+    let mine = crate::dist::rank_share(data.tokens.len(), comm.rank(), comm.size()).len();
     let total = ((conditions.len() + 1) * mine) as u64;
     let bar = super::progress::bar(total, "eval", lead);
     let (_, report) = run_suite(&pred, &data, &conditions, &opts, baseline.as_ref(), |l| {
@@ -132,11 +130,11 @@ fn eval(dev: Device, a: EvalArgs) -> Result<()> {
     let md = markdown(&a, &report);
     print!("{md}");
     if let Some(out) = &a.out {
-        dino_sd::data::io::write_atomic(
+        crate::data::io::write_atomic(
             &out.join("eval.json"),
             serde_json::to_string_pretty(&report)?.as_bytes(),
         )?;
-        dino_sd::data::io::write_atomic(&out.join("eval.md"), md.as_bytes())?;
+        crate::data::io::write_atomic(&out.join("eval.md"), md.as_bytes())?;
     }
     Ok(())
 }

@@ -10,14 +10,14 @@
 //! load, the output folder is writable) before the prediction starts, and every file is written to a
 //! temporary name and renamed, so an interrupted run leaves no half-written file under a final name.
 
+use crate::data::io::{read_rgb, save_image, write_atomic, write_npy};
+use crate::data::preprocess::{Denoise, Equalize, Pipeline};
+use crate::data::sample::{Camera, DepthMap};
+use crate::infer::calib::RigCalib;
+use crate::infer::{check_views, Fit, InputSize, Predictor};
+use crate::viz::ply::{write_fused_ply, CloudView};
+use crate::viz::{auto_range, colorize, save_depth_png16};
 use anyhow::{bail, Context, Result};
-use dino_sd::data::io::{read_rgb, save_image, write_atomic, write_npy};
-use dino_sd::data::preprocess::{Denoise, Equalize, Pipeline};
-use dino_sd::data::sample::{Camera, DepthMap};
-use dino_sd::infer::calib::RigCalib;
-use dino_sd::infer::{check_views, Fit, InputSize, Predictor};
-use dino_sd::viz::ply::{write_fused_ply, CloudView};
-use dino_sd::viz::{auto_range, colorize, save_depth_png16};
 use image::RgbImage;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -67,7 +67,7 @@ pub struct InferArgs {
     #[arg(long)]
     pub ply: bool,
     /// Calibration JSON for --ply: per camera a nuScenes calibrated_sensor record or
-    /// {"intrinsics": 3x3, "cam_to_ego": 4x4} (see `dino_sd::infer::calib`). Default: the nominal
+    /// {"intrinsics": 3x3, "cam_to_ego": 4x4} (see `crate::infer::calib`). Default: the nominal
     /// nuScenes layout with intrinsics scaled to the images.
     #[arg(long)]
     pub calib: Option<PathBuf>,
@@ -206,8 +206,8 @@ fn parse_range(s: &str) -> Result<(f32, f32)> {
 
 /// Creates and locks `out` (one process per output folder), and proves a file can be written and
 /// renamed in it.
-fn check_out_dir(out: &Path) -> Result<dino_sd::data::outdir::OutputLock> {
-    let lock = dino_sd::data::outdir::lock(out, "infer")
+fn check_out_dir(out: &Path) -> Result<crate::data::outdir::OutputLock> {
+    let lock = crate::data::outdir::lock(out, "infer")
         .with_context(|| format!("--out {}", out.display()))?;
     let probe = out.join(".dino-sd-write-probe");
     write_atomic(&probe, b"ok")
@@ -223,7 +223,7 @@ fn prepare(args: &InferArgs) -> Result<Job> {
     let views = paths
         .iter()
         .map(|p| read_rgb(p))
-        .collect::<dino_sd::Result<Vec<_>>>()?;
+        .collect::<crate::Result<Vec<_>>>()?;
     let names: Vec<String> = Camera::RING
         .iter()
         .zip(&paths)
@@ -254,7 +254,7 @@ fn load_predictor(args: &InferArgs) -> Result<Predictor> {
         .as_deref()
         .map(parse_input_size)
         .transpose()?;
-    let dev = dino_sd::Device::new()?;
+    let dev = crate::Device::new()?;
     let mut p = Predictor::from_checkpoint(&dev, &args.weights)?
         .with_pipeline(pipeline)
         .with_flip_tta(args.flip_tta)
@@ -323,7 +323,7 @@ fn summary(d: &DepthMap) -> serde_json::Value {
 fn run_dataset(args: &InferArgs, root: &Path) -> Result<()> {
     let t0 = Instant::now();
     check_options(args)?;
-    let ds = dino_sd::data::dataset::SurroundDataset::open(root, &args.split, None)?;
+    let ds = crate::data::dataset::SurroundDataset::open(root, &args.split, None)?;
     if ds.tokens.is_empty() {
         bail!(
             "--data {}: split {:?} lists no samples",

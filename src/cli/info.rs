@@ -1,7 +1,7 @@
 //! `dino-sd info` and the adapter report shared with `demo`.
 
+use crate::Device;
 use anyhow::{bail, Result};
-use dino_sd::Device;
 
 #[derive(clap::Args)]
 pub struct InfoArgs {
@@ -70,7 +70,7 @@ pub fn run_selfcheck(args: SelfcheckArgs) -> Result<()> {
                 bail!("--ranks checks an mpirun job: run `mpirun -np 2 dino-sd selfcheck --ranks`");
             }
             let solo = Device::with_adapter(Some(&dev.info().name))?;
-            let lines = dino_sd::selfcheck::ranks::run(&dev, &solo)?;
+            let lines = crate::selfcheck::ranks::run(&dev, &solo)?;
             if comm.rank() == 0 {
                 println!("rank 0 of {}: {}", comm.size(), dev.info().name);
             }
@@ -80,17 +80,17 @@ pub fn run_selfcheck(args: SelfcheckArgs) -> Result<()> {
     let dev = Device::new()?;
     print_info(&dev);
     if args.all {
-        report(&dev, dino_sd::selfcheck::full::run_all(&dev)?)
+        report(&dev, crate::selfcheck::full::run_all(&dev)?)
     } else {
         self_check(&dev)
     }
 }
 
 pub fn self_check(dev: &Device) -> Result<()> {
-    report(dev, dino_sd::selfcheck::run(dev)?)
+    report(dev, crate::selfcheck::run(dev)?)
 }
 
-fn report(dev: &Device, lines: Vec<dino_sd::selfcheck::CheckLine>) -> Result<()> {
+fn report(dev: &Device, lines: Vec<crate::selfcheck::CheckLine>) -> Result<()> {
     let mut ok = true;
     for l in &lines {
         println!(

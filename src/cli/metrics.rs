@@ -1,10 +1,10 @@
 //! `dino-sd metrics --pred P.npy --gt G.npy [--scale-aware] [--min 0.1] [--max 80]`: the seven
 //! SurroundDepth metrics of one prediction / ground-truth pair, as one JSON line.
 
+use crate::data::io::read_npy;
+use crate::data::sample::DepthMap;
+use crate::eval::metrics::{evaluate, EvalOptions, NUSC_MAX_DEPTH, NUSC_MIN_DEPTH};
 use anyhow::{bail, Result};
-use dino_sd::data::io::read_npy;
-use dino_sd::data::sample::DepthMap;
-use dino_sd::eval::metrics::{evaluate, EvalOptions, NUSC_MAX_DEPTH, NUSC_MIN_DEPTH};
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Args)]

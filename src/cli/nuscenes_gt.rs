@@ -1,8 +1,8 @@
 //! `dino-sd nuscenes-gt --root R --out O [--version V] [--min-dist D] [--pixel round|trunc] [--samples LIST]`.
 
+use crate::data::nuscenes::{read_split, NuScenes};
+use crate::data::nuscenes_gt::{export_gt, PixelRule, ProjectRule};
 use anyhow::{Context, Result};
-use dino_sd::data::nuscenes::{read_split, NuScenes};
-use dino_sd::data::nuscenes_gt::{export_gt, PixelRule, ProjectRule};
 
 #[derive(Clone, Copy, clap::ValueEnum)]
 pub enum Pixel {

@@ -1,9 +1,9 @@
 //! `dino-sd preprocess` (denoise, then equalise, one image) and `dino-sd estimate-sigma`.
 
+use crate::data::io::{read_rgb, save_image};
+use crate::data::preprocess::sigma::estimate_sigma_rgb;
+use crate::data::preprocess::{Denoise, Equalize, Pipeline};
 use anyhow::{bail, Result};
-use dino_sd::data::io::{read_rgb, save_image};
-use dino_sd::data::preprocess::sigma::estimate_sigma_rgb;
-use dino_sd::data::preprocess::{Denoise, Equalize, Pipeline};
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Args)]

@@ -1,7 +1,7 @@
 //! The command line's progress display: indicatif bars for counted phases and spinners for the
-//! others, drawing the reports of library calls ([`dino_sd::progress::Progress`]).
+//! others, drawing the reports of library calls ([`crate::progress::Progress`]).
 
-use dino_sd::progress::Progress;
+use crate::progress::Progress;
 use std::sync::Mutex;
 
 /// A labelled bar of `len` steps with an ETA (hidden when not `visible`).

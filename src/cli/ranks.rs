@@ -1,19 +1,19 @@
 //! The process's place in an `mpirun` job, shared by the commands that run data-parallel
 //! (`train`, `selfcheck --ranks`).
 
+use crate::Device;
 use anyhow::{bail, Result};
-use dino_sd::Device;
 
 /// This process's device and its data-parallel group: under `mpirun -np N` (a build with the
 /// `mpi` feature) rank r of a node takes that node's r-th GPU and joins the job's group, with
 /// `timeout_s` bounding every exchange; otherwise a device of its own. A build without the
 /// feature refuses to start as one of several ranks, which would train separate models.
 pub fn device(timeout_s: f64) -> Result<Device> {
-    let launched = dino_sd::dist::launched_rank().filter(|&(_, n)| n > 1);
+    let launched = crate::dist::launched_rank().filter(|&(_, n)| n > 1);
     #[cfg(feature = "mpi")]
     if launched.is_some() {
         let timeout = std::time::Duration::from_secs_f64(timeout_s.max(0.001));
-        let comm = dino_sd::dist::mpi::Mpi::init(timeout)?;
+        let comm = crate::dist::mpi::Mpi::init(timeout)?;
         let dev = Device::for_local_rank(comm.local_rank())?;
         dev.set_collective(std::sync::Arc::new(comm));
         return Ok(dev);

@@ -1,5 +1,5 @@
 //! `dino-sd submit --weights W --data ROOT [--split S] [--tables T] --out pred.npz`: a RoboDrive
-//! track-4 submission (`dino_sd::eval::submit`, tools/NOTES-submit.md), with the challenge entry's
+//! track-4 submission (`crate::eval::submit`, tools/NOTES-submit.md), with the challenge entry's
 //! test-time settings (NL-means + cv2 equalisation, flip TTA, depth x fx/500) unless switched off.
 //!
 //! `--data` is either a SurroundDepth-layout root (`samples/CAM_*`, v1.0 tables, split lists),
@@ -7,15 +7,13 @@
 //! (`<root>/<corruption>/samples/CAM_*`, the layout `eval --robodrive` reads), one key per folder,
 //! with the metadata tables from `--tables`.
 
+use crate::data::dataset::SurroundDataset;
+use crate::data::nuscenes::{robodrive_corruptions, NuScenes};
+use crate::data::preprocess::{Denoise, Equalize, Pipeline};
+use crate::eval::submit::{predict_sample, robodrive_parts, Part, SubmissionWriter, SubmitOptions};
+use crate::infer::{InputSize, Predictor};
+use crate::Device;
 use anyhow::{bail, Context, Result};
-use dino_sd::data::dataset::SurroundDataset;
-use dino_sd::data::nuscenes::{robodrive_corruptions, NuScenes};
-use dino_sd::data::preprocess::{Denoise, Equalize, Pipeline};
-use dino_sd::eval::submit::{
-    predict_sample, robodrive_parts, Part, SubmissionWriter, SubmitOptions,
-};
-use dino_sd::infer::{InputSize, Predictor};
-use dino_sd::Device;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 

@@ -1,7 +1,7 @@
 //! `dino-sd synth --out DIR --samples N --seed S [--size WxH]`: the synthetic surround data set.
 
+use crate::data::synth::{write_dataset, SynthConfig, WriteOptions};
 use anyhow::{bail, Context, Result};
-use dino_sd::data::synth::{write_dataset, SynthConfig, WriteOptions};
 
 #[derive(clap::Args)]
 pub struct SynthArgs {

@@ -1,12 +1,12 @@
 //! `dino-sd train --config FILE [--resume CKPT]`: trains DINO-SD with a progress bar (loss terms,
 //! samples/s, ETA), a JSONL metrics log and periodic atomic checkpoints.
 
+use crate::config::DataSource;
+use crate::data::dataset::SurroundDataset;
+use crate::data::source::SurroundSource;
+use crate::train::{build_model, TrainConfig, Trainer};
+use crate::Device;
 use anyhow::{bail, Context, Result};
-use dino_sd::config::DataSource;
-use dino_sd::data::dataset::SurroundDataset;
-use dino_sd::data::source::SurroundSource;
-use dino_sd::train::{build_model, TrainConfig, Trainer};
-use dino_sd::Device;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -23,10 +23,10 @@ pub struct TrainArgs {
     pub print_config: bool,
     /// Under mpirun: stop the whole job when a rank waits longer than this for the others in an
     /// exchange (a rank died or hangs).
-    #[arg(long, default_value_t = dino_sd::dist::DEFAULT_TIMEOUT_S, value_name = "SECONDS")]
+    #[arg(long, default_value_t = crate::dist::DEFAULT_TIMEOUT_S, value_name = "SECONDS")]
     pub collective_timeout: f64,
     /// Under mpirun: compare the ranks' weights every this many steps (0: never).
-    #[arg(long, default_value_t = dino_sd::train::DEFAULT_CHECK_EVERY, value_name = "STEPS")]
+    #[arg(long, default_value_t = crate::train::DEFAULT_CHECK_EVERY, value_name = "STEPS")]
     pub check_every: u64,
 }
 
@@ -81,7 +81,7 @@ fn train(dev: &Device, args: &TrainArgs) -> Result<()> {
     let out = tr.config().out.clone();
     // Rank 0 alone writes into the output folder.
     let _lock = match lead {
-        true => Some(dino_sd::data::outdir::lock(&out, "train")?),
+        true => Some(crate::data::outdir::lock(&out, "train")?),
         false => None,
     };
     let ckpt = out.join("checkpoint.safetensors");
@@ -98,7 +98,7 @@ fn train(dev: &Device, args: &TrainArgs) -> Result<()> {
             ckpt.display()
         );
     }
-    dino_sd::train::run_steps(
+    crate::train::run_steps(
         &mut tr,
         &src,
         &out.join("metrics.jsonl"),

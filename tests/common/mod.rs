@@ -324,3 +324,35 @@ pub fn small_dataset(root: &std::path::Path) -> std::path::PathBuf {
     write_dataset(&sc, &data, 5, Default::default()).unwrap();
     data
 }
+
+/// Runs the `dino-sd` command with `args` and returns its stdout; panics with both streams where
+/// it fails.
+pub fn dino_sd<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> String {
+    let out = dino_sd_output(args);
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "dino-sd {:?} failed:\n{stdout}{}",
+        args.iter().map(|a| a.as_ref()).collect::<Vec<_>>(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout
+}
+
+/// Runs the `dino-sd` command with `args`, whatever its exit status.
+pub fn dino_sd_output<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_dino-sd"))
+        .args(args)
+        .output()
+        .expect("the dino-sd binary runs")
+}
+
+/// `dino-sd conform DIR`: every compared output of a transformers case within 1e-4.
+pub fn assert_conforms(dir: &std::path::Path) {
+    let out = dino_sd(&[std::ffi::OsStr::new("conform"), dir.as_os_str()]);
+    let lines: Vec<&str> = out.lines().collect();
+    assert!(!lines.is_empty(), "{}: no compared outputs", dir.display());
+    for l in lines {
+        assert!(l.ends_with(" ok"), "{}: {l}", dir.display());
+    }
+}
