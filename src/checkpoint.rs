@@ -121,10 +121,10 @@ pub struct Meta {
 pub fn open(path: &Path) -> Result<(WeightStore, Meta)> {
     let ws = WeightStore::open(path)?;
     let bad = |message: String| Error::BadFile {
-        path: ws.path.clone(),
+        path: ws.path().to_string(),
         message,
     };
-    let text = ws.metadata.get(META_KEY).ok_or_else(|| {
+    let text = ws.metadata().get(META_KEY).ok_or_else(|| {
         bad(format!(
             "no {META_KEY:?} metadata: not a dino-sd checkpoint. Pass one written by `dino-sd \
              train` or `Trainer::save`; a DINOv2 or Depth Anything file is a training `init`, not a \

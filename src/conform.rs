@@ -109,7 +109,7 @@ pub fn run(dev: &Device, dir: &Path, tol: f64) -> Result<Vec<Line>> {
     let expected: Vec<&(String, Tensor)> = outputs.iter().filter(|(n, _)| io.contains(n)).collect();
     if expected.is_empty() {
         return Err(Error::BadFile {
-            path: io.path.clone(),
+            path: io.path().to_string(),
             message: "holds none of the model's outputs".into(),
         });
     }
@@ -124,7 +124,7 @@ pub fn run(dev: &Device, dir: &Path, tol: f64) -> Result<Vec<Line>> {
 
 fn io_shape(io: &WeightStore, key: &str) -> Result<Vec<usize>> {
     io.shape(key).ok_or_else(|| Error::MissingKey {
-        path: io.path.clone(),
+        path: io.path().to_string(),
         key: key.into(),
         closest: io.closest(key),
     })

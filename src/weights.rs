@@ -20,9 +20,9 @@ use std::path::{Path, PathBuf};
 
 /// Host-side tensors by name, as read from one checkpoint.
 pub struct WeightStore {
-    pub path: String,
+    path: String,
     tensors: HashMap<String, (Vec<usize>, Vec<f32>)>,
-    pub metadata: HashMap<String, String>,
+    metadata: HashMap<String, String>,
     /// The file's name of every tensor whose key differs from it (canonical key -> file name).
     file_names: HashMap<String, String>,
     /// Keys under these prefixes that the file lacks are freshly initialised (see `fresh_value`).
@@ -45,7 +45,7 @@ pub fn fresh_value(key: &str, shape: &[usize], seed: u64) -> Vec<f32> {
         return constant(0.0);
     }
     // SplitMix64 over (seed, key) so every key gets its own stream.
-    let mut state = key.bytes().fold(seed ^ 0x9E37_79B9_7F4A_7C15, |h, b| {
+    let mut state = key.bytes().fold(seed ^ crate::rng::SPLITMIX_GAMMA, |h, b| {
         (h ^ b as u64).wrapping_mul(0x0100_0000_01B3)
     });
     let mut next = move || (crate::rng::splitmix64(&mut state) >> 11) as f64 / (1u64 << 53) as f64;
@@ -391,6 +391,16 @@ impl WeightStore {
         })
     }
 
+    /// The file (or the index of shards) the store was read from, as error messages name it.
+    pub fn path(&self) -> &str {
+        &self.path
+    }
+
+    /// The safetensors header's `__metadata__` (every shard's, merged).
+    pub fn metadata(&self) -> &HashMap<String, String> {
+        &self.metadata
+    }
+
     pub fn keys(&self) -> impl Iterator<Item = &String> {
         self.tensors.keys()
     }
@@ -442,10 +452,12 @@ impl WeightStore {
     fn canonicalize(&mut self) -> Result<()> {
         let old = std::mem::take(&mut self.tensors);
         for (k, v) in old {
-            let key = canonical(&k).map_err(|m| Error::BadFile {
-                path: self.path.clone(),
-                message: m,
-            })?;
+            let key = canonical(&k)
+                .and_then(|key| check_fused_qkv(&k, &v.0).map(|()| key))
+                .map_err(|m| Error::BadFile {
+                    path: self.path.clone(),
+                    message: m,
+                })?;
             if let Some(other) = self
                 .file_names
                 .get(&key)
@@ -508,6 +520,21 @@ fn shards(index: &Path) -> Result<Vec<PathBuf>> {
 /// (`backbone.` in transformers' names, `pretrained.` in the original Depth Anything's).
 pub fn is_backbone_key(name: &str) -> bool {
     name.starts_with("backbone.") || name.starts_with("pretrained.")
+}
+
+/// A fused qkv projection holds query, key and value as three equal blocks of rows: [3D, D] or
+/// [3D].
+fn check_fused_qkv(key: &str, shape: &[usize]) -> std::result::Result<(), String> {
+    if !(key.ends_with("attn.qkv.weight") || key.ends_with("attn.qkv.bias")) {
+        return Ok(());
+    }
+    match shape.first() {
+        None => Err(format!(
+            "{key} is a scalar; a fused qkv projection has shape [3D, D] (weight) or [3D] (bias)"
+        )),
+        Some(rows) if rows % 3 != 0 => Err(format!("{key} has {rows} rows, not a multiple of 3")),
+        Some(_) => Ok(()),
+    }
 }
 
 /// The canonical key of a stored tensor's name (a rename; the layout stays as stored).
@@ -619,7 +646,8 @@ mod tests {
     #[test]
     fn file_names_survive_canonical_keys_and_prefixes() {
         let one = || (vec![1], vec![0.0]);
-        let tensors = [("blocks.0.attn.qkv.weight", one()), ("neck.x", one())]
+        let qkv = (vec![3, 1], vec![0.0; 3]);
+        let tensors = [("blocks.0.attn.qkv.weight", qkv), ("neck.x", one())]
             .into_iter()
             .map(|(k, v)| (k.to_string(), v))
             .collect();

@@ -257,10 +257,12 @@ fn safetensors_valid_file_reads() {
     std::fs::write(&p, st_valid()).unwrap();
     let ws = WeightStore::open(&p).unwrap();
     assert_eq!(ws.shape("embeddings.cls_token"), Some(vec![1, 1, 2]));
-    let q = "encoder.layer.0.attention.attention.value.weight";
-    assert_eq!(ws.shape(q), Some(vec![2, 2]));
+    // The fused projection keeps its stored layout and its name in the file.
+    let q = "encoder.layer.0.attention.attention.qkv.weight";
+    assert_eq!(ws.shape(q), Some(vec![6, 2]));
+    assert_eq!(ws.file_name(q), "blocks.0.attn.qkv.weight");
     assert_eq!(ws.host("neck.w", &[2]).unwrap().as_ref(), [0.5, 4.0]);
-    assert_eq!(ws.metadata.get("format").map(String::as_str), Some("pt"));
+    assert_eq!(ws.metadata().get("format").map(String::as_str), Some("pt"));
     consistent(&ws);
     // The directory form finds model.safetensors.
     assert!(WeightStore::open(&dir).is_ok());

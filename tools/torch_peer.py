@@ -28,6 +28,12 @@ comes from CUDA events and peak bytes from torch.cuda.max_memory_allocated (rese
 CPU "infer_gpu_ms" is null and "peak_bytes" is the growth of the process's peak resident set (getrusage ru_maxrss,
 which includes the warm-up runs of the same work) over its resident set just before the measured runs. Inference runs under torch.no_grad() in eval mode.
 
+Live peak ("live_peak_bytes", "train_live_peak_bytes"): the most bytes held by tensors at any moment of one more run,
+counted as the engine's pool peak is (parameters, gradients, optimizer state and inputs included). On CUDA that is
+max_memory_allocated; on the CPU the bytes of the tensors alive before the run plus the peak of its allocations
+minus its frees from the profiler's memory events (torch.profiler, profile_memory=True), where the resident set also
+holds what the allocator freed and kept.
+
 Saved bytes (`--train --saved-only`, no timing; `bench model --tape-only --peer` runs it): the bytes autograd keeps
 for one step's backward, every tensor a node saves as torch.autograd.graph.saved_tensors_hooks sees it, counted once
 per storage, parameters excluded (views of one storage count once): the quantity the engine's `--tape-only` reports
@@ -41,6 +47,7 @@ transformers 5.27.1 (tools/requirements.txt). Threads: torch's default (one per 
     ./target/release/dino-sd bench model --preset vits14 --train --peer tools/.venv/bin/python
 """
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -190,6 +197,41 @@ def resident_bytes():
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 
+def storage_bytes(tensors):
+    """The bytes of the distinct storages behind `tensors`."""
+    storages = {}
+    for t in tensors:
+        if torch.is_tensor(t):
+            st = t.untyped_storage()
+            storages[st.data_ptr()] = st.nbytes()
+    return sum(storages.values())
+
+
+def live_peak(fn, live, device):
+    """The most bytes held by tensors at any moment of one run of `fn`: on CUDA the allocator's
+    max_memory_allocated; on the CPU the bytes of the tensors alive before the run (`live`:
+    parameters, optimizer state, inputs) plus the peak of the run's allocations minus its frees,
+    from the profiler's memory events (torch.profiler, profile_memory=True) -- the CPU measure
+    that matches the engine's pool peak, where the resident set also counts the allocator's
+    free memory."""
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+        torch.cuda.reset_peak_memory_stats()
+        fn()
+        torch.cuda.synchronize()
+        return torch.cuda.max_memory_allocated()
+    from torch.profiler import ProfilerActivity, profile
+    base = storage_bytes(live)
+    with profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:
+        fn()
+    events = [e for e in prof.profiler.kineto_results.events() if e.name() == "[memory]" and e.device_type() == torch.autograd.DeviceType.CPU]
+    held = peak = 0
+    for e in sorted(events, key=lambda e: e.start_ns()):
+        held += e.nbytes()
+        peak = max(peak, held)
+    return base + peak
+
+
 def timed(fn, warmup, iters, device):
     """Median wall ms (device synchronised before each clock read), median GPU ms (CUDA events), flops of run 0."""
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
@@ -310,7 +352,8 @@ def main():
     model.eval()
     if not args.saved_only:
         infer_ms, infer_gpu, peak, flop = timed(infer, args.warmup, args.iters, device)
-    train_ms = train_gpu = train_peak = None
+        live = live_peak(infer, list(model.parameters()) + [pixels], device)
+    train_ms = train_gpu = train_peak = train_live = None
     if args.train:
         model.train()
         enc = [q for n, q in model.named_parameters() if n.startswith("backbone.") or args.encoder_only]
@@ -343,10 +386,13 @@ def main():
             def unpack(t):
                 return t[0].float() if isinstance(t, tuple) else t
 
-            with torch.autograd.graph.saved_tensors_hooks(pack, unpack):
-                train_ms, train_gpu, train_peak, _ = timed(step, args.warmup, args.iters, device)
+            hooks = lambda: torch.autograd.graph.saved_tensors_hooks(pack, unpack)
         else:
+            hooks = contextlib.nullcontext
+        with hooks():
             train_ms, train_gpu, train_peak, _ = timed(step, args.warmup, args.iters, device)
+            state = [t for st in opt.state.values() for t in st.values() if torch.is_tensor(t)]
+            train_live = live_peak(step, list(model.parameters()) + state + [pixels, batch, gt], device)
     gflop = flop / 1e9
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else (platform.processor() or platform.machine())
     out = {
@@ -358,6 +404,7 @@ def main():
         "iters": max(args.iters, 1), "warmup": args.warmup, "augmix": args.augmix, "checkpoint": args.checkpoint, "f16_saved": args.f16_saved,
         "infer_ms": infer_ms, "infer_gpu_ms": infer_gpu, "train_step_ms": train_ms, "train_gpu_ms": train_gpu,
         "peak_bytes": peak, "train_peak_bytes": train_peak,
+        "live_peak_bytes": live, "train_live_peak_bytes": train_live,
         "param_bytes": sum(4 * q.numel() for q in model.parameters()),
         "gflop": gflop, "infer_gflops": gflop / (infer_ms / 1e3),
         "train_gflops": 3 * gflop / (train_ms / 1e3) if train_ms else None,

@@ -482,6 +482,12 @@ fn print_result(line: &str, json: bool) -> Result<serde_json::Value> {
             train_peak += &format!(", resident set +{}", mib("train_rss_growth_bytes"));
         }
     }
+    if v.get("train_live_peak_bytes").is_some_and(|x| !x.is_null()) {
+        train_peak += &format!(", tensors alive at most {}", mib("train_live_peak_bytes"));
+    }
+    if v.get("live_peak_bytes").is_some_and(|x| !x.is_null()) {
+        peak += &format!(", tensors alive at most {}", mib("live_peak_bytes"));
+    }
     let launches = |d: &str, sub: &str| match (
         v.get(d).and_then(|x| x.as_u64()),
         v.get(sub).and_then(|x| x.as_u64()),
@@ -527,20 +533,27 @@ fn print_ratio(r: &ModelBenchResult, peer: &serde_json::Value, json: bool) {
     let bytes = |b: Option<u64>| b.map(|b| b as f64);
     let train_peak = ratio(bytes(r.train_peak_with_textures_bytes), "train_peak_bytes");
     let train_rss = ratio(bytes(r.train_rss_growth_bytes), "train_peak_bytes");
+    // Like for like: the pool's peak (every tensor the step holds, parameters and optimizer state
+    // included) beside the most bytes the peer's tensors held at once.
+    let train_live = ratio(bytes(r.train_peak_with_textures_bytes), "train_live_peak_bytes");
+    let infer_live = ratio(bytes(Some(r.peak_with_textures_bytes)), "live_peak_bytes");
     if json {
         println!(
             "{}",
             serde_json::json!({"ratio": "dino-sd/pytorch", "infer": infer, "train_step": train,
-                "train_peak_pool_and_textures": train_peak, "train_rss_growth": train_rss})
+                "train_peak_pool_and_textures": train_peak, "train_rss_growth": train_rss,
+                "train_live_peak": train_live, "infer_live_peak": infer_live})
         );
     } else {
         let f = |x: Option<f64>| x.map_or("-".to_string(), |x| format!("{x:.2}x"));
         println!(
-            "ratio dino-sd/pytorch: infer {}, train step {}; train memory: pool peak + textures {}, resident-set growth {}",
+            "ratio dino-sd/pytorch: infer {}, train step {}; train memory: pool peak + textures {} of the peer's resident-set growth, {} of its tensors' peak; resident-set growth {}; inference memory: {} of the peer's tensors' peak",
             f(infer),
             f(train),
             f(train_peak),
-            f(train_rss)
+            f(train_live),
+            f(train_rss),
+            f(infer_live)
         );
     }
 }

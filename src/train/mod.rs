@@ -165,7 +165,7 @@ impl Trainer {
 
     /// The RNG of the sample at global position `t` (its augmentations).
     pub fn step_rng(&self, t: u64) -> Rng {
-        Rng::new(self.cfg.seed ^ t.wrapping_mul(0x9E37_79B9_7F4A_7C15).rotate_left(17))
+        Rng::new(self.cfg.seed ^ t.wrapping_mul(crate::rng::SPLITMIX_GAMMA).rotate_left(17))
     }
 
     /// The crop and flip of the config, shown at `data.size` (else at the sample's own size), or
@@ -505,7 +505,7 @@ impl Trainer {
         let (ws, meta) = checkpoint::open(path)?;
         if meta.format != checkpoint::FORMAT {
             return Err(Error::BadFile {
-                path: ws.path.clone(),
+                path: ws.path().to_string(),
                 message: format!(
                     "training state of format {}, this dino-sd resumes format {} (format 1 kept \
                      the optimizer moments of linear weights transposed); its weights still load: \
