@@ -433,6 +433,16 @@ impl Device {
 
     /// Takes a storage buffer of at least `bytes` from the pool; `name` labels errors.
     pub(crate) fn alloc(&self, bytes: u64, name: &str) -> Result<PooledBuffer> {
+        self.alloc_for(bytes, name, pool::Use::Upload)
+    }
+
+    /// `alloc` for the output of a kernel about to be recorded into the open batch, which may
+    /// reuse a buffer that batch's earlier dispatches read (src/device/pool.rs).
+    pub(crate) fn alloc_output(&self, bytes: u64, name: &str) -> Result<PooledBuffer> {
+        self.alloc_for(bytes, name, pool::Use::KernelOutput)
+    }
+
+    fn alloc_for(&self, bytes: u64, name: &str, purpose: pool::Use) -> Result<PooledBuffer> {
         let limit = self.max_binding_bytes();
         if bytes > limit {
             return Err(Error::TooLarge {
@@ -444,7 +454,7 @@ impl Device {
         if let Some(reason) = self.inner.lost.lock().unwrap().clone() {
             return Err(Error::DeviceLost { reason });
         }
-        pool::acquire(&self.inner.pool, &self.inner.device, bytes, name).map_err(|o| {
+        pool::acquire(&self.inner.pool, &self.inner.device, bytes, name, purpose).map_err(|o| {
             Error::OutOfMemory {
                 name: name.into(),
                 bytes: o.size,

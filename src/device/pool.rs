@@ -1,6 +1,14 @@
 //! Size-bucketed pool of storage buffers. A `PooledBuffer` returns its wgpu buffer to the pool when
-//! dropped; the graph holds dropped buffers until their last submission is queued, so reuse is
-//! ordered after every earlier use by the queue.
+//! dropped.
+//!
+//! A buffer dropped while a batch is being recorded may still be read by a dispatch of that batch,
+//! which runs only when the batch is submitted. It is counted free at once but parked: the batch's
+//! own later kernels may take it for their outputs (a compute pass runs its dispatches in order,
+//! with a barrier wherever a buffer read by one is written by a later one, so a node's inputs are
+//! freed as soon as it is recorded, as PyTorch's caching allocator reuses a block on its stream),
+//! while uploads (`queue.write_buffer`, which lands before the pending batch runs) and nested
+//! batches (submitted before the open one) take only buffers free since the last submission. The
+//! parked buffers become free for everyone once the outermost batch is submitted.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -23,6 +31,10 @@ pub struct PoolStats {
 #[derive(Default)]
 pub(crate) struct PoolState {
     free: HashMap<u64, Vec<wgpu::Buffer>>,
+    /// Dropped while a batch was being recorded (see the module docs).
+    parked: HashMap<u64, Vec<wgpu::Buffer>>,
+    /// Batches being recorded now (nested ones included).
+    recording: usize,
     pub stats: PoolStats,
     /// Bytes of the operand textures now (kept by the texture cache, see `set_textures`).
     textures: u64,
@@ -58,6 +70,26 @@ impl PoolState {
         s.peak_with_textures_bytes = s
             .peak_with_textures_bytes
             .max(s.in_use_bytes + self.textures);
+    }
+
+    /// A batch starts recording.
+    pub(crate) fn begin_batch(&mut self) {
+        self.recording += 1;
+    }
+
+    /// The outermost batch was submitted: what it parked is free for every use.
+    pub(crate) fn submitted(&mut self) {
+        if self.recording == 1 {
+            for (size, mut v) in self.parked.drain() {
+                self.free.entry(size).or_default().append(&mut v);
+            }
+        }
+    }
+
+    /// A batch is done (submitted or dropped with nothing recorded).
+    pub(crate) fn end_batch(&mut self) {
+        self.submitted();
+        self.recording -= 1;
     }
 
     /// The operand textures now hold `bytes` (for `peak_with_textures_bytes`).
@@ -108,24 +140,42 @@ impl Drop for PooledBuffer {
         if let Some(buf) = self.buffer.take() {
             let mut p = self.pool.lock().unwrap();
             p.stats.in_use_bytes -= self.size;
-            p.free.entry(self.size).or_default().push(buf);
+            match p.recording {
+                0 => p.free.entry(self.size).or_default().push(buf),
+                _ => p.parked.entry(self.size).or_default().push(buf),
+            }
         }
     }
 }
 
-/// A buffer of at least `bytes` from the pool: a free one of its bucket, or a new one. Under a
-/// budget, a new buffer that would pass it first releases the free buffers of other sizes (as
-/// PyTorch's caching allocator empties its cache before it reports out of memory); if it would
-/// still pass the budget, nothing is allocated and the shortfall is returned.
+/// What a buffer will first be written by.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Use {
+    /// A host write (`queue.write_buffer`) or anything else outside the batch being recorded.
+    Upload,
+    /// A kernel recorded into the open (outermost) batch, after the dispatches recorded so far.
+    KernelOutput,
+}
+
+/// A buffer of at least `bytes` from the pool: a free one of its bucket (or, for a kernel's output
+/// in the outermost batch, one parked by that batch), or a new one. Under a budget, a new buffer
+/// that would pass it first releases the free buffers of other sizes (as PyTorch's caching
+/// allocator empties its cache before it reports out of memory); if it would still pass the
+/// budget, nothing is allocated and the shortfall is returned.
 pub(crate) fn acquire(
     pool: &Pool,
     device: &wgpu::Device,
     bytes: u64,
     label: &str,
+    purpose: Use,
 ) -> Result<PooledBuffer, OverBudget> {
     let size = bucket_size(bytes);
     let mut p = pool.lock().unwrap();
-    let reused = p.free.get_mut(&size).and_then(|v| v.pop());
+    let parked = match purpose == Use::KernelOutput && p.recording == 1 {
+        true => p.parked.get_mut(&size).and_then(|v| v.pop()),
+        false => None,
+    };
+    let reused = parked.or_else(|| p.free.get_mut(&size).and_then(|v| v.pop()));
     let buffer = match reused {
         Some(b) => b,
         None => {

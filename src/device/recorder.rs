@@ -90,6 +90,7 @@ impl Recorder {
     pub fn new(dev: &Device) -> Result<Self> {
         let turn = Turn::take(dev);
         let params_buf = dev.alloc(PARAM_SLOT * MAX_DISPATCHES_PER_SUBMIT as u64, "params")?;
+        dev.inner.pool.lock().unwrap().begin_batch();
         Ok(Recorder {
             dev: dev.clone(),
             params: Vec::new(),
@@ -275,7 +276,16 @@ impl Recorder {
         let old = std::mem::replace(&mut self.params_buf, fresh);
         drop(old);
         self.hold.clear();
+        inner.pool.lock().unwrap().submitted();
         Ok(())
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        // Whatever was not submitted never runs: its held and parked buffers are free.
+        self.hold.clear();
+        self.dev.inner.pool.lock().unwrap().end_batch();
     }
 }
 

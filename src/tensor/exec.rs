@@ -160,12 +160,13 @@ fn run_node(dev: &Device, rec: &mut Recorder, st: &Arc<Storage>) -> Result<()> {
         State::Ready(_) => return Ok(()),
     };
     let bytes = (st.shape.iter().product::<usize>() * 4) as u64;
-    let out = dev.alloc(bytes, &format!("{}{:?}", op.name(), st.shape))?;
+    let out = dev.alloc_output(bytes, &format!("{}{:?}", op.name(), st.shape))?;
     let ob = out.buffer().clone();
     encode(rec, &op, &inputs, &ob, &st.shape)?;
     let old = std::mem::replace(&mut *st.state.borrow_mut(), State::Ready(out));
-    // The inputs (and their buffers) stay alive until this batch is submitted.
-    rec.hold.push(Box::new((old, inputs)));
+    // Inputs that nothing else holds are freed now: their buffers are parked for the outputs of
+    // this batch's later kernels (src/device/pool.rs).
+    drop((old, inputs));
     Ok(())
 }
 
