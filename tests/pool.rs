@@ -183,3 +183,43 @@ fn predictor_calls_are_flat_after_the_first() {
         "predictions 10 -> 100 grew the pool: {first} -> {last}"
     );
 }
+
+/// Within one batch of dispatches a node's input is freed as soon as the node is recorded, and
+/// a later kernel of the same batch writes its output there: a chain of 20 scalings of a 4 MiB
+/// tensor (one batch) peaks at the input and two links of the chain, not at all 20, and every
+/// value comes out right.
+#[test]
+fn a_chain_within_one_batch_reuses_its_buffers_as_it_goes() {
+    let Some(dev) = dev() else { return };
+    let _one = MEASURING.lock().unwrap_or_else(|e| e.into_inner());
+    let n = 1 << 20;
+    let data = rand_vec(7, n);
+    let x = Tensor::from_slice(dev, &data, &[n]).unwrap();
+    dino_sd::realize_all(std::slice::from_ref(&x)).unwrap();
+    dev.reset_pool_peak();
+    let base = dev.pool_stats().in_use_bytes;
+    let mut y = x.clone();
+    for i in 0..20 {
+        y = y.scale(if i % 2 == 0 { 2.0 } else { 0.75 });
+    }
+    let got = y.to_vec().unwrap();
+    let factor = (2.0f64 * 0.75).powi(10);
+    let want: Vec<f64> = data.iter().map(|&v| v as f64 * factor).collect();
+    assert_close(
+        "20 scalings",
+        &got,
+        &want,
+        Tol {
+            abs: 1e-5,
+            rel: 1e-5,
+        },
+    );
+    let peak = dev.pool_stats().peak_in_use_bytes - base;
+    let tensor = (4 * n) as u64;
+    assert!(
+        peak <= 3 * tensor,
+        "the chain peaked at {} MiB over its input, {} tensors of 4 MiB",
+        peak >> 20,
+        peak as f64 / tensor as f64
+    );
+}

@@ -535,7 +535,10 @@ fn print_ratio(r: &ModelBenchResult, peer: &serde_json::Value, json: bool) {
     let train_rss = ratio(bytes(r.train_rss_growth_bytes), "train_peak_bytes");
     // Like for like: the pool's peak (every tensor the step holds, parameters and optimizer state
     // included) beside the most bytes the peer's tensors held at once.
-    let train_live = ratio(bytes(r.train_peak_with_textures_bytes), "train_live_peak_bytes");
+    let train_live = ratio(
+        bytes(r.train_peak_with_textures_bytes),
+        "train_live_peak_bytes",
+    );
     let infer_live = ratio(bytes(Some(r.peak_with_textures_bytes)), "live_peak_bytes");
     if json {
         println!(
