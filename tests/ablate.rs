@@ -8,6 +8,43 @@ use dino_sd::config::DataSource;
 use dino_sd::data::synth::{write_dataset, SynthConfig};
 use dino_sd::model::dinosd::DinoSdConfig;
 use dino_sd::train::TrainConfig;
+use std::ffi::OsString;
+use std::path::{Path, PathBuf};
+
+/// A fresh `root` holding a synthetic set of five 56x42 samples (synthesis seed `seed`) and the
+/// training config file the ablation reads: the tiny model, `steps` steps, no AugMix.
+fn setup(root: &Path, seed: u64, steps: u64) -> PathBuf {
+    let _ = std::fs::remove_dir_all(root);
+    let data = root.join("data");
+    let sc = SynthConfig {
+        width: 56,
+        height: 42,
+        ..SynthConfig::new(seed)
+    };
+    write_dataset(&sc, &data, 5, Default::default()).unwrap();
+    let train = TrainConfig {
+        data: Some(DataSource::Dir {
+            path: data,
+            split: "train".into(),
+            size: None,
+        }),
+        model: DinoSdConfig::tiny(),
+        steps,
+        augmix: false,
+        ..TrainConfig::default()
+    };
+    let cfg_path = root.join("train.json");
+    std::fs::write(&cfg_path, serde_json::to_string(&train).unwrap()).unwrap();
+    cfg_path
+}
+
+/// `dino-sd ablate --config CFG --out OUT` and `extra`.
+fn ablate_args(cfg: &Path, out: &Path, extra: &[&str]) -> Vec<OsString> {
+    let mut args: Vec<OsString> = vec!["ablate".into(), "--config".into(), cfg.into()];
+    args.extend(["--out".into(), out.into()]);
+    args.extend(extra.iter().map(Into::into));
+    args
+}
 
 #[test]
 fn ablation_trains_three_models_and_scores_six_rows() {
@@ -15,43 +52,17 @@ fn ablation_trains_three_models_and_scores_six_rows() {
         return;
     }
     let root = std::env::temp_dir().join(format!("dino-sd-ablate-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&root);
-    let data = root.join("data");
-    let sc = SynthConfig {
-        width: 56,
-        height: 42,
-        ..SynthConfig::new(6)
-    };
-    write_dataset(&sc, &data, 5, Default::default()).unwrap();
-    let train = TrainConfig {
-        data: Some(DataSource::Dir {
-            path: data.clone(),
-            split: "train".into(),
-            size: None,
-        }),
-        model: DinoSdConfig::tiny(),
-        steps: 2,
-        augmix: false,
-        ..TrainConfig::default()
-    };
-    let cfg_path = root.join("train.json");
-    std::fs::write(&cfg_path, serde_json::to_string(&train).unwrap()).unwrap();
+    let cfg = setup(&root, 6, 2);
     let out = root.join("out");
-    let mut args: Vec<std::ffi::OsString> = vec!["ablate".into(), "--config".into()];
-    args.push(cfg_path.into_os_string());
-    args.extend(["--out".into(), out.clone().into_os_string()]);
-    args.extend(
-        [
-            "--split",
-            "val",
-            "--corruptions",
-            "gaussian_noise,fog",
-            "--severity",
-            "3",
-        ]
-        .map(Into::into),
-    );
-    dino_sd(&args);
+    let extra = [
+        "--split",
+        "val",
+        "--corruptions",
+        "gaussian_noise,fog",
+        "--severity",
+        "3",
+    ];
+    dino_sd(&ablate_args(&cfg, &out, &extra));
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("ablation.json")).unwrap()).unwrap();
     let rows = json.as_array().unwrap();
@@ -97,37 +108,9 @@ fn ablation_trains_three_models_and_scores_six_rows() {
 fn ablate_command_prints_table_one() {
     let Some(_) = dev() else { return };
     let root = std::env::temp_dir().join(format!("dino-sd-ablate-cli-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&root);
-    let data = root.join("data");
-    let sc = SynthConfig {
-        width: 56,
-        height: 42,
-        ..SynthConfig::new(8)
-    };
-    write_dataset(&sc, &data, 5, Default::default()).unwrap();
-    let cfg = TrainConfig {
-        data: Some(DataSource::Dir {
-            path: data,
-            split: "train".into(),
-            size: None,
-        }),
-        model: DinoSdConfig::tiny(),
-        steps: 1,
-        augmix: false,
-        ..TrainConfig::default()
-    };
-    let cfg_path = root.join("train.json");
-    std::fs::write(&cfg_path, serde_json::to_string(&cfg).unwrap()).unwrap();
+    let cfg = setup(&root, 8, 1);
     let out = root.join("out");
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_dino-sd"))
-        .arg("ablate")
-        .arg("--config")
-        .arg(&cfg_path)
-        .arg("--out")
-        .arg(&out)
-        .args(["--corruptions", "snow"])
-        .output()
-        .unwrap();
+    let o = dino_sd_output(&ablate_args(&cfg, &out, &["--corruptions", "snow"]));
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(

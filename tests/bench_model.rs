@@ -3,15 +3,10 @@
 //! rejected before any model is built.
 
 mod common;
-use common::dev;
-use std::process::Command;
+use common::{dev, dino_sd_output};
 
 fn bench(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_dino-sd"))
-        .args(["bench", "model"])
-        .args(args)
-        .output()
-        .unwrap()
+    dino_sd_output(&[&["bench", "model"][..], args].concat())
 }
 
 fn positive(v: &serde_json::Value, k: &str) -> f64 {

@@ -45,17 +45,7 @@ fn conform_command_exits_zero_and_prints_one_line_per_tensor() {
         .into_iter()
         .find(|d| d.ends_with("dinov2_nonsquare"))
         .expect("dinov2_nonsquare case");
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dino-sd"))
-        .arg("conform")
-        .arg(&dir)
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "conform failed: {stdout}{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stdout = dino_sd(&[std::ffi::OsStr::new("conform"), dir.as_os_str()]);
     assert!(
         stdout
             .lines()
@@ -63,12 +53,12 @@ fn conform_command_exits_zero_and_prints_one_line_per_tensor() {
         "{stdout}"
     );
     // A tolerance no float computation can meet must fail the command.
-    let strict = std::process::Command::new(env!("CARGO_BIN_EXE_dino-sd"))
-        .arg("conform")
-        .arg(&dir)
-        .args(["--tol", "1e-12"])
-        .output()
-        .unwrap();
+    let strict = dino_sd_output(&[
+        "conform".as_ref(),
+        dir.as_os_str(),
+        "--tol".as_ref(),
+        "1e-12".as_ref(),
+    ] as &[&std::ffi::OsStr]);
     assert!(!strict.status.success());
     assert!(String::from_utf8_lossy(&strict.stdout).contains("FAIL"));
 }

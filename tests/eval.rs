@@ -8,7 +8,6 @@ use dino_sd::data::synth::{write_dataset, SynthConfig, WriteOptions};
 use dino_sd::model::dinosd::{DinoSd, DinoSdConfig};
 use dino_sd::train::{TrainConfig, Trainer};
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 fn scratch(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("dino-sd-eval-{tag}-{}", std::process::id()));
@@ -33,11 +32,7 @@ fn fixture(dir: &Path, dev: &dino_sd::Device) -> PathBuf {
 }
 
 fn eval(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_dino-sd"))
-        .arg("eval")
-        .args(args)
-        .output()
-        .unwrap()
+    dino_sd_output(&[&["eval"][..], args].concat())
 }
 
 #[test]

@@ -15,7 +15,6 @@ use dino_sd::viz::{colorize, depth_to_mm, turbo};
 use dino_sd::{Error, Predictor};
 use image::RgbImage;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::sync::OnceLock;
 
 /// Training size of the shared checkpoint (multiples of 14).
@@ -146,11 +145,7 @@ fn write_views(dir: &Path, v: &[RgbImage]) -> Vec<PathBuf> {
 }
 
 fn infer(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_dino-sd"))
-        .arg("infer")
-        .args(args)
-        .output()
-        .unwrap()
+    dino_sd_output(&[&["infer"][..], args].concat())
 }
 
 /// Parses a binary PLY header: (vertex count, header length in bytes).

@@ -19,7 +19,7 @@ use dino_sd::infer::{fit, Fit, Region};
 use dino_sd::Predictor;
 use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 use std::sync::OnceLock;
 
 /// Training size of the shared checkpoint (multiples of 14), the model input of every run here.
@@ -56,11 +56,7 @@ fn checkpoint() -> Option<&'static Path> {
 }
 
 fn submit(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_dino-sd"))
-        .arg("submit")
-        .args(args)
-        .output()
-        .unwrap()
+    dino_sd_output(&[&["submit"][..], args].concat())
 }
 
 fn s(p: &Path) -> &str {
