@@ -19,6 +19,7 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 /// Host-side tensors by name, as read from one checkpoint.
+#[derive(Default)]
 pub struct WeightStore {
     path: String,
     tensors: HashMap<String, (Vec<usize>, Vec<f32>)>,
@@ -300,10 +301,7 @@ impl WeightStore {
         };
         let mut store = WeightStore {
             path: file.display().to_string(),
-            tensors: HashMap::new(),
-            metadata: HashMap::new(),
-            file_names: HashMap::new(),
-            fresh: None,
+            ..WeightStore::default()
         };
         if file.extension().is_some_and(|e| e == "json") {
             for shard in shards(&file)? {
@@ -339,9 +337,7 @@ impl WeightStore {
         WeightStore {
             path: path.into(),
             tensors,
-            metadata: HashMap::new(),
-            file_names: HashMap::new(),
-            fresh: None,
+            ..WeightStore::default()
         }
     }
 
@@ -349,10 +345,8 @@ impl WeightStore {
     pub fn fresh(seed: u64) -> WeightStore {
         WeightStore {
             path: "(fresh initialisation)".into(),
-            tensors: HashMap::new(),
-            metadata: HashMap::new(),
-            file_names: HashMap::new(),
             fresh: Some((vec![String::new()], seed)),
+            ..WeightStore::default()
         }
     }
 
