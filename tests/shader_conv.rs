@@ -112,6 +112,10 @@ fn direct_convolutions_values_and_gradients_match_loops() {
         ([2, 3, 6, 8], (37, 3, 3), (1, 1), (1, 1)),
         ([1, 4, 5, 4], (5, 3, 3), (1, 1), (1, 1)),
         ([1, 3, 9, 12], (4, 5, 3), (1, 1), (2, 1)),
+        // The row kernel (conv_rows.wgsl) with a 32-channel block and a tail (34 outputs) and
+        // its flipped input gradient with a 16-channel block (20 channels), a 5-row kernel.
+        ([1, 20, 6, 12], (34, 3, 3), (1, 1), (1, 1)),
+        ([2, 17, 5, 8], (16, 5, 3), (1, 1), (2, 1)),
     ];
     // Both read paths: operands through flat textures (the default on CPU adapters) and storage.
     for textures in [true, false] {
@@ -251,6 +255,44 @@ fn convolution_texture_layers_and_offsets() {
         &conv_ref(&second, &w, None, (2, 2), (1, 1)).data,
         Tol::ACCUM,
     );
+    // The row kernel (16 outputs, stride 1, rows of 520) over both layers and over the second
+    // image alone, checked at every 11th output (the loop over all of them takes seconds).
+    let w16 = Host::new(&rand_vec(904, 16 * 2 * 9), &[16, 2, 3, 3]);
+    for (name, img, got) in [
+        (
+            "row conv2d over two texture layers",
+            &x,
+            upload(dev, &x).conv2d(&upload(dev, &w16), None, (1, 1), (1, 1)),
+        ),
+        (
+            "row conv2d of a batch's second image",
+            &second,
+            (upload(dev, &x).slice(0, 1, 2)).conv2d(&upload(dev, &w16), None, (1, 1), (1, 1)),
+        ),
+    ] {
+        let got = got.to_vec().unwrap();
+        let shape = [img.shape[0], 16, 540, 520];
+        let picks: Vec<usize> = (0..got.len()).step_by(11).collect();
+        let want: Vec<f64> = picks
+            .iter()
+            .map(|&i| {
+                let at = |d: usize| (i / shape[d + 1..].iter().product::<usize>()) % shape[d];
+                let (bz, o, oy, ox) = (at(0), at(1), at(2), at(3));
+                let mut acc = 0.0;
+                for (c, ky, kx) in (0..2)
+                    .flat_map(|c| (0..3).flat_map(move |ky| (0..3).map(move |kx| (c, ky, kx))))
+                {
+                    let (iy, ix) = (oy + ky, ox + kx);
+                    if (1..=540).contains(&iy) && (1..=520).contains(&ix) {
+                        acc += img.get(&[bz, c, iy - 1, ix - 1]) * w16.get(&[o, c, ky, kx]);
+                    }
+                }
+                acc
+            })
+            .collect();
+        let sampled: Vec<f32> = picks.iter().map(|&i| got[i]).collect();
+        assert_close(name, &sampled, &want, Tol::ACCUM);
+    }
     dev.set_texture_operands(dev.caps().texture_operands);
 }
 
@@ -537,6 +579,9 @@ fn relu_and_residual_epilogues_match_loops() {
         ([2, 5, 9, 11], 6, (1, 1)),
         ([2, 3, 6, 10], 20, (1, 1)),
         ([1, 4, 10, 7], 37, (2, 2)),
+        // Rows of a multiple of 4: the row kernel with 16- and 32-channel blocks.
+        ([2, 3, 6, 12], 20, (1, 1)),
+        ([1, 5, 4, 16], 33, (1, 1)),
     ];
     for textures in [true, false] {
         dev.set_texture_operands(textures);

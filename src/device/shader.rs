@@ -27,6 +27,10 @@ pub const SOURCES: &[(&str, &str)] = &[
     ("norm.wgsl", include_str!("../../shaders/norm.wgsl")),
     ("matmul.wgsl", include_str!("../../shaders/matmul.wgsl")),
     ("conv.wgsl", include_str!("../../shaders/conv.wgsl")),
+    (
+        "conv_rows.wgsl",
+        include_str!("../../shaders/conv_rows.wgsl"),
+    ),
     ("resample.wgsl", include_str!("../../shaders/resample.wgsl")),
     (
         "attention.wgsl",
@@ -186,6 +190,18 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
             v.push(("conv.wgsl", defs.clone()));
             defs.push(("TEX", String::new()));
             v.push(("conv.wgsl", defs));
+        }
+    }
+    for f in [&[][..], &["FLIP"], &["OB32"], &["FLIP", "OB32"]] {
+        for (epi, bias) in epilogues.iter().zip([false, true].into_iter().cycle()) {
+            let mut defs = flag(f);
+            if bias {
+                defs.push(("BIAS", String::new()));
+            }
+            defs.extend(epi.defines(bias));
+            v.push(("conv_rows.wgsl", defs.clone()));
+            defs.push(("TEX", String::new()));
+            v.push(("conv_rows.wgsl", defs));
         }
     }
     for taps in [1, 2, 4, 7] {

@@ -145,6 +145,9 @@ impl Tensor {
         if let Some(y) = self.pointwise_product(weight, bias, geom, epi, residual) {
             return y;
         }
+        if let Some(y) = self.patch_product(weight, bias, geom, epi, residual) {
+            return y;
+        }
         let op = Op::Conv2d {
             geom,
             bias: bias.is_some(),
@@ -192,6 +195,41 @@ impl Tensor {
             y = y.add(r);
         }
         Some(y)
+    }
+
+    /// A convolution whose kernel is its stride, without padding (ViT's patch embedding): the
+    /// patches are disjoint, so it is one product of the patches as rows, [B, P, C KH KW] (one
+    /// copy of the input), with W [O, C KH KW]^T on the matmul kernels, the bias fused; the output
+    /// is a view [B, O, OH, OW] of the [B, P, O] tokens. Pixels past the last whole patch are
+    /// dropped, as nn.Conv2d drops them. None where it does not apply (a 1x1 kernel, C KH KW
+    /// not a multiple of 4, an activation or a residual to apply).
+    fn patch_product(
+        &self,
+        weight: &Tensor,
+        bias: Option<&Tensor>,
+        g: ConvGeom,
+        epi: Epilogue,
+        residual: Option<&Tensor>,
+    ) -> Option<Tensor> {
+        let k = self.dim(1) * g.kh * g.kw;
+        let disjoint = (g.kh, g.kw) == g.stride && g.pad == (0, 0) && g.kh * g.kw > 1;
+        if !disjoint || !k.is_multiple_of(4) || epi != Epilogue::NONE || residual.is_some() {
+            return None;
+        }
+        let (b, c, o) = (self.dim(0), self.dim(1), weight.dim(0));
+        let (oh, ow) = (g.out_h, g.out_w);
+        let patches = self
+            .slice(2, 0, oh * g.kh)
+            .slice(3, 0, ow * g.kw)
+            .reshape(&[b, c, oh, g.kh, ow, g.kw])
+            .permute(&[0, 2, 4, 1, 3, 5])
+            .reshape(&[b, oh * ow, k]);
+        let wt = weight.reshape(&[o, k]).t();
+        let tokens = match bias {
+            Some(bias) => patches.matmul_bias(&wt, &bias.reshape(&[o])),
+            None => patches.matmul(&wt),
+        };
+        Some(tokens.permute(&[0, 2, 1]).reshape(&[b, o, oh, ow]))
     }
 
     /// The node of a convolution op with `o` output channels: inputs (x, w[, bias][, residual])
@@ -274,6 +312,9 @@ impl Tensor {
         // same transposed convolution at stride 1 over the input with s - 1 zeros after each
         // element, which runs on the forward kernel with the kernel flipped; s_h s_w times the
         // multiply-adds, at the forward's rate instead of the scatter kernel's.
+        if let Some(y) = self.unpatch_product(weight, bias, geom) {
+            return y;
+        }
         let (sh, sw) = geom.stride;
         if (sh, sw) != (1, 1)
             && geom.kh > sh
@@ -300,6 +341,41 @@ impl Tensor {
             epi: Epilogue::NONE,
         };
         self.conv_node(op, weight, bias, None, [o, geom.in_h, geom.in_w])
+    }
+
+    /// A transposed convolution whose kernel is its stride, without padding (the DPT's x4 and x2
+    /// reassemble upsampling): each input pixel writes its own KH x KW block, so it is one product
+    /// of the pixels as rows, [B, H W, C] (read in place), with W [C, O KH KW], the bias fused
+    /// (repeated over the taps), then one copy that puts the blocks in place. None where it does
+    /// not apply (a 1x1 kernel, O KH KW not a multiple of 4).
+    fn unpatch_product(
+        &self,
+        weight: &Tensor,
+        bias: Option<&Tensor>,
+        g: ConvGeom,
+    ) -> Option<Tensor> {
+        let (b, c, o) = (self.dim(0), self.dim(1), weight.dim(1));
+        let n = o * g.kh * g.kw;
+        let disjoint = (g.kh, g.kw) == g.stride && g.pad == (0, 0) && g.kh * g.kw > 1;
+        if !disjoint || !n.is_multiple_of(4) {
+            return None;
+        }
+        let (h, w) = (g.out_h, g.out_w);
+        let pixels = self.reshape(&[b, c, h * w]).permute(&[0, 2, 1]);
+        let wm = weight.reshape(&[c, n]);
+        let blocks = match bias {
+            Some(bias) => {
+                let taps = bias.reshape(&[o, 1]).expand(&[o, g.kh * g.kw]).reshape(&[n]);
+                pixels.matmul_bias(&wm, &taps)
+            }
+            None => pixels.matmul(&wm),
+        };
+        Some(
+            blocks
+                .reshape(&[b, h, w, o, g.kh, g.kw])
+                .permute(&[0, 3, 1, 4, 2, 5])
+                .reshape(&[b, o, h * g.kh, w * g.kw]),
+        )
     }
 
     /// The weight gradient of a convolution with `geom`: sum over (b, oy, ox) of
@@ -395,6 +471,17 @@ pub(crate) fn encode(
         Kind::GradWeight(_) => out_block(img, second.dim(1)),
         _ => out_block(img, conv_o),
     };
+    let forward = matches!(kind, Kind::Conv) || flip;
+    if forward && sgw && ob >= 16 && rows_apply(img, g, w, pw) {
+        let rows = RowsConv {
+            flip,
+            o: conv_o,
+            ob,
+            out_h: oh,
+            pad_h: ph,
+        };
+        return encode_rows(rec, rows, (bias, epi), x, out, whole);
+    }
     let (variant, o, blocks_x, n, r_len) = match (&kind, flip) {
         (Kind::Conv, _) | (Kind::Transposed, true) => {
             // Threads per (image, block of channels): one per 8 pixels of a row, whole subgroups
@@ -486,4 +573,108 @@ pub(crate) fn encode(
     let mut all: Vec<&wgpu::Buffer> = if tex { vec![] } else { bufs.iter().collect() };
     all.extend(reads.iter());
     dispatch_textures(rec, "conv.wgsl", defs, p, textures, &all, out, groups64(n))
+}
+
+/// Whether the stride-1, 3-wide, padding-1 convolution kernel over rows of a multiple of 4
+/// (conv_rows.wgsl) computes this convolution (or flipped input gradient): `w` and `pw` are the
+/// image width and the column padding the kernel sees.
+fn rows_apply(img: &Tensor, g: &ConvGeom, w: usize, pw: usize) -> bool {
+    g.stride == (1, 1)
+        && g.kw == 3
+        && pw == 1
+        && w.is_multiple_of(4)
+        && img.layout().offset.is_multiple_of(4)
+        && std::env::var_os("DINO_SD_NO_ROW_CONV").is_none()
+}
+
+/// What `encode_rows` needs beyond the operands.
+struct RowsConv {
+    flip: bool,
+    /// Output channels.
+    o: usize,
+    /// Output channels per thread (16 or 32).
+    ob: usize,
+    out_h: usize,
+    pad_h: usize,
+}
+
+/// Records the row kernel of conv.wgsl's CONV (conv_rows.wgsl): x read as vec4s (a Flat4 texture
+/// where the device reads operands through textures), w as single values.
+fn encode_rows(
+    rec: &mut Recorder,
+    r: RowsConv,
+    (bias, epi): (bool, Epilogue),
+    x: &[Tensor],
+    out: &wgpu::Buffer,
+    whole: impl Fn(usize) -> usize,
+) -> Result<()> {
+    let (img, wt) = (&x[0], &x[1]);
+    let (b, c, h, w) = (img.dim(0), img.dim(1), img.dim(2), img.dim(3));
+    let bx = w.div_ceil(8);
+    let per = whole(bx * r.out_h);
+    let n = b * r.o.div_ceil(r.ob) * per;
+    let dev = img.device();
+    let fits = |t: &Tensor| {
+        t.is_contiguous() && flat_fits(dev, buffer(t).size(), t.layout().offset, t.numel())
+    };
+    let tex = dev.texture_operands() && fits(img) && fits(wt);
+    let off = |t: &Tensor| if tex { 0 } else { t.layout().offset };
+    let p = Params::default()
+        .u(n)
+        .u(b)
+        .u(c)
+        .u(r.o)
+        .u(h)
+        .u(w)
+        .u(r.out_h)
+        .u(wt.dim(2))
+        .u(r.pad_h)
+        .u(off(img))
+        .u(off(wt))
+        .u(bx)
+        .u(per);
+    let mut defs = epi.defines(bias);
+    for (on, name) in [
+        (r.flip, "FLIP"),
+        (r.ob == 32, "OB32"),
+        (bias, "BIAS"),
+        (tex, "TEX"),
+    ] {
+        if on {
+            defs.push((name, String::new()));
+        }
+    }
+    let bufs = [buffer(img), buffer(wt)];
+    let reads: Vec<wgpu::Buffer> = x[2..].iter().map(buffer).collect();
+    let textures = match tex {
+        true => vec![
+            TexOperand {
+                buffer: &bufs[0],
+                offset: 4 * img.layout().offset as u64,
+                layout: TexLayout::Flat4 {
+                    len: img.numel() as u64,
+                },
+            },
+            TexOperand {
+                buffer: &bufs[1],
+                offset: 4 * wt.layout().offset as u64,
+                layout: TexLayout::Flat {
+                    len: wt.numel() as u64,
+                },
+            },
+        ],
+        false => vec![],
+    };
+    let mut all: Vec<&wgpu::Buffer> = if tex { vec![] } else { bufs.iter().collect() };
+    all.extend(reads.iter());
+    dispatch_textures(
+        rec,
+        "conv_rows.wgsl",
+        defs,
+        p,
+        textures,
+        &all,
+        out,
+        groups64(n),
+    )
 }
