@@ -66,7 +66,8 @@ const OWN: u32 = (D4 + 7u) / 8u;
 // cluster that starts at subgroup lane `cb`. A 64-invocation workgroup holds 8 clusters, each for 8
 // queries; cluster k is invocations 8k .. 8k + 7 (subgroups take consecutive invocations, as the
 // convolutions' SGW also assumes). Scores: lane c takes key j0 + c of each block of 8 keys and dots it with all 8 query rows (held
-// pre-shuffled in qb*). Values: lane c owns the output vec4s c, c + 8, .. (OWN = ceil(D4 / 8) of
+// pre-shuffled in qb*): the key's D4 vec4s are loaded first, then each query's dot is one chain of
+// FMAs (on lavapipe eight interleaved accumulators spill, a load and a store per FMA). Values: lane c owns the output vec4s c, c + 8, .. (OWN = ceil(D4 / 8) of
 // them) and reads the 8 probabilities of each key by shuffles within its cluster. A lane loads
 // D4 + 8 * OWN vec4 per block of 8 keys instead of 8 * 2 * D4; the row sums l* stay per lane
 // until the end. Reductions over a cluster are three xor-shuffles (lanes 1, 2, 4 apart), which stay
@@ -115,13 +116,19 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var acc7: array<vec4<f32>, OWN>; var m7 = NEG; var l7 = 0.0;
     let kb = k_base(p, z);
     let vb = v_base(p, z);
+    var kr: array<vec4<f32>, D4>;
     for (var j0 = 0u; j0 < p.nk; j0 += 8u) {
         let krow = kb + min(j0 + sid, p.nk - 1u) * p.k_rs;
+        for (var e = 0u; e < D4; e++) { kr[e] = kl(krow + e); }
         var s0 = vec4<f32>(0.0); var s1 = vec4<f32>(0.0); var s2 = vec4<f32>(0.0); var s3 = vec4<f32>(0.0); var s4 = vec4<f32>(0.0); var s5 = vec4<f32>(0.0); var s6 = vec4<f32>(0.0); var s7 = vec4<f32>(0.0);
-        for (var e = 0u; e < D4; e++) {
-            let kv = kl(krow + e);
-            s0 = fma(qb0[e], kv, s0); s1 = fma(qb1[e], kv, s1); s2 = fma(qb2[e], kv, s2); s3 = fma(qb3[e], kv, s3); s4 = fma(qb4[e], kv, s4); s5 = fma(qb5[e], kv, s5); s6 = fma(qb6[e], kv, s6); s7 = fma(qb7[e], kv, s7);
-        }
+        for (var e = 0u; e < D4; e++) { s0 = fma(qb0[e], kr[e], s0); }
+        for (var e = 0u; e < D4; e++) { s1 = fma(qb1[e], kr[e], s1); }
+        for (var e = 0u; e < D4; e++) { s2 = fma(qb2[e], kr[e], s2); }
+        for (var e = 0u; e < D4; e++) { s3 = fma(qb3[e], kr[e], s3); }
+        for (var e = 0u; e < D4; e++) { s4 = fma(qb4[e], kr[e], s4); }
+        for (var e = 0u; e < D4; e++) { s5 = fma(qb5[e], kr[e], s5); }
+        for (var e = 0u; e < D4; e++) { s6 = fma(qb6[e], kr[e], s6); }
+        for (var e = 0u; e < D4; e++) { s7 = fma(qb7[e], kr[e], s7); }
         let valid = j0 + sid < p.nk;
         let mn0 = max(m0, cmax(select(NEG, s0.x + s0.y + s0.z + s0.w, valid)));
         let p0 = select(0.0, exp(s0.x + s0.y + s0.z + s0.w - mn0), valid); let c0 = exp(m0 - mn0); l0 = l0 * c0 + p0; m0 = mn0;
