@@ -1,15 +1,17 @@
-// The stride-1 convolution with a 3-wide kernel and padding 1 over rows of a multiple of 4 pixels
-// (the DPT's and the head's 3x3 convolutions and their input gradients), as an implicit product
-// shaped like matmul.wgsl's VEC kernel: a lane computes 32 (OB32, CPU adapters) or 16 output
-// channels x 8 consecutive pixels of one output row. Per (input channel, kernel row) it fetches
-// the four aligned vec4s of columns ox0 - 4 .. ox0 + 11, from which the three taps' pixel vectors
-// are swizzles, and each output channel's three weights of that row come from one lane of the
-// subgroup (subgroupBroadcast of a vec3). Each accumulator then takes the three taps as a chain of
+// Convolutions with a 3-wide kernel (the DPT's and the head's 3x3 convolutions and their input
+// gradients, the reassemble's stride-2 one), as an implicit product shaped like matmul.wgsl's VEC
+// kernel: a lane computes 32 (OB32, CPU adapters) or 16 output channels x 8 consecutive pixels of
+// one output row. Per (input channel, kernel row) it loads the image columns its 8 pixels' three
+// taps cover, from which the taps' pixel vectors are swizzles, and each output channel's three
+// weights of that row come from one lane of the subgroup (subgroupBroadcast of a vec3).
+// Without SCALAR (stride 1, padding 1, rows of a multiple of 4): the four aligned vec4s of columns
+// ox0 - 4 .. ox0 + 11. SCALAR (any row width and column padding; S2: stride 2): single values of
+// columns ox0 * s - PW .. ox0 * s - PW + 7 s + 2, masked outside the row. Each accumulator then takes the three taps as a chain of
 // fused multiply-adds: on lavapipe the 64 vec4 accumulators live in memory, and a chain is one
 // load and one store per three FMAs where the general kernel (conv.wgsl) pays both per FMA.
-// Geometry as conv.wgsl's CONV: x (B, C, H, W), w (O, C, KH, 3) [, bias (O)] -> y (B, O, OH, W),
-// iy = oy - PH + ky; FLIP: w is (C, O, KH, 3) read flipped (the input gradient of a stride-1
-// convolution with padding 1). Requires subgroups of 8 to 64 lanes: the threads of one (image,
+// Geometry as conv.wgsl's CONV: x (B, C, H, W), w (O, C, KH, 3) [, bias (O)] -> y (B, O, OH, OW),
+// iy = oy s - PH + ky, ix = ox s - PW + kx; FLIP (stride 1): w is (C, O, KH, 3) read flipped (the
+// input gradient of a stride-1 convolution). Requires subgroups of 8 to 64 lanes: the threads of one (image,
 // channel block) are whole subgroups (r_len, rounded up on the host).
 #include "common/index.wgsl"
 #include "common/epilogue.wgsl"
@@ -20,11 +22,13 @@ struct Params {
     c: u32,      // input channels
     o: u32,      // output channels
     h: u32,
-    w: u32,      // a multiple of 4; the output rows are as wide
+    w: u32,      // without SCALAR a multiple of 4
     oh: u32,
+    ow: u32,     // without SCALAR w
     kh: u32,
     ph: u32,
-    x_off: u32,  // a multiple of 4 (0 with TEX)
+    pw: u32,     // without SCALAR 1
+    x_off: u32,  // without SCALAR a multiple of 4; 0 with TEX
     w_off: u32,
     blocks_x: u32,  // 8-pixel blocks per row
     r_len: u32,     // threads per (image, channel block): blocks_x * OH rounded up to whole subgroups
@@ -32,25 +36,41 @@ struct Params {
 @group(0) @binding(0) var<storage, read> params: Params;
 #ifdef TEX
 // TEX: x in the Flat4 layout of device::TexLayout (vec4 q at (q % 16, (q / 16) % 16384, layer
-// q / 2^18)), w in the Flat layout (element e at (e % 64, (e / 64) % 16384, layer e / 2^20)).
+// q / 2^18); SCALAR: Flat), w in the Flat layout (element e at (e % 64, (e / 64) % 16384, layer
+// e / 2^20)).
 @group(0) @binding(1) var tx: texture_2d_array<f32>;
 @group(0) @binding(2) var twt: texture_2d_array<f32>;
 
+#ifdef SCALAR
+fn x1(i: i32) -> f32 {
+    let e = u32(i);
+    return textureLoad(tx, vec2<u32>(e & 63u, (e >> 6u) & 16383u), e >> 20u, 0).x;
+}
+#else
 fn x4(q: i32) -> vec4<f32> {
     let e = u32(q);
     return textureLoad(tx, vec2<u32>(e & 15u, (e >> 4u) & 16383u), e >> 18u, 0);
 }
+#endif
 
 fn wl(e: u32) -> f32 {
     return textureLoad(twt, vec2<u32>(e & 63u, (e >> 6u) & 16383u), e >> 20u, 0).x;
 }
 #else
+#ifdef SCALAR
+@group(0) @binding(1) var<storage, read> x: array<f32>;
+
+fn x1(i: i32) -> f32 {
+    return x[i];
+}
+#else
 @group(0) @binding(1) var<storage, read> x: array<vec4<f32>>;
-@group(0) @binding(2) var<storage, read> wt: array<f32>;
 
 fn x4(q: i32) -> vec4<f32> {
     return x[q];
 }
+#endif
+@group(0) @binding(2) var<storage, read> wt: array<f32>;
 
 fn wl(e: u32) -> f32 {
     return wt[e];
@@ -75,8 +95,7 @@ fn mac3(acc: vec4<f32>, w: vec3<f32>, t0: vec4<f32>, t1: vec4<f32>, t2: vec4<f32
     return fma(vec4<f32>(w.z), t2, fma(vec4<f32>(w.y), t1, fma(vec4<f32>(w.x), t0, acc)));
 }
 
-// Stores pixels ox0 .. ox0 + 7 of output row oy, channel o (the second four only inside the row;
-// rows are a multiple of 4 wide).
+// Stores pixels ox0 .. ox0 + 7 of output row oy, channel o, those inside the row.
 fn put8(p: Params, o: u32, bz: u32, oy: u32, ox0: u32, lo: vec4<f32>, hi: vec4<f32>) {
     if (o >= p.o) { return; }
 #ifdef BIAS
@@ -84,14 +103,10 @@ fn put8(p: Params, o: u32, bz: u32, oy: u32, ox0: u32, lo: vec4<f32>, hi: vec4<f
 #else
     let bo = 0.0;
 #endif
-    let base = ((bz * p.o + o) * p.oh + oy) * p.w + ox0;
+    let base = ((bz * p.o + o) * p.oh + oy) * p.ow + ox0;
     for (var j = 0u; j < 4u; j++) {
-        y[base + j] = finish(base + j, lo[j] + bo);
-    }
-    if (ox0 + 4u < p.w) {
-        for (var j = 0u; j < 4u; j++) {
-            y[base + 4u + j] = finish(base + 4u + j, hi[j] + bo);
-        }
+        if (ox0 + j < p.ow) { y[base + j] = finish(base + j, lo[j] + bo); }
+        if (ox0 + 4u + j < p.ow) { y[base + 4u + j] = finish(base + 4u + j, hi[j] + bo); }
     }
 }
 
@@ -121,6 +136,36 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let bz = blk / nob;
     let o0 = ob * ob_size;
     let ox0 = xb * 8u;
+#ifdef SCALAR
+#ifdef S2
+    let st = 2u;
+#else
+    let st = 1u;
+#endif
+    // The columns of the 8 pixels' taps in groups of four (S2: 17 of them, else 10), clamped into
+    // the row (the outside ones are masked to 0).
+    let wd = i32(p.w);
+    let plane = i32(p.h) * wd;
+    let ix0 = i32(ox0 * st) - i32(p.pw);
+    let m0 = vec4<i32>(0, 1, 2, 3) + ix0;
+    let m1 = m0 + 4;
+    let m2 = m0 + 8;
+    let in0 = (m0 >= vec4<i32>(0)) & (m0 < vec4<i32>(wd));
+    let in1 = (m1 >= vec4<i32>(0)) & (m1 < vec4<i32>(wd));
+    let in2 = (m2 >= vec4<i32>(0)) & (m2 < vec4<i32>(wd));
+    let c0 = clamp(m0, vec4<i32>(0), vec4<i32>(wd - 1));
+    let c1 = clamp(m1, vec4<i32>(0), vec4<i32>(wd - 1));
+    let c2 = clamp(m2, vec4<i32>(0), vec4<i32>(wd - 1));
+#ifdef S2
+    let m3 = m0 + 12;
+    let in3 = (m3 >= vec4<i32>(0)) & (m3 < vec4<i32>(wd));
+    let c3 = clamp(m3, vec4<i32>(0), vec4<i32>(wd - 1));
+    let in4 = ix0 + 16 >= 0 && ix0 + 16 < wd;
+    let c4 = clamp(ix0 + 16, 0, wd - 1);
+#endif
+    let xbase = i32(p.x_off + bz * cin * p.h * p.w);
+#else
+    let st = 1u;
     // vec4s per row and per channel plane; the four of columns ox0 - 4 .. ox0 + 11, clamped into
     // the row (the outside ones are masked to 0).
     let w4 = i32(p.w / 4u);
@@ -129,6 +174,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let qin = (q >= vec4<i32>(0)) & (q < vec4<i32>(w4));
     let qc = clamp(q, vec4<i32>(0), vec4<i32>(w4 - 1));
     let xbase = i32(p.x_off / 4u + bz * cin) * plane4;
+#endif
     // Weight rows of the lane's channels (clamped; the extra rows are never stored).
 #ifdef FLIP
     let ostride = kh * 3u;
@@ -181,9 +227,21 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     // Every lane runs every row (the broadcasts need the whole subgroup): rows outside the image
     // are masked, not skipped.
     for (var ky = 0u; ky < kh; ky++) {
-        let iy = i32(oy + ky) - i32(p.ph);
-        let ok = qin & vec4<bool>(iy >= 0 && iy < h);
+        let iy = i32(oy * st + ky) - i32(p.ph);
+        let rok = vec4<bool>(iy >= 0 && iy < h);
+#ifdef SCALAR
+        let ok0 = in0 & rok;
+        let ok1 = in1 & rok;
+        let ok2 = in2 & rok;
+#ifdef S2
+        let ok3 = in3 & rok;
+        let ok4 = in4 && rok.x;
+#endif
+        let row = xbase + clamp(iy, 0, h - 1) * wd;
+#else
+        let ok = qin & rok;
         let row = xbase + clamp(iy, 0, h - 1) * w4;
+#endif
         var xo = row;
 #ifdef FLIP
         var wi = (kh - 1u - ky) * 3u;
@@ -191,6 +249,25 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         var wi = ky * 3u;
 #endif
         for (var c = 0u; c < cin; c++) {
+#ifdef SCALAR
+            let v0 = select(vec4<f32>(0.0), vec4<f32>(x1(xo + c0.x), x1(xo + c0.y), x1(xo + c0.z), x1(xo + c0.w)), ok0);
+            let v1 = select(vec4<f32>(0.0), vec4<f32>(x1(xo + c1.x), x1(xo + c1.y), x1(xo + c1.z), x1(xo + c1.w)), ok1);
+#ifdef S2
+            let v2 = select(vec4<f32>(0.0), vec4<f32>(x1(xo + c2.x), x1(xo + c2.y), x1(xo + c2.z), x1(xo + c2.w)), ok2);
+            let v3 = select(vec4<f32>(0.0), vec4<f32>(x1(xo + c3.x), x1(xo + c3.y), x1(xo + c3.z), x1(xo + c3.w)), ok3);
+            let v4 = select(0.0, x1(xo + c4), ok4);
+            // Pixel j under tap kx reads column 2 j + kx of the 17.
+            let p0a = vec4<f32>(v0.xz, v1.xz); let p0b = vec4<f32>(v2.xz, v3.xz);
+            let p1a = vec4<f32>(v0.yw, v1.yw); let p1b = vec4<f32>(v2.yw, v3.yw);
+            let p2a = vec4<f32>(v0.z, v1.xz, v2.x); let p2b = vec4<f32>(v2.z, v3.xz, v4);
+#else
+            let v2 = select(vec2<f32>(0.0), vec2<f32>(x1(xo + c2.x), x1(xo + c2.y)), ok2.xy);
+            // Pixel j under tap kx reads column j + kx of the 10.
+            let p0a = v0; let p0b = v1;
+            let p1a = vec4<f32>(v0.yzw, v1.x); let p1b = vec4<f32>(v1.yzw, v2.x);
+            let p2a = vec4<f32>(v0.zw, v1.xy); let p2b = vec4<f32>(v1.zw, v2);
+#endif
+#else
             let t0 = select(vec4<f32>(0.0), x4(xo + qc.x), ok.x);
             let t1 = select(vec4<f32>(0.0), x4(xo + qc.y), ok.y);
             let t2 = select(vec4<f32>(0.0), x4(xo + qc.z), ok.z);
@@ -200,6 +277,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
             let p0a = vec4<f32>(t0.w, t1.xyz); let p0b = vec4<f32>(t1.w, t2.xyz);
             let p1a = t1; let p1b = t2;
             let p2a = vec4<f32>(t1.yzw, t2.x); let p2b = vec4<f32>(t2.yzw, t3.x);
+#endif
             let q0 = taps(wr0 + wi);
             let w0 = subgroupBroadcast(q0, 0u); a0 = mac3(a0, w0, p0a, p1a, p2a); b0 = mac3(b0, w0, p0b, p1b, p2b);
             let w1 = subgroupBroadcast(q0, 1u); a1 = mac3(a1, w1, p0a, p1a, p2a); b1 = mac3(b1, w1, p0b, p1b, p2b);
@@ -238,7 +316,11 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
             let w30 = subgroupBroadcast(q3, 6u); a30 = mac3(a30, w30, p0a, p1a, p2a); b30 = mac3(b30, w30, p0b, p1b, p2b);
             let w31 = subgroupBroadcast(q3, 7u); a31 = mac3(a31, w31, p0a, p1a, p2a); b31 = mac3(b31, w31, p0b, p1b, p2b);
 #endif
+#ifdef SCALAR
+            xo += plane;
+#else
             xo += plane4;
+#endif
             wi += cstep;
         }
     }

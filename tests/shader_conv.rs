@@ -116,6 +116,11 @@ fn direct_convolutions_values_and_gradients_match_loops() {
         // its flipped input gradient with a 16-channel block (20 channels), a 5-row kernel.
         ([1, 20, 6, 12], (34, 3, 3), (1, 1), (1, 1)),
         ([2, 17, 5, 8], (16, 5, 3), (1, 1), (2, 1)),
+        // Its single-value reads: rows of any width, any column padding (its flipped gradient
+        // then pads by 2), stride 2 with 16- and 32-channel blocks.
+        ([1, 16, 6, 11], (16, 3, 3), (1, 1), (0, 0)),
+        ([1, 5, 9, 13], (18, 3, 3), (2, 2), (1, 1)),
+        ([2, 3, 11, 21], (33, 3, 3), (2, 2), (2, 0)),
     ];
     // Both read paths: operands through flat textures (the default on CPU adapters) and storage.
     for textures in [true, false] {

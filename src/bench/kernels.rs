@@ -215,29 +215,36 @@ pub fn kernels(dev: &Device, quick: bool) -> Result<Vec<BenchResult>> {
         gflops,
         unit: "GFLOP/s",
     });
-    // 3x3 convolutions 64 -> 64 on one image: 76x134 (the earlier tables' case) and 84x152 (the
-    // vits14 decoder's x4 level at 294x532).
-    for (h, w) in [(76, 134), (84, 152)] {
-        let img = Tensor::rand_normal(dev, &[1, 64, h, w], 0.0, 1.0, 7);
-        let wt = Tensor::rand_normal(dev, &[64, 64, 3, 3], 0.0, 0.1, 8);
+    // 3x3 convolutions with padding 1: 64 -> 64 on one image at 76x134 (the earlier tables' case)
+    // and 84x152 (the vits14 decoder's x4 level at 294x532), and on the 6 views at the x0.25 level
+    // (21x38, rows not a multiple of 4), and the reassemble's stride-2 384 -> 384 there.
+    for (b, c, h, w, s) in [
+        (1, 64, 76, 134, 1),
+        (1, 64, 84, 152, 1),
+        (6, 64, 21, 38, 1),
+        (6, 384, 21, 38, 2),
+    ] {
+        let img = Tensor::rand_normal(dev, &[b, c, h, w], 0.0, 1.0, 7);
+        let wt = Tensor::rand_normal(dev, &[c, c, 3, 3], 0.0, 0.1, 8);
         crate::tensor::realize_all(&[img.clone(), wt.clone()])?;
-        let shape = format!("1x64x{h}x{w}->64");
-        let gflop = 2.0 * (64 * 64 * 9 * h * w) as f64 / 1e9;
-        let geom = crate::ops::ConvGeom::conv((h, w), (3, 3), (1, 1), (1, 1));
-        // The convolution, its input gradient (a stride-1 transposed convolution) and its weight
-        // gradient.
+        let geom = crate::ops::ConvGeom::conv((h, w), (3, 3), (s, s), (1, 1));
+        let shape = format!("{b}x{c}x{h}x{w}->{c}/{s}");
+        let gflop = 2.0 * (b * c * c * 9 * geom.out_h * geom.out_w) as f64 / 1e9;
+        let gy = Tensor::rand_normal(dev, &[b, c, geom.out_h, geom.out_w], 0.0, 1.0, 9);
+        crate::tensor::realize_all(std::slice::from_ref(&gy))?;
+        // The convolution, its input gradient (a transposed convolution) and its weight gradient.
         let cases: [(&str, Case); 3] = [
             (
                 "conv2d_3x3",
-                Box::new(|| Ok(img.conv2d(&wt, None, (1, 1), (1, 1)))),
+                Box::new(|| Ok(img.conv2d(&wt, None, (s, s), (1, 1)))),
             ),
             (
                 "conv2d_3x3 dx",
-                Box::new(|| Ok(img.conv_transpose2d(&wt, None, (1, 1), (1, 1)))),
+                Box::new(|| Ok(gy.conv_transpose2d_geom(&wt, None, geom))),
             ),
             (
                 "conv2d_3x3 dw",
-                Box::new(|| Ok(Tensor::conv_grad_weight(&img, &img, geom))),
+                Box::new(|| Ok(Tensor::conv_grad_weight(&img, &gy, geom))),
             ),
         ];
         for (op, f) in cases {

@@ -192,7 +192,18 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
             v.push(("conv.wgsl", defs));
         }
     }
-    for f in [&[][..], &["FLIP"], &["OB32"], &["FLIP", "OB32"]] {
+    for f in [
+        &[][..],
+        &["FLIP"],
+        &["OB32"],
+        &["FLIP", "OB32"],
+        &["SCALAR"],
+        &["SCALAR", "OB32"],
+        &["SCALAR", "FLIP"],
+        &["SCALAR", "FLIP", "OB32"],
+        &["SCALAR", "S2"],
+        &["SCALAR", "S2", "OB32"],
+    ] {
         for (epi, bias) in epilogues.iter().zip([false, true].into_iter().cycle()) {
             let mut defs = flag(f);
             if bias {

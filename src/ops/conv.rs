@@ -365,7 +365,10 @@ impl Tensor {
         let wm = weight.reshape(&[c, n]);
         let blocks = match bias {
             Some(bias) => {
-                let taps = bias.reshape(&[o, 1]).expand(&[o, g.kh * g.kw]).reshape(&[n]);
+                let taps = bias
+                    .reshape(&[o, 1])
+                    .expand(&[o, g.kh * g.kw])
+                    .reshape(&[n]);
                 pixels.matmul_bias(&wm, &taps)
             }
             None => pixels.matmul(&wm),
@@ -472,13 +475,24 @@ pub(crate) fn encode(
         _ => out_block(img, conv_o),
     };
     let forward = matches!(kind, Kind::Conv) || flip;
-    if forward && sgw && ob >= 16 && rows_apply(img, g, w, pw) {
+    if forward
+        && sgw
+        && ob >= 16
+        && g.kw == 3
+        && matches!(g.stride, (1, 1) | (2, 2))
+        && !general_only()
+    {
         let rows = RowsConv {
             flip,
             o: conv_o,
             ob,
-            out_h: oh,
-            pad_h: ph,
+            out: (oh, ow),
+            pad: (ph, pw),
+            stride: g.stride.0,
+            vec4: g.stride == (1, 1)
+                && pw == 1
+                && w.is_multiple_of(4)
+                && img.layout().offset.is_multiple_of(4),
         };
         return encode_rows(rec, rows, (bias, epi), x, out, whole);
     }
@@ -575,31 +589,33 @@ pub(crate) fn encode(
     dispatch_textures(rec, "conv.wgsl", defs, p, textures, &all, out, groups64(n))
 }
 
-/// Whether the stride-1, 3-wide, padding-1 convolution kernel over rows of a multiple of 4
-/// (conv_rows.wgsl) computes this convolution (or flipped input gradient): `w` and `pw` are the
-/// image width and the column padding the kernel sees.
-fn rows_apply(img: &Tensor, g: &ConvGeom, w: usize, pw: usize) -> bool {
-    g.stride == (1, 1)
-        && g.kw == 3
-        && pw == 1
-        && w.is_multiple_of(4)
-        && img.layout().offset.is_multiple_of(4)
-        && std::env::var_os("DINO_SD_NO_ROW_CONV").is_none()
+/// `DINO_SD_GENERAL_CONV` set: every convolution on conv.wgsl's general kernel, none on the
+/// 3-wide one (to measure one against the other, BENCHMARKS.md).
+fn general_only() -> bool {
+    static GENERAL: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *GENERAL.get_or_init(|| std::env::var_os("DINO_SD_GENERAL_CONV").is_some())
 }
 
-/// What `encode_rows` needs beyond the operands.
+/// What `encode_rows` needs beyond the operands: the geometry the kernel sees (for FLIP the
+/// transposed convolution's, padding K - 1 - P).
 struct RowsConv {
     flip: bool,
     /// Output channels.
     o: usize,
     /// Output channels per thread (16 or 32).
     ob: usize,
-    out_h: usize,
-    pad_h: usize,
+    out: (usize, usize),
+    pad: (usize, usize),
+    /// 1 or 2, along both axes.
+    stride: usize,
+    /// Stride 1, column padding 1, rows of a multiple of 4 from an offset of a multiple of 4: the
+    /// image is read as aligned vec4s (else as single values, SCALAR).
+    vec4: bool,
 }
 
-/// Records the row kernel of conv.wgsl's CONV (conv_rows.wgsl): x read as vec4s (a Flat4 texture
-/// where the device reads operands through textures), w as single values.
+/// Records the 3-wide kernel of conv_rows.wgsl (stride 1 or 2): x read as vec4s (a Flat4 texture
+/// where the device reads operands through textures) or single values (SCALAR), w as single
+/// values.
 fn encode_rows(
     rec: &mut Recorder,
     r: RowsConv,
@@ -610,8 +626,9 @@ fn encode_rows(
 ) -> Result<()> {
     let (img, wt) = (&x[0], &x[1]);
     let (b, c, h, w) = (img.dim(0), img.dim(1), img.dim(2), img.dim(3));
-    let bx = w.div_ceil(8);
-    let per = whole(bx * r.out_h);
+    let (oh, ow) = r.out;
+    let bx = ow.div_ceil(8);
+    let per = whole(bx * oh);
     let n = b * r.o.div_ceil(r.ob) * per;
     let dev = img.device();
     let fits = |t: &Tensor| {
@@ -626,9 +643,11 @@ fn encode_rows(
         .u(r.o)
         .u(h)
         .u(w)
-        .u(r.out_h)
+        .u(oh)
+        .u(ow)
         .u(wt.dim(2))
-        .u(r.pad_h)
+        .u(r.pad.0)
+        .u(r.pad.1)
         .u(off(img))
         .u(off(wt))
         .u(bx)
@@ -637,6 +656,8 @@ fn encode_rows(
     for (on, name) in [
         (r.flip, "FLIP"),
         (r.ob == 32, "OB32"),
+        (!r.vec4, "SCALAR"),
+        (r.stride == 2, "S2"),
         (bias, "BIAS"),
         (tex, "TEX"),
     ] {
@@ -651,8 +672,13 @@ fn encode_rows(
             TexOperand {
                 buffer: &bufs[0],
                 offset: 4 * img.layout().offset as u64,
-                layout: TexLayout::Flat4 {
-                    len: img.numel() as u64,
+                layout: match r.vec4 {
+                    true => TexLayout::Flat4 {
+                        len: img.numel() as u64,
+                    },
+                    false => TexLayout::Flat {
+                        len: img.numel() as u64,
+                    },
                 },
             },
             TexOperand {
