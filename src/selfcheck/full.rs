@@ -124,6 +124,10 @@ fn variants(dev: &Device, tag: &str) -> Result<Vec<CheckLine>> {
         (3, 8, (28, 42), 14, 14, 0),
         (3, 20, (6, 10), 3, 1, 1),
         (34, 37, (7, 9), 3, 1, 1),
+        // The 3-wide kernel (conv_rows.wgsl): rows of a multiple of 4 read as vec4s, forward and
+        // flipped input gradient in 16-channel blocks; stride 2 in 32-channel blocks.
+        (16, 20, (6, 12), 3, 1, 1),
+        (5, 33, (9, 13), 3, 2, 1),
     ]
     .iter()
     .enumerate()
