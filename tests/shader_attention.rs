@@ -39,18 +39,21 @@ fn check(b: usize, nq: usize, nk: usize, d: usize, seed: u64) {
     let q = q.map(|x| x * 2.0);
     let scale = 1.0 / (d as f64).sqrt();
     let want = attention_ref(&q, &k, &v, scale);
-    // Both read paths (operands through textures, the default on CPU adapters, and storage), one
-    // check at a time so that each really runs its path.
+    // Both read paths (operands through textures, the default on CPU adapters, and storage) and
+    // both kernel shapes (16 queries per cluster on CPU adapters, 8 on GPUs), one check at a time
+    // so that each really runs its path.
     static PATHS: std::sync::Mutex<()> = std::sync::Mutex::new(());
     let _one = PATHS.lock().unwrap_or_else(|e| e.into_inner());
-    for textures in [true, false] {
+    for (textures, cpu) in [(true, true), (false, true), (true, false), (false, false)] {
         dev.set_texture_operands(textures);
+        dev.set_cpu_shapes(cpu);
         let got = upload(dev, &q)
             .attention(&upload(dev, &k), &upload(dev, &v), scale as f32)
             .to_vec();
         dev.set_texture_operands(dev.caps().texture_operands);
+        dev.set_cpu_shapes(dev.is_cpu());
         assert_close(
-            &format!("attention b{b} nq{nq} nk{nk} d{d} (textures: {textures})"),
+            &format!("attention b{b} nq{nq} nk{nk} d{d} (textures: {textures}, cpu shapes: {cpu})"),
             &got.unwrap(),
             &want,
             Tol::ACCUM,

@@ -122,9 +122,11 @@ fn direct_convolutions_values_and_gradients_match_loops() {
         ([1, 5, 9, 13], (18, 3, 3), (2, 2), (1, 1)),
         ([2, 3, 11, 21], (33, 3, 3), (2, 2), (2, 0)),
     ];
-    // Both read paths: operands through flat textures (the default on CPU adapters) and storage.
-    for textures in [true, false] {
+    // Both read paths: operands through flat textures (the default on CPU adapters) and storage;
+    // and the kernel shapes of GPUs (16-channel blocks at most).
+    for (textures, cpu) in [(true, true), (false, true), (true, false)] {
         dev.set_texture_operands(textures);
+        dev.set_cpu_shapes(cpu);
         let copies = dev.texture_copies();
         for (i, (xs, (o, kh, kw), s, p)) in cases.iter().enumerate() {
             let (b, c, h, w) = (xs[0], xs[1], xs[2], xs[3]);
@@ -222,6 +224,7 @@ fn direct_convolutions_values_and_gradients_match_loops() {
         }
     }
     dev.set_texture_operands(dev.caps().texture_operands);
+    dev.set_cpu_shapes(dev.is_cpu());
 }
 
 /// An image past one flat texture layer (2^20 floats) and one that starts inside its buffer (the

@@ -79,6 +79,8 @@ pub(crate) struct Inner {
     dispatches: AtomicU64,
     submissions: AtomicU64,
     texture_operands: std::sync::atomic::AtomicBool,
+    /// Kernel shapes for CPU adapters (`Device::cpu_shapes`).
+    cpu_shapes: std::sync::atomic::AtomicBool,
     /// Tensors per dispatch of optim.wgsl (`Device::optimizer_slots`).
     optimizer_slots: std::sync::atomic::AtomicUsize,
     /// Operand textures by (width, height, operand slot), created once and reused in order.
@@ -298,6 +300,7 @@ impl Device {
             },
         };
         let tex_ops = caps.texture_operands;
+        let cpu = info.device_type == wgpu::DeviceType::Cpu;
         let many_bindings = limits.max_storage_buffers_per_shader_stage >= OPTIMIZER_BINDINGS;
         let checked_shaders =
             cfg!(debug_assertions) || std::env::var_os("DINO_SD_CHECKED_SHADERS").is_some();
@@ -316,6 +319,7 @@ impl Device {
                 checked_shaders,
                 timer: Mutex::new(None),
                 texture_operands: std::sync::atomic::AtomicBool::new(tex_ops),
+                cpu_shapes: std::sync::atomic::AtomicBool::new(cpu),
                 optimizer_slots: std::sync::atomic::AtomicUsize::new(match many_bindings {
                     true => 6,
                     false => 1,
@@ -370,6 +374,22 @@ impl Device {
     }
     pub fn is_cpu(&self) -> bool {
         self.inner.info.device_type == wgpu::DeviceType::Cpu
+    }
+    /// Whether the launchers shape kernels for a CPU adapter, where registers are memory and each
+    /// workgroup costs: 32-channel convolution blocks, 16 queries per attention cluster, one
+    /// LayerNorm row per invocation, 1x1 convolutions as products in inference. On by default on
+    /// CPU adapters.
+    pub fn cpu_shapes(&self) -> bool {
+        self.inner
+            .cpu_shapes
+            .load(std::sync::atomic::Ordering::Relaxed)
+    }
+    /// Switches the CPU kernel shapes on or off (both give the same values; tests run the GPU
+    /// shapes on lavapipe with it).
+    pub fn set_cpu_shapes(&self, on: bool) {
+        self.inner
+            .cpu_shapes
+            .store(on, std::sync::atomic::Ordering::Relaxed)
     }
     pub fn pool_stats(&self) -> PoolStats {
         self.inner.pool.lock().unwrap().stats

@@ -228,8 +228,15 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
                 defs.push(("SG", String::new()));
             }
             v.push(("attention.wgsl", defs.clone()));
-            defs.push(("TEX", String::new()));
-            v.push(("attention.wgsl", defs));
+            let mut tex = defs.clone();
+            tex.push(("TEX", String::new()));
+            v.push(("attention.wgsl", tex.clone()));
+            if sg {
+                for mut d in [defs, tex] {
+                    d.push(("Q16", String::new()));
+                    v.push(("attention.wgsl", d));
+                }
+            }
         }
     }
     v.push(("shape.wgsl", flag(&["COPY"])));

@@ -203,13 +203,18 @@ pub(crate) fn encode(
     // a 64-invocation workgroup).
     let sg = caps.subgroups && caps.subgroup_min_size >= 8 && caps.subgroup_max_size <= 64;
     let mut defs = vec![("D4", (d / 4).to_string())];
+    // SG: a cluster of 8 lanes takes 16 queries on CPU adapters (Q16), 8 on GPUs.
+    let per_cluster = if q.device().cpu_shapes() { 16 } else { 8 };
     if sg {
         defs.push(("SG", String::new()));
+        if per_cluster == 16 {
+            defs.push(("Q16", String::new()));
+        }
     }
     let bufs: Vec<wgpu::Buffer> = xs.iter().map(buffer).collect();
-    // SG: a workgroup takes 8 blocks of 8 queries.
+    // SG: a workgroup takes 8 clusters of `per_cluster` queries.
     let groups = if sg {
-        groups64(b * nq.div_ceil(8) * 8)
+        groups64(b * nq.div_ceil(per_cluster) * 8)
     } else {
         groups64(b * nq)
     };

@@ -176,7 +176,7 @@ impl Tensor {
         );
         let (b, c, h, w) = (self.dim(0), self.dim(1), self.dim(2), self.dim(3));
         let o = weight.dim(0);
-        if !pointwise || grad || c % 4 != 0 || (h * w) % 4 != 0 || !self.device().is_cpu() {
+        if !pointwise || grad || c % 4 != 0 || (h * w) % 4 != 0 || !self.device().cpu_shapes() {
             return None;
         }
         let mut y = weight
@@ -413,7 +413,7 @@ impl Tensor {
 fn out_block(t: &Tensor, o: usize) -> usize {
     let dev = t.device();
     match (shared_subgroups(dev), o) {
-        (true, o) if o >= 32 && dev.is_cpu() => 32,
+        (true, o) if o >= 32 && dev.cpu_shapes() => 32,
         (true, o) if o >= 16 => 16,
         _ => 8,
     }

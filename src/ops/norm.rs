@@ -92,7 +92,7 @@ impl Tensor {
 /// One invocation per row for short rows, and always on CPU adapters (lavapipe pays for every
 /// workgroup and barrier); a 64-wide workgroup per long row on GPUs.
 fn row_per_thread(x: &Tensor, d: usize) -> bool {
-    d <= 64 || x.device().is_cpu()
+    d <= 64 || x.device().cpu_shapes()
 }
 
 /// Softmax over each last-axis row of `x`, or over its first `prefix` entries (zeros beyond).
