@@ -31,6 +31,7 @@ pub const SOURCES: &[(&str, &str)] = &[
         "conv_rows.wgsl",
         include_str!("../../shaders/conv_rows.wgsl"),
     ),
+    ("conv_dw.wgsl", include_str!("../../shaders/conv_dw.wgsl")),
     ("resample.wgsl", include_str!("../../shaders/resample.wgsl")),
     (
         "attention.wgsl",
@@ -173,24 +174,21 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
         &["CONV", "FLIP", "SGW", "OBW", "OB32", "BIAS"],
         &["CONVT"],
         &["CONVT", "BIAS"],
-        &["CONV_DW"],
-        &["CONV_DW", "SGW"],
-        &["CONV_DW", "SGW", "OBW"],
-        &["CONV_DW", "SGW", "OBW", "OB32"],
     ] {
-        // The weight gradient stores partial sums without an epilogue.
-        let epis = if f.contains(&"CONV_DW") {
-            &epilogues[..1]
-        } else {
-            &epilogues[..]
-        };
-        for epi in epis {
+        for epi in epilogues {
             let mut defs = flag(f);
             defs.extend(epi.defines(f.contains(&"BIAS")));
             v.push(("conv.wgsl", defs.clone()));
             defs.push(("TEX", String::new()));
             v.push(("conv.wgsl", defs));
         }
+    }
+    // The weight gradient stores partial sums without an epilogue.
+    for f in [&[][..], &["SGW"], &["SGW", "OBW"], &["SGW", "OBW", "OB32"]] {
+        let mut defs = flag(f);
+        v.push(("conv_dw.wgsl", defs.clone()));
+        defs.push(("TEX", String::new()));
+        v.push(("conv_dw.wgsl", defs));
     }
     for f in [
         &[][..],

@@ -549,7 +549,13 @@ pub(crate) fn encode(
         .u(blocks_x)
         .u(r_len);
     let mut defs = epi.defines(bias);
-    defs.push((variant, String::new()));
+    let shader = match variant {
+        "CONV_DW" => "conv_dw.wgsl",
+        _ => {
+            defs.push((variant, String::new()));
+            "conv.wgsl"
+        }
+    };
     if flip {
         defs.push(("FLIP", String::new()));
     }
@@ -586,7 +592,7 @@ pub(crate) fn encode(
     };
     let mut all: Vec<&wgpu::Buffer> = if tex { vec![] } else { bufs.iter().collect() };
     all.extend(reads.iter());
-    dispatch_textures(rec, "conv.wgsl", defs, p, textures, &all, out, groups64(n))
+    dispatch_textures(rec, shader, defs, p, textures, &all, out, groups64(n))
 }
 
 /// `DINO_SD_GENERAL_CONV` set: every convolution on conv.wgsl's general kernel, none on the
