@@ -4,7 +4,7 @@
 // bindings after A and B are, in order: bias (BIAS), the residual (RES_AT), C (C_AT).
 // VEC: K % 4 == 0, N % 4 == 0, vec4-aligned offsets and subgroups of at least 8 lanes. A workgroup of
 // 64 computes a 32-row x 512-column tile (narrow N: 64 / CL such tiles of CL x 8 columns), each
-// thread 32 rows x 8 columns; A rows are loaded once per
+// thread 32 rows x 8 columns (R16, on GPUs: 16 rows, half the tile); A rows are loaded once per
 // subgroup and shared by subgroupBroadcast. On lavapipe every load a lane issues costs a loop over the
 // 8 SIMD lanes while a broadcast is one shuffle, so the kernel is shaped to minimise loads per FMA
 // (workgroup-memory tiling does not pay there). Otherwise one thread computes a scalar 4 x 4 block.
@@ -184,7 +184,14 @@ fn aload(p: Params, row: u32, kk: u32, la: u32) -> vec4<f32> {
 }
 #endif
 
-// A workgroup computes 64 / CL row blocks of 32 rows x (CL lanes x 8 columns): CL (a define, 64 unless
+// RB rows per lane: 32, or 16 with R16 (GPUs: 128 accumulators stay within a 255-register file;
+// the 32-row block is for CPU adapters, where registers are memory anyway).
+#ifdef R16
+#define RB 16u
+#else
+#define RB 32u
+#endif
+// A workgroup computes 64 / CL row blocks of RB rows x (CL lanes x 8 columns): CL (a define, 64 unless
 // N is narrow, at least the largest subgroup size) column lanes share a row block, so a subgroup
 // never spans two. Every lane of a subgroup needs the same 32 A rows: lane s loads rows s, 8 + s, 16 + s, 24 + s (one vec4 along K each) and the others read them
 // with subgroupBroadcast, so per 4 k steps a lane issues 4 A loads and 8 B loads for 1024 FMAs.
@@ -198,7 +205,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let tm = (g / p.tiles_n) % p.tiles_m;
     let z = min(g / (p.tiles_n * p.tiles_m), p.batch - 1u);
     let n4 = p.n / 4u;
-    let r0 = (tm * (64u / CL) + lid / CL) * 32u;
+    let r0 = (tm * (64u / CL) + lid / CL) * RB;
     let c0 = (tn * CL + lid % CL) * 2u;
     let cl0 = min(c0, n4 - 1u);
     let cl1 = min(c0 + 1u, n4 - 1u);
@@ -224,8 +231,10 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 #endif
     let arow0 = abase + min(r0 + 0u + sid % 8u, p.m - 1u) * rs;
     let arow1 = abase + min(r0 + 8u + sid % 8u, p.m - 1u) * rs;
+#ifndef R16
     let arow2 = abase + min(r0 + 16u + sid % 8u, p.m - 1u) * rs;
     let arow3 = abase + min(r0 + 24u + sid % 8u, p.m - 1u) * rs;
+#endif
     let klast = p.k - 1u;
     // TEX: the texture layers of this batch (layer 0 of a broadcast operand).
     let la = select(0u, z, p.a_bs != 0u);
@@ -251,10 +260,12 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var acc4_0 = vec4<f32>(0.0); var acc4_1 = vec4<f32>(0.0); var acc5_0 = vec4<f32>(0.0); var acc5_1 = vec4<f32>(0.0); var acc6_0 = vec4<f32>(0.0); var acc6_1 = vec4<f32>(0.0); var acc7_0 = vec4<f32>(0.0); var acc7_1 = vec4<f32>(0.0);
     var acc8_0 = vec4<f32>(0.0); var acc8_1 = vec4<f32>(0.0); var acc9_0 = vec4<f32>(0.0); var acc9_1 = vec4<f32>(0.0); var acc10_0 = vec4<f32>(0.0); var acc10_1 = vec4<f32>(0.0); var acc11_0 = vec4<f32>(0.0); var acc11_1 = vec4<f32>(0.0);
     var acc12_0 = vec4<f32>(0.0); var acc12_1 = vec4<f32>(0.0); var acc13_0 = vec4<f32>(0.0); var acc13_1 = vec4<f32>(0.0); var acc14_0 = vec4<f32>(0.0); var acc14_1 = vec4<f32>(0.0); var acc15_0 = vec4<f32>(0.0); var acc15_1 = vec4<f32>(0.0);
+#ifndef R16
     var acc16_0 = vec4<f32>(0.0); var acc16_1 = vec4<f32>(0.0); var acc17_0 = vec4<f32>(0.0); var acc17_1 = vec4<f32>(0.0); var acc18_0 = vec4<f32>(0.0); var acc18_1 = vec4<f32>(0.0); var acc19_0 = vec4<f32>(0.0); var acc19_1 = vec4<f32>(0.0);
     var acc20_0 = vec4<f32>(0.0); var acc20_1 = vec4<f32>(0.0); var acc21_0 = vec4<f32>(0.0); var acc21_1 = vec4<f32>(0.0); var acc22_0 = vec4<f32>(0.0); var acc22_1 = vec4<f32>(0.0); var acc23_0 = vec4<f32>(0.0); var acc23_1 = vec4<f32>(0.0);
     var acc24_0 = vec4<f32>(0.0); var acc24_1 = vec4<f32>(0.0); var acc25_0 = vec4<f32>(0.0); var acc25_1 = vec4<f32>(0.0); var acc26_0 = vec4<f32>(0.0); var acc26_1 = vec4<f32>(0.0); var acc27_0 = vec4<f32>(0.0); var acc27_1 = vec4<f32>(0.0);
     var acc28_0 = vec4<f32>(0.0); var acc28_1 = vec4<f32>(0.0); var acc29_0 = vec4<f32>(0.0); var acc29_1 = vec4<f32>(0.0); var acc30_0 = vec4<f32>(0.0); var acc30_1 = vec4<f32>(0.0); var acc31_0 = vec4<f32>(0.0); var acc31_1 = vec4<f32>(0.0);
+#endif
     for (var kk = 0u; kk < k4; kk++) {
 #ifdef BT
 #ifdef TEX
@@ -299,8 +310,10 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 #else
         let av0 = aload(p, arow0, kk, la);
         let av1 = aload(p, arow1, kk, la);
+#ifndef R16
         let av2 = aload(p, arow2, kk, la);
         let av3 = aload(p, arow3, kk, la);
+#endif
 #endif
         let a0 = subgroupBroadcast(av0, 0u); acc0_0 = mac(acc0_0, a0, b0_0, b1_0, b2_0, b3_0); acc0_1 = mac(acc0_1, a0, b0_1, b1_1, b2_1, b3_1);
         let a1 = subgroupBroadcast(av0, 1u); acc1_0 = mac(acc1_0, a1, b0_0, b1_0, b2_0, b3_0); acc1_1 = mac(acc1_1, a1, b0_1, b1_1, b2_1, b3_1);
@@ -318,6 +331,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let a13 = subgroupBroadcast(av1, 5u); acc13_0 = mac(acc13_0, a13, b0_0, b1_0, b2_0, b3_0); acc13_1 = mac(acc13_1, a13, b0_1, b1_1, b2_1, b3_1);
         let a14 = subgroupBroadcast(av1, 6u); acc14_0 = mac(acc14_0, a14, b0_0, b1_0, b2_0, b3_0); acc14_1 = mac(acc14_1, a14, b0_1, b1_1, b2_1, b3_1);
         let a15 = subgroupBroadcast(av1, 7u); acc15_0 = mac(acc15_0, a15, b0_0, b1_0, b2_0, b3_0); acc15_1 = mac(acc15_1, a15, b0_1, b1_1, b2_1, b3_1);
+#ifndef R16
         let a16 = subgroupBroadcast(av2, 0u); acc16_0 = mac(acc16_0, a16, b0_0, b1_0, b2_0, b3_0); acc16_1 = mac(acc16_1, a16, b0_1, b1_1, b2_1, b3_1);
         let a17 = subgroupBroadcast(av2, 1u); acc17_0 = mac(acc17_0, a17, b0_0, b1_0, b2_0, b3_0); acc17_1 = mac(acc17_1, a17, b0_1, b1_1, b2_1, b3_1);
         let a18 = subgroupBroadcast(av2, 2u); acc18_0 = mac(acc18_0, a18, b0_0, b1_0, b2_0, b3_0); acc18_1 = mac(acc18_1, a18, b0_1, b1_1, b2_1, b3_1);
@@ -334,6 +348,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let a29 = subgroupBroadcast(av3, 5u); acc29_0 = mac(acc29_0, a29, b0_0, b1_0, b2_0, b3_0); acc29_1 = mac(acc29_1, a29, b0_1, b1_1, b2_1, b3_1);
         let a30 = subgroupBroadcast(av3, 6u); acc30_0 = mac(acc30_0, a30, b0_0, b1_0, b2_0, b3_0); acc30_1 = mac(acc30_1, a30, b0_1, b1_1, b2_1, b3_1);
         let a31 = subgroupBroadcast(av3, 7u); acc31_0 = mac(acc31_0, a31, b0_0, b1_0, b2_0, b3_0); acc31_1 = mac(acc31_1, a31, b0_1, b1_1, b2_1, b3_1);
+#endif
     }
 #ifdef BIAS
     let bias0 = bias[cl0];
@@ -342,10 +357,12 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     acc4_0 += bias0; acc4_1 += bias1; acc5_0 += bias0; acc5_1 += bias1; acc6_0 += bias0; acc6_1 += bias1; acc7_0 += bias0; acc7_1 += bias1;
     acc8_0 += bias0; acc8_1 += bias1; acc9_0 += bias0; acc9_1 += bias1; acc10_0 += bias0; acc10_1 += bias1; acc11_0 += bias0; acc11_1 += bias1;
     acc12_0 += bias0; acc12_1 += bias1; acc13_0 += bias0; acc13_1 += bias1; acc14_0 += bias0; acc14_1 += bias1; acc15_0 += bias0; acc15_1 += bias1;
+#ifndef R16
     acc16_0 += bias0; acc16_1 += bias1; acc17_0 += bias0; acc17_1 += bias1; acc18_0 += bias0; acc18_1 += bias1; acc19_0 += bias0; acc19_1 += bias1;
     acc20_0 += bias0; acc20_1 += bias1; acc21_0 += bias0; acc21_1 += bias1; acc22_0 += bias0; acc22_1 += bias1; acc23_0 += bias0; acc23_1 += bias1;
     acc24_0 += bias0; acc24_1 += bias1; acc25_0 += bias0; acc25_1 += bias1; acc26_0 += bias0; acc26_1 += bias1; acc27_0 += bias0; acc27_1 += bias1;
     acc28_0 += bias0; acc28_1 += bias1; acc29_0 += bias0; acc29_1 += bias1; acc30_0 += bias0; acc30_1 += bias1; acc31_0 += bias0; acc31_1 += bias1;
+#endif
 #endif
     if (c0 >= n4 || g >= p.batch * p.tiles_m * p.tiles_n) { return; }
     let cb = z * p.m * n4;
@@ -357,6 +374,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     put(p, cb, r0, 10u, c0, n4, acc10_0, acc10_1); put(p, cb, r0, 11u, c0, n4, acc11_0, acc11_1);
     put(p, cb, r0, 12u, c0, n4, acc12_0, acc12_1); put(p, cb, r0, 13u, c0, n4, acc13_0, acc13_1);
     put(p, cb, r0, 14u, c0, n4, acc14_0, acc14_1); put(p, cb, r0, 15u, c0, n4, acc15_0, acc15_1);
+#ifndef R16
     put(p, cb, r0, 16u, c0, n4, acc16_0, acc16_1); put(p, cb, r0, 17u, c0, n4, acc17_0, acc17_1);
     put(p, cb, r0, 18u, c0, n4, acc18_0, acc18_1); put(p, cb, r0, 19u, c0, n4, acc19_0, acc19_1);
     put(p, cb, r0, 20u, c0, n4, acc20_0, acc20_1); put(p, cb, r0, 21u, c0, n4, acc21_0, acc21_1);
@@ -365,6 +383,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     put(p, cb, r0, 26u, c0, n4, acc26_0, acc26_1); put(p, cb, r0, 27u, c0, n4, acc27_0, acc27_1);
     put(p, cb, r0, 28u, c0, n4, acc28_0, acc28_1); put(p, cb, r0, 29u, c0, n4, acc29_0, acc29_1);
     put(p, cb, r0, 30u, c0, n4, acc30_0, acc30_1); put(p, cb, r0, 31u, c0, n4, acc31_0, acc31_1);
+#endif
 }
 #else
 @group(0) @binding(1) var<storage, read> a: array<f32>;

@@ -30,9 +30,19 @@ fn matmul_ref(a: &Host, b: &Host, batch: usize) -> Vec<f64> {
     out
 }
 
+/// Both kernel shapes: 32 rows per lane (CPU adapters) and 16 (GPUs, R16).
 #[test]
 fn matmul_shapes() {
     let Some(dev) = dev() else { return };
+    let _paths = PATHS.lock().unwrap_or_else(|e| e.into_inner());
+    for cpu in [true, false] {
+        dev.set_cpu_shapes(cpu);
+        matmul_shape_cases(dev, cpu);
+    }
+    dev.set_cpu_shapes(dev.is_cpu());
+}
+
+fn matmul_shape_cases(dev: &dino_sd::Device, cpu: bool) {
     let cases = [
         (1, 1, 1, 1, 1),
         (1, 5, 7, 3, 1),
@@ -52,7 +62,7 @@ fn matmul_shapes() {
         let b = Host::new(&rand_vec(ci as u64 * 2 + 2, bb * k * n), &[bb, k, n]);
         let got = upload(dev, &a).matmul(&upload(dev, &b)).to_vec().unwrap();
         assert_close(
-            &format!("matmul [{ba},{m},{k}]@[{bb},{k},{n}]"),
+            &format!("matmul [{ba},{m},{k}]@[{bb},{k},{n}] (cpu shapes: {cpu})"),
             &got,
             &matmul_ref(&a, &b, ba.max(bb)),
             Tol::ACCUM,
@@ -189,6 +199,15 @@ fn matmul_with_transposed_b_read_in_place() {
 #[test]
 fn matmul_strided_a_and_k_tails() {
     let Some(dev) = dev() else { return };
+    let _paths = PATHS.lock().unwrap_or_else(|e| e.into_inner());
+    for cpu in [true, false] {
+        dev.set_cpu_shapes(cpu);
+        strided_a_cases(dev);
+    }
+    dev.set_cpu_shapes(dev.is_cpu());
+}
+
+fn strided_a_cases(dev: &dino_sd::Device) {
     for (ci, &(batch, m, k, n)) in [
         (1, 9, 1, 8),
         (1, 7, 3, 4),
@@ -333,6 +352,10 @@ fn texture_operands_match_the_storage_path_and_the_reference() {
     ];
     let (tex, grown) = run(true);
     let (storage, _) = run(false);
+    // The GPU kernel shape (16 rows per lane), through textures where A is stored as used.
+    dev.set_cpu_shapes(false);
+    let (gpu_shape, _) = run(true);
+    dev.set_cpu_shapes(dev.is_cpu());
     // A cache that keeps only its newest texture: textures dropped while a recorded batch still
     // copies into them and reads them must give the same values.
     dev.set_texture_budget(0);
@@ -348,6 +371,12 @@ fn texture_operands_match_the_storage_path_and_the_reference() {
         assert_close(
             &format!("storage path {}", names[i]),
             &storage[i],
+            &wants[i],
+            Tol::ACCUM,
+        );
+        assert_close(
+            &format!("texture path, GPU kernel shape {}", names[i]),
+            &gpu_shape[i],
             &wants[i],
             Tol::ACCUM,
         );

@@ -150,6 +150,8 @@ pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
                 for cl in ["8u", "64u"] {
                     let mut defs = base.clone();
                     defs.push(("CL", cl.to_string()));
+                    v.push(("matmul.wgsl", defs.clone()));
+                    defs.push(("R16", String::new()));
                     v.push(("matmul.wgsl", defs));
                 }
             } else {

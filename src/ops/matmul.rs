@@ -180,10 +180,13 @@ pub(crate) fn encode_matmul(
         (m, batch, a_bs, b_bs) = (batch * m, 1, 0, 0);
     }
     // (row tiles, column tiles, threads per tile): a VEC workgroup computes 64 / CL row blocks of
-    // 32 rows x (CL lanes x 8 columns); scalar tiles are 4 x 4 computed by one thread.
-    let cl = column_lanes(m, n, a.device().caps().subgroup_max_size as usize);
+    // `rows` rows x (CL lanes x 8 columns); scalar tiles are 4 x 4 computed by one thread. A lane
+    // holds 32 rows on CPU adapters, 16 on GPUs (R16: 128 accumulators, which a 255-register file
+    // holds without spilling).
+    let rows = if a.device().cpu_shapes() { 32 } else { 16 };
+    let cl = column_lanes(m, n, rows, a.device().caps().subgroup_max_size as usize);
     let (tiles_m, tiles_n, threads) = if vec {
-        (m.div_ceil(32 * (64 / cl)), (n / 4).div_ceil(2 * cl), 64)
+        (m.div_ceil(rows * (64 / cl)), (n / 4).div_ceil(2 * cl), 64)
     } else {
         (m.div_ceil(4), n.div_ceil(4), 1)
     };
@@ -193,6 +196,9 @@ pub(crate) fn encode_matmul(
     if vec {
         defs.push(("VEC", String::new()));
         defs.push(("CL", format!("{cl}u")));
+        if rows == 16 {
+            defs.push(("R16", String::new()));
+        }
         if !a_fast {
             defs.push(("ASTRIDE", String::new()));
         }
@@ -217,8 +223,10 @@ pub(crate) fn encode_matmul(
     };
     let layers = |bs: usize| if bs == 0 { 1 } else { batch };
     let dev = a.device();
+    // A^T through a texture (TEX_AT) takes 32-row blocks.
     let tex = vec
         && dev.texture_operands()
+        && (a_fast || rows == 32)
         && a_stored.is_some_and(|(rows, cols)| {
             (a_bs == 0 || a_bs == rows * cols) && texture_fits(dev, layers(a_bs), rows, cols, ao)
         })
@@ -259,10 +267,10 @@ pub(crate) fn encode_matmul(
 /// 64 / CL blocks of 32 rows by CL x 8 columns, so CL (a power of two from the largest subgroup,
 /// whose lanes share their A rows, to 64) sets the tile's shape. The one that pads M and N least
 /// (N = 384 takes 16 lanes, three tiles of 128 columns, where 64 lanes would pad it to 512),
-/// the widest on ties.
-fn column_lanes(m: usize, n: usize, subgroup_max: usize) -> usize {
+/// the widest on ties. `lane_rows`: the rows a lane holds (32 or 16).
+fn column_lanes(m: usize, n: usize, lane_rows: usize, subgroup_max: usize) -> usize {
     let padded = |cl: usize| {
-        let (rows, cols) = (32 * (64 / cl), 8 * cl);
+        let (rows, cols) = (lane_rows * (64 / cl), 8 * cl);
         m.div_ceil(rows) * rows * n.div_ceil(cols) * cols
     };
     let mut best = 64;
