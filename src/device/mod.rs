@@ -5,11 +5,13 @@
 //! (case-insensitive); otherwise a discrete GPU, then an integrated or virtual GPU, then a CPU
 //! adapter (Mesa lavapipe).
 
+mod launch;
 pub(crate) mod pool;
 mod recorder;
 pub mod shader;
 mod texture;
 
+pub(crate) use launch::{dispatch, dispatch_textures, groups64, groups_elem, Params};
 pub(crate) use recorder::{Recorder, Turn};
 pub use texture::{
     flat4_from_start, flat_fits, texture_fits, TexLayout, TexOperand, FLAT_ROWS, FLAT_WIDTH,

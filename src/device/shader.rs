@@ -43,217 +43,26 @@ pub const SOURCES: &[(&str, &str)] = &[
     ("store.wgsl", include_str!("../../shaders/store.wgsl")),
 ];
 
-/// Every (entry shader, define set) the launchers use, for offline validation without a GPU. Each
-/// launcher's variants are listed here next to the sources.
+/// Every (entry shader, define set) the launchers use, for offline validation without a GPU: each
+/// family lists its own next to its encoders (`ops::<family>::variants`).
 pub fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
-    use crate::ops::{BinaryOp, UnaryOp};
-    let flag = |names: &[&'static str]| {
-        names
-            .iter()
-            .map(|n| (*n, String::new()))
-            .collect::<Vec<_>>()
-    };
-    let mut v = Vec::new();
-    let layouts = [("NDIM", "3u"), ("FLAT4", "")];
-    for (lk, lv) in layouts {
-        let l = (lk, lv.to_string());
-        for u in UnaryOp::ALL {
-            let (f, d) = u.wgsl();
-            v.push((
-                "elementwise.wgsl",
-                vec![("UNARY", String::new()), ("OP", f.to_string()), l.clone()],
-            ));
-            v.push((
-                "elementwise.wgsl",
-                vec![
-                    ("UNARY_GRAD", String::new()),
-                    ("DOP", d.to_string()),
-                    l.clone(),
-                ],
-            ));
-        }
-        for b in BinaryOp::ALL {
-            v.push((
-                "elementwise.wgsl",
-                vec![
-                    ("BINARY", String::new()),
-                    ("OP", b.wgsl().to_string()),
-                    l.clone(),
-                ],
-            ));
-        }
-        v.push(("elementwise.wgsl", vec![("WHERE", String::new()), l]));
-    }
-    for op in ["OP_SUM", "OP_MAX"] {
-        v.push(("reduce.wgsl", flag(&[op])));
-        v.push(("reduce.wgsl", flag(&[op, "ROW_PER_THREAD"])));
-        v.push(("reduce.wgsl", flag(&[op, "ROWS2D"])));
-        v.push(("reduce.wgsl", flag(&[op, "STEP2D"])));
-    }
-    v.push(("softmax.wgsl", vec![]));
-    v.push(("softmax.wgsl", flag(&["ROW_PER_THREAD"])));
-    for f in [
-        &["FORWARD"][..],
-        &["FORWARD", "AFFINE"],
-        &[],
-        &["AFFINE"],
-        &["AFFINE", "DW"],
-    ] {
-        v.push(("norm.wgsl", flag(f)));
-        let mut rpt = f.to_vec();
-        rpt.push("ROW_PER_THREAD");
-        v.push(("norm.wgsl", flag(&rpt)));
-        rpt.push("TEX");
-        v.push(("norm.wgsl", flag(&rpt)));
-    }
-    // Every product kernel with each epilogue (common/epilogue.wgsl).
-    let epilogues = {
-        use crate::ops::{Act, Epilogue};
-        let both = Epilogue {
-            act: Act::Gelu,
-            residual: true,
-        };
-        [
-            Epilogue::NONE,
-            Epilogue::RESIDUAL,
-            Epilogue::act(Act::Relu),
-            Epilogue::act(Act::Gelu),
-            both,
-        ]
-    };
-    for f in [
-        &[][..],
-        &["BIAS"],
-        &["VEC"],
-        &["VEC", "BIAS"],
-        &["VEC", "ASTRIDE"],
-        &["VEC", "ASTRIDE", "BIAS"],
-        &["VEC", "BT"],
-        &["VEC", "BT", "BIAS"],
-        &["VEC", "ASTRIDE", "BT"],
-        &["VEC", "ASTRIDE", "BT", "BIAS"],
-        &["VEC", "TEX"],
-        &["VEC", "TEX", "BIAS"],
-        &["VEC", "TEX", "BT"],
-        &["VEC", "TEX", "BT", "BIAS"],
-        &["VEC", "TEX", "ASTRIDE"],
-        &["VEC", "TEX", "ASTRIDE", "BT"],
-        &["TRANS_B"],
-        &["TRANS_B", "KVEC"],
-        &["TRANS_B", "KVEC", "BIAS"],
-        &["TRANS_B", "BIAS"],
-    ] {
-        for epi in epilogues {
-            let mut base = flag(f);
-            base.extend(epi.defines(f.contains(&"BIAS")));
-            if f.contains(&"VEC") {
-                for cl in ["8u", "64u"] {
-                    let mut defs = base.clone();
-                    defs.push(("CL", cl.to_string()));
-                    v.push(("matmul.wgsl", defs.clone()));
-                    defs.push(("R16", String::new()));
-                    v.push(("matmul.wgsl", defs));
-                }
-            } else {
-                v.push(("matmul.wgsl", base));
-            }
-        }
-    }
-    for f in [
-        &["CONV"][..],
-        &["CONV", "BIAS"],
-        &["CONV", "SGW"],
-        &["CONV", "SGW", "BIAS"],
-        &["CONV", "FLIP"],
-        &["CONV", "FLIP", "BIAS"],
-        &["CONV", "FLIP", "SGW"],
-        &["CONV", "FLIP", "SGW", "BIAS"],
-        &["CONV", "SGW", "OBW"],
-        &["CONV", "SGW", "OBW", "BIAS"],
-        &["CONV", "SGW", "OBW", "OB32"],
-        &["CONV", "SGW", "OBW", "OB32", "BIAS"],
-        &["CONV", "FLIP", "SGW", "OBW"],
-        &["CONV", "FLIP", "SGW", "OBW", "OB32", "BIAS"],
-        &["CONVT"],
-        &["CONVT", "BIAS"],
-    ] {
-        for epi in epilogues {
-            let mut defs = flag(f);
-            defs.extend(epi.defines(f.contains(&"BIAS")));
-            v.push(("conv.wgsl", defs.clone()));
-            defs.push(("TEX", String::new()));
-            v.push(("conv.wgsl", defs));
-        }
-    }
-    // The weight gradient stores partial sums without an epilogue.
-    for f in [&[][..], &["SGW"], &["SGW", "OBW"], &["SGW", "OBW", "OB32"]] {
-        let mut defs = flag(f);
-        v.push(("conv_dw.wgsl", defs.clone()));
-        defs.push(("TEX", String::new()));
-        v.push(("conv_dw.wgsl", defs));
-    }
-    for f in [
-        &[][..],
-        &["FLIP"],
-        &["OB32"],
-        &["FLIP", "OB32"],
-        &["SCALAR"],
-        &["SCALAR", "OB32"],
-        &["SCALAR", "FLIP"],
-        &["SCALAR", "FLIP", "OB32"],
-        &["SCALAR", "S2"],
-        &["SCALAR", "S2", "OB32"],
-    ] {
-        for (epi, bias) in epilogues.iter().zip([false, true].into_iter().cycle()) {
-            let mut defs = flag(f);
-            if bias {
-                defs.push(("BIAS", String::new()));
-            }
-            defs.extend(epi.defines(bias));
-            v.push(("conv_rows.wgsl", defs.clone()));
-            defs.push(("TEX", String::new()));
-            v.push(("conv_rows.wgsl", defs));
-        }
-    }
-    for taps in [1, 2, 4, 7] {
-        v.push((
-            "resample.wgsl",
-            vec![("TAPS", format!("{taps}u")), ("PER", "16u".to_string())],
-        ));
-    }
-    for sg in [false, true] {
-        for d4 in [1, 8, 16, 64] {
-            let mut defs = vec![("D4", d4.to_string())];
-            if sg {
-                defs.push(("SG", String::new()));
-            }
-            v.push(("attention.wgsl", defs.clone()));
-            let mut tex = defs.clone();
-            tex.push(("TEX", String::new()));
-            v.push(("attention.wgsl", tex.clone()));
-            if sg {
-                for mut d in [defs, tex] {
-                    d.push(("Q16", String::new()));
-                    v.push(("attention.wgsl", d));
-                }
-            }
-        }
-    }
-    v.push(("shape.wgsl", flag(&["COPY"])));
-    v.push(("shape.wgsl", flag(&["PAD"])));
-    v.push(("shape.wgsl", flag(&["INDEX", "INDEX_SELECT"])));
-    v.push(("shape.wgsl", flag(&["INDEX", "INDEX_ADD"])));
-    v.push(("random.wgsl", vec![]));
-    v.push(("random.wgsl", flag(&["NORMAL"])));
-    v.push(("optim.wgsl", vec![]));
-    v.push(("optim.wgsl", flag(&["ONE"])));
-    v.push(("optim.wgsl", flag(&["NONFINITE"])));
-    v.push(("optim.wgsl", flag(&["NONFINITE", "ONE"])));
-    v.push(("store.wgsl", flag(&["FILL"])));
-    v.push(("store.wgsl", flag(&["ACCUMULATE"])));
-    v.push(("store.wgsl", flag(&["PACK_F16"])));
-    v.push(("store.wgsl", flag(&["UNPACK_F16"])));
-    v
+    use crate::ops;
+    [
+        ops::elementwise::variants(),
+        ops::reduce::variants(),
+        ops::norm::variants(),
+        ops::matmul::variants(),
+        ops::conv::variants(),
+        ops::resample::variants(),
+        ops::attention::variants(),
+        ops::shape::variants(),
+    ]
+    .concat()
+}
+
+/// Each name defined as a flag (no value).
+pub(crate) fn flags(names: &[&'static str]) -> Vec<(&'static str, String)> {
+    names.iter().map(|n| (*n, String::new())).collect()
 }
 
 /// The WGSL source of one file under `shaders/`.

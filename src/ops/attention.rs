@@ -5,9 +5,10 @@
 //! matmul + softmax path instead.
 
 use super::Op;
+use crate::device::{dispatch_textures, groups64, Params};
 use crate::device::{flat4_from_start, Recorder};
 use crate::error::Result;
-use crate::tensor::exec::{buffer, dispatch_textures, groups64, Params};
+use crate::tensor::exec::buffer;
 use crate::tensor::Tensor;
 
 /// Largest head dimension of the fused kernel (the per-thread accumulators live in registers).
@@ -244,6 +245,30 @@ pub(crate) fn encode(
         out,
         groups,
     )
+}
+
+/// The fused attention variants (head widths, subgroup clusters of 8 or 16 queries, both read paths).
+pub(crate) fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
+    let mut v = Vec::new();
+    for sg in [false, true] {
+        for d4 in [1, 8, 16, 64] {
+            let mut defs = vec![("D4", d4.to_string())];
+            if sg {
+                defs.push(("SG", String::new()));
+            }
+            v.push(("attention.wgsl", defs.clone()));
+            let mut tex = defs.clone();
+            tex.push(("TEX", String::new()));
+            v.push(("attention.wgsl", tex.clone()));
+            if sg {
+                for mut d in [defs, tex] {
+                    d.push(("Q16", String::new()));
+                    v.push(("attention.wgsl", d));
+                }
+            }
+        }
+    }
+    v
 }
 
 #[cfg(test)]

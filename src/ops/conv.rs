@@ -10,9 +10,10 @@
 //! kernel with the kernel flipped (FLIP), the register-blocked path with shared weights.
 
 use super::{Act, ConvGeom, Epilogue, Op};
+use crate::device::{dispatch_textures, groups64, Params};
 use crate::device::{flat_fits, Recorder, TexLayout, TexOperand};
 use crate::error::Result;
-use crate::tensor::exec::{buffer, dispatch_textures, groups64, Params};
+use crate::tensor::exec::buffer;
 use crate::tensor::Tensor;
 
 /// Threads the weight-gradient kernel aims for (the B*OH*OW reduction is split to reach them).
@@ -709,4 +710,68 @@ fn encode_rows(
         out,
         groups64(n),
     )
+}
+
+/// The convolution kernels' variants (conv.wgsl, conv_dw.wgsl, conv_rows.wgsl), each with every epilogue.
+pub(crate) fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
+    let flag = crate::device::shader::flags;
+    let epilogues = super::all_epilogues();
+    let mut v = Vec::new();
+    for f in [
+        &["CONV"][..],
+        &["CONV", "BIAS"],
+        &["CONV", "SGW"],
+        &["CONV", "SGW", "BIAS"],
+        &["CONV", "FLIP"],
+        &["CONV", "FLIP", "BIAS"],
+        &["CONV", "FLIP", "SGW"],
+        &["CONV", "FLIP", "SGW", "BIAS"],
+        &["CONV", "SGW", "OBW"],
+        &["CONV", "SGW", "OBW", "BIAS"],
+        &["CONV", "SGW", "OBW", "OB32"],
+        &["CONV", "SGW", "OBW", "OB32", "BIAS"],
+        &["CONV", "FLIP", "SGW", "OBW"],
+        &["CONV", "FLIP", "SGW", "OBW", "OB32", "BIAS"],
+        &["CONVT"],
+        &["CONVT", "BIAS"],
+    ] {
+        for epi in epilogues {
+            let mut defs = flag(f);
+            defs.extend(epi.defines(f.contains(&"BIAS")));
+            v.push(("conv.wgsl", defs.clone()));
+            defs.push(("TEX", String::new()));
+            v.push(("conv.wgsl", defs));
+        }
+    }
+    // The weight gradient stores partial sums without an epilogue.
+    for f in [&[][..], &["SGW"], &["SGW", "OBW"], &["SGW", "OBW", "OB32"]] {
+        let mut defs = flag(f);
+        v.push(("conv_dw.wgsl", defs.clone()));
+        defs.push(("TEX", String::new()));
+        v.push(("conv_dw.wgsl", defs));
+    }
+    for f in [
+        &[][..],
+        &["FLIP"],
+        &["OB32"],
+        &["FLIP", "OB32"],
+        &["SCALAR"],
+        &["SCALAR", "OB32"],
+        &["SCALAR", "FLIP"],
+        &["SCALAR", "FLIP", "OB32"],
+        &["SCALAR", "S2"],
+        &["SCALAR", "S2", "OB32"],
+    ] {
+        for (epi, bias) in epilogues.iter().zip([false, true].into_iter().cycle()) {
+            let mut defs = flag(f);
+            if bias {
+                defs.push(("BIAS", String::new()));
+            }
+            defs.extend(epi.defines(bias));
+            v.push(("conv_rows.wgsl", defs.clone()));
+            defs.push(("TEX", String::new()));
+            v.push(("conv_rows.wgsl", defs));
+        }
+    }
+    v
 }

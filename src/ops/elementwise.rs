@@ -2,9 +2,10 @@
 //! comparisons to 0/1 masks, `where`, and seeded random fills. Shader: elementwise.wgsl, random.wgsl.
 
 use super::{BinaryOp, Op, UnaryOp};
+use crate::device::{dispatch, groups_elem, Params};
 use crate::device::{Dispatch, Recorder};
 use crate::error::Result;
-use crate::tensor::exec::{buffer, dispatch, groups_elem, Params};
+use crate::tensor::exec::buffer;
 use crate::tensor::layout::{broadcast_shapes, collapse, contiguous_strides, step_digits};
 use crate::tensor::Tensor;
 
@@ -511,4 +512,52 @@ pub(crate) fn dispatch_optim(
         writes,
         workgroups: groups_elem(n),
     })
+}
+
+/// The elementwise family's variants: unary ops and their gradients, binary ops, where, on both layouts; random fills, the stores and AdamW.
+pub(crate) fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
+    let flag = crate::device::shader::flags;
+    use super::{BinaryOp, UnaryOp};
+    let mut v = Vec::new();
+    let layouts = [("NDIM", "3u"), ("FLAT4", "")];
+    for (lk, lv) in layouts {
+        let l = (lk, lv.to_string());
+        for u in UnaryOp::ALL {
+            let (f, d) = u.wgsl();
+            v.push((
+                "elementwise.wgsl",
+                vec![("UNARY", String::new()), ("OP", f.to_string()), l.clone()],
+            ));
+            v.push((
+                "elementwise.wgsl",
+                vec![
+                    ("UNARY_GRAD", String::new()),
+                    ("DOP", d.to_string()),
+                    l.clone(),
+                ],
+            ));
+        }
+        for b in BinaryOp::ALL {
+            v.push((
+                "elementwise.wgsl",
+                vec![
+                    ("BINARY", String::new()),
+                    ("OP", b.wgsl().to_string()),
+                    l.clone(),
+                ],
+            ));
+        }
+        v.push(("elementwise.wgsl", vec![("WHERE", String::new()), l]));
+    }
+    v.push(("random.wgsl", vec![]));
+    v.push(("random.wgsl", flag(&["NORMAL"])));
+    v.push(("optim.wgsl", vec![]));
+    v.push(("optim.wgsl", flag(&["ONE"])));
+    v.push(("optim.wgsl", flag(&["NONFINITE"])));
+    v.push(("optim.wgsl", flag(&["NONFINITE", "ONE"])));
+    v.push(("store.wgsl", flag(&["FILL"])));
+    v.push(("store.wgsl", flag(&["ACCUMULATE"])));
+    v.push(("store.wgsl", flag(&["PACK_F16"])));
+    v.push(("store.wgsl", flag(&["UNPACK_F16"])));
+    v
 }

@@ -2,9 +2,10 @@
 //! `linear` in PyTorch's [out, in] weight layout. Shader: matmul.wgsl.
 
 use super::{Act, Epilogue, Op};
+use crate::device::{dispatch, dispatch_textures, groups64, Params};
 use crate::device::{texture_fits, Recorder, TexLayout, TexOperand};
 use crate::error::Result;
-use crate::tensor::exec::{buffer, dispatch, dispatch_textures, groups64, Params};
+use crate::tensor::exec::buffer;
 use crate::tensor::layout::broadcast_shapes;
 use crate::tensor::Tensor;
 
@@ -382,4 +383,50 @@ fn matmul_params(
         .u(b_bs)
         .u(tiles_m)
         .u(tiles_n)
+}
+
+/// The product kernels' variants, each with every epilogue.
+pub(crate) fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
+    let flag = crate::device::shader::flags;
+    let epilogues = super::all_epilogues();
+    let mut v = Vec::new();
+    for f in [
+        &[][..],
+        &["BIAS"],
+        &["VEC"],
+        &["VEC", "BIAS"],
+        &["VEC", "ASTRIDE"],
+        &["VEC", "ASTRIDE", "BIAS"],
+        &["VEC", "BT"],
+        &["VEC", "BT", "BIAS"],
+        &["VEC", "ASTRIDE", "BT"],
+        &["VEC", "ASTRIDE", "BT", "BIAS"],
+        &["VEC", "TEX"],
+        &["VEC", "TEX", "BIAS"],
+        &["VEC", "TEX", "BT"],
+        &["VEC", "TEX", "BT", "BIAS"],
+        &["VEC", "TEX", "ASTRIDE"],
+        &["VEC", "TEX", "ASTRIDE", "BT"],
+        &["TRANS_B"],
+        &["TRANS_B", "KVEC"],
+        &["TRANS_B", "KVEC", "BIAS"],
+        &["TRANS_B", "BIAS"],
+    ] {
+        for epi in epilogues {
+            let mut base = flag(f);
+            base.extend(epi.defines(f.contains(&"BIAS")));
+            if f.contains(&"VEC") {
+                for cl in ["8u", "64u"] {
+                    let mut defs = base.clone();
+                    defs.push(("CL", cl.to_string()));
+                    v.push(("matmul.wgsl", defs.clone()));
+                    defs.push(("R16", String::new()));
+                    v.push(("matmul.wgsl", defs));
+                }
+            } else {
+                v.push(("matmul.wgsl", base));
+            }
+        }
+    }
+    v
 }

@@ -458,3 +458,18 @@ impl BinaryOp {
         )
     }
 }
+
+/// Every epilogue a product kernel is specialised for (common/epilogue.wgsl), for the variant
+/// lists of the product families.
+pub(crate) fn all_epilogues() -> [Epilogue; 5] {
+    [
+        Epilogue::NONE,
+        Epilogue::RESIDUAL,
+        Epilogue::act(Act::Relu),
+        Epilogue::act(Act::Gelu),
+        Epilogue {
+            act: Act::Gelu,
+            residual: true,
+        },
+    ]
+}

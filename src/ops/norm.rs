@@ -2,9 +2,10 @@
 //! from primitives, so its backward comes from theirs). Shaders: softmax.wgsl, norm.wgsl.
 
 use super::Op;
+use crate::device::{dispatch, dispatch_textures, groups64, Params};
 use crate::device::{flat4_from_start, Recorder};
 use crate::error::Result;
-use crate::tensor::exec::{buffer, dispatch, dispatch_textures, groups64, Params};
+use crate::tensor::exec::buffer;
 use crate::tensor::Tensor;
 
 impl Tensor {
@@ -179,4 +180,27 @@ pub(crate) fn encode_layer_norm(
         return dispatch(rec, "norm.wgsl", defs, p, &refs, out, groups64(rows));
     }
     dispatch(rec, "norm.wgsl", defs, p, &refs, out, rows as u32)
+}
+
+/// The softmax and LayerNorm variants.
+pub(crate) fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
+    let flag = crate::device::shader::flags;
+    let mut v = Vec::new();
+    v.push(("softmax.wgsl", vec![]));
+    v.push(("softmax.wgsl", flag(&["ROW_PER_THREAD"])));
+    for f in [
+        &["FORWARD"][..],
+        &["FORWARD", "AFFINE"],
+        &[],
+        &["AFFINE"],
+        &["AFFINE", "DW"],
+    ] {
+        v.push(("norm.wgsl", flag(f)));
+        let mut rpt = f.to_vec();
+        rpt.push("ROW_PER_THREAD");
+        v.push(("norm.wgsl", flag(&rpt)));
+        rpt.push("TEX");
+        v.push(("norm.wgsl", flag(&rpt)));
+    }
+    v
 }

@@ -4,8 +4,9 @@
 
 use super::{Op, ReduceOp};
 use crate::device::Recorder;
+use crate::device::{dispatch, groups64, Params};
 use crate::error::Result;
-use crate::tensor::exec::{buffer, dispatch, groups64, Params};
+use crate::tensor::exec::buffer;
 use crate::tensor::Tensor;
 
 /// Rows shorter than this are reduced by one thread each; longer rows get a 64-wide workgroup.
@@ -169,4 +170,17 @@ pub(crate) fn encode_reduce(
         n_out as u32
     };
     dispatch(rec, "reduce.wgsl", defs, p, &[&buffer(x)], out, groups)
+}
+
+/// The reductions' variants.
+pub(crate) fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
+    let flag = crate::device::shader::flags;
+    let mut v = Vec::new();
+    for op in ["OP_SUM", "OP_MAX"] {
+        v.push(("reduce.wgsl", flag(&[op])));
+        v.push(("reduce.wgsl", flag(&[op, "ROW_PER_THREAD"])));
+        v.push(("reduce.wgsl", flag(&[op, "ROWS2D"])));
+        v.push(("reduce.wgsl", flag(&[op, "STEP2D"])));
+    }
+    v
 }

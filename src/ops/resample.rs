@@ -4,8 +4,9 @@
 
 use super::{Op, ResampleTable};
 use crate::device::Recorder;
+use crate::device::{dispatch, Params};
 use crate::error::Result;
-use crate::tensor::exec::{buffer, dispatch, Params};
+use crate::tensor::exec::buffer;
 use crate::tensor::Tensor;
 use std::sync::Arc;
 
@@ -355,3 +356,15 @@ pub(crate) fn encode_resample(
 
 /// Positions per invocation of the resample kernel (a workgroup serves 64 x this many).
 const RESAMPLE_PER_THREAD: usize = 16;
+
+/// The resampling variants (taps per output).
+pub(crate) fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
+    let mut v = Vec::new();
+    for taps in [1, 2, 4, 7] {
+        v.push((
+            "resample.wgsl",
+            vec![("TAPS", format!("{taps}u")), ("PER", "16u".to_string())],
+        ));
+    }
+    v
+}

@@ -3,8 +3,9 @@
 
 use super::Op;
 use crate::device::Recorder;
+use crate::device::{dispatch, groups_elem, Params};
 use crate::error::Result;
-use crate::tensor::exec::{buffer, dispatch, groups_elem, Params};
+use crate::tensor::exec::buffer;
 use crate::tensor::layout::{
     collapse, contiguous_strides, numel, step_digits, view_strides, Layout,
 };
@@ -501,4 +502,15 @@ pub(crate) fn encode_index(
         out,
         groups_elem(n),
     )
+}
+
+/// The shape kernels' variants.
+pub(crate) fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
+    let flag = crate::device::shader::flags;
+    let mut v = Vec::new();
+    v.push(("shape.wgsl", flag(&["COPY"])));
+    v.push(("shape.wgsl", flag(&["PAD"])));
+    v.push(("shape.wgsl", flag(&["INDEX", "INDEX_SELECT"])));
+    v.push(("shape.wgsl", flag(&["INDEX", "INDEX_ADD"])));
+    v
 }
