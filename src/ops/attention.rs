@@ -247,7 +247,8 @@ pub(crate) fn encode(
     )
 }
 
-/// The fused attention variants (head widths, subgroup clusters of 8 or 16 queries, both read paths).
+/// The fused attention variants: head widths, subgroup clusters of 8 or 16 queries, both read
+/// paths.
 pub(crate) fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
     let mut v = Vec::new();
     for sg in [false, true] {

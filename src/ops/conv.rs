@@ -309,13 +309,13 @@ impl Tensor {
             weight.shape()
         );
         assert_eq!((self.dim(2), self.dim(3)), (geom.out_h, geom.out_w));
+        if let Some(y) = self.unpatch_product(weight, bias, geom) {
+            return y;
+        }
         // Overlapping taps with a stride (the input gradient of a strided 3x3 convolution): the
         // same transposed convolution at stride 1 over the input with s - 1 zeros after each
         // element, which runs on the forward kernel with the kernel flipped; s_h s_w times the
         // multiply-adds, at the forward's rate instead of the scatter kernel's.
-        if let Some(y) = self.unpatch_product(weight, bias, geom) {
-            return y;
-        }
         let (sh, sw) = geom.stride;
         if (sh, sw) != (1, 1)
             && geom.kh > sh
@@ -712,7 +712,8 @@ fn encode_rows(
     )
 }
 
-/// The convolution kernels' variants (conv.wgsl, conv_dw.wgsl, conv_rows.wgsl), each with every epilogue.
+/// The convolution kernels' variants (conv.wgsl, conv_dw.wgsl, conv_rows.wgsl), each with every
+/// epilogue.
 pub(crate) fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
     let flag = crate::device::shader::flags;
     let epilogues = super::all_epilogues();

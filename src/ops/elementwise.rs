@@ -514,7 +514,8 @@ pub(crate) fn dispatch_optim(
     })
 }
 
-/// The elementwise family's variants: unary ops and their gradients, binary ops, where, on both layouts; random fills, the stores and AdamW.
+/// The elementwise family's variants: unary ops and their gradients, binary ops, where, on both
+/// layouts; random fills, the stores and AdamW.
 pub(crate) fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
     let flag = crate::device::shader::flags;
     use super::{BinaryOp, UnaryOp};
