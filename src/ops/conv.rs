@@ -48,6 +48,12 @@ impl ConvGeom {
             out_w: (w + 2 * pad.1 - kw) / stride.1 + 1,
         }
     }
+
+    /// Whether the kernel is its stride, larger than 1x1, without padding: every tap of every
+    /// output reads its own input pixel (a patch embedding, or its transpose).
+    fn disjoint(&self) -> bool {
+        (self.kh, self.kw) == self.stride && self.pad == (0, 0) && self.kh * self.kw > 1
+    }
 }
 
 fn check4(t: &Tensor, what: &str) {
@@ -213,8 +219,7 @@ impl Tensor {
         residual: Option<&Tensor>,
     ) -> Option<Tensor> {
         let k = self.dim(1) * g.kh * g.kw;
-        let disjoint = (g.kh, g.kw) == g.stride && g.pad == (0, 0) && g.kh * g.kw > 1;
-        if !disjoint || !k.is_multiple_of(4) || epi != Epilogue::NONE || residual.is_some() {
+        if !g.disjoint() || !k.is_multiple_of(4) || epi != Epilogue::NONE || residual.is_some() {
             return None;
         }
         let (b, c, o) = (self.dim(0), self.dim(1), weight.dim(0));
@@ -357,8 +362,7 @@ impl Tensor {
     ) -> Option<Tensor> {
         let (b, c, o) = (self.dim(0), self.dim(1), weight.dim(1));
         let n = o * g.kh * g.kw;
-        let disjoint = (g.kh, g.kw) == g.stride && g.pad == (0, 0) && g.kh * g.kw > 1;
-        if !disjoint || !n.is_multiple_of(4) {
+        if !g.disjoint() || !n.is_multiple_of(4) {
             return None;
         }
         let (h, w) = (g.out_h, g.out_w);
@@ -522,13 +526,7 @@ pub(crate) fn encode(
             ("CONV_DW", o, per, n, reduction.div_ceil(splits))
         }
     };
-    // The image and the second operand through flat textures where the device reads them faster
-    // that way (their offsets are then the textures' origins).
-    let dev = img.device();
-    let fits = |t: &Tensor| {
-        t.is_contiguous() && flat_fits(dev, buffer(t).size(), t.layout().offset, t.numel())
-    };
-    let tex = dev.texture_operands() && fits(img) && fits(second);
+    let tex = flat_textures(img, second);
     let off = |t: &Tensor| if tex { 0 } else { t.layout().offset };
     let p = Params::default()
         .u(n)
@@ -569,31 +567,68 @@ pub(crate) fn encode(
     if sgw {
         defs.push(("SGW", String::new()));
     }
-    let bufs = [buffer(img), buffer(second)];
-    // The bias and the residual, as the node lists them after the operands.
-    let reads: Vec<wgpu::Buffer> = x[2..].iter().map(buffer).collect();
     if bias {
         defs.push(("BIAS", String::new()));
     }
-    let textures = if tex {
+    if tex {
         defs.push(("TEX", String::new()));
-        [img, second]
-            .iter()
-            .zip(&bufs)
-            .map(|(t, buf)| TexOperand {
-                buffer: buf,
-                offset: 4 * t.layout().offset as u64,
-                layout: TexLayout::Flat {
-                    len: t.numel() as u64,
-                },
-            })
-            .collect()
-    } else {
-        vec![]
+    }
+    let (bufs, reads) = operand_buffers(x);
+    let (textures, all) = bindings(x, &bufs, &reads, tex, false);
+    dispatch_textures(rec, shader, defs, p, textures, &all, out, groups64(n))
+}
+
+/// Whether a convolution kernel reads its image and second operand through flat textures: where
+/// the device reads operands that way and both fit (their offsets are then the textures' origins).
+fn flat_textures(img: &Tensor, second: &Tensor) -> bool {
+    let dev = img.device();
+    let fits = |t: &Tensor| {
+        t.is_contiguous() && flat_fits(dev, buffer(t).size(), t.layout().offset, t.numel())
     };
+    dev.texture_operands() && fits(img) && fits(second)
+}
+
+/// The buffers of a convolution node's inputs: the two operands, then the bias and the residual
+/// as the node lists them.
+fn operand_buffers(x: &[Tensor]) -> ([wgpu::Buffer; 2], Vec<wgpu::Buffer>) {
+    (
+        [buffer(&x[0]), buffer(&x[1])],
+        x[2..].iter().map(buffer).collect(),
+    )
+}
+
+/// What a convolution kernel binds: with `tex` the two operands as flat textures (the image as
+/// vec4 texels with `img_vec4`) and the bias and residual buffers, otherwise all of them as
+/// buffers.
+fn bindings<'a>(
+    x: &[Tensor],
+    bufs: &'a [wgpu::Buffer; 2],
+    reads: &'a [wgpu::Buffer],
+    tex: bool,
+    img_vec4: bool,
+) -> (Vec<TexOperand<'a>>, Vec<&'a wgpu::Buffer>) {
     let mut all: Vec<&wgpu::Buffer> = if tex { vec![] } else { bufs.iter().collect() };
     all.extend(reads.iter());
-    dispatch_textures(rec, shader, defs, p, textures, &all, out, groups64(n))
+    if !tex {
+        return (vec![], all);
+    }
+    let textures = x[..2]
+        .iter()
+        .zip(bufs)
+        .enumerate()
+        .map(|(i, (t, buffer))| {
+            let len = t.numel() as u64;
+            TexOperand {
+                buffer,
+                offset: 4 * t.layout().offset as u64,
+                layout: match i == 0 && img_vec4 {
+                    true => TexLayout::Flat4 { len },
+                    false => TexLayout::Flat { len },
+                },
+            }
+        })
+        .collect();
+    (textures, all)
 }
 
 /// `DINO_SD_GENERAL_CONV` set: every convolution on conv.wgsl's general kernel, none on the
@@ -637,11 +672,7 @@ fn encode_rows(
     let bx = ow.div_ceil(8);
     let per = whole(bx * oh);
     let n = b * r.o.div_ceil(r.ob) * per;
-    let dev = img.device();
-    let fits = |t: &Tensor| {
-        t.is_contiguous() && flat_fits(dev, buffer(t).size(), t.layout().offset, t.numel())
-    };
-    let tex = dev.texture_operands() && fits(img) && fits(wt);
+    let tex = flat_textures(img, wt);
     let off = |t: &Tensor| if tex { 0 } else { t.layout().offset };
     let p = Params::default()
         .u(n)
@@ -672,34 +703,8 @@ fn encode_rows(
             defs.push((name, String::new()));
         }
     }
-    let bufs = [buffer(img), buffer(wt)];
-    let reads: Vec<wgpu::Buffer> = x[2..].iter().map(buffer).collect();
-    let textures = match tex {
-        true => vec![
-            TexOperand {
-                buffer: &bufs[0],
-                offset: 4 * img.layout().offset as u64,
-                layout: match r.vec4 {
-                    true => TexLayout::Flat4 {
-                        len: img.numel() as u64,
-                    },
-                    false => TexLayout::Flat {
-                        len: img.numel() as u64,
-                    },
-                },
-            },
-            TexOperand {
-                buffer: &bufs[1],
-                offset: 4 * wt.layout().offset as u64,
-                layout: TexLayout::Flat {
-                    len: wt.numel() as u64,
-                },
-            },
-        ],
-        false => vec![],
-    };
-    let mut all: Vec<&wgpu::Buffer> = if tex { vec![] } else { bufs.iter().collect() };
-    all.extend(reads.iter());
+    let (bufs, reads) = operand_buffers(x);
+    let (textures, all) = bindings(x, &bufs, &reads, tex, r.vec4);
     dispatch_textures(
         rec,
         "conv_rows.wgsl",
