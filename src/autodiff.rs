@@ -7,8 +7,8 @@
 //! until cleared, as PyTorch accumulates `.grad`.
 
 use crate::error::Result;
-use crate::ops::{attention, Act, BinaryOp, Checkpoint, ConvGeom, Epilogue, Op, ReduceOp, UnaryOp};
-use crate::tensor::{enable_grad, no_grad, Meta, SavedTensor, Tensor};
+use crate::ops::{Act, BinaryOp, ConvGeom, Epilogue, Op, ReduceOp, UnaryOp};
+use crate::tensor::{enable_grad, no_grad, Block, Meta, SavedTensor, Tensor};
 use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
 
@@ -70,7 +70,7 @@ pub(crate) fn saves(op: &Op, needs: &[bool]) -> (Vec<bool>, bool) {
             epi.act == Act::Relu,
         ),
         Op::Attention { .. } => (vec![true; 3], true),
-        Op::Checkpoint(_) => (vec![true], false),
+        Op::Checkpoint => (vec![true], false),
         Op::IndexSelect { .. } | Op::IndexAdd { .. } => (vec![false, true], false),
         Op::UnaryGrad(_)
         | Op::LayerNormGrad { .. }
@@ -240,9 +240,9 @@ impl Tensor {
                             needs: f.next.iter().map(Option::is_some).collect(),
                         };
                         drop(saved);
-                        let gi = match &f.op {
-                            Op::Checkpoint(ck) => checkpoint_rule(ck, &ctx, &g)?,
-                            _ => rule(&ctx, &g),
+                        let gi = match &f.block {
+                            Some(block) => checkpoint_rule(block, &ctx, &g)?,
+                            None => rule(&ctx, &g),
                         };
                         drop(ctx);
                         for (next, gin) in f.next.iter().zip(gi) {
@@ -324,11 +324,11 @@ fn flush(
 
 /// Runs the block again with a tape from a fresh leaf holding its saved input, back-propagates `g`
 /// through it (the parameters it uses accumulate their gradients), and returns the input's.
-fn checkpoint_rule(ck: &Checkpoint, c: &Ctx, g: &Tensor) -> Result<Vec<Option<Tensor>>> {
+fn checkpoint_rule(block: &Block, c: &Ctx, g: &Tensor) -> Result<Vec<Option<Tensor>>> {
     let x = c.x(0).requires_grad();
     let y = {
         let _g = enable_grad();
-        (ck.0)(&x)
+        block(&x)
     };
     if y.tracks_grad() {
         y.backward_from(g.clone())?;
@@ -438,14 +438,14 @@ fn rule(c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
                 4 => (c.y().permute(&[0, 2, 1, 3]), g.permute(&[0, 2, 1, 3])),
                 _ => (c.y().clone(), g.clone()),
             };
-            let [dq, dk, dv] = attention::attention_backward(
+            let [dq, dk, dv] = crate::tensor::attention::backward(
                 c.x(0),
                 c.x(1),
                 c.x(2),
                 &o,
                 &g,
                 *scale,
-                attention::BACKWARD_CHUNK_ELEMS,
+                crate::tensor::attention::BACKWARD_CHUNK_ELEMS,
             );
             vec![Some(dq), Some(dk), Some(dv)]
         }
@@ -498,7 +498,7 @@ fn rule(c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
             vec![Some(g.pad(&before, &after, 0.0))]
         }
         Op::Flip(axis) => vec![Some(g.flip(*axis))],
-        Op::Checkpoint(_) => unreachable!("checkpoint_rule runs checkpoints"),
+        Op::Checkpoint => unreachable!("checkpoint_rule runs checkpoints"),
         Op::PackF16 | Op::UnpackF16 => panic!("{} is not differentiable", c.op.name()),
     }
 }

@@ -117,6 +117,7 @@ pub mod dist;
 pub mod error;
 pub mod eval;
 pub mod infer;
+pub mod layout;
 pub mod loss;
 pub mod model;
 pub mod nn;

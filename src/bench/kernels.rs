@@ -104,9 +104,8 @@ pub fn kernels(dev: &Device, quick: bool) -> Result<Vec<BenchResult>> {
     let o = q.attention(&k, &v, scale);
     crate::tensor::realize_all(&[q.clone(), k.clone(), v.clone(), g.clone(), o.clone()])?;
     let (ms, gpu_ms) = time_case(dev, 1, iters, || {
-        let chunk = crate::ops::attention::BACKWARD_CHUNK_ELEMS;
-        let [dq, dk, dv] =
-            crate::ops::attention::attention_backward(&q, &k, &v, &o, &g, scale, chunk);
+        let chunk = crate::tensor::attention::BACKWARD_CHUNK_ELEMS;
+        let [dq, dk, dv] = crate::tensor::attention::backward(&q, &k, &v, &o, &g, scale, chunk);
         Ok(dq.sum_all().add(&dk.sum_all()).add(&dv.sum_all()))
     })?;
     out.push(BenchResult {

@@ -127,6 +127,12 @@ pub struct PooledBuffer {
     pool: Pool,
 }
 
+impl std::fmt::Debug for PooledBuffer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "PooledBuffer({} bytes)", self.size)
+    }
+}
+
 impl PooledBuffer {
     pub fn buffer(&self) -> &wgpu::Buffer {
         self.buffer

@@ -102,6 +102,11 @@ impl Recorder {
         })
     }
 
+    /// The device this recorder records for.
+    pub fn device(&self) -> &Device {
+        &self.dev
+    }
+
     pub fn dispatch(&mut self, d: Dispatch) -> Result<()> {
         assert!(
             d.params.len() * 4 <= PARAM_SLOT as usize,

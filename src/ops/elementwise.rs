@@ -1,177 +1,18 @@
-//! Elementwise ops: unary (with their derivative kernels), binary with NumPy broadcasting,
-//! comparisons to 0/1 masks, `where`, and seeded random fills. Shader: elementwise.wgsl, random.wgsl.
+//! Element-wise kernels: unary functions and their derivatives, binary ops over broadcast
+//! strided inputs, `where`, seeded random fills, constant fills, in-place accumulation, half-size
+//! packing, the non-finite check and the fused AdamW update. Shaders: elementwise.wgsl,
+//! random.wgsl, store.wgsl, optim.wgsl.
 
-use super::{BinaryOp, Op, UnaryOp};
+use super::Operand;
+use super::{BinaryOp, UnaryOp};
 use crate::device::{dispatch, groups_elem, Params};
 use crate::device::{Dispatch, Recorder};
 use crate::error::Result;
-use crate::tensor::exec::buffer;
-use crate::tensor::layout::{broadcast_shapes, collapse, contiguous_strides, step_digits};
-use crate::tensor::Tensor;
-
-impl Tensor {
-    pub fn unary(&self, u: UnaryOp) -> Tensor {
-        Tensor::pending(
-            self.device(),
-            Op::Unary(u),
-            vec![self.clone()],
-            self.shape(),
-        )
-    }
-    pub fn exp(&self) -> Tensor {
-        self.unary(UnaryOp::Exp)
-    }
-    pub fn log(&self) -> Tensor {
-        self.unary(UnaryOp::Log)
-    }
-    pub fn sqrt(&self) -> Tensor {
-        self.unary(UnaryOp::Sqrt)
-    }
-    pub fn rsqrt(&self) -> Tensor {
-        self.unary(UnaryOp::Rsqrt)
-    }
-    pub fn abs(&self) -> Tensor {
-        self.unary(UnaryOp::Abs)
-    }
-    pub fn neg(&self) -> Tensor {
-        self.unary(UnaryOp::Neg)
-    }
-    pub fn relu(&self) -> Tensor {
-        self.unary(UnaryOp::Relu)
-    }
-    pub fn sigmoid(&self) -> Tensor {
-        self.unary(UnaryOp::Sigmoid)
-    }
-    pub fn tanh(&self) -> Tensor {
-        self.unary(UnaryOp::Tanh)
-    }
-    /// Exact (erf) GELU, as `nn.GELU()` and DINOv2's MLP.
-    pub fn gelu(&self) -> Tensor {
-        self.unary(UnaryOp::Gelu)
-    }
-    pub fn sin(&self) -> Tensor {
-        self.unary(UnaryOp::Sin)
-    }
-    pub fn cos(&self) -> Tensor {
-        self.unary(UnaryOp::Cos)
-    }
-    /// a * x + b
-    pub fn affine(&self, a: f32, b: f32) -> Tensor {
-        self.unary(UnaryOp::Affine(a, b))
-    }
-    pub fn scale(&self, a: f32) -> Tensor {
-        self.affine(a, 0.0)
-    }
-    pub fn add_scalar(&self, b: f32) -> Tensor {
-        self.affine(1.0, b)
-    }
-    pub fn powf(&self, p: f32) -> Tensor {
-        self.unary(UnaryOp::PowScalar(p))
-    }
-    pub fn clamp(&self, lo: f32, hi: f32) -> Tensor {
-        self.unary(UnaryOp::Clamp(lo, hi))
-    }
-
-    /// Broadcasting binary op.
-    #[track_caller]
-    pub fn binary(&self, op: BinaryOp, other: &Tensor) -> Tensor {
-        let shape = broadcast_shapes(self.shape(), other.shape()).unwrap_or_else(|| {
-            panic!(
-                "{}: shapes {:?} and {:?} do not broadcast",
-                op.name(),
-                self.shape(),
-                other.shape()
-            )
-        });
-        let a = self.expand(&shape);
-        let b = other.expand(&shape);
-        Tensor::pending(self.device(), Op::Binary(op), vec![a, b], &shape)
-    }
-    #[track_caller]
-    pub fn add(&self, o: &Tensor) -> Tensor {
-        self.binary(BinaryOp::Add, o)
-    }
-    #[track_caller]
-    pub fn sub(&self, o: &Tensor) -> Tensor {
-        self.binary(BinaryOp::Sub, o)
-    }
-    #[track_caller]
-    pub fn mul(&self, o: &Tensor) -> Tensor {
-        self.binary(BinaryOp::Mul, o)
-    }
-    #[track_caller]
-    pub fn div(&self, o: &Tensor) -> Tensor {
-        self.binary(BinaryOp::Div, o)
-    }
-    #[track_caller]
-    pub fn pow(&self, o: &Tensor) -> Tensor {
-        self.binary(BinaryOp::Pow, o)
-    }
-    #[track_caller]
-    pub fn maximum(&self, o: &Tensor) -> Tensor {
-        self.binary(BinaryOp::Maximum, o)
-    }
-    #[track_caller]
-    pub fn minimum(&self, o: &Tensor) -> Tensor {
-        self.binary(BinaryOp::Minimum, o)
-    }
-    #[track_caller]
-    pub fn lt(&self, o: &Tensor) -> Tensor {
-        self.binary(BinaryOp::Lt, o)
-    }
-    #[track_caller]
-    pub fn le(&self, o: &Tensor) -> Tensor {
-        self.binary(BinaryOp::Le, o)
-    }
-    #[track_caller]
-    pub fn gt(&self, o: &Tensor) -> Tensor {
-        self.binary(BinaryOp::Gt, o)
-    }
-    #[track_caller]
-    pub fn ge(&self, o: &Tensor) -> Tensor {
-        self.binary(BinaryOp::Ge, o)
-    }
-    #[track_caller]
-    pub fn eq(&self, o: &Tensor) -> Tensor {
-        self.binary(BinaryOp::Eq, o)
-    }
-    #[track_caller]
-    pub fn ne(&self, o: &Tensor) -> Tensor {
-        self.binary(BinaryOp::Ne, o)
-    }
-
-    /// `mask != 0 ? a : b`, all three broadcast together.
-    #[track_caller]
-    pub fn where_(mask: &Tensor, a: &Tensor, b: &Tensor) -> Tensor {
-        let s = broadcast_shapes(mask.shape(), a.shape())
-            .and_then(|s| broadcast_shapes(&s, b.shape()))
-            .unwrap_or_else(|| {
-                panic!(
-                    "where: shapes {:?}, {:?}, {:?} do not broadcast",
-                    mask.shape(),
-                    a.shape(),
-                    b.shape()
-                )
-            });
-        let ins = vec![mask.expand(&s), a.expand(&s), b.expand(&s)];
-        Tensor::pending(a.device(), Op::Where, ins, &s)
-    }
-
-    /// g * f'(x) for the backward of unary op `u`.
-    pub(crate) fn unary_grad(u: UnaryOp, x: &Tensor, g: &Tensor) -> Tensor {
-        assert_eq!(x.shape(), g.shape(), "unary_grad shapes");
-        Tensor::pending(
-            x.device(),
-            Op::UnaryGrad(u),
-            vec![x.clone(), g.clone()],
-            x.shape(),
-        )
-    }
-}
+use crate::layout::{collapse, contiguous_strides, step_digits};
 
 /// How a FLAT4 kernel reads an input of the output's shape: (kind, inner, block), see
 /// elementwise.wgsl. None when the input's layout is not one of the two patterns.
-fn flat_pattern(out_shape: &[usize], t: &Tensor) -> Option<[isize; 3]> {
+fn flat_pattern(out_shape: &[usize], t: &Operand) -> Option<[isize; 3]> {
     let l = t.layout();
     let n: usize = out_shape.iter().product();
     // The axes the input varies along must be consecutive and laid out contiguously.
@@ -207,7 +48,7 @@ fn flat_pattern(out_shape: &[usize], t: &Tensor) -> Option<[isize; 3]> {
 /// define: FLAT4 when every input follows a FLAT4 pattern, else NDIM with the collapsed rank.
 fn strided_params(
     shape: &[usize],
-    ins: &[&Tensor],
+    ins: &[&Operand],
     p0: f32,
     p1: f32,
 ) -> (Params, (&'static str, String)) {
@@ -254,7 +95,7 @@ fn layout_groups(n: usize, defs: &[(&'static str, String)]) -> u32 {
 pub(crate) fn encode_unary(
     rec: &mut Recorder,
     u: UnaryOp,
-    x: &Tensor,
+    x: &Operand,
     out: &wgpu::Buffer,
     shape: &[usize],
 ) -> Result<()> {
@@ -263,14 +104,14 @@ pub(crate) fn encode_unary(
     let (p, nd) = strided_params(shape, &[x], p0, p1);
     let defs = vec![("UNARY", String::new()), ("OP", u.wgsl().0.to_string()), nd];
     let groups = layout_groups(n, &defs);
-    dispatch(rec, "elementwise.wgsl", defs, p, &[&buffer(x)], out, groups)
+    dispatch(rec, "elementwise.wgsl", defs, p, &[x.buffer()], out, groups)
 }
 
 pub(crate) fn encode_unary_grad(
     rec: &mut Recorder,
     u: UnaryOp,
-    x: &Tensor,
-    g: &Tensor,
+    x: &Operand,
+    g: &Operand,
     out: &wgpu::Buffer,
     shape: &[usize],
 ) -> Result<()> {
@@ -288,7 +129,7 @@ pub(crate) fn encode_unary_grad(
         "elementwise.wgsl",
         defs,
         p,
-        &[&buffer(x), &buffer(g)],
+        &[x.buffer(), g.buffer()],
         out,
         groups,
     )
@@ -297,8 +138,8 @@ pub(crate) fn encode_unary_grad(
 pub(crate) fn encode_binary(
     rec: &mut Recorder,
     op: BinaryOp,
-    a: &Tensor,
-    b: &Tensor,
+    a: &Operand,
+    b: &Operand,
     out: &wgpu::Buffer,
     shape: &[usize],
 ) -> Result<()> {
@@ -311,7 +152,7 @@ pub(crate) fn encode_binary(
         "elementwise.wgsl",
         defs,
         p,
-        &[&buffer(a), &buffer(b)],
+        &[a.buffer(), b.buffer()],
         out,
         groups,
     )
@@ -319,13 +160,17 @@ pub(crate) fn encode_binary(
 
 pub(crate) fn encode_where(
     rec: &mut Recorder,
-    x: &[Tensor],
+    x: &[Operand],
     out: &wgpu::Buffer,
     shape: &[usize],
 ) -> Result<()> {
     let n: usize = shape.iter().product();
     let (p, nd) = strided_params(shape, &[&x[0], &x[1], &x[2]], 0.0, 0.0);
-    let bufs = [buffer(&x[0]), buffer(&x[1]), buffer(&x[2])];
+    let bufs = [
+        &x[0].buffer().clone(),
+        &x[1].buffer().clone(),
+        &x[2].buffer().clone(),
+    ];
     let defs = vec![("WHERE", String::new()), nd];
     let groups = layout_groups(n, &defs);
     dispatch(
@@ -414,7 +259,7 @@ pub(crate) fn encode_accumulate(
 pub(crate) fn encode_half(
     rec: &mut Recorder,
     pack: bool,
-    x: &Tensor,
+    x: &Operand,
     out: &wgpu::Buffer,
     n: usize,
 ) -> Result<()> {
@@ -423,7 +268,7 @@ pub(crate) fn encode_half(
     } else {
         ("UNPACK_F16", n)
     };
-    let b = buffer(x);
+    let b = x.buffer().clone();
     encode_store(
         rec,
         variant,

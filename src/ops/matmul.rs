@@ -1,144 +1,13 @@
-//! Matrix products: `matmul` with batch broadcasting, an optional fused bias over the last axis, and
-//! `linear` in PyTorch's [out, in] weight layout. Shader: matmul.wgsl.
+//! Matrix-product kernels: register-blocked products over [B, M, K] x [B, K, N] (or a transposed
+//! [B, N, K] second operand) with fused bias, activation and residual epilogues. Shader: matmul.wgsl.
 
-use super::{Act, Epilogue, Op};
+use super::Epilogue;
+use super::Operand;
+use crate::device::Device;
 use crate::device::{dispatch, dispatch_textures, groups64, Params};
 use crate::device::{texture_fits, Recorder, TexLayout, TexOperand};
 use crate::error::Result;
-use crate::tensor::exec::buffer;
-use crate::tensor::layout::broadcast_shapes;
-use crate::tensor::Tensor;
-
-impl Tensor {
-    /// a [.., M, K] @ b [.., K, N] with broadcast batch axes.
-    #[track_caller]
-    pub fn matmul(&self, b: &Tensor) -> Tensor {
-        self.matmul_impl(b, None)
-    }
-
-    /// a @ b + bias, bias of shape `[N]`, fused into the kernel.
-    #[track_caller]
-    pub fn matmul_bias(&self, b: &Tensor, bias: &Tensor) -> Tensor {
-        self.matmul_impl(b, Some(bias))
-    }
-
-    /// x [.., in] @ w^T + bias, with w [out, in] as PyTorch stores `nn.Linear`.
-    #[track_caller]
-    pub fn linear(&self, w: &Tensor, bias: Option<&Tensor>) -> Tensor {
-        self.matmul_impl(&w.t(), bias)
-    }
-
-    /// gelu(a @ b + bias): one kernel where no gradient flows through it (inference), otherwise
-    /// the product and a GELU node (whose backward needs the pre-activation).
-    #[track_caller]
-    pub fn matmul_gelu(&self, b: &Tensor, bias: Option<&Tensor>) -> Tensor {
-        if crate::tensor::records_grad([Some(self), Some(b), bias].into_iter().flatten()) {
-            return self.matmul_impl(b, bias).gelu();
-        }
-        self.matmul_epilogue(b, bias, Epilogue::act(Act::Gelu), None)
-    }
-
-    /// residual + a @ b (+ bias) in one kernel (the residual's gradient is the output's).
-    #[track_caller]
-    pub fn matmul_residual(&self, b: &Tensor, bias: Option<&Tensor>, residual: &Tensor) -> Tensor {
-        self.matmul_epilogue(b, bias, Epilogue::RESIDUAL, Some(residual))
-    }
-
-    #[track_caller]
-    fn matmul_impl(&self, b: &Tensor, bias: Option<&Tensor>) -> Tensor {
-        self.matmul_epilogue(b, bias, Epilogue::NONE, None)
-    }
-
-    #[track_caller]
-    fn matmul_epilogue(
-        &self,
-        b: &Tensor,
-        bias: Option<&Tensor>,
-        epi: Epilogue,
-        residual: Option<&Tensor>,
-    ) -> Tensor {
-        let a = self;
-        assert!(
-            a.rank() >= 2 && b.rank() >= 2,
-            "matmul needs matrices, got {:?} @ {:?}",
-            a.shape(),
-            b.shape()
-        );
-        let (m, k) = (a.dim(a.rank() - 2), a.dim(a.rank() - 1));
-        let (k2, n) = (b.dim(b.rank() - 2), b.dim(b.rank() - 1));
-        assert_eq!(
-            k,
-            k2,
-            "matmul: inner dimensions differ in {:?} @ {:?}",
-            a.shape(),
-            b.shape()
-        );
-        let ba = &a.shape()[..a.rank() - 2];
-        let bb = &b.shape()[..b.rank() - 2];
-        let bs = broadcast_shapes(ba, bb).unwrap_or_else(|| {
-            panic!(
-                "matmul: batch shapes of {:?} and {:?} do not broadcast",
-                a.shape(),
-                b.shape()
-            )
-        });
-        let batch: usize = bs.iter().product();
-        let flat = |t: &Tensor, tb: &[usize], rows: usize, cols: usize| -> Tensor {
-            if tb.iter().product::<usize>() == 1 {
-                t.reshape(&[1, rows, cols]).contiguous()
-            } else {
-                let mut full = bs.clone();
-                full.extend([rows, cols]);
-                t.expand(&full).contiguous().reshape(&[batch, rows, cols])
-            }
-        };
-        // A transposed view of contiguous data is read in place by the TRANS_B kernel.
-        let trans_b = !b.is_contiguous() && b.t().is_contiguous();
-        let b3 = if trans_b {
-            flat(&b.t(), bb, n, k)
-        } else {
-            flat(b, bb, k, n)
-        };
-        // The VEC kernel (BT for a transposed B) reads any strided A in place (ASTRIDE); the
-        // scalar kernels need it contiguous.
-        let a3 = match vec_ok(&b3, trans_b, n, k) {
-            true => strided_a3(a, &bs, m, k).unwrap_or_else(|| flat(a, ba, m, k)),
-            false => flat(a, ba, m, k),
-        };
-        let mut ins = vec![a3, b3];
-        if let Some(bias) = bias {
-            assert_eq!(
-                bias.shape(),
-                [n],
-                "matmul bias must be [N] = [{n}], got {:?}",
-                bias.shape()
-            );
-            ins.push(bias.compact());
-        }
-        let mut shape = bs;
-        shape.extend([m, n]);
-        if let Some(r) = residual {
-            assert_eq!(
-                r.shape(),
-                &shape[..],
-                "matmul residual must have the product's shape {shape:?}, got {:?}",
-                r.shape()
-            );
-            ins.push(r.compact().reshape(&[batch, m, n]));
-        }
-        let out = Tensor::pending(
-            a.device(),
-            Op::Matmul {
-                bias: bias.is_some(),
-                trans_b,
-                epi,
-            },
-            ins,
-            &[batch, m, n],
-        );
-        out.reshape(&shape)
-    }
-}
+use crate::layout::Layout;
 
 /// Inputs a3 [Ba, M, K], b3 [Bb, K, N] (or [Bb, N, K] with `trans_b`; Ba, Bb in {1, batch}),
 /// optional bias [N], optional residual [batch, M, N] (`epi`); out [batch, M, N].
@@ -147,7 +16,7 @@ pub(crate) fn encode_matmul(
     bias: bool,
     trans_b: bool,
     epi: Epilogue,
-    xs: &[Tensor],
+    xs: &[Operand],
     out: &wgpu::Buffer,
     shape: &[usize],
 ) -> Result<()> {
@@ -157,7 +26,7 @@ pub(crate) fn encode_matmul(
     if batch * m * n == 0 {
         return Ok(());
     }
-    let vec = vec_ok(b, trans_b, n, k);
+    let vec = vec_ok(rec.device(), b.layout(), trans_b, n, k);
     let mut defs = epi.defines(bias);
     if trans_b && !vec {
         return encode_trans_b(rec, bias, defs, xs, out, (batch, m, n, k));
@@ -184,8 +53,8 @@ pub(crate) fn encode_matmul(
     // `rows` rows x (CL lanes x 8 columns); scalar tiles are 4 x 4 computed by one thread. A lane
     // holds 32 rows on CPU adapters, 16 on GPUs (R16: 128 accumulators, which a 255-register file
     // holds without spilling).
-    let rows = if a.device().cpu_shapes() { 32 } else { 16 };
-    let cl = column_lanes(m, n, rows, a.device().caps().subgroup_max_size as usize);
+    let rows = if rec.device().cpu_shapes() { 32 } else { 16 };
+    let cl = column_lanes(m, n, rows, rec.device().caps().subgroup_max_size as usize);
     let (tiles_m, tiles_n, threads) = if vec {
         (m.div_ceil(rows * (64 / cl)), (n / 4).div_ceil(2 * cl), 64)
     } else {
@@ -207,7 +76,7 @@ pub(crate) fn encode_matmul(
             defs.push(("BT", String::new()));
         }
     }
-    let bufs: Vec<wgpu::Buffer> = xs.iter().map(buffer).collect();
+    let bufs: Vec<wgpu::Buffer> = xs.iter().map(|t| t.buffer().clone()).collect();
     if bias {
         defs.push(("BIAS", String::new()));
     }
@@ -223,7 +92,7 @@ pub(crate) fn encode_matmul(
         None
     };
     let layers = |bs: usize| if bs == 0 { 1 } else { batch };
-    let dev = a.device();
+    let dev = &rec.device().clone();
     // A^T through a texture (TEX_AT) takes 32-row blocks.
     let tex = vec
         && dev.texture_operands()
@@ -287,45 +156,20 @@ fn column_lanes(m: usize, n: usize, lane_rows: usize, subgroup_max: usize) -> us
 
 /// Whether the VEC kernel can take B3 [Bb, K, N] (contiguous) on its device: it shares A rows across
 /// a subgroup with subgroupBroadcast (subgroups of at least 8 lanes) and reads B as vec4 along N.
-fn vec_b_ok(b3: &Tensor, n: usize, k: usize) -> bool {
-    let caps = b3.device().caps();
+fn vec_b_ok(dev: &Device, b3: &Layout, n: usize, k: usize) -> bool {
+    let caps = dev.caps();
     caps.subgroups
         && caps.subgroup_min_size >= 8
         && n % 4 == 0
-        && b3.layout().offset % 4 == 0
+        && b3.offset % 4 == 0
         && b3.is_contiguous()
         && k > 0
 }
 
 /// Whether the VEC kernel can take B3: [Bb, K, N] as `vec_b_ok` says, or with `trans_b` stored
 /// [Bb, N, K] (BT), which also reads vec4s along K (K a multiple of 4).
-fn vec_ok(b3: &Tensor, trans_b: bool, n: usize, k: usize) -> bool {
-    vec_b_ok(b3, n, k) && (!trans_b || k % 4 == 0)
-}
-
-/// `a` [.., M, K] as a [Ba, M, K] view of its own storage (no copy) when its strides are
-/// non-negative and its batch axes are none, all 1, or the single broadcast batch axis.
-fn strided_a3(a: &Tensor, bs: &[usize], m: usize, k: usize) -> Option<Tensor> {
-    let l = a.layout();
-    let r = a.rank();
-    if l.strides.iter().any(|&s| s < 0) {
-        return None;
-    }
-    let (sm, sk) = (l.strides[r - 2], l.strides[r - 1]);
-    let batch_of_a: usize = a.shape()[..r - 2].iter().product();
-    let (shape, strides) = if batch_of_a == 1 {
-        (vec![1, m, k], vec![0, sm, sk])
-    } else if r == 3 && bs == &a.shape()[..1] {
-        (vec![a.dim(0), m, k], vec![l.strides[0], sm, sk])
-    } else {
-        return None;
-    };
-    let layout = crate::tensor::Layout {
-        shape,
-        strides,
-        offset: l.offset,
-    };
-    Some(a.view(Op::Reshape, layout))
+pub(crate) fn vec_ok(dev: &Device, b3: &Layout, trans_b: bool, n: usize, k: usize) -> bool {
+    vec_b_ok(dev, b3, n, k) && (!trans_b || k % 4 == 0)
 }
 
 /// C = A @ B^T with B stored [Bb, N, K]: 4 x 4 blocks of dot products along K.
@@ -333,7 +177,7 @@ fn encode_trans_b(
     rec: &mut Recorder,
     bias: bool,
     mut defs: Vec<(&'static str, String)>,
-    xs: &[Tensor],
+    xs: &[Operand],
     out: &wgpu::Buffer,
     (batch, m, n, k): (usize, usize, usize, usize),
 ) -> Result<()> {
@@ -352,7 +196,7 @@ fn encode_trans_b(
     if bias {
         defs.push(("BIAS", String::new()));
     }
-    let bufs: Vec<wgpu::Buffer> = xs.iter().map(buffer).collect();
+    let bufs: Vec<wgpu::Buffer> = xs.iter().map(|t| t.buffer().clone()).collect();
     let refs: Vec<&wgpu::Buffer> = bufs.iter().collect();
     dispatch(
         rec,

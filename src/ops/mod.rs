@@ -13,8 +13,40 @@ pub mod reduce;
 pub mod resample;
 pub mod shape;
 
-use crate::tensor::Tensor;
+use crate::layout::Layout;
 use std::sync::Arc;
+
+/// What a kernel reads: a realized buffer and the layout of the view of it that the op reads.
+/// Encoders take these (and write one contiguous output buffer); they never see a `Tensor`.
+#[derive(Clone, Debug)]
+pub(crate) struct Operand {
+    pub buffer: wgpu::Buffer,
+    pub layout: Layout,
+}
+
+impl Operand {
+    pub fn buffer(&self) -> &wgpu::Buffer {
+        &self.buffer
+    }
+    pub fn layout(&self) -> &Layout {
+        &self.layout
+    }
+    pub fn shape(&self) -> &[usize] {
+        &self.layout.shape
+    }
+    pub fn rank(&self) -> usize {
+        self.layout.shape.len()
+    }
+    pub fn dim(&self, i: usize) -> usize {
+        self.layout.shape[i]
+    }
+    pub fn numel(&self) -> usize {
+        self.layout.numel()
+    }
+    pub fn is_contiguous(&self) -> bool {
+        self.layout.is_contiguous()
+    }
+}
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum UnaryOp {
@@ -68,9 +100,9 @@ pub struct ResampleTable {
     pub(crate) in_len: usize,
     pub(crate) out_len: usize,
     pub(crate) taps: usize,
-    /// (out_len, taps, 2): source index (as f32) and weight (kept without its device handle, so
-    /// that tables may sit in the device's cache).
-    pub(crate) table: crate::tensor::Stored,
+    /// (out_len, taps, 2): source index (as f32) and weight (a pool buffer holds no device
+    /// handle, so tables may sit in the device's cache).
+    pub(crate) table: crate::device::pool::PooledBuffer,
     /// The transposed table (None on a transposed table itself: it is not differentiated).
     pub(crate) adjoint: Option<Arc<ResampleTable>>,
 }
@@ -141,16 +173,6 @@ pub struct ConvGeom {
     pub pad: (usize, usize),
     pub out_h: usize,
     pub out_w: usize,
-}
-
-/// A block recomputed in the backward pass: `f` maps the block's input to its output.
-#[derive(Clone)]
-pub struct Checkpoint(pub Arc<dyn Fn(&Tensor) -> Tensor + Send + Sync>);
-
-impl std::fmt::Debug for Checkpoint {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("Checkpoint")
-    }
 }
 
 #[derive(Clone, Debug)]
@@ -264,8 +286,9 @@ pub enum Op {
     /// adjoint: the gradient of a sum over ranks is the sum over ranks of the gradients.
     AllReduce,
     /// Tape-only: the output of a block run without a tape, recomputed with one by `backward`
-    /// (activation checkpointing); input (x). Its storage is the block's own output.
-    Checkpoint(Checkpoint),
+    /// (activation checkpointing); input (x). Its storage is the block's own output, and its tape
+    /// entry holds the block (`tensor::GradFn::block`).
+    Checkpoint,
     // Views: layout changes with no kernel.
     Reshape,
     Permute(Vec<usize>),
@@ -321,7 +344,7 @@ impl Op {
             Op::AllReduce => "all_reduce",
             Op::PackF16 => "pack_f16",
             Op::UnpackF16 => "unpack_f16",
-            Op::Checkpoint(_) => "checkpoint",
+            Op::Checkpoint => "checkpoint",
             Op::Reshape => "reshape",
             Op::Permute(_) => "permute",
             Op::Expand => "expand",

@@ -1,105 +1,22 @@
-//! Softmax over the last axis, fused LayerNorm (forward and input gradient) and BatchNorm (composed
-//! from primitives, so its backward comes from theirs). Shaders: softmax.wgsl, norm.wgsl.
+//! Softmax over the last axis and fused LayerNorm (forward, and the input gradient with the weight
+//! gradient's per-row terms). Shaders: softmax.wgsl, norm.wgsl.
 
-use super::Op;
+use super::Operand;
+use crate::device::Device;
 use crate::device::{dispatch, dispatch_textures, groups64, Params};
 use crate::device::{flat4_from_start, Recorder};
 use crate::error::Result;
-use crate::tensor::exec::buffer;
-use crate::tensor::Tensor;
-
-impl Tensor {
-    /// Max-subtracted softmax over the last axis.
-    pub fn softmax(&self) -> Tensor {
-        Tensor::pending(
-            self.device(),
-            Op::Softmax,
-            vec![self.contiguous()],
-            self.shape(),
-        )
-    }
-
-    /// Softmax over the first `n` entries of each last-axis row, zeros in the rest.
-    pub(crate) fn softmax_prefix(&self, n: usize) -> Tensor {
-        let d = *self.shape().last().expect("softmax of a scalar");
-        assert!(n >= 1 && n <= d, "softmax_prefix: {n} of rows of {d}");
-        Tensor::pending(
-            self.device(),
-            Op::SoftmaxPrefix { n },
-            vec![self.contiguous()],
-            self.shape(),
-        )
-    }
-
-    /// LayerNorm over the last axis with optional affine weight and bias of shape `[D]`.
-    #[track_caller]
-    pub fn layer_norm(&self, weight: Option<&Tensor>, bias: Option<&Tensor>, eps: f32) -> Tensor {
-        let d = *self.shape().last().expect("layer_norm of a scalar");
-        let mut ins = vec![self.compact()];
-        match (weight, bias) {
-            (Some(w), Some(b)) => {
-                assert!(
-                    w.shape() == [d] && b.shape() == [d],
-                    "layer_norm: weight {:?} / bias {:?} for D = {d}",
-                    w.shape(),
-                    b.shape()
-                );
-                ins.push(w.compact());
-                ins.push(b.compact());
-            }
-            (None, None) => {}
-            _ => panic!("layer_norm: give both weight and bias or neither"),
-        }
-        Tensor::pending(self.device(), Op::LayerNorm { eps }, ins, self.shape())
-    }
-
-    /// BatchNorm2d over (B, C, H, W). Training: batch statistics (biased variance, as PyTorch uses to
-    /// normalise; over every rank's batch in a data-parallel group, as SyncBatchNorm) and returns them for the caller's running-average update; eval: the given running
-    /// statistics.
-    pub fn batch_norm(
-        &self,
-        weight: &Tensor,
-        bias: &Tensor,
-        running: Option<(&Tensor, &Tensor)>,
-        eps: f32,
-    ) -> (Tensor, Tensor, Tensor) {
-        assert_eq!(
-            self.rank(),
-            4,
-            "batch_norm expects (B, C, H, W), got {:?}",
-            self.shape()
-        );
-        let c = self.dim(1);
-        let (mean, var) = match running {
-            Some((m, v)) => (m.reshape(&[1, c, 1, 1]), v.reshape(&[1, c, 1, 1])),
-            // Over the whole data-parallel group's batch where there is one (SyncBN): sums over
-            // the ranks, divided by the group's element count.
-            None => {
-                let count = (self.numel() / c * self.device().collective().size()) as f32;
-                let m = self.sum(&[0, 2, 3], true).all_reduce().scale(1.0 / count);
-                let d = self.sub(&m);
-                let var = d.mul(&d).sum(&[0, 2, 3], true).all_reduce();
-                (m, var.scale(1.0 / count))
-            }
-        };
-        let y = self.sub(&mean).mul(&var.add_scalar(eps).rsqrt());
-        let y = y
-            .mul(&weight.reshape(&[1, c, 1, 1]))
-            .add(&bias.reshape(&[1, c, 1, 1]));
-        (y, mean.reshape(&[c]), var.reshape(&[c]))
-    }
-}
 
 /// One invocation per row for short rows, and always on CPU adapters (lavapipe pays for every
 /// workgroup and barrier); a 64-wide workgroup per long row on GPUs.
-fn row_per_thread(x: &Tensor, d: usize) -> bool {
-    d <= 64 || x.device().cpu_shapes()
+fn row_per_thread(dev: &Device, d: usize) -> bool {
+    d <= 64 || dev.cpu_shapes()
 }
 
 /// Softmax over each last-axis row of `x`, or over its first `prefix` entries (zeros beyond).
 pub(crate) fn encode_softmax(
     rec: &mut Recorder,
-    x: &Tensor,
+    x: &Operand,
     prefix: Option<usize>,
     out: &wgpu::Buffer,
 ) -> Result<()> {
@@ -110,13 +27,13 @@ pub(crate) fn encode_softmax(
         .u(d)
         .u(x.layout().offset)
         .u(prefix.unwrap_or(d));
-    if row_per_thread(x, d) {
+    if row_per_thread(rec.device(), d) {
         return dispatch(
             rec,
             "softmax.wgsl",
             vec![("ROW_PER_THREAD", String::new())],
             p,
-            &[&buffer(x)],
+            &[x.buffer()],
             out,
             groups64(rows),
         );
@@ -126,7 +43,7 @@ pub(crate) fn encode_softmax(
         "softmax.wgsl",
         vec![],
         p,
-        &[&buffer(x)],
+        &[x.buffer()],
         out,
         rows as u32,
     )
@@ -137,7 +54,7 @@ pub(crate) fn encode_softmax(
 pub(crate) fn encode_layer_norm(
     rec: &mut Recorder,
     eps: f32,
-    xs: &[Tensor],
+    xs: &[Operand],
     out: &wgpu::Buffer,
     forward: bool,
     dw: bool,
@@ -161,15 +78,15 @@ pub(crate) fn encode_layer_norm(
         );
         defs.push(("DW", String::new()));
     }
-    let bufs: Vec<wgpu::Buffer> = xs.iter().map(buffer).collect();
+    let bufs: Vec<wgpu::Buffer> = xs.iter().map(|t| t.buffer().clone()).collect();
     let refs: Vec<&wgpu::Buffer> = bufs.iter().collect();
-    if row_per_thread(&xs[0], d) {
+    if row_per_thread(rec.device(), d) {
         defs.push(("ROW_PER_THREAD", String::new()));
         // Every input through a flat texture where the device reads them faster that way.
         let operands: Vec<(&wgpu::Buffer, usize)> =
             xs.iter().zip(&bufs).map(|(t, b)| (b, t.numel())).collect();
         let textures = match d % 4 {
-            0 => flat4_from_start(xs[0].device(), &operands),
+            0 => flat4_from_start(rec.device(), &operands),
             _ => None,
         };
         if let Some(textures) = textures {

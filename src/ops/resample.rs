@@ -1,13 +1,12 @@
-//! Interpolation with PyTorch's `F.interpolate` semantics (nearest, bilinear with align_corners true
-//! or false, bicubic with A = -0.75 and clamped taps), for both `size` and `scale_factor`. Each is
-//! separable: two 1-D table passes, H then W. A table's backward is its transpose. Shader: resample.wgsl.
+//! Resampling tables with PyTorch's `F.interpolate` semantics (nearest, bilinear with align_corners
+//! true or false, bicubic with A = -0.75 and clamped taps, antialiased) and the kernel that applies
+//! one along an axis. A table's backward is its transpose. Shader: resample.wgsl.
 
-use super::{Op, ResampleTable};
+use super::Operand;
+use super::ResampleTable;
 use crate::device::Recorder;
 use crate::device::{dispatch, Params};
 use crate::error::Result;
-use crate::tensor::exec::buffer;
-use crate::tensor::Tensor;
 use std::sync::Arc;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -209,7 +208,7 @@ impl ResampleTable {
         adjoint: Option<Arc<ResampleTable>>,
     ) -> Result<Arc<Self>> {
         let flat: Vec<f32> = host.iter().flat_map(|&(i, w)| [i as f32, w]).collect();
-        let table = Tensor::from_slice(dev, &flat, &[out_len, taps, 2])?.stored()?;
+        let table = dev.upload(&flat, &format!("resample table {out_len}x{taps}"))?;
         Ok(Arc::new(ResampleTable {
             in_len,
             out_len,
@@ -248,78 +247,11 @@ fn transpose(
     (width, table)
 }
 
-impl Tensor {
-    /// Applies a 1-D table along `axis`.
-    pub fn resample(&self, axis: usize, table: &Arc<ResampleTable>) -> Tensor {
-        assert_eq!(
-            self.dim(axis),
-            table.in_len,
-            "resample: axis {axis} of {:?} is not {}",
-            self.shape(),
-            table.in_len
-        );
-        let mut shape = self.shape().to_vec();
-        shape[axis] = table.out_len;
-        Tensor::pending(
-            self.device(),
-            Op::Resample {
-                axis,
-                table: table.clone(),
-            },
-            vec![self.contiguous()],
-            &shape,
-        )
-    }
-
-    /// `F.interpolate` on (B, C, H, W).
-    pub fn interpolate(&self, mode: Interp, resize: Resize) -> Result<Tensor> {
-        assert_eq!(
-            self.rank(),
-            4,
-            "interpolate expects (B, C, H, W), got {:?}",
-            self.shape()
-        );
-        let (h, w) = (self.dim(2), self.dim(3));
-        let (oh, ow, sh, sw) = match resize {
-            Resize::Size(oh, ow) => (oh, ow, None, None),
-            Resize::Scale(sh, sw) => (
-                (h as f64 * sh).floor() as usize,
-                (w as f64 * sw).floor() as usize,
-                Some(sh),
-                Some(sw),
-            ),
-        };
-        assert!(
-            oh > 0 && ow > 0,
-            "interpolate: output size {oh}x{ow} is empty"
-        );
-        let dev = self.device();
-        // Tables carry their adjoint only where the resample records a gradient.
-        let backward = crate::tensor::records_grad([self]);
-        let mut y = self.clone();
-        // One table per (mode, sizes, scale, adjoint), built and uploaded once per device.
-        let table = |n: usize, on: usize, scale: Option<f64>| {
-            let key = format!("resample {mode:?} {n}->{on} {scale:?} adjoint {backward}");
-            dev.cached(&key, || {
-                let (t, host) = table_1d(mode, n, on, scale);
-                ResampleTable::new(dev, n, on, t, host, backward)
-            })
-        };
-        if oh != h || sh.is_some() {
-            y = y.resample(2, &*table(h, oh, sh)?);
-        }
-        if ow != w || sw.is_some() {
-            y = y.resample(3, &*table(w, ow, sw)?);
-        }
-        Ok(y)
-    }
-}
-
 pub(crate) fn encode_resample(
     rec: &mut Recorder,
     axis: usize,
     t: &ResampleTable,
-    x: &Tensor,
+    x: &Operand,
     out: &wgpu::Buffer,
 ) -> Result<()> {
     let outer: usize = x.shape()[..axis].iter().product();
@@ -328,7 +260,6 @@ pub(crate) fn encode_resample(
     if m * t.out_len == 0 {
         return Ok(());
     }
-    let table = &t.table.tensor(x.device());
     let chunks = m.div_ceil(64 * RESAMPLE_PER_THREAD);
     let p = Params::default()
         .u(m)
@@ -348,7 +279,7 @@ pub(crate) fn encode_resample(
         "resample.wgsl",
         defs,
         p,
-        &[&buffer(x), &buffer(table)],
+        &[x.buffer(), t.table.buffer()],
         out,
         (chunks * t.out_len) as u32,
     )

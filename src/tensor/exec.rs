@@ -4,7 +4,7 @@
 use super::{State, Storage, Tensor};
 use crate::device::{Device, Recorder};
 use crate::error::Result;
-use crate::ops::{self, Op};
+use crate::ops::{self, Op, Operand};
 use std::collections::HashSet;
 use std::sync::Arc;
 
@@ -13,6 +13,14 @@ pub(crate) fn buffer(t: &Tensor) -> wgpu::Buffer {
     match &*t.0.storage.state.borrow() {
         State::Ready(b) => b.buffer().clone(),
         State::Pending { op, .. } => panic!("input {} of a dispatch is not realized", op.name()),
+    }
+}
+
+/// A realized tensor as a kernel reads it: its buffer and its view's layout.
+fn operand(t: &Tensor) -> Operand {
+    Operand {
+        buffer: buffer(t),
+        layout: t.layout().clone(),
     }
 }
 
@@ -127,7 +135,8 @@ fn run_node(dev: &Device, rec: &mut Recorder, st: &Arc<Storage>) -> Result<()> {
     let bytes = (st.shape.iter().product::<usize>() * 4) as u64;
     let out = dev.alloc_output(bytes, &format!("{}{:?}", op.name(), st.shape))?;
     let ob = out.buffer().clone();
-    encode(rec, &op, &inputs, &ob, &st.shape)?;
+    let operands: Vec<Operand> = inputs.iter().map(operand).collect();
+    encode(rec, &op, &operands, &ob, &st.shape)?;
     let old = std::mem::replace(&mut *st.state.borrow_mut(), State::Ready(out));
     // Inputs that nothing else holds are freed now: their buffers are parked for the outputs of
     // this batch's later kernels (src/device/pool.rs).
@@ -175,10 +184,10 @@ pub(crate) fn all_finite(dev: &Device, ts: &[Tensor]) -> Result<bool> {
 
 /// Sums `x` over the device's data-parallel group into `out`: submits what is recorded, reads `x`
 /// back, exchanges it and queues the sum's upload ahead of the next submission.
-fn all_reduce(rec: &mut Recorder, x: &Tensor, out: &wgpu::Buffer) -> Result<()> {
+fn all_reduce(rec: &mut Recorder, x: &Operand, out: &wgpu::Buffer) -> Result<()> {
     rec.flush()?;
-    let dev = x.device();
-    let mut v = dev.read(&buffer(x), x.layout().offset, x.numel())?;
+    let dev = rec.device().clone();
+    let mut v = dev.read(x.buffer(), x.layout().offset, x.numel())?;
     let what = format!(
         "the all-reduce of a {:?} tensor (BatchNorm statistics)",
         x.shape()
@@ -194,7 +203,7 @@ fn all_reduce(rec: &mut Recorder, x: &Tensor, out: &wgpu::Buffer) -> Result<()> 
 fn encode(
     rec: &mut Recorder,
     op: &Op,
-    x: &[Tensor],
+    x: &[Operand],
     out: &wgpu::Buffer,
     shape: &[usize],
 ) -> Result<()> {
@@ -207,7 +216,7 @@ fn encode(
         Op::UnpackF16 => {
             ops::elementwise::encode_half(rec, false, &x[0], out, shape.iter().product())
         }
-        Op::Checkpoint(_) => unreachable!("checkpoint is a tape entry, never a pending op"),
+        Op::Checkpoint => unreachable!("checkpoint is a tape entry, never a pending op"),
         Op::Fill { value } => ops::elementwise::encode_fill(rec, *value, out, shape),
         Op::Rand { seed, normal, a, b } => {
             ops::elementwise::encode_rand(rec, *seed, *normal, *a, *b, out, shape)

@@ -5,16 +5,23 @@
 //! recorded (some input requires grad and no `no_grad` guard is active); otherwise they are released
 //! as soon as the node has run, so intermediate buffers go back to the pool.
 
+pub(crate) mod attention;
+mod conv;
+mod elementwise;
 pub(crate) mod exec;
-pub mod layout;
+mod matmul;
+mod norm;
+mod reduce;
+mod resample;
+mod shape;
 mod shared;
 
 use crate::device::pool::PooledBuffer;
 use crate::device::Device;
 use crate::error::Result;
+pub use crate::layout::{self, Layout};
 use crate::ops::{Op, UnaryOp};
 pub use exec::{profile_report, profile_start};
-pub use layout::Layout;
 pub(crate) use shared::Shared;
 use std::cell::{Cell, RefCell};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -92,12 +99,18 @@ pub(crate) struct Meta {
     pub grad: Shared<Option<Tensor>>,
 }
 
+/// A block recomputed in the backward pass (activation checkpointing): the block's input to its
+/// output.
+pub type Block = Arc<dyn Fn(&Tensor) -> Tensor + Send + Sync>;
+
 /// One tape entry: the op, the autograd identities of its inputs (None where an input needs no
 /// gradient), their shapes, and only the tensors the op's backward rule reads
 /// (`autodiff::saves`). `backward` takes the saved tensors once used, so their buffers go back to
 /// the pool as the walk proceeds.
 pub(crate) struct GradFn {
     pub op: Op,
+    /// The block an `Op::Checkpoint` entry runs again (None for every other op).
+    pub block: Option<Block>,
     pub next: Vec<Option<Arc<Meta>>>,
     pub shapes: Vec<Vec<usize>>,
     pub saved: Shared<Option<Saved>>,
@@ -436,6 +449,7 @@ impl Tensor {
         });
         GradFn {
             op: op.clone(),
+            block: None,
             next: inputs
                 .iter()
                 .map(|t| t.tracks_grad().then(|| t.0.meta.clone()))
@@ -483,7 +497,7 @@ impl Tensor {
     /// results are freed as soon as they are used), and `backward` runs it again with one to get
     /// the gradients of its input and of the parameters it uses. The tape keeps only the input.
     /// `f` must be deterministic and must not update state (no BatchNorm running statistics).
-    pub fn checkpoint(&self, f: Arc<dyn Fn(&Tensor) -> Tensor + Send + Sync>) -> Tensor {
+    pub fn checkpoint(&self, f: Block) -> Tensor {
         if !(grad_enabled() && self.tracks_grad()) {
             return f(self);
         }
@@ -492,7 +506,8 @@ impl Tensor {
             f(self)
         };
         let grad_fn = GradFn {
-            op: Op::Checkpoint(crate::ops::Checkpoint(f)),
+            op: Op::Checkpoint,
+            block: Some(f),
             next: vec![Some(self.0.meta.clone())],
             shapes: vec![self.shape().to_vec()],
             saved: Shared::new(Some(Saved {

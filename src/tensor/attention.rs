@@ -1,0 +1,201 @@
+//! Scaled dot-product attention on `Tensor`: the fused forward (one node, no score matrix), the
+//! composed matmul + softmax path for head dims the kernel does not take, and the backward, which
+//! recomputes the scores of a bounded chunk of heads at a time on the matmul kernels. The forward
+//! kernel: `crate::ops::attention`.
+
+use super::Tensor;
+use crate::ops::attention::MAX_FUSED_HEAD_DIM;
+use crate::ops::Op;
+
+impl Tensor {
+    /// q [.., Nq, d], k [.., Nk, d], v [.., Nk, d] with equal leading axes -> [.., Nq, d].
+    #[track_caller]
+    pub fn attention(&self, k: &Tensor, v: &Tensor, scale: f32) -> Tensor {
+        let q = self;
+        let r = q.rank();
+        assert!(
+            r >= 2 && k.rank() == r && v.rank() == r,
+            "attention: q {:?}, k {:?}, v {:?}",
+            q.shape(),
+            k.shape(),
+            v.shape()
+        );
+        let lead = &q.shape()[..r - 2];
+        let (nq, d) = (q.dim(r - 2), q.dim(r - 1));
+        let (nk, dk) = (k.dim(r - 2), k.dim(r - 1));
+        let dv = v.dim(r - 1);
+        assert!(
+            &k.shape()[..r - 2] == lead
+                && &v.shape()[..r - 2] == lead
+                && v.dim(r - 2) == nk
+                && dk == d,
+            "attention: q {:?}, k {:?}, v {:?} do not match",
+            q.shape(),
+            k.shape(),
+            v.shape()
+        );
+        let mut out_shape = lead.to_vec();
+        out_shape.extend([nq, dv]);
+        if d % 4 != 0 || d > MAX_FUSED_HEAD_DIM || dv != d || nk == 0 {
+            return q.matmul(&k.t()).scale(scale).softmax().matmul(v);
+        }
+        // Views the kernel indexes in place (heads of a fused qkv projection, permuted): no copies.
+        // With heads ([b, h, N, d]) the kernel writes [b, N, h, d], the layout the output
+        // projection reads, and this returns it permuted back: o.permute([0, 2, 1, 3]) is then
+        // contiguous, and the tape's saved output is the projection's saved input.
+        if [q, k, v].iter().all(|t| kernel_view(t)) {
+            let mut node_shape = out_shape.clone();
+            if r == 4 {
+                node_shape.swap(1, 2);
+            }
+            let o = Tensor::pending(
+                q.device(),
+                Op::Attention { scale },
+                vec![q.clone(), k.clone(), v.clone()],
+                &node_shape,
+            );
+            return match r {
+                4 => o.permute(&[0, 2, 1, 3]),
+                _ => o,
+            };
+        }
+        let b: usize = lead.iter().product();
+        let q3 = q.reshape(&[b, nq, d]).compact();
+        let k3 = k.reshape(&[b, nk, d]).compact();
+        let v3 = v.reshape(&[b, nk, d]).compact();
+        Tensor::pending(
+            q.device(),
+            Op::Attention { scale },
+            vec![q3, k3, v3],
+            &[b, nq, d],
+        )
+        .reshape(&out_shape)
+    }
+}
+
+/// Whether the fused kernel reads `t` [z, N, d] or [b, h, N, d] where it lies: rows of d
+/// contiguous elements, every stride and the offset whole vec4s, none negative.
+fn kernel_view(t: &Tensor) -> bool {
+    let l = t.layout();
+    let r = l.shape.len();
+    (r == 3 || r == 4)
+        && l.strides[r - 1] == 1
+        && l.offset % 4 == 0
+        && l.strides[..r - 1].iter().all(|&s| s >= 0 && s % 4 == 0)
+}
+
+/// Score tensors (B x Nq x Nk, padded) of one backward chunk hold at most this many elements: the
+/// batch is split into chunks of heads so that the transient score matrices stay bounded.
+pub(crate) const BACKWARD_CHUNK_ELEMS: usize = 1 << 24;
+
+/// The backward pass: gradients of (q, k, v) [B, N, d] given the forward output `o` and `g` = dO.
+/// The scores of a chunk of heads are recomputed as matrices and the gradients are five products
+/// on the register-blocked matmul kernels (FlashAttention-2's algebra with the score tiles
+/// materialised per chunk): with s = scale q, P = softmax(s k^T), dP = dO v^T,
+/// delta = rowsum(dO * o), dS = P * (dP - delta): dq = scale dS k, dk = dS^T s, dv = P^T dO.
+/// Keys are padded with zero rows to a multiple of 4 (vec4 widths; 64 with texture operands); the
+/// padded columns of P are 0, so they add nothing.
+/// `chunk_elems` bounds the elements of one chunk's score matrices (`BACKWARD_CHUNK_ELEMS` in the
+/// backward pass).
+pub(crate) fn backward(
+    q: &Tensor,
+    k: &Tensor,
+    v: &Tensor,
+    o: &Tensor,
+    g: &Tensor,
+    scale: f32,
+    chunk_elems: usize,
+) -> [Tensor; 3] {
+    // Leading axes (one batch axis, or batch and heads of in-place views) flattened into B.
+    let r = q.rank();
+    let (nq, nk, d) = (q.dim(r - 2), k.dim(r - 2), q.dim(r - 1));
+    let b: usize = q.shape()[..r - 2].iter().product();
+    // Keys padded to vec4 widths, or to whole 256-byte rows where the matmuls read their operands
+    // through textures (device::texture_fits): every product of the pass then takes that path.
+    let align = if q.device().texture_operands() { 64 } else { 4 };
+    let nk4 = nk.div_ceil(align) * align;
+    let heads = (chunk_elems / (nq * nk4).max(1)).clamp(1, b);
+    let delta = g.mul(o).sum(&[r - 1], true).reshape(&[b, nq, 1]);
+    let g = g.reshape(&[b, nq, d]).compact();
+    let pad = |t: &Tensor| {
+        let t = match nk4 - nk {
+            0 => t.compact(),
+            extra => {
+                let mut after = vec![0; r];
+                after[r - 2] = extra;
+                t.pad(&vec![0; r], &after, 0.0)
+            }
+        };
+        t.reshape(&[b, nk4, d])
+    };
+    let (kp, vp) = (pad(k), pad(v));
+    let qs = q.scale(scale).reshape(&[b, nq, d]);
+    let mut parts: [Vec<Tensor>; 3] = Default::default();
+    for z0 in (0..b).step_by(heads) {
+        let z1 = (z0 + heads).min(b);
+        let cut = |t: &Tensor| match (z0, z1) {
+            (0, z) if z == b => t.clone(),
+            _ => t.slice(0, z0, z1),
+        };
+        let (qs, kp, vp, g, delta) = (cut(&qs), cut(&kp), cut(&vp), cut(&g), cut(&delta));
+        let p = qs.matmul(&kp.t()).softmax_prefix(nk); // [Bc, Nq, Nk4]
+        let ds = p.mul(&g.matmul(&vp.t()).sub(&delta));
+        parts[0].push(ds.matmul(&kp).scale(scale));
+        parts[1].push(ds.t().matmul(&qs).slice(1, 0, nk));
+        parts[2].push(p.t().matmul(&g).slice(1, 0, nk));
+    }
+    let [dq, dk, dv] = parts.map(|ts| match ts.len() {
+        1 => ts.into_iter().next().unwrap(),
+        _ => Tensor::concat(&ts, 0),
+    });
+    [
+        dq.reshape(q.shape()),
+        dk.reshape(k.shape()),
+        dv.reshape(v.shape()),
+    ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::device::Device;
+
+    /// Chunks of one head give the gradients of the whole batch at once.
+    #[test]
+    fn chunked_backward_matches_one_chunk() {
+        // As the integration tests (tests/common): no adapter fails unless DINO_SD_SKIP_GPU_TESTS=1.
+        let dev = match Device::new() {
+            Ok(d) => d,
+            Err(e)
+                if std::env::var("DINO_SD_SKIP_GPU_TESTS").is_ok_and(|v| v == "1")
+                    && !std::env::var("CI").is_ok_and(|v| v == "true") =>
+            {
+                return eprintln!("SKIPPED: no GPU adapter (DINO_SD_SKIP_GPU_TESTS=1): {e}");
+            }
+            Err(e) => panic!(
+                "no GPU adapter: {e}\nrun `bash tools/setup.sh`, or set DINO_SD_SKIP_GPU_TESTS=1 to skip GPU tests"
+            ),
+        };
+        let (b, nq, nk, d) = (3, 5, 7, 8);
+        let r = |shape: &[usize], seed| Tensor::rand_uniform(&dev, shape, -1.0, 1.0, seed);
+        let (q, k, v, g) = (
+            r(&[b, nq, d], 1),
+            r(&[b, nk, d], 2),
+            r(&[b, nk, d], 3),
+            r(&[b, nq, d], 4),
+        );
+        let o = q.attention(&k, &v, 0.3);
+        let whole = backward(&q, &k, &v, &o, &g, 0.3, usize::MAX);
+        let heads = backward(&q, &k, &v, &o, &g, 0.3, nq * 8);
+        for (w, h) in whole.iter().zip(&heads) {
+            let (w, h) = (w.to_vec().unwrap(), h.to_vec().unwrap());
+            assert_eq!(w.len(), h.len());
+            let err = w
+                .iter()
+                .zip(&h)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f32::max);
+            assert!(err <= 1e-6, "chunked gradient differs by {err}");
+        }
+    }
+}
