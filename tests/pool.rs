@@ -46,6 +46,7 @@ fn pool_memory_is_flat_over_100_iterations() {
     let x = upload(dev, &Host::new(&rand_vec(99, 20 * 32), &[20, 32]));
     let mut after_warmup = None;
     let mut pipelines = 0;
+    let mut groups = 0;
     for it in 0..100 {
         let loss = step(&params, &x);
         assert!(loss.is_finite());
@@ -55,6 +56,7 @@ fn pool_memory_is_flat_over_100_iterations() {
         if it == 4 {
             after_warmup = Some(dev.pool_stats());
             pipelines = dev.pipeline_count();
+            groups = dev.counters().bind_groups;
         }
     }
     let (start, end) = (after_warmup.unwrap(), dev.pool_stats());
@@ -70,6 +72,65 @@ fn pool_memory_is_flat_over_100_iterations() {
         pipelines,
         dev.pipeline_count(),
         "pipelines compiled after warm-up"
+    );
+    assert_eq!(
+        groups,
+        dev.counters().bind_groups,
+        "bind groups created after warm-up (each step binds the same buffers)"
+    );
+}
+
+/// A repeated step reuses its bind groups; after the pool destroys its free buffers the cache
+/// starts over (it would otherwise keep groups that hold released buffers), and with reuse off
+/// every dispatch creates its own.
+#[test]
+fn bind_groups_are_reused_and_start_over_after_a_trim() {
+    let Some(dev) = dev() else { return };
+    let _one = MEASURING.lock().unwrap_or_else(|e| e.into_inner());
+    let params: Vec<Tensor> = (0..12)
+        .map(|i| {
+            let shape: &[usize] = if i % 2 == 0 { &[32, 32] } else { &[32] };
+            upload(
+                dev,
+                &Host::new(&rand_vec(40 + i, shape.iter().product()), shape).map(|v| v * 0.2),
+            )
+            .requires_grad()
+        })
+        .collect();
+    let x = upload(dev, &Host::new(&rand_vec(98, 20 * 32), &[20, 32]));
+    let first = step(&params, &x);
+    let second = step(&params, &x);
+    let before = dev.counters();
+    let third = step(&params, &x);
+    let after = dev.counters();
+    assert_eq!(first.to_bits(), second.to_bits());
+    assert_eq!(second.to_bits(), third.to_bits());
+    assert_eq!(
+        after.bind_groups - before.bind_groups,
+        0,
+        "a repeated step created bind groups ({} dispatches)",
+        after.dispatches - before.dispatches
+    );
+    dev.trim_pool();
+    let before = dev.counters();
+    let fourth = step(&params, &x);
+    let after = dev.counters();
+    assert_eq!(fourth.to_bits(), first.to_bits(), "after a trim");
+    assert_eq!(
+        dev.cached_bind_groups() as u64,
+        after.bind_groups - before.bind_groups,
+        "the cache kept groups from before the trim"
+    );
+    dev.set_reuse_bind_groups(false);
+    let before = dev.counters();
+    let fifth = step(&params, &x);
+    let after = dev.counters();
+    dev.set_reuse_bind_groups(true);
+    assert_eq!(fifth.to_bits(), first.to_bits(), "without reuse");
+    assert_eq!(
+        after.bind_groups - before.bind_groups,
+        after.dispatches - before.dispatches,
+        "without reuse every dispatch creates its group"
     );
 }
 

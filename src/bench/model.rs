@@ -98,12 +98,18 @@ pub struct ModelBenchResult {
     /// Kernel dispatches and queue submissions of one inference run.
     pub infer_dispatches: u64,
     pub infer_submissions: u64,
+    /// Bind groups created by the last measured inference run (0 where it reuses those of the run
+    /// before it), and host ms per run spent recording dispatches.
+    pub infer_bind_groups: u64,
+    pub infer_record_ms: f64,
     /// Median wall milliseconds of one training step (forward, backward, AdamW), with `--train`.
     pub train_step_ms: Option<f64>,
     pub train_gpu_ms: Option<f64>,
     /// Kernel dispatches and queue submissions of one training step.
     pub train_dispatches: Option<u64>,
     pub train_submissions: Option<u64>,
+    pub train_bind_groups: Option<u64>,
+    pub train_record_ms: Option<f64>,
     /// Peak bytes handed out by the pool during the measured inference runs (parameters included).
     pub peak_bytes: u64,
     /// The same during the measured training steps (parameters, moments and gradients included).
@@ -169,6 +175,11 @@ struct Timing {
     gpu_ms: Option<f64>,
     dispatches: u64,
     submissions: u64,
+    /// Bind groups created by the last measured run (0 where it reuses every one of the run
+    /// before it).
+    bind_groups: u64,
+    /// Host milliseconds per run spent recording dispatches.
+    record_ms: f64,
     /// Growth of the process's peak resident set over its resident set before the measured runs
     /// (the warm-up runs included), as tools/torch_peer.py measures PyTorch on a CPU; None where
     /// /proc is not there.
@@ -214,12 +225,15 @@ fn time_fn(
     let rss_before = resident().map(|r| r.0);
     let (mut wall, mut gpu) = (Vec::new(), Vec::new());
     let before = dev.counters();
+    let mut last_groups = 0;
     for _ in 0..iters.max(1) {
+        let groups_before = dev.counters().bind_groups;
         let timing = dev.start_gpu_timer();
         let start = Instant::now();
         f()?;
         dev.sync()?;
         wall.push(start.elapsed().as_secs_f64() * 1e3);
+        last_groups = dev.counters().bind_groups - groups_before;
         if timing {
             gpu.extend(dev.stop_gpu_timer()?);
         }
@@ -234,6 +248,8 @@ fn time_fn(
         gpu_ms: (!gpu.is_empty()).then(|| median(gpu)),
         dispatches: (after.dispatches - before.dispatches) / n,
         submissions: (after.submissions - before.submissions) / n,
+        bind_groups: last_groups,
+        record_ms: (after.record_ns - before.record_ns) as f64 / 1e6 / n as f64,
         rss_growth,
     })
 }
@@ -522,10 +538,14 @@ pub fn run(dev: &Device, b: &ModelBench) -> Result<ModelBenchResult> {
         infer_gpu_ms: m.infer.gpu_ms,
         infer_dispatches: m.infer.dispatches,
         infer_submissions: m.infer.submissions,
+        infer_bind_groups: m.infer.bind_groups,
+        infer_record_ms: m.infer.record_ms,
         train_step_ms: m.train.map(|t| t.wall_ms),
         train_gpu_ms: m.train.and_then(|t| t.gpu_ms),
         train_dispatches: m.train.map(|t| t.dispatches),
         train_submissions: m.train.map(|t| t.submissions),
+        train_bind_groups: m.train.map(|t| t.bind_groups),
+        train_record_ms: m.train.map(|t| t.record_ms),
         peak_bytes: m.infer_peak.0,
         train_peak_bytes: m.train_peak.map(|p| p.0),
         peak_with_textures_bytes: m.infer_peak.1,

@@ -488,11 +488,23 @@ fn print_result(line: &str, json: bool) -> Result<serde_json::Value> {
     if v.get("live_peak_bytes").is_some_and(|x| !x.is_null()) {
         peak += &format!(", tensors alive at most {}", mib("live_peak_bytes"));
     }
-    let launches = |d: &str, sub: &str| match (
-        v.get(d).and_then(|x| x.as_u64()),
-        v.get(sub).and_then(|x| x.as_u64()),
+    let launches = |run: &str| match (
+        v.get(&format!("{run}_dispatches")).and_then(|x| x.as_u64()),
+        v.get(&format!("{run}_submissions"))
+            .and_then(|x| x.as_u64()),
     ) {
-        (Some(d), Some(s)) => format!(" ({d} dispatches, {s} submissions)"),
+        (Some(d), Some(s)) => {
+            let groups = v
+                .get(&format!("{run}_bind_groups"))
+                .and_then(|x| x.as_u64());
+            let record = ms(&v, &format!("{run}_record_ms"));
+            match groups.zip(record) {
+                Some((g, r)) => format!(
+                    " ({d} dispatches, {s} submissions, {g} new bind groups, {r:.1} ms recording)"
+                ),
+                None => format!(" ({d} dispatches, {s} submissions)"),
+            }
+        }
         _ => String::new(),
     };
     let who = if s("engine") == "pytorch" {
@@ -515,9 +527,9 @@ fn print_result(line: &str, json: bool) -> Result<serde_json::Value> {
         s("size") + " " + &s("mode"),
         opt("infer_ms"),
         opt("infer_gpu_ms"),
-        launches("infer_dispatches", "infer_submissions"),
+        launches("infer"),
         opt("train_step_ms"),
-        launches("train_dispatches", "train_submissions"),
+        launches("train"),
         ms(&v, "gflop").unwrap_or(0.0),
         opt("infer_gflops"),
     );

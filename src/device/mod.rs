@@ -5,6 +5,7 @@
 //! (case-insensitive); otherwise a discrete GPU, then an integrated or virtual GPU, then a CPU
 //! adapter (Mesa lavapipe).
 
+mod bindings;
 mod launch;
 pub(crate) mod pool;
 mod recorder;
@@ -71,7 +72,7 @@ pub(crate) struct Inner {
     pub limits: wgpu::Limits,
     pub caps: Caps,
     pool: Pool,
-    pipelines: Mutex<HashMap<String, Arc<wgpu::ComputePipeline>>>,
+    pipelines: Mutex<HashMap<PipelineKey, Arc<wgpu::ComputePipeline>>>,
     layouts: Mutex<HashMap<(usize, usize, usize), Arc<LayoutPair>>>,
     errors: Arc<Mutex<Vec<String>>>,
     lost: Arc<Mutex<Option<String>>>,
@@ -99,6 +100,16 @@ pub(crate) struct Inner {
     /// tables.
     constants: Mutex<HashMap<String, Arc<dyn std::any::Any + Send + Sync>>>,
     uploads: AtomicU64,
+    /// The parameter blocks of the batch being submitted, one `PARAM_SLOT` per dispatch (bound
+    /// with a dynamic offset; written just before each submission, which the queue orders after
+    /// the submissions before it).
+    params: wgpu::Buffer,
+    /// Bind groups by the resources they bind (`bindings.rs`), while `reuse_bind_groups`.
+    bind_groups: Mutex<bindings::BindCache>,
+    reuse_bind_groups: std::sync::atomic::AtomicBool,
+    bind_groups_created: AtomicU64,
+    /// Host time spent recording dispatches (pipeline lookup, bind group, parameter block).
+    record_ns: AtomicU64,
 }
 
 /// The most entries `Device::cached` keeps; past it the cache starts over (a long run over ever
@@ -112,6 +123,10 @@ pub struct Counters {
     pub submissions: u64,
     /// Host-to-device uploads (`Device::upload`: inputs, parameters, constants).
     pub uploads: u64,
+    /// Bind groups created (a repeated step reuses its groups: `Device::set_reuse_bind_groups`).
+    pub bind_groups: u64,
+    /// Host nanoseconds spent recording dispatches.
+    pub record_ns: u64,
 }
 
 /// One kernel launch: shader file, entry point, specialisation defines, a parameter block (32-bit
@@ -306,6 +321,12 @@ impl Device {
         let many_bindings = limits.max_storage_buffers_per_shader_stage >= OPTIMIZER_BINDINGS;
         let checked_shaders =
             cfg!(debug_assertions) || std::env::var_os("DINO_SD_CHECKED_SHADERS").is_some();
+        let params = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("dino-sd parameter blocks"),
+            size: PARAM_SLOT * MAX_DISPATCHES_PER_SUBMIT as u64,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
         Ok(Device {
             inner: Arc::new(Inner {
                 device,
@@ -338,6 +359,13 @@ impl Device {
                 collective: Mutex::new(Arc::new(crate::dist::Solo)),
                 constants: Mutex::new(HashMap::new()),
                 uploads: AtomicU64::new(0),
+                params,
+                bind_groups: Mutex::new(Default::default()),
+                reuse_bind_groups: std::sync::atomic::AtomicBool::new(
+                    std::env::var_os("DINO_SD_NO_BIND_GROUP_REUSE").is_none(),
+                ),
+                bind_groups_created: AtomicU64::new(0),
+                record_ns: AtomicU64::new(0),
             }),
         })
     }
@@ -410,7 +438,17 @@ impl Device {
             dispatches: self.inner.dispatches.load(Ordering::Relaxed),
             submissions: self.inner.submissions.load(Ordering::Relaxed),
             uploads: self.inner.uploads.load(Ordering::Relaxed),
+            bind_groups: self.inner.bind_groups_created.load(Ordering::Relaxed),
+            record_ns: self.inner.record_ns.load(Ordering::Relaxed),
         }
+    }
+
+    /// Whether dispatches reuse the bind groups of earlier dispatches over the same buffers and
+    /// textures (on by default; `DINO_SD_NO_BIND_GROUP_REUSE` turns it off when a device is
+    /// created, so the two can be compared).
+    pub fn set_reuse_bind_groups(&self, on: bool) {
+        self.inner.reuse_bind_groups.store(on, Ordering::Relaxed);
+        self.inner.bind_groups.lock().unwrap().clear();
     }
 
     /// The value cached under `key`, made by `make` the first time (a constant tensor, an
@@ -445,6 +483,10 @@ impl Device {
     /// Number of distinct compiled pipelines.
     pub fn pipeline_count(&self) -> usize {
         self.inner.pipelines.lock().unwrap().len()
+    }
+    /// Number of bind groups the reuse cache holds now.
+    pub fn cached_bind_groups(&self) -> usize {
+        self.inner.bind_groups.lock().unwrap().len()
     }
 
     /// The largest buffer one shader binding may cover.
@@ -647,7 +689,7 @@ impl Device {
                     visibility: wgpu::ShaderStages::COMPUTE,
                     ty: wgpu::BindingType::Buffer {
                         ty: wgpu::BufferBindingType::Storage { read_only },
-                        has_dynamic_offset: false,
+                        has_dynamic_offset: binding == 0,
                         min_binding_size: None,
                     },
                     count: None,
@@ -687,9 +729,21 @@ impl Device {
     }
 
     /// The compiled pipeline for (shader, entry, defines), built once.
-    pub(crate) fn pipeline(&self, d: &Dispatch) -> Result<Arc<wgpu::ComputePipeline>> {
-        let mut defs = d.defines.clone();
+    /// The pipeline of `d`'s shader, entry point and defines (taken from `d`) for its binding
+    /// counts: looked up by a structured key (no string is built per dispatch), compiled once.
+    pub(crate) fn pipeline(&self, d: &mut Dispatch) -> Result<Arc<wgpu::ComputePipeline>> {
+        let mut defs = std::mem::take(&mut d.defines);
         defs.sort();
+        let pk = PipelineKey {
+            shader: d.shader,
+            entry: d.entry,
+            defines: defs,
+            counts: (d.textures.len(), d.reads.len(), d.writes.len()),
+        };
+        if let Some(p) = self.inner.pipelines.lock().unwrap().get(&pk) {
+            return Ok(p.clone());
+        }
+        let defs = &pk.defines;
         let key = format!(
             "{}:{}:{:?}:{}/{}/{}",
             d.shader,
@@ -699,9 +753,6 @@ impl Device {
             d.reads.len(),
             d.writes.len()
         );
-        if let Some(p) = self.inner.pipelines.lock().unwrap().get(&key) {
-            return Ok(p.clone());
-        }
         let src = shader::preprocess(d.shader, &defs)?;
         let dev = &self.inner.device;
         let scope = dev.push_error_scope(wgpu::ErrorFilter::Validation);
@@ -737,9 +788,19 @@ impl Device {
             });
         }
         let p = Arc::new(pipeline);
-        self.inner.pipelines.lock().unwrap().insert(key, p.clone());
+        self.inner.pipelines.lock().unwrap().insert(pk, p.clone());
         Ok(p)
     }
+}
+
+/// What a compiled pipeline is looked up by: shader file, entry point, sorted defines and the
+/// (textures, reads, writes) binding counts.
+#[derive(PartialEq, Eq, Hash)]
+struct PipelineKey {
+    shader: &'static str,
+    entry: &'static str,
+    defines: Vec<(&'static str, String)>,
+    counts: (usize, usize, usize),
 }
 
 /// A bind group layout and the pipeline layout made of it, by (textures, reads, writes).

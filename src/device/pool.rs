@@ -10,7 +10,7 @@
 //! batches (submitted before the open one) take only buffers free since the last submission. The
 //! parked buffers become free for everyone once the outermost batch is submitted.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex};
 
 #[derive(Default, Debug, Clone, Copy, PartialEq, Eq)]
@@ -28,11 +28,17 @@ pub struct PoolStats {
     pub created: u64,
 }
 
+/// The buffers of one size bucket by serial number (creation order). The lowest serial is handed
+/// out first, so a step that allocates and frees as the step before it did gets the same buffers
+/// for the same tensors (whatever order the last step freed them in), and the bind groups of its
+/// dispatches repeat (`device::bindings`).
+type Bucket = BTreeMap<u64, wgpu::Buffer>;
+
 #[derive(Default)]
 pub(crate) struct PoolState {
-    free: HashMap<u64, Vec<wgpu::Buffer>>,
+    free: HashMap<u64, Bucket>,
     /// Dropped while a batch was being recorded (see the module docs).
-    parked: HashMap<u64, Vec<wgpu::Buffer>>,
+    parked: HashMap<u64, Bucket>,
     /// Batches being recorded now (nested ones included).
     recording: usize,
     pub stats: PoolStats,
@@ -40,6 +46,9 @@ pub(crate) struct PoolState {
     textures: u64,
     /// The most bytes of buffers the pool may hold (`Device::set_pool_budget`).
     pub budget: Option<u64>,
+    /// How many times the pool has dropped its free buffers (the bind-group cache, which keeps
+    /// the buffers it binds alive, starts over after each).
+    pub releases: u64,
 }
 
 /// Why a buffer was refused: the pool would pass its budget.
@@ -124,6 +133,7 @@ pub fn bucket_size(bytes: u64) -> u64 {
 pub struct PooledBuffer {
     buffer: Option<wgpu::Buffer>,
     size: u64,
+    serial: u64,
     pool: Pool,
 }
 
@@ -146,10 +156,11 @@ impl Drop for PooledBuffer {
         if let Some(buf) = self.buffer.take() {
             let mut p = self.pool.lock().unwrap();
             p.stats.in_use_bytes -= self.size;
-            match p.recording {
-                0 => p.free.entry(self.size).or_default().push(buf),
-                _ => p.parked.entry(self.size).or_default().push(buf),
-            }
+            let bucket = match p.recording {
+                0 => p.free.entry(self.size).or_default(),
+                _ => p.parked.entry(self.size).or_default(),
+            };
+            bucket.insert(self.serial, buf);
         }
     }
 }
@@ -178,11 +189,11 @@ pub(crate) fn acquire(
     let size = bucket_size(bytes);
     let mut p = pool.lock().unwrap();
     let parked = match purpose == Use::KernelOutput && p.recording == 1 {
-        true => p.parked.get_mut(&size).and_then(|v| v.pop()),
+        true => p.parked.get_mut(&size).and_then(|v| v.pop_first()),
         false => None,
     };
-    let reused = parked.or_else(|| p.free.get_mut(&size).and_then(|v| v.pop()));
-    let buffer = match reused {
+    let reused = parked.or_else(|| p.free.get_mut(&size).and_then(|v| v.pop_first()));
+    let (serial, buffer) = match reused {
         Some(b) => b,
         None => {
             if let Some(budget) = p.budget {
@@ -191,6 +202,7 @@ pub(crate) fn acquire(
                     let freed: u64 = p.free.iter().map(|(s, v)| s * v.len() as u64).sum();
                     p.free.clear();
                     p.stats.allocated_bytes -= freed;
+                    p.releases += 1;
                 }
                 if p.stats.allocated_bytes + size > budget {
                     return Err(OverBudget {
@@ -202,14 +214,15 @@ pub(crate) fn acquire(
             }
             p.stats.allocated_bytes += size;
             p.stats.created += 1;
-            device.create_buffer(&wgpu::BufferDescriptor {
+            let buffer = device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some(label),
                 size,
                 usage: wgpu::BufferUsages::STORAGE
                     | wgpu::BufferUsages::COPY_SRC
                     | wgpu::BufferUsages::COPY_DST,
                 mapped_at_creation: false,
-            })
+            });
+            (p.stats.created, buffer)
         }
     };
     p.stats.in_use_bytes += size;
@@ -217,6 +230,7 @@ pub(crate) fn acquire(
     Ok(PooledBuffer {
         buffer: Some(buffer),
         size,
+        serial,
         pool: pool.clone(),
     })
 }
@@ -226,11 +240,12 @@ pub(crate) fn trim(pool: &Pool) {
     let mut p = pool.lock().unwrap();
     let freed: u64 = p.free.iter().map(|(s, v)| s * v.len() as u64).sum();
     for (_, v) in p.free.drain() {
-        for b in v {
+        for b in v.into_values() {
             b.destroy();
         }
     }
     p.stats.allocated_bytes -= freed;
+    p.releases += 1;
 }
 
 /// Starts a new peak window: the peak becomes what is in use now.

@@ -2,7 +2,7 @@
 //! copied into its texture, submitted every `MAX_DISPATCHES_PER_SUBMIT` dispatches.
 
 use super::texture::{tex_plan, CopyRegion, OperandTexture};
-use super::{grid, Device, Dispatch, PooledBuffer, MAX_DISPATCHES_PER_SUBMIT, PARAM_SLOT};
+use super::{grid, Device, Dispatch, MAX_DISPATCHES_PER_SUBMIT, PARAM_SLOT};
 use crate::error::Result;
 use std::sync::atomic::Ordering;
 use std::sync::{Arc, Condvar, Mutex, PoisonError};
@@ -63,7 +63,8 @@ impl Drop for Turn {
 
 /// One recorded command: a dispatch, or the copy of an operand into its texture (between passes).
 enum Recorded {
-    Dispatch(Arc<wgpu::ComputePipeline>, wgpu::BindGroup, (u32, u32)),
+    /// Pipeline, bind group, the parameter block's offset (dynamic) and the grid.
+    Dispatch(Arc<wgpu::ComputePipeline>, wgpu::BindGroup, u32, (u32, u32)),
     ToTexture {
         buffer: wgpu::Buffer,
         regions: Vec<CopyRegion>,
@@ -75,8 +76,8 @@ enum Recorded {
 /// submits every `MAX_DISPATCHES_PER_SUBMIT` dispatches.
 pub(crate) struct Recorder {
     dev: Device,
+    /// The batch's parameter blocks, written to the device's parameter buffer at submission.
     params: Vec<u32>,
-    params_buf: PooledBuffer,
     recorded: Vec<Recorded>,
     /// Dispatches among `recorded` (each has a parameter slot).
     dispatched: usize,
@@ -89,12 +90,10 @@ pub(crate) struct Recorder {
 impl Recorder {
     pub fn new(dev: &Device) -> Result<Self> {
         let turn = Turn::take(dev);
-        let params_buf = dev.alloc(PARAM_SLOT * MAX_DISPATCHES_PER_SUBMIT as u64, "params")?;
         dev.inner.pool.lock().unwrap().begin_batch();
         Ok(Recorder {
             dev: dev.clone(),
             params: Vec::new(),
-            params_buf,
             recorded: Vec::new(),
             dispatched: 0,
             hold: Vec::new(),
@@ -107,21 +106,19 @@ impl Recorder {
         &self.dev
     }
 
-    pub fn dispatch(&mut self, d: Dispatch) -> Result<()> {
+    pub fn dispatch(&mut self, mut d: Dispatch) -> Result<()> {
         assert!(
             d.params.len() * 4 <= PARAM_SLOT as usize,
             "{}: parameter block too large",
             d.entry
         );
-        let pipeline = self.dev.pipeline(&d)?;
+        let start = std::time::Instant::now();
+        let pipeline = self.dev.pipeline(&mut d)?;
         let slot = self.dispatched as u64;
         let words = (PARAM_SLOT / 4) as usize;
         let mut block = d.params.clone();
         block.resize(words, 0);
         self.params.extend_from_slice(&block);
-        let layout = self
-            .dev
-            .layout(d.textures.len(), d.reads.len(), d.writes.len());
         let mut textures = Vec::with_capacity(d.textures.len());
         for (slot, t) in d.textures.iter().enumerate() {
             let (format, [w, h, layers], regions) = tex_plan(t);
@@ -144,39 +141,14 @@ impl Recorder {
             });
             textures.push(tex);
         }
-        let mut entries = vec![wgpu::BindGroupEntry {
-            binding: 0,
-            resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
-                buffer: self.params_buf.buffer(),
-                offset: slot * PARAM_SLOT,
-                size: wgpu::BufferSize::new(PARAM_SLOT),
-            }),
-        }];
-        for (i, t) in textures.iter().enumerate() {
-            entries.push(wgpu::BindGroupEntry {
-                binding: 1 + i as u32,
-                resource: wgpu::BindingResource::TextureView(&t.1),
-            });
-        }
-        let first = 1 + textures.len() as u32;
-        for (i, b) in d.reads.iter().chain(d.writes.iter()).enumerate() {
-            entries.push(wgpu::BindGroupEntry {
-                binding: first + i as u32,
-                resource: b.as_entire_binding(),
-            });
-        }
-        let bg = self
-            .dev
-            .inner
-            .device
-            .create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some(d.entry),
-                layout: &layout.0,
-                entries: &entries,
-            });
+        let views: Vec<&wgpu::TextureView> = textures.iter().map(|t| &t.1).collect();
+        let bg = self.dev.bind_group(&views, &d.reads, &d.writes);
+        let offset = (slot * PARAM_SLOT) as u32;
         self.recorded
-            .push(Recorded::Dispatch(pipeline, bg, grid(d.workgroups)));
+            .push(Recorded::Dispatch(pipeline, bg, offset, grid(d.workgroups)));
         self.dispatched += 1;
+        let ns = start.elapsed().as_nanos() as u64;
+        self.dev.inner.record_ns.fetch_add(ns, Ordering::Relaxed);
         if self.dispatched == MAX_DISPATCHES_PER_SUBMIT {
             self.flush()?;
         }
@@ -195,11 +167,9 @@ impl Recorder {
             return Err(e);
         }
         let inner = &self.dev.inner;
-        inner.queue.write_buffer(
-            self.params_buf.buffer(),
-            0,
-            bytemuck::cast_slice(&self.params),
-        );
+        inner
+            .queue
+            .write_buffer(&inner.params, 0, bytemuck::cast_slice(&self.params));
         let mut enc = inner
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
@@ -255,17 +225,16 @@ impl Recorder {
                 label: Some("dino-sd"),
                 timestamp_writes,
             });
-            while let Some(Recorded::Dispatch(p, bg, (x, y))) = self.recorded.get(i) {
+            while let Some(Recorded::Dispatch(p, bg, offset, (x, y))) = self.recorded.get(i) {
                 pass.set_pipeline(p);
-                pass.set_bind_group(0, bg, &[]);
+                pass.set_bind_group(0, bg, &[*offset]);
                 pass.dispatch_workgroups(*x, *y, 1);
                 i += 1;
             }
         }
     }
 
-    /// After a submission: counts it, empties the batch and takes a fresh parameter buffer (the
-    /// submitted one goes back to the pool with the held tensors).
+    /// After a submission: counts it and empties the batch (the held tensors go back to the pool).
     fn reset(&mut self) -> Result<()> {
         let inner = &self.dev.inner;
         inner
@@ -275,11 +244,6 @@ impl Recorder {
         self.recorded.clear();
         self.dispatched = 0;
         self.params.clear();
-        let fresh = self
-            .dev
-            .alloc(PARAM_SLOT * MAX_DISPATCHES_PER_SUBMIT as u64, "params")?;
-        let old = std::mem::replace(&mut self.params_buf, fresh);
-        drop(old);
         self.hold.clear();
         inner.pool.lock().unwrap().submitted();
         Ok(())

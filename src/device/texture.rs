@@ -101,6 +101,8 @@ pub(super) struct TextureCache {
     pub(super) peak: u64,
     pub(super) clock: u64,
     pub(super) budget: u64,
+    /// Textures dropped so far (the bind-group cache starts over after each).
+    pub(super) evictions: u64,
 }
 
 /// The operand-texture cache's budget: `DINO_SD_TEXTURE_BUDGET_MIB` or 128 MiB. Over it, the
@@ -256,6 +258,7 @@ impl Device {
             let Some(k) = oldest else { break };
             let (_, b, _) = c.map.remove(&k).expect("listed");
             c.bytes -= b;
+            c.evictions += 1;
         }
         self.inner.pool.lock().unwrap().set_textures(c.bytes);
         tex
