@@ -5,7 +5,8 @@
 // strides ([B, Nq, d], or [b, Nq, heads, d] for the output projection).
 // o = softmax(scale q k^T) v; with SG (subgroups of 8 to 64 lanes) each cluster of 8 lanes shares
 // its K and V loads among 8 or 16 queries through subgroup shuffles (see below).
-// The backward pass runs on the matmul kernels (ops::attention::attention_backward).
+// The backward pass: attention_bwd.wgsl (FlashAttention-2), or products on the matmul kernels
+// (tensor::attention::backward).
 #include "common/index.wgsl"
 
 struct Params {

@@ -75,6 +75,7 @@ pub(crate) fn saves(op: &Op, needs: &[bool]) -> (Vec<bool>, bool) {
         Op::UnaryGrad(_)
         | Op::LayerNormGrad { .. }
         | Op::SoftmaxPrefix { .. }
+        | Op::AttentionGrad { .. }
         | Op::ConvGradWeight { .. }
         | Op::PackF16
         | Op::UnpackF16
@@ -449,7 +450,7 @@ fn rule(c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
             );
             vec![Some(dq), Some(dk), Some(dv)]
         }
-        Op::SoftmaxPrefix { .. } => {
+        Op::SoftmaxPrefix { .. } | Op::AttentionGrad { .. } => {
             panic!("second-order gradients of attention are not supported")
         }
         Op::Concat { axis } => {

@@ -334,14 +334,37 @@ fn attention_rules() {
     let q = h(26, &[2, 6, 8], -1.0, 1.0);
     let k = h(27, &[2, 9, 8], -1.0, 1.0);
     let v = h(28, &[2, 9, 8], -1.0, 1.0);
-    grad_check(
-        "fused attention",
-        dev,
-        &[q.clone(), k.clone(), v.clone()],
-        &|t| t[0].attention(&t[1], &t[2], 0.5),
-        EPS,
-        TOL,
-    );
+    // The fused forward with both backward forms: the FlashAttention-2 kernels and the products
+    // on the matmul kernels.
+    for (name, fused) in [
+        ("fused attention, fused backward", true),
+        ("fused attention, composed backward", false),
+    ] {
+        dino_sd::tensor::set_attention_backward(Some(fused));
+        grad_check(
+            name,
+            dev,
+            &[q.clone(), k.clone(), v.clone()],
+            &|t| t[0].attention(&t[1], &t[2], 0.5),
+            EPS,
+            TOL,
+        );
+        // Heads read in place: [b, N, 3, h, d] views permuted to [b, h, N, d].
+        let qkv = h(35, &[2, 9, 3, 2, 8], -1.0, 1.0);
+        grad_check(
+            &format!("{name}, head views"),
+            dev,
+            &[qkv],
+            &|t| {
+                let x = t[0].permute(&[2, 0, 3, 1, 4]);
+                let part = |i: usize| x.slice(0, i, i + 1).squeeze(0);
+                part(0).slice(2, 0, 6).attention(&part(1), &part(2), 0.5)
+            },
+            EPS,
+            TOL,
+        );
+        dino_sd::tensor::set_attention_backward(None);
+    }
     let q6 = h(29, &[2, 6, 6], -1.0, 1.0);
     let k6 = h(30, &[2, 9, 6], -1.0, 1.0);
     let v6 = h(31, &[2, 9, 6], -1.0, 1.0);

@@ -95,27 +95,34 @@ pub fn kernels(dev: &Device, quick: bool) -> Result<Vec<BenchResult>> {
     };
     out.push(attn(36, 1151, 64)?);
     out.push(attn(6, 197, 64)?);
-    // The backward pass at ViT-S's 6 views x 6 heads of 294x532 (799 tokens): scores, dP and the
-    // three products, 10 N^2 d FLOPs per head.
+    // The backward pass at ViT-S's 6 views x 6 heads of 294x532 (799 tokens), in both forms: the
+    // FlashAttention-2 kernels (16 N^2 d FLOPs per head: the scores three times, dP twice, three
+    // products) and the composed form (scores, dP and three products on the matmul kernels, 10).
+    // GFLOP/s counts 10 N^2 d for both, so the figures compare as times do.
     let (h, n, d) = (36, 799, 64);
     let r = |seed| Tensor::rand_normal(dev, &[h, n, d], 0.0, 1.0, seed);
     let (q, k, v, g) = (r(11), r(12), r(13), r(14));
     let scale = 1.0 / (d as f32).sqrt();
     let o = q.attention(&k, &v, scale);
     crate::tensor::realize_all(&[q.clone(), k.clone(), v.clone(), g.clone(), o.clone()])?;
-    let (ms, gpu_ms) = time_case(dev, 1, iters, || {
-        let chunk = crate::tensor::attention::BACKWARD_CHUNK_ELEMS;
-        let [dq, dk, dv] = crate::tensor::attention::backward(&q, &k, &v, &o, &g, scale, chunk);
-        Ok(dq.sum_all().add(&dk.sum_all()).add(&dv.sum_all()))
-    })?;
-    out.push(BenchResult {
-        op: "attention bwd".into(),
-        shape: format!("{h}x{n}x{d}"),
-        median_ms: ms,
-        gpu_ms,
-        gflops: 10.0 * (h * n * n * d) as f64 / ms / 1e6,
-        unit: "GFLOP/s",
-    });
+    for (form, fused) in [("fused", true), ("composed", false)] {
+        crate::tensor::set_attention_backward(Some(fused));
+        let timed = time_case(dev, 1, iters, || {
+            let chunk = crate::tensor::attention::BACKWARD_CHUNK_ELEMS;
+            let [dq, dk, dv] = crate::tensor::attention::backward(&q, &k, &v, &o, &g, scale, chunk);
+            Ok(dq.sum_all().add(&dk.sum_all()).add(&dv.sum_all()))
+        });
+        crate::tensor::set_attention_backward(None);
+        let (ms, gpu_ms) = timed?;
+        out.push(BenchResult {
+            op: format!("attention bwd {form}"),
+            shape: format!("{h}x{n}x{d}"),
+            median_ms: ms,
+            gpu_ms,
+            gflops: 10.0 * (h * n * n * d) as f64 / ms / 1e6,
+            unit: "GFLOP/s",
+        });
+    }
     // The head split of ViT-S attention (a permuted copy) and the padding that assembles the fused
     // qkv gradient from one of its parts.
     let qkv = Tensor::rand_normal(dev, &[6, 799, 3, 6, 64], 0.0, 1.0, 9);

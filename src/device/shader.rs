@@ -37,6 +37,10 @@ pub const SOURCES: &[(&str, &str)] = &[
         "attention.wgsl",
         include_str!("../../shaders/attention.wgsl"),
     ),
+    (
+        "attention_bwd.wgsl",
+        include_str!("../../shaders/attention_bwd.wgsl"),
+    ),
     ("shape.wgsl", include_str!("../../shaders/shape.wgsl")),
     ("random.wgsl", include_str!("../../shaders/random.wgsl")),
     ("optim.wgsl", include_str!("../../shaders/optim.wgsl")),

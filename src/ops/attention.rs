@@ -1,8 +1,10 @@
-//! The fused attention forward softmax(scale q k^T) v with an online softmax: the Nq x Nk score
-//! matrix is never materialised. Shader: attention.wgsl. Head dims that are not a multiple of 4 (or
-//! above 256) take the composed matmul + softmax path (`crate::tensor::attention`).
+//! The fused attention forward softmax(scale q k^T) v with an online softmax, and the fused
+//! backward (FlashAttention-2: the log-sum-exp, dQ, and dK with dV): the Nq x Nk score matrix is
+//! never materialised. Shaders: attention.wgsl, attention_bwd.wgsl. Head dims that are not a
+//! multiple of 4 (or above 256) take the composed matmul + softmax path
+//! (`crate::tensor::attention`).
 
-use super::Operand;
+use super::{AttentionPart, Operand};
 use crate::device::{dispatch_textures, groups64, Params};
 use crate::device::{flat4_from_start, Recorder};
 use crate::error::Result;
@@ -24,33 +26,15 @@ pub(crate) fn encode(
     let nk = xs[1].dim(r - 2);
     let b: usize = q.shape()[..r - 2].iter().product();
     let heads = if r == 4 { q.dim(1) } else { 1 };
-    let mut p = Params::default().u(b).u(nq).u(nk).f(scale).u(heads);
-    // Per operand, in vec4s: offset, stride of the batch axis, of the head axis, of a row.
-    for t in xs {
-        let l = t.layout();
-        let vec4 = |v: isize| -> usize {
-            assert!(
-                v >= 0 && v % 4 == 0,
-                "attention operands must be vec4-aligned"
-            );
-            v as usize / 4
-        };
-        p = p
-            .u(vec4(l.offset as isize))
-            .u(vec4(l.strides[0]))
-            .u(if r == 4 { vec4(l.strides[1]) } else { 0 })
-            .u(vec4(l.strides[r - 2]));
-    }
+    let mut p = row_operands(Params::default().u(b).u(nq).u(nk).f(scale).u(heads), xs);
     // The output's batch, head and row strides in vec4s.
     let d4 = d / 4;
     p = match r {
         4 => p.u(nq * heads * d4).u(d4).u(heads * d4),
         _ => p.u(nq * d4).u(0).u(d4),
     };
-    let caps = rec.device().caps();
-    // Clusters of 8 lanes share their K and V loads: subgroups of 8 to 64 lanes (whole subgroups in
-    // a 64-invocation workgroup).
-    let sg = caps.subgroups && caps.subgroup_min_size >= 8 && caps.subgroup_max_size <= 64;
+    // Clusters of 8 lanes share their K and V loads.
+    let sg = clusters(rec.device());
     let mut defs = vec![("D4", (d / 4).to_string())];
     // SG: a cluster of 8 lanes takes 16 queries on CPU adapters (Q16), 8 on GPUs.
     let per_cluster = if rec.device().cpu_shapes() { 16 } else { 8 };
@@ -95,6 +79,116 @@ pub(crate) fn encode(
     )
 }
 
+/// `p` followed by each of `xs`'s offset, batch, head and row strides in vec4s (q, k, v views
+/// [z, N, d] or [b, h, N, d]).
+fn row_operands(mut p: Params, xs: &[Operand]) -> Params {
+    for t in xs {
+        let l = t.layout();
+        let r = l.shape.len();
+        let vec4 = |v: isize| -> usize {
+            assert!(
+                v >= 0 && v % 4 == 0,
+                "attention operands must be vec4-aligned"
+            );
+            v as usize / 4
+        };
+        p = p
+            .u(vec4(l.offset as isize))
+            .u(vec4(l.strides[0]))
+            .u(if r == 4 { vec4(l.strides[1]) } else { 0 })
+            .u(vec4(l.strides[r - 2]));
+    }
+    p
+}
+
+/// Whether the device runs the subgroup kernels of attention: clusters of 8 lanes in subgroups of
+/// 8 to 64 (whole subgroups in a 64-invocation workgroup).
+pub(crate) fn clusters(dev: &crate::device::Device) -> bool {
+    let caps = dev.caps();
+    caps.subgroups && caps.subgroup_min_size >= 8 && caps.subgroup_max_size <= 64
+}
+
+/// One part of the fused backward (see `Op::AttentionGrad`): inputs (q, k) for `Lse`, (q, k, v,
+/// dO, lse, delta) for `Q` and `Kv`; q, k, v as the forward reads them, the rest compact.
+pub(crate) fn encode_backward(
+    rec: &mut Recorder,
+    scale: f32,
+    part: AttentionPart,
+    xs: &[Operand],
+    out: &wgpu::Buffer,
+) -> Result<()> {
+    let q = &xs[0];
+    let r = q.rank();
+    let (nq, d) = (q.dim(r - 2), q.dim(r - 1));
+    let nk = xs[1].dim(r - 2);
+    let b: usize = q.shape()[..r - 2].iter().product();
+    let heads = if r == 4 { q.dim(1) } else { 1 };
+    let rows = match part {
+        AttentionPart::Lse => 2,
+        _ => 3,
+    };
+    let mut p = row_operands(
+        Params::default().u(b).u(nq).u(nk).f(scale).u(heads),
+        &xs[..rows],
+    );
+    for _ in rows..3 {
+        p = p.u(0).u(0).u(0).u(0);
+    }
+    // dO (compact) from its offset in vec4s.
+    let g_off = match part {
+        AttentionPart::Lse => 0,
+        _ => {
+            let off = xs[3].layout().offset;
+            assert!(off % 4 == 0, "attention backward: dO must be vec4-aligned");
+            off / 4
+        }
+    };
+    p = p.u(g_off);
+    // A cluster takes 16 rows on CPU adapters (R16), 8 on GPUs.
+    let rn = if rec.device().cpu_shapes() { 16 } else { 8 };
+    let (define, blocks) = match part {
+        AttentionPart::Lse => ("LSE", nq.div_ceil(rn)),
+        AttentionPart::Q => ("GRAD_Q", nq.div_ceil(rn)),
+        AttentionPart::Kv => ("GRAD_KV", nk.div_ceil(rn)),
+    };
+    let mut defs = vec![("D4", (d / 4).to_string()), (define, String::new())];
+    if rn == 16 {
+        defs.push(("R16", String::new()));
+    }
+    let row_ops = match part {
+        AttentionPart::Lse => 2,
+        _ => 4,
+    };
+    let bufs: Vec<wgpu::Buffer> = xs.iter().map(|t| t.buffer().clone()).collect();
+    let extent = |t: &Operand| {
+        let last: Vec<usize> = t.shape().iter().map(|&n| n - 1).collect();
+        t.layout().index(&last) + 1
+    };
+    let dev = &rec.device().clone();
+    let operands: Vec<(&wgpu::Buffer, usize)> = xs[..row_ops]
+        .iter()
+        .zip(&bufs)
+        .map(|(t, b)| (b, extent(t)))
+        .collect();
+    let (textures, reads) = match flat4_from_start(dev, &operands) {
+        Some(textures) => {
+            defs.push(("TEX", String::new()));
+            (textures, bufs[row_ops..].iter().collect())
+        }
+        None => (vec![], bufs.iter().collect::<Vec<_>>()),
+    };
+    dispatch_textures(
+        rec,
+        "attention_bwd.wgsl",
+        defs,
+        p,
+        textures,
+        &reads,
+        out,
+        groups64(b * blocks * 8),
+    )
+}
+
 /// The fused attention variants: head widths, subgroup clusters of 8 or 16 queries, both read
 /// paths.
 pub(crate) fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
@@ -114,6 +208,20 @@ pub(crate) fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
                     d.push(("Q16", String::new()));
                     v.push(("attention.wgsl", d));
                 }
+            }
+        }
+    }
+    for part in ["LSE", "GRAD_Q", "GRAD_KV"] {
+        for d4 in [1, 8, 16, 64] {
+            for (tex, r16) in [(false, false), (true, false), (false, true), (true, true)] {
+                let mut defs = vec![("D4", d4.to_string()), (part, String::new())];
+                if tex {
+                    defs.push(("TEX", String::new()));
+                }
+                if r16 {
+                    defs.push(("R16", String::new()));
+                }
+                v.push(("attention_bwd.wgsl", defs));
             }
         }
     }

@@ -175,6 +175,14 @@ pub struct ConvGeom {
     pub out_w: usize,
 }
 
+/// The kernels of the fused attention backward (`Op::AttentionGrad`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AttentionPart {
+    Lse,
+    Q,
+    Kv,
+}
+
 #[derive(Clone, Debug)]
 pub enum Op {
     // Data sources.
@@ -252,6 +260,13 @@ pub enum Op {
     /// Inputs (q [B, Nq, d], k [B, Nk, d], v [B, Nk, dv]).
     Attention {
         scale: f32,
+    },
+    /// A part of the fused attention backward (attention_bwd.wgsl): `Lse` from (q, k) is
+    /// [B, Nq]; `Q` and `Kv` from (q, k, v, dO [B, Nq, d], lse, delta [B, Nq]) are dq [B, Nq, d]
+    /// and dk, dv stacked [2, B, Nk, d]. q, k and v as `Attention` reads them.
+    AttentionGrad {
+        scale: f32,
+        part: AttentionPart,
     },
     Concat {
         axis: usize,
@@ -336,6 +351,11 @@ impl Op {
             Op::ConvGradWeight { .. } => "conv_grad_weight",
             Op::Resample { .. } => "resample",
             Op::Attention { .. } => "attention",
+            Op::AttentionGrad { part, .. } => match part {
+                AttentionPart::Lse => "attention_lse",
+                AttentionPart::Q => "attention_grad_q",
+                AttentionPart::Kv => "attention_grad_kv",
+            },
             Op::Concat { .. } => "concat",
             Op::Pad { .. } => "pad",
             Op::Place { .. } => "place",

@@ -435,15 +435,25 @@ fn cases() -> Vec<Case> {
         ],
         Box::new(|t| t[0].conv_transpose2d(&t[1], Some(&t[2]), (2, 2), (0, 0))),
     );
-    add(
-        "attention",
-        &[
-            (&[2, 5, 8], -1.0, 1.0),
-            (&[2, 7, 8], -1.0, 1.0),
-            (&[2, 7, 8], -1.0, 1.0),
-        ],
-        Box::new(|t| t[0].attention(&t[1], &t[2], 0.4)),
-    );
+    // Both backward forms of the fused forward: the choice is made for this thread when the graph
+    // is built and holds for the backward pass that follows (`gradients` resets it after each case).
+    for (name, fused) in [
+        ("attention, fused backward", true),
+        ("attention, composed backward", false),
+    ] {
+        add(
+            name,
+            &[
+                (&[2, 19, 8], -1.0, 1.0),
+                (&[2, 21, 8], -1.0, 1.0),
+                (&[2, 21, 8], -1.0, 1.0),
+            ],
+            Box::new(move |t| {
+                crate::tensor::set_attention_backward(Some(fused));
+                t[0].attention(&t[1], &t[2], 0.4)
+            }),
+        );
+    }
     add(
         "interpolate bilinear",
         &[(&[1, 2, 3, 4], -1.0, 1.0)],
@@ -513,6 +523,7 @@ fn gradients(dev: &Device, tag: &str) -> Result<Vec<CheckLine>> {
         let r = lcg(7, y.numel());
         let rt = up(dev, &r, y.shape())?;
         y.mul(&rt).sum_all().backward()?;
+        crate::tensor::set_attention_backward(None);
         let eval = |xs: &[Vec<f32>]| -> Result<f64> {
             let _g = no_grad();
             let ts: Vec<Tensor> = xs

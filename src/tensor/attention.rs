@@ -1,7 +1,7 @@
 //! Scaled dot-product attention on `Tensor`: the fused forward (one node, no score matrix), the
-//! composed matmul + softmax path for head dims the kernel does not take, and the backward, which
-//! recomputes the scores of a bounded chunk of heads at a time on the matmul kernels. The forward
-//! kernel: `crate::ops::attention`.
+//! composed matmul + softmax path for head dims the kernel does not take, and the backward: the
+//! fused FlashAttention-2 kernels, or the scores of a bounded chunk of heads at a time recomputed
+//! on the matmul kernels. The kernels: `crate::ops::attention`.
 
 use super::Tensor;
 use crate::ops::attention::MAX_FUSED_HEAD_DIM;
@@ -89,15 +89,100 @@ fn kernel_view(t: &Tensor) -> bool {
 pub(crate) const BACKWARD_CHUNK_ELEMS: usize = 1 << 24;
 
 /// The backward pass: gradients of (q, k, v) [B, N, d] given the forward output `o` and `g` = dO.
-/// The scores of a chunk of heads are recomputed as matrices and the gradients are five products
-/// on the register-blocked matmul kernels (FlashAttention-2's algebra with the score tiles
-/// materialised per chunk): with s = scale q, P = softmax(s k^T), dP = dO v^T,
-/// delta = rowsum(dO * o), dS = P * (dP - delta): dq = scale dS k, dk = dS^T s, dv = P^T dO.
-/// Keys are padded with zero rows to a multiple of 4 (vec4 widths; 64 with texture operands); the
+/// With s = scale q, P = softmax(s k^T), dP = dO v^T, delta = rowsum(dO * o),
+/// dS = P * (dP - delta): dq = scale dS k, dk = dS^T s, dv = P^T dO. The fused kernels where they
+/// run (`fused_backward_runs`), else the matmul kernels on score tiles of at most `chunk_elems`
+/// elements per chunk of heads (`BACKWARD_CHUNK_ELEMS` in the backward pass); there keys are
+/// padded with zero rows to a multiple of 4 (vec4 widths; 64 with texture operands), and the
 /// padded columns of P are 0, so they add nothing.
-/// `chunk_elems` bounds the elements of one chunk's score matrices (`BACKWARD_CHUNK_ELEMS` in the
-/// backward pass).
 pub(crate) fn backward(
+    q: &Tensor,
+    k: &Tensor,
+    v: &Tensor,
+    o: &Tensor,
+    g: &Tensor,
+    scale: f32,
+    chunk_elems: usize,
+) -> [Tensor; 3] {
+    match fused_backward_runs(q, k, v) {
+        true => fused_backward(q, k, v, o, g, scale),
+        false => composed_backward(q, k, v, o, g, scale, chunk_elems),
+    }
+}
+
+thread_local! {
+    static BACKWARD_CHOICE: std::cell::Cell<Option<bool>> = const { std::cell::Cell::new(None) };
+}
+
+/// Chooses the attention backward for the calling thread: `Some(true)` the fused kernels wherever
+/// they run, `Some(false)` the composed form, `None` the default. The default is the fused
+/// kernels on CPU adapters, where they measure faster and need no score tiles, and the composed
+/// form on GPUs, whose matmul blocks are sized for a 255-register file (the fused kernels hold
+/// 8 K and V rows per lane); `DINO_SD_ATTENTION_BWD=fused|composed` sets it for a process.
+pub fn set_attention_backward(fused: Option<bool>) {
+    BACKWARD_CHOICE.with(|c| c.set(fused));
+}
+
+/// Whether `backward` takes the fused kernels: the views the forward kernel reads in place, head
+/// dims it takes, subgroup clusters, and the choice of `set_attention_backward`.
+pub(crate) fn fused_backward_runs(q: &Tensor, k: &Tensor, v: &Tensor) -> bool {
+    let r = q.rank();
+    let d = q.dim(r - 1);
+    let chosen = BACKWARD_CHOICE.with(|c| c.get()).unwrap_or_else(|| {
+        match std::env::var("DINO_SD_ATTENTION_BWD").as_deref() {
+            Ok("fused") => true,
+            Ok("composed") => false,
+            _ => q.device().cpu_shapes(),
+        }
+    });
+    chosen
+        && d % 4 == 0
+        && d <= MAX_FUSED_HEAD_DIM
+        && v.dim(r - 1) == d
+        && k.dim(r - 2) > 0
+        && [q, k, v].iter().all(|t| kernel_view(t))
+        && crate::ops::attention::clusters(q.device())
+}
+
+/// The backward pass as FlashAttention-2 computes it (attention_bwd.wgsl): the forward's
+/// log-sum-exp per query, then dq from a pass over the keys for each block of queries and dk, dv
+/// from a pass over the queries for each block of keys. No score matrix is stored; q, k and v
+/// are read where they lie. 16 N^2 d FLOPs per head (scores three times, dP twice, three
+/// products) against the composed form's 10, in three dispatches.
+pub(crate) fn fused_backward(
+    q: &Tensor,
+    k: &Tensor,
+    v: &Tensor,
+    o: &Tensor,
+    g: &Tensor,
+    scale: f32,
+) -> [Tensor; 3] {
+    use crate::ops::AttentionPart;
+    let r = q.rank();
+    let (nq, nk, d) = (q.dim(r - 2), k.dim(r - 2), q.dim(r - 1));
+    let b: usize = q.shape()[..r - 2].iter().product();
+    let dev = q.device();
+    let delta = g.mul(o).sum(&[r - 1], false).reshape(&[b * nq]).compact();
+    let g3 = g.reshape(&[b, nq, d]).compact();
+    let grad = |part, inputs: Vec<Tensor>, shape: &[usize]| {
+        Tensor::pending(dev, Op::AttentionGrad { scale, part }, inputs, shape)
+    };
+    let lse = grad(AttentionPart::Lse, vec![q.clone(), k.clone()], &[b * nq]);
+    let ins = vec![q.clone(), k.clone(), v.clone(), g3, lse, delta];
+    let dq = grad(AttentionPart::Q, ins.clone(), &[b, nq, d]);
+    let kv = grad(AttentionPart::Kv, ins, &[2, b, nk, d]);
+    [
+        dq.reshape(q.shape()),
+        kv.slice(0, 0, 1).reshape(k.shape()),
+        kv.slice(0, 1, 2).reshape(v.shape()),
+    ]
+}
+
+/// The backward pass on the matmul kernels (the path for what the fused kernels do not take).
+/// The scores of a chunk of heads are recomputed as matrices and the gradients are five products
+/// (FlashAttention-2's algebra with the score tiles materialised per chunk).
+/// `chunk_elems` bounds the elements of one chunk's score matrices.
+pub(crate) fn composed_backward(
     q: &Tensor,
     k: &Tensor,
     v: &Tensor,
@@ -160,22 +245,95 @@ mod tests {
     use super::*;
     use crate::device::Device;
 
-    /// Chunks of one head give the gradients of the whole batch at once.
-    #[test]
-    fn chunked_backward_matches_one_chunk() {
+    fn device() -> Option<Device> {
         // As the integration tests (tests/common): no adapter fails unless DINO_SD_SKIP_GPU_TESTS=1.
-        let dev = match Device::new() {
-            Ok(d) => d,
+        match Device::new() {
+            Ok(d) => Some(d),
             Err(e)
                 if std::env::var("DINO_SD_SKIP_GPU_TESTS").is_ok_and(|v| v == "1")
                     && !std::env::var("CI").is_ok_and(|v| v == "true") =>
             {
-                return eprintln!("SKIPPED: no GPU adapter (DINO_SD_SKIP_GPU_TESTS=1): {e}");
+                eprintln!("SKIPPED: no GPU adapter (DINO_SD_SKIP_GPU_TESTS=1): {e}");
+                None
             }
             Err(e) => panic!(
                 "no GPU adapter: {e}\nrun `bash tools/setup.sh`, or set DINO_SD_SKIP_GPU_TESTS=1 to skip GPU tests"
             ),
-        };
+        }
+    }
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> (f32, f32) {
+        let (a, b) = (a.to_vec().unwrap(), b.to_vec().unwrap());
+        assert_eq!(a.len(), b.len());
+        let err = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max);
+        let mag = b.iter().map(|y| y.abs()).fold(0.0, f32::max);
+        (err, mag)
+    }
+
+    /// The fused kernels (LSE, GRAD_Q, GRAD_KV) give the composed form's gradients: ragged query
+    /// and key blocks, head dims of 1, 8 and 16 vec4s (one and two owned vec4s per lane), batched
+    /// [z, N, d] operands and head views [b, h, N, d] read in place, with and without textures,
+    /// 8 and 16 rows per cluster.
+    #[test]
+    fn fused_backward_matches_the_composed_form() {
+        let Some(dev) = device() else { return };
+        assert!(
+            crate::ops::attention::clusters(&dev),
+            "the fused backward needs subgroup clusters; this adapter has none"
+        );
+        let cpu = dev.cpu_shapes();
+        for (tex, rows16) in [(false, false), (true, false), (false, true), (true, true)] {
+            dev.set_texture_operands(tex);
+            dev.set_cpu_shapes(rows16);
+            for &(b, h, nq, nk, d) in &[
+                (3, 1, 13, 11, 8),
+                (2, 1, 5, 17, 4),
+                (1, 1, 9, 8, 64),
+                (2, 3, 10, 7, 32),
+                (1, 2, 21, 30, 64),
+            ] {
+                let r = |shape: &[usize], seed| Tensor::rand_uniform(&dev, shape, -1.0, 1.0, seed);
+                // Heads as a fused projection lays them out: [b, N, 3, h, d] permuted to
+                // [b, h, N, d] views of one tensor.
+                let (q, k, v) = if h > 1 {
+                    let qkv = r(&[b, nq.max(nk), 3, h, d], 7).permute(&[2, 0, 3, 1, 4]);
+                    let part =
+                        |i: usize, n: usize| qkv.slice(0, i, i + 1).squeeze(0).slice(2, 0, n);
+                    (part(0, nq), part(1, nk), part(2, nk))
+                } else {
+                    (r(&[b, nq, d], 1), r(&[b, nk, d], 2), r(&[b, nk, d], 3))
+                };
+                let mut gshape = q.shape().to_vec();
+                gshape[q.rank() - 1] = d;
+                let g = r(&gshape, 4);
+                let o = q.attention(&k, &v, 0.3);
+                set_attention_backward(Some(true));
+                assert!(fused_backward_runs(&q, &k, &v), "{:?}", q.shape());
+                set_attention_backward(None);
+                let fused = fused_backward(&q, &k, &v, &o, &g, 0.3);
+                let composed = composed_backward(&q, &k, &v, &o, &g, 0.3, usize::MAX);
+                for (name, (f, c)) in ["dq", "dk", "dv"].iter().zip(fused.iter().zip(&composed)) {
+                    assert_eq!(f.shape(), c.shape());
+                    let (err, mag) = max_diff(f, c);
+                    assert!(
+                        err <= 2e-5 * mag.max(1.0),
+                        "{name} at b {b} h {h} nq {nq} nk {nk} d {d} (textures {tex}, 16 rows {rows16}): off by {err} (max {mag})"
+                    );
+                }
+            }
+        }
+        dev.set_texture_operands(dev.caps().texture_operands);
+        dev.set_cpu_shapes(cpu);
+    }
+
+    /// Chunks of one head give the gradients of the whole batch at once.
+    #[test]
+    fn chunked_backward_matches_one_chunk() {
+        let Some(dev) = device() else { return };
         let (b, nq, nk, d) = (3, 5, 7, 8);
         let r = |shape: &[usize], seed| Tensor::rand_uniform(&dev, shape, -1.0, 1.0, seed);
         let (q, k, v, g) = (
@@ -185,8 +343,8 @@ mod tests {
             r(&[b, nq, d], 4),
         );
         let o = q.attention(&k, &v, 0.3);
-        let whole = backward(&q, &k, &v, &o, &g, 0.3, usize::MAX);
-        let heads = backward(&q, &k, &v, &o, &g, 0.3, nq * 8);
+        let whole = composed_backward(&q, &k, &v, &o, &g, 0.3, usize::MAX);
+        let heads = composed_backward(&q, &k, &v, &o, &g, 0.3, nq * 8);
         for (w, h) in whole.iter().zip(&heads) {
             let (w, h) = (w.to_vec().unwrap(), h.to_vec().unwrap());
             assert_eq!(w.len(), h.len());

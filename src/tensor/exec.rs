@@ -254,6 +254,9 @@ fn encode(
             ops::resample::encode_resample(rec, *axis, table, &x[0], out)
         }
         Op::Attention { scale } => ops::attention::encode(rec, *scale, x, out),
+        Op::AttentionGrad { scale, part } => {
+            ops::attention::encode_backward(rec, *scale, *part, x, out)
+        }
         Op::Concat { axis } => ops::shape::encode_concat(rec, *axis, x, out, shape),
         Op::Place { axis, starts } => ops::shape::encode_place(rec, *axis, starts, x, out, shape),
         Op::Pad { before, value, .. } => {

@@ -21,6 +21,7 @@ use crate::device::Device;
 use crate::error::Result;
 pub use crate::layout::{self, Layout};
 use crate::ops::{Op, UnaryOp};
+pub use attention::set_attention_backward;
 pub use exec::{profile_report, profile_start};
 pub(crate) use shared::Shared;
 use std::cell::{Cell, RefCell};
