@@ -6,7 +6,8 @@
 // o = softmax(scale q k^T) v; with SG (subgroups of 8 to 64 lanes) each cluster of 8 lanes shares
 // its K and V loads among 8 or 16 queries through subgroup shuffles (see below).
 // The backward pass: attention_bwd.wgsl (FlashAttention-2), or products on the matmul kernels
-// (tensor::attention::backward).
+// (tensor::attention::backward). With LSE (SG only) the kernel also writes each query's
+// log-sum-exp m + log(l) after the output, for the backward pass.
 #include "common/index.wgsl"
 
 struct Params {
@@ -20,6 +21,9 @@ struct Params {
     k_off: u32, k_bs: u32, k_hs: u32, k_rs: u32,
     v_off: u32, v_bs: u32, v_hs: u32, v_rs: u32,
     o_bs: u32, o_hs: u32, o_rs: u32,
+    // LSE: where the log-sum-exp of each query goes, in vec4s of the output buffer: the region's
+    // start and the vec4s per batch entry (queries padded to a multiple of 16).
+    lse_off: u32, lse_rs: u32,
 }
 @group(0) @binding(0) var<storage, read> params: Params;
 #ifdef TEX
@@ -278,6 +282,18 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let inv13 = 1.0 / csum(l13);
     let inv14 = 1.0 / csum(l14);
     let inv15 = 1.0 / csum(l15);
+#endif
+#ifdef LSE
+    // Every lane holds the cluster's sums; lane t writes the log-sum-exps of queries 4t .. 4t + 3
+    // (the region is padded to whole vec4s per batch entry, so a cluster writes only its own).
+    let lse_at = p.lse_off + z * p.lse_rs + i0 / 4u + sid;
+    var lse4 = vec4<f32>(m0 - log(inv0), m1 - log(inv1), m2 - log(inv2), m3 - log(inv3));
+    if (sid == 1u) { lse4 = vec4<f32>(m4 - log(inv4), m5 - log(inv5), m6 - log(inv6), m7 - log(inv7)); }
+#ifdef Q16
+    if (sid == 2u) { lse4 = vec4<f32>(m8 - log(inv8), m9 - log(inv9), m10 - log(inv10), m11 - log(inv11)); }
+    if (sid == 3u) { lse4 = vec4<f32>(m12 - log(inv12), m13 - log(inv13), m14 - log(inv14), m15 - log(inv15)); }
+#endif
+    if (sid < QN / 4u && g < p.b * blocks) { o[lse_at] = lse4; }
 #endif
     let orow = o_base(p, z) + i0 * p.o_rs;
     for (var t = 0u; t < OWN; t++) {

@@ -6,7 +6,8 @@
 //   GRAD_Q:  dq = scale dS k, a cluster per 8 queries walking the keys in blocks of 8;
 //   GRAD_KV: dv = P^T dO and dk = scale dS^T q, a cluster per 8 keys walking the queries.
 // No score tile is stored. q, k, v (B, N, d) are strided views with contiguous rows, batch
-// z = (zb, zh) as in attention.wgsl; g = dO (B, Nq, d), lse and delta (B, Nq) are compact. Out:
+// z = (zb, zh) as in attention.wgsl; g = dO (B, Nq, d) and delta (B, Nq) are compact, lse (B, Nq)
+// has rows lse_rs apart from lse_off (the forward writes it after its output). Out:
 // LSE (B, Nq); GRAD_Q dq (B, Nq, d); GRAD_KV (2, B, Nk, d), dk then dv. D4 = d / 4.
 //
 // Every dot product (a score, a dP entry) is one chain of FMAs over a row loaded first, and every
@@ -28,6 +29,8 @@ struct Params {
     k_off: u32, k_bs: u32, k_hs: u32, k_rs: u32,
     v_off: u32, v_bs: u32, v_hs: u32, v_rs: u32,
     g_off: u32,
+    // lse: its offset and row stride in floats (the forward's padded region, or compact).
+    lse_off: u32, lse_rs: u32,
 }
 @group(0) @binding(0) var<storage, read> params: Params;
 // LSE binds q and k (1, 2) and its output (3); GRAD_Q and GRAD_KV bind q, k, v, g (1 - 4), lse (5),
@@ -313,7 +316,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     for (var e = 0u; e < D4; e++) {
         gb0[e] = subgroupShuffle(gr[e], cb + 0u); gb1[e] = subgroupShuffle(gr[e], cb + 1u); gb2[e] = subgroupShuffle(gr[e], cb + 2u); gb3[e] = subgroupShuffle(gr[e], cb + 3u); gb4[e] = subgroupShuffle(gr[e], cb + 4u); gb5[e] = subgroupShuffle(gr[e], cb + 5u); gb6[e] = subgroupShuffle(gr[e], cb + 6u); gb7[e] = subgroupShuffle(gr[e], cb + 7u);
     }
-    let lse_a = lse[z * p.nq + qa];
+    let lse_a = lse[p.lse_off + z * p.lse_rs + qa];
     let delta_a = delta[z * p.nq + qa];
     let ls0 = subgroupShuffle(lse_a, cb + 0u); let dl0 = subgroupShuffle(delta_a, cb + 0u);
     let ls1 = subgroupShuffle(lse_a, cb + 1u); let dl1 = subgroupShuffle(delta_a, cb + 1u);
@@ -332,7 +335,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     for (var e = 0u; e < D4; e++) {
         gb8[e] = subgroupShuffle(gr[e], cb + 0u); gb9[e] = subgroupShuffle(gr[e], cb + 1u); gb10[e] = subgroupShuffle(gr[e], cb + 2u); gb11[e] = subgroupShuffle(gr[e], cb + 3u); gb12[e] = subgroupShuffle(gr[e], cb + 4u); gb13[e] = subgroupShuffle(gr[e], cb + 5u); gb14[e] = subgroupShuffle(gr[e], cb + 6u); gb15[e] = subgroupShuffle(gr[e], cb + 7u);
     }
-    let lse_b = lse[z * p.nq + qc];
+    let lse_b = lse[p.lse_off + z * p.lse_rs + qc];
     let delta_b = delta[z * p.nq + qc];
     let ls8 = subgroupShuffle(lse_b, cb + 0u); let dl8 = subgroupShuffle(delta_b, cb + 0u);
     let ls9 = subgroupShuffle(lse_b, cb + 1u); let dl9 = subgroupShuffle(delta_b, cb + 1u);
@@ -598,7 +601,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         for (var e = 0u; e < D4; e++) { qr[e] = ql(qrow + e) * p.scale; }
         for (var e = 0u; e < D4; e++) { gr[e] = gl(grow + e); }
         let valid = i0 + sid < p.nq;
-        let lse_mine = lse[z * p.nq + qi];
+        let lse_mine = lse[p.lse_off + z * p.lse_rs + qi];
         let delta_mine = delta[z * p.nq + qi];
         var s0 = vec4<f32>(0.0); for (var e = 0u; e < D4; e++) { s0 = fma(kb0[e], qr[e], s0); }
         var t0 = vec4<f32>(0.0); for (var e = 0u; e < D4; e++) { t0 = fma(vb0[e], gr[e], t0); }

@@ -433,11 +433,20 @@ fn rule(c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
                 .expect("a resample recorded with a gradient has a table built with its adjoint");
             vec![Some(g.resample(*axis, adj))]
         }
-        Op::Attention { scale } => {
-            // With heads the node holds [b, N, h, d] (see Tensor::attention).
+        Op::Attention { scale, lse } => {
+            // With heads the node holds [b, N, h, d] (see Tensor::attention); with `lse` its
+            // buffer also holds the forward's log-sum-exp after the output.
+            let (y, g, lse) = match lse {
+                true => {
+                    let (o, l) = crate::tensor::attention::saved_lse(c.y(), c.x(0).shape());
+                    let g = g.slice(0, 0, o.numel()).reshape(o.shape());
+                    (o, g, Some(l))
+                }
+                false => (c.y().clone(), g.clone(), None),
+            };
             let (o, g) = match c.x(0).rank() {
-                4 => (c.y().permute(&[0, 2, 1, 3]), g.permute(&[0, 2, 1, 3])),
-                _ => (c.y().clone(), g.clone()),
+                4 => (y.permute(&[0, 2, 1, 3]), g.permute(&[0, 2, 1, 3])),
+                _ => (y, g),
             };
             let [dq, dk, dv] = crate::tensor::attention::backward(
                 c.x(0),
@@ -447,6 +456,7 @@ fn rule(c: &Ctx, g: &Tensor) -> Vec<Option<Tensor>> {
                 &g,
                 *scale,
                 crate::tensor::attention::BACKWARD_CHUNK_ELEMS,
+                lse.as_ref(),
             );
             vec![Some(dq), Some(dk), Some(dv)]
         }

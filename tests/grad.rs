@@ -331,7 +331,7 @@ fn interpolation_rules() {
 #[test]
 fn attention_rules() {
     let Some(dev) = dev() else { return };
-    let q = h(26, &[2, 6, 8], -1.0, 1.0);
+    let q = h(26, &[2, 11, 8], -1.0, 1.0);
     let k = h(27, &[2, 9, 8], -1.0, 1.0);
     let v = h(28, &[2, 9, 8], -1.0, 1.0);
     // The fused forward with both backward forms: the FlashAttention-2 kernels and the products
@@ -358,7 +358,7 @@ fn attention_rules() {
             &|t| {
                 let x = t[0].permute(&[2, 0, 3, 1, 4]);
                 let part = |i: usize| x.slice(0, i, i + 1).squeeze(0);
-                part(0).slice(2, 0, 6).attention(&part(1), &part(2), 0.5)
+                part(0).slice(2, 0, 7).attention(&part(1), &part(2), 0.5)
             },
             EPS,
             TOL,

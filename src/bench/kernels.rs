@@ -96,20 +96,29 @@ pub fn kernels(dev: &Device, quick: bool) -> Result<Vec<BenchResult>> {
     out.push(attn(36, 1151, 64)?);
     out.push(attn(6, 197, 64)?);
     // The backward pass at ViT-S's 6 views x 6 heads of 294x532 (799 tokens), in both forms: the
-    // FlashAttention-2 kernels (16 N^2 d FLOPs per head: the scores three times, dP twice, three
-    // products) and the composed form (scores, dP and three products on the matmul kernels, 10).
-    // GFLOP/s counts 10 N^2 d for both, so the figures compare as times do.
+    // FlashAttention-2 kernels (14 N^2 d FLOPs per head with the forward's log-sum-exp: the scores
+    // twice, dP twice, three products; 16 with its own LSE pass) and the composed form (scores, dP
+    // and three products on the matmul kernels, 10). GFLOP/s counts 10 N^2 d for all, so the
+    // figures compare as times do.
     let (h, n, d) = (36, 799, 64);
     let r = |seed| Tensor::rand_normal(dev, &[h, n, d], 0.0, 1.0, seed);
     let (q, k, v, g) = (r(11), r(12), r(13), r(14));
     let scale = 1.0 / (d as f32).sqrt();
     let o = q.attention(&k, &v, scale);
     crate::tensor::realize_all(&[q.clone(), k.clone(), v.clone(), g.clone(), o.clone()])?;
-    for (form, fused) in [("fused", true), ("composed", false)] {
+    // The fused form as a training step runs it: the forward writes its log-sum-exp.
+    let (o_lse, lse) = crate::tensor::attention::forward_with_lse(&q, &k, &v, scale);
+    crate::tensor::realize_all(&[o_lse.clone(), lse.clone()])?;
+    for (form, fused, saved) in [
+        ("fused, lse saved", true, Some(&lse)),
+        ("fused", true, None),
+        ("composed", false, None),
+    ] {
         crate::tensor::set_attention_backward(Some(fused));
         let timed = time_case(dev, 1, iters, || {
             let chunk = crate::tensor::attention::BACKWARD_CHUNK_ELEMS;
-            let [dq, dk, dv] = crate::tensor::attention::backward(&q, &k, &v, &o, &g, scale, chunk);
+            let [dq, dk, dv] =
+                crate::tensor::attention::backward(&q, &k, &v, &o, &g, scale, chunk, saved);
             Ok(dq.sum_all().add(&dk.sum_all()).add(&dv.sum_all()))
         });
         crate::tensor::set_attention_backward(None);

@@ -12,11 +12,18 @@ use crate::error::Result;
 /// Largest head dimension of the fused kernel (the per-thread accumulators live in registers).
 pub const MAX_FUSED_HEAD_DIM: usize = 256;
 
+/// Floats per batch entry of the log-sum-exp region the forward writes with `lse`: the queries
+/// padded to a multiple of 16 (each cluster writes whole vec4s of its own queries).
+pub(crate) fn lse_row(nq: usize) -> usize {
+    nq.div_ceil(16) * 16
+}
+
 /// The fused forward: inputs (q, k, v), views [z, N, d] or [b, h, N, d] that `kernel_view`
 /// accepts (contiguous ones included); the output [z, N, d] or [b, N, h, d], contiguous.
 pub(crate) fn encode(
     rec: &mut Recorder,
     scale: f32,
+    lse: bool,
     xs: &[Operand],
     out: &wgpu::Buffer,
 ) -> Result<()> {
@@ -33,6 +40,8 @@ pub(crate) fn encode(
         4 => p.u(nq * heads * d4).u(d4).u(heads * d4),
         _ => p.u(nq * d4).u(0).u(d4),
     };
+    // The log-sum-exp region after the b x nq x d output, in vec4s.
+    p = p.u(b * nq * d4).u(lse_row(nq) / 4);
     // Clusters of 8 lanes share their K and V loads.
     let sg = clusters(rec.device());
     let mut defs = vec![("D4", (d / 4).to_string())];
@@ -43,6 +52,13 @@ pub(crate) fn encode(
         if per_cluster == 16 {
             defs.push(("Q16", String::new()));
         }
+    }
+    if lse {
+        assert!(
+            sg,
+            "the attention forward writes its log-sum-exp on the subgroup path only"
+        );
+        defs.push(("LSE", String::new()));
     }
     let bufs: Vec<wgpu::Buffer> = xs.iter().map(|t| t.buffer().clone()).collect();
     // SG: a workgroup takes 8 clusters of `per_cluster` queries.
@@ -144,6 +160,18 @@ pub(crate) fn encode_backward(
         }
     };
     p = p.u(g_off);
+    // lse [B, Nq] (a view: the forward's region, rows of lse_row(Nq), or compact) and delta.
+    p = match part {
+        AttentionPart::Lse => p.u(0).u(0),
+        _ => {
+            let l = xs[4].layout();
+            assert!(
+                l.shape.len() == 2 && l.strides[1] == 1,
+                "attention backward: lse rows"
+            );
+            p.u(l.offset).u(l.strides[0] as usize)
+        }
+    };
     // A cluster takes 16 rows on CPU adapters (R16), 8 on GPUs.
     let rn = if rec.device().cpu_shapes() { 16 } else { 8 };
     let (define, blocks) = match part {
@@ -204,9 +232,17 @@ pub(crate) fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
             tex.push(("TEX", String::new()));
             v.push(("attention.wgsl", tex.clone()));
             if sg {
-                for mut d in [defs, tex] {
-                    d.push(("Q16", String::new()));
-                    v.push(("attention.wgsl", d));
+                for d in [defs, tex] {
+                    for (q16, lse) in [(true, false), (false, true), (true, true)] {
+                        let mut d = d.clone();
+                        if q16 {
+                            d.push(("Q16", String::new()));
+                        }
+                        if lse {
+                            d.push(("LSE", String::new()));
+                        }
+                        v.push(("attention.wgsl", d));
+                    }
                 }
             }
         }

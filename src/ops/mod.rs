@@ -257,9 +257,12 @@ pub enum Op {
         axis: usize,
         table: Arc<ResampleTable>,
     },
-    /// Inputs (q [B, Nq, d], k [B, Nk, d], v [B, Nk, dv]).
+    /// Inputs (q [B, Nq, d], k [B, Nk, d], v [B, Nk, dv]). With `lse` (the fused kernel's
+    /// subgroup path, for a backward that reads it) the output buffer holds the B x Nq x d result
+    /// followed by each query's log-sum-exp, B rows of `lse_row(Nq)` floats.
     Attention {
         scale: f32,
+        lse: bool,
     },
     /// A part of the fused attention backward (attention_bwd.wgsl): `Lse` from (q, k) is
     /// [B, Nq]; `Q` and `Kv` from (q, k, v, dO [B, Nq, d], lse, delta [B, Nq]) are dq [B, Nq, d]

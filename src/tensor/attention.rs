@@ -4,7 +4,7 @@
 //! on the matmul kernels. The kernels: `crate::ops::attention`.
 
 use super::Tensor;
-use crate::ops::attention::MAX_FUSED_HEAD_DIM;
+use crate::ops::attention::{lse_row, MAX_FUSED_HEAD_DIM};
 use crate::ops::Op;
 
 impl Tensor {
@@ -48,12 +48,7 @@ impl Tensor {
             if r == 4 {
                 node_shape.swap(1, 2);
             }
-            let o = Tensor::pending(
-                q.device(),
-                Op::Attention { scale },
-                vec![q.clone(), k.clone(), v.clone()],
-                &node_shape,
-            );
+            let o = fused_node(scale, [q.clone(), k.clone(), v.clone()], &node_shape);
             return match r {
                 4 => o.permute(&[0, 2, 1, 3]),
                 _ => o,
@@ -63,14 +58,62 @@ impl Tensor {
         let q3 = q.reshape(&[b, nq, d]).compact();
         let k3 = k.reshape(&[b, nk, d]).compact();
         let v3 = v.reshape(&[b, nk, d]).compact();
-        Tensor::pending(
-            q.device(),
-            Op::Attention { scale },
-            vec![q3, k3, v3],
-            &[b, nq, d],
-        )
-        .reshape(&out_shape)
+        fused_node(scale, [q3, k3, v3], &[b, nq, d]).reshape(&out_shape)
     }
+}
+
+/// The fused forward's node over kernel views (q, k, v), of `node_shape`. Where the gradient is
+/// recorded for the fused backward (and saved activations stay f32), the node also writes each
+/// query's log-sum-exp after its output (`Op::Attention::lse`) and this returns a view of the
+/// output part; `saved_lse` finds the rest.
+fn fused_node(scale: f32, ins: [Tensor; 3], node_shape: &[usize]) -> Tensor {
+    let [q, k, v] = &ins;
+    let dev = q.device().clone();
+    let lse = super::records_grad(&ins) && fused_backward_runs(q, k, v) && !super::saving_f16();
+    let n_o: usize = node_shape.iter().product();
+    match lse {
+        false => Tensor::pending(&dev, Op::Attention { scale, lse }, ins.to_vec(), node_shape),
+        true => {
+            let r = q.rank();
+            let b: usize = q.shape()[..r - 2].iter().product();
+            let len = n_o + b * lse_row(q.dim(r - 2));
+            Tensor::pending(&dev, Op::Attention { scale, lse }, ins.to_vec(), &[len])
+                .slice(0, 0, n_o)
+                .reshape(node_shape)
+        }
+    }
+}
+
+/// The fused forward of kernel views q [z, Nq, d] (or [b, h, Nq, d] with k and v alike) that also
+/// writes its log-sum-exp, whatever is recorded: (output [z, Nq, d] or [b, Nq, h, d], lse
+/// [B, Nq]) as the backward rule reads them.
+pub(crate) fn forward_with_lse(q: &Tensor, k: &Tensor, v: &Tensor, scale: f32) -> (Tensor, Tensor) {
+    let r = q.rank();
+    let b: usize = q.shape()[..r - 2].iter().product();
+    let len = q.numel() + b * lse_row(q.dim(r - 2));
+    let ins = vec![q.clone(), k.clone(), v.clone()];
+    let y = Tensor::pending(q.device(), Op::Attention { scale, lse: true }, ins, &[len]);
+    saved_lse(&y, q.shape())
+}
+
+/// The forward's output and log-sum-exp [B, Nq] as views of an `Op::Attention { lse: true }`
+/// node's buffer `y` (flat), for q [.., Nq, d] (the node's output is [B, Nq, d], or [b, Nq, h, d]
+/// for head views).
+pub(crate) fn saved_lse(y: &Tensor, q_shape: &[usize]) -> (Tensor, Tensor) {
+    let r = q_shape.len();
+    let mut node_shape = q_shape.to_vec();
+    if r == 4 {
+        node_shape.swap(1, 2);
+    }
+    let n_o: usize = node_shape.iter().product();
+    let (b, nq): (usize, usize) = (q_shape[..r - 2].iter().product(), q_shape[r - 2]);
+    let row = lse_row(nq);
+    let o = y.slice(0, 0, n_o).reshape(&node_shape);
+    let lse = y
+        .slice(0, n_o, n_o + b * row)
+        .reshape(&[b, row])
+        .slice(1, 0, nq);
+    (o, lse)
 }
 
 /// Whether the fused kernel reads `t` [z, N, d] or [b, h, N, d] where it lies: rows of d
@@ -103,9 +146,10 @@ pub(crate) fn backward(
     g: &Tensor,
     scale: f32,
     chunk_elems: usize,
+    lse: Option<&Tensor>,
 ) -> [Tensor; 3] {
     match fused_backward_runs(q, k, v) {
-        true => fused_backward(q, k, v, o, g, scale),
+        true => fused_backward(q, k, v, o, g, scale, lse),
         false => composed_backward(q, k, v, o, g, scale, chunk_elems),
     }
 }
@@ -144,11 +188,12 @@ pub(crate) fn fused_backward_runs(q: &Tensor, k: &Tensor, v: &Tensor) -> bool {
         && crate::ops::attention::clusters(q.device())
 }
 
-/// The backward pass as FlashAttention-2 computes it (attention_bwd.wgsl): the forward's
-/// log-sum-exp per query, then dq from a pass over the keys for each block of queries and dk, dv
-/// from a pass over the queries for each block of keys. No score matrix is stored; q, k and v
-/// are read where they lie. 16 N^2 d FLOPs per head (scores three times, dP twice, three
-/// products) against the composed form's 10, in three dispatches.
+/// The backward pass as FlashAttention-2 computes it (attention_bwd.wgsl): with the forward's
+/// log-sum-exp per query (`lse` [B, Nq], which the forward saved, or one more pass over the
+/// scores), dq from a pass over the keys for each block of queries and dk, dv from a pass over
+/// the queries for each block of keys. No score matrix is stored; q, k and v are read where they
+/// lie. 14 N^2 d FLOPs per head (scores twice, dP twice, three products; 16 with the LSE pass)
+/// against the composed form's 10, in two dispatches (three).
 pub(crate) fn fused_backward(
     q: &Tensor,
     k: &Tensor,
@@ -156,6 +201,7 @@ pub(crate) fn fused_backward(
     o: &Tensor,
     g: &Tensor,
     scale: f32,
+    lse: Option<&Tensor>,
 ) -> [Tensor; 3] {
     use crate::ops::AttentionPart;
     let r = q.rank();
@@ -167,7 +213,10 @@ pub(crate) fn fused_backward(
     let grad = |part, inputs: Vec<Tensor>, shape: &[usize]| {
         Tensor::pending(dev, Op::AttentionGrad { scale, part }, inputs, shape)
     };
-    let lse = grad(AttentionPart::Lse, vec![q.clone(), k.clone()], &[b * nq]);
+    let lse = match lse {
+        Some(l) => l.clone(),
+        None => grad(AttentionPart::Lse, vec![q.clone(), k.clone()], &[b, nq]),
+    };
     let ins = vec![q.clone(), k.clone(), v.clone(), g3, lse, delta];
     let dq = grad(AttentionPart::Q, ins.clone(), &[b, nq, d]);
     let kv = grad(AttentionPart::Kv, ins, &[2, b, nk, d]);
@@ -314,15 +363,28 @@ mod tests {
                 set_attention_backward(Some(true));
                 assert!(fused_backward_runs(&q, &k, &v), "{:?}", q.shape());
                 set_attention_backward(None);
-                let fused = fused_backward(&q, &k, &v, &o, &g, 0.3);
                 let composed = composed_backward(&q, &k, &v, &o, &g, 0.3, usize::MAX);
-                for (name, (f, c)) in ["dq", "dk", "dv"].iter().zip(fused.iter().zip(&composed)) {
-                    assert_eq!(f.shape(), c.shape());
-                    let (err, mag) = max_diff(f, c);
-                    assert!(
-                        err <= 2e-5 * mag.max(1.0),
-                        "{name} at b {b} h {h} nq {nq} nk {nk} d {d} (textures {tex}, 16 rows {rows16}): off by {err} (max {mag})"
-                    );
+                // The log-sum-exp from its own pass, and as the forward writes it (its output
+                // then matches the plain forward's).
+                let (o2, lse) = forward_with_lse(&q, &k, &v, 0.3);
+                let o2 = match q.rank() {
+                    4 => o2.permute(&[0, 2, 1, 3]),
+                    _ => o2,
+                };
+                let (err, mag) = max_diff(&o2, &o);
+                assert!(err <= 1e-6 * mag.max(1.0), "forward with lse: off by {err}");
+                for saved in [None, Some(&lse)] {
+                    let fused = fused_backward(&q, &k, &v, &o, &g, 0.3, saved);
+                    for (name, (f, c)) in ["dq", "dk", "dv"].iter().zip(fused.iter().zip(&composed))
+                    {
+                        assert_eq!(f.shape(), c.shape());
+                        let (err, mag) = max_diff(f, c);
+                        assert!(
+                            err <= 2e-5 * mag.max(1.0),
+                            "{name} at b {b} h {h} nq {nq} nk {nk} d {d} (textures {tex}, 16 rows {rows16}, lse saved {}): off by {err} (max {mag})",
+                            saved.is_some()
+                        );
+                    }
                 }
             }
         }

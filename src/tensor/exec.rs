@@ -253,7 +253,7 @@ fn encode(
         Op::Resample { axis, table } => {
             ops::resample::encode_resample(rec, *axis, table, &x[0], out)
         }
-        Op::Attention { scale } => ops::attention::encode(rec, *scale, x, out),
+        Op::Attention { scale, lse } => ops::attention::encode(rec, *scale, *lse, x, out),
         Op::AttentionGrad { scale, part } => {
             ops::attention::encode_backward(rec, *scale, *part, x, out)
         }

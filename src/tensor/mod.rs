@@ -63,6 +63,11 @@ pub fn grad_enabled() -> bool {
 
 /// Whether a node built now from `inputs` records a gradient (grad enabled and an input tracks
 /// one): what `Tensor::pending` decides, for builders that fuse only where nothing is recorded.
+/// Whether saved activations are being stored at half size (inside a `save_f16` region).
+pub(crate) fn saving_f16() -> bool {
+    SAVE_F16.with(|s| s.get())
+}
+
 pub(crate) fn records_grad<'a>(inputs: impl IntoIterator<Item = &'a Tensor>) -> bool {
     grad_enabled() && inputs.into_iter().any(Tensor::tracks_grad)
 }
