@@ -70,10 +70,6 @@ pub(crate) fn encode(
     // q, k and v through flat textures where the device reads them faster that way: each copied
     // from its buffer's start to the view's last element, so the offsets in `p` hold.
     let dev = &rec.device().clone();
-    let extent = |t: &Operand| {
-        let last: Vec<usize> = t.shape().iter().map(|&n| n - 1).collect();
-        t.layout().index(&last) + 1
-    };
     let operands: Vec<(&wgpu::Buffer, usize)> =
         xs.iter().zip(&bufs).map(|(t, b)| (b, extent(t))).collect();
     let (textures, reads) = match flat4_from_start(dev, &operands) {
@@ -93,6 +89,13 @@ pub(crate) fn encode(
         out,
         groups,
     )
+}
+
+/// Elements from the buffer's start to the last element `t` reads (what a texture copy from the
+/// start must cover).
+fn extent(t: &Operand) -> usize {
+    let last: Vec<usize> = t.shape().iter().map(|&n| n - 1).collect();
+    t.layout().index(&last) + 1
 }
 
 /// `p` followed by each of `xs`'s offset, batch, head and row strides in vec4s (q, k, v views
@@ -139,15 +142,17 @@ pub(crate) fn encode_backward(
     let nk = xs[1].dim(r - 2);
     let b: usize = q.shape()[..r - 2].iter().product();
     let heads = if r == 4 { q.dim(1) } else { 1 };
-    let rows = match part {
-        AttentionPart::Lse => 2,
-        _ => 3,
+    // The strided views (q, k, and v but for Lse), and the operands read as rows of vec4s,
+    // through textures where the device reads them so (those and dO).
+    let (strided, rows) = match part {
+        AttentionPart::Lse => (2, 2),
+        _ => (3, 4),
     };
     let mut p = row_operands(
         Params::default().u(b).u(nq).u(nk).f(scale).u(heads),
-        &xs[..rows],
+        &xs[..strided],
     );
-    for _ in rows..3 {
+    for _ in strided..3 {
         p = p.u(0).u(0).u(0).u(0);
     }
     // dO (compact) from its offset in vec4s.
@@ -183,17 +188,9 @@ pub(crate) fn encode_backward(
     if rn == 16 {
         defs.push(("R16", String::new()));
     }
-    let row_ops = match part {
-        AttentionPart::Lse => 2,
-        _ => 4,
-    };
     let bufs: Vec<wgpu::Buffer> = xs.iter().map(|t| t.buffer().clone()).collect();
-    let extent = |t: &Operand| {
-        let last: Vec<usize> = t.shape().iter().map(|&n| n - 1).collect();
-        t.layout().index(&last) + 1
-    };
     let dev = &rec.device().clone();
-    let operands: Vec<(&wgpu::Buffer, usize)> = xs[..row_ops]
+    let operands: Vec<(&wgpu::Buffer, usize)> = xs[..rows]
         .iter()
         .zip(&bufs)
         .map(|(t, b)| (b, extent(t)))
@@ -201,7 +198,7 @@ pub(crate) fn encode_backward(
     let (textures, reads) = match flat4_from_start(dev, &operands) {
         Some(textures) => {
             defs.push(("TEX", String::new()));
-            (textures, bufs[row_ops..].iter().collect())
+            (textures, bufs[rows..].iter().collect())
         }
         None => (vec![], bufs.iter().collect::<Vec<_>>()),
     };

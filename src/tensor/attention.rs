@@ -167,6 +167,11 @@ pub fn set_attention_backward(fused: Option<bool>) {
     BACKWARD_CHOICE.with(|c| c.set(fused));
 }
 
+/// Largest head dimension of the fused backward. A lane holds 16 (or 8) whole rows of two operands:
+/// 8 KiB at d = 64. At d = 128 (the M-DPT's 1024 channels over 8 heads) lavapipe ran the DINO-SD
+/// decoder's training step more than 6x slower than the composed form, so wider heads take that.
+const FUSED_BACKWARD_MAX_HEAD_DIM: usize = 64;
+
 /// Whether `backward` takes the fused kernels: the views the forward kernel reads in place, head
 /// dims it takes, subgroup clusters, and the choice of `set_attention_backward`.
 pub(crate) fn fused_backward_runs(q: &Tensor, k: &Tensor, v: &Tensor) -> bool {
@@ -181,7 +186,7 @@ pub(crate) fn fused_backward_runs(q: &Tensor, k: &Tensor, v: &Tensor) -> bool {
     });
     chosen
         && d % 4 == 0
-        && d <= MAX_FUSED_HEAD_DIM
+        && d <= FUSED_BACKWARD_MAX_HEAD_DIM
         && v.dim(r - 1) == d
         && k.dim(r - 2) > 0
         && [q, k, v].iter().all(|t| kernel_view(t))
