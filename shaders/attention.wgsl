@@ -80,16 +80,7 @@ const OWN: u32 = (D4 + 7u) / 8u;
 // Q * 2 * D4; the row sums l* stay per lane until the end. Reductions over a cluster are three
 // xor-shuffles (lanes 1, 2, 4 apart), which stay inside it; no lane returns early, so every
 // shuffle sees its whole cluster. The queries past the first 8 are the Q16 blocks.
-fn cmax(x: f32) -> f32 {
-    var y = max(x, subgroupShuffleXor(x, 1u));
-    y = max(y, subgroupShuffleXor(y, 2u));
-    return max(y, subgroupShuffleXor(y, 4u));
-}
-fn csum(x: f32) -> f32 {
-    var y = x + subgroupShuffleXor(x, 1u);
-    y = y + subgroupShuffleXor(y, 2u);
-    return y + subgroupShuffleXor(y, 4u);
-}
+#include "common/cluster.wgsl"
 
 #ifdef Q16
 #define QN 16u

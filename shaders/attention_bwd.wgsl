@@ -85,16 +85,7 @@ fn v_base(p: Params, z: u32) -> u32 { return p.v_off + (z / p.heads) * p.v_bs + 
 fn g_base(p: Params, z: u32) -> u32 { return p.g_off + z * p.nq * D4; }
 
 fn hsum(s: vec4<f32>) -> f32 { return s.x + s.y + s.z + s.w; }
-fn cmax(x: f32) -> f32 {
-    var y = max(x, subgroupShuffleXor(x, 1u));
-    y = max(y, subgroupShuffleXor(y, 2u));
-    return max(y, subgroupShuffleXor(y, 4u));
-}
-fn csum(x: f32) -> f32 {
-    var y = x + subgroupShuffleXor(x, 1u);
-    y = y + subgroupShuffleXor(y, 2u);
-    return y + subgroupShuffleXor(y, 4u);
-}
+#include "common/cluster.wgsl"
 
 #ifdef LSE
 // A cluster per RN queries: lane c takes key j0 + c of each block of 8 and dots it with the RN

@@ -26,6 +26,20 @@ fn step(params: &[Tensor], x: &Tensor) -> f32 {
     loss.item().unwrap()
 }
 
+/// The 6 layers' weights [32, 32] and biases [32] of `step`, trainable, from seeds `seed`...
+fn mlp_params(dev: &dino_sd::Device, seed: u64) -> Vec<Tensor> {
+    (0..12)
+        .map(|i| {
+            let shape: &[usize] = if i % 2 == 0 { &[32, 32] } else { &[32] };
+            upload(
+                dev,
+                &Host::new(&rand_vec(seed + i, shape.iter().product()), shape).map(|v| v * 0.2),
+            )
+            .requires_grad()
+        })
+        .collect()
+}
+
 /// The flatness tests measure the shared pool one at a time.
 static MEASURING: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
@@ -33,16 +47,7 @@ static MEASURING: std::sync::Mutex<()> = std::sync::Mutex::new(());
 fn pool_memory_is_flat_over_100_iterations() {
     let Some(dev) = dev() else { return };
     let _one = MEASURING.lock().unwrap_or_else(|e| e.into_inner());
-    let params: Vec<Tensor> = (0..12)
-        .map(|i| {
-            let shape: &[usize] = if i % 2 == 0 { &[32, 32] } else { &[32] };
-            upload(
-                dev,
-                &Host::new(&rand_vec(i, shape.iter().product()), shape).map(|v| v * 0.2),
-            )
-            .requires_grad()
-        })
-        .collect();
+    let params = mlp_params(dev, 0);
     let x = upload(dev, &Host::new(&rand_vec(99, 20 * 32), &[20, 32]));
     let mut after_warmup = None;
     let mut pipelines = 0;
@@ -87,16 +92,7 @@ fn pool_memory_is_flat_over_100_iterations() {
 fn bind_groups_are_reused_and_start_over_after_a_trim() {
     let Some(dev) = dev() else { return };
     let _one = MEASURING.lock().unwrap_or_else(|e| e.into_inner());
-    let params: Vec<Tensor> = (0..12)
-        .map(|i| {
-            let shape: &[usize] = if i % 2 == 0 { &[32, 32] } else { &[32] };
-            upload(
-                dev,
-                &Host::new(&rand_vec(40 + i, shape.iter().product()), shape).map(|v| v * 0.2),
-            )
-            .requires_grad()
-        })
-        .collect();
+    let params = mlp_params(dev, 40);
     let x = upload(dev, &Host::new(&rand_vec(98, 20 * 32), &[20, 32]));
     let first = step(&params, &x);
     let second = step(&params, &x);

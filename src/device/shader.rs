@@ -19,6 +19,10 @@ pub const SOURCES: &[(&str, &str)] = &[
         include_str!("../../shaders/common/epilogue.wgsl"),
     ),
     (
+        "common/cluster.wgsl",
+        include_str!("../../shaders/common/cluster.wgsl"),
+    ),
+    (
         "elementwise.wgsl",
         include_str!("../../shaders/elementwise.wgsl"),
     ),

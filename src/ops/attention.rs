@@ -27,12 +27,14 @@ pub(crate) fn encode(
     xs: &[Operand],
     out: &wgpu::Buffer,
 ) -> Result<()> {
-    let q = &xs[0];
-    let r = q.rank();
-    let (nq, d) = (q.dim(r - 2), q.dim(r - 1));
-    let nk = xs[1].dim(r - 2);
-    let b: usize = q.shape()[..r - 2].iter().product();
-    let heads = if r == 4 { q.dim(1) } else { 1 };
+    let Dims {
+        r,
+        b,
+        heads,
+        nq,
+        nk,
+        d,
+    } = Dims::of(xs);
     let mut p = row_operands(Params::default().u(b).u(nq).u(nk).f(scale).u(heads), xs);
     // The output's batch, head and row strides in vec4s.
     let d4 = d / 4;
@@ -91,6 +93,32 @@ pub(crate) fn encode(
     )
 }
 
+/// The sizes of an attention node's q [z, Nq, d] or [b, h, Nq, d] and k: rank, batch entries
+/// (z, or b x h), heads, queries, keys and head dim.
+struct Dims {
+    r: usize,
+    b: usize,
+    heads: usize,
+    nq: usize,
+    nk: usize,
+    d: usize,
+}
+
+impl Dims {
+    fn of(xs: &[Operand]) -> Dims {
+        let q = &xs[0];
+        let r = q.rank();
+        Dims {
+            r,
+            b: q.shape()[..r - 2].iter().product(),
+            heads: if r == 4 { q.dim(1) } else { 1 },
+            nq: q.dim(r - 2),
+            nk: xs[1].dim(r - 2),
+            d: q.dim(r - 1),
+        }
+    }
+}
+
 /// Elements from the buffer's start to the last element `t` reads (what a texture copy from the
 /// start must cover).
 fn extent(t: &Operand) -> usize {
@@ -136,12 +164,14 @@ pub(crate) fn encode_backward(
     xs: &[Operand],
     out: &wgpu::Buffer,
 ) -> Result<()> {
-    let q = &xs[0];
-    let r = q.rank();
-    let (nq, d) = (q.dim(r - 2), q.dim(r - 1));
-    let nk = xs[1].dim(r - 2);
-    let b: usize = q.shape()[..r - 2].iter().product();
-    let heads = if r == 4 { q.dim(1) } else { 1 };
+    let Dims {
+        b,
+        heads,
+        nq,
+        nk,
+        d,
+        ..
+    } = Dims::of(xs);
     // The strided views (q, k, and v but for Lse), and the operands read as rows of vec4s,
     // through textures where the device reads them so (those and dO).
     let (strided, rows) = match part {
