@@ -4,59 +4,15 @@
 // z % heads (heads of a fused qkv projection read in place); the output is written with its own
 // strides ([B, Nq, d], or [b, Nq, heads, d] for the output projection).
 // o = softmax(scale q k^T) v; with SG (subgroups of 8 to 64 lanes) each cluster of 8 lanes shares
-// its K and V loads among 8 or 16 queries through subgroup shuffles (see below).
-// The backward pass: attention_bwd.wgsl (FlashAttention-2), or products on the matmul kernels
-// (tensor::attention::backward). With LSE (SG only) the kernel also writes each query's
-// log-sum-exp m + log(l) after the output, for the backward pass.
+// its K and V loads among 16 queries through subgroup shuffles (see below). These are the kernel
+// shapes of CPU adapters, where a lane's arrays live in memory anyway; GPUs take
+// attention_tiles.wgsl, whose registers stay bounded. The backward pass: attention_bwd.wgsl
+// (FlashAttention-2), or products on the matmul kernels (tensor::attention::backward). With LSE
+// (SG only) the kernel also writes each query's log-sum-exp m + log(l) after the output, for the
+// backward pass.
 #include "common/index.wgsl"
 
-struct Params {
-    b: u32,
-    nq: u32,
-    nk: u32,
-    scale: f32,
-    heads: u32,
-    // Per operand, in vec4s: offset, batch stride, head stride, row stride.
-    q_off: u32, q_bs: u32, q_hs: u32, q_rs: u32,
-    k_off: u32, k_bs: u32, k_hs: u32, k_rs: u32,
-    v_off: u32, v_bs: u32, v_hs: u32, v_rs: u32,
-    o_bs: u32, o_hs: u32, o_rs: u32,
-    // LSE: where the log-sum-exp of each query goes, in vec4s of the output buffer: the region's
-    // start and the vec4s per batch entry (queries padded to a multiple of 16).
-    lse_off: u32, lse_rs: u32,
-}
-@group(0) @binding(0) var<storage, read> params: Params;
-#ifdef TEX
-// TEX: q, k and v (from their buffers' start, so the offsets hold) were copied into rgba32float
-// array textures in the flat layout of device::TexLayout::Flat4 (vec4 i at (i % 16,
-// (i / 16) % 16384, layer i / 2^18)): on lavapipe a texel fetch is a SIMD gather where a storage
-// load at per-lane addresses loops over the lanes.
-@group(0) @binding(1) var tq: texture_2d_array<f32>;
-@group(0) @binding(2) var tk: texture_2d_array<f32>;
-@group(0) @binding(3) var tv: texture_2d_array<f32>;
-
-fn ql(i: u32) -> vec4<f32> { return textureLoad(tq, vec2<u32>(i & 15u, (i >> 4u) & 16383u), i >> 18u, 0); }
-fn kl(i: u32) -> vec4<f32> { return textureLoad(tk, vec2<u32>(i & 15u, (i >> 4u) & 16383u), i >> 18u, 0); }
-fn vl(i: u32) -> vec4<f32> { return textureLoad(tv, vec2<u32>(i & 15u, (i >> 4u) & 16383u), i >> 18u, 0); }
-#else
-@group(0) @binding(1) var<storage, read> q: array<vec4<f32>>;
-@group(0) @binding(2) var<storage, read> k: array<vec4<f32>>;
-@group(0) @binding(3) var<storage, read> v: array<vec4<f32>>;
-
-fn ql(i: u32) -> vec4<f32> { return q[i]; }
-fn kl(i: u32) -> vec4<f32> { return k[i]; }
-fn vl(i: u32) -> vec4<f32> { return v[i]; }
-#endif
-
-const NEG: f32 = -3.0e38;
-
-@group(0) @binding(4) var<storage, read_write> o: array<vec4<f32>>;   // (B, Nq, d)
-
-fn q_base(p: Params, z: u32) -> u32 { return p.q_off + (z / p.heads) * p.q_bs + (z % p.heads) * p.q_hs; }
-fn k_base(p: Params, z: u32) -> u32 { return p.k_off + (z / p.heads) * p.k_bs + (z % p.heads) * p.k_hs; }
-fn v_base(p: Params, z: u32) -> u32 { return p.v_off + (z / p.heads) * p.v_bs + (z % p.heads) * p.v_hs; }
-
-fn o_base(p: Params, z: u32) -> u32 { return (z / p.heads) * p.o_bs + (z % p.heads) * p.o_hs; }
+#include "common/attention_fwd_io.wgsl"
 
 fn dot_row(x: array<vec4<f32>, D4>, base: u32) -> f32 {
     var s = vec4<f32>(0.0);
@@ -69,24 +25,20 @@ const OWN: u32 = (D4 + 7u) / 8u;
 
 // SG: subgroups of 8 to 64 lanes, seen as clusters of 8 lanes: a lane is lane c = `sid` of the
 // cluster that starts at subgroup lane `cb`. A 64-invocation workgroup holds 8 clusters, each for
-// Q queries (16 on CPU adapters with Q16, where each K and V load then serves twice the queries;
-// 8 on GPUs, for twice the clusters in flight); cluster k is invocations 8k .. 8k + 7 (subgroups
+// QN = 16 queries (each K and V load serves all 16); cluster k is invocations 8k .. 8k + 7 (subgroups
 // take consecutive invocations, as the convolutions' SGW also assumes). Scores: lane c takes key
-// j0 + c of each block of 8 keys and dots it with all Q query rows (held pre-shuffled in qb*): the
+// j0 + c of each block of 8 keys and dots it with all QN query rows (held pre-shuffled in qb*): the
 // key's D4 vec4s are loaded first, then each query's dot is one chain of FMAs (on lavapipe
 // interleaved accumulators spill, a load and a store per FMA). Values: lane c owns the output
 // vec4s c, c + 8, .. (OWN = ceil(D4 / 8) of them) and reads the 8 probabilities of each key by
 // shuffles within its cluster. A lane loads D4 + 8 * OWN vec4 per block of 8 keys instead of
-// Q * 2 * D4; the row sums l* stay per lane until the end. Reductions over a cluster are three
+// QN * 2 * D4; the row sums l* stay per lane until the end. Reductions over a cluster are three
 // xor-shuffles (lanes 1, 2, 4 apart), which stay inside it; no lane returns early, so every
-// shuffle sees its whole cluster. The queries past the first 8 are the Q16 blocks.
+// shuffle sees its whole cluster. Queries 8 - 15 of a cluster are the second half of each
+// block below (qrow1, qb8 - qb15, acc8 - acc15).
 #include "common/cluster.wgsl"
 
-#ifdef Q16
 #define QN 16u
-#else
-#define QN 8u
-#endif
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32, @builtin(subgroup_invocation_id) lane: u32) {
     let p = params;
@@ -105,7 +57,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var qb5: array<vec4<f32>, D4>;
     var qb6: array<vec4<f32>, D4>;
     var qb7: array<vec4<f32>, D4>;
-#ifdef Q16
     var qb8: array<vec4<f32>, D4>;
     var qb9: array<vec4<f32>, D4>;
     var qb10: array<vec4<f32>, D4>;
@@ -114,19 +65,16 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var qb13: array<vec4<f32>, D4>;
     var qb14: array<vec4<f32>, D4>;
     var qb15: array<vec4<f32>, D4>;
-#endif
     let qrow0 = q_base(p, z) + min(i0 + 0u + sid, p.nq - 1u) * p.q_rs;
     for (var e = 0u; e < D4; e++) { qr[e] = ql(qrow0 + e) * p.scale; }
     for (var e = 0u; e < D4; e++) {
         qb0[e] = subgroupShuffle(qr[e], cb + 0u); qb1[e] = subgroupShuffle(qr[e], cb + 1u); qb2[e] = subgroupShuffle(qr[e], cb + 2u); qb3[e] = subgroupShuffle(qr[e], cb + 3u); qb4[e] = subgroupShuffle(qr[e], cb + 4u); qb5[e] = subgroupShuffle(qr[e], cb + 5u); qb6[e] = subgroupShuffle(qr[e], cb + 6u); qb7[e] = subgroupShuffle(qr[e], cb + 7u);
     }
-#ifdef Q16
     let qrow1 = q_base(p, z) + min(i0 + 8u + sid, p.nq - 1u) * p.q_rs;
     for (var e = 0u; e < D4; e++) { qr[e] = ql(qrow1 + e) * p.scale; }
     for (var e = 0u; e < D4; e++) {
         qb8[e] = subgroupShuffle(qr[e], cb + 0u); qb9[e] = subgroupShuffle(qr[e], cb + 1u); qb10[e] = subgroupShuffle(qr[e], cb + 2u); qb11[e] = subgroupShuffle(qr[e], cb + 3u); qb12[e] = subgroupShuffle(qr[e], cb + 4u); qb13[e] = subgroupShuffle(qr[e], cb + 5u); qb14[e] = subgroupShuffle(qr[e], cb + 6u); qb15[e] = subgroupShuffle(qr[e], cb + 7u);
     }
-#endif
     var acc0: array<vec4<f32>, OWN>; var m0 = NEG; var l0 = 0.0;
     var acc1: array<vec4<f32>, OWN>; var m1 = NEG; var l1 = 0.0;
     var acc2: array<vec4<f32>, OWN>; var m2 = NEG; var l2 = 0.0;
@@ -135,7 +83,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var acc5: array<vec4<f32>, OWN>; var m5 = NEG; var l5 = 0.0;
     var acc6: array<vec4<f32>, OWN>; var m6 = NEG; var l6 = 0.0;
     var acc7: array<vec4<f32>, OWN>; var m7 = NEG; var l7 = 0.0;
-#ifdef Q16
     var acc8: array<vec4<f32>, OWN>; var m8 = NEG; var l8 = 0.0;
     var acc9: array<vec4<f32>, OWN>; var m9 = NEG; var l9 = 0.0;
     var acc10: array<vec4<f32>, OWN>; var m10 = NEG; var l10 = 0.0;
@@ -144,7 +91,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var acc13: array<vec4<f32>, OWN>; var m13 = NEG; var l13 = 0.0;
     var acc14: array<vec4<f32>, OWN>; var m14 = NEG; var l14 = 0.0;
     var acc15: array<vec4<f32>, OWN>; var m15 = NEG; var l15 = 0.0;
-#endif
     let kb = k_base(p, z);
     let vb = v_base(p, z);
     var kr: array<vec4<f32>, D4>;
@@ -176,7 +122,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         var s7 = vec4<f32>(0.0); for (var e = 0u; e < D4; e++) { s7 = fma(qb7[e], kr[e], s7); }
         let mn7 = max(m7, cmax(select(NEG, s7.x + s7.y + s7.z + s7.w, valid)));
         let p7 = select(0.0, exp(s7.x + s7.y + s7.z + s7.w - mn7), valid); let c7 = exp(m7 - mn7); l7 = l7 * c7 + p7; m7 = mn7;
-#ifdef Q16
         var s8 = vec4<f32>(0.0); for (var e = 0u; e < D4; e++) { s8 = fma(qb8[e], kr[e], s8); }
         let mn8 = max(m8, cmax(select(NEG, s8.x + s8.y + s8.z + s8.w, valid)));
         let p8 = select(0.0, exp(s8.x + s8.y + s8.z + s8.w - mn8), valid); let c8 = exp(m8 - mn8); l8 = l8 * c8 + p8; m8 = mn8;
@@ -201,12 +146,9 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         var s15 = vec4<f32>(0.0); for (var e = 0u; e < D4; e++) { s15 = fma(qb15[e], kr[e], s15); }
         let mn15 = max(m15, cmax(select(NEG, s15.x + s15.y + s15.z + s15.w, valid)));
         let p15 = select(0.0, exp(s15.x + s15.y + s15.z + s15.w - mn15), valid); let c15 = exp(m15 - mn15); l15 = l15 * c15 + p15; m15 = mn15;
-#endif
         for (var t = 0u; t < OWN; t++) {
             acc0[t] *= c0; acc1[t] *= c1; acc2[t] *= c2; acc3[t] *= c3; acc4[t] *= c4; acc5[t] *= c5; acc6[t] *= c6; acc7[t] *= c7;
-#ifdef Q16
             acc8[t] *= c8; acc9[t] *= c9; acc10[t] *= c10; acc11[t] *= c11; acc12[t] *= c12; acc13[t] *= c13; acc14[t] *= c14; acc15[t] *= c15;
-#endif
         }
         let p0_0 = subgroupShuffle(p0, cb + 0u); let p1_0 = subgroupShuffle(p1, cb + 0u); let p2_0 = subgroupShuffle(p2, cb + 0u); let p3_0 = subgroupShuffle(p3, cb + 0u); let p4_0 = subgroupShuffle(p4, cb + 0u); let p5_0 = subgroupShuffle(p5, cb + 0u); let p6_0 = subgroupShuffle(p6, cb + 0u); let p7_0 = subgroupShuffle(p7, cb + 0u);
         let p0_1 = subgroupShuffle(p0, cb + 1u); let p1_1 = subgroupShuffle(p1, cb + 1u); let p2_1 = subgroupShuffle(p2, cb + 1u); let p3_1 = subgroupShuffle(p3, cb + 1u); let p4_1 = subgroupShuffle(p4, cb + 1u); let p5_1 = subgroupShuffle(p5, cb + 1u); let p6_1 = subgroupShuffle(p6, cb + 1u); let p7_1 = subgroupShuffle(p7, cb + 1u);
@@ -216,7 +158,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let p0_5 = subgroupShuffle(p0, cb + 5u); let p1_5 = subgroupShuffle(p1, cb + 5u); let p2_5 = subgroupShuffle(p2, cb + 5u); let p3_5 = subgroupShuffle(p3, cb + 5u); let p4_5 = subgroupShuffle(p4, cb + 5u); let p5_5 = subgroupShuffle(p5, cb + 5u); let p6_5 = subgroupShuffle(p6, cb + 5u); let p7_5 = subgroupShuffle(p7, cb + 5u);
         let p0_6 = subgroupShuffle(p0, cb + 6u); let p1_6 = subgroupShuffle(p1, cb + 6u); let p2_6 = subgroupShuffle(p2, cb + 6u); let p3_6 = subgroupShuffle(p3, cb + 6u); let p4_6 = subgroupShuffle(p4, cb + 6u); let p5_6 = subgroupShuffle(p5, cb + 6u); let p6_6 = subgroupShuffle(p6, cb + 6u); let p7_6 = subgroupShuffle(p7, cb + 6u);
         let p0_7 = subgroupShuffle(p0, cb + 7u); let p1_7 = subgroupShuffle(p1, cb + 7u); let p2_7 = subgroupShuffle(p2, cb + 7u); let p3_7 = subgroupShuffle(p3, cb + 7u); let p4_7 = subgroupShuffle(p4, cb + 7u); let p5_7 = subgroupShuffle(p5, cb + 7u); let p6_7 = subgroupShuffle(p6, cb + 7u); let p7_7 = subgroupShuffle(p7, cb + 7u);
-#ifdef Q16
         let p8_0 = subgroupShuffle(p8, cb + 0u); let p9_0 = subgroupShuffle(p9, cb + 0u); let p10_0 = subgroupShuffle(p10, cb + 0u); let p11_0 = subgroupShuffle(p11, cb + 0u); let p12_0 = subgroupShuffle(p12, cb + 0u); let p13_0 = subgroupShuffle(p13, cb + 0u); let p14_0 = subgroupShuffle(p14, cb + 0u); let p15_0 = subgroupShuffle(p15, cb + 0u);
         let p8_1 = subgroupShuffle(p8, cb + 1u); let p9_1 = subgroupShuffle(p9, cb + 1u); let p10_1 = subgroupShuffle(p10, cb + 1u); let p11_1 = subgroupShuffle(p11, cb + 1u); let p12_1 = subgroupShuffle(p12, cb + 1u); let p13_1 = subgroupShuffle(p13, cb + 1u); let p14_1 = subgroupShuffle(p14, cb + 1u); let p15_1 = subgroupShuffle(p15, cb + 1u);
         let p8_2 = subgroupShuffle(p8, cb + 2u); let p9_2 = subgroupShuffle(p9, cb + 2u); let p10_2 = subgroupShuffle(p10, cb + 2u); let p11_2 = subgroupShuffle(p11, cb + 2u); let p12_2 = subgroupShuffle(p12, cb + 2u); let p13_2 = subgroupShuffle(p13, cb + 2u); let p14_2 = subgroupShuffle(p14, cb + 2u); let p15_2 = subgroupShuffle(p15, cb + 2u);
@@ -225,7 +166,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let p8_5 = subgroupShuffle(p8, cb + 5u); let p9_5 = subgroupShuffle(p9, cb + 5u); let p10_5 = subgroupShuffle(p10, cb + 5u); let p11_5 = subgroupShuffle(p11, cb + 5u); let p12_5 = subgroupShuffle(p12, cb + 5u); let p13_5 = subgroupShuffle(p13, cb + 5u); let p14_5 = subgroupShuffle(p14, cb + 5u); let p15_5 = subgroupShuffle(p15, cb + 5u);
         let p8_6 = subgroupShuffle(p8, cb + 6u); let p9_6 = subgroupShuffle(p9, cb + 6u); let p10_6 = subgroupShuffle(p10, cb + 6u); let p11_6 = subgroupShuffle(p11, cb + 6u); let p12_6 = subgroupShuffle(p12, cb + 6u); let p13_6 = subgroupShuffle(p13, cb + 6u); let p14_6 = subgroupShuffle(p14, cb + 6u); let p15_6 = subgroupShuffle(p15, cb + 6u);
         let p8_7 = subgroupShuffle(p8, cb + 7u); let p9_7 = subgroupShuffle(p9, cb + 7u); let p10_7 = subgroupShuffle(p10, cb + 7u); let p11_7 = subgroupShuffle(p11, cb + 7u); let p12_7 = subgroupShuffle(p12, cb + 7u); let p13_7 = subgroupShuffle(p13, cb + 7u); let p14_7 = subgroupShuffle(p14, cb + 7u); let p15_7 = subgroupShuffle(p15, cb + 7u);
-#endif
         for (var t = 0u; t < OWN; t++) {
             let ev = min(sid + 8u * t, D4 - 1u);
             let v0 = vl(vb + min(j0 + 0u, p.nk - 1u) * p.v_rs + ev);
@@ -244,7 +184,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
             acc5[t] = fma(vec4<f32>(p5_0), v0, fma(vec4<f32>(p5_1), v1, fma(vec4<f32>(p5_2), v2, fma(vec4<f32>(p5_3), v3, fma(vec4<f32>(p5_4), v4, fma(vec4<f32>(p5_5), v5, fma(vec4<f32>(p5_6), v6, fma(vec4<f32>(p5_7), v7, acc5[t]))))))));
             acc6[t] = fma(vec4<f32>(p6_0), v0, fma(vec4<f32>(p6_1), v1, fma(vec4<f32>(p6_2), v2, fma(vec4<f32>(p6_3), v3, fma(vec4<f32>(p6_4), v4, fma(vec4<f32>(p6_5), v5, fma(vec4<f32>(p6_6), v6, fma(vec4<f32>(p6_7), v7, acc6[t]))))))));
             acc7[t] = fma(vec4<f32>(p7_0), v0, fma(vec4<f32>(p7_1), v1, fma(vec4<f32>(p7_2), v2, fma(vec4<f32>(p7_3), v3, fma(vec4<f32>(p7_4), v4, fma(vec4<f32>(p7_5), v5, fma(vec4<f32>(p7_6), v6, fma(vec4<f32>(p7_7), v7, acc7[t]))))))));
-#ifdef Q16
             acc8[t] = fma(vec4<f32>(p8_0), v0, fma(vec4<f32>(p8_1), v1, fma(vec4<f32>(p8_2), v2, fma(vec4<f32>(p8_3), v3, fma(vec4<f32>(p8_4), v4, fma(vec4<f32>(p8_5), v5, fma(vec4<f32>(p8_6), v6, fma(vec4<f32>(p8_7), v7, acc8[t]))))))));
             acc9[t] = fma(vec4<f32>(p9_0), v0, fma(vec4<f32>(p9_1), v1, fma(vec4<f32>(p9_2), v2, fma(vec4<f32>(p9_3), v3, fma(vec4<f32>(p9_4), v4, fma(vec4<f32>(p9_5), v5, fma(vec4<f32>(p9_6), v6, fma(vec4<f32>(p9_7), v7, acc9[t]))))))));
             acc10[t] = fma(vec4<f32>(p10_0), v0, fma(vec4<f32>(p10_1), v1, fma(vec4<f32>(p10_2), v2, fma(vec4<f32>(p10_3), v3, fma(vec4<f32>(p10_4), v4, fma(vec4<f32>(p10_5), v5, fma(vec4<f32>(p10_6), v6, fma(vec4<f32>(p10_7), v7, acc10[t]))))))));
@@ -253,7 +192,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
             acc13[t] = fma(vec4<f32>(p13_0), v0, fma(vec4<f32>(p13_1), v1, fma(vec4<f32>(p13_2), v2, fma(vec4<f32>(p13_3), v3, fma(vec4<f32>(p13_4), v4, fma(vec4<f32>(p13_5), v5, fma(vec4<f32>(p13_6), v6, fma(vec4<f32>(p13_7), v7, acc13[t]))))))));
             acc14[t] = fma(vec4<f32>(p14_0), v0, fma(vec4<f32>(p14_1), v1, fma(vec4<f32>(p14_2), v2, fma(vec4<f32>(p14_3), v3, fma(vec4<f32>(p14_4), v4, fma(vec4<f32>(p14_5), v5, fma(vec4<f32>(p14_6), v6, fma(vec4<f32>(p14_7), v7, acc14[t]))))))));
             acc15[t] = fma(vec4<f32>(p15_0), v0, fma(vec4<f32>(p15_1), v1, fma(vec4<f32>(p15_2), v2, fma(vec4<f32>(p15_3), v3, fma(vec4<f32>(p15_4), v4, fma(vec4<f32>(p15_5), v5, fma(vec4<f32>(p15_6), v6, fma(vec4<f32>(p15_7), v7, acc15[t]))))))));
-#endif
         }
     }
     let inv0 = 1.0 / csum(l0);
@@ -264,7 +202,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let inv5 = 1.0 / csum(l5);
     let inv6 = 1.0 / csum(l6);
     let inv7 = 1.0 / csum(l7);
-#ifdef Q16
     let inv8 = 1.0 / csum(l8);
     let inv9 = 1.0 / csum(l9);
     let inv10 = 1.0 / csum(l10);
@@ -273,17 +210,14 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let inv13 = 1.0 / csum(l13);
     let inv14 = 1.0 / csum(l14);
     let inv15 = 1.0 / csum(l15);
-#endif
 #ifdef LSE
     // Every lane holds the cluster's sums; lane t writes the log-sum-exps of queries 4t .. 4t + 3
     // (the region is padded to whole vec4s per batch entry, so a cluster writes only its own).
     let lse_at = p.lse_off + z * p.lse_rs + i0 / 4u + sid;
     var lse4 = vec4<f32>(m0 - log(inv0), m1 - log(inv1), m2 - log(inv2), m3 - log(inv3));
     if (sid == 1u) { lse4 = vec4<f32>(m4 - log(inv4), m5 - log(inv5), m6 - log(inv6), m7 - log(inv7)); }
-#ifdef Q16
     if (sid == 2u) { lse4 = vec4<f32>(m8 - log(inv8), m9 - log(inv9), m10 - log(inv10), m11 - log(inv11)); }
     if (sid == 3u) { lse4 = vec4<f32>(m12 - log(inv12), m13 - log(inv13), m14 - log(inv14), m15 - log(inv15)); }
-#endif
     if (sid < QN / 4u && g < p.b * blocks) { o[lse_at] = lse4; }
 #endif
     let orow = o_base(p, z) + i0 * p.o_rs;
@@ -298,7 +232,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
             if (i0 + 5u < p.nq) { o[orow + 5u * p.o_rs + e] = acc5[t] * inv5; }
             if (i0 + 6u < p.nq) { o[orow + 6u * p.o_rs + e] = acc6[t] * inv6; }
             if (i0 + 7u < p.nq) { o[orow + 7u * p.o_rs + e] = acc7[t] * inv7; }
-#ifdef Q16
             if (i0 + 8u < p.nq) { o[orow + 8u * p.o_rs + e] = acc8[t] * inv8; }
             if (i0 + 9u < p.nq) { o[orow + 9u * p.o_rs + e] = acc9[t] * inv9; }
             if (i0 + 10u < p.nq) { o[orow + 10u * p.o_rs + e] = acc10[t] * inv10; }
@@ -307,7 +240,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
             if (i0 + 13u < p.nq) { o[orow + 13u * p.o_rs + e] = acc13[t] * inv13; }
             if (i0 + 14u < p.nq) { o[orow + 14u * p.o_rs + e] = acc14[t] * inv14; }
             if (i0 + 15u < p.nq) { o[orow + 15u * p.o_rs + e] = acc15[t] * inv15; }
-#endif
         }
     }
 }

@@ -3,8 +3,8 @@
 // forward's log-sum-exp lse = log(sum_j exp(s_ij)), P = exp(s - lse), dP = dO v^T,
 // delta = rowsum(dO * o) and dS = P * (dP - delta):
 //   LSE:     lse per query (the scores once more, with an online max);
-//   GRAD_Q:  dq = scale dS k, a cluster per 8 queries walking the keys in blocks of 8;
-//   GRAD_KV: dv = P^T dO and dk = scale dS^T q, a cluster per 8 keys walking the queries.
+//   GRAD_Q:  dq = scale dS k, a cluster per 16 queries walking the keys in blocks of 8;
+//   GRAD_KV: dv = P^T dO and dk = scale dS^T q, a cluster per 16 keys walking the queries.
 // No score tile is stored. q, k, v (B, N, d) are strided views with contiguous rows, batch
 // z = (zb, zh) as in attention.wgsl; g = dO (B, Nq, d) and delta (B, Nq) are compact, lse (B, Nq)
 // has rows lse_rs apart from lse_off (the forward writes it after its output). Out:
@@ -15,74 +15,15 @@
 // shuffles within the cluster): on lavapipe a lane's arrays live in memory, so an accumulator
 // updated once per step costs a load and a store per FMA. Lane c of a cluster owns the output
 // vec4s c, c + 8, .. (OWN = ceil(D4 / 8)). No lane returns early, so every shuffle sees its whole
-// cluster.
+// cluster. These are the kernel shapes of CPU adapters; GPUs take attention_tiles.wgsl, whose
+// registers stay bounded.
 #include "common/index.wgsl"
 
-struct Params {
-    b: u32,
-    nq: u32,
-    nk: u32,
-    scale: f32,
-    heads: u32,
-    // Per operand, in vec4s: offset, batch stride, head stride, row stride.
-    q_off: u32, q_bs: u32, q_hs: u32, q_rs: u32,
-    k_off: u32, k_bs: u32, k_hs: u32, k_rs: u32,
-    v_off: u32, v_bs: u32, v_hs: u32, v_rs: u32,
-    g_off: u32,
-    // lse: its offset and row stride in floats (the forward's padded region, or compact).
-    lse_off: u32, lse_rs: u32,
-}
-@group(0) @binding(0) var<storage, read> params: Params;
-// LSE binds q and k (1, 2) and its output (3); GRAD_Q and GRAD_KV bind q, k, v, g (1 - 4), lse (5),
-// delta (6) and their output (7).
-#ifdef TEX
-// TEX: the row operands (from their buffers' start, so the offsets hold) copied into rgba32float
-// array textures in the flat layout of device::TexLayout::Flat4, as attention.wgsl reads them.
-@group(0) @binding(1) var tq: texture_2d_array<f32>;
-@group(0) @binding(2) var tk: texture_2d_array<f32>;
-fn ql(i: u32) -> vec4<f32> { return textureLoad(tq, vec2<u32>(i & 15u, (i >> 4u) & 16383u), i >> 18u, 0); }
-fn kl(i: u32) -> vec4<f32> { return textureLoad(tk, vec2<u32>(i & 15u, (i >> 4u) & 16383u), i >> 18u, 0); }
-#ifndef LSE
-@group(0) @binding(3) var tv: texture_2d_array<f32>;
-@group(0) @binding(4) var tg: texture_2d_array<f32>;
-fn vl(i: u32) -> vec4<f32> { return textureLoad(tv, vec2<u32>(i & 15u, (i >> 4u) & 16383u), i >> 18u, 0); }
-fn gl(i: u32) -> vec4<f32> { return textureLoad(tg, vec2<u32>(i & 15u, (i >> 4u) & 16383u), i >> 18u, 0); }
-#endif
-#else
-@group(0) @binding(1) var<storage, read> q: array<vec4<f32>>;
-@group(0) @binding(2) var<storage, read> k: array<vec4<f32>>;
-fn ql(i: u32) -> vec4<f32> { return q[i]; }
-fn kl(i: u32) -> vec4<f32> { return k[i]; }
-#ifndef LSE
-@group(0) @binding(3) var<storage, read> v: array<vec4<f32>>;
-@group(0) @binding(4) var<storage, read> g: array<vec4<f32>>;
-fn vl(i: u32) -> vec4<f32> { return v[i]; }
-fn gl(i: u32) -> vec4<f32> { return g[i]; }
-#endif
-#endif
-#ifdef LSE
-@group(0) @binding(3) var<storage, read_write> out: array<f32>;
-#else
-@group(0) @binding(5) var<storage, read> lse: array<f32>;
-@group(0) @binding(6) var<storage, read> delta: array<f32>;
-@group(0) @binding(7) var<storage, read_write> out: array<vec4<f32>>;
-#endif
-
-const NEG: f32 = -3.0e38;
-// R16: a cluster takes 16 rows (queries for LSE and GRAD_Q, keys for GRAD_KV) instead of 8, so
-// each row the walk loads serves twice as many (CPU adapters, where the rows live in memory
-// anyway); rows 8 - 15 are the R16 blocks below.
-#ifdef R16
+#include "common/attention_bwd_io.wgsl"
+// A cluster takes RN = 16 rows (queries for LSE and GRAD_Q, keys for GRAD_KV), so each row the
+// walk loads serves 16; rows 8 - 15 are the second half of each block below.
 #define RN 16u
-#else
-#define RN 8u
-#endif
 const OWN: u32 = (D4 + 7u) / 8u;
-
-fn q_base(p: Params, z: u32) -> u32 { return p.q_off + (z / p.heads) * p.q_bs + (z % p.heads) * p.q_hs; }
-fn k_base(p: Params, z: u32) -> u32 { return p.k_off + (z / p.heads) * p.k_bs + (z % p.heads) * p.k_hs; }
-fn v_base(p: Params, z: u32) -> u32 { return p.v_off + (z / p.heads) * p.v_bs + (z % p.heads) * p.v_hs; }
-fn g_base(p: Params, z: u32) -> u32 { return p.g_off + z * p.nq * D4; }
 
 fn hsum(s: vec4<f32>) -> f32 { return s.x + s.y + s.z + s.w; }
 #include "common/cluster.wgsl"
@@ -109,7 +50,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var qb5: array<vec4<f32>, D4>;
     var qb6: array<vec4<f32>, D4>;
     var qb7: array<vec4<f32>, D4>;
-#ifdef R16
     var qb8: array<vec4<f32>, D4>;
     var qb9: array<vec4<f32>, D4>;
     var qb10: array<vec4<f32>, D4>;
@@ -118,17 +58,14 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var qb13: array<vec4<f32>, D4>;
     var qb14: array<vec4<f32>, D4>;
     var qb15: array<vec4<f32>, D4>;
-#endif
     for (var e = 0u; e < D4; e++) { qr[e] = ql(q_base(p, z) + min(i0 + sid, p.nq - 1u) * p.q_rs + e) * p.scale; }
     for (var e = 0u; e < D4; e++) {
         qb0[e] = subgroupShuffle(qr[e], cb + 0u); qb1[e] = subgroupShuffle(qr[e], cb + 1u); qb2[e] = subgroupShuffle(qr[e], cb + 2u); qb3[e] = subgroupShuffle(qr[e], cb + 3u); qb4[e] = subgroupShuffle(qr[e], cb + 4u); qb5[e] = subgroupShuffle(qr[e], cb + 5u); qb6[e] = subgroupShuffle(qr[e], cb + 6u); qb7[e] = subgroupShuffle(qr[e], cb + 7u);
     }
-#ifdef R16
     for (var e = 0u; e < D4; e++) { qr[e] = ql(q_base(p, z) + min(i0 + 8u + sid, p.nq - 1u) * p.q_rs + e) * p.scale; }
     for (var e = 0u; e < D4; e++) {
         qb8[e] = subgroupShuffle(qr[e], cb + 0u); qb9[e] = subgroupShuffle(qr[e], cb + 1u); qb10[e] = subgroupShuffle(qr[e], cb + 2u); qb11[e] = subgroupShuffle(qr[e], cb + 3u); qb12[e] = subgroupShuffle(qr[e], cb + 4u); qb13[e] = subgroupShuffle(qr[e], cb + 5u); qb14[e] = subgroupShuffle(qr[e], cb + 6u); qb15[e] = subgroupShuffle(qr[e], cb + 7u);
     }
-#endif
     var m0 = NEG; var l0 = 0.0;
     var m1 = NEG; var l1 = 0.0;
     var m2 = NEG; var l2 = 0.0;
@@ -137,7 +74,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var m5 = NEG; var l5 = 0.0;
     var m6 = NEG; var l6 = 0.0;
     var m7 = NEG; var l7 = 0.0;
-#ifdef R16
     var m8 = NEG; var l8 = 0.0;
     var m9 = NEG; var l9 = 0.0;
     var m10 = NEG; var l10 = 0.0;
@@ -146,7 +82,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var m13 = NEG; var l13 = 0.0;
     var m14 = NEG; var l14 = 0.0;
     var m15 = NEG; var l15 = 0.0;
-#endif
     let kb = k_base(p, z);
     var kr: array<vec4<f32>, D4>;
     for (var j0 = 0u; j0 < p.nk; j0 += 8u) {
@@ -177,7 +112,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         var s7 = vec4<f32>(0.0); for (var e = 0u; e < D4; e++) { s7 = fma(qb7[e], kr[e], s7); }
         let mn7 = max(m7, cmax(select(NEG, hsum(s7), valid)));
         l7 = l7 * exp(m7 - mn7) + select(0.0, exp(hsum(s7) - mn7), valid); m7 = mn7;
-#ifdef R16
         var s8 = vec4<f32>(0.0); for (var e = 0u; e < D4; e++) { s8 = fma(qb8[e], kr[e], s8); }
         let mn8 = max(m8, cmax(select(NEG, hsum(s8), valid)));
         l8 = l8 * exp(m8 - mn8) + select(0.0, exp(hsum(s8) - mn8), valid); m8 = mn8;
@@ -202,7 +136,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         var s15 = vec4<f32>(0.0); for (var e = 0u; e < D4; e++) { s15 = fma(qb15[e], kr[e], s15); }
         let mn15 = max(m15, cmax(select(NEG, hsum(s15), valid)));
         l15 = l15 * exp(m15 - mn15) + select(0.0, exp(hsum(s15) - mn15), valid); m15 = mn15;
-#endif
     }
     let t0 = m0 + log(csum(l0));
     let t1 = m1 + log(csum(l1));
@@ -212,7 +145,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let t5 = m5 + log(csum(l5));
     let t6 = m6 + log(csum(l6));
     let t7 = m7 + log(csum(l7));
-#ifdef R16
     let t8 = m8 + log(csum(l8));
     let t9 = m9 + log(csum(l9));
     let t10 = m10 + log(csum(l10));
@@ -221,7 +153,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let t13 = m13 + log(csum(l13));
     let t14 = m14 + log(csum(l14));
     let t15 = m15 + log(csum(l15));
-#endif
     var mine0 = t0;
     if (sid == 1u) { mine0 = t1; }
     if (sid == 2u) { mine0 = t2; }
@@ -230,7 +161,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     if (sid == 5u) { mine0 = t5; }
     if (sid == 6u) { mine0 = t6; }
     if (sid == 7u) { mine0 = t7; }
-#ifdef R16
     var mine1 = t8;
     if (sid == 1u) { mine1 = t9; }
     if (sid == 2u) { mine1 = t10; }
@@ -239,11 +169,8 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     if (sid == 5u) { mine1 = t13; }
     if (sid == 6u) { mine1 = t14; }
     if (sid == 7u) { mine1 = t15; }
-#endif
     if (cl < p.b * blocks && i0 + sid < p.nq) { out[z * p.nq + i0 + sid] = mine0; }
-#ifdef R16
     if (cl < p.b * blocks && i0 + 8u + sid < p.nq) { out[z * p.nq + i0 + 8u + sid] = mine1; }
-#endif
 }
 #endif
 
@@ -271,7 +198,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var qb5: array<vec4<f32>, D4>;
     var qb6: array<vec4<f32>, D4>;
     var qb7: array<vec4<f32>, D4>;
-#ifdef R16
     var qb8: array<vec4<f32>, D4>;
     var qb9: array<vec4<f32>, D4>;
     var qb10: array<vec4<f32>, D4>;
@@ -280,7 +206,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var qb13: array<vec4<f32>, D4>;
     var qb14: array<vec4<f32>, D4>;
     var qb15: array<vec4<f32>, D4>;
-#endif
     var gb0: array<vec4<f32>, D4>;
     var gb1: array<vec4<f32>, D4>;
     var gb2: array<vec4<f32>, D4>;
@@ -289,7 +214,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var gb5: array<vec4<f32>, D4>;
     var gb6: array<vec4<f32>, D4>;
     var gb7: array<vec4<f32>, D4>;
-#ifdef R16
     var gb8: array<vec4<f32>, D4>;
     var gb9: array<vec4<f32>, D4>;
     var gb10: array<vec4<f32>, D4>;
@@ -298,7 +222,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var gb13: array<vec4<f32>, D4>;
     var gb14: array<vec4<f32>, D4>;
     var gb15: array<vec4<f32>, D4>;
-#endif
     let qa = min(i0 + sid, p.nq - 1u);
     for (var e = 0u; e < D4; e++) { qr[e] = ql(q_base(p, z) + qa * p.q_rs + e) * p.scale; gr[e] = gl(g_base(p, z) + qa * D4 + e); }
     for (var e = 0u; e < D4; e++) {
@@ -317,7 +240,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let ls5 = subgroupShuffle(lse_a, cb + 5u); let dl5 = subgroupShuffle(delta_a, cb + 5u);
     let ls6 = subgroupShuffle(lse_a, cb + 6u); let dl6 = subgroupShuffle(delta_a, cb + 6u);
     let ls7 = subgroupShuffle(lse_a, cb + 7u); let dl7 = subgroupShuffle(delta_a, cb + 7u);
-#ifdef R16
     let qc = min(i0 + 8u + sid, p.nq - 1u);
     for (var e = 0u; e < D4; e++) { qr[e] = ql(q_base(p, z) + qc * p.q_rs + e) * p.scale; gr[e] = gl(g_base(p, z) + qc * D4 + e); }
     for (var e = 0u; e < D4; e++) {
@@ -336,7 +258,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     let ls13 = subgroupShuffle(lse_b, cb + 5u); let dl13 = subgroupShuffle(delta_b, cb + 5u);
     let ls14 = subgroupShuffle(lse_b, cb + 6u); let dl14 = subgroupShuffle(delta_b, cb + 6u);
     let ls15 = subgroupShuffle(lse_b, cb + 7u); let dl15 = subgroupShuffle(delta_b, cb + 7u);
-#endif
     var acc0: array<vec4<f32>, OWN>;
     var acc1: array<vec4<f32>, OWN>;
     var acc2: array<vec4<f32>, OWN>;
@@ -345,7 +266,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var acc5: array<vec4<f32>, OWN>;
     var acc6: array<vec4<f32>, OWN>;
     var acc7: array<vec4<f32>, OWN>;
-#ifdef R16
     var acc8: array<vec4<f32>, OWN>;
     var acc9: array<vec4<f32>, OWN>;
     var acc10: array<vec4<f32>, OWN>;
@@ -354,7 +274,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var acc13: array<vec4<f32>, OWN>;
     var acc14: array<vec4<f32>, OWN>;
     var acc15: array<vec4<f32>, OWN>;
-#endif
     let kb = k_base(p, z);
     let vb = v_base(p, z);
     var kr: array<vec4<f32>, D4>;
@@ -390,7 +309,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         var s7 = vec4<f32>(0.0); for (var e = 0u; e < D4; e++) { s7 = fma(qb7[e], kr[e], s7); }
         var t7 = vec4<f32>(0.0); for (var e = 0u; e < D4; e++) { t7 = fma(gb7[e], vr[e], t7); }
         let ds7 = select(0.0, exp(hsum(s7) - ls7), valid) * (hsum(t7) - dl7);
-#ifdef R16
         var s8 = vec4<f32>(0.0); for (var e = 0u; e < D4; e++) { s8 = fma(qb8[e], kr[e], s8); }
         var t8 = vec4<f32>(0.0); for (var e = 0u; e < D4; e++) { t8 = fma(gb8[e], vr[e], t8); }
         let ds8 = select(0.0, exp(hsum(s8) - ls8), valid) * (hsum(t8) - dl8);
@@ -415,7 +333,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         var s15 = vec4<f32>(0.0); for (var e = 0u; e < D4; e++) { s15 = fma(qb15[e], kr[e], s15); }
         var t15 = vec4<f32>(0.0); for (var e = 0u; e < D4; e++) { t15 = fma(gb15[e], vr[e], t15); }
         let ds15 = select(0.0, exp(hsum(s15) - ls15), valid) * (hsum(t15) - dl15);
-#endif
         let ds0_0 = subgroupShuffle(ds0, cb + 0u); let ds0_1 = subgroupShuffle(ds0, cb + 1u); let ds0_2 = subgroupShuffle(ds0, cb + 2u); let ds0_3 = subgroupShuffle(ds0, cb + 3u); let ds0_4 = subgroupShuffle(ds0, cb + 4u); let ds0_5 = subgroupShuffle(ds0, cb + 5u); let ds0_6 = subgroupShuffle(ds0, cb + 6u); let ds0_7 = subgroupShuffle(ds0, cb + 7u);
         let ds1_0 = subgroupShuffle(ds1, cb + 0u); let ds1_1 = subgroupShuffle(ds1, cb + 1u); let ds1_2 = subgroupShuffle(ds1, cb + 2u); let ds1_3 = subgroupShuffle(ds1, cb + 3u); let ds1_4 = subgroupShuffle(ds1, cb + 4u); let ds1_5 = subgroupShuffle(ds1, cb + 5u); let ds1_6 = subgroupShuffle(ds1, cb + 6u); let ds1_7 = subgroupShuffle(ds1, cb + 7u);
         let ds2_0 = subgroupShuffle(ds2, cb + 0u); let ds2_1 = subgroupShuffle(ds2, cb + 1u); let ds2_2 = subgroupShuffle(ds2, cb + 2u); let ds2_3 = subgroupShuffle(ds2, cb + 3u); let ds2_4 = subgroupShuffle(ds2, cb + 4u); let ds2_5 = subgroupShuffle(ds2, cb + 5u); let ds2_6 = subgroupShuffle(ds2, cb + 6u); let ds2_7 = subgroupShuffle(ds2, cb + 7u);
@@ -424,7 +341,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let ds5_0 = subgroupShuffle(ds5, cb + 0u); let ds5_1 = subgroupShuffle(ds5, cb + 1u); let ds5_2 = subgroupShuffle(ds5, cb + 2u); let ds5_3 = subgroupShuffle(ds5, cb + 3u); let ds5_4 = subgroupShuffle(ds5, cb + 4u); let ds5_5 = subgroupShuffle(ds5, cb + 5u); let ds5_6 = subgroupShuffle(ds5, cb + 6u); let ds5_7 = subgroupShuffle(ds5, cb + 7u);
         let ds6_0 = subgroupShuffle(ds6, cb + 0u); let ds6_1 = subgroupShuffle(ds6, cb + 1u); let ds6_2 = subgroupShuffle(ds6, cb + 2u); let ds6_3 = subgroupShuffle(ds6, cb + 3u); let ds6_4 = subgroupShuffle(ds6, cb + 4u); let ds6_5 = subgroupShuffle(ds6, cb + 5u); let ds6_6 = subgroupShuffle(ds6, cb + 6u); let ds6_7 = subgroupShuffle(ds6, cb + 7u);
         let ds7_0 = subgroupShuffle(ds7, cb + 0u); let ds7_1 = subgroupShuffle(ds7, cb + 1u); let ds7_2 = subgroupShuffle(ds7, cb + 2u); let ds7_3 = subgroupShuffle(ds7, cb + 3u); let ds7_4 = subgroupShuffle(ds7, cb + 4u); let ds7_5 = subgroupShuffle(ds7, cb + 5u); let ds7_6 = subgroupShuffle(ds7, cb + 6u); let ds7_7 = subgroupShuffle(ds7, cb + 7u);
-#ifdef R16
         let ds8_0 = subgroupShuffle(ds8, cb + 0u); let ds8_1 = subgroupShuffle(ds8, cb + 1u); let ds8_2 = subgroupShuffle(ds8, cb + 2u); let ds8_3 = subgroupShuffle(ds8, cb + 3u); let ds8_4 = subgroupShuffle(ds8, cb + 4u); let ds8_5 = subgroupShuffle(ds8, cb + 5u); let ds8_6 = subgroupShuffle(ds8, cb + 6u); let ds8_7 = subgroupShuffle(ds8, cb + 7u);
         let ds9_0 = subgroupShuffle(ds9, cb + 0u); let ds9_1 = subgroupShuffle(ds9, cb + 1u); let ds9_2 = subgroupShuffle(ds9, cb + 2u); let ds9_3 = subgroupShuffle(ds9, cb + 3u); let ds9_4 = subgroupShuffle(ds9, cb + 4u); let ds9_5 = subgroupShuffle(ds9, cb + 5u); let ds9_6 = subgroupShuffle(ds9, cb + 6u); let ds9_7 = subgroupShuffle(ds9, cb + 7u);
         let ds10_0 = subgroupShuffle(ds10, cb + 0u); let ds10_1 = subgroupShuffle(ds10, cb + 1u); let ds10_2 = subgroupShuffle(ds10, cb + 2u); let ds10_3 = subgroupShuffle(ds10, cb + 3u); let ds10_4 = subgroupShuffle(ds10, cb + 4u); let ds10_5 = subgroupShuffle(ds10, cb + 5u); let ds10_6 = subgroupShuffle(ds10, cb + 6u); let ds10_7 = subgroupShuffle(ds10, cb + 7u);
@@ -433,7 +349,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let ds13_0 = subgroupShuffle(ds13, cb + 0u); let ds13_1 = subgroupShuffle(ds13, cb + 1u); let ds13_2 = subgroupShuffle(ds13, cb + 2u); let ds13_3 = subgroupShuffle(ds13, cb + 3u); let ds13_4 = subgroupShuffle(ds13, cb + 4u); let ds13_5 = subgroupShuffle(ds13, cb + 5u); let ds13_6 = subgroupShuffle(ds13, cb + 6u); let ds13_7 = subgroupShuffle(ds13, cb + 7u);
         let ds14_0 = subgroupShuffle(ds14, cb + 0u); let ds14_1 = subgroupShuffle(ds14, cb + 1u); let ds14_2 = subgroupShuffle(ds14, cb + 2u); let ds14_3 = subgroupShuffle(ds14, cb + 3u); let ds14_4 = subgroupShuffle(ds14, cb + 4u); let ds14_5 = subgroupShuffle(ds14, cb + 5u); let ds14_6 = subgroupShuffle(ds14, cb + 6u); let ds14_7 = subgroupShuffle(ds14, cb + 7u);
         let ds15_0 = subgroupShuffle(ds15, cb + 0u); let ds15_1 = subgroupShuffle(ds15, cb + 1u); let ds15_2 = subgroupShuffle(ds15, cb + 2u); let ds15_3 = subgroupShuffle(ds15, cb + 3u); let ds15_4 = subgroupShuffle(ds15, cb + 4u); let ds15_5 = subgroupShuffle(ds15, cb + 5u); let ds15_6 = subgroupShuffle(ds15, cb + 6u); let ds15_7 = subgroupShuffle(ds15, cb + 7u);
-#endif
         for (var t = 0u; t < OWN; t++) {
             let ev = min(sid + 8u * t, D4 - 1u);
             let k0 = kl(kb + min(j0 + 0u, p.nk - 1u) * p.k_rs + ev);
@@ -452,7 +367,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
             acc5[t] = fma(vec4<f32>(ds5_0), k0, fma(vec4<f32>(ds5_1), k1, fma(vec4<f32>(ds5_2), k2, fma(vec4<f32>(ds5_3), k3, fma(vec4<f32>(ds5_4), k4, fma(vec4<f32>(ds5_5), k5, fma(vec4<f32>(ds5_6), k6, fma(vec4<f32>(ds5_7), k7, acc5[t]))))))));
             acc6[t] = fma(vec4<f32>(ds6_0), k0, fma(vec4<f32>(ds6_1), k1, fma(vec4<f32>(ds6_2), k2, fma(vec4<f32>(ds6_3), k3, fma(vec4<f32>(ds6_4), k4, fma(vec4<f32>(ds6_5), k5, fma(vec4<f32>(ds6_6), k6, fma(vec4<f32>(ds6_7), k7, acc6[t]))))))));
             acc7[t] = fma(vec4<f32>(ds7_0), k0, fma(vec4<f32>(ds7_1), k1, fma(vec4<f32>(ds7_2), k2, fma(vec4<f32>(ds7_3), k3, fma(vec4<f32>(ds7_4), k4, fma(vec4<f32>(ds7_5), k5, fma(vec4<f32>(ds7_6), k6, fma(vec4<f32>(ds7_7), k7, acc7[t]))))))));
-#ifdef R16
             acc8[t] = fma(vec4<f32>(ds8_0), k0, fma(vec4<f32>(ds8_1), k1, fma(vec4<f32>(ds8_2), k2, fma(vec4<f32>(ds8_3), k3, fma(vec4<f32>(ds8_4), k4, fma(vec4<f32>(ds8_5), k5, fma(vec4<f32>(ds8_6), k6, fma(vec4<f32>(ds8_7), k7, acc8[t]))))))));
             acc9[t] = fma(vec4<f32>(ds9_0), k0, fma(vec4<f32>(ds9_1), k1, fma(vec4<f32>(ds9_2), k2, fma(vec4<f32>(ds9_3), k3, fma(vec4<f32>(ds9_4), k4, fma(vec4<f32>(ds9_5), k5, fma(vec4<f32>(ds9_6), k6, fma(vec4<f32>(ds9_7), k7, acc9[t]))))))));
             acc10[t] = fma(vec4<f32>(ds10_0), k0, fma(vec4<f32>(ds10_1), k1, fma(vec4<f32>(ds10_2), k2, fma(vec4<f32>(ds10_3), k3, fma(vec4<f32>(ds10_4), k4, fma(vec4<f32>(ds10_5), k5, fma(vec4<f32>(ds10_6), k6, fma(vec4<f32>(ds10_7), k7, acc10[t]))))))));
@@ -461,7 +375,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
             acc13[t] = fma(vec4<f32>(ds13_0), k0, fma(vec4<f32>(ds13_1), k1, fma(vec4<f32>(ds13_2), k2, fma(vec4<f32>(ds13_3), k3, fma(vec4<f32>(ds13_4), k4, fma(vec4<f32>(ds13_5), k5, fma(vec4<f32>(ds13_6), k6, fma(vec4<f32>(ds13_7), k7, acc13[t]))))))));
             acc14[t] = fma(vec4<f32>(ds14_0), k0, fma(vec4<f32>(ds14_1), k1, fma(vec4<f32>(ds14_2), k2, fma(vec4<f32>(ds14_3), k3, fma(vec4<f32>(ds14_4), k4, fma(vec4<f32>(ds14_5), k5, fma(vec4<f32>(ds14_6), k6, fma(vec4<f32>(ds14_7), k7, acc14[t]))))))));
             acc15[t] = fma(vec4<f32>(ds15_0), k0, fma(vec4<f32>(ds15_1), k1, fma(vec4<f32>(ds15_2), k2, fma(vec4<f32>(ds15_3), k3, fma(vec4<f32>(ds15_4), k4, fma(vec4<f32>(ds15_5), k5, fma(vec4<f32>(ds15_6), k6, fma(vec4<f32>(ds15_7), k7, acc15[t]))))))));
-#endif
         }
     }
     let orow = (z * p.nq + i0) * D4;
@@ -476,7 +389,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
             if (i0 + 5u < p.nq) { out[orow + 5u * D4 + e] = acc5[t] * p.scale; }
             if (i0 + 6u < p.nq) { out[orow + 6u * D4 + e] = acc6[t] * p.scale; }
             if (i0 + 7u < p.nq) { out[orow + 7u * D4 + e] = acc7[t] * p.scale; }
-#ifdef R16
             if (i0 + 8u < p.nq) { out[orow + 8u * D4 + e] = acc8[t] * p.scale; }
             if (i0 + 9u < p.nq) { out[orow + 9u * D4 + e] = acc9[t] * p.scale; }
             if (i0 + 10u < p.nq) { out[orow + 10u * D4 + e] = acc10[t] * p.scale; }
@@ -485,7 +397,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
             if (i0 + 13u < p.nq) { out[orow + 13u * D4 + e] = acc13[t] * p.scale; }
             if (i0 + 14u < p.nq) { out[orow + 14u * D4 + e] = acc14[t] * p.scale; }
             if (i0 + 15u < p.nq) { out[orow + 15u * D4 + e] = acc15[t] * p.scale; }
-#endif
         }
     }
 }
@@ -517,7 +428,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var kb5: array<vec4<f32>, D4>;
     var kb6: array<vec4<f32>, D4>;
     var kb7: array<vec4<f32>, D4>;
-#ifdef R16
     var kb8: array<vec4<f32>, D4>;
     var kb9: array<vec4<f32>, D4>;
     var kb10: array<vec4<f32>, D4>;
@@ -526,7 +436,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var kb13: array<vec4<f32>, D4>;
     var kb14: array<vec4<f32>, D4>;
     var kb15: array<vec4<f32>, D4>;
-#endif
     var vb0: array<vec4<f32>, D4>;
     var vb1: array<vec4<f32>, D4>;
     var vb2: array<vec4<f32>, D4>;
@@ -535,7 +444,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var vb5: array<vec4<f32>, D4>;
     var vb6: array<vec4<f32>, D4>;
     var vb7: array<vec4<f32>, D4>;
-#ifdef R16
     var vb8: array<vec4<f32>, D4>;
     var vb9: array<vec4<f32>, D4>;
     var vb10: array<vec4<f32>, D4>;
@@ -544,7 +452,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var vb13: array<vec4<f32>, D4>;
     var vb14: array<vec4<f32>, D4>;
     var vb15: array<vec4<f32>, D4>;
-#endif
     let ja = min(j0 + sid, p.nk - 1u);
     for (var e = 0u; e < D4; e++) { kr[e] = kl(kb + ja * p.k_rs + e); vr[e] = vl(vb + ja * p.v_rs + e); }
     for (var e = 0u; e < D4; e++) {
@@ -553,7 +460,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     for (var e = 0u; e < D4; e++) {
         vb0[e] = subgroupShuffle(vr[e], cb + 0u); vb1[e] = subgroupShuffle(vr[e], cb + 1u); vb2[e] = subgroupShuffle(vr[e], cb + 2u); vb3[e] = subgroupShuffle(vr[e], cb + 3u); vb4[e] = subgroupShuffle(vr[e], cb + 4u); vb5[e] = subgroupShuffle(vr[e], cb + 5u); vb6[e] = subgroupShuffle(vr[e], cb + 6u); vb7[e] = subgroupShuffle(vr[e], cb + 7u);
     }
-#ifdef R16
     let jc = min(j0 + 8u + sid, p.nk - 1u);
     for (var e = 0u; e < D4; e++) { kr[e] = kl(kb + jc * p.k_rs + e); vr[e] = vl(vb + jc * p.v_rs + e); }
     for (var e = 0u; e < D4; e++) {
@@ -562,7 +468,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     for (var e = 0u; e < D4; e++) {
         vb8[e] = subgroupShuffle(vr[e], cb + 0u); vb9[e] = subgroupShuffle(vr[e], cb + 1u); vb10[e] = subgroupShuffle(vr[e], cb + 2u); vb11[e] = subgroupShuffle(vr[e], cb + 3u); vb12[e] = subgroupShuffle(vr[e], cb + 4u); vb13[e] = subgroupShuffle(vr[e], cb + 5u); vb14[e] = subgroupShuffle(vr[e], cb + 6u); vb15[e] = subgroupShuffle(vr[e], cb + 7u);
     }
-#endif
     var dk0: array<vec4<f32>, OWN>; var dv0: array<vec4<f32>, OWN>;
     var dk1: array<vec4<f32>, OWN>; var dv1: array<vec4<f32>, OWN>;
     var dk2: array<vec4<f32>, OWN>; var dv2: array<vec4<f32>, OWN>;
@@ -571,7 +476,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var dk5: array<vec4<f32>, OWN>; var dv5: array<vec4<f32>, OWN>;
     var dk6: array<vec4<f32>, OWN>; var dv6: array<vec4<f32>, OWN>;
     var dk7: array<vec4<f32>, OWN>; var dv7: array<vec4<f32>, OWN>;
-#ifdef R16
     var dk8: array<vec4<f32>, OWN>; var dv8: array<vec4<f32>, OWN>;
     var dk9: array<vec4<f32>, OWN>; var dv9: array<vec4<f32>, OWN>;
     var dk10: array<vec4<f32>, OWN>; var dv10: array<vec4<f32>, OWN>;
@@ -580,7 +484,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
     var dk13: array<vec4<f32>, OWN>; var dv13: array<vec4<f32>, OWN>;
     var dk14: array<vec4<f32>, OWN>; var dv14: array<vec4<f32>, OWN>;
     var dk15: array<vec4<f32>, OWN>; var dv15: array<vec4<f32>, OWN>;
-#endif
     let qb = q_base(p, z);
     let gbase = g_base(p, z);
     var qr: array<vec4<f32>, D4>;
@@ -626,7 +529,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         var t7 = vec4<f32>(0.0); for (var e = 0u; e < D4; e++) { t7 = fma(vb7[e], gr[e], t7); }
         let pr7 = select(0.0, exp(hsum(s7) - lse_mine), valid);
         let ds7 = pr7 * (hsum(t7) - delta_mine);
-#ifdef R16
         var s8 = vec4<f32>(0.0); for (var e = 0u; e < D4; e++) { s8 = fma(kb8[e], qr[e], s8); }
         var t8 = vec4<f32>(0.0); for (var e = 0u; e < D4; e++) { t8 = fma(vb8[e], gr[e], t8); }
         let pr8 = select(0.0, exp(hsum(s8) - lse_mine), valid);
@@ -659,7 +561,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         var t15 = vec4<f32>(0.0); for (var e = 0u; e < D4; e++) { t15 = fma(vb15[e], gr[e], t15); }
         let pr15 = select(0.0, exp(hsum(s15) - lse_mine), valid);
         let ds15 = pr15 * (hsum(t15) - delta_mine);
-#endif
         let pr0_0 = subgroupShuffle(pr0, cb + 0u); let pr0_1 = subgroupShuffle(pr0, cb + 1u); let pr0_2 = subgroupShuffle(pr0, cb + 2u); let pr0_3 = subgroupShuffle(pr0, cb + 3u); let pr0_4 = subgroupShuffle(pr0, cb + 4u); let pr0_5 = subgroupShuffle(pr0, cb + 5u); let pr0_6 = subgroupShuffle(pr0, cb + 6u); let pr0_7 = subgroupShuffle(pr0, cb + 7u);
         let pr1_0 = subgroupShuffle(pr1, cb + 0u); let pr1_1 = subgroupShuffle(pr1, cb + 1u); let pr1_2 = subgroupShuffle(pr1, cb + 2u); let pr1_3 = subgroupShuffle(pr1, cb + 3u); let pr1_4 = subgroupShuffle(pr1, cb + 4u); let pr1_5 = subgroupShuffle(pr1, cb + 5u); let pr1_6 = subgroupShuffle(pr1, cb + 6u); let pr1_7 = subgroupShuffle(pr1, cb + 7u);
         let pr2_0 = subgroupShuffle(pr2, cb + 0u); let pr2_1 = subgroupShuffle(pr2, cb + 1u); let pr2_2 = subgroupShuffle(pr2, cb + 2u); let pr2_3 = subgroupShuffle(pr2, cb + 3u); let pr2_4 = subgroupShuffle(pr2, cb + 4u); let pr2_5 = subgroupShuffle(pr2, cb + 5u); let pr2_6 = subgroupShuffle(pr2, cb + 6u); let pr2_7 = subgroupShuffle(pr2, cb + 7u);
@@ -668,7 +569,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let pr5_0 = subgroupShuffle(pr5, cb + 0u); let pr5_1 = subgroupShuffle(pr5, cb + 1u); let pr5_2 = subgroupShuffle(pr5, cb + 2u); let pr5_3 = subgroupShuffle(pr5, cb + 3u); let pr5_4 = subgroupShuffle(pr5, cb + 4u); let pr5_5 = subgroupShuffle(pr5, cb + 5u); let pr5_6 = subgroupShuffle(pr5, cb + 6u); let pr5_7 = subgroupShuffle(pr5, cb + 7u);
         let pr6_0 = subgroupShuffle(pr6, cb + 0u); let pr6_1 = subgroupShuffle(pr6, cb + 1u); let pr6_2 = subgroupShuffle(pr6, cb + 2u); let pr6_3 = subgroupShuffle(pr6, cb + 3u); let pr6_4 = subgroupShuffle(pr6, cb + 4u); let pr6_5 = subgroupShuffle(pr6, cb + 5u); let pr6_6 = subgroupShuffle(pr6, cb + 6u); let pr6_7 = subgroupShuffle(pr6, cb + 7u);
         let pr7_0 = subgroupShuffle(pr7, cb + 0u); let pr7_1 = subgroupShuffle(pr7, cb + 1u); let pr7_2 = subgroupShuffle(pr7, cb + 2u); let pr7_3 = subgroupShuffle(pr7, cb + 3u); let pr7_4 = subgroupShuffle(pr7, cb + 4u); let pr7_5 = subgroupShuffle(pr7, cb + 5u); let pr7_6 = subgroupShuffle(pr7, cb + 6u); let pr7_7 = subgroupShuffle(pr7, cb + 7u);
-#ifdef R16
         let pr8_0 = subgroupShuffle(pr8, cb + 0u); let pr8_1 = subgroupShuffle(pr8, cb + 1u); let pr8_2 = subgroupShuffle(pr8, cb + 2u); let pr8_3 = subgroupShuffle(pr8, cb + 3u); let pr8_4 = subgroupShuffle(pr8, cb + 4u); let pr8_5 = subgroupShuffle(pr8, cb + 5u); let pr8_6 = subgroupShuffle(pr8, cb + 6u); let pr8_7 = subgroupShuffle(pr8, cb + 7u);
         let pr9_0 = subgroupShuffle(pr9, cb + 0u); let pr9_1 = subgroupShuffle(pr9, cb + 1u); let pr9_2 = subgroupShuffle(pr9, cb + 2u); let pr9_3 = subgroupShuffle(pr9, cb + 3u); let pr9_4 = subgroupShuffle(pr9, cb + 4u); let pr9_5 = subgroupShuffle(pr9, cb + 5u); let pr9_6 = subgroupShuffle(pr9, cb + 6u); let pr9_7 = subgroupShuffle(pr9, cb + 7u);
         let pr10_0 = subgroupShuffle(pr10, cb + 0u); let pr10_1 = subgroupShuffle(pr10, cb + 1u); let pr10_2 = subgroupShuffle(pr10, cb + 2u); let pr10_3 = subgroupShuffle(pr10, cb + 3u); let pr10_4 = subgroupShuffle(pr10, cb + 4u); let pr10_5 = subgroupShuffle(pr10, cb + 5u); let pr10_6 = subgroupShuffle(pr10, cb + 6u); let pr10_7 = subgroupShuffle(pr10, cb + 7u);
@@ -677,7 +577,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let pr13_0 = subgroupShuffle(pr13, cb + 0u); let pr13_1 = subgroupShuffle(pr13, cb + 1u); let pr13_2 = subgroupShuffle(pr13, cb + 2u); let pr13_3 = subgroupShuffle(pr13, cb + 3u); let pr13_4 = subgroupShuffle(pr13, cb + 4u); let pr13_5 = subgroupShuffle(pr13, cb + 5u); let pr13_6 = subgroupShuffle(pr13, cb + 6u); let pr13_7 = subgroupShuffle(pr13, cb + 7u);
         let pr14_0 = subgroupShuffle(pr14, cb + 0u); let pr14_1 = subgroupShuffle(pr14, cb + 1u); let pr14_2 = subgroupShuffle(pr14, cb + 2u); let pr14_3 = subgroupShuffle(pr14, cb + 3u); let pr14_4 = subgroupShuffle(pr14, cb + 4u); let pr14_5 = subgroupShuffle(pr14, cb + 5u); let pr14_6 = subgroupShuffle(pr14, cb + 6u); let pr14_7 = subgroupShuffle(pr14, cb + 7u);
         let pr15_0 = subgroupShuffle(pr15, cb + 0u); let pr15_1 = subgroupShuffle(pr15, cb + 1u); let pr15_2 = subgroupShuffle(pr15, cb + 2u); let pr15_3 = subgroupShuffle(pr15, cb + 3u); let pr15_4 = subgroupShuffle(pr15, cb + 4u); let pr15_5 = subgroupShuffle(pr15, cb + 5u); let pr15_6 = subgroupShuffle(pr15, cb + 6u); let pr15_7 = subgroupShuffle(pr15, cb + 7u);
-#endif
         let ds0_0 = subgroupShuffle(ds0, cb + 0u); let ds0_1 = subgroupShuffle(ds0, cb + 1u); let ds0_2 = subgroupShuffle(ds0, cb + 2u); let ds0_3 = subgroupShuffle(ds0, cb + 3u); let ds0_4 = subgroupShuffle(ds0, cb + 4u); let ds0_5 = subgroupShuffle(ds0, cb + 5u); let ds0_6 = subgroupShuffle(ds0, cb + 6u); let ds0_7 = subgroupShuffle(ds0, cb + 7u);
         let ds1_0 = subgroupShuffle(ds1, cb + 0u); let ds1_1 = subgroupShuffle(ds1, cb + 1u); let ds1_2 = subgroupShuffle(ds1, cb + 2u); let ds1_3 = subgroupShuffle(ds1, cb + 3u); let ds1_4 = subgroupShuffle(ds1, cb + 4u); let ds1_5 = subgroupShuffle(ds1, cb + 5u); let ds1_6 = subgroupShuffle(ds1, cb + 6u); let ds1_7 = subgroupShuffle(ds1, cb + 7u);
         let ds2_0 = subgroupShuffle(ds2, cb + 0u); let ds2_1 = subgroupShuffle(ds2, cb + 1u); let ds2_2 = subgroupShuffle(ds2, cb + 2u); let ds2_3 = subgroupShuffle(ds2, cb + 3u); let ds2_4 = subgroupShuffle(ds2, cb + 4u); let ds2_5 = subgroupShuffle(ds2, cb + 5u); let ds2_6 = subgroupShuffle(ds2, cb + 6u); let ds2_7 = subgroupShuffle(ds2, cb + 7u);
@@ -686,7 +585,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let ds5_0 = subgroupShuffle(ds5, cb + 0u); let ds5_1 = subgroupShuffle(ds5, cb + 1u); let ds5_2 = subgroupShuffle(ds5, cb + 2u); let ds5_3 = subgroupShuffle(ds5, cb + 3u); let ds5_4 = subgroupShuffle(ds5, cb + 4u); let ds5_5 = subgroupShuffle(ds5, cb + 5u); let ds5_6 = subgroupShuffle(ds5, cb + 6u); let ds5_7 = subgroupShuffle(ds5, cb + 7u);
         let ds6_0 = subgroupShuffle(ds6, cb + 0u); let ds6_1 = subgroupShuffle(ds6, cb + 1u); let ds6_2 = subgroupShuffle(ds6, cb + 2u); let ds6_3 = subgroupShuffle(ds6, cb + 3u); let ds6_4 = subgroupShuffle(ds6, cb + 4u); let ds6_5 = subgroupShuffle(ds6, cb + 5u); let ds6_6 = subgroupShuffle(ds6, cb + 6u); let ds6_7 = subgroupShuffle(ds6, cb + 7u);
         let ds7_0 = subgroupShuffle(ds7, cb + 0u); let ds7_1 = subgroupShuffle(ds7, cb + 1u); let ds7_2 = subgroupShuffle(ds7, cb + 2u); let ds7_3 = subgroupShuffle(ds7, cb + 3u); let ds7_4 = subgroupShuffle(ds7, cb + 4u); let ds7_5 = subgroupShuffle(ds7, cb + 5u); let ds7_6 = subgroupShuffle(ds7, cb + 6u); let ds7_7 = subgroupShuffle(ds7, cb + 7u);
-#ifdef R16
         let ds8_0 = subgroupShuffle(ds8, cb + 0u); let ds8_1 = subgroupShuffle(ds8, cb + 1u); let ds8_2 = subgroupShuffle(ds8, cb + 2u); let ds8_3 = subgroupShuffle(ds8, cb + 3u); let ds8_4 = subgroupShuffle(ds8, cb + 4u); let ds8_5 = subgroupShuffle(ds8, cb + 5u); let ds8_6 = subgroupShuffle(ds8, cb + 6u); let ds8_7 = subgroupShuffle(ds8, cb + 7u);
         let ds9_0 = subgroupShuffle(ds9, cb + 0u); let ds9_1 = subgroupShuffle(ds9, cb + 1u); let ds9_2 = subgroupShuffle(ds9, cb + 2u); let ds9_3 = subgroupShuffle(ds9, cb + 3u); let ds9_4 = subgroupShuffle(ds9, cb + 4u); let ds9_5 = subgroupShuffle(ds9, cb + 5u); let ds9_6 = subgroupShuffle(ds9, cb + 6u); let ds9_7 = subgroupShuffle(ds9, cb + 7u);
         let ds10_0 = subgroupShuffle(ds10, cb + 0u); let ds10_1 = subgroupShuffle(ds10, cb + 1u); let ds10_2 = subgroupShuffle(ds10, cb + 2u); let ds10_3 = subgroupShuffle(ds10, cb + 3u); let ds10_4 = subgroupShuffle(ds10, cb + 4u); let ds10_5 = subgroupShuffle(ds10, cb + 5u); let ds10_6 = subgroupShuffle(ds10, cb + 6u); let ds10_7 = subgroupShuffle(ds10, cb + 7u);
@@ -695,7 +593,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         let ds13_0 = subgroupShuffle(ds13, cb + 0u); let ds13_1 = subgroupShuffle(ds13, cb + 1u); let ds13_2 = subgroupShuffle(ds13, cb + 2u); let ds13_3 = subgroupShuffle(ds13, cb + 3u); let ds13_4 = subgroupShuffle(ds13, cb + 4u); let ds13_5 = subgroupShuffle(ds13, cb + 5u); let ds13_6 = subgroupShuffle(ds13, cb + 6u); let ds13_7 = subgroupShuffle(ds13, cb + 7u);
         let ds14_0 = subgroupShuffle(ds14, cb + 0u); let ds14_1 = subgroupShuffle(ds14, cb + 1u); let ds14_2 = subgroupShuffle(ds14, cb + 2u); let ds14_3 = subgroupShuffle(ds14, cb + 3u); let ds14_4 = subgroupShuffle(ds14, cb + 4u); let ds14_5 = subgroupShuffle(ds14, cb + 5u); let ds14_6 = subgroupShuffle(ds14, cb + 6u); let ds14_7 = subgroupShuffle(ds14, cb + 7u);
         let ds15_0 = subgroupShuffle(ds15, cb + 0u); let ds15_1 = subgroupShuffle(ds15, cb + 1u); let ds15_2 = subgroupShuffle(ds15, cb + 2u); let ds15_3 = subgroupShuffle(ds15, cb + 3u); let ds15_4 = subgroupShuffle(ds15, cb + 4u); let ds15_5 = subgroupShuffle(ds15, cb + 5u); let ds15_6 = subgroupShuffle(ds15, cb + 6u); let ds15_7 = subgroupShuffle(ds15, cb + 7u);
-#endif
         for (var t = 0u; t < OWN; t++) {
             let ev = min(sid + 8u * t, D4 - 1u);
             let g0 = gl(gbase + min(i0 + 0u, p.nq - 1u) * D4 + ev);
@@ -722,7 +619,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
             dv5[t] = fma(vec4<f32>(pr5_0), g0, fma(vec4<f32>(pr5_1), g1, fma(vec4<f32>(pr5_2), g2, fma(vec4<f32>(pr5_3), g3, fma(vec4<f32>(pr5_4), g4, fma(vec4<f32>(pr5_5), g5, fma(vec4<f32>(pr5_6), g6, fma(vec4<f32>(pr5_7), g7, dv5[t]))))))));
             dv6[t] = fma(vec4<f32>(pr6_0), g0, fma(vec4<f32>(pr6_1), g1, fma(vec4<f32>(pr6_2), g2, fma(vec4<f32>(pr6_3), g3, fma(vec4<f32>(pr6_4), g4, fma(vec4<f32>(pr6_5), g5, fma(vec4<f32>(pr6_6), g6, fma(vec4<f32>(pr6_7), g7, dv6[t]))))))));
             dv7[t] = fma(vec4<f32>(pr7_0), g0, fma(vec4<f32>(pr7_1), g1, fma(vec4<f32>(pr7_2), g2, fma(vec4<f32>(pr7_3), g3, fma(vec4<f32>(pr7_4), g4, fma(vec4<f32>(pr7_5), g5, fma(vec4<f32>(pr7_6), g6, fma(vec4<f32>(pr7_7), g7, dv7[t]))))))));
-#ifdef R16
             dv8[t] = fma(vec4<f32>(pr8_0), g0, fma(vec4<f32>(pr8_1), g1, fma(vec4<f32>(pr8_2), g2, fma(vec4<f32>(pr8_3), g3, fma(vec4<f32>(pr8_4), g4, fma(vec4<f32>(pr8_5), g5, fma(vec4<f32>(pr8_6), g6, fma(vec4<f32>(pr8_7), g7, dv8[t]))))))));
             dv9[t] = fma(vec4<f32>(pr9_0), g0, fma(vec4<f32>(pr9_1), g1, fma(vec4<f32>(pr9_2), g2, fma(vec4<f32>(pr9_3), g3, fma(vec4<f32>(pr9_4), g4, fma(vec4<f32>(pr9_5), g5, fma(vec4<f32>(pr9_6), g6, fma(vec4<f32>(pr9_7), g7, dv9[t]))))))));
             dv10[t] = fma(vec4<f32>(pr10_0), g0, fma(vec4<f32>(pr10_1), g1, fma(vec4<f32>(pr10_2), g2, fma(vec4<f32>(pr10_3), g3, fma(vec4<f32>(pr10_4), g4, fma(vec4<f32>(pr10_5), g5, fma(vec4<f32>(pr10_6), g6, fma(vec4<f32>(pr10_7), g7, dv10[t]))))))));
@@ -731,7 +627,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
             dv13[t] = fma(vec4<f32>(pr13_0), g0, fma(vec4<f32>(pr13_1), g1, fma(vec4<f32>(pr13_2), g2, fma(vec4<f32>(pr13_3), g3, fma(vec4<f32>(pr13_4), g4, fma(vec4<f32>(pr13_5), g5, fma(vec4<f32>(pr13_6), g6, fma(vec4<f32>(pr13_7), g7, dv13[t]))))))));
             dv14[t] = fma(vec4<f32>(pr14_0), g0, fma(vec4<f32>(pr14_1), g1, fma(vec4<f32>(pr14_2), g2, fma(vec4<f32>(pr14_3), g3, fma(vec4<f32>(pr14_4), g4, fma(vec4<f32>(pr14_5), g5, fma(vec4<f32>(pr14_6), g6, fma(vec4<f32>(pr14_7), g7, dv14[t]))))))));
             dv15[t] = fma(vec4<f32>(pr15_0), g0, fma(vec4<f32>(pr15_1), g1, fma(vec4<f32>(pr15_2), g2, fma(vec4<f32>(pr15_3), g3, fma(vec4<f32>(pr15_4), g4, fma(vec4<f32>(pr15_5), g5, fma(vec4<f32>(pr15_6), g6, fma(vec4<f32>(pr15_7), g7, dv15[t]))))))));
-#endif
             dk0[t] = fma(vec4<f32>(ds0_0), q0, fma(vec4<f32>(ds0_1), q1, fma(vec4<f32>(ds0_2), q2, fma(vec4<f32>(ds0_3), q3, fma(vec4<f32>(ds0_4), q4, fma(vec4<f32>(ds0_5), q5, fma(vec4<f32>(ds0_6), q6, fma(vec4<f32>(ds0_7), q7, dk0[t]))))))));
             dk1[t] = fma(vec4<f32>(ds1_0), q0, fma(vec4<f32>(ds1_1), q1, fma(vec4<f32>(ds1_2), q2, fma(vec4<f32>(ds1_3), q3, fma(vec4<f32>(ds1_4), q4, fma(vec4<f32>(ds1_5), q5, fma(vec4<f32>(ds1_6), q6, fma(vec4<f32>(ds1_7), q7, dk1[t]))))))));
             dk2[t] = fma(vec4<f32>(ds2_0), q0, fma(vec4<f32>(ds2_1), q1, fma(vec4<f32>(ds2_2), q2, fma(vec4<f32>(ds2_3), q3, fma(vec4<f32>(ds2_4), q4, fma(vec4<f32>(ds2_5), q5, fma(vec4<f32>(ds2_6), q6, fma(vec4<f32>(ds2_7), q7, dk2[t]))))))));
@@ -740,7 +635,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
             dk5[t] = fma(vec4<f32>(ds5_0), q0, fma(vec4<f32>(ds5_1), q1, fma(vec4<f32>(ds5_2), q2, fma(vec4<f32>(ds5_3), q3, fma(vec4<f32>(ds5_4), q4, fma(vec4<f32>(ds5_5), q5, fma(vec4<f32>(ds5_6), q6, fma(vec4<f32>(ds5_7), q7, dk5[t]))))))));
             dk6[t] = fma(vec4<f32>(ds6_0), q0, fma(vec4<f32>(ds6_1), q1, fma(vec4<f32>(ds6_2), q2, fma(vec4<f32>(ds6_3), q3, fma(vec4<f32>(ds6_4), q4, fma(vec4<f32>(ds6_5), q5, fma(vec4<f32>(ds6_6), q6, fma(vec4<f32>(ds6_7), q7, dk6[t]))))))));
             dk7[t] = fma(vec4<f32>(ds7_0), q0, fma(vec4<f32>(ds7_1), q1, fma(vec4<f32>(ds7_2), q2, fma(vec4<f32>(ds7_3), q3, fma(vec4<f32>(ds7_4), q4, fma(vec4<f32>(ds7_5), q5, fma(vec4<f32>(ds7_6), q6, fma(vec4<f32>(ds7_7), q7, dk7[t]))))))));
-#ifdef R16
             dk8[t] = fma(vec4<f32>(ds8_0), q0, fma(vec4<f32>(ds8_1), q1, fma(vec4<f32>(ds8_2), q2, fma(vec4<f32>(ds8_3), q3, fma(vec4<f32>(ds8_4), q4, fma(vec4<f32>(ds8_5), q5, fma(vec4<f32>(ds8_6), q6, fma(vec4<f32>(ds8_7), q7, dk8[t]))))))));
             dk9[t] = fma(vec4<f32>(ds9_0), q0, fma(vec4<f32>(ds9_1), q1, fma(vec4<f32>(ds9_2), q2, fma(vec4<f32>(ds9_3), q3, fma(vec4<f32>(ds9_4), q4, fma(vec4<f32>(ds9_5), q5, fma(vec4<f32>(ds9_6), q6, fma(vec4<f32>(ds9_7), q7, dk9[t]))))))));
             dk10[t] = fma(vec4<f32>(ds10_0), q0, fma(vec4<f32>(ds10_1), q1, fma(vec4<f32>(ds10_2), q2, fma(vec4<f32>(ds10_3), q3, fma(vec4<f32>(ds10_4), q4, fma(vec4<f32>(ds10_5), q5, fma(vec4<f32>(ds10_6), q6, fma(vec4<f32>(ds10_7), q7, dk10[t]))))))));
@@ -749,7 +643,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
             dk13[t] = fma(vec4<f32>(ds13_0), q0, fma(vec4<f32>(ds13_1), q1, fma(vec4<f32>(ds13_2), q2, fma(vec4<f32>(ds13_3), q3, fma(vec4<f32>(ds13_4), q4, fma(vec4<f32>(ds13_5), q5, fma(vec4<f32>(ds13_6), q6, fma(vec4<f32>(ds13_7), q7, dk13[t]))))))));
             dk14[t] = fma(vec4<f32>(ds14_0), q0, fma(vec4<f32>(ds14_1), q1, fma(vec4<f32>(ds14_2), q2, fma(vec4<f32>(ds14_3), q3, fma(vec4<f32>(ds14_4), q4, fma(vec4<f32>(ds14_5), q5, fma(vec4<f32>(ds14_6), q6, fma(vec4<f32>(ds14_7), q7, dk14[t]))))))));
             dk15[t] = fma(vec4<f32>(ds15_0), q0, fma(vec4<f32>(ds15_1), q1, fma(vec4<f32>(ds15_2), q2, fma(vec4<f32>(ds15_3), q3, fma(vec4<f32>(ds15_4), q4, fma(vec4<f32>(ds15_5), q5, fma(vec4<f32>(ds15_6), q6, fma(vec4<f32>(ds15_7), q7, dk15[t]))))))));
-#endif
         }
     }
     // dk = dS^T (scale q): the q rows above are unscaled.
@@ -766,7 +659,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
             if (j0 + 5u < p.nk) { out[krow + 5u * D4 + e] = dk5[t] * p.scale; out[vrow + 5u * D4 + e] = dv5[t]; }
             if (j0 + 6u < p.nk) { out[krow + 6u * D4 + e] = dk6[t] * p.scale; out[vrow + 6u * D4 + e] = dv6[t]; }
             if (j0 + 7u < p.nk) { out[krow + 7u * D4 + e] = dk7[t] * p.scale; out[vrow + 7u * D4 + e] = dv7[t]; }
-#ifdef R16
             if (j0 + 8u < p.nk) { out[krow + 8u * D4 + e] = dk8[t] * p.scale; out[vrow + 8u * D4 + e] = dv8[t]; }
             if (j0 + 9u < p.nk) { out[krow + 9u * D4 + e] = dk9[t] * p.scale; out[vrow + 9u * D4 + e] = dv9[t]; }
             if (j0 + 10u < p.nk) { out[krow + 10u * D4 + e] = dk10[t] * p.scale; out[vrow + 10u * D4 + e] = dv10[t]; }
@@ -775,7 +667,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
             if (j0 + 13u < p.nk) { out[krow + 13u * D4 + e] = dk13[t] * p.scale; out[vrow + 13u * D4 + e] = dv13[t]; }
             if (j0 + 14u < p.nk) { out[krow + 14u * D4 + e] = dk14[t] * p.scale; out[vrow + 14u * D4 + e] = dv14[t]; }
             if (j0 + 15u < p.nk) { out[krow + 15u * D4 + e] = dk15[t] * p.scale; out[vrow + 15u * D4 + e] = dv15[t]; }
-#endif
         }
     }
 }

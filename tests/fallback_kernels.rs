@@ -78,7 +78,8 @@ fn attention_without_subgroups() {
     assert_eq!(t.attention(&t, &t, 1.0).shape(), [1, 4, 8]);
 }
 
-/// `dino-sd selfcheck --all`: every kernel variant and backward rule, with and without subgroups.
+/// `dino-sd selfcheck --all`: every kernel variant and backward rule, with both kernel shapes
+/// (CPU and GPU adapters'), with and without subgroups.
 #[test]
 fn selfcheck_all_passes() {
     if dev().is_none() {
@@ -94,6 +95,12 @@ fn selfcheck_all_passes() {
         checks.len()
     );
     assert!(failed.is_empty(), "failed: {failed:#?}");
+    assert!(
+        checks
+            .iter()
+            .any(|l| l.contains("attention") && l.contains(" shapes)")),
+        "no attention check with the other kernel shapes:\n{stdout}"
+    );
     assert!(
         out.status.success(),
         "selfcheck --all failed:\n{stdout}{}",

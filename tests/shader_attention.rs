@@ -40,8 +40,8 @@ fn check(b: usize, nq: usize, nk: usize, d: usize, seed: u64) {
     let scale = 1.0 / (d as f64).sqrt();
     let want = attention_ref(&q, &k, &v, scale);
     // Both read paths (operands through textures, the default on CPU adapters, and storage) and
-    // both kernel shapes (16 queries per cluster on CPU adapters, 8 on GPUs), one check at a time
-    // so that each really runs its path.
+    // both kernel shapes (clusters of 16 queries on CPU adapters, workgroup tiles on GPUs), one
+    // check at a time so that each really runs its path.
     static PATHS: std::sync::Mutex<()> = std::sync::Mutex::new(());
     let _one = PATHS.lock().unwrap_or_else(|e| e.into_inner());
     for (textures, cpu) in [(true, true), (false, true), (true, false), (false, false)] {
@@ -93,8 +93,11 @@ fn cross_attention_and_other_head_dims() {
     check(3, 13, 29, 64, 5);
     check(2, 17, 10, 32, 6);
     check(2, 5, 9, 6, 7);
-    // A head dim past 64 (one group of 8 queries per subgroup instead of three), odd counts.
+    // Head dims past 64, odd counts; at 128 and 256 the GPUs' tiles hold 16 and 8 queries, and
+    // the keys span several tiles of 64 (at 256 CPU adapters take the tiles too).
     check(2, 29, 19, 96, 8);
+    check(1, 37, 150, 128, 10);
+    check(1, 21, 70, 256, 11);
 }
 
 #[test]

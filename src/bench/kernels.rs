@@ -36,7 +36,8 @@ impl BenchResult {
 type Case<'a> = Box<dyn Fn() -> Result<Tensor> + 'a>;
 
 /// The kernel cases: matmul 1024^3 (and a ViT-S linear shape), fused attention at (36 heads,
-/// N = 1151, d = 64) and a smaller one, layer norm and a 3x3 conv.
+/// N = 1151, d = 64) with both kernel shapes, a smaller one and an M-DPT one, the attention
+/// backward's forms, layer norm and a 3x3 conv.
 pub fn kernels(dev: &Device, quick: bool) -> Result<Vec<BenchResult>> {
     let iters = if quick { 2 } else { 5 };
     let mut out = Vec::new();
@@ -76,16 +77,26 @@ pub fn kernels(dev: &Device, quick: bool) -> Result<Vec<BenchResult>> {
     out.push(mm(4794, 384, 1536, false, false)?);
     out.push(mm(4794, 1536, 384, false, true)?);
     out.push(mm(384, 4794, 1536, true, false)?);
-    let attn = |h: usize, n: usize, d: usize| -> Result<BenchResult> {
+    // Fused attention with the adapter's kernel shapes and with the other kind's (`Device::
+    // cpu_shapes`): workgroup tiles (GPUs) or whole rows per lane (CPU adapters).
+    let attn = |h: usize, n: usize, d: usize, other: bool| -> Result<BenchResult> {
         let q = Tensor::rand_normal(dev, &[h, n, d], 0.0, 1.0, 3);
         let k = Tensor::rand_normal(dev, &[h, n, d], 0.0, 1.0, 4);
         let v = Tensor::rand_normal(dev, &[h, n, d], 0.0, 1.0, 5);
         crate::tensor::realize_all(&[q.clone(), k.clone(), v.clone()])?;
         let scale = 1.0 / (d as f32).sqrt();
-        let (ms, gpu_ms) = time_case(dev, 1, iters, || Ok(q.attention(&k, &v, scale)))?;
+        let cpu = dev.cpu_shapes();
+        dev.set_cpu_shapes(cpu != other);
+        let kernels = match crate::ops::attention::tiles(dev, d) {
+            true => "tiles",
+            false => "CPU kernels",
+        };
+        let timed = time_case(dev, 1, iters, || Ok(q.attention(&k, &v, scale)));
+        dev.set_cpu_shapes(cpu);
+        let (ms, gpu_ms) = timed?;
         let flops = 4.0 * (h * n * n * d) as f64;
         Ok(BenchResult {
-            op: "attention".into(),
+            op: format!("attention ({kernels})"),
             shape: format!("{h}x{n}x{d}"),
             median_ms: ms,
             gpu_ms,
@@ -93,8 +104,11 @@ pub fn kernels(dev: &Device, quick: bool) -> Result<Vec<BenchResult>> {
             unit: "GFLOP/s",
         })
     };
-    out.push(attn(36, 1151, 64)?);
-    out.push(attn(6, 197, 64)?);
+    out.push(attn(36, 1151, 64, false)?);
+    out.push(attn(36, 1151, 64, true)?);
+    out.push(attn(6, 197, 64, false)?);
+    // The M-DPT's head width: 1024 channels over 8 heads of 128, 6 views.
+    out.push(attn(48, 600, 128, false)?);
     // The backward pass at ViT-S's 6 views x 6 heads of 294x532 (799 tokens), in both forms: the
     // FlashAttention-2 kernels (14 N^2 d FLOPs per head with the forward's log-sum-exp: the scores
     // twice, dP twice, three products; 16 with its own LSE pass) and the composed form (scores, dP

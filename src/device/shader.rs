@@ -23,6 +23,14 @@ pub const SOURCES: &[(&str, &str)] = &[
         include_str!("../../shaders/common/cluster.wgsl"),
     ),
     (
+        "common/attention_fwd_io.wgsl",
+        include_str!("../../shaders/common/attention_fwd_io.wgsl"),
+    ),
+    (
+        "common/attention_bwd_io.wgsl",
+        include_str!("../../shaders/common/attention_bwd_io.wgsl"),
+    ),
+    (
         "elementwise.wgsl",
         include_str!("../../shaders/elementwise.wgsl"),
     ),
@@ -44,6 +52,10 @@ pub const SOURCES: &[(&str, &str)] = &[
     (
         "attention_bwd.wgsl",
         include_str!("../../shaders/attention_bwd.wgsl"),
+    ),
+    (
+        "attention_tiles.wgsl",
+        include_str!("../../shaders/attention_tiles.wgsl"),
     ),
     ("shape.wgsl", include_str!("../../shaders/shape.wgsl")),
     ("random.wgsl", include_str!("../../shaders/random.wgsl")),

@@ -1,15 +1,17 @@
 //! The fused attention forward softmax(scale q k^T) v with an online softmax, and the fused
 //! backward (FlashAttention-2: the log-sum-exp, dQ, and dK with dV): the Nq x Nk score matrix is
-//! never materialised. Shaders: attention.wgsl, attention_bwd.wgsl. Head dims that are not a
-//! multiple of 4 (or above 256) take the composed matmul + softmax path
-//! (`crate::tensor::attention`).
+//! never materialised. Shaders: attention.wgsl and attention_bwd.wgsl on CPU adapters (subgroup
+//! clusters, whole rows per lane), attention_tiles.wgsl on GPUs (workgroup tiles, bounded
+//! registers). Head dims that are not a multiple of 4 (or above 256) take the composed matmul +
+//! softmax path (`crate::tensor::attention`).
 
 use super::{AttentionPart, Operand};
 use crate::device::{dispatch_textures, groups64, Params};
 use crate::device::{flat4_from_start, Recorder};
 use crate::error::Result;
 
-/// Largest head dimension of the fused kernel (the per-thread accumulators live in registers).
+/// Largest head dimension of the fused kernels (the tiles' rows per workgroup shrink with it, to 8
+/// queries of the forward or 4 rows of the backward at 256).
 pub const MAX_FUSED_HEAD_DIM: usize = 256;
 
 /// Floats per batch entry of the log-sum-exp region the forward writes with `lse`: the queries
@@ -44,34 +46,31 @@ pub(crate) fn encode(
     };
     // The log-sum-exp region after the b x nq x d output, in vec4s.
     p = p.u(b * nq * d4).u(lse_row(nq) / 4);
-    // Clusters of 8 lanes share their K and V loads.
-    let sg = clusters(rec.device());
+    let dev = &rec.device().clone();
     let mut defs = vec![("D4", (d / 4).to_string())];
-    // SG: a cluster of 8 lanes takes 16 queries on CPU adapters (Q16), 8 on GPUs.
-    let per_cluster = if rec.device().cpu_shapes() { 16 } else { 8 };
-    if sg {
+    // GPUs: workgroup tiles (attention_tiles.wgsl). CPU adapters: clusters of 8 lanes that share
+    // their K and V loads among 16 queries (SG), or one invocation per query.
+    let (shader, groups) = if tiles(dev, d) {
+        let br = tile_rows(Tile::Forward, d / 4);
+        defs.extend([("FWD", String::new()), ("BR", format!("{br}u"))]);
+        ("attention_tiles.wgsl", groups64(b * nq.div_ceil(br) * 64))
+    } else if clusters(dev) {
         defs.push(("SG", String::new()));
-        if per_cluster == 16 {
-            defs.push(("Q16", String::new()));
-        }
-    }
-    if lse {
+        // A workgroup takes 8 clusters of 16 queries.
+        ("attention.wgsl", groups64(b * nq.div_ceil(16) * 8))
+    } else {
         assert!(
-            sg,
-            "the attention forward writes its log-sum-exp on the subgroup path only"
+            !lse,
+            "the attention forward writes its log-sum-exp on the subgroup and tile paths only"
         );
+        ("attention.wgsl", groups64(b * nq))
+    };
+    if lse {
         defs.push(("LSE", String::new()));
     }
     let bufs: Vec<wgpu::Buffer> = xs.iter().map(|t| t.buffer().clone()).collect();
-    // SG: a workgroup takes 8 clusters of `per_cluster` queries.
-    let groups = if sg {
-        groups64(b * nq.div_ceil(per_cluster) * 8)
-    } else {
-        groups64(b * nq)
-    };
     // q, k and v through flat textures where the device reads them faster that way: each copied
     // from its buffer's start to the view's last element, so the offsets in `p` hold.
-    let dev = &rec.device().clone();
     let operands: Vec<(&wgpu::Buffer, usize)> =
         xs.iter().zip(&bufs).map(|(t, b)| (b, extent(t))).collect();
     let (textures, reads) = match flat4_from_start(dev, &operands) {
@@ -81,16 +80,7 @@ pub(crate) fn encode(
         }
         None => (vec![], bufs.iter().collect()),
     };
-    dispatch_textures(
-        rec,
-        "attention.wgsl",
-        defs,
-        p,
-        textures,
-        &reads,
-        out,
-        groups,
-    )
+    dispatch_textures(rec, shader, defs, p, textures, &reads, out, groups)
 }
 
 /// The sizes of an attention node's q [z, Nq, d] or [b, h, Nq, d] and k: rank, batch entries
@@ -146,6 +136,48 @@ fn row_operands(mut p: Params, xs: &[Operand]) -> Params {
             .u(vec4(l.strides[r - 2]));
     }
     p
+}
+
+/// Widest head of the CPU adapters' kernels (attention.wgsl, attention_bwd.wgsl), the M-DPT's
+/// 128: their unrolled rows of 16 x d / 4 vec4s per lane took LLVM (lavapipe) about a minute to
+/// compile at d = 256, where the tiles compile in a second.
+const CLUSTER_MAX_HEAD_DIM: usize = 128;
+
+/// Whether attention at head dim `d` runs on workgroup tiles (attention_tiles.wgsl): where the
+/// launchers shape kernels for GPUs, whose registers the CPU kernels' whole rows per lane would
+/// spill, and past `CLUSTER_MAX_HEAD_DIM`. No subgroups needed.
+pub(crate) fn tiles(dev: &crate::device::Device, d: usize) -> bool {
+    !dev.cpu_shapes() || d > CLUSTER_MAX_HEAD_DIM
+}
+
+/// What a tile kernel stages in workgroup memory per row of its block.
+#[derive(Clone, Copy)]
+pub(crate) enum Tile {
+    /// The forward and the LSE part: a q row and 64 weights.
+    Forward,
+    /// GRAD_Q: q and dO rows and 64 weights.
+    GradQ,
+    /// GRAD_KV: k and v rows and 2 x 64 weights.
+    GradKv,
+}
+
+/// WebGPU's guaranteed workgroup memory (`max_compute_workgroup_storage_size`'s minimum).
+const TILE_BYTES: usize = 16 << 10;
+
+/// Rows per workgroup of a tile kernel at head dim 4 * `d4`: the most of 16, 8 and 4 whose staged
+/// rows and weights fit `TILE_BYTES` (16 keeps a block within the 16 queries of the forward's
+/// log-sum-exp vec4s).
+pub(crate) fn tile_rows(tile: Tile, d4: usize) -> usize {
+    let per_row = match tile {
+        // The forward's running max, sum and rescale, GRAD_Q's lse and delta: 4 bytes each.
+        Tile::Forward => 16 * d4 + 4 * 64 + 12,
+        Tile::GradQ => 32 * d4 + 4 * 64 + 8,
+        Tile::GradKv => 32 * d4 + 8 * 64,
+    };
+    [16, 8, 4]
+        .into_iter()
+        .find(|br| br * per_row <= TILE_BYTES)
+        .unwrap_or(4)
 }
 
 /// Whether the device runs the subgroup kernels of attention: clusters of 8 lanes in subgroups of
@@ -207,17 +239,20 @@ pub(crate) fn encode_backward(
             p.u(l.offset).u(l.strides[0] as usize)
         }
     };
-    // A cluster takes 16 rows on CPU adapters (R16), 8 on GPUs.
-    let rn = if rec.device().cpu_shapes() { 16 } else { 8 };
-    let (define, blocks) = match part {
-        AttentionPart::Lse => ("LSE", nq.div_ceil(rn)),
-        AttentionPart::Q => ("GRAD_Q", nq.div_ceil(rn)),
-        AttentionPart::Kv => ("GRAD_KV", nk.div_ceil(rn)),
+    // GPUs: workgroup tiles of `tile_rows` rows; CPU adapters: clusters of 8 lanes, 16 rows each.
+    let (define, tile, n) = match part {
+        AttentionPart::Lse => ("LSE", Tile::Forward, nq),
+        AttentionPart::Q => ("GRAD_Q", Tile::GradQ, nq),
+        AttentionPart::Kv => ("GRAD_KV", Tile::GradKv, nk),
     };
     let mut defs = vec![("D4", (d / 4).to_string()), (define, String::new())];
-    if rn == 16 {
-        defs.push(("R16", String::new()));
-    }
+    let (shader, groups) = if tiles(rec.device(), d) {
+        let br = tile_rows(tile, d / 4);
+        defs.push(("BR", format!("{br}u")));
+        ("attention_tiles.wgsl", groups64(b * n.div_ceil(br) * 64))
+    } else {
+        ("attention_bwd.wgsl", groups64(b * n.div_ceil(16) * 8))
+    };
     let bufs: Vec<wgpu::Buffer> = xs.iter().map(|t| t.buffer().clone()).collect();
     let dev = &rec.device().clone();
     let operands: Vec<(&wgpu::Buffer, usize)> = xs[..rows]
@@ -232,60 +267,49 @@ pub(crate) fn encode_backward(
         }
         None => (vec![], bufs.iter().collect::<Vec<_>>()),
     };
-    dispatch_textures(
-        rec,
-        "attention_bwd.wgsl",
-        defs,
-        p,
-        textures,
-        &reads,
-        out,
-        groups64(b * blocks * 8),
-    )
+    dispatch_textures(rec, shader, defs, p, textures, &reads, out, groups)
 }
 
-/// The fused attention variants: head widths, subgroup clusters of 8 or 16 queries, both read
+/// The fused attention variants: head widths, workgroup tiles of each part at the rows
+/// `tile_rows` gives, and up to `CLUSTER_MAX_HEAD_DIM` the CPU kernels (one invocation per
+/// query, subgroup clusters with and without the log-sum-exp, the backward's parts); both read
 /// paths.
 pub(crate) fn variants() -> Vec<(&'static str, Vec<(&'static str, String)>)> {
     let mut v = Vec::new();
-    for sg in [false, true] {
-        for d4 in [1, 8, 16, 64] {
-            let mut defs = vec![("D4", d4.to_string())];
-            if sg {
-                defs.push(("SG", String::new()));
-            }
-            v.push(("attention.wgsl", defs.clone()));
-            let mut tex = defs.clone();
-            tex.push(("TEX", String::new()));
-            v.push(("attention.wgsl", tex.clone()));
-            if sg {
-                for d in [defs, tex] {
-                    for (q16, lse) in [(true, false), (false, true), (true, true)] {
-                        let mut d = d.clone();
-                        if q16 {
-                            d.push(("Q16", String::new()));
-                        }
-                        if lse {
-                            d.push(("LSE", String::new()));
-                        }
-                        v.push(("attention.wgsl", d));
-                    }
-                }
-            }
+    let with_tex = |v: &mut Vec<_>, file, defs: Vec<(&'static str, String)>| {
+        let mut tex = defs.clone();
+        tex.push(("TEX", String::new()));
+        v.push((file, defs));
+        v.push((file, tex));
+    };
+    let flag = |n: &'static str| (n, String::new());
+    for d4 in [1, 8, 16, 32, 64] {
+        let dd = ("D4", d4.to_string());
+        for (parts, tile) in [
+            (&["FWD"][..], Tile::Forward),
+            (&["FWD", "LSE"][..], Tile::Forward),
+            (&["LSE"][..], Tile::Forward),
+            (&["GRAD_Q"][..], Tile::GradQ),
+            (&["GRAD_KV"][..], Tile::GradKv),
+        ] {
+            let br = ("BR", format!("{}u", tile_rows(tile, d4)));
+            let mut defs = vec![dd.clone(), br];
+            defs.extend(parts.iter().map(|p| flag(p)));
+            with_tex(&mut v, "attention_tiles.wgsl", defs);
         }
-    }
-    for part in ["LSE", "GRAD_Q", "GRAD_KV"] {
-        for d4 in [1, 8, 16, 64] {
-            for (tex, r16) in [(false, false), (true, false), (false, true), (true, true)] {
-                let mut defs = vec![("D4", d4.to_string()), (part, String::new())];
-                if tex {
-                    defs.push(("TEX", String::new()));
-                }
-                if r16 {
-                    defs.push(("R16", String::new()));
-                }
-                v.push(("attention_bwd.wgsl", defs));
+        if 4 * d4 > CLUSTER_MAX_HEAD_DIM {
+            continue;
+        }
+        with_tex(&mut v, "attention.wgsl", vec![dd.clone()]);
+        for lse in [false, true] {
+            let mut defs = vec![dd.clone(), flag("SG")];
+            if lse {
+                defs.push(flag("LSE"));
             }
+            with_tex(&mut v, "attention.wgsl", defs);
+        }
+        for part in ["LSE", "GRAD_Q", "GRAD_KV"] {
+            with_tex(&mut v, "attention_bwd.wgsl", vec![dd.clone(), flag(part)]);
         }
     }
     v

@@ -2,8 +2,9 @@
 //! loops (matmul: scalar, VEC, VEC with a strided A and K tails, TRANS_B with and without vec4 K;
 //! conv2d, conv_transpose2d and the split-K weight gradient; the stores; AdamW and the non-finite
 //! check at six tensors per dispatch and at one), and every backward rule
-//! against central finite differences of the forward kernels; then all of it again on the same
-//! adapter with subgroups turned off (the subgroup-free paths).
+//! against central finite differences of the forward kernels; then all of it again with the other
+//! kernel shapes (GPU or CPU adapters'), and on the same adapter with subgroups turned off (the
+//! subgroup-free paths).
 
 use super::{lcg, max_err, CheckLine};
 use crate::device::Device;
@@ -17,11 +18,25 @@ use crate::tensor::{no_grad, Tensor};
 const FD_EPS: f32 = 1e-2;
 const FD_TOL: f32 = 1e-2;
 
-/// Every check on `dev`, then on the same adapter with subgroups off (when it has them).
+/// Every check on `dev`, then with the other kernel shapes (`Device::cpu_shapes`: a GPU also
+/// runs the CPU adapters' kernels, a CPU adapter the GPUs'), then on the same adapter with
+/// subgroups off (when it has them).
 pub fn run_all(dev: &Device) -> Result<Vec<CheckLine>> {
     let mut out = super::run(dev)?;
     out.extend(variants(dev, "")?);
     out.extend(gradients(dev, "")?);
+    let cpu = dev.cpu_shapes();
+    let tag = if cpu {
+        " (GPU shapes)"
+    } else {
+        " (CPU shapes)"
+    };
+    dev.set_cpu_shapes(!cpu);
+    let other = variants(dev, tag).and_then(|v| Ok((v, gradients(dev, tag)?)));
+    dev.set_cpu_shapes(cpu);
+    let (v, g) = other?;
+    out.extend(v);
+    out.extend(g);
     if dev.caps().subgroups {
         let plain = Device::with_options(Some(&dev.info().name), true)?;
         out.extend(variants(&plain, " (no subgroups)")?);
@@ -55,6 +70,11 @@ fn mm_ref(
 /// Kernel variants against loops.
 fn variants(dev: &Device, tag: &str) -> Result<Vec<CheckLine>> {
     let mut out = Vec::new();
+    // Attention over several tiles of 64 keys at the M-DPT's head dim (the GPUs' tile kernels hold
+    // 16 queries per workgroup there).
+    let mut attention = super::check_attention(dev, (70, 150, 128))?;
+    attention.name.push_str(tag);
+    out.push(attention);
     // (batch, M, K, N): N % 4 != 0 takes the scalar kernel; N % 4 == 0 VEC (K % 4 == 0) or VEC with
     // a K tail; A stored transposed takes VEC with a strided A; B stored transposed TRANS_B, or VEC
     // with BT where N and K are multiples of 4.
@@ -437,16 +457,18 @@ fn cases() -> Vec<Case> {
     );
     // Both backward forms of the fused forward: the choice is made for this thread when the graph
     // is built and holds for the backward pass that follows (`gradients` resets it after each case).
-    for (name, fused) in [
-        ("attention, fused backward", true),
-        ("attention, composed backward", false),
+    // The second shape spans two tiles of 64 on each side (the GPUs' tile kernels).
+    for (name, fused, (nq, nk)) in [
+        ("attention, fused backward", true, (19, 21)),
+        ("attention, composed backward", false, (19, 21)),
+        ("attention 70x130, fused backward", true, (70, 130)),
     ] {
         add(
             name,
             &[
-                (&[2, 19, 8], -1.0, 1.0),
-                (&[2, 21, 8], -1.0, 1.0),
-                (&[2, 21, 8], -1.0, 1.0),
+                (&[2, nq, 8], -1.0, 1.0),
+                (&[2, nk, 8], -1.0, 1.0),
+                (&[2, nk, 8], -1.0, 1.0),
             ],
             Box::new(move |t| {
                 crate::tensor::set_attention_backward(Some(fused));

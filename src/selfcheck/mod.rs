@@ -49,7 +49,7 @@ pub fn run(dev: &Device) -> Result<Vec<CheckLine>> {
         check_matmul(dev)?,
         check_softmax(dev)?,
         check_layer_norm(dev)?,
-        check_attention(dev)?,
+        check_attention(dev, (7, 13, 64))?,
     ])
 }
 
@@ -121,8 +121,11 @@ fn check_layer_norm(dev: &Device) -> Result<CheckLine> {
     })
 }
 
-fn check_attention(dev: &Device) -> Result<CheckLine> {
-    let (nq, nk, hd) = (7, 13, 64);
+/// Fused attention of nq queries over nk keys at head dim hd against f64 loops.
+pub(super) fn check_attention(
+    dev: &Device,
+    (nq, nk, hd): (usize, usize, usize),
+) -> Result<CheckLine> {
     let (q, kk, v) = (lcg(4, nq * hd), lcg(5, nk * hd), lcg(6, nk * hd));
     let t = |d: &[f32], r: usize| Tensor::from_slice(dev, d, &[1, r, hd]);
     let scale = 1.0 / (hd as f32).sqrt();
@@ -148,7 +151,7 @@ fn check_attention(dev: &Device) -> Result<CheckLine> {
         }
     }
     Ok(CheckLine {
-        name: "attention 7x13x64".into(),
+        name: format!("attention {nq}x{nk}x{hd}"),
         max_err: max_err(&got, &want),
         tol: 1e-5,
     })

@@ -161,19 +161,21 @@ thread_local! {
 /// Chooses the attention backward for the calling thread: `Some(true)` the fused kernels wherever
 /// they run, `Some(false)` the composed form, `None` the default. The default is the fused
 /// kernels on CPU adapters, where they measure faster and need no score tiles, and the composed
-/// form on GPUs, whose matmul blocks are sized for a 255-register file (the fused kernels hold
-/// 8 K and V rows per lane); `DINO_SD_ATTENTION_BWD=fused|composed` sets it for a process.
+/// form on GPUs until the tile kernels (attention_tiles.wgsl) are measured on one against it
+/// (`tools/gpu-check.sh` times both); `DINO_SD_ATTENTION_BWD=fused|composed` sets it for a
+/// process.
 pub fn set_attention_backward(fused: Option<bool>) {
     BACKWARD_CHOICE.with(|c| c.set(fused));
 }
 
-/// Largest head dimension of the fused backward. A lane holds 16 (or 8) whole rows of two operands:
-/// 8 KiB at d = 64. At d = 128 (the M-DPT's 1024 channels over 8 heads) lavapipe ran the DINO-SD
-/// decoder's training step more than 6x slower than the composed form, so wider heads take that.
-const FUSED_BACKWARD_MAX_HEAD_DIM: usize = 64;
+/// Largest head dimension of the fused backward on the CPU adapters' clusters, where a lane holds
+/// 16 whole rows of two operands: 8 KiB at d = 64. At d = 128 (the M-DPT's 1024 channels over 8
+/// heads) lavapipe ran the DINO-SD decoder's training step more than 6x slower than the composed
+/// form, so wider heads take that. The GPUs' tile kernels take every fused head dim.
+const CLUSTER_BACKWARD_MAX_HEAD_DIM: usize = 64;
 
 /// Whether `backward` takes the fused kernels: the views the forward kernel reads in place, head
-/// dims it takes, subgroup clusters, and the choice of `set_attention_backward`.
+/// dims it takes, tiles or subgroup clusters, and the choice of `set_attention_backward`.
 pub(crate) fn fused_backward_runs(q: &Tensor, k: &Tensor, v: &Tensor) -> bool {
     let r = q.rank();
     let d = q.dim(r - 1);
@@ -184,13 +186,17 @@ pub(crate) fn fused_backward_runs(q: &Tensor, k: &Tensor, v: &Tensor) -> bool {
             _ => q.device().cpu_shapes(),
         }
     });
+    let dev = q.device();
+    let kernels = match dev.cpu_shapes() {
+        false => d <= MAX_FUSED_HEAD_DIM,
+        true => d <= CLUSTER_BACKWARD_MAX_HEAD_DIM && crate::ops::attention::clusters(dev),
+    };
     chosen
+        && kernels
         && d % 4 == 0
-        && d <= FUSED_BACKWARD_MAX_HEAD_DIM
         && v.dim(r - 1) == d
         && k.dim(r - 2) > 0
         && [q, k, v].iter().all(|t| kernel_view(t))
-        && crate::ops::attention::clusters(q.device())
 }
 
 /// The backward pass as FlashAttention-2 computes it (attention_bwd.wgsl): with the forward's
@@ -331,7 +337,8 @@ mod tests {
     /// The fused kernels (LSE, GRAD_Q, GRAD_KV) give the composed form's gradients: ragged query
     /// and key blocks, head dims of 1, 8 and 16 vec4s (one and two owned vec4s per lane), batched
     /// [z, N, d] operands and head views [b, h, N, d] read in place, with and without textures,
-    /// 8 and 16 rows per cluster.
+    /// on the CPU adapters' clusters and the GPUs' tiles (several tiles of 64 on each side, and
+    /// head dims 128 and 256 there, with fewer rows per tile).
     #[test]
     fn fused_backward_matches_the_composed_form() {
         let Some(dev) = device() else { return };
@@ -340,16 +347,24 @@ mod tests {
             "the fused backward needs subgroup clusters; this adapter has none"
         );
         let cpu = dev.cpu_shapes();
-        for (tex, rows16) in [(false, false), (true, false), (false, true), (true, true)] {
+        for (tex, cpu_shapes) in [(false, false), (true, false), (false, true), (true, true)] {
             dev.set_texture_operands(tex);
-            dev.set_cpu_shapes(rows16);
-            for &(b, h, nq, nk, d) in &[
+            dev.set_cpu_shapes(cpu_shapes);
+            let wide: &[(usize, usize, usize, usize, usize)] = match cpu_shapes {
+                true => &[],
+                false => &[(1, 1, 19, 70, 128), (1, 1, 9, 6, 256)],
+            };
+            for &(b, h, nq, nk, d) in [
                 (3, 1, 13, 11, 8),
                 (2, 1, 5, 17, 4),
                 (1, 1, 9, 8, 64),
                 (2, 3, 10, 7, 32),
                 (1, 2, 21, 30, 64),
-            ] {
+                (1, 1, 67, 130, 16),
+            ]
+            .iter()
+            .chain(wide)
+            {
                 let r = |shape: &[usize], seed| Tensor::rand_uniform(&dev, shape, -1.0, 1.0, seed);
                 // Heads as a fused projection lays them out: [b, N, 3, h, d] permuted to
                 // [b, h, N, d] views of one tensor.
@@ -386,7 +401,7 @@ mod tests {
                         let (err, mag) = max_diff(f, c);
                         assert!(
                             err <= 2e-5 * mag.max(1.0),
-                            "{name} at b {b} h {h} nq {nq} nk {nk} d {d} (textures {tex}, 16 rows {rows16}, lse saved {}): off by {err} (max {mag})",
+                            "{name} at b {b} h {h} nq {nq} nk {nk} d {d} (textures {tex}, cpu shapes {cpu_shapes}, lse saved {}): off by {err} (max {mag})",
                             saved.is_some()
                         );
                     }
