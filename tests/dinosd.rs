@@ -293,6 +293,55 @@ fn passes_over_fewer_images_change_nothing() {
     }
 }
 
+/// The GPUs' kernel shapes (attention on workgroup tiles, 16-row matmul blocks, 16-channel
+/// convolution blocks, ...), run here on the same adapter, give the CPU adapters' disparity and
+/// gradients through the whole model, with the attention backward GPUs take by default (products
+/// on the matmul kernels) and with the fused one on tiles (its log-sum-exp saved by the forward).
+#[test]
+fn gpu_kernel_shapes_give_the_same_values_and_gradients() {
+    let Some(dev) = dev() else { return };
+    let px = pixels(dev, 31);
+    let gt = Tensor::from_slice(dev, &rand_range(32, 6 * H * W, 2.0, 30.0), &[6, 1, H, W]).unwrap();
+    let run = |cpu_shapes: bool, fused: Option<bool>| {
+        dev.set_cpu_shapes(cpu_shapes);
+        dino_sd::tensor::set_attention_backward(fused);
+        let model = DinoSd::fresh(dev, &DinoSdConfig::tiny(), 6).unwrap();
+        let params = model.params();
+        for (_, _, p) in &params {
+            p.set_requires_grad(true);
+        }
+        let disp = model.forward(&px, true).unwrap();
+        let loss = silog(&model.depth(&disp), &gt, 0.1, 80.0, SilogForm::PAPER).unwrap();
+        loss.backward().unwrap();
+        let grads: Vec<Option<Vec<f32>>> = params
+            .iter()
+            .map(|(_, _, p)| p.grad().map(|g| g.to_vec().unwrap()))
+            .collect();
+        let out = (disp.to_vec().unwrap(), grads);
+        dev.set_cpu_shapes(dev.is_cpu());
+        out
+    };
+    let (disp_cpu, grads_cpu) = run(true, None);
+    assert!(grads_cpu.iter().filter(|g| g.is_some()).count() > 20);
+    for fused in [None, Some(true)] {
+        let (disp_gpu, grads_gpu) = run(false, fused);
+        let want: Vec<f64> = disp_cpu.iter().map(|&v| v as f64).collect();
+        let tag = format!("GPU shapes, fused backward {fused:?}");
+        assert_close(&format!("disparity, {tag}"), &disp_gpu, &want, Tol::ACCUM);
+        for (k, (a, b)) in grads_cpu.iter().zip(&grads_gpu).enumerate() {
+            assert_eq!(
+                a.is_some(),
+                b.is_some(),
+                "parameter {k}: gradient in one run only"
+            );
+            if let (Some(a), Some(b)) = (a, b) {
+                let want: Vec<f64> = a.iter().map(|&v| v as f64).collect();
+                assert_close(&format!("parameter {k}, {tag}"), b, &want, Tol::ACCUM);
+            }
+        }
+    }
+}
+
 /// `self` mode attends over all 6 x H x W tokens with the sine position encoding of the authors'
 /// SimpleCVT (the same encoding for every view): swapping two views swaps their outputs, but
 /// shifting a view's content along x does not shift its output, as it would without positions.
