@@ -393,3 +393,81 @@ fn self_attention_knows_where_each_token_is() {
         "rolled input gave the rolled output: the attention ignores positions"
     );
 }
+
+/// Training steps of the tiny DINO-SD with AugMix in the GPUs' kernel shapes, on a device of their
+/// own, compile only kernels that fit a GPU, with the attention backward in both forms: each within
+/// WebGPU's 16 KiB of workgroup memory and declaring at most 192 floats per lane, three quarters of
+/// a 255-register file (the widest are the 16-channel weight-gradient block and the 16-row matmul
+/// block: 128 accumulators each, with their counters and indices).
+#[test]
+fn a_training_step_in_gpu_shapes_fits_a_gpu() {
+    use dino_sd::data::source::{InMemory, TrainSample};
+    use dino_sd::device::shader;
+    use dino_sd::train::{TrainConfig, Trainer};
+    if dev().is_none() {
+        return;
+    }
+    let dev = dino_sd::Device::new().unwrap();
+    dev.set_cpu_shapes(false);
+    let (h, w) = (28, 42);
+    let sample = |seed: u64| TrainSample {
+        views: (0..6)
+            .map(|v| {
+                let px = rand_range(seed * 10 + v, 3 * h * w, 0.0, 255.0);
+                image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
+                    let i = 3 * (y as usize * w + x as usize);
+                    image::Rgb([px[i] as u8, px[i + 1] as u8, px[i + 2] as u8])
+                })
+            })
+            .collect(),
+        gt: rand_range(seed, 6 * h * w, 2.0, 40.0),
+        gt_h: h,
+        gt_w: w,
+    };
+    let data = InMemory(vec![sample(1)]);
+    let cfg = TrainConfig {
+        model: DinoSdConfig::tiny(),
+        steps: 2,
+        augmix: true,
+        ..TrainConfig::default()
+    };
+    let model = DinoSd::fresh(&dev, &cfg.model, 1).unwrap();
+    let mut tr = Trainer::new(&dev, cfg, model).unwrap();
+    for fused in [Some(false), Some(true)] {
+        dino_sd::tensor::set_attention_backward(fused);
+        tr.step(&data).unwrap();
+    }
+    dino_sd::tensor::set_attention_backward(None);
+    let kernels = dev.compiled_kernels();
+    let mut over = Vec::new();
+    let mut widest = (0, String::new());
+    for (file, defs) in &kernels {
+        let src = shader::preprocess(file, defs).unwrap();
+        let f = shader::footprint(file, &src).unwrap();
+        if f.workgroup_bytes > 16 << 10 || f.lane_var_bytes > 192 * 4 {
+            over.push(format!("{file} {defs:?}: {f:?}"));
+        }
+        if f.lane_var_bytes > widest.0 {
+            widest = (f.lane_var_bytes, format!("{file} {defs:?}"));
+        }
+    }
+    eprintln!(
+        "{} kernels; the widest declares {} B per lane: {}",
+        kernels.len(),
+        widest.0,
+        widest.1
+    );
+    assert!(
+        over.is_empty(),
+        "kernels past a GPU's budget:\n{}",
+        over.join("\n")
+    );
+    for part in ["FWD", "GRAD_Q", "GRAD_KV"] {
+        assert!(
+            kernels
+                .iter()
+                .any(|(f, d)| *f == "attention_tiles.wgsl" && d.iter().any(|(k, _)| *k == part)),
+            "no attention tile kernel {part} ran"
+        );
+    }
+}

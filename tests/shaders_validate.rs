@@ -163,3 +163,31 @@ fn parameter_blocks_are_read_once_at_the_top_of_each_kernel() {
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
+
+/// Every variant of the GPUs' attention kernels (attention_tiles.wgsl) fits WebGPU's guaranteed
+/// 16 KiB of workgroup memory and declares at most 96 floats per lane (64 of accumulators plus
+/// counters), where the CPU adapters' clusters declare thousands.
+#[test]
+fn attention_tiles_fit_a_gpu() {
+    let mut tiles = 0;
+    let mut widest_cluster = 0;
+    for (file, defs) in &shader::variants() {
+        let src = shader::preprocess(file, defs).unwrap();
+        let f = shader::footprint(file, &src).unwrap();
+        match *file {
+            "attention_tiles.wgsl" => {
+                tiles += 1;
+                assert!(
+                    f.workgroup_bytes <= 16 << 10 && f.lane_var_bytes <= 96 * 4,
+                    "{file} {defs:?}: {f:?}"
+                );
+            }
+            "attention.wgsl" | "attention_bwd.wgsl" => {
+                widest_cluster = widest_cluster.max(f.lane_var_bytes)
+            }
+            _ => {}
+        }
+    }
+    assert!(tiles >= 25, "{tiles} tile variants");
+    assert!(widest_cluster > 16 << 10, "{widest_cluster}");
+}

@@ -55,7 +55,22 @@ impl Device {
             .clone()
     }
 
-    /// The compiled pipeline for (shader, entry, defines), built once.
+    /// The (shader, defines) of every pipeline compiled on this device so far, sorted: what the
+    /// work it has run needed (`shader::footprint` reads what each asks of a GPU).
+    pub fn compiled_kernels(&self) -> Vec<(&'static str, Vec<(&'static str, String)>)> {
+        let mut v: Vec<_> = self
+            .inner
+            .pipelines
+            .lock()
+            .unwrap()
+            .keys()
+            .map(|k| (k.shader, k.defines.clone()))
+            .collect();
+        v.sort();
+        v.dedup();
+        v
+    }
+
     /// The pipeline of `d`'s shader, entry point and defines (taken from `d`) for its binding
     /// counts: looked up by a structured key (no string is built per dispatch), compiled once.
     pub(crate) fn pipeline(&self, d: &mut Dispatch) -> Result<Arc<wgpu::ComputePipeline>> {

@@ -230,6 +230,60 @@ pub fn validate(label: &str, wgsl: &str) -> Result<()> {
     Ok(())
 }
 
+/// What one kernel asks of a GPU, read from its WGSL (no GPU needed).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Footprint {
+    /// Bytes of the module's workgroup variables (WebGPU guarantees 16 KiB).
+    pub workgroup_bytes: u32,
+    /// Bytes of the variables a lane declares (`var`s of the entry point and of the largest
+    /// helper): its arrays, the part of its state that spills first. Values bound with `let`
+    /// are not counted, so this is a floor on the registers it needs.
+    pub lane_var_bytes: u32,
+}
+
+/// The `Footprint` of a preprocessed kernel.
+pub fn footprint(label: &str, wgsl: &str) -> Result<Footprint> {
+    let module = naga::front::wgsl::parse_str(wgsl).map_err(|e| Error::Shader {
+        name: label.into(),
+        message: e.emit_to_string(wgsl),
+    })?;
+    let mut layouter = naga::proc::Layouter::default();
+    layouter
+        .update(module.to_ctx())
+        .map_err(|e| Error::Shader {
+            name: label.into(),
+            message: format!("type layout: {e}"),
+        })?;
+    let workgroup_bytes = module
+        .global_variables
+        .iter()
+        .filter(|(_, g)| g.space == naga::AddressSpace::WorkGroup)
+        .map(|(_, g)| layouter[g.ty].size)
+        .sum();
+    let vars = |f: &naga::Function| -> u32 {
+        f.local_variables
+            .iter()
+            .map(|(_, v)| layouter[v.ty].size)
+            .sum()
+    };
+    let helper = module
+        .functions
+        .iter()
+        .map(|(_, f)| vars(f))
+        .max()
+        .unwrap_or(0);
+    let entry = module
+        .entry_points
+        .iter()
+        .map(|e| vars(&e.function))
+        .max()
+        .unwrap_or(0);
+    Ok(Footprint {
+        workgroup_bytes,
+        lane_var_bytes: entry + helper,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
