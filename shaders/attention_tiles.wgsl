@@ -9,12 +9,13 @@
 //   1. invocation t loads row t of the tile a vec4 at a time and dots it with the BR staged rows
 //      (BR scalar accumulators, or 2 BR for a score and a dP), then writes the tile's column t
 //      of the weights (P, dS) to workgroup memory;
-//   2. the BR x 64 weights are the coefficients of the output: invocation t owns row t / TPR and
-//      the vec4s t % TPR, t % TPR + TPR, .. (OWN of them) of it, TPR = 64 / BR invocations per
-//      row, neighbouring invocations on neighbouring vec4s of one operand row.
-// A lane holds BR (2 BR) scalars and OWN (2 OWN) vec4s: at most 64 floats for d <= 256 where the
-// launcher picks BR so that the staged rows and weights fit WebGPU's 16 KiB of workgroup memory
-// (ops::attention::tile_rows). The forward keeps each query's running max and sum in workgroup
+//   2. the BR x 64 weights are the coefficients of the output: invocation t owns 4 rows of the
+//      block, 4 (t / CT) .. 4 (t / CT) + 3, and their vec4s t % CT, t % CT + CT, .. (OWN of
+//      them), CT = 64 / (BR / 4) invocations per 4 rows; each operand vec4 it loads then serves
+//      4 rows (16 FMAs), and neighbouring invocations load neighbouring vec4s of one row.
+// A lane holds BR (2 BR) scalars and 4 OWN (8 OWN) vec4s: at most 64 floats for d <= 256 where
+// the launcher picks BR so that the staged rows and weights fit WebGPU's 16 KiB of workgroup
+// memory (ops::attention::tile_rows). The forward keeps each query's running max and sum in workgroup
 // memory (online softmax, rescaling the owned accumulators by exp(m_old - m_new) per tile).
 #include "common/index.wgsl"
 #ifdef FWD
@@ -27,8 +28,8 @@
 #endif
 #endif
 
-const TPR: u32 = 64u / BR;
-const OWN: u32 = (D4 + TPR - 1u) / TPR;
+const CT: u32 = 64u / (BR / 4u);
+const OWN: u32 = (D4 + CT - 1u) / CT;
 
 #ifdef GRAD_KV
 // GRAD_KV: BR keys per workgroup, tiles of 64 queries. dv = P^T dO and dk = scale dS^T q.
@@ -52,10 +53,10 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         ks[x] = kl(kb + j * p.k_rs + x % D4) * p.scale;
         vs[x] = vl(vb + j * p.v_rs + x % D4);
     }
-    let oj = lid / TPR;
-    let oc = lid % TPR;
-    var dk: array<vec4<f32>, OWN>;
-    var dv: array<vec4<f32>, OWN>;
+    let r0 = (lid / CT) * 4u;
+    let oc = lid % CT;
+    var dk: array<array<vec4<f32>, OWN>, 4>;
+    var dv: array<array<vec4<f32>, OWN>, 4>;
     workgroupBarrier();
     let qb = q_base(p, z);
     let gb = g_base(p, z);
@@ -84,26 +85,30 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         workgroupBarrier();
         let n = min(64u, p.nq - i0);
         for (var t = 0u; t < n; t++) {
-            let pr = vec4<f32>(pt[oj * 64u + t]);
-            let ds = vec4<f32>(dt[oj * 64u + t]);
             let qrow_t = qb + (i0 + t) * p.q_rs;
             let grow_t = gb + (i0 + t) * D4;
             for (var u = 0u; u < OWN; u++) {
-                let e = min(oc + TPR * u, D4 - 1u);
-                dv[u] = fma(pr, gl(grow_t + e), dv[u]);
-                dk[u] = fma(ds, ql(qrow_t + e), dk[u]);
+                let e = min(oc + CT * u, D4 - 1u);
+                let gv = gl(grow_t + e);
+                let qv = ql(qrow_t + e);
+                for (var r = 0u; r < 4u; r++) {
+                    dv[r][u] = fma(vec4<f32>(pt[(r0 + r) * 64u + t]), gv, dv[r][u]);
+                    dk[r][u] = fma(vec4<f32>(dt[(r0 + r) * 64u + t]), qv, dk[r][u]);
+                }
             }
         }
         workgroupBarrier();
     }
-    if (j0 + oj < p.nk) {
-        let orow = (z * p.nk + j0 + oj) * D4;
-        let dv_at = p.b * p.nk * D4;
-        for (var u = 0u; u < OWN; u++) {
-            let e = oc + TPR * u;
-            if (e < D4) {
-                out[orow + e] = dk[u] * p.scale;
-                out[dv_at + orow + e] = dv[u];
+    let dv_at = p.b * p.nk * D4;
+    for (var r = 0u; r < 4u; r++) {
+        if (j0 + r0 + r < p.nk) {
+            let orow = (z * p.nk + j0 + r0 + r) * D4;
+            for (var u = 0u; u < OWN; u++) {
+                let e = oc + CT * u;
+                if (e < D4) {
+                    out[orow + e] = dk[r][u] * p.scale;
+                    out[dv_at + orow + e] = dv[r][u];
+                }
             }
         }
     }
@@ -147,9 +152,9 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
 #else
     if (lid < BR) { mrow[lid] = NEG; lrow[lid] = 0.0; }
 #endif
-    let oi = lid / TPR;
-    let oc = lid % TPR;
-    var acc: array<vec4<f32>, OWN>;
+    let r0 = (lid / CT) * 4u;
+    let oc = lid % CT;
+    var acc: array<array<vec4<f32>, OWN>, 4>;
     workgroupBarrier();
     let kb = k_base(p, z);
 #ifndef SCORES_ONLY
@@ -202,38 +207,49 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nwg: vec3
         // The weighted sum of the tile's rows: V by P (FWD), K by dS (GRAD_Q).
         let n = min(64u, p.nk - j0);
 #ifdef FWD
-        let c = vec4<f32>(crow[oi]);
-        for (var u = 0u; u < OWN; u++) { acc[u] *= c; }
+        for (var r = 0u; r < 4u; r++) {
+            let c = vec4<f32>(crow[r0 + r]);
+            for (var u = 0u; u < OWN; u++) { acc[r][u] *= c; }
+        }
 #endif
         for (var t = 0u; t < n; t++) {
-            let w = vec4<f32>(wt[oi * 64u + t]);
 #ifdef FWD
             let row = vb + (j0 + t) * p.v_rs;
-            for (var u = 0u; u < OWN; u++) { acc[u] = fma(w, vl(row + min(oc + TPR * u, D4 - 1u)), acc[u]); }
 #else
             let row = kb + (j0 + t) * p.k_rs;
-            for (var u = 0u; u < OWN; u++) { acc[u] = fma(w, kl(row + min(oc + TPR * u, D4 - 1u)), acc[u]); }
 #endif
+            for (var u = 0u; u < OWN; u++) {
+#ifdef FWD
+                let x = vl(row + min(oc + CT * u, D4 - 1u));
+#else
+                let x = kl(row + min(oc + CT * u, D4 - 1u));
+#endif
+                for (var r = 0u; r < 4u; r++) { acc[r][u] = fma(vec4<f32>(wt[(r0 + r) * 64u + t]), x, acc[r][u]); }
+            }
         }
 #endif
         workgroupBarrier();
     }
 #ifdef GRAD_Q
-    if (i0 + oi < p.nq) {
-        let orow = (z * p.nq + i0 + oi) * D4;
-        for (var u = 0u; u < OWN; u++) {
-            let e = oc + TPR * u;
-            if (e < D4) { out[orow + e] = acc[u] * p.scale; }
+    for (var r = 0u; r < 4u; r++) {
+        if (i0 + r0 + r < p.nq) {
+            let orow = (z * p.nq + i0 + r0 + r) * D4;
+            for (var u = 0u; u < OWN; u++) {
+                let e = oc + CT * u;
+                if (e < D4) { out[orow + e] = acc[r][u] * p.scale; }
+            }
         }
     }
 #endif
 #ifdef FWD
-    if (i0 + oi < p.nq) {
-        let inv = 1.0 / lrow[oi];
-        let orow = o_base(p, z) + (i0 + oi) * p.o_rs;
-        for (var u = 0u; u < OWN; u++) {
-            let e = oc + TPR * u;
-            if (e < D4) { o[orow + e] = acc[u] * inv; }
+    for (var r = 0u; r < 4u; r++) {
+        if (i0 + r0 + r < p.nq) {
+            let inv = 1.0 / lrow[r0 + r];
+            let orow = o_base(p, z) + (i0 + r0 + r) * p.o_rs;
+            for (var u = 0u; u < OWN; u++) {
+                let e = oc + CT * u;
+                if (e < D4) { o[orow + e] = acc[r][u] * inv; }
+            }
         }
     }
 #ifdef LSE
