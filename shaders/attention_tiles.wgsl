@@ -15,8 +15,9 @@
 //      4 rows (16 FMAs), and neighbouring invocations load neighbouring vec4s of one row.
 // A lane holds BR (2 BR) scalars and 4 OWN (8 OWN) vec4s: at most 64 floats for d <= 256 where
 // the launcher picks BR so that the staged rows and weights fit WebGPU's 16 KiB of workgroup
-// memory (ops::attention::tile_rows). The forward keeps each query's running max and sum in workgroup
-// memory (online softmax, rescaling the owned accumulators by exp(m_old - m_new) per tile).
+// memory (ops::attention::tile_rows). The forward keeps each query's running max and sum in
+// workgroup memory (online softmax, rescaling the owned accumulators by exp(m_old - m_new) per
+// tile).
 #include "common/index.wgsl"
 #ifdef FWD
 #include "common/attention_fwd_io.wgsl"
