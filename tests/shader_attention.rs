@@ -163,3 +163,37 @@ fn fused_qkv_heads_in_place_values_and_gradients() {
         Tol::ACCUM,
     );
 }
+
+/// The heads of one fused qkv buffer read through textures are copied into one texture, not one
+/// per operand (on a device of its own, so that no other test's copies are counted).
+#[test]
+fn heads_of_one_buffer_share_one_texture_copy() {
+    if dev().is_none() {
+        return;
+    }
+    let dev = &dino_sd::Device::new().unwrap();
+    dev.set_texture_operands(true);
+    let (b, n, h, d) = (2, 9, 3, 8);
+    let host = Host::new(&rand_vec(31, b * n * 3 * h * d), &[b, n, 3, h, d]);
+    let qkv = upload(dev, &host);
+    qkv.realize().unwrap();
+    let part = |i: usize| {
+        qkv.slice(2, i, i + 1)
+            .reshape(&[b, n, h, d])
+            .permute(&[0, 2, 1, 3])
+    };
+    let before = dev.texture_copies();
+    let o = part(0).attention(&part(1), &part(2), 0.3);
+    o.realize().unwrap();
+    assert_eq!(
+        dev.texture_copies() - before,
+        1,
+        "texture copies of q, k and v"
+    );
+    // The values are those of contiguous copies (one texture per operand).
+    let c = |i: usize| part(i).contiguous().reshape(&[b * h, n, d]);
+    let want = c(0).attention(&c(1), &c(2), 0.3).to_vec().unwrap();
+    let got = o.contiguous().reshape(&[b * h, n, d]).to_vec().unwrap();
+    let want: Vec<f64> = want.iter().map(|&x| x as f64).collect();
+    assert_close("heads through one texture", &got, &want, Tol::ACCUM);
+}

@@ -119,8 +119,18 @@ impl Recorder {
         let mut block = d.params.clone();
         block.resize(words, 0);
         self.params.extend_from_slice(&block);
-        let mut textures = Vec::with_capacity(d.textures.len());
+        let mut textures: Vec<super::texture::OperandTexture> =
+            Vec::with_capacity(d.textures.len());
         for (slot, t) in d.textures.iter().enumerate() {
+            // An operand the dispatch already copied (the same buffer, offset and layout) binds
+            // that texture again.
+            let same = d.textures[..slot]
+                .iter()
+                .position(|u| u.buffer == t.buffer && u.offset == t.offset && u.layout == t.layout);
+            if let Some(k) = same {
+                textures.push(textures[k].clone());
+                continue;
+            }
             let (format, [w, h, layers], regions) = tex_plan(t);
             let texel = format.block_copy_size(None).unwrap_or(16) as u64;
             assert!(

@@ -18,7 +18,7 @@ pub struct TexOperand<'a> {
     pub layout: TexLayout,
 }
 
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum TexLayout {
     /// `layers` row-major matrices of `height` rows by `4 * width` floats (a multiple of 64),
     /// one after another: an rgba32float texture of `width` x `height` x `layers` texels.
@@ -55,6 +55,8 @@ pub fn flat_fits(dev: &Device, buffer_bytes: u64, offset: usize, len: usize) -> 
 
 /// Buffers read from their start as `TexLayout::Flat4` textures of (buffer, floats) each, where
 /// `dev` reads operands through textures and every one fits (`flat_fits`); None otherwise.
+/// Operands of one buffer (the heads of a fused qkv projection) get one extent, the longest, so
+/// the recorder copies that buffer once for all of them.
 pub fn flat4_from_start<'a>(
     dev: &Device,
     operands: &[(&'a wgpu::Buffer, usize)],
@@ -65,10 +67,18 @@ pub fn flat4_from_start<'a>(
     (dev.texture_operands() && fits).then(|| {
         operands
             .iter()
-            .map(|&(buffer, len)| TexOperand {
-                buffer,
-                offset: 0,
-                layout: TexLayout::Flat4 { len: len as u64 },
+            .map(|&(buffer, _)| {
+                let len = operands
+                    .iter()
+                    .filter(|(b, _)| *b == buffer)
+                    .map(|(_, len)| *len)
+                    .max()
+                    .unwrap_or(0);
+                TexOperand {
+                    buffer,
+                    offset: 0,
+                    layout: TexLayout::Flat4 { len: len as u64 },
+                }
             })
             .collect()
     })
