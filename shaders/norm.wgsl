@@ -31,10 +31,6 @@ struct Params {
 #endif
 #endif
 
-fn flat4(t: texture_2d_array<f32>, i: u32) -> vec4<f32> {
-    return textureLoad(t, vec2<u32>(i & 15u, (i >> 4u) & 16383u), i >> 18u, 0);
-}
-
 fn weight4(k: u32) -> vec4<f32> {
 #ifdef AFFINE
     return flat4(tw, k);

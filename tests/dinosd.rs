@@ -237,6 +237,56 @@ fn f16_saved_activations_halve_the_tape() {
     );
 }
 
+/// A run's disparity and every parameter's gradient (None where the loss does not reach it).
+type Run = (Vec<f32>, Vec<Option<Vec<f32>>>);
+
+/// The disparity of `px` through a fresh model of `cfg` (weights from `seed`) and the gradients
+/// of the paper's SILog of its depth against `gt`.
+fn disparity_and_gradients(
+    dev: &dino_sd::Device,
+    cfg: &DinoSdConfig,
+    seed: u64,
+    px: &Tensor,
+    gt: &Tensor,
+) -> Run {
+    let model = DinoSd::fresh(dev, cfg, seed).unwrap();
+    let params = model.params();
+    for (_, _, p) in &params {
+        p.set_requires_grad(true);
+    }
+    let disp = model.forward(px, true).unwrap();
+    let loss = silog(&model.depth(&disp), gt, 0.1, 80.0, SilogForm::PAPER).unwrap();
+    loss.backward().unwrap();
+    let grads = params
+        .iter()
+        .map(|(_, _, p)| p.grad().map(|g| g.to_vec().unwrap()))
+        .collect();
+    (disp.to_vec().unwrap(), grads)
+}
+
+/// `got` gives `want`'s disparity, and gradients for the same parameters with the same values,
+/// within `Tol::ACCUM`.
+fn assert_same_run(tag: &str, want: &Run, got: &Run) {
+    let as_f64 = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<f64>>();
+    assert_close(
+        &format!("disparity, {tag}"),
+        &got.0,
+        &as_f64(&want.0),
+        Tol::ACCUM,
+    );
+    assert!(want.1.iter().filter(|g| g.is_some()).count() > 20);
+    for (k, (a, b)) in want.1.iter().zip(&got.1).enumerate() {
+        assert_eq!(
+            a.is_some(),
+            b.is_some(),
+            "parameter {k}: gradient in one run only"
+        );
+        if let (Some(a), Some(b)) = (a, b) {
+            assert_close(&format!("parameter {k}, {tag}"), b, &as_f64(a), Tol::ACCUM);
+        }
+    }
+}
+
 /// The encoder and the decoder's per-view part in passes of fewer images (what a small binding
 /// limit forces) give the same disparity and the same gradients as one pass over all of them.
 #[test]
@@ -249,47 +299,11 @@ fn passes_over_fewer_images_change_nothing() {
             views_per_pass,
             ..DinoSdConfig::tiny()
         };
-        let model = DinoSd::fresh(dev, &cfg, 5).unwrap();
-        let params = model.params();
-        for (_, _, p) in &params {
-            p.set_requires_grad(true);
-        }
-        let disp = model.forward(&px, true).unwrap();
-        let loss = silog(&model.depth(&disp), &gt, 0.1, 80.0, SilogForm::PAPER).unwrap();
-        loss.backward().unwrap();
-        let grads: Vec<Option<Vec<f32>>> = params
-            .iter()
-            .map(|(_, _, p)| p.grad().map(|g| g.to_vec().unwrap()))
-            .collect();
-        (disp.to_vec().unwrap(), grads)
+        disparity_and_gradients(dev, &cfg, 5, &px, &gt)
     };
-    let (disp_all, grads_all) = run(0);
+    let all = run(0);
     for views in [1, 4] {
-        let (disp, grads) = run(views);
-        let want: Vec<f64> = disp_all.iter().map(|&v| v as f64).collect();
-        assert_close(
-            &format!("disparity, {views} views per pass"),
-            &disp,
-            &want,
-            Tol::ACCUM,
-        );
-        assert!(grads_all.iter().filter(|g| g.is_some()).count() > 20);
-        for (k, (a, b)) in grads_all.iter().zip(&grads).enumerate() {
-            assert_eq!(
-                a.is_some(),
-                b.is_some(),
-                "parameter {k}: gradient in one run only"
-            );
-            if let (Some(a), Some(b)) = (a, b) {
-                let want: Vec<f64> = a.iter().map(|&v| v as f64).collect();
-                assert_close(
-                    &format!("parameter {k}, {views} views per pass"),
-                    b,
-                    &want,
-                    Tol::ACCUM,
-                );
-            }
-        }
+        assert_same_run(&format!("{views} views per pass"), &all, &run(views));
     }
 }
 
@@ -305,40 +319,15 @@ fn gpu_kernel_shapes_give_the_same_values_and_gradients() {
     let run = |cpu_shapes: bool, fused: Option<bool>| {
         dev.set_cpu_shapes(cpu_shapes);
         dino_sd::tensor::set_attention_backward(fused);
-        let model = DinoSd::fresh(dev, &DinoSdConfig::tiny(), 6).unwrap();
-        let params = model.params();
-        for (_, _, p) in &params {
-            p.set_requires_grad(true);
-        }
-        let disp = model.forward(&px, true).unwrap();
-        let loss = silog(&model.depth(&disp), &gt, 0.1, 80.0, SilogForm::PAPER).unwrap();
-        loss.backward().unwrap();
-        let grads: Vec<Option<Vec<f32>>> = params
-            .iter()
-            .map(|(_, _, p)| p.grad().map(|g| g.to_vec().unwrap()))
-            .collect();
-        let out = (disp.to_vec().unwrap(), grads);
+        let out = disparity_and_gradients(dev, &DinoSdConfig::tiny(), 6, &px, &gt);
         dev.set_cpu_shapes(dev.is_cpu());
+        dino_sd::tensor::set_attention_backward(None);
         out
     };
-    let (disp_cpu, grads_cpu) = run(true, None);
-    assert!(grads_cpu.iter().filter(|g| g.is_some()).count() > 20);
+    let cpu = run(true, None);
     for fused in [None, Some(true)] {
-        let (disp_gpu, grads_gpu) = run(false, fused);
-        let want: Vec<f64> = disp_cpu.iter().map(|&v| v as f64).collect();
         let tag = format!("GPU shapes, fused backward {fused:?}");
-        assert_close(&format!("disparity, {tag}"), &disp_gpu, &want, Tol::ACCUM);
-        for (k, (a, b)) in grads_cpu.iter().zip(&grads_gpu).enumerate() {
-            assert_eq!(
-                a.is_some(),
-                b.is_some(),
-                "parameter {k}: gradient in one run only"
-            );
-            if let (Some(a), Some(b)) = (a, b) {
-                let want: Vec<f64> = a.iter().map(|&v| v as f64).collect();
-                assert_close(&format!("parameter {k}, {tag}"), b, &want, Tol::ACCUM);
-            }
-        }
+        assert_same_run(&tag, &cpu, &run(false, fused));
     }
 }
 
@@ -401,7 +390,7 @@ fn self_attention_knows_where_each_token_is() {
 /// block: 128 accumulators each, with their counters and indices).
 #[test]
 fn a_training_step_in_gpu_shapes_fits_a_gpu() {
-    use dino_sd::data::source::{InMemory, TrainSample};
+    use dino_sd::data::source::InMemory;
     use dino_sd::device::shader;
     use dino_sd::train::{TrainConfig, Trainer};
     if dev().is_none() {
@@ -409,22 +398,7 @@ fn a_training_step_in_gpu_shapes_fits_a_gpu() {
     }
     let dev = dino_sd::Device::new().unwrap();
     dev.set_cpu_shapes(false);
-    let (h, w) = (28, 42);
-    let sample = |seed: u64| TrainSample {
-        views: (0..6)
-            .map(|v| {
-                let px = rand_range(seed * 10 + v, 3 * h * w, 0.0, 255.0);
-                image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
-                    let i = 3 * (y as usize * w + x as usize);
-                    image::Rgb([px[i] as u8, px[i + 1] as u8, px[i + 2] as u8])
-                })
-            })
-            .collect(),
-        gt: rand_range(seed, 6 * h * w, 2.0, 40.0),
-        gt_h: h,
-        gt_w: w,
-    };
-    let data = InMemory(vec![sample(1)]);
+    let data = InMemory(vec![random_train_sample(1, 28, 42)]);
     let cfg = TrainConfig {
         model: DinoSdConfig::tiny(),
         steps: 2,

@@ -159,27 +159,15 @@ fn oversized_tensor_is_refused_with_name_size_and_limit() {
 /// growing.
 #[test]
 fn tiny_model_training_is_flat_over_200_steps() {
-    use dino_sd::data::source::{InMemory, TrainSample};
+    use dino_sd::data::source::InMemory;
     use dino_sd::model::dinosd::DinoSdConfig;
     use dino_sd::train::{TrainConfig, Trainer};
     let Some(dev) = dev() else { return };
     let _one = MEASURING.lock().unwrap_or_else(|e| e.into_inner());
-    let (h, w) = (28, 42);
-    let sample = |seed: u64| TrainSample {
-        views: (0..6)
-            .map(|v| {
-                let px = rand_range(seed * 10 + v, 3 * h * w, 0.0, 255.0);
-                image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
-                    let i = 3 * (y as usize * w + x as usize);
-                    image::Rgb([px[i] as u8, px[i + 1] as u8, px[i + 2] as u8])
-                })
-            })
-            .collect(),
-        gt: rand_range(seed, 6 * h * w, 2.0, 40.0),
-        gt_h: h,
-        gt_w: w,
-    };
-    let data = InMemory(vec![sample(1), sample(2)]);
+    let data = InMemory(vec![
+        random_train_sample(1, 28, 42),
+        random_train_sample(2, 28, 42),
+    ]);
     let cfg = TrainConfig {
         model: DinoSdConfig::tiny(),
         steps: 200,

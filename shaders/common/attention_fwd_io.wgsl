@@ -25,9 +25,9 @@ struct Params {
 @group(0) @binding(2) var tk: texture_2d_array<f32>;
 @group(0) @binding(3) var tv: texture_2d_array<f32>;
 
-fn ql(i: u32) -> vec4<f32> { return textureLoad(tq, vec2<u32>(i & 15u, (i >> 4u) & 16383u), i >> 18u, 0); }
-fn kl(i: u32) -> vec4<f32> { return textureLoad(tk, vec2<u32>(i & 15u, (i >> 4u) & 16383u), i >> 18u, 0); }
-fn vl(i: u32) -> vec4<f32> { return textureLoad(tv, vec2<u32>(i & 15u, (i >> 4u) & 16383u), i >> 18u, 0); }
+fn ql(i: u32) -> vec4<f32> { return flat4(tq, i); }
+fn kl(i: u32) -> vec4<f32> { return flat4(tk, i); }
+fn vl(i: u32) -> vec4<f32> { return flat4(tv, i); }
 #else
 @group(0) @binding(1) var<storage, read> q: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> k: array<vec4<f32>>;
@@ -42,8 +42,6 @@ const NEG: f32 = -3.0e38;
 
 @group(0) @binding(4) var<storage, read_write> o: array<vec4<f32>>;   // (B, Nq, d)
 
-fn q_base(p: Params, z: u32) -> u32 { return p.q_off + (z / p.heads) * p.q_bs + (z % p.heads) * p.q_hs; }
-fn k_base(p: Params, z: u32) -> u32 { return p.k_off + (z / p.heads) * p.k_bs + (z % p.heads) * p.k_hs; }
-fn v_base(p: Params, z: u32) -> u32 { return p.v_off + (z / p.heads) * p.v_bs + (z % p.heads) * p.v_hs; }
+#include "common/attention_rows.wgsl"
 
 fn o_base(p: Params, z: u32) -> u32 { return (z / p.heads) * p.o_bs + (z % p.heads) * p.o_hs; }

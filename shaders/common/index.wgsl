@@ -42,6 +42,11 @@ fn at(c: array<u32, 6>, ndim: u32, strides: array<i32, 6>, offset: u32) -> u32 {
     return u32(o);
 }
 
+// vec4 i of a device::TexLayout::Flat4 texture: texel (i % 16, (i / 16) % 16384) of layer i / 2^18.
+fn flat4(t: texture_2d_array<f32>, i: u32) -> vec4<f32> {
+    return textureLoad(t, vec2<u32>(i & 15u, (i >> 4u) & 16383u), i >> 18u, 0);
+}
+
 // Linear invocation index on the 2-D dispatch grid (see device::grid).
 fn linear_id(wg: vec3<u32>, nwg: vec3<u32>, lid: u32, size: u32) -> u32 {
     return (wg.x + wg.y * nwg.x) * size + lid;

@@ -31,6 +31,10 @@ pub const SOURCES: &[(&str, &str)] = &[
         include_str!("../../shaders/common/attention_bwd_io.wgsl"),
     ),
     (
+        "common/attention_rows.wgsl",
+        include_str!("../../shaders/common/attention_rows.wgsl"),
+    ),
+    (
         "elementwise.wgsl",
         include_str!("../../shaders/elementwise.wgsl"),
     ),

@@ -68,17 +68,33 @@ pub(crate) fn encode(
     if lse {
         defs.push(("LSE", String::new()));
     }
+    dispatch_rows(rec, (shader, defs, p, groups), xs, xs.len(), out)
+}
+
+/// Dispatches (shader, defines, parameters, workgroups) over `xs`, the first `rows` of them
+/// through flat textures where the device reads operands faster that way (TEX): each copied from
+/// its buffer's start to the view's last element, so the offsets in the parameters hold. The
+/// rest, or all of them without textures, are bound as storage buffers.
+fn dispatch_rows(
+    rec: &mut Recorder,
+    (shader, mut defs, p, groups): (&'static str, Vec<(&'static str, String)>, Params, u32),
+    xs: &[Operand],
+    rows: usize,
+    out: &wgpu::Buffer,
+) -> Result<()> {
     let bufs: Vec<wgpu::Buffer> = xs.iter().map(|t| t.buffer().clone()).collect();
-    // q, k and v through flat textures where the device reads them faster that way: each copied
-    // from its buffer's start to the view's last element, so the offsets in `p` hold.
-    let operands: Vec<(&wgpu::Buffer, usize)> =
-        xs.iter().zip(&bufs).map(|(t, b)| (b, extent(t))).collect();
+    let dev = &rec.device().clone();
+    let operands: Vec<(&wgpu::Buffer, usize)> = xs[..rows]
+        .iter()
+        .zip(&bufs)
+        .map(|(t, b)| (b, extent(t)))
+        .collect();
     let (textures, reads) = match flat4_from_start(dev, &operands) {
         Some(textures) => {
             defs.push(("TEX", String::new()));
-            (textures, vec![])
+            (textures, bufs[rows..].iter().collect())
         }
-        None => (vec![], bufs.iter().collect()),
+        None => (vec![], bufs.iter().collect::<Vec<_>>()),
     };
     dispatch_textures(rec, shader, defs, p, textures, &reads, out, groups)
 }
@@ -253,21 +269,7 @@ pub(crate) fn encode_backward(
     } else {
         ("attention_bwd.wgsl", groups64(b * n.div_ceil(16) * 8))
     };
-    let bufs: Vec<wgpu::Buffer> = xs.iter().map(|t| t.buffer().clone()).collect();
-    let dev = &rec.device().clone();
-    let operands: Vec<(&wgpu::Buffer, usize)> = xs[..rows]
-        .iter()
-        .zip(&bufs)
-        .map(|(t, b)| (b, extent(t)))
-        .collect();
-    let (textures, reads) = match flat4_from_start(dev, &operands) {
-        Some(textures) => {
-            defs.push(("TEX", String::new()));
-            (textures, bufs[rows..].iter().collect())
-        }
-        None => (vec![], bufs.iter().collect::<Vec<_>>()),
-    };
-    dispatch_textures(rec, shader, defs, p, textures, &reads, out, groups)
+    dispatch_rows(rec, (shader, defs, p, groups), xs, rows, out)
 }
 
 /// The fused attention variants: head widths, workgroup tiles of each part at the rows

@@ -262,6 +262,25 @@ pub fn grad_check(
     }
 }
 
+/// Six views of h x w random pixels, with random depth in [2, 40) everywhere: a training sample
+/// for the tests that count memory or kernels rather than learn.
+pub fn random_train_sample(seed: u64, h: usize, w: usize) -> dino_sd::data::source::TrainSample {
+    dino_sd::data::source::TrainSample {
+        views: (0..6)
+            .map(|v| {
+                let px = rand_range(seed * 10 + v, 3 * h * w, 0.0, 255.0);
+                image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
+                    let i = 3 * (y as usize * w + x as usize);
+                    image::Rgb([px[i] as u8, px[i + 1] as u8, px[i + 2] as u8])
+                })
+            })
+            .collect(),
+        gt: rand_range(seed, 6 * h * w, 2.0, 40.0),
+        gt_h: h,
+        gt_w: w,
+    }
+}
+
 /// Trains the tiny DINO-SD two steps (decoder rate 1e-3, no AugMix) on two synthetic frames of
 /// `synth` (its width and height are the training size, with dense ground truth) and saves it to
 /// `path`: a small real checkpoint for the commands that load one.
