@@ -64,20 +64,35 @@ impl Snapshot {
     }
 
     fn write(&self, path: &Path) -> Result<()> {
+        self.write_as(path, META_KEY, false)
+    }
+
+    /// Writes the tensors (as IEEE f16 where `half`) with the metadata under `key`.
+    fn write_as(&self, path: &Path, key: &str, half: bool) -> Result<()> {
         let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = self
             .tensors
             .iter()
-            .map(|(n, s, v)| (n.clone(), bytemuck::cast_slice(v).to_vec(), s.clone()))
+            .map(|(n, s, v)| {
+                let b = match half {
+                    true => v
+                        .iter()
+                        .flat_map(|&x| crate::eval::submit::f16_bits(x).to_le_bytes())
+                        .collect(),
+                    false => bytemuck::cast_slice(v).to_vec(),
+                };
+                (n.clone(), b, s.clone())
+            })
             .collect();
+        let dtype = if half { Dtype::F16 } else { Dtype::F32 };
         let views = bytes
             .iter()
-            .map(|(n, b, s)| TensorView::new(Dtype::F32, s.clone(), b).map(|v| (n.clone(), v)))
+            .map(|(n, b, s)| TensorView::new(dtype, s.clone(), b).map(|v| (n.clone(), v)))
             .collect::<std::result::Result<Vec<_>, _>>()
             .map_err(|e| Error::BadFile {
                 path: path.display().to_string(),
                 message: e.to_string(),
             })?;
-        let meta: HashMap<String, String> = [(META_KEY.to_string(), self.meta.to_string())].into();
+        let meta: HashMap<String, String> = [(key.to_string(), self.meta.to_string())].into();
         let data = safetensors::serialize(views, Some(meta)).map_err(|e| Error::BadFile {
             path: path.display().to_string(),
             message: e.to_string(),
@@ -120,6 +135,34 @@ pub struct Meta {
 /// Opens a checkpoint written by this crate: its tensors and its metadata, parsed once.
 pub fn open(path: &Path) -> Result<(WeightStore, Meta)> {
     let ws = WeightStore::open(path)?;
+    let meta = meta_of(&ws)?;
+    Ok((ws, meta))
+}
+
+/// The model fields a checkpoint's metadata must state: everything that changes what the network
+/// computes (the rest, `checkpoint_blocks`, `f16_saved` and `views_per_pass`, only trade memory
+/// for time and take their defaults).
+pub const MODEL_FIELDS: [&str; 15] = [
+    "encoder",
+    "hidden_size",
+    "layers",
+    "heads",
+    "image_size",
+    "neck",
+    "features",
+    "head_hidden",
+    "attention_levels",
+    "attention",
+    "attention_heads",
+    "min_depth",
+    "max_depth",
+    "batch_norm",
+    "normalize",
+];
+
+/// The `dino_sd` metadata of a store: present, parseable, and with a complete model
+/// configuration (a missing field would silently take a default that is no recipe's).
+pub fn meta_of(ws: &WeightStore) -> Result<Meta> {
     let bad = |message: String| Error::BadFile {
         path: ws.path().to_string(),
         message,
@@ -127,13 +170,36 @@ pub fn open(path: &Path) -> Result<(WeightStore, Meta)> {
     let text = ws.metadata().get(META_KEY).ok_or_else(|| {
         bad(format!(
             "no {META_KEY:?} metadata: not a dino-sd checkpoint. Pass one written by `dino-sd \
-             train` or `Trainer::save`; a DINOv2 or Depth Anything file is a training `init`, not a \
-             model to resume or predict with"
+             train`, `Trainer::save` or `dino-sd convert`; a DINOv2 or Depth Anything file is a \
+             training `init` or a per-view model (`infer`, `eval`, `submit` take it directly)"
         ))
     })?;
-    let meta: Meta =
+    let value: serde_json::Value =
         serde_json::from_str(text).map_err(|e| bad(format!("bad {META_KEY:?} metadata: {e}")))?;
-    Ok((ws, meta))
+    let model = value.get("model").and_then(serde_json::Value::as_object);
+    let missing: Vec<&str> = MODEL_FIELDS
+        .iter()
+        .copied()
+        .filter(|f| !model.is_some_and(|m| m.contains_key(*f)))
+        .collect();
+    if !missing.is_empty() {
+        return Err(bad(format!(
+            "the {META_KEY:?} metadata's model configuration lacks {}: a checkpoint states its \
+             whole model (a missing field would take a default no recipe uses). Re-create it \
+             with `dino-sd convert` from the original weights, or add the fields",
+            missing.join(", ")
+        )));
+    }
+    let meta: Meta = serde_json::from_value(value)
+        .map_err(|e| bad(format!("bad {META_KEY:?} metadata: {e}")))?;
+    let sizes = TrainConfig {
+        model: meta.model.clone(),
+        ..TrainConfig::default()
+    };
+    sizes
+        .validate_model()
+        .map_err(|e| bad(format!("the {META_KEY:?} metadata's model configuration: {e}")))?;
+    Ok(meta)
 }
 
 /// Writes a checkpoint atomically: `params` and `buffers` under their names, the optimizer's
@@ -151,6 +217,22 @@ pub fn save(
     })?;
     Snapshot::capture(params, buffers, opt, meta)?.write(path)
 }
+
+/// Writes model weights without optimizer state, as f16 where `half`, with `meta` under the
+/// metadata key `key` (`dino_sd`, or [`PER_VIEW_KEY`] for a per-view model).
+pub fn save_weights(
+    path: &Path,
+    tensors: &[(String, Tensor)],
+    key: &str,
+    meta: &serde_json::Value,
+    half: bool,
+) -> Result<()> {
+    Snapshot::capture(tensors, &[], None, meta.clone())?.write_as(path, key, half)
+}
+
+/// Metadata key of a converted per-view model (Depth Anything): `{"kind": "v1" | "v2" |
+/// "v2_metric", "max_depth": m}`.
+pub const PER_VIEW_KEY: &str = "dino_sd_per_view";
 
 /// Restores the AdamW moments and step from a checkpoint.
 pub fn restore_optimizer(ws: &WeightStore, opt: &mut AdamW, step: u64) -> Result<()> {

@@ -351,7 +351,7 @@ impl TrainConfig {
 
     /// The model section: its own checks, the encoder preset (or custom sizes), and widths small
     /// enough that building the model cannot exhaust memory on a typo.
-    fn validate_model(&self) -> Result<()> {
+    pub(crate) fn validate_model(&self) -> Result<()> {
         let m = &self.model;
         m.validate()?;
         if !(m.min_depth.is_finite() && m.max_depth.is_finite()) {

@@ -215,12 +215,8 @@ pub fn validate(o: &DemoOptions) -> Result<()> {
     }
     model_config(&o.preset)?.validate()?;
     if let Some(w) = &o.weights {
-        if !w.exists() {
-            return Err(Error::BadFile {
-                path: w.display().to_string(),
-                message: "weights not found".into(),
-            });
-        }
+        // A path, or a hub repo id in the local cache (downloaded where allowed).
+        crate::weights::hub::locate(w)?;
     }
     std::fs::create_dir_all(&o.out).map_err(|e| Error::BadFile {
         path: o.out.display().to_string(),

@@ -1,5 +1,34 @@
 //! The `dino-sd` command line; everything it runs is in the library (`dino_sd::cli`).
+//!
+//! An error is printed as one line, `error: <message>: <cause>: ...` (the error and its chain,
+//! long lines cut), and the process exits with status 1, whatever `RUST_BACKTRACE` says: user
+//! errors carry no backtrace. `DINO_SD_DEBUG=1` prints anyhow's full report with its backtrace
+//! instead. Panics keep Rust's own report.
 
-fn main() -> anyhow::Result<()> {
-    dino_sd::cli::main()
+/// The longest error line printed; the rest of a longer one (a 200 KB echo of a bad file) is cut.
+const MAX_ERROR_CHARS: usize = 2000;
+
+fn main() -> std::process::ExitCode {
+    match dino_sd::cli::main() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            if std::env::var_os("DINO_SD_DEBUG").is_some_and(|v| v == "1") {
+                eprintln!("error: {e:?}");
+                return std::process::ExitCode::FAILURE;
+            }
+            let line = e
+                .chain()
+                .map(|c| c.to_string())
+                .collect::<Vec<_>>()
+                .join(": ")
+                .replace('\n', " ");
+            let cut: String = line.chars().take(MAX_ERROR_CHARS).collect();
+            let more = line.chars().count().saturating_sub(MAX_ERROR_CHARS);
+            match more {
+                0 => eprintln!("error: {cut}"),
+                n => eprintln!("error: {cut} ... ({n} more characters cut)"),
+            }
+            std::process::ExitCode::FAILURE
+        }
+    }
 }

@@ -85,7 +85,8 @@ fn predictor_from_checkpoint_predicts_at_the_input_size() {
         Some([TRAIN_H as usize, TRAIN_W as usize]),
         "resume keeps the recorded size"
     );
-    let (lo, hi) = (p.model().cfg.min_depth, p.model().cfg.max_depth);
+    let m = p.model().expect("a DINO-SD predictor");
+    let (lo, hi) = (m.cfg.min_depth, m.cfg.max_depth);
     let v = views(7);
     let plain = p.predict(&v).unwrap();
     assert_eq!(plain.len(), 6);

@@ -1,8 +1,8 @@
 //! Every file parser under hostile input: safetensors checkpoints (`WeightStore::open`), `.npy`
 //! arrays (`read_npy`, `read_depth`, the `metrics` command), images (`read_rgb`, `image_size`),
 //! LIDAR_TOP `.pcd.bin` clouds, the nuScenes tables with split lists (`NuScenes::open`,
-//! `SurroundDataset::open`, `load_sample`, `export_gt`), calibration files (`RigCalib::from_file`)
-//! and training configs (`TrainConfig::from_file`).
+//! `SurroundDataset::open`, `load_sample`, `export_gt`), calibration files (`RigCalib::from_file`),
+//! training configs (`TrainConfig::from_file`) and PyTorch checkpoints (`weights::torch::read`).
 //!
 //! Each parser gets hand-written cases (truncations, sizes declared far beyond the file, broken
 //! links between tables, paths that leave the data root) and proptest cases that mutate a valid
@@ -2277,6 +2277,723 @@ proptest! {
         std::fs::write(&p, bytes).unwrap();
         match TrainConfig::from_file(&p) {
             Ok(cfg) => config_usable(&cfg),
+            Err(e) => prop_assert!(e.to_string().contains(&p.display().to_string()), "{e}"),
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// PyTorch checkpoints (weights::torch::read): torch.save's zip format through the restricted
+// unpickler
+// ---------------------------------------------------------------------------------------------
+
+use dino_sd::weights::torch;
+
+/// The pickle opcodes these cases write (Python's Lib/pickle.py).
+mod pk {
+    pub const MARK: u8 = b'(';
+    pub const STOP: u8 = b'.';
+    pub const DUP: u8 = b'2';
+    pub const BININT: u8 = b'J';
+    pub const BININT1: u8 = b'K';
+    pub const BININT2: u8 = b'M';
+    pub const NONE: u8 = b'N';
+    pub const BINPERSID: u8 = b'Q';
+    pub const REDUCE: u8 = b'R';
+    pub const BINUNICODE: u8 = b'X';
+    pub const APPEND: u8 = b'a';
+    pub const BUILD: u8 = b'b';
+    pub const GLOBAL: u8 = b'c';
+    pub const EMPTY_DICT: u8 = b'}';
+    pub const APPENDS: u8 = b'e';
+    pub const BINGET: u8 = b'h';
+    pub const LONG_BINGET: u8 = b'j';
+    pub const EMPTY_LIST: u8 = b']';
+    pub const BINPUT: u8 = b'q';
+    pub const SETITEM: u8 = b's';
+    pub const TUPLE: u8 = b't';
+    pub const EMPTY_TUPLE: u8 = b')';
+    pub const SETITEMS: u8 = b'u';
+    pub const BINFLOAT: u8 = b'G';
+    pub const PROTO: u8 = 0x80;
+    pub const TUPLE2: u8 = 0x86;
+    pub const NEWTRUE: u8 = 0x88;
+    pub const NEWFALSE: u8 = 0x89;
+    pub const LONG1: u8 = 0x8a;
+    pub const LONG4: u8 = 0x8b;
+    pub const BINBYTES8: u8 = 0x8e;
+}
+
+/// A pickle under construction (protocol 2, as torch.save writes), one method per opcode family.
+struct Pickle(Vec<u8>);
+
+impl Pickle {
+    fn new() -> Pickle {
+        Pickle(vec![pk::PROTO, 2])
+    }
+    fn op(mut self, code: u8) -> Pickle {
+        self.0.push(code);
+        self
+    }
+    fn raw(mut self, b: &[u8]) -> Pickle {
+        self.0.extend_from_slice(b);
+        self
+    }
+    fn int(self, v: i64) -> Pickle {
+        match v {
+            0..=255 => self.op(pk::BININT1).raw(&[v as u8]),
+            256..=65535 => self.op(pk::BININT2).raw(&(v as u16).to_le_bytes()),
+            _ if v as i32 as i64 == v => self.op(pk::BININT).raw(&(v as i32).to_le_bytes()),
+            _ => self.op(pk::LONG1).raw(&[8]).raw(&v.to_le_bytes()),
+        }
+    }
+    fn str(self, s: &str) -> Pickle {
+        let n = (s.len() as u32).to_le_bytes();
+        self.op(pk::BINUNICODE).raw(&n).raw(s.as_bytes())
+    }
+    fn global(self, module: &str, name: &str) -> Pickle {
+        self.op(pk::GLOBAL)
+            .raw(format!("{module}\n{name}\n").as_bytes())
+    }
+    fn ints(self, v: &[i64]) -> Pickle {
+        v.iter()
+            .fold(self.op(pk::MARK), |p, &x| p.int(x))
+            .op(pk::TUPLE)
+    }
+    fn ordered_dict(self) -> Pickle {
+        self.global("collections", "OrderedDict")
+            .op(pk::EMPTY_TUPLE)
+            .op(pk::REDUCE)
+    }
+    /// `_rebuild_tensor_v2(('storage', torch.<class>, key, 'cpu', numel), offset, shape, stride,
+    /// False, OrderedDict())`, as torch.save writes a tensor.
+    fn tensor(
+        self,
+        class: &str,
+        key: &str,
+        numel: i64,
+        offset: i64,
+        shape: &[i64],
+        stride: &[i64],
+    ) -> Pickle {
+        self.global("torch._utils", "_rebuild_tensor_v2")
+            .op(pk::MARK)
+            .op(pk::MARK)
+            .str("storage")
+            .global("torch", class)
+            .str(key)
+            .str("cpu")
+            .int(numel)
+            .op(pk::TUPLE)
+            .op(pk::BINPERSID)
+            .int(offset)
+            .ints(shape)
+            .ints(stride)
+            .op(pk::NEWFALSE)
+            .ordered_dict()
+            .op(pk::TUPLE)
+            .op(pk::REDUCE)
+    }
+    fn stop(self) -> Vec<u8> {
+        self.op(pk::STOP).0
+    }
+}
+
+/// A torch.save-style zip under the archive folder `model/`: data.pkl, byteorder, data/<key>.
+fn torch_zip(pickle: &[u8], storages: &[(&str, &[u8])]) -> Vec<u8> {
+    use std::io::Write;
+    let mut z = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
+    let stored =
+        zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Stored);
+    let mut put = |name: &str, bytes: &[u8]| {
+        z.start_file(name, stored).unwrap();
+        z.write_all(bytes).unwrap();
+    };
+    put("model/data.pkl", pickle);
+    put("model/byteorder", b"little");
+    for (key, bytes) in storages {
+        put(&format!("model/data/{key}"), bytes);
+    }
+    z.finish().unwrap().into_inner()
+}
+
+/// Storage "0": 12 f32 (0, 1, ..., 11); storage "1": 4 f16 (1, 2, 3, 4); storage "2": 3 i64.
+fn pth_storages() -> Vec<(&'static str, Vec<u8>)> {
+    let f32s: Vec<u8> = (0..12).flat_map(|i| (i as f32).to_le_bytes()).collect();
+    let f16s: Vec<u8> = [0x3c00u16, 0x4000, 0x4200, 0x4400]
+        .iter()
+        .flat_map(|h| h.to_le_bytes())
+        .collect();
+    let i64s: Vec<u8> = [-5i64, 0, 1 << 40]
+        .iter()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
+    vec![("0", f32s), ("1", f16s), ("2", i64s)]
+}
+
+/// The pickle of a small state dict: a transposed view and an offset view of storage "0", an f16
+/// and an i64 tensor, an optimizer-like dict keyed by ints, and the `_metadata` BUILD.
+fn pth_pickle() -> Vec<u8> {
+    Pickle::new()
+        .ordered_dict()
+        .op(pk::BINPUT)
+        .raw(&[0])
+        .op(pk::MARK)
+        .str("w.t")
+        .tensor("FloatStorage", "0", 12, 0, &[4, 3], &[1, 4])
+        .str("w.mid")
+        .tensor("FloatStorage", "0", 12, 5, &[2, 3], &[3, 1])
+        .str("h")
+        .tensor("HalfStorage", "1", 4, 0, &[2, 2], &[2, 1])
+        .str("n")
+        .tensor("LongStorage", "2", 3, 0, &[3], &[1])
+        .str("state")
+        .op(pk::EMPTY_DICT)
+        .int(0)
+        .op(pk::EMPTY_DICT)
+        .str("lr")
+        .op(pk::BINFLOAT)
+        .raw(&0.5f64.to_be_bytes())
+        .op(pk::SETITEM)
+        .op(pk::SETITEM)
+        .op(pk::SETITEMS)
+        .op(pk::EMPTY_DICT)
+        .str("_metadata")
+        .ordered_dict()
+        .op(pk::SETITEM)
+        .op(pk::BUILD)
+        .stop()
+}
+
+fn pth_valid() -> Vec<u8> {
+    let s = pth_storages();
+    let refs: Vec<(&str, &[u8])> = s.iter().map(|(k, b)| (*k, b.as_slice())).collect();
+    torch_zip(&pth_pickle(), &refs)
+}
+
+/// Every tensor of a tree holds as many values as its shape says, and nothing nests past 1000.
+fn torch_consistent(v: &torch::Value, depth: usize) {
+    assert!(depth <= 1001, "nesting {depth}");
+    match v {
+        torch::Value::Tensor(t) => {
+            let n: usize = t.shape.iter().product();
+            assert_eq!(t.numel(), n, "{:?}", t.shape);
+            assert_eq!(
+                t.to_f32().map(|d| d.len()).or(t.to_i64().map(|d| d.len())),
+                Some(n)
+            );
+        }
+        torch::Value::List(items) | torch::Value::Tuple(items) => {
+            items.iter().for_each(|x| torch_consistent(x, depth + 1))
+        }
+        torch::Value::Dict(items) => items.iter().for_each(|(k, x)| {
+            torch_consistent(k, depth + 1);
+            torch_consistent(x, depth + 1)
+        }),
+        _ => {}
+    }
+}
+
+fn tensor_of<'a>(v: &'a torch::Value, key: &str) -> &'a torch::TorchTensor {
+    match v.get(key) {
+        Some(torch::Value::Tensor(t)) => t,
+        other => panic!("{key}: {other:?}"),
+    }
+}
+
+#[test]
+fn torch_valid_file_reads() {
+    let dir = scratch("torch-valid");
+    let p = dir.join("model.pth");
+    std::fs::write(&p, pth_valid()).unwrap();
+    let v = torch::read(&p).unwrap();
+    torch_consistent(&v, 0);
+    let t = tensor_of(&v, "w.t");
+    assert_eq!(t.shape, [4, 3]);
+    let want: Vec<f32> = (0..4)
+        .flat_map(|i| (0..3).map(move |j| (4 * j + i) as f32))
+        .collect();
+    assert_eq!(t.to_f32().unwrap(), want);
+    assert_eq!(
+        tensor_of(&v, "w.mid").to_f32().unwrap(),
+        [5.0, 6.0, 7.0, 8.0, 9.0, 10.0]
+    );
+    assert_eq!(tensor_of(&v, "h").to_f32().unwrap(), [1.0, 2.0, 3.0, 4.0]);
+    assert_eq!(tensor_of(&v, "n").to_i64().unwrap(), [-5, 0, 1 << 40]);
+    let state = torch::Value::Dict(vec![(
+        torch::Value::Int(0),
+        torch::Value::Dict(vec![(
+            torch::Value::Str("lr".into()),
+            torch::Value::Float(0.5),
+        )]),
+    )]);
+    assert_eq!(v.get("state"), Some(&state));
+}
+
+/// Whether a value read from a checkpoint equals its tagged JSON form (tools/gen_torch_fixture.py).
+#[track_caller]
+fn torch_matches(v: &torch::Value, j: &Value, at: &str) {
+    use torch::Value as V;
+    let obj = |tag: &str| j.as_object().and_then(|o| o.get(tag));
+    match (v, j) {
+        (V::None, Value::Null) => {}
+        (V::Bool(b), Value::Bool(c)) => assert_eq!(b, c, "{at}"),
+        (V::Int(i), Value::Number(n)) if n.is_i64() => assert_eq!(Some(*i), n.as_i64(), "{at}"),
+        (V::Float(f), Value::Number(n)) if !n.is_i64() => assert_eq!(Some(*f), n.as_f64(), "{at}"),
+        (V::Str(s), Value::String(t)) => assert_eq!(s, t, "{at}"),
+        (V::List(items), Value::Array(want)) => {
+            assert_eq!(items.len(), want.len(), "{at}");
+            for (i, (x, w)) in items.iter().zip(want).enumerate() {
+                torch_matches(x, w, &format!("{at}[{i}]"));
+            }
+        }
+        (V::Tuple(items), _) if obj("tuple").is_some() => {
+            torch_matches(&V::List(items.clone()), &obj("tuple").unwrap().clone(), at)
+        }
+        (V::Bytes(b), _) if obj("bytes").is_some() => {
+            let want: Vec<u8> = serde_json::from_value(obj("bytes").unwrap().clone()).unwrap();
+            assert_eq!(b, &want, "{at}");
+        }
+        (V::Dict(items), _) if obj("dict").is_some() => {
+            let want = obj("dict").unwrap().as_array().unwrap();
+            assert_eq!(
+                items.len(),
+                want.len(),
+                "{at}: {} keys, want {}",
+                items.len(),
+                want.len()
+            );
+            for ((k, x), w) in items.iter().zip(want) {
+                torch_matches(k, &w[0], &format!("{at} key"));
+                torch_matches(x, &w[1], &format!("{at}[{}]", w[0]));
+            }
+        }
+        (V::Tensor(t), _) if obj("tensor").is_some() => {
+            assert_eq!(
+                Some(t.dtype.name()),
+                obj("tensor").unwrap().as_str(),
+                "{at}"
+            );
+            let shape: Vec<usize> = serde_json::from_value(obj("shape").unwrap().clone()).unwrap();
+            assert_eq!(t.shape, shape, "{at}");
+            let data = obj("data").unwrap().as_array().unwrap();
+            match (t.to_f32(), t.to_i64()) {
+                (Some(got), None) => {
+                    // f16 / bf16 / f32 values are f32 exactly; f64 ones round as the reader does.
+                    let want: Vec<f32> = data.iter().map(|x| x.as_f64().unwrap() as f32).collect();
+                    let same = got
+                        .iter()
+                        .zip(&want)
+                        .all(|(a, b)| a.to_bits() == b.to_bits());
+                    assert!(same && got.len() == want.len(), "{at}: {got:?} != {want:?}");
+                }
+                (None, Some(got)) => {
+                    let want: Vec<i64> = data
+                        .iter()
+                        .map(|x| {
+                            x.as_bool()
+                                .map_or_else(|| x.as_i64().unwrap(), |b| b as i64)
+                        })
+                        .collect();
+                    assert_eq!(got, want, "{at}");
+                }
+                other => panic!("{at}: {other:?}"),
+            }
+        }
+        _ => panic!("{at}: read {v:?}, the JSON has {j}"),
+    }
+}
+
+#[test]
+fn torch_real_checkpoint_matches_its_json() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/torch");
+    let v = torch::read(&dir.join("small.pth")).unwrap();
+    let json: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("small.json")).unwrap()).unwrap();
+    torch_matches(&v, &json["value"], "small.pth");
+    torch_consistent(&v, 0);
+    // The views share one storage: the same 24 values, seen at offsets 5 and 2 (stride 3).
+    let shared: Vec<f32> = (0..24).map(|i| i as f32 * 0.25 - 3.0).collect();
+    assert_eq!(tensor_of(&v, "middle").to_f32().unwrap(), shared[5..17]);
+    let strided: Vec<f32> = shared[2..20].iter().step_by(3).copied().collect();
+    assert_eq!(tensor_of(&v, "middle_strided").to_f32().unwrap(), strided);
+    println!(
+        "small.pth (torch {}) matches small.json",
+        json["torch_version"]
+    );
+}
+
+#[test]
+fn torch_legacy_checkpoint_is_refused_with_the_fix() {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/torch/legacy.pth");
+    refused(
+        torch::read(&p),
+        &p,
+        &["legacy", "torch.save(torch.load(f), f2)", "safetensors"],
+    );
+}
+
+#[test]
+fn torch_hostile_pickles_are_refused() {
+    let dir = scratch("torch-hostile");
+    let p = dir.join("h.pth");
+    let s = pth_storages();
+    let storages: Vec<(&str, &[u8])> = s.iter().map(|(k, b)| (*k, b.as_slice())).collect();
+    let read = |pickle: &[u8]| {
+        std::fs::write(&p, torch_zip(pickle, &storages)).unwrap();
+        torch::read(&p)
+    };
+    let deep_marks = (0..100_000).fold(Pickle::new(), |q, _| q.op(pk::MARK).op(pk::EMPTY_LIST));
+    let deep_lists = (0..100_000).fold(Pickle::new(), |q, _| q.op(pk::EMPTY_LIST));
+    let deep_lists = (0..99_999).fold(deep_lists, |q, _| q.op(pk::APPEND));
+    // L(k+1) = [Lk, Lk] through the memo: 2^60 leaves.
+    let doubling = (0..60u8).fold(
+        Pickle::new().op(pk::EMPTY_LIST).op(pk::BINPUT).raw(&[0]),
+        |q, k| {
+            let get = |q: Pickle| q.op(pk::BINGET).raw(&[k]).op(pk::APPEND);
+            get(get(q.op(pk::EMPTY_LIST))).op(pk::BINPUT).raw(&[k + 1])
+        },
+    );
+    let cases: Vec<(Vec<u8>, &[&str])> = vec![
+        (
+            Pickle::new()
+                .global("os", "system")
+                .str("id")
+                .op(pk::REDUCE)
+                .stop(),
+            &["global \"os.system\" is not allowed", "weights_only=True"],
+        ),
+        (
+            Pickle::new().global("builtins", "eval").stop(),
+            &["global \"builtins.eval\" is not allowed"],
+        ),
+        (
+            Pickle::new().global("__builtin__", "exec").stop(),
+            &["global \"builtins.exec\" is not allowed"],
+        ),
+        (
+            Pickle::new()
+                .global("torch.nn.modules.linear", "Linear")
+                .stop(),
+            &["torch.nn.modules.linear.Linear", "state_dict"],
+        ),
+        (
+            Pickle::new()
+                .global("numpy.core.multiarray", "_reconstruct")
+                .stop(),
+            &["is not allowed"],
+        ),
+        (
+            Pickle::new().global("__torch__.Net", "Net").stop(),
+            &["TorchScript"],
+        ),
+        (
+            Pickle::new()
+                .op(pk::LONG_BINGET)
+                .raw(&u32::MAX.to_le_bytes())
+                .stop(),
+            &["memo entry 4294967295 was never set"],
+        ),
+        (
+            Pickle::new()
+                .op(pk::NONE)
+                .op(pk::BINPUT)
+                .raw(&[1])
+                .op(pk::BINGET)
+                .raw(&[2])
+                .stop(),
+            &["memo entry 2"],
+        ),
+        (deep_marks.stop(), &["more than 1000 nested MARKs"]),
+        (deep_lists.stop(), &["deeper than 1000"]),
+        (doubling.stop(), &["larger than"]),
+        (
+            Pickle::new()
+                .op(pk::EMPTY_LIST)
+                .op(pk::BINPUT)
+                .raw(&[0])
+                .op(pk::DUP)
+                .op(pk::APPEND)
+                .stop(),
+            &["holds itself"],
+        ),
+        (
+            Pickle::new()
+                .op(pk::LONG4)
+                .raw(&0x7fff_ffffu32.to_le_bytes())
+                .stop(),
+            &["needs 2147483647 more bytes"],
+        ),
+        (
+            Pickle::new()
+                .op(pk::BINBYTES8)
+                .raw(&(1u64 << 40).to_le_bytes())
+                .stop(),
+            &["needs 1099511627776 more bytes"],
+        ),
+        (
+            Pickle::new()
+                .op(pk::LONG1)
+                .raw(&[9, 0, 0, 0, 0, 0, 0, 0, 0x80, 0])
+                .stop(),
+            &["does not fit in 64 bits"],
+        ),
+        (Pickle::new().op(pk::APPENDS).stop(), &["no MARK"]),
+        (Pickle::new().op(pk::SETITEMS).stop(), &["no MARK"]),
+        (
+            Pickle::new()
+                .op(pk::EMPTY_DICT)
+                .op(pk::EMPTY_LIST)
+                .op(pk::NONE)
+                .op(pk::SETITEM)
+                .stop(),
+            &["unhashable"],
+        ),
+        (
+            Pickle::new()
+                .op(pk::NEWTRUE)
+                .op(pk::EMPTY_DICT)
+                .op(pk::BUILD)
+                .stop(),
+            &["sets the state of a bool"],
+        ),
+        (Pickle::new().op(pk::NEWTRUE).0, &["without a STOP"]),
+        (
+            Pickle::new()
+                .tensor("FloatStorage", "0", 12, 2, &[3, 4], &[4, 1])
+                .stop(),
+            &[
+                "shape [3, 4]",
+                "storage \"0\"",
+                "needs 14 float32 elements",
+                "holds 12",
+            ],
+        ),
+        (
+            Pickle::new()
+                .tensor("FloatStorage", "0", 13, 0, &[13], &[1])
+                .stop(),
+            &["declares 13 float32 elements", "holds 48 bytes"],
+        ),
+        (
+            Pickle::new()
+                .tensor("FloatStorage", "7", 1, 0, &[1], &[1])
+                .stop(),
+            &["no entry model/data/7"],
+        ),
+        (
+            Pickle::new()
+                .tensor("ComplexFloatStorage", "0", 6, 0, &[6], &[1])
+                .stop(),
+            &["torch.ComplexFloatStorage"],
+        ),
+        (
+            Pickle::new()
+                .tensor("FloatStorage", "0", 12, 0, &[-3], &[1])
+                .stop(),
+            &["negative"],
+        ),
+        (
+            Pickle::new()
+                .tensor("FloatStorage", "0", 12, 0, &[3, 4], &[1])
+                .stop(),
+            &["of another length"],
+        ),
+    ];
+    for (pickle, words) in &cases {
+        let msg = refused(read(pickle), &p, words);
+        assert!(msg.contains("model/data.pkl"), "{msg}");
+    }
+    // A zip that is no checkpoint, and a pickle that is no zip.
+    std::fs::write(&p, {
+        use std::io::Write;
+        let mut z = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
+        let stored = zip::write::SimpleFileOptions::default()
+            .compression_method(zip::CompressionMethod::Stored);
+        z.start_file("notes/readme.txt", stored).unwrap();
+        z.write_all(b"hello").unwrap();
+        z.finish().unwrap().into_inner()
+    })
+    .unwrap();
+    refused(
+        torch::read(&p),
+        &p,
+        &["no <archive>/data.pkl", "torch.save(model.state_dict(), f)"],
+    );
+    std::fs::write(&p, pth_pickle()).unwrap();
+    refused(
+        torch::read(&p),
+        &p,
+        &["legacy", "torch.save(torch.load(f), f2)"],
+    );
+    println!("torch: {} hostile pickles refused", cases.len() + 2);
+}
+
+#[test]
+fn torch_declared_huge_tensors_are_refused_before_allocating() {
+    let dir = scratch("torch-huge");
+    let p = dir.join("huge.pth");
+    let storage: Vec<u8> = vec![0; 48];
+    for (pickle, words) in [
+        // 2^32 elements gathered by stride-0 views of 12: 16 GiB as f32.
+        (
+            Pickle::new()
+                .tensor("FloatStorage", "0", 12, 0, &[1 << 16, 1 << 16], &[0, 0])
+                .stop(),
+            &["more than 4 times", "contiguous"][..],
+        ),
+        (
+            Pickle::new()
+                .tensor("FloatStorage", "0", 1 << 40, 0, &[1 << 40], &[1])
+                .stop(),
+            &["declares 1099511627776 float32 elements"][..],
+        ),
+        (
+            Pickle::new()
+                .tensor("FloatStorage", "0", 12, 0, &[1 << 40, 1 << 40], &[1, 1])
+                .stop(),
+            &["overflows"][..],
+        ),
+        (
+            Pickle::new()
+                .tensor("FloatStorage", "0", 12, 0, &[4, 3], &[i64::MAX, 1])
+                .stop(),
+            &["needs more than 2^64"][..],
+        ),
+        (
+            Pickle::new()
+                .op(pk::BINBYTES8)
+                .raw(&(200u64 << 30).to_le_bytes())
+                .stop(),
+            &["more bytes"][..],
+        ),
+    ] {
+        std::fs::write(&p, torch_zip(&pickle, &[("0", &storage)])).unwrap();
+        refused_cheaply(|| torch::read(&p), &p, words);
+    }
+}
+
+#[test]
+fn torch_every_truncation_is_refused() {
+    let dir = scratch("torch-trunc");
+    let p = dir.join("t.pth");
+    let full = pth_valid();
+    for len in 0..full.len() {
+        std::fs::write(&p, &full[..len]).unwrap();
+        refused(torch::read(&p), &p, &[]);
+    }
+    // The pickle cut at every byte inside an intact zip.
+    let s = pth_storages();
+    let storages: Vec<(&str, &[u8])> = s.iter().map(|(k, b)| (*k, b.as_slice())).collect();
+    let pickle = pth_pickle();
+    for len in 0..pickle.len() {
+        std::fs::write(&p, torch_zip(&pickle[..len], &storages)).unwrap();
+        refused(torch::read(&p), &p, &["model/data.pkl"]);
+    }
+    println!(
+        "torch: all {} zip and {} pickle truncations refused",
+        full.len(),
+        pickle.len()
+    );
+}
+
+/// Pieces of pickles, valid and not, that the opcode soup below strings together.
+fn pickle_piece() -> impl Strategy<Value = Vec<u8>> {
+    let pieces: Vec<Vec<u8>> = vec![
+        vec![pk::MARK],
+        vec![pk::STOP],
+        vec![pk::DUP],
+        vec![pk::NONE],
+        vec![pk::NEWTRUE],
+        vec![pk::EMPTY_LIST],
+        vec![pk::EMPTY_DICT],
+        vec![pk::EMPTY_TUPLE],
+        vec![pk::APPEND],
+        vec![pk::APPENDS],
+        vec![pk::SETITEM],
+        vec![pk::SETITEMS],
+        vec![pk::TUPLE],
+        vec![pk::TUPLE2],
+        vec![pk::REDUCE],
+        vec![pk::BUILD],
+        vec![pk::BINPERSID],
+        vec![pk::BINPUT, 0],
+        vec![pk::BINGET, 0],
+        vec![pk::BINPUT, 1],
+        vec![pk::BINGET, 1],
+        Pickle(vec![]).int(3).0,
+        Pickle(vec![]).int(-1).0,
+        Pickle(vec![]).str("storage").0,
+        Pickle(vec![]).str("0").0,
+        Pickle(vec![]).ordered_dict().0,
+        Pickle(vec![]).global("torch", "FloatStorage").0,
+        Pickle(vec![])
+            .global("torch._utils", "_rebuild_tensor_v2")
+            .0,
+        Pickle(vec![])
+            .global("torch._utils", "_rebuild_parameter")
+            .0,
+        Pickle(vec![]).global("_codecs", "encode").0,
+        Pickle(vec![]).ints(&[2, 3]).0,
+        Pickle(vec![])
+            .tensor("FloatStorage", "0", 12, 1, &[3, 2], &[1, 3])
+            .0,
+        Pickle(vec![])
+            .tensor("HalfStorage", "1", 4, 0, &[4], &[1])
+            .0,
+    ];
+    prop_oneof![
+        4 => prop::sample::select(pieces),
+        1 => prop::collection::vec(any::<u8>(), 1..4),
+    ]
+}
+
+proptest! {
+    #![proptest_config(cases(128))]
+
+    #[test]
+    fn torch_byte_flips(flips in flips()) {
+        let dir = scratch_root().join("torch-prop-flip");
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("f.pth");
+        std::fs::write(&p, flipped(&pth_valid(), &flips)).unwrap();
+        let r = torch::read(&p);
+        names_file_under(&r, &dir);
+        if let Ok(v) = r {
+            torch_consistent(&v, 0);
+        }
+    }
+
+    /// Flips inside data.pkl, re-zipped so that the CRC holds: the unpickler sees every one.
+    #[test]
+    fn torch_pickle_byte_flips(flips in flips(), len in any::<usize>()) {
+        let dir = scratch_root().join("torch-prop-pickle");
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("f.pth");
+        let mut pickle = flipped(&pth_pickle(), &flips);
+        if len % 4 == 0 {
+            pickle.truncate(len % (pickle.len() + 1));
+        }
+        let s = pth_storages();
+        let storages: Vec<(&str, &[u8])> = s.iter().map(|(k, b)| (*k, b.as_slice())).collect();
+        std::fs::write(&p, torch_zip(&pickle, &storages)).unwrap();
+        match torch::read(&p) {
+            Ok(v) => torch_consistent(&v, 0),
+            Err(e) => prop_assert!(e.to_string().contains(&p.display().to_string()), "{e}"),
+        }
+    }
+
+    #[test]
+    fn torch_opcode_soup(pieces in prop::collection::vec(pickle_piece(), 0..40)) {
+        let dir = scratch_root().join("torch-prop-soup");
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("s.pth");
+        let pickle: Vec<u8> = [vec![pk::PROTO, 2]].into_iter().chain(pieces).flatten().collect();
+        let s = pth_storages();
+        let storages: Vec<(&str, &[u8])> = s.iter().map(|(k, b)| (*k, b.as_slice())).collect();
+        std::fs::write(&p, torch_zip(&pickle, &storages)).unwrap();
+        match torch::read(&p) {
+            Ok(v) => torch_consistent(&v, 0),
             Err(e) => prop_assert!(e.to_string().contains(&p.display().to_string()), "{e}"),
         }
     }

@@ -329,7 +329,8 @@ fn short_synthetic_run_lowers_validation_absrel() {
     let after = absrel(
         dino_sd::infer::Predictor::from_checkpoint(dev, &ckpt)
             .unwrap()
-            .into_model(),
+            .into_model()
+            .expect("a DINO-SD checkpoint"),
     );
     println!("validation AbsRel {before:.3} -> {after:.3}");
     assert!(

@@ -12,9 +12,8 @@ use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct EvalArgs {
-    /// A checkpoint written by `dino-sd train` (or the demo's model.safetensors).
-    #[arg(long)]
-    pub weights: PathBuf,
+    #[command(flatten)]
+    pub weights: super::weights::WeightsArgs,
     /// SurroundDepth-layout dataset root (`dino-sd synth` writes one).
     #[arg(long)]
     pub data: PathBuf,
@@ -150,7 +149,7 @@ fn read_baseline(p: &std::path::Path) -> Result<SuiteReport> {
 /// takes the checkpoint's, as the authors' test runner always runs its own), flip TTA and the
 /// input size.
 fn predictor(dev: &Device, a: &EvalArgs) -> Result<Predictor> {
-    let pred = Predictor::from_checkpoint(dev, &a.weights)?;
+    let pred = a.weights.predictor(dev)?;
     let recipe = pred.recipe().unwrap_or_default().pipeline();
     let pipeline = Pipeline {
         denoise: match a.denoise.as_str() {

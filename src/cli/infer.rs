@@ -25,9 +25,8 @@ use std::time::Instant;
 #[derive(clap::Args)]
 #[command(group(clap::ArgGroup::new("views").required(true).args(["images", "dir", "data"])))]
 pub struct InferArgs {
-    /// A DINO-SD checkpoint (.safetensors written by `dino-sd train` / `Trainer::save`).
-    #[arg(long)]
-    pub weights: PathBuf,
+    #[command(flatten)]
+    pub weights: super::weights::WeightsArgs,
     /// Six images in ring order, comma separated: CAM_FRONT, CAM_FRONT_LEFT, CAM_BACK_LEFT,
     /// CAM_BACK, CAM_BACK_RIGHT, CAM_FRONT_RIGHT.
     #[arg(long, value_delimiter = ',')]
@@ -255,7 +254,9 @@ fn load_predictor(args: &InferArgs) -> Result<Predictor> {
         .map(parse_input_size)
         .transpose()?;
     let dev = crate::Device::new()?;
-    let mut p = Predictor::from_checkpoint(&dev, &args.weights)?
+    let mut p = args
+        .weights
+        .predictor(&dev)?
         .with_pipeline(pipeline)
         .with_flip_tta(args.flip_tta)
         .with_fit(if args.crop {
@@ -388,12 +389,6 @@ fn rig_calib(file: Option<&RigCalib>, ply: bool, views: &[RgbImage]) -> Option<R
 fn check_options(args: &InferArgs) -> Result<()> {
     if args.calib.is_some() && !args.ply {
         bail!("--calib is only used for the point cloud; add --ply (or drop --calib)");
-    }
-    if !args.weights.is_file() {
-        bail!(
-            "--weights {}: no such file; pass a checkpoint written by `dino-sd train`",
-            args.weights.display()
-        );
     }
     if args.ply_stride == 0 {
         bail!("--ply-stride must be at least 1");

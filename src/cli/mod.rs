@@ -18,6 +18,8 @@ mod ranks;
 mod submit;
 mod synth;
 mod train;
+mod weights;
+mod convert;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -65,6 +67,9 @@ enum Cmd {
     /// Write a RoboDrive track-4 submission (pred.npz: float16 depth per sample and camera, one
     /// key per corruption) with the challenge entry's test-time settings.
     Submit(submit::SubmitArgs),
+    /// Any weights infer, eval and submit read (the authors' runner files, Depth Anything, hub ids)
+    /// to one dino-sd checkpoint with complete metadata.
+    Convert(convert::ConvertArgs),
     /// Train DINO-SD (config file), or resume a run.
     Train(train::TrainArgs),
     /// The paper's Table 1: train without attention, with self- and with adjacent-view attention,
@@ -93,6 +98,7 @@ pub fn main() -> Result<()> {
         Cmd::Metrics(a) => metrics::run(a)?,
         Cmd::Eval(a) => eval::run(a)?,
         Cmd::Submit(a) => submit::run(a)?,
+        Cmd::Convert(a) => convert::run(a)?,
         Cmd::Train(a) => train::run(a)?,
         Cmd::Ablate(a) => ablate::run_ablate(a)?,
         Cmd::Bench { what } => bench::run(what)?,

@@ -19,9 +19,8 @@ use std::time::Instant;
 
 #[derive(clap::Args)]
 pub struct SubmitArgs {
-    /// A checkpoint written by `dino-sd train` (or the demo's model.safetensors).
-    #[arg(long)]
-    pub weights: PathBuf,
+    #[command(flatten)]
+    pub weights: super::weights::WeightsArgs,
     /// A SurroundDepth-layout root (written under the key "clean") or a RoboDrive root
     /// `<root>/<corruption>/samples/CAM_*` (one key per corruption folder).
     #[arg(long)]
@@ -130,7 +129,7 @@ fn check_out(out: &Path) -> Result<()> {
 
 fn load_predictor(a: &SubmitArgs) -> Result<Predictor> {
     let dev = Device::new()?;
-    let mut pred = Predictor::from_checkpoint(&dev, &a.weights)?.with_flip_tta(!a.no_flip_tta);
+    let mut pred = a.weights.predictor(&dev)?.with_flip_tta(!a.no_flip_tta);
     if let Some(s) = &a.input_size {
         let (w, h) = super::eval::parse_size(s)?;
         pred = pred.with_input(InputSize::fixed(h as usize, w as usize)?);
@@ -139,12 +138,6 @@ fn load_predictor(a: &SubmitArgs) -> Result<Predictor> {
 }
 
 pub fn run(a: SubmitArgs) -> Result<()> {
-    if !a.weights.is_file() {
-        bail!(
-            "--weights {}: no such file; pass a checkpoint written by `dino-sd train`",
-            a.weights.display()
-        );
-    }
     let focal_scale = match a.no_focal_scale {
         true => None,
         false if a.focal_scale > 0.0 && a.focal_scale.is_finite() => Some(a.focal_scale),

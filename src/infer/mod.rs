@@ -18,12 +18,13 @@
 pub mod calib;
 pub mod fit;
 
-use crate::checkpoint;
+
 use crate::data::preprocess::{Denoise, Equalize, Pipeline};
 use crate::data::sample::{rgb_f32, to_planar, Camera, DepthMap};
 use crate::device::Device;
 use crate::error::Result;
 use crate::model::dinosd::DinoSd;
+use crate::model::published::{self, LoadOptions, Network, PerView};
 use crate::tensor::{no_grad, Tensor};
 pub use fit::{Fit, InputSize, Region};
 use image::RgbImage;
@@ -36,7 +37,7 @@ use crate::data::sample::VIEWS;
 /// read with the getters.
 pub struct Predictor {
     pub(crate) device: Device,
-    pub(crate) model: DinoSd,
+    pub(crate) model: Network,
     pub(crate) pipeline: Pipeline,
     pub(crate) input: InputSize,
     pub(crate) fit: Fit,
@@ -73,6 +74,11 @@ fn to_chw(views: &[RgbImage], out: &mut Vec<f32>) {
 impl Predictor {
     /// `model` with no preprocessing, [`InputSize::Auto`], [`Fit::Resize`] and no flip TTA.
     pub fn new(dev: &Device, model: DinoSd) -> Predictor {
+        Predictor::with_network(dev, Network::Surround(model))
+    }
+
+    /// A predictor for any network (DINO-SD, or a per-view model), with the settings of `new`.
+    pub fn with_network(dev: &Device, model: Network) -> Predictor {
         let pipeline = Pipeline {
             denoise: Denoise::None,
             equalize: Equalize::None,
@@ -92,26 +98,50 @@ impl Predictor {
     /// from its `dino_sd` metadata, the input size from the training size it records (else
     /// [`InputSize::Auto`]).
     pub fn from_checkpoint(dev: &Device, path: &Path) -> Result<Predictor> {
-        let (ws, meta) = checkpoint::open(path)?;
-        let model = DinoSd::load(&ws, dev, &meta.model)?;
-        let mut p = Predictor::new(dev, model);
-        p.input = meta
+        Ok(Predictor::from_weights(dev, &[path.to_path_buf()], LoadOptions::default())?.0)
+    }
+
+    /// Loads any weights [`published::load`] reads (a dino-sd checkpoint, the authors' runner
+    /// files, Depth Anything as a per-view model; files, folders or hub repo ids), with the input
+    /// size and recipe they record or imply. Returns the load's notes for the user too.
+    pub fn from_weights(
+        dev: &Device,
+        args: &[std::path::PathBuf],
+        opts: LoadOptions,
+    ) -> Result<(Predictor, Vec<String>)> {
+        let loaded = published::load(dev, args, opts)?;
+        let mut p = Predictor::with_network(dev, loaded.network);
+        p.input = loaded
             .input_size
-            .and_then(|[h, w]| InputSize::fixed(h, w).ok())
+            .and_then(|(h, w)| InputSize::fixed(h, w).ok())
             .unwrap_or(InputSize::Auto);
-        p.recipe = Some(meta.train.recipe);
-        Ok(p)
+        p.recipe = loaded.recipe;
+        Ok((p, loaded.notes))
     }
 
     pub fn device(&self) -> &Device {
         &self.device
     }
-    pub fn model(&self) -> &DinoSd {
+    /// The DINO-SD model (None for a per-view model).
+    pub fn model(&self) -> Option<&DinoSd> {
+        match &self.model {
+            Network::Surround(m) => Some(m),
+            Network::PerView(_) => None,
+        }
+    }
+    pub fn network(&self) -> &Network {
         &self.model
     }
-    /// The model, without its test-time settings.
-    pub fn into_model(self) -> DinoSd {
+    /// The network, without its test-time settings.
+    pub fn into_network(self) -> Network {
         self.model
+    }
+    /// The DINO-SD model, without its test-time settings (None for a per-view model).
+    pub fn into_model(self) -> Option<DinoSd> {
+        match self.model {
+            Network::Surround(m) => Some(m),
+            Network::PerView(_) => None,
+        }
     }
     pub fn pipeline(&self) -> Pipeline {
         self.pipeline
@@ -196,13 +226,39 @@ impl Predictor {
         let n = px.len() / (3 * h * w);
         let _guard = no_grad();
         let x = Tensor::from_slice(&self.device, &px, &[n, 3, h, w])?;
-        let disp = self.model.forward(&x, false)?;
+        let disp = match &self.model {
+            Network::Surround(m) => m.forward(&x, false)?,
+            Network::PerView(m) => per_view_disparity(m, &x)?,
+        };
         let disp = match self.flip_tta {
             true => fit::fuse_flipped(&disp.slice(0, 0, VIEWS), &disp.slice(0, VIEWS, 2 * VIEWS))?,
             false => disp,
         };
-        self.model.depth(&disp).to_vec()
+        match &self.model {
+            Network::Surround(m) => m.depth(&disp).to_vec(),
+            // Inverse depth to depth, kept finite where the relative disparity is 0.
+            Network::PerView(_) => disp.clamp(1e-6, f32::MAX).powf(-1.0).to_vec(),
+        }
     }
+}
+
+/// A per-view model's inverse depth (N, 1, H, W) for views (N, 3, H, W) in [0, 1]: ImageNet
+/// normalisation (Depth Anything's input), the model on each view, and for a metric model the
+/// reciprocal of its depth, so that flip fusion works on inverse depth for both kinds.
+fn per_view_disparity(m: &PerView, x: &Tensor) -> Result<Tensor> {
+    let dev = x.device();
+    let stat = |name: &str, v: [f32; 3]| {
+        Tensor::constant(dev, name, || Tensor::from_slice(dev, &v, &[1, 3, 1, 1]))
+    };
+    let mean = stat("imagenet mean", crate::model::dinosd::IMAGENET_MEAN)?;
+    let std = stat("imagenet std", crate::model::dinosd::IMAGENET_STD)?;
+    let out = m.model.forward(&x.sub(&mean).div(&std))?;
+    let (n, h, w) = (out.dim(0), out.dim(1), out.dim(2));
+    let out = out.reshape(&[n, 1, h, w]);
+    Ok(match m.metric {
+        true => out.clamp(1e-6, f32::MAX).powf(-1.0),
+        false => out,
+    })
 }
 
 /// A region-sized map placed into a `width` x `height` map of zeros (invalid).

@@ -59,6 +59,7 @@ pub struct DinoSdConfig {
     pub views_per_pass: usize,
 }
 
+/// The paper recipe's model (`Recipe::Paper.defaults().model` is this).
 impl Default for DinoSdConfig {
     fn default() -> Self {
         DinoSdConfig {
@@ -72,7 +73,7 @@ impl Default for DinoSdConfig {
             head_hidden: 32,
             attention_levels: vec![2, 3],
             attention: AttentionMode::Adjacent,
-            attention_heads: 1,
+            attention_heads: 8,
             min_depth: 0.1,
             max_depth: 80.0,
             batch_norm: false,
@@ -112,7 +113,7 @@ impl DinoSdConfig {
         } else {
             Dinov2Config::by_name(&self.encoder)?
         };
-        if c.hidden_size % c.num_attention_heads != 0 {
+        if c.num_attention_heads == 0 || c.hidden_size % c.num_attention_heads != 0 {
             return Err(Error::Config(format!(
                 "hidden_size {} not divisible by heads {}",
                 c.hidden_size, c.num_attention_heads

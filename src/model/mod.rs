@@ -6,3 +6,4 @@ pub mod dinosd;
 pub mod dinov2;
 pub mod dpt;
 pub mod mdpt;
+pub mod published;

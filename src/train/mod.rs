@@ -21,7 +21,7 @@ use crate::model::dinosd::DinoSd;
 use crate::nn::optim::{cosine_warm_restarts, AdamW, AdamWConfig};
 use crate::rng::Rng;
 use crate::tensor::{realize_all, Tensor};
-use crate::weights::WeightStore;
+
 use std::io::Write;
 use std::path::Path;
 
@@ -609,24 +609,17 @@ pub fn run_steps(
     Ok(losses)
 }
 
-/// Builds the model a config asks for: fresh, or the encoder (a DINOv2 checkpoint) or encoder and
-/// DPT (a Depth Anything checkpoint) from `cfg.init` with the other parts fresh.
+/// Builds the model a config asks for: fresh, or from `cfg.init` (a DINOv2 encoder, a Depth
+/// Anything encoder and DPT, the authors' runner files or a dino-sd checkpoint; a file, folder or
+/// hub repo id) with the parts it lacks fresh (`published::load_init`). The load's line on what
+/// it read goes to stderr.
 pub fn build_model(dev: &Device, cfg: &TrainConfig) -> Result<DinoSd> {
     let Some(init) = &cfg.init else {
         return DinoSd::fresh(dev, &cfg.model, cfg.seed);
     };
-    let ws = WeightStore::open(init)?;
-    let ws = if ws.contains("backbone.embeddings.cls_token") {
-        ws.with_fresh(&["mdpt.", "neck.fusion_stage."], cfg.seed)
-    } else if ws.contains("embeddings.cls_token") {
-        ws.with_prefix("backbone.")
-            .with_fresh(&["neck.", "head.", "mdpt."], cfg.seed)
-    } else {
-        return Err(Error::BadFile {
-            path: init.display().to_string(),
-            message: "neither a DINOv2 nor a Depth Anything checkpoint (no embeddings.cls_token)"
-                .into(),
-        });
-    };
-    DinoSd::load(&ws, dev, &cfg.model)
+    let (model, notes) = crate::model::published::load_init(dev, init, &cfg.model, cfg.seed)?;
+    for n in notes {
+        eprintln!("{n}");
+    }
+    Ok(model)
 }

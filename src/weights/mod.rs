@@ -1,33 +1,60 @@
-//! Checkpoint reading: safetensors files (single or sharded with `model.safetensors.index.json`),
-//! f32 / f16 / bf16 tensors, and the key maps from the published layouts to the one this crate uses
-//! (the Hugging Face hub names of transformers, facebookresearch/dinov2 and Depth-Anything's dpt.py):
-//! - transformers `Dinov2Model` (`embeddings.*`, `encoder.layer.N.*`, `layernorm.*`) and the newer
-//!   in-memory names (`attention.q_proj`, `mlp.gate_proj`, ...);
-//! - `DepthAnythingForDepthEstimation` (`backbone.` + the above, `neck.*`, `head.*`);
-//! - original / torch.hub / timm DINOv2 (`blocks.N.attn.qkv`, `ls1.gamma`, `pos_embed`, ...), with an
-//!   optional `pretrained.` prefix as in the original Depth Anything checkpoints.
+//! Checkpoint reading, whatever form the weights come in:
+//! - safetensors files (single or sharded with `model.safetensors.index.json`);
+//! - PyTorch files (`.pth`, `.pt`, `.bin` in torch's zip format) through a restricted unpickler
+//!   ([`torch`]) that rebuilds tensors and plain containers only;
+//! - folders: a transformers folder (`model.safetensors`, its index, or `pytorch_model.bin`), the
+//!   authors' runner folder `weights_N/` (`encoder.pth` + `depth.pth`, or the same names as
+//!   safetensors; `adam.pth` is not read), or a folder holding one `.pth`;
+//! - Hugging Face repo ids `ORG/NAME[@REVISION]`, resolved in the local hub cache ([`hub`]).
+//!
+//! f32 / f16 / bf16 / f64 tensors are read as f32; integer and bool tensors
+//! (`num_batches_tracked`) and plain values (`height`, `width`, `use_stereo` in the authors'
+//! `encoder.pth`) are kept apart ([`WeightStore::plain`], [`WeightStore::ignored`]) for a layout
+//! to give a meaning or list as ignored. A DDP save's `module.` prefix is removed. The names are
+//! then mapped to the ones the models load ([`keys`]: the transformers hub names, for DINOv2, the
+//! Depth Anything DPT, the authors' `DPT_decoder_ADJ` and their SimpleAdj blocks).
 //!
 //! The maps only rename: every tensor keeps its stored layout (a fused `attn.qkv` stays fused, as
 //! `attention.attention.qkv`), and the store remembers each tensor's name in the file
 //! ([`WeightStore::file_name`]), so a model saves its parameters under the names it was loaded from.
+//! The store records which keys a load read: [`WeightStore::unused`] lists the tensors no module
+//! took, apart from those a layout documents as never read.
+
+pub mod hub;
+pub mod keys;
+pub mod layout;
+pub mod torch;
+
+pub use keys::is_backbone_key;
 
 use crate::device::Device;
 use crate::error::{Error, Result};
 use crate::tensor::Tensor;
+use keys::{canonical, Canon};
 use std::borrow::Cow;
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 
-/// Host-side tensors by name, as read from one checkpoint.
+/// Host-side tensors by name, as read from one checkpoint (one or more files).
 #[derive(Default)]
 pub struct WeightStore {
     path: String,
+    /// The files read, in order.
+    files: Vec<PathBuf>,
     tensors: HashMap<String, (Vec<usize>, Vec<f32>)>,
     metadata: HashMap<String, String>,
     /// The file's name of every tensor whose key differs from it (canonical key -> file name).
     file_names: HashMap<String, String>,
     /// Keys under these prefixes that the file lacks are freshly initialised (see `fresh_value`).
     fresh: Option<(Vec<String>, u64)>,
+    /// Integer and bool tensors and plain (non-tensor) values, by their stored names: a layout
+    /// reads those it gives a meaning (the authors' `height` and `width`); the rest are ignored.
+    plain: BTreeMap<String, serde_json::Value>,
+    /// Stored tensors a layout documents as never read, with the reason.
+    documented_unused: BTreeMap<String, &'static str>,
+    /// Canonical keys a load has read.
+    used: Mutex<HashSet<String>>,
 }
 
 /// Deterministic initial values for a parameter the checkpoint lacks, by the PyTorch defaults of its
@@ -73,7 +100,7 @@ fn bad(path: &Path, message: impl Into<String>) -> Error {
     }
 }
 
-fn f16_to_f32(h: u16) -> f32 {
+pub(crate) fn f16_to_f32(h: u16) -> f32 {
     let sign = ((h >> 15) as u32) << 31;
     let exp = ((h >> 10) & 0x1f) as u32;
     let frac = (h & 0x3ff) as u32;
@@ -90,36 +117,56 @@ fn f16_to_f32(h: u16) -> f32 {
     f32::from_bits(bits)
 }
 
-fn decode(path: &Path, name: &str, v: &safetensors::tensor::TensorView) -> Result<Vec<f32>> {
+/// A safetensors tensor's values: floating-point ones as f32, integer and bool ones apart.
+enum Decoded {
+    Float(Vec<f32>),
+    Int(Vec<i64>),
+}
+
+fn decode(path: &Path, name: &str, v: &safetensors::tensor::TensorView) -> Result<Decoded> {
     use safetensors::Dtype;
     let d = v.data();
+    let ints = |w: usize, f: &dyn Fn(&[u8]) -> i64| Decoded::Int(d.chunks_exact(w).map(f).collect());
     Ok(match v.dtype() {
-        Dtype::F32 => d
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect(),
-        Dtype::F16 => d
-            .chunks_exact(2)
-            .map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]])))
-            .collect(),
-        Dtype::BF16 => d
-            .chunks_exact(2)
-            .map(|c| f32::from_bits((u16::from_le_bytes([c[0], c[1]]) as u32) << 16))
-            .collect(),
-        Dtype::F64 => d
-            .chunks_exact(8)
-            .map(|c| f64::from_le_bytes(c.try_into().unwrap()) as f32)
-            .collect(),
+        Dtype::F32 => Decoded::Float(
+            d.chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect(),
+        ),
+        Dtype::F16 => Decoded::Float(
+            d.chunks_exact(2)
+                .map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]])))
+                .collect(),
+        ),
+        Dtype::BF16 => Decoded::Float(
+            d.chunks_exact(2)
+                .map(|c| f32::from_bits((u16::from_le_bytes([c[0], c[1]]) as u32) << 16))
+                .collect(),
+        ),
+        Dtype::F64 => Decoded::Float(
+            d.chunks_exact(8)
+                .map(|c| f64::from_le_bytes(c.try_into().unwrap()) as f32)
+                .collect(),
+        ),
+        Dtype::I64 => ints(8, &|c| i64::from_le_bytes(c.try_into().unwrap())),
+        Dtype::I32 => ints(4, &|c| i32::from_le_bytes(c.try_into().unwrap()) as i64),
+        Dtype::I16 => ints(2, &|c| i16::from_le_bytes([c[0], c[1]]) as i64),
+        Dtype::I8 => ints(1, &|c| c[0] as i8 as i64),
+        Dtype::U8 | Dtype::BOOL => ints(1, &|c| c[0] as i64),
         other => {
             return Err(bad(
                 path,
                 format!(
-                    "tensor {name:?} has dtype {other:?}; only f32, f16, bf16 and f64 are read"
+                    "tensor {name:?} has dtype {other:?}; f32, f16, bf16 and f64 are read as \
+                     weights, integer and bool tensors as plain entries"
                 ),
             ))
         }
     })
 }
+
+/// How a pre-1.6 `torch.save` file starts: pickle protocol 2, then the magic number as a LONG1.
+const LEGACY_TORCH_MAGIC: &[u8] = &[0x80, 0x02, 0x8a, 0x0a];
 
 /// The largest header the safetensors format allows (`MAX_HEADER_SIZE` in the safetensors crate).
 const MAX_HEADER_BYTES: u64 = 100_000_000;
@@ -280,56 +327,188 @@ fn check_header(file: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 impl WeightStore {
-    /// Reads `path`: a `.safetensors` file, a `model.safetensors.index.json`, or a directory holding
-    /// either.
+    /// Reads `path`: a `.safetensors` file, a `model.safetensors.index.json`, a PyTorch file, or
+    /// a folder holding one of them or the authors' runner files (module docs).
     pub fn open(path: &Path) -> Result<WeightStore> {
-        let file = if path.is_dir() {
-            let single = path.join("model.safetensors");
-            let index = path.join("model.safetensors.index.json");
-            if single.exists() {
-                single
-            } else if index.exists() {
-                index
-            } else {
-                return Err(bad(
-                    path,
-                    "directory holds neither model.safetensors nor model.safetensors.index.json",
-                ));
-            }
-        } else {
-            path.to_path_buf()
-        };
+        Self::open_all(&[path.to_path_buf()])
+    }
+
+    /// Reads several files as one checkpoint (the authors' `encoder.pth` and `depth.pth`); a key
+    /// in two of them is an error.
+    pub fn open_all(paths: &[PathBuf]) -> Result<WeightStore> {
+        let mut files = Vec::new();
+        for p in paths {
+            files.extend(files_of(p)?);
+        }
         let mut store = WeightStore {
-            path: file.display().to_string(),
+            path: files
+                .iter()
+                .map(|f| f.display().to_string())
+                .collect::<Vec<_>>()
+                .join(" + "),
             ..WeightStore::default()
         };
-        if file.extension().is_some_and(|e| e == "json") {
-            for shard in shards(&file)? {
-                store.read_file(&shard)?;
-            }
-        } else {
-            store.read_file(&file)?;
+        if files.is_empty() {
+            return Err(Error::Config("no weights given".into()));
         }
+        for f in &files {
+            if f.extension().is_some_and(|e| e == "json") {
+                for shard in shards(f)? {
+                    store.read_file(&shard)?;
+                }
+            } else {
+                store.read_file(f)?;
+            }
+        }
+        store.files = files;
         store.canonicalize()?;
         Ok(store)
     }
 
     fn read_file(&mut self, file: &Path) -> Result<()> {
         let bytes = std::fs::read(file).map_err(|e| bad(file, format!("cannot read: {e}")))?;
-        check_header(file, &bytes)?;
-        let st = safetensors::SafeTensors::deserialize(&bytes)
-            .map_err(|e| bad(file, format!("not a safetensors file: {e}")))?;
-        if let Ok((_, meta)) = safetensors::SafeTensors::read_metadata(&bytes) {
-            if let Some(m) = meta.metadata() {
-                self.metadata
-                    .extend(m.iter().map(|(k, v)| (k.clone(), v.clone())));
+        let mut tensors = Vec::new();
+        if torch::is_torch_zip(&bytes) || bytes.starts_with(LEGACY_TORCH_MAGIC) {
+            let value = torch::read_bytes(file, &bytes)?;
+            drop(bytes);
+            flatten(file, value, &mut tensors, &mut self.plain)?;
+        } else {
+            check_header(file, &bytes)?;
+            let st = safetensors::SafeTensors::deserialize(&bytes)
+                .map_err(|e| bad(file, format!("not a safetensors file: {e}")))?;
+            if let Ok((_, meta)) = safetensors::SafeTensors::read_metadata(&bytes) {
+                if let Some(m) = meta.metadata() {
+                    self.metadata
+                        .extend(m.iter().map(|(k, v)| (k.clone(), v.clone())));
+                }
+            }
+            for (name, view) in st.tensors() {
+                match decode(file, &name, &view)? {
+                    Decoded::Float(data) => tensors.push((name, view.shape().to_vec(), data)),
+                    Decoded::Int(v) => {
+                        self.plain.insert(name, int_value(view.shape(), v));
+                    }
+                }
             }
         }
-        for (name, view) in st.tensors() {
-            let data = decode(file, &name, &view)?;
-            self.tensors.insert(name, (view.shape().to_vec(), data));
+        // A DDP save names every key `module.<key>`.
+        if !tensors.is_empty() && tensors.iter().all(|(k, _, _)| k.starts_with("module.")) {
+            for t in &mut tensors {
+                t.0 = t.0["module.".len()..].to_string();
+            }
+            self.plain = std::mem::take(&mut self.plain)
+                .into_iter()
+                .map(|(k, v)| match k.strip_prefix("module.") {
+                    Some(s) => (s.to_string(), v),
+                    None => (k, v),
+                })
+                .collect();
+        }
+        for (name, shape, data) in tensors {
+            if let Some(i) = data.iter().position(|x| !x.is_finite()) {
+                let n = data.iter().filter(|x| !x.is_finite()).count();
+                return Err(bad(
+                    file,
+                    format!(
+                        "tensor {name:?} holds {n} non-finite value(s) (the first, {}, at flat index \
+                         {i}): the weights are corrupt or diverged; use an earlier checkpoint",
+                        data[i]
+                    ),
+                ));
+            }
+            if self.tensors.contains_key(&name) {
+                return Err(bad(
+                    file,
+                    format!("tensor {name:?} is also in an earlier file of this checkpoint; give each file once"),
+                ));
+            }
+            self.tensors.insert(name, (shape, data));
         }
         Ok(())
+    }
+
+    /// The files the store was read from.
+    pub fn files(&self) -> &[PathBuf] {
+        &self.files
+    }
+
+    /// Integer / bool tensors and plain values by stored name (module docs).
+    pub fn plain(&self) -> &BTreeMap<String, serde_json::Value> {
+        &self.plain
+    }
+
+    /// A plain integer entry (`height`, `width`), if the file has one.
+    pub fn plain_int(&self, name: &str) -> Option<i64> {
+        self.plain.get(name).and_then(serde_json::Value::as_i64)
+    }
+
+    /// The tensors a layout documents as never read, with the reason, by stored name.
+    pub fn documented_unused(&self) -> &BTreeMap<String, &'static str> {
+        &self.documented_unused
+    }
+
+    /// Stored names of the tensors no load has read so far, apart from the documented ones:
+    /// after a model's load, keys of no module (`load_state_dict(strict=True)`'s unexpected keys).
+    pub fn unused(&self) -> Vec<String> {
+        let used = self.used.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        let mut out: Vec<String> = self
+            .tensors
+            .keys()
+            .filter(|k| !used.contains(*k))
+            .map(|k| self.file_name(k).to_string())
+            .collect();
+        out.sort();
+        out
+    }
+
+    /// The entries a load does not use, one line each, for a note: integer and plain entries no
+    /// layout read (`read`: those it did) and the documented unused tensors, grouped by reason.
+    pub fn ignored(&self, read: &[&str]) -> Vec<String> {
+        let mut lines = Vec::new();
+        let plain: Vec<&String> = self
+            .plain
+            .keys()
+            .filter(|k| !read.contains(&k.as_str()))
+            .collect();
+        let counters = plain.iter().filter(|k| k.ends_with("num_batches_tracked")).count();
+        if counters > 0 {
+            lines.push(format!(
+                "{counters} BatchNorm num_batches_tracked counters (not read in eval mode)"
+            ));
+        }
+        for k in plain.iter().filter(|k| !k.ends_with("num_batches_tracked")) {
+            lines.push(format!("{k} = {}", self.plain[*k]));
+        }
+        let mut by_reason: BTreeMap<&str, usize> = BTreeMap::new();
+        for why in self.documented_unused.values() {
+            *by_reason.entry(why).or_default() += 1;
+        }
+        for (why, n) in by_reason {
+            lines.push(format!("{n} tensors: {why}"));
+        }
+        lines
+    }
+
+    /// Fails when some tensor was not read (`allow`: returns them for a warning instead), naming
+    /// every such key.
+    pub fn check_all_used(&self, allow: bool) -> Result<Vec<String>> {
+        let unused = self.unused();
+        if unused.is_empty() || allow {
+            return Ok(unused);
+        }
+        let shown: Vec<&str> = unused.iter().take(20).map(String::as_str).collect();
+        let more = match unused.len() > shown.len() {
+            true => format!(" and {} more", unused.len() - shown.len()),
+            false => String::new(),
+        };
+        Err(Error::BadFile {
+            path: self.path.clone(),
+            message: format!(
+                "{} tensor(s) that no module of this model uses: {}{more}. The checkpoint is not                  of this model (or of a variant this loader does not know); pass                  --allow-unused-keys to load it anyway with a warning",
+                unused.len(),
+                shown.join(", ")
+            ),
+        })
     }
 
     /// Builds a store from host tensors (tests, checkpoints written by this crate).
@@ -410,7 +589,13 @@ impl WeightStore {
     /// The host values of `key`, which must have `shape`.
     pub fn host(&self, key: &str, shape: &[usize]) -> Result<Cow<'_, [f32]>> {
         match self.tensors.get(key) {
-            Some((s, v)) if s == shape => Ok(Cow::Borrowed(v)),
+            Some((s, v)) if s == shape => {
+                self.used
+                    .lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner)
+                    .insert(key.to_string());
+                Ok(Cow::Borrowed(v))
+            }
             Some((s, _)) => Err(Error::ShapeMismatch {
                 path: self.path.clone(),
                 key: key.into(),
@@ -442,16 +627,26 @@ impl WeightStore {
             .unwrap_or_else(|| "(file has no tensors)".into())
     }
 
-    /// Renames known alternative layouts to the hub names (see the module docs).
+    /// Renames known alternative layouts to the hub names (see [`keys`]).
     fn canonicalize(&mut self) -> Result<()> {
         let old = std::mem::take(&mut self.tensors);
-        for (k, v) in old {
-            let key = canonical(&k)
-                .and_then(|key| check_fused_qkv(&k, &v.0).map(|()| key))
-                .map_err(|m| Error::BadFile {
-                    path: self.path.clone(),
-                    message: m,
-                })?;
+        let mut names: Vec<String> = old.keys().cloned().collect();
+        names.sort();
+        let mut old = old;
+        for k in names {
+            let v = old.remove(&k).expect("a listed key");
+            let bad = |m: String| Error::BadFile {
+                path: self.path.clone(),
+                message: m,
+            };
+            let key = match canonical(&k).map_err(bad)? {
+                Canon::Key(key) => key,
+                Canon::Unused(why) => {
+                    self.documented_unused.insert(k, why);
+                    continue;
+                }
+            };
+            check_fused_qkv(&k, &v.0).map_err(bad)?;
             if let Some(other) = self
                 .file_names
                 .get(&key)
@@ -470,6 +665,166 @@ impl WeightStore {
             self.tensors.insert(key, v);
         }
         Ok(())
+    }
+}
+
+/// The files a weights path stands for: a file itself; in a folder, `model.safetensors`, its
+/// index, `pytorch_model.bin`, the authors' `encoder` + `depth` files (`.pth` or
+/// `.safetensors`), or its one `.pth` / `.pt` file.
+pub fn files_of(path: &Path) -> Result<Vec<PathBuf>> {
+    if !path.is_dir() {
+        if !path.exists() {
+            return Err(bad(
+                path,
+                "no such file or folder (a checkpoint file, a weights folder, or a hub repo id ORG/NAME)",
+            ));
+        }
+        return Ok(vec![path.to_path_buf()]);
+    }
+    for name in [
+        "model.safetensors",
+        "model.safetensors.index.json",
+        "pytorch_model.bin",
+    ] {
+        if path.join(name).is_file() {
+            return Ok(vec![path.join(name)]);
+        }
+    }
+    for ext in ["pth", "safetensors"] {
+        let (e, d) = (
+            path.join(format!("encoder.{ext}")),
+            path.join(format!("depth.{ext}")),
+        );
+        if e.is_file() && d.is_file() {
+            return Ok(vec![e, d]);
+        }
+    }
+    let mut pth: Vec<PathBuf> = std::fs::read_dir(path)
+        .map_err(|e| bad(path, format!("cannot list: {e}")))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.is_file()
+                && p.extension().is_some_and(|e| e == "pth" || e == "pt")
+                && p.file_stem().is_some_and(|s| s != "adam")
+        })
+        .collect();
+    pth.sort();
+    match pth.len() {
+        1 => Ok(pth),
+        0 => Err(bad(
+            path,
+            "the folder holds no weights: neither model.safetensors (or its index),              pytorch_model.bin, the authors' encoder.pth + depth.pth, nor a .pth file",
+        )),
+        _ => Err(bad(
+            path,
+            format!(
+                "the folder holds several .pth files ({}); name the one to load",
+                pth.iter()
+                    .filter_map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        )),
+    }
+}
+
+/// An integer tensor as a plain value: a 0-dim tensor as its number, else the list.
+fn int_value(shape: &[usize], v: Vec<i64>) -> serde_json::Value {
+    match (shape.is_empty(), v.as_slice()) {
+        (true, [x]) => serde_json::Value::from(*x),
+        _ => serde_json::Value::from(v),
+    }
+}
+
+/// The tensors and plain values of an unpickled checkpoint, under dotted names: a state dict (an
+/// OrderedDict of tensors, plus plain entries), or a dict holding one under `state_dict` or
+/// `model` (a training script's checkpoint), whose other entries are then ignored.
+fn flatten(
+    file: &Path,
+    value: torch::Value,
+    tensors: &mut Vec<(String, Vec<usize>, Vec<f32>)>,
+    plain: &mut BTreeMap<String, serde_json::Value>,
+) -> Result<()> {
+    use torch::Value as V;
+    let V::Dict(items) = value else {
+        return Err(bad(
+            file,
+            "the pickle holds no dict of tensors (a state dict); save `model.state_dict()`, not              the model object",
+        ));
+    };
+    let has_tensor = items.iter().any(|(_, v)| matches!(v, V::Tensor(_)));
+    if !has_tensor {
+        for wrapper in ["state_dict", "model", "module"] {
+            if let Some((_, inner)) = items
+                .iter()
+                .find(|(k, v)| matches!(k, V::Str(s) if s == wrapper) && matches!(v, V::Dict(_)))
+            {
+                return flatten(file, inner.clone(), tensors, plain);
+            }
+        }
+    }
+    fn walk(
+        file: &Path,
+        prefix: &str,
+        items: Vec<(torch::Value, torch::Value)>,
+        depth: usize,
+        tensors: &mut Vec<(String, Vec<usize>, Vec<f32>)>,
+        plain: &mut BTreeMap<String, serde_json::Value>,
+    ) -> Result<()> {
+        for (k, v) in items {
+            let key = match k {
+                V::Str(s) => s,
+                V::Int(i) => i.to_string(),
+                other => format!("{other:?}"),
+            };
+            let name = match prefix.is_empty() {
+                true => key,
+                false => format!("{prefix}.{key}"),
+            };
+            match v {
+                V::Tensor(t) => match t.to_f32() {
+                    Some(data) => tensors.push((name, t.shape.clone(), data)),
+                    None => {
+                        let ints = t.to_i64().unwrap_or_default();
+                        plain.insert(name, int_value(&t.shape, ints));
+                    }
+                },
+                V::Dict(inner) if depth < 8 => walk(file, &name, inner, depth + 1, tensors, plain)?,
+                V::None => {
+                    plain.insert(name, serde_json::Value::Null);
+                }
+                V::Bool(b) => {
+                    plain.insert(name, b.into());
+                }
+                V::Int(i) => {
+                    plain.insert(name, i.into());
+                }
+                V::Float(f) => {
+                    plain.insert(name, f.into());
+                }
+                V::Str(s) => {
+                    plain.insert(name, s.into());
+                }
+                other => {
+                    plain.insert(name, format!("{}", short_kind(&other)).into());
+                }
+            }
+        }
+        let _ = file;
+        Ok(())
+    }
+    walk(file, "", items, 0, tensors, plain)
+}
+
+/// A short description of a non-tensor value for the ignored list.
+fn short_kind(v: &torch::Value) -> &'static str {
+    use torch::Value as V;
+    match v {
+        V::List(_) => "(a list)",
+        V::Tuple(_) => "(a tuple)",
+        V::Dict(_) => "(a nested dict)",
+        V::Bytes(_) => "(bytes)",
+        _ => "(a value)",
     }
 }
 
@@ -510,12 +865,6 @@ fn shards(index: &Path) -> Result<Vec<PathBuf>> {
     Ok(files)
 }
 
-/// Whether `name`, a key of a DINO-SD checkpoint as stored, belongs to the DINOv2 encoder
-/// (`backbone.` in transformers' names, `pretrained.` in the original Depth Anything's).
-pub fn is_backbone_key(name: &str) -> bool {
-    name.starts_with("backbone.") || name.starts_with("pretrained.")
-}
-
 /// A fused qkv projection holds query, key and value as three equal blocks of rows: [3D, D] or
 /// [3D].
 fn check_fused_qkv(key: &str, shape: &[usize]) -> std::result::Result<(), String> {
@@ -529,66 +878,6 @@ fn check_fused_qkv(key: &str, shape: &[usize]) -> std::result::Result<(), String
         Some(rows) if rows % 3 != 0 => Err(format!("{key} has {rows} rows, not a multiple of 3")),
         Some(_) => Ok(()),
     }
-}
-
-/// The canonical key of a stored tensor's name (a rename; the layout stays as stored).
-fn canonical(key: &str) -> std::result::Result<String, String> {
-    // Original Depth Anything: `pretrained.` is the backbone.
-    let (prefix, k) = if let Some(rest) = key.strip_prefix("pretrained.") {
-        ("backbone.", rest)
-    } else if let Some(rest) = key.strip_prefix("backbone.") {
-        ("backbone.", rest)
-    } else {
-        ("", key)
-    };
-    let p = |s: &str| format!("{prefix}{s}");
-    // Newer transformers in-memory names.
-    for (from, to) in [
-        (".attention.q_proj.", ".attention.attention.query."),
-        (".attention.k_proj.", ".attention.attention.key."),
-        (".attention.v_proj.", ".attention.attention.value."),
-        (".attention.o_proj.", ".attention.output.dense."),
-        (".mlp.down_proj.", ".mlp.weights_out."),
-    ] {
-        if k.contains(from) {
-            return Ok(p(&k.replace(from, to)));
-        }
-    }
-    let top = match k {
-        "cls_token" => Some("embeddings.cls_token"),
-        "pos_embed" => Some("embeddings.position_embeddings"),
-        "mask_token" => Some("embeddings.mask_token"),
-        "register_tokens" => Some("embeddings.register_tokens"),
-        "patch_embed.proj.weight" => Some("embeddings.patch_embeddings.projection.weight"),
-        "patch_embed.proj.bias" => Some("embeddings.patch_embeddings.projection.bias"),
-        "norm.weight" => Some("layernorm.weight"),
-        "norm.bias" => Some("layernorm.bias"),
-        _ => None,
-    };
-    if let Some(t) = top {
-        return Ok(p(t));
-    }
-    let Some(rest) = k.strip_prefix("blocks.") else {
-        return Ok(p(k));
-    };
-    let (n, tail) = rest
-        .split_once('.')
-        .ok_or_else(|| format!("unrecognised key {key:?}"))?;
-    let renamed = match tail {
-        // The fused [3D, D] projection keeps its layout under the attention's path.
-        "attn.qkv.weight" => "attention.attention.qkv.weight",
-        "attn.qkv.bias" => "attention.attention.qkv.bias",
-        "mlp.w12.weight" => "mlp.weights_in.weight",
-        "mlp.w12.bias" => "mlp.weights_in.bias",
-        "mlp.w3.weight" => "mlp.weights_out.weight",
-        "mlp.w3.bias" => "mlp.weights_out.bias",
-        "attn.proj.weight" => "attention.output.dense.weight",
-        "attn.proj.bias" => "attention.output.dense.bias",
-        "ls1.gamma" => "layer_scale1.lambda1",
-        "ls2.gamma" => "layer_scale2.lambda1",
-        other => other, // norm1.*, norm2.*, mlp.fc1.*, mlp.fc2.* keep their names
-    };
-    Ok(p(&format!("encoder.layer.{n}.{renamed}")))
 }
 
 /// Levenshtein distance over bytes.
@@ -610,31 +899,6 @@ pub fn edit_distance(a: &str, b: &str) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn original_names_map_to_hub_names() {
-        let c = |k: &str| canonical(k).unwrap();
-        assert_eq!(c("pos_embed"), "embeddings.position_embeddings");
-        assert_eq!(
-            c("blocks.3.ls1.gamma"),
-            "encoder.layer.3.layer_scale1.lambda1"
-        );
-        assert_eq!(
-            c("pretrained.blocks.0.mlp.fc1.bias"),
-            "backbone.encoder.layer.0.mlp.fc1.bias"
-        );
-        assert_eq!(
-            c("backbone.encoder.layer.1.attention.q_proj.weight"),
-            "backbone.encoder.layer.1.attention.attention.query.weight"
-        );
-        assert_eq!(
-            c("blocks.2.attn.qkv.bias"),
-            "encoder.layer.2.attention.attention.qkv.bias"
-        );
-        assert_eq!(c("neck.convs.0.weight"), "neck.convs.0.weight");
-        assert!(is_backbone_key("pretrained.blocks.0.norm1.weight"));
-        assert!(!is_backbone_key("neck.convs.0.weight"));
-    }
 
     /// The store answers in canonical keys and remembers the file's names, prefixes included.
     #[test]
