@@ -46,6 +46,16 @@ impl Snapshot {
         for (n, t) in params.iter().chain(buffers) {
             tensors.extend(export(n, t)?);
         }
+        // A checkpoint never holds non-finite weights: the previous file stays instead.
+        for (n, _, v) in &tensors {
+            if let Some(x) = v.iter().find(|x| !x.is_finite()) {
+                return Err(Error::Config(format!(
+                    "tensor {n:?} holds a non-finite value ({x}); no checkpoint is written of \
+                     such weights (the training diverged: lower the learning rate, or resume \
+                     from the last checkpoint)"
+                )));
+            }
+        }
         if let Some(opt) = opt {
             for s in opt.states() {
                 tensors.push((
@@ -196,9 +206,11 @@ pub fn meta_of(ws: &WeightStore) -> Result<Meta> {
         model: meta.model.clone(),
         ..TrainConfig::default()
     };
-    sizes
-        .validate_model()
-        .map_err(|e| bad(format!("the {META_KEY:?} metadata's model configuration: {e}")))?;
+    sizes.validate_model().map_err(|e| {
+        bad(format!(
+            "the {META_KEY:?} metadata's model configuration: {e}"
+        ))
+    })?;
     Ok(meta)
 }
 

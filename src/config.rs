@@ -15,6 +15,9 @@ pub const MAX_WIDTH: usize = 8192;
 pub const MAX_LAYERS: usize = 128;
 pub const MAX_COUNT: usize = 4096;
 pub const MAX_EPOCHS: u64 = 1_000_000;
+/// The largest learning rate, weight decay or eta_min accepted: AdamW steps above 1 move every
+/// weight by about the rate, which no schedule of this model wants (the recipes use 5e-6 to 5e-5).
+pub const MAX_RATE: f32 = 1.0;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -306,8 +309,11 @@ impl TrainConfig {
         if self.steps == 0 && self.epochs.is_none_or(|e| e == 0) {
             return bad("steps (or epochs) must be at least 1".into());
         }
-        if self.epochs.is_some_and(|e| e > MAX_EPOCHS) {
-            return bad(format!("epochs must be at most {MAX_EPOCHS}"));
+        if self.epochs.is_some_and(|e| e == 0 || e > MAX_EPOCHS) {
+            return bad(format!(
+                "epochs is {}; it must be from 1 to {MAX_EPOCHS} (or left out for `steps`)",
+                self.epochs.unwrap_or_default()
+            ));
         }
         if !(self.lr_encoder >= 0.0 && self.lr_decoder() > 0.0) {
             return bad(format!(
@@ -338,9 +344,12 @@ impl TrainConfig {
             ("weight_decay", self.weight_decay),
             ("eta_min", self.eta_min),
         ];
-        if let Some((name, v)) = rates.iter().find(|(_, v)| !(v.is_finite() && *v >= 0.0)) {
+        if let Some((name, v)) = rates
+            .iter()
+            .find(|(_, v)| !(v.is_finite() && (0.0..=MAX_RATE).contains(v)))
+        {
             return Err(Error::Config(format!(
-                "{name} is {v}; it must be a finite number >= 0"
+                "{name} is {v}; it must be a finite number from 0 to {MAX_RATE}"
             )));
         }
         if self.lr_decoder() == 0.0 {

@@ -75,6 +75,18 @@ pub enum Error {
     BadFile { path: String, message: String },
 
     #[error(
+        "interrupted by {} after step {step}: {saved}",
+        if *signal == 15 { "SIGTERM" } else { "SIGINT" }
+    )]
+    Interrupted {
+        /// The signal's number (2 SIGINT, 15 SIGTERM): the process exits with 128 + it.
+        signal: i32,
+        step: u64,
+        /// What was saved and the command that resumes.
+        saved: String,
+    },
+
+    #[error(
         "sample {token}: a surround sample needs the 6 views CAM_FRONT, CAM_FRONT_LEFT, CAM_BACK_LEFT, CAM_BACK, \
          CAM_BACK_RIGHT, CAM_FRONT_RIGHT in this order; got {count}: [{listing}]"
     )]

@@ -344,3 +344,83 @@ fn a_second_process_on_a_folder_in_use_stops_with_an_error() {
     assert_eq!(lines.lines().count() as u64, STEPS, "{lines}");
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// Lines in the metrics log so far (steps taken).
+fn logged_steps(out: &Path) -> usize {
+    std::fs::read_to_string(out.join("metrics.jsonl"))
+        .map(|s| s.lines().count())
+        .unwrap_or(0)
+}
+
+/// SIGINT and SIGTERM during `train` (with no periodic checkpoint): the run saves a whole
+/// checkpoint after its current step, prints the exact resume command, exits 130 / 143, and the
+/// resumed run finishes.
+#[test]
+fn train_saves_and_says_how_to_resume_on_sigint_and_sigterm() {
+    let Some(_) = dev() else { return };
+    for (signal, code) in [("INT", 130), ("TERM", 143)] {
+        let root = tmp(&format!("signal-{signal}"));
+        let data = dataset(&root);
+        let out = root.join("run");
+        let cfg = TrainConfig {
+            data: Some(DataSource::Dir {
+                path: data.clone(),
+                split: "train".into(),
+                size: None,
+            }),
+            model: DinoSdConfig::tiny(),
+            steps: 60,
+            checkpoint_every: 100_000,
+            out: out.clone(),
+            seed: 11,
+            ..TrainConfig::default()
+        };
+        let cfg_path = root.join("train.json");
+        std::fs::write(&cfg_path, serde_json::to_string(&cfg).unwrap()).unwrap();
+        let child = bin()
+            .arg("train")
+            .arg("--config")
+            .arg(&cfg_path)
+            .spawn()
+            .unwrap();
+        let t0 = Instant::now();
+        while logged_steps(&out) < 2 {
+            assert!(t0.elapsed() < Duration::from_secs(300), "no step in 300 s");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let kill = Command::new("kill")
+            .arg(format!("-{signal}"))
+            .arg(child.id().to_string())
+            .status()
+            .unwrap();
+        assert!(kill.success());
+        let done = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&done.stderr).to_string();
+        assert_eq!(done.status.code(), Some(code), "SIG{signal}: {err}");
+        let ckpt = out.join("checkpoint.safetensors");
+        assert!(
+            err.contains(&format!(
+                "resume with: dino-sd train --resume {}",
+                ckpt.display()
+            )),
+            "{err}"
+        );
+        assert!(ckpt.exists() && partials(&out).is_empty());
+        let steps = logged_steps(&out);
+        assert!(steps < 60, "stopped early, at {steps}");
+        // Resume to a short end: the run continues from the saved step.
+        let resumed = bin()
+            .args(["train", "--resume"])
+            .arg(&ckpt)
+            .output()
+            .unwrap();
+        // (The config asks for 60 steps; the resumed run is interrupted by nobody and finishes.)
+        assert!(
+            resumed.status.success(),
+            "{}",
+            String::from_utf8_lossy(&resumed.stderr)
+        );
+        assert_eq!(logged_steps(&out), 60);
+        assert!(out.join("model.safetensors").exists());
+    }
+}

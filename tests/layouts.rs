@@ -35,7 +35,10 @@ fn values(ws: &WeightStore, key: &str) -> (Vec<usize>, Vec<f32>) {
 /// max |got - want| / max |want|.
 fn rel_err(got: &[f32], want: &[f32]) -> f64 {
     assert_eq!(got.len(), want.len());
-    let scale = want.iter().fold(0f64, |m, &w| m.max(w.abs() as f64)).max(1e-12);
+    let scale = want
+        .iter()
+        .fold(0f64, |m, &w| m.max(w.abs() as f64))
+        .max(1e-12);
     got.iter()
         .zip(want)
         .fold(0f64, |m, (&g, &w)| m.max((g as f64 - w as f64).abs()))
@@ -58,7 +61,11 @@ fn load(dev: &Device, args: &[PathBuf]) -> published::Loaded {
 /// The runner network's disparity, depth and flip-TTA depth against the authors' PyTorch run.
 fn check_runner(dev: &Device, args: &[PathBuf]) {
     let l = load(dev, args);
-    assert_eq!(l.input_size, Some((56, 112)), "height / width from encoder.pth");
+    assert_eq!(
+        l.input_size,
+        Some((56, 112)),
+        "height / width from encoder.pth"
+    );
     assert_eq!(l.recipe, Some(dino_sd::config::Recipe::Reference));
     let said = match l.layout {
         dino_sd::weights::layout::Layout::Runner => "reference recipe",
@@ -83,7 +90,10 @@ fn check_runner(dev: &Device, args: &[PathBuf]) {
     let fused = fuse_flipped(&disp, &model.forward(&xf, false).unwrap()).unwrap();
     let (_, want) = values(&io, "depth_tta");
     let e = rel_err(&model.depth(&fused).to_vec().unwrap(), &want);
-    assert!(e < 1e-3, "{args:?}: flip-TTA depth {e:.2e} off the authors'");
+    assert!(
+        e < 1e-3,
+        "{args:?}: flip-TTA depth {e:.2e} off the authors'"
+    );
 }
 
 #[test]
@@ -92,7 +102,12 @@ fn runner_folder_of_pth_files_gives_the_authors_depth() {
     check_runner(dev, &[fixture("runner/weights_0")]);
     let l = load(dev, &[fixture("runner/weights_0")]);
     let notes = l.notes.join("\n");
-    for word in ["adam.pth", "num_batches_tracked", "use_stereo", "SimpleAdj iterations 2-4"] {
+    for word in [
+        "adam.pth",
+        "num_batches_tracked",
+        "use_stereo",
+        "SimpleAdj iterations 2-4",
+    ] {
         assert!(notes.contains(word), "the notes name {word}: {notes}");
     }
 }
@@ -174,7 +189,10 @@ fn dinov2_hub_checkpoints_as_init_give_the_hub_models_features() {
         for (i, f) in feats.iter().enumerate() {
             let (_, want) = values(&io, &format!("{tag}.feats.{i}"));
             let e = rel_err(&f.to_vec().unwrap(), &want);
-            assert!(e < 1e-4, "{file}: block feature {i} {e:.2e} off the hub model's");
+            assert!(
+                e < 1e-4,
+                "{file}: block feature {i} {e:.2e} off the hub model's"
+            );
         }
     }
 }
@@ -190,7 +208,10 @@ fn dinov2_hub_checkpoints_with_and_without_registers_load_by_their_shapes() {
     ] {
         let ws = WeightStore::open(&fixture(&format!("dinov2/{file}"))).unwrap();
         let cfg = published::encoder_from_shapes(&ws, "").unwrap();
-        assert_eq!((cfg.hidden_size, cfg.num_hidden_layers, cfg.image_size), (32, 4, 98));
+        assert_eq!(
+            (cfg.hidden_size, cfg.num_hidden_layers, cfg.image_size),
+            (32, 4, 98)
+        );
         assert_eq!(cfg.num_register_tokens, if tag == "reg" { 4 } else { 0 });
         let enc = dino_sd::model::dinov2::Dinov2::load(&ws, dev, &cfg, "").unwrap();
         assert!(ws.unused().is_empty(), "unused: {:?}", ws.unused());
@@ -214,7 +235,11 @@ fn depth_anything_originals_run_per_view_as_their_pytorch_models() {
     for (case, file, metric) in [
         ("depth_anything_v1", "depth_anything_vits14.pth", false),
         ("depth_anything_v2", "depth_anything_v2_vits.pth", false),
-        ("depth_anything_v2_metric", "depth_anything_v2_metric_vkitti_vits.pth", true),
+        (
+            "depth_anything_v2_metric",
+            "depth_anything_v2_metric_vkitti_vits.pth",
+            true,
+        ),
     ] {
         let l = load(dev, &[fixture(&format!("{case}/{file}"))]);
         let Network::PerView(pv) = &l.network else {
@@ -287,7 +312,10 @@ fn a_hub_repo_id_resolves_offline_to_the_same_depth() {
         .err()
         .unwrap()
         .to_string();
-    assert!(e.contains("models--org--missing") || e.contains(&root.display().to_string()), "{e}");
+    assert!(
+        e.contains("models--org--missing") || e.contains(&root.display().to_string()),
+        "{e}"
+    );
 }
 
 fn bin() -> &'static str {
@@ -329,7 +357,10 @@ fn convert_writes_a_complete_checkpoint_and_loads_are_strict() {
     let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
     let mut json: serde_json::Value =
         serde_json::from_str(&header.metadata().as_ref().unwrap()["dino_sd"]).unwrap();
-    json["model"].as_object_mut().unwrap().remove("attention_heads");
+    json["model"]
+        .as_object_mut()
+        .unwrap()
+        .remove("attention_heads");
     let tensors: Vec<(String, safetensors::tensor::TensorView)> = st.tensors();
     let write = |path: &Path, extra: Option<(&str, Vec<u8>)>, meta: &serde_json::Value| {
         let mut views = tensors.clone();
@@ -341,10 +372,14 @@ fn convert_writes_a_complete_checkpoint_and_loads_are_strict() {
                 safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![2], &keep)
                     .unwrap(),
             ));
-            let m = [("dino_sd".to_string(), meta.to_string())].into_iter().collect();
+            let m = [("dino_sd".to_string(), meta.to_string())]
+                .into_iter()
+                .collect();
             std::fs::write(path, safetensors::serialize(views, Some(m)).unwrap()).unwrap();
         } else {
-            let m = [("dino_sd".to_string(), meta.to_string())].into_iter().collect();
+            let m = [("dino_sd".to_string(), meta.to_string())]
+                .into_iter()
+                .collect();
             std::fs::write(path, safetensors::serialize(views, Some(m)).unwrap()).unwrap();
         }
     };
@@ -382,7 +417,11 @@ fn convert_keeps_a_per_view_model_per_view() {
         .arg(&converted)
         .output()
         .unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
     let l = load(dev, &[converted]);
     let Network::PerView(pv) = &l.network else {
         panic!("a per-view checkpoint")

@@ -352,8 +352,8 @@ fn safetensors_hostile_headers_are_refused() {
     );
     check(
         "unread-dtype",
-        st_raw(&one("I32", "[1]", [0, 4]), &[0; 4]),
-        &["\"a\"", "I32"],
+        st_raw(&one("U64", "[1]", [0, 8]), &[0; 8]),
+        &["\"a\"", "U64"],
     );
     check(
         "shape-overflow",

@@ -263,7 +263,7 @@ fn members(path: &Path) -> Vec<(String, Vec<u8>)> {
             assert_eq!(f.compression(), zip::CompressionMethod::Stored);
             let mut b = Vec::new();
             f.read_to_end(&mut b).unwrap(); // the zip crate checks the CRC-32 here
-            (f.name().unwrap().to_string(), b)
+            (f.name().to_string(), b)
         })
         .collect()
 }

@@ -65,12 +65,18 @@ pub fn run(a: ConvertArgs) -> Result<()> {
                 Recipe::Paper => "paper",
                 Recipe::Reference => "reference",
             };
-            (format!("a dino-sd checkpoint (recipe {recipe})"), tensors.len())
+            (
+                format!("a dino-sd checkpoint (recipe {recipe})"),
+                tensors.len(),
+            )
         }
         Network::PerView(pv) => {
             let cfg = &pv.model.backbone.cfg;
             let l = cfg.num_hidden_layers;
-            let kind = match (pv.metric, cfg.out_indices == (l.saturating_sub(3)..=l).collect::<Vec<_>>()) {
+            let kind = match (
+                pv.metric,
+                cfg.out_indices == (l.saturating_sub(3)..=l).collect::<Vec<_>>(),
+            ) {
                 (true, _) => DepthAnythingKind::V2Metric {
                     max_depth: pv.model.cfg.max_depth,
                 },
@@ -80,7 +86,10 @@ pub fn run(a: ConvertArgs) -> Result<()> {
             let mut tensors = pv.model.params();
             tensors.extend(pv.model.buffers());
             checkpoint::save_weights(&a.out, &tensors, PER_VIEW_KEY, &per_view_json(&kind), a.f16)?;
-            ("a per-view Depth Anything checkpoint".to_string(), tensors.len())
+            (
+                "a per-view Depth Anything checkpoint".to_string(),
+                tensors.len(),
+            )
         }
     };
     println!(

@@ -320,6 +320,59 @@ fn summary(d: &DepthMap) -> serde_json::Value {
     serde_json::json!({ "min": at(0.0), "median": at(0.5), "max": at(1.0), "valid": v.len() })
 }
 
+/// Whether `name` can be one folder name under --out: non-empty, no separator, not `.` or `..`.
+fn is_plain_name(name: &str) -> bool {
+    !name.is_empty() && name != "." && name != ".." && !name.contains(['/', '\\', '\0'])
+}
+
+/// Refuses, before anything is written, an output folder that is an image's own folder, lies in
+/// or holds an input folder (`--dir`, `--data`), or holds an input image: the outputs would land
+/// among the user's files and could replace them.
+fn refuse_overlap(out: &Path, inputs: &[PathBuf]) -> Result<()> {
+    let abs = |p: &Path| {
+        std::fs::canonicalize(p).unwrap_or_else(|_| {
+            // A folder still to be created: its nearest existing ancestor, made absolute.
+            let mut rest = Vec::new();
+            let mut cur = p.to_path_buf();
+            while !cur.exists() {
+                match (cur.file_name().map(|n| n.to_os_string()), cur.parent()) {
+                    (Some(n), Some(parent)) => {
+                        rest.push(n);
+                        cur = parent.to_path_buf();
+                    }
+                    _ => break,
+                }
+            }
+            let base = std::fs::canonicalize(if cur.as_os_str().is_empty() {
+                Path::new(".")
+            } else {
+                &cur
+            })
+            .unwrap_or(cur);
+            rest.iter().rev().fold(base, |b, n| b.join(n))
+        })
+    };
+    let out_abs = abs(out);
+    for input in inputs {
+        let inp = abs(input);
+        // An input folder (--dir, --data) may hold nothing of --out; an image's own folder is
+        // not --out itself; and --out holds no input.
+        let clash = match inp.is_dir() {
+            true => out_abs.starts_with(&inp) || inp.starts_with(&out_abs),
+            false => inp.parent() == Some(out_abs.as_path()) || inp.starts_with(&out_abs),
+        };
+        if clash {
+            bail!(
+                "--out {} overlaps the input {}: the outputs would be written among the inputs \
+                 (and could replace them); choose an output folder outside the inputs' folders",
+                out.display(),
+                input.display()
+            );
+        }
+    }
+    Ok(())
+}
+
 /// `--data`: every sample of the split through one predictor, outputs under OUT/<token>/.
 fn run_dataset(args: &InferArgs, root: &Path) -> Result<()> {
     let t0 = Instant::now();
@@ -338,6 +391,15 @@ fn run_dataset(args: &InferArgs, root: &Path) -> Result<()> {
         .as_ref()
         .map(|f| RigCalib::from_file(f))
         .transpose()?;
+    if let Some(t) = ds.tokens.iter().find(|t| !is_plain_name(t)) {
+        bail!(
+            "--data {}: sample token {t:?} is not a plain name (it would place its outputs \
+             outside --out); tokens are used as folder names and may not hold `/`, `\\`, or be \
+             `.` / `..`",
+            root.display()
+        );
+    }
+    refuse_overlap(&args.out, &[root.to_path_buf()])?;
     let predictor = load_predictor(args)?;
     let _lock = check_out_dir(&args.out)?;
     let bar = super::progress::bar(ds.tokens.len() as u64, "infer", true);
@@ -402,6 +464,9 @@ pub fn run(args: InferArgs) -> Result<()> {
     }
     let t0 = Instant::now();
     let job = prepare(&args)?;
+    let mut inputs = image_paths(&args)?;
+    inputs.extend(args.dir.iter().cloned());
+    refuse_overlap(&args.out, &inputs)?;
     let predictor = load_predictor(&args)?;
     let (w, h) = (job.views[0].width(), job.views[0].height());
     let ((mh, mw), region) = predictor.plan(w, h)?;

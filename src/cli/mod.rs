@@ -5,6 +5,7 @@
 mod ablate;
 mod bench;
 mod conform;
+mod convert;
 mod corrupt;
 mod demo;
 mod eval;
@@ -19,7 +20,6 @@ mod submit;
 mod synth;
 mod train;
 mod weights;
-mod convert;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};

@@ -7,7 +7,7 @@ use crate::data::source::SurroundSource;
 use crate::train::{build_model, TrainConfig, Trainer};
 use crate::Device;
 use anyhow::{bail, Context, Result};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(clap::Args)]
 pub struct TrainArgs {
@@ -25,6 +25,10 @@ pub struct TrainArgs {
     /// exchange (a rank died or hangs).
     #[arg(long, default_value_t = crate::dist::DEFAULT_TIMEOUT_S, value_name = "SECONDS")]
     pub collective_timeout: f64,
+    /// The run's folder (checkpoint, log, model). Default: the config's `out`; when resuming, the
+    /// checkpoint's own folder (never a path recorded inside it).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
     /// Under mpirun: compare the ranks' weights every this many steps (0: never).
     #[arg(long, default_value_t = crate::train::DEFAULT_CHECK_EVERY, value_name = "STEPS")]
     pub check_every: u64,
@@ -53,7 +57,27 @@ pub fn run(args: TrainArgs) -> Result<()> {
         return Ok(());
     }
     let dev = super::ranks::device(args.collective_timeout)?;
+    if dev.collective().size() == 1 {
+        stop_on_signals()?;
+    }
     super::ranks::or_abort(&dev, || train(&dev, &args))
+}
+
+/// SIGINT and SIGTERM ask the run to stop after its step, save and say how to resume
+/// (`train::STOP_SIGNAL`); a second one exits at once (130 / 143), leaving the last whole
+/// checkpoint.
+fn stop_on_signals() -> Result<()> {
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    let seen = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for sig in [SIGINT, SIGTERM] {
+        signal_hook::flag::register_conditional_shutdown(sig, 128 + sig, seen.clone())?;
+        signal_hook::flag::register(sig, seen.clone())?;
+        // SAFETY: the action only stores into an atomic, which is async-signal-safe.
+        unsafe {
+            signal_hook::low_level::register(sig, move || crate::train::request_stop(sig))?;
+        }
+    }
+    Ok(())
 }
 
 fn train(dev: &Device, args: &TrainArgs) -> Result<()> {
@@ -78,7 +102,15 @@ fn train(dev: &Device, args: &TrainArgs) -> Result<()> {
         tr.set_total_steps(epochs * src.len().div_ceil(per_step) as u64);
     }
     tr.set_check_every(args.check_every);
-    let out = tr.config().out.clone();
+    let out = match (&args.out, &args.resume) {
+        (Some(o), _) => o.clone(),
+        (None, Some(ck)) => ck
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .map_or_else(|| PathBuf::from("."), Path::to_path_buf),
+        (None, None) => tr.config().out.clone(),
+    };
+    tr.set_out(&out);
     // Rank 0 alone writes into the output folder.
     let _lock = match lead {
         true => Some(crate::data::outdir::lock(&out, "train")?),

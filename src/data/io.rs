@@ -125,7 +125,19 @@ pub fn temp_path(path: &Path) -> PathBuf {
 /// Writes `bytes` to `path` atomically.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = temp_path(path);
-    std::fs::write(&tmp, bytes).map_err(|e| bad(&tmp, format!("cannot write: {e}")))?;
+    // A stale partial file of this process id goes first (a link is removed, not followed); the
+    // new one is created exclusively, so a link planted under its name is never written through,
+    // and a failed write (a full disk) leaves nothing behind.
+    let _ = std::fs::remove_file(&tmp);
+    let written = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&tmp)
+        .and_then(|mut f| std::io::Write::write_all(&mut f, bytes));
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(bad(&tmp, format!("cannot write: {e}")));
+    }
     std::fs::rename(&tmp, path).map_err(|e| {
         let _ = std::fs::remove_file(&tmp);
         bad(
@@ -133,6 +145,17 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
             format!("cannot move the finished file into place: {e}"),
         )
     })
+}
+
+/// Opens `path` for appending or read-write without following a symbolic link at its name (a
+/// link planted in an output folder must not redirect the writes): `opts` with `O_NOFOLLOW`.
+pub fn open_no_follow(opts: &mut std::fs::OpenOptions, path: &Path) -> std::io::Result<std::fs::File> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        opts.custom_flags(libc::O_NOFOLLOW);
+    }
+    opts.open(path)
 }
 
 /// Saves an image (format from the extension) atomically.

@@ -37,12 +37,14 @@ pub fn lock(dir: &Path, command: &str) -> Result<OutputLock> {
     std::fs::create_dir_all(dir)
         .map_err(|e| bad(format!("cannot create the output directory: {e}")))?;
     let path = dir.join(LOCK_NAME);
-    let mut file = OpenOptions::new()
-        .read(true)
-        .write(true)
-        .create(true)
-        .truncate(false)
-        .open(&path)
+    let mut file = crate::data::io::open_no_follow(
+        OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false),
+        &path,
+    )
         .map_err(|e| bad(format!("cannot open its lock file {LOCK_NAME}: {e}")))?;
     match file.try_lock() {
         Ok(()) => {}

@@ -18,7 +18,6 @@
 pub mod calib;
 pub mod fit;
 
-
 use crate::data::preprocess::{Denoise, Equalize, Pipeline};
 use crate::data::sample::{rgb_f32, to_planar, Camera, DepthMap};
 use crate::device::Device;

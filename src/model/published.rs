@@ -88,7 +88,10 @@ fn shape(ws: &WeightStore, key: &str) -> Result<Vec<usize>> {
 /// register variants antialiased without offset).
 pub fn encoder_from_shapes(ws: &WeightStore, prefix: &str) -> Result<Dinov2Config> {
     let pos = shape(ws, &format!("{prefix}embeddings.position_embeddings"))?;
-    let patch = shape(ws, &format!("{prefix}embeddings.patch_embeddings.projection.weight"))?;
+    let patch = shape(
+        ws,
+        &format!("{prefix}embeddings.patch_embeddings.projection.weight"),
+    )?;
     let (&[1, n, d], &[_, c, p, q]) = (pos.as_slice(), patch.as_slice()) else {
         return Err(bad(
             ws,
@@ -152,8 +155,11 @@ pub fn encoder_from_shapes(ws: &WeightStore, prefix: &str) -> Result<Dinov2Confi
 fn dpt_from_shapes(ws: &WeightStore, hidden: usize) -> Result<DptConfig> {
     let neck = (0..4)
         .map(|i| {
-            shape(ws, &format!("neck.reassemble_stage.layers.{i}.projection.weight"))
-                .map(|s| s[0])
+            shape(
+                ws,
+                &format!("neck.reassemble_stage.layers.{i}.projection.weight"),
+            )
+            .map(|s| s[0])
         })
         .collect::<Result<Vec<_>>>()?;
     let features = shape(ws, "neck.convs.0.weight")?[0];
@@ -285,7 +291,12 @@ fn depth_anything_configs(
 }
 
 /// Checks that the load read every tensor (`opts`), and adds the notes on what it left.
-fn account(ws: &WeightStore, opts: LoadOptions, read_plain: &[&str], notes: &mut Vec<String>) -> Result<()> {
+fn account(
+    ws: &WeightStore,
+    opts: LoadOptions,
+    read_plain: &[&str],
+    notes: &mut Vec<String>,
+) -> Result<()> {
     let unused = ws.check_all_used(opts.allow_unused)?;
     if !unused.is_empty() {
         notes.push(format!(
@@ -348,7 +359,9 @@ pub fn load(dev: &Device, args: &[PathBuf], opts: LoadOptions) -> Result<Loaded>
                 cfg.neck,
                 cfg.features,
                 cfg.attention_levels,
-                input.map_or(String::new(), |(h, w)| format!(", input {w}x{h} from encoder.pth"))
+                input.map_or(String::new(), |(h, w)| format!(
+                    ", input {w}x{h} from encoder.pth"
+                ))
             ));
             let read: &[&str] = match input {
                 Some(_) => &["height", "width"],
@@ -407,7 +420,12 @@ pub fn load(dev: &Device, args: &[PathBuf], opts: LoadOptions) -> Result<Loaded>
 /// The model a training run starts from (`init`): a DINOv2 encoder, a Depth Anything encoder and
 /// DPT, the authors' runner network or a dino-sd checkpoint, with the parts the checkpoint lacks
 /// freshly initialised; every stored tensor must be read.
-pub fn load_init(dev: &Device, init: &Path, cfg: &DinoSdConfig, seed: u64) -> Result<(DinoSd, Vec<String>)> {
+pub fn load_init(
+    dev: &Device,
+    init: &Path,
+    cfg: &DinoSdConfig,
+    seed: u64,
+) -> Result<(DinoSd, Vec<String>)> {
     let ws = open_store(&[init.to_path_buf()])?;
     let lay = layout::recognise(&ws)?;
     let ws = match lay {
@@ -419,6 +437,11 @@ pub fn load_init(dev: &Device, init: &Path, cfg: &DinoSdConfig, seed: u64) -> Re
     };
     let model = DinoSd::load(&ws, dev, cfg)?;
     let mut notes = vec![format!("init: {}: {}", ws.path(), lay.describe())];
-    account(&ws, LoadOptions::default(), &["height", "width"], &mut notes)?;
+    account(
+        &ws,
+        LoadOptions::default(),
+        &["height", "width"],
+        &mut notes,
+    )?;
     Ok((model, notes))
 }

@@ -111,6 +111,12 @@ impl Trainer {
 
     /// In a data-parallel group: compare the ranks' weights every `steps` steps (0: never;
     /// default [`DEFAULT_CHECK_EVERY`]).
+    /// The folder the run writes its checkpoints, log and model into (a resumed run's is the
+    /// one the user names, not the one recorded in the checkpoint).
+    pub fn set_out(&mut self, out: &Path) {
+        self.cfg.out = out.to_path_buf();
+    }
+
     pub fn set_check_every(&mut self, steps: u64) {
         self.check_every = steps;
     }
@@ -535,6 +541,16 @@ fn read_flat(ts: &[Tensor]) -> Result<Vec<f32>> {
     }
 }
 
+/// The signal that asked a training run to stop (0: none). A signal handler stores it (the
+/// command line's, for SIGINT and SIGTERM); [`run_steps`] checks it after every step, saves the
+/// checkpoint and returns [`Error::Interrupted`].
+pub static STOP_SIGNAL: std::sync::atomic::AtomicI32 = std::sync::atomic::AtomicI32::new(0);
+
+/// Asks the running [`run_steps`] to stop after its current step (what a signal handler calls).
+pub fn request_stop(signal: i32) {
+    STOP_SIGNAL.store(signal, std::sync::atomic::Ordering::SeqCst);
+}
+
 /// Runs `tr` to `tr.cfg.steps`, reporting each step to `progress` (loss terms, samples/s); appends one JSON
 /// line per step to `log` and checkpoints to `ckpt` every `checkpoint_every` steps (rank 0 of a
 /// data-parallel group alone writes them). Returns the
@@ -556,10 +572,10 @@ pub fn run_steps(
     progress.start("train", total, tr.step);
     let mut log_file = match lead {
         true => Some(
-            std::fs::OpenOptions::new()
-                .create(true)
-                .append(true)
-                .open(log)
+            crate::data::io::open_no_follow(
+                std::fs::OpenOptions::new().create(true).append(true),
+                log,
+            )
                 .map_err(|e| Error::BadFile {
                     path: log.display().to_string(),
                     message: format!("cannot open the metrics log: {e}"),
@@ -603,6 +619,27 @@ pub fn run_steps(
         progress.step(&status);
         if lead && tr.cfg.checkpoint_every > 0 && tr.step % tr.cfg.checkpoint_every == 0 {
             tr.save(ckpt)?;
+        }
+        let signal = STOP_SIGNAL.load(std::sync::atomic::Ordering::SeqCst);
+        if signal != 0 && tr.step < total {
+            progress.finish();
+            let saved = match lead {
+                true => {
+                    tr.save(ckpt)?;
+                    format!(
+                        "saved {} (step {}); resume with: dino-sd train --resume {}",
+                        ckpt.display(),
+                        tr.step,
+                        ckpt.display()
+                    )
+                }
+                false => "rank 0 saves the checkpoint".to_string(),
+            };
+            return Err(Error::Interrupted {
+                signal,
+                step: tr.step,
+                saved,
+            });
         }
     }
     progress.finish();

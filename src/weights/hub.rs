@@ -446,10 +446,12 @@ pub fn locate_in(root: &Path, offline: bool, arg: &Path) -> Result<PathBuf> {
     })?;
     let wanted = wanted_files(&snapshot);
     // A folder where the load reads several files or a config beside the weights; else the file.
-    Ok(match wanted.len() != 1 || wanted.iter().any(|w| w == SINGLE || w == INDEX) {
-        true => snapshot,
-        false => snapshot.join(wanted.last().map_or("", |w| w.as_str())),
-    })
+    Ok(
+        match wanted.len() != 1 || wanted.iter().any(|w| w == SINGLE || w == INDEX) {
+            true => snapshot,
+            false => snapshot.join(wanted.last().map_or("", |w| w.as_str())),
+        },
+    )
 }
 
 fn bad(path: &Path, message: impl Into<String>) -> Error {

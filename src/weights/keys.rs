@@ -131,7 +131,9 @@ fn index(s: &str) -> Option<(usize, &str)> {
 fn decoder(k: &str) -> std::result::Result<Option<Canon>, String> {
     let key = |s: String| Ok(Some(Canon::Key(s)));
     if let Some((i, rest)) = k.strip_prefix("projects.").and_then(index) {
-        return key(format!("neck.reassemble_stage.layers.{i}.projection.{rest}"));
+        return key(format!(
+            "neck.reassemble_stage.layers.{i}.projection.{rest}"
+        ));
     }
     if let Some((i, rest)) = k.strip_prefix("resize_layers.").and_then(index) {
         return key(format!("neck.reassemble_stage.layers.{i}.resize.{rest}"));
@@ -218,7 +220,10 @@ mod tests {
     #[test]
     fn original_names_map_to_hub_names() {
         assert_eq!(c("pos_embed"), "embeddings.position_embeddings");
-        assert_eq!(c("blocks.3.ls1.gamma"), "encoder.layer.3.layer_scale1.lambda1");
+        assert_eq!(
+            c("blocks.3.ls1.gamma"),
+            "encoder.layer.3.layer_scale1.lambda1"
+        );
         assert_eq!(
             c("pretrained.blocks.0.mlp.fc1.bias"),
             "backbone.encoder.layer.0.mlp.fc1.bias"
@@ -240,10 +245,19 @@ mod tests {
     #[test]
     fn decoder_names_map_to_depth_anything_names() {
         for (from, to) in [
-            ("projects.2.weight", "neck.reassemble_stage.layers.2.projection.weight"),
-            ("depth_head.resize_layers.3.bias", "neck.reassemble_stage.layers.3.resize.bias"),
+            (
+                "projects.2.weight",
+                "neck.reassemble_stage.layers.2.projection.weight",
+            ),
+            (
+                "depth_head.resize_layers.3.bias",
+                "neck.reassemble_stage.layers.3.resize.bias",
+            ),
             ("scratch.layer4_rn.weight", "neck.convs.3.weight"),
-            ("scratch.refinenet4.out_conv.bias", "neck.fusion_stage.layers.0.projection.bias"),
+            (
+                "scratch.refinenet4.out_conv.bias",
+                "neck.fusion_stage.layers.0.projection.bias",
+            ),
             (
                 "scratch.refinenet1.resConfUnit2.conv1.weight",
                 "neck.fusion_stage.layers.3.residual_layer2.convolution1.weight",
@@ -255,10 +269,22 @@ mod tests {
             ("scratch.output_conv1.weight", "head.conv1.weight"),
             ("depth_head.scratch.output_conv2.0.bias", "head.conv2.bias"),
             ("scratch.output_conv2.2.weight", "head.conv3.weight"),
-            ("decoder_cross.0.decoder.0.attn.q_linear.weight", "mdpt.2.self_block.attn.q.weight"),
-            ("decoder_cross.1.decoder.4.norm_self.bias", "mdpt.3.cross_block.norm1.bias"),
-            ("decoder_cross.1.decoder.4.norm_adj.weight", "mdpt.3.cross_block.norm_adj.weight"),
-            ("decoder_cross.0.decoder.4.mlp.fc2.weight", "mdpt.2.cross_block.mlp.fc2.weight"),
+            (
+                "decoder_cross.0.decoder.0.attn.q_linear.weight",
+                "mdpt.2.self_block.attn.q.weight",
+            ),
+            (
+                "decoder_cross.1.decoder.4.norm_self.bias",
+                "mdpt.3.cross_block.norm1.bias",
+            ),
+            (
+                "decoder_cross.1.decoder.4.norm_adj.weight",
+                "mdpt.3.cross_block.norm_adj.weight",
+            ),
+            (
+                "decoder_cross.0.decoder.4.mlp.fc2.weight",
+                "mdpt.2.cross_block.mlp.fc2.weight",
+            ),
         ] {
             assert_eq!(c(from), to, "{from}");
         }
@@ -267,7 +293,11 @@ mod tests {
             Canon::Unused(DEAD_SIMPLEADJ)
         );
         // Keys of no known module keep their names: the load reports them as unused.
-        for k in ["scratch.output_conv2.1.weight", "scratch.refinenet7.out_conv.weight", "scratch.x.weight"] {
+        for k in [
+            "scratch.output_conv2.1.weight",
+            "scratch.refinenet7.out_conv.weight",
+            "scratch.x.weight",
+        ] {
             assert_eq!(c(k), k);
         }
     }

@@ -80,7 +80,9 @@ pub fn depth_anything_kind_from_name(name: &str) -> Option<DepthAnythingKind> {
 pub fn per_view_json(kind: &DepthAnythingKind) -> serde_json::Value {
     match kind {
         DepthAnythingKind::V1 => serde_json::json!({"kind": "v1"}),
-        DepthAnythingKind::V2 | DepthAnythingKind::Transformers => serde_json::json!({"kind": "v2"}),
+        DepthAnythingKind::V2 | DepthAnythingKind::Transformers => {
+            serde_json::json!({"kind": "v2"})
+        }
         DepthAnythingKind::V2Metric { max_depth } => {
             serde_json::json!({"kind": "v2_metric", "max_depth": max_depth})
         }
@@ -129,7 +131,8 @@ pub fn recognise(ws: &WeightStore) -> Result<Layout> {
         return Err(Error::BadFile {
             path: ws.path().to_string(),
             message: "no DINOv2 encoder keys (pretrained.* / backbone.* / blocks.* / \
-                      embeddings.*): not a DINOv2, Depth Anything or DINO-SD checkpoint. For the \
+                      embeddings.*) and no dino_sd metadata: not a dino-sd checkpoint, nor a \
+                      DINOv2, Depth Anything or DINO-SD authors' one. For the \
                       authors' runner files give the folder weights_N/ or both encoder.pth and \
                       depth.pth"
                 .into(),

@@ -126,7 +126,8 @@ enum Decoded {
 fn decode(path: &Path, name: &str, v: &safetensors::tensor::TensorView) -> Result<Decoded> {
     use safetensors::Dtype;
     let d = v.data();
-    let ints = |w: usize, f: &dyn Fn(&[u8]) -> i64| Decoded::Int(d.chunks_exact(w).map(f).collect());
+    let ints =
+        |w: usize, f: &dyn Fn(&[u8]) -> i64| Decoded::Int(d.chunks_exact(w).map(f).collect());
     Ok(match v.dtype() {
         Dtype::F32 => Decoded::Float(
             d.chunks_exact(4)
@@ -450,11 +451,14 @@ impl WeightStore {
     /// Stored names of the tensors no load has read so far, apart from the documented ones:
     /// after a model's load, keys of no module (`load_state_dict(strict=True)`'s unexpected keys).
     pub fn unused(&self) -> Vec<String> {
-        let used = self.used.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        let used = self
+            .used
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
         let mut out: Vec<String> = self
             .tensors
             .keys()
-            .filter(|k| !used.contains(*k))
+            .filter(|k| !used.contains(*k) && !self.documented_unused.contains_key(*k))
             .map(|k| self.file_name(k).to_string())
             .collect();
         out.sort();
@@ -470,7 +474,10 @@ impl WeightStore {
             .keys()
             .filter(|k| !read.contains(&k.as_str()))
             .collect();
-        let counters = plain.iter().filter(|k| k.ends_with("num_batches_tracked")).count();
+        let counters = plain
+            .iter()
+            .filter(|k| k.ends_with("num_batches_tracked"))
+            .count();
         if counters > 0 {
             lines.push(format!(
                 "{counters} BatchNorm num_batches_tracked counters (not read in eval mode)"
@@ -504,7 +511,7 @@ impl WeightStore {
         Err(Error::BadFile {
             path: self.path.clone(),
             message: format!(
-                "{} tensor(s) that no module of this model uses: {}{more}. The checkpoint is not                  of this model (or of a variant this loader does not know); pass                  --allow-unused-keys to load it anyway with a warning",
+                "{} tensor(s) that no module of this model uses: {}{more}. The checkpoint is not of this model (or of a variant this loader does not know); pass --allow-unused-keys to load it anyway with a warning",
                 unused.len(),
                 shown.join(", ")
             ),
@@ -540,6 +547,10 @@ impl WeightStore {
             .file_names
             .into_iter()
             .map(|(k, f)| (format!("{prefix}{k}"), format!("{prefix}{f}")))
+            .collect();
+        self.documented_unused = std::mem::take(&mut self.documented_unused)
+            .into_iter()
+            .map(|(k, why)| (format!("{prefix}{k}"), why))
             .collect();
         self
     }
@@ -639,11 +650,13 @@ impl WeightStore {
                 path: self.path.clone(),
                 message: m,
             };
+            // A documented unused tensor stays readable under its stored name (`--resume` reads
+            // the optimizer moments) and is left out of the unused report.
             let key = match canonical(&k).map_err(bad)? {
                 Canon::Key(key) => key,
                 Canon::Unused(why) => {
-                    self.documented_unused.insert(k, why);
-                    continue;
+                    self.documented_unused.insert(k.clone(), why);
+                    k.clone()
                 }
             };
             check_fused_qkv(&k, &v.0).map_err(bad)?;
@@ -713,7 +726,7 @@ pub fn files_of(path: &Path) -> Result<Vec<PathBuf>> {
         1 => Ok(pth),
         0 => Err(bad(
             path,
-            "the folder holds no weights: neither model.safetensors (or its index),              pytorch_model.bin, the authors' encoder.pth + depth.pth, nor a .pth file",
+            "the folder holds no weights: neither model.safetensors (or its index), pytorch_model.bin, the authors' encoder.pth + depth.pth, nor a .pth file",
         )),
         _ => Err(bad(
             path,
@@ -749,7 +762,7 @@ fn flatten(
     let V::Dict(items) = value else {
         return Err(bad(
             file,
-            "the pickle holds no dict of tensors (a state dict); save `model.state_dict()`, not              the model object",
+            "the pickle holds no dict of tensors (a state dict); save `model.state_dict()`, not the model object",
         ));
     };
     let has_tensor = items.iter().any(|(_, v)| matches!(v, V::Tensor(_)));

@@ -400,11 +400,13 @@ impl<'z> Archive<'z> {
 /// PyTorchFileReader takes the archive name from the first entry), else the only one there is.
 fn archive_folder(zip: &zip::ZipArchive<Cursor<&[u8]>>) -> std::result::Result<String, String> {
     let first = zip
-        .file_names().map(str::as_bytes)
+        .file_names()
+        .map(str::as_bytes)
         .next()
         .and_then(|n| n.split(|&b| b == b'/').next());
     let found: Vec<&[u8]> = zip
-        .file_names().map(str::as_bytes)
+        .file_names()
+        .map(str::as_bytes)
         .filter_map(|n| n.strip_suffix(b"/data.pkl"))
         .filter(|p| !p.is_empty() && !p.contains(&b'/'))
         .collect();
@@ -413,7 +415,8 @@ fn archive_folder(zip: &zip::ZipArchive<Cursor<&[u8]>>) -> std::result::Result<S
         (_, [only]) => only,
         (_, []) => {
             let names: Vec<String> = zip
-                .file_names().map(str::as_bytes)
+                .file_names()
+                .map(str::as_bytes)
                 .take(3)
                 .map(|n| format!("{:?}", String::from_utf8_lossy(n)))
                 .collect();
