@@ -241,10 +241,11 @@ impl TrainConfig {
 
     /// Reads TOML (`.toml`) or JSON (anything else).
     pub fn from_file(path: &Path) -> Result<TrainConfig> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::BadFile {
-            path: path.display().to_string(),
-            message: format!("cannot read: {e}"),
-        })?;
+        let text = crate::data::io::read_text_bounded(
+            path,
+            crate::data::io::MAX_CONFIG_BYTES,
+            "the config",
+        )?;
         let bad = |m: String| Error::BadFile {
             path: path.display().to_string(),
             message: m,

@@ -265,6 +265,71 @@ fn planted_links_in_the_output_folder_are_not_followed() {
         ),
     )
     .unwrap();
-    fails(bin().arg("train").arg("--config").arg(&cfg), &["metrics.jsonl"]);
+    fails(
+        bin().arg("train").arg("--config").arg(&cfg),
+        &["metrics.jsonl"],
+    );
     assert_eq!(std::fs::read(&target).unwrap(), b"keep me");
+}
+
+/// Sizes are bounded before anything is allocated: a synthetic or demo size past 8192 on a side,
+/// a corruption of an image past it (fog squares the longer side), a config that is a device, a
+/// safetensors header past 16 MiB; each an error, never an abort.
+#[test]
+fn declared_sizes_are_refused_before_allocating() {
+    let root = scratch_dir("hostile", "sizes");
+    fails(
+        bin()
+            .args([
+                "synth",
+                "--samples",
+                "1",
+                "--seed",
+                "1",
+                "--size",
+                "100000x100000",
+                "--out",
+            ])
+            .arg(root.join("synth")),
+        &["100000x100000", "8192"],
+    );
+    fails(
+        bin()
+            .args(["demo", "--steps", "1", "--size", "140000x140000", "--out"])
+            .arg(root.join("demo")),
+        &["140000x140000"],
+    );
+    let wide = root.join("wide.png");
+    image::RgbImage::from_pixel(10000, 8, image::Rgb([1, 2, 3]))
+        .save(&wide)
+        .unwrap();
+    fails(
+        bin()
+            .args(["corrupt", "--kind", "fog", "--severity", "3"])
+            .arg(&wide)
+            .arg(root.join("fog.png")),
+        &["wide.png", "8192"],
+    );
+    let cfg = root.join("zero.toml");
+    std::os::unix::fs::symlink("/dev/zero", &cfg).unwrap();
+    fails(
+        bin().arg("train").arg("--config").arg(&cfg),
+        &["zero.toml", "regular file"],
+    );
+    // A header declaring 17 MiB, all present.
+    let n: u64 = 17 << 20;
+    let mut big = n.to_le_bytes().to_vec();
+    big.push(b'{');
+    big.resize(8 + n as usize - 1, b' ');
+    big.push(b'}');
+    let st = root.join("big.safetensors");
+    std::fs::write(&st, big).unwrap();
+    let e = dino_sd::weights::WeightStore::open(&st)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("big.safetensors") && e.contains(&(16u64 << 20).to_string()),
+        "{e}"
+    );
 }

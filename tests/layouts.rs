@@ -437,3 +437,64 @@ fn convert_keeps_a_per_view_model_per_view() {
     let e = rel_err(&got, &want);
     assert!(e < 2e-2, "{e:.2e}");
 }
+
+/// `dino-sd eval` scores a Depth Anything checkpoint per view under the same protocol as
+/// DINO-SD: a row of the Table 2 layout and eval.json, on a synthetic split.
+#[test]
+fn eval_scores_depth_anything_per_view_on_the_protocol() {
+    let Some(_) = dev() else { return };
+    let root = scratch_dir("layouts", "eval_da");
+    let data = small_dataset(&root);
+    let out = root.join("eval");
+    let run = std::process::Command::new(bin())
+        .args(["eval", "--split", "val", "--weights"])
+        .arg(fixture("depth_anything_v2/depth_anything_v2_vits.pth"))
+        .arg("--data")
+        .arg(&data)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "{err}");
+    assert!(err.contains("run on each view alone"), "{err}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("eval.json")).unwrap()).unwrap();
+    let text = json.to_string();
+    assert!(text.contains("abs_rel"), "{text}");
+}
+
+/// A transformers Depth Anything folder (tests/fixtures/conform, written by save_pretrained)
+/// loads as a per-view model through the same entry point and gives transformers' depth.
+#[test]
+fn transformers_depth_anything_folders_run_per_view() {
+    let Some(dev) = dev() else { return };
+    for case in ["depth_anything_relative", "depth_anything_metric"] {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures/conform")
+            .join(case);
+        let l = load(dev, &[dir.clone()]);
+        let Network::PerView(pv) = &l.network else {
+            panic!("{case}: a per-view model")
+        };
+        assert_eq!(pv.metric, case.ends_with("metric"));
+        let io = WeightStore::open(&dir.join("io.safetensors")).unwrap();
+        let (shape, px) = values(&io, "pixel_values");
+        let _g = no_grad();
+        let x = Tensor::from_slice(dev, &px, &shape).unwrap();
+        let got = pv.model.forward(&x).unwrap().to_vec().unwrap();
+        let (_, want) = values(&io, "predicted_depth");
+        let e = rel_err(&got, &want);
+        assert!(e < 1e-3, "{case}: {e:.2e} off transformers'");
+    }
+}
+
+/// The model configuration's default is the paper recipe's model: a field a caller leaves out
+/// takes the paper's value, never a value of no recipe.
+#[test]
+fn the_default_model_is_the_paper_recipes() {
+    assert_eq!(
+        dino_sd::config::Recipe::Paper.defaults().model,
+        DinoSdConfig::default()
+    );
+}

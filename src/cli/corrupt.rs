@@ -44,6 +44,19 @@ pub fn run(args: CorruptArgs) -> Result<()> {
         )
     })?;
     let img = io::read_rgb(&args.input)?;
+    // Fog's plasma fractal is a square of the next power of two of the longer side: bounded here,
+    // before it is allocated.
+    let side = img.width().max(img.height());
+    if side > super::eval::MAX_SIDE {
+        bail!(
+            "{}: {}x{} pixels; the corruptions take images up to {} pixels on a side (fog \
+             builds a map of the longer side squared): resize it first",
+            args.input.display(),
+            img.width(),
+            img.height(),
+            super::eval::MAX_SIDE
+        );
+    }
     let out = corrupt::corrupt(&img, kind, args.severity, args.seed)?;
     io::save_image(&args.output, &image::DynamicImage::ImageRgb8(out))?;
     Ok(())

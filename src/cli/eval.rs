@@ -29,7 +29,8 @@ pub struct EvalArgs {
     #[arg(long)]
     pub robodrive: Option<PathBuf>,
     /// Test-time denoiser: none, wavelet-bayes, wavelet-visu, wavelet-visu-gated, nlm, or
-    /// `recipe`: the checkpoint's recipe's (paper: wavelet-visu-gated, reference: nlm).
+    /// `recipe`: the checkpoint's recipe's (paper: wavelet-visu-gated, reference: nlm; none for a
+    /// per-view Depth Anything model).
     #[arg(long, default_value = "recipe")]
     pub denoise: String,
     /// Test-time equaliser: none, cv2, pil, or `recipe` (cv2 in both recipes).
@@ -74,14 +75,38 @@ pub fn parse_size(s: &str) -> Result<(u32, u32)> {
     let (w, h) = s
         .split_once('x')
         .with_context(|| format!("size {s:?} is not WxH"))?;
-    Ok((
+    let (w, h): (u32, u32) = (
         w.trim()
             .parse()
             .with_context(|| format!("bad width in {s:?}"))?,
         h.trim()
             .parse()
             .with_context(|| format!("bad height in {s:?}"))?,
-    ))
+    );
+    check_size_limit(s, w, h)?;
+    Ok((w, h))
+}
+
+/// The largest side a size argument may give: the image reader's limit (8192 x 8192 pixels),
+/// checked before anything is allocated for it.
+pub const MAX_SIDE: u32 = 8192;
+
+/// Refuses a WxH argument with a side of 0 or above [`MAX_SIDE`], or more pixels than an image
+/// may hold.
+pub fn check_size_limit(s: &str, w: u32, h: u32) -> Result<()> {
+    let pixels = w as u64 * h as u64;
+    if w == 0
+        || h == 0
+        || w > MAX_SIDE
+        || h > MAX_SIDE
+        || pixels > crate::data::io::MAX_IMAGE_PIXELS
+    {
+        bail!(
+            "size {s}: each side must be from 1 to {MAX_SIDE} pixels (at most {} pixels in all)",
+            crate::data::io::MAX_IMAGE_PIXELS
+        );
+    }
+    Ok(())
 }
 
 /// Under `mpirun -np N` each rank scores every N-th sample and rank 0 writes the reduced metrics.
@@ -150,7 +175,16 @@ fn read_baseline(p: &std::path::Path) -> Result<SuiteReport> {
 /// input size.
 fn predictor(dev: &Device, a: &EvalArgs) -> Result<Predictor> {
     let pred = a.weights.predictor(dev)?;
-    let recipe = pred.recipe().unwrap_or_default().pipeline();
+    // A per-view model (Depth Anything) has no recipe: `recipe` is then no preprocessing, its
+    // zero-shot setting.
+    let recipe = match (pred.recipe(), pred.model()) {
+        (Some(r), _) => r.pipeline(),
+        (None, Some(_)) => crate::config::Recipe::default().pipeline(),
+        (None, None) => Pipeline {
+            denoise: Denoise::None,
+            equalize: Equalize::None,
+        },
+    };
     let pipeline = Pipeline {
         denoise: match a.denoise.as_str() {
             "recipe" => recipe.denoise,

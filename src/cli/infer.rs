@@ -449,6 +449,7 @@ fn rig_calib(file: Option<&RigCalib>, ply: bool, views: &[RgbImage]) -> Option<R
 
 /// The checks shared by the single-sample and the dataset modes.
 fn check_options(args: &InferArgs) -> Result<()> {
+    args.weights.check()?;
     if args.calib.is_some() && !args.ply {
         bail!("--calib is only used for the point cloud; add --ply (or drop --calib)");
     }

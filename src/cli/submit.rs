@@ -138,6 +138,7 @@ fn load_predictor(a: &SubmitArgs) -> Result<Predictor> {
 }
 
 pub fn run(a: SubmitArgs) -> Result<()> {
+    a.weights.check()?;
     let focal_scale = match a.no_focal_scale {
         true => None,
         false if a.focal_scale > 0.0 && a.focal_scale.is_finite() => Some(a.focal_scale),

@@ -33,6 +33,7 @@ pub fn parse_size(s: &str) -> Result<(u32, u32)> {
     if w < 8 || h < 8 {
         bail!("--size {s}: both sides must be at least 8 pixels");
     }
+    super::eval::check_size_limit(&format!("--size {s}"), w, h)?;
     Ok((w, h))
 }
 

@@ -26,6 +26,22 @@ impl WeightsArgs {
         }
     }
 
+    /// Fails early, before other arguments are read, on a weights argument that is neither a
+    /// path that exists nor a hub repo id.
+    pub fn check(&self) -> Result<()> {
+        for w in &self.weights {
+            let text = w.to_string_lossy();
+            if !w.exists() && crate::weights::hub::RepoId::parse(&text).is_none() {
+                anyhow::bail!(
+                    "--weights {text}: no such file or folder, and not a hub repo id (ORG/NAME); \
+                     pass a checkpoint written by `dino-sd train` or `dino-sd convert`, the \
+                     authors' runner folder weights_N/, a Depth Anything checkpoint, or a repo id"
+                );
+            }
+        }
+        Ok(())
+    }
+
     /// The predictor of these weights; the load's notes go to stderr.
     pub fn predictor(&self, dev: &Device) -> Result<Predictor> {
         let (p, notes) = Predictor::from_weights(dev, &self.weights, self.options())?;

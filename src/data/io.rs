@@ -147,9 +147,48 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     })
 }
 
+/// Reads a text file of at most `max` bytes (`what` names it in errors): a path that is not a
+/// regular file (a device such as /dev/zero, a FIFO, a folder) is refused before reading, and so
+/// is a larger file, so no read takes memory out of proportion to what the file may hold.
+pub fn read_text_bounded(path: &Path, max: u64, what: &str) -> Result<String> {
+    let meta =
+        std::fs::metadata(path).map_err(|e| bad(path, format!("cannot read {what}: {e}")))?;
+    if !meta.is_file() {
+        return Err(bad(
+            path,
+            format!("{what} must be a regular file (this is a folder, device or pipe)"),
+        ));
+    }
+    if meta.len() > max {
+        return Err(bad(
+            path,
+            format!("{what} holds {} bytes; at most {max} are read", meta.len()),
+        ));
+    }
+    let mut text = String::new();
+    let f = std::fs::File::open(path).map_err(|e| bad(path, format!("cannot read {what}: {e}")))?;
+    std::io::Read::read_to_string(&mut std::io::Read::take(f, max + 1), &mut text)
+        .map_err(|e| bad(path, format!("cannot read {what}: {e}")))?;
+    if text.len() as u64 > max {
+        return Err(bad(
+            path,
+            format!("{what} grew past {max} bytes while read"),
+        ));
+    }
+    Ok(text)
+}
+
+/// The largest config or calibration file read (their real size is a few KB).
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+/// The largest nuScenes table read (v1.0-trainval's sample_data.json is about 0.4 GB).
+pub const MAX_TABLE_BYTES: u64 = 4 << 30;
+
 /// Opens `path` for appending or read-write without following a symbolic link at its name (a
 /// link planted in an output folder must not redirect the writes): `opts` with `O_NOFOLLOW`.
-pub fn open_no_follow(opts: &mut std::fs::OpenOptions, path: &Path) -> std::io::Result<std::fs::File> {
+pub fn open_no_follow(
+    opts: &mut std::fs::OpenOptions,
+    path: &Path,
+) -> std::io::Result<std::fs::File> {
     #[cfg(unix)]
     {
         use std::os::unix::fs::OpenOptionsExt;

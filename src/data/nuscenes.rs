@@ -113,8 +113,11 @@ fn bad(path: &Path, message: impl std::fmt::Display) -> Error {
 
 fn load_table<T: for<'de> Deserialize<'de>>(dir: &Path, name: &str) -> Result<Vec<T>> {
     let path = dir.join(format!("{name}.json"));
-    let text = std::fs::read_to_string(&path)
-        .map_err(|e| bad(&path, format!("cannot read table {name}: {e}")))?;
+    let text = crate::data::io::read_text_bounded(
+        &path,
+        crate::data::io::MAX_TABLE_BYTES,
+        &format!("table {name}"),
+    )?;
     serde_json::from_str(&text).map_err(|e| bad(&path, format!("not a nuScenes {name} table: {e}")))
 }
 
@@ -421,8 +424,11 @@ pub fn read_depth(path: &Path) -> Result<DepthMap> {
 
 /// A split list: one sample token a line, blank lines ignored.
 pub fn read_split(path: &Path) -> Result<Vec<String>> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| bad(path, format!("cannot read split list: {e}")))?;
+    let text = crate::data::io::read_text_bounded(
+        path,
+        crate::data::io::MAX_TABLE_BYTES,
+        "the split list",
+    )?;
     Ok(text
         .lines()
         .map(str::trim)

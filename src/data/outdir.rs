@@ -45,7 +45,7 @@ pub fn lock(dir: &Path, command: &str) -> Result<OutputLock> {
             .truncate(false),
         &path,
     )
-        .map_err(|e| bad(format!("cannot open its lock file {LOCK_NAME}: {e}")))?;
+    .map_err(|e| bad(format!("cannot open its lock file {LOCK_NAME}: {e}")))?;
     match file.try_lock() {
         Ok(()) => {}
         Err(TryLockError::WouldBlock) => {

@@ -185,8 +185,11 @@ impl RigCalib {
 
     /// Reads a calibration file in either form (module docs); every camera must be present.
     pub fn from_file(path: &Path) -> Result<RigCalib> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| bad(path, format!("cannot read the calibration: {e}")))?;
+        let text = crate::data::io::read_text_bounded(
+            path,
+            crate::data::io::MAX_CONFIG_BYTES,
+            "the calibration",
+        )?;
         let value: serde_json::Value =
             serde_json::from_str(&text).map_err(|e| bad(path, format!("not JSON: {e}")))?;
         let obj = value.as_object().ok_or_else(|| {

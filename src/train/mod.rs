@@ -576,10 +576,10 @@ pub fn run_steps(
                 std::fs::OpenOptions::new().create(true).append(true),
                 log,
             )
-                .map_err(|e| Error::BadFile {
-                    path: log.display().to_string(),
-                    message: format!("cannot open the metrics log: {e}"),
-                })?,
+            .map_err(|e| Error::BadFile {
+                path: log.display().to_string(),
+                message: format!("cannot open the metrics log: {e}"),
+            })?,
         ),
         false => None,
     };

@@ -169,8 +169,10 @@ fn decode(path: &Path, name: &str, v: &safetensors::tensor::TensorView) -> Resul
 /// How a pre-1.6 `torch.save` file starts: pickle protocol 2, then the magic number as a LONG1.
 const LEGACY_TORCH_MAGIC: &[u8] = &[0x80, 0x02, 0x8a, 0x0a];
 
-/// The largest header the safetensors format allows (`MAX_HEADER_SIZE` in the safetensors crate).
-const MAX_HEADER_BYTES: u64 = 100_000_000;
+/// The largest safetensors header read, checked before it is parsed: 16 MiB, over a hundred
+/// times a ViT-g checkpoint's (about 60 KB for some 600 tensors); the format itself allows 100 MB
+/// (`MAX_HEADER_SIZE` in the safetensors crate), which would take gigabytes to parse.
+const MAX_HEADER_BYTES: u64 = 16 << 20;
 
 /// A header entry as declared, before the safetensors crate reads the file.
 #[derive(serde::Deserialize)]
@@ -276,7 +278,7 @@ fn check_header(file: &Path, bytes: &[u8]) -> Result<()> {
     if n > len - 8 || n > MAX_HEADER_BYTES {
         return Err(bad(
             file,
-            format!("the header length field declares {n} bytes; {} follow it and safetensors allows at most {MAX_HEADER_BYTES}; {fix}", len - 8),
+            format!("the header length field declares {n} bytes; {} follow it and dino-sd reads headers of at most {MAX_HEADER_BYTES} bytes; {fix}", len - 8),
         ));
     }
     let header = std::str::from_utf8(&bytes[8..8 + n as usize]).map_err(|e| {
