@@ -182,6 +182,74 @@ impl Recipe {
     }
 }
 
+/// A deserialisation error with the key it is about (`model.features: invalid type ...`).
+fn keyed<E: std::fmt::Display>(e: &serde_path_to_error::Error<E>) -> String {
+    match e.path().to_string().as_str() {
+        "." | "" => e.inner().to_string(),
+        path => format!("{path}: {}", e.inner()),
+    }
+}
+
+/// JSON read into a `serde_json::Value`, refusing a key given twice in one object (a JSON map
+/// would keep the last silently; TOML refuses it too).
+struct StrictJson(serde_json::Value);
+
+impl<'de> Deserialize<'de> for StrictJson {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        struct Visit;
+        impl<'de> serde::de::Visitor<'de> for Visit {
+            type Value = StrictJson;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a JSON value")
+            }
+            fn visit_bool<E>(self, v: bool) -> std::result::Result<StrictJson, E> {
+                Ok(StrictJson(v.into()))
+            }
+            fn visit_i64<E>(self, v: i64) -> std::result::Result<StrictJson, E> {
+                Ok(StrictJson(v.into()))
+            }
+            fn visit_u64<E>(self, v: u64) -> std::result::Result<StrictJson, E> {
+                Ok(StrictJson(v.into()))
+            }
+            fn visit_f64<E>(self, v: f64) -> std::result::Result<StrictJson, E> {
+                Ok(StrictJson(v.into()))
+            }
+            fn visit_str<E>(self, v: &str) -> std::result::Result<StrictJson, E> {
+                Ok(StrictJson(v.into()))
+            }
+            fn visit_unit<E>(self) -> std::result::Result<StrictJson, E> {
+                Ok(StrictJson(serde_json::Value::Null))
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut seq: A,
+            ) -> std::result::Result<StrictJson, A::Error> {
+                let mut out = Vec::new();
+                while let Some(StrictJson(v)) = seq.next_element()? {
+                    out.push(v);
+                }
+                Ok(StrictJson(out.into()))
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                mut map: A,
+            ) -> std::result::Result<StrictJson, A::Error> {
+                let mut out = serde_json::Map::new();
+                while let Some((k, StrictJson(v))) = map.next_entry::<String, StrictJson>()? {
+                    if out.contains_key(&k) {
+                        return Err(serde::de::Error::custom(format!(
+                            "the key {k:?} is given twice in one table; keep one"
+                        )));
+                    }
+                    out.insert(k, v);
+                }
+                Ok(StrictJson(out.into()))
+            }
+        }
+        d.deserialize_any(Visit)
+    }
+}
+
 /// [`overlay`] for TOML tables.
 fn overlay_toml(base: &mut toml::Value, over: toml::Value) {
     match (base, over) {
@@ -266,10 +334,11 @@ impl TrainConfig {
             let mut resolved = toml::Value::try_from(recipe.defaults())
                 .map_err(|e| bad(format!("cannot lay out the recipe's defaults: {e}")))?;
             overlay_toml(&mut resolved, file);
-            resolved.try_into().map_err(|e| invalid(e.to_string()))?
+            serde_path_to_error::deserialize(resolved).map_err(|e| invalid(keyed(&e)))?
         } else {
-            let file: serde_json::Value =
-                serde_json::from_str(&text).map_err(|e| invalid(e.to_string()))?;
+            let file: serde_json::Value = serde_json::from_str::<StrictJson>(&text)
+                .map_err(|e| invalid(e.to_string()))?
+                .0;
             if !file.is_object() {
                 return Err(invalid("expected a table of settings".into()));
             }
@@ -280,7 +349,7 @@ impl TrainConfig {
             let mut resolved = serde_json::to_value(recipe.defaults())
                 .map_err(|e| bad(format!("cannot lay out the recipe's defaults: {e}")))?;
             overlay(&mut resolved, file);
-            serde_json::from_value(resolved).map_err(|e| invalid(e.to_string()))?
+            serde_path_to_error::deserialize(resolved).map_err(|e| invalid(keyed(&e)))?
         };
         cfg.validate()
             .and_then(|()| cfg.validate_rates())

@@ -333,3 +333,26 @@ fn declared_sizes_are_refused_before_allocating() {
         "{e}"
     );
 }
+
+/// A JSON config's wrong type names its key, and a key given twice is refused (as TOML does).
+#[test]
+fn json_configs_name_the_key_and_refuse_duplicates() {
+    let root = scratch_dir("hostile", "json");
+    let cfg = root.join("train.json");
+    std::fs::write(&cfg, r#"{"steps": 2, "model": {"features": "sixteen"}}"#).unwrap();
+    fails(
+        bin().arg("train").arg("--config").arg(&cfg),
+        &["train.json", "model.features"],
+    );
+    std::fs::write(&cfg, r#"{"steps": 2, "steps": 3}"#).unwrap();
+    fails(
+        bin().arg("train").arg("--config").arg(&cfg),
+        &["train.json", "steps", "twice"],
+    );
+    let toml = root.join("train.toml");
+    std::fs::write(&toml, "steps = 2\n[model]\nfeatures = \"sixteen\"\n").unwrap();
+    fails(
+        bin().arg("train").arg("--config").arg(&toml),
+        &["train.toml", "model.features"],
+    );
+}
