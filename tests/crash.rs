@@ -397,6 +397,9 @@ fn train_saves_and_says_how_to_resume_on_sigint_and_sigterm() {
         let done = child.wait_with_output().unwrap();
         let err = String::from_utf8_lossy(&done.stderr).to_string();
         assert_eq!(done.status.code(), Some(code), "SIG{signal}: {err}");
+        // Off a terminal the progress is plain lines: a start line, no control characters.
+        assert!(err.contains("train: started (0/60 done)"), "{err}");
+        assert!(!err.contains(['\r', '\x1b']), "control characters: {err:?}");
         let ckpt = out.join("checkpoint.safetensors");
         assert!(
             err.contains(&format!(
