@@ -54,8 +54,10 @@ fn default_split() -> String {
 pub struct TrainConfig {
     pub data: Option<DataSource>,
     pub model: DinoSdConfig,
-    /// A DINOv2 or Depth Anything checkpoint (file or directory) for the encoder and DPT; the
-    /// attention blocks start fresh. None: everything starts fresh.
+    /// The weights to start from (`model::published::load_init`): a DINOv2 encoder, a Depth
+    /// Anything encoder and DPT, the authors' runner files or a dino-sd checkpoint, as a file,
+    /// a folder or a Hugging Face repo id; the parts it lacks start fresh. None: everything
+    /// starts fresh.
     pub init: Option<PathBuf>,
     pub recipe: Recipe,
     pub steps: u64,
