@@ -245,13 +245,9 @@ impl Predictor {
 /// normalisation (Depth Anything's input), the model on each view, and for a metric model the
 /// reciprocal of its depth, so that flip fusion works on inverse depth for both kinds.
 fn per_view_disparity(m: &PerView, x: &Tensor) -> Result<Tensor> {
-    let dev = x.device();
-    let stat = |name: &str, v: [f32; 3]| {
-        Tensor::constant(dev, name, || Tensor::from_slice(dev, &v, &[1, 3, 1, 1]))
-    };
-    let mean = stat("imagenet mean", crate::model::dinosd::IMAGENET_MEAN)?;
-    let std = stat("imagenet std", crate::model::dinosd::IMAGENET_STD)?;
-    let out = m.model.forward(&x.sub(&mean).div(&std))?;
+    let out = m
+        .model
+        .forward(&crate::model::dinosd::imagenet_normalize(x)?)?;
     let (n, h, w) = (out.dim(0), out.dim(1), out.dim(2));
     let out = out.reshape(&[n, 1, h, w]);
     Ok(match m.metric {

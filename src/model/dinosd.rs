@@ -175,6 +175,17 @@ impl DinoSdConfig {
     }
 }
 
+/// (N, 3, H, W) in [0, 1] -> ImageNet-normalised, the statistics uploaded once per device.
+pub fn imagenet_normalize(pixels: &Tensor) -> Result<Tensor> {
+    let dev = pixels.device();
+    let stat = |name: &str, v: [f32; 3]| {
+        Tensor::constant(dev, name, || Tensor::from_slice(dev, &v, &[1, 3, 1, 1]))
+    };
+    let mean = stat("imagenet mean", IMAGENET_MEAN)?;
+    let std = stat("imagenet std", IMAGENET_STD)?;
+    Ok(pixels.sub(&mean).div(&std))
+}
+
 pub struct DinoSd {
     pub cfg: DinoSdConfig,
     pub dpt: DepthAnything,
@@ -259,17 +270,9 @@ impl DinoSd {
         }
         check_input_size(h, w, 14)?;
         let _half = (training && self.cfg.f16_saved).then(crate::tensor::save_f16);
-        let x = if self.cfg.normalize {
-            let dev = pixels.device();
-            // Uploaded once per device.
-            let stat = |name: &str, v: [f32; 3]| {
-                Tensor::constant(dev, name, || Tensor::from_slice(dev, &v, &[1, 3, 1, 1]))
-            };
-            let mean = stat("imagenet mean", IMAGENET_MEAN)?;
-            let std = stat("imagenet std", IMAGENET_STD)?;
-            pixels.sub(&mean).div(&std)
-        } else {
-            pixels.clone()
+        let x = match self.cfg.normalize {
+            true => imagenet_normalize(pixels)?,
+            false => pixels.clone(),
         };
         let feats = self.features(&x)?;
         let grid = (feats[0].dim(2), feats[0].dim(3));

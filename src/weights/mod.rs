@@ -554,7 +554,7 @@ fn flatten(
     plain: &mut BTreeMap<String, serde_json::Value>,
 ) -> Result<()> {
     use torch::Value as V;
-    let V::Dict(items) = value else {
+    let V::Dict(mut items) = value else {
         return Err(bad(
             file,
             "the pickle holds no dict of tensors (a state dict); save `model.state_dict()`, not the model object",
@@ -563,11 +563,10 @@ fn flatten(
     let has_tensor = items.iter().any(|(_, v)| matches!(v, V::Tensor(_)));
     if !has_tensor {
         for wrapper in ["state_dict", "model", "module"] {
-            if let Some((_, inner)) = items
-                .iter()
-                .find(|(k, v)| matches!(k, V::Str(s) if s == wrapper) && matches!(v, V::Dict(_)))
-            {
-                return flatten(file, inner.clone(), tensors, plain);
+            if let Some(i) = items.iter().position(|(k, v)| {
+                matches!(k, V::Str(s) if s == wrapper) && matches!(v, V::Dict(_))
+            }) {
+                return flatten(file, items.swap_remove(i).1, tensors, plain);
             }
         }
     }
@@ -590,9 +589,13 @@ fn flatten(
                 false => format!("{prefix}.{key}"),
             };
             match v {
-                V::Tensor(t) => match t.to_f32() {
-                    Some(data) => tensors.push((name, t.shape.clone(), data)),
-                    None => {
+                V::Tensor(t) => match t.as_f32().is_some() {
+                    true => {
+                        let shape = t.shape.clone();
+                        let data = t.into_f32().expect("float data");
+                        tensors.push((name, shape, data));
+                    }
+                    false => {
                         let ints = t.to_i64().unwrap_or_default();
                         plain.insert(name, int_value(&t.shape, ints));
                     }

@@ -193,6 +193,14 @@ impl TorchTensor {
         }
     }
 
+    /// [`Self::to_f32`] by value: no copy unless the pickle shares the tensor's data.
+    pub fn into_f32(self) -> Option<Vec<f32>> {
+        match self.data {
+            Data::F32(v) => Some(Arc::try_unwrap(v).unwrap_or_else(|shared| (*shared).clone())),
+            Data::I64(_) => None,
+        }
+    }
+
     /// [`Self::to_f32`] without the copy.
     pub fn as_f32(&self) -> Option<&[f32]> {
         match &self.data {
